@@ -1,0 +1,202 @@
+//! The per-follower part of the control step (DESIGN section 3, step 2): what one vehicle
+//! controller process runs, and what the offline simulator runs for every follower.
+
+use super::estimation::{
+    NeighbourEstimate, OwnObserver, PredecessorObserver, Propagation, V2vMessage,
+};
+use super::model::{constant_acceleration, Discrete};
+use super::scenario::{Scenario, Strategy};
+use nalgebra::{Matrix3, RowVector3, Vector3};
+
+/// What the plant gives follower i at step k.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorReading {
+    /// Own measurement `y = C x + noise` (unused rows zero).
+    pub y: Vector3<f64>,
+    /// Radar `[p_{i-1} - p_i, v_{i-1} - v_i] + noise`, `None` beyond the radar range.
+    pub radar: Option<[f64; 2]>,
+}
+
+/// What follower i produces at step k.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FollowerOutput {
+    /// The command `u_i(k)` (saturated).
+    pub u: f64,
+    /// Whether some link was stale (the strategy was active).
+    pub degraded: bool,
+    /// Its V2V packet `{i, k, xhat_i(k), u_i(k)}`.
+    pub packet: V2vMessage,
+}
+
+/// One follower's controller: observer, neighbour estimates, control law and DoS strategy.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Follower {
+    /// Follower id 1..N.
+    pub id: usize,
+    /// Own model over the control period.
+    pub own: Discrete,
+    /// Own-state observer.
+    pub observer: OwnObserver,
+    /// One estimate per V2V neighbour (leader first).
+    pub neighbours: Vec<NeighbourEstimate>,
+    /// Index in `neighbours` of the predecessor, if it is a V2V neighbour.
+    pub predecessor_slot: Option<usize>,
+    /// Radar-fed predecessor observer (observer strategy only).
+    pub radar_observer: Option<PredecessorObserver>,
+    /// Last command sent.
+    pub last_u: f64,
+    k: RowVector3<f64>,
+    g: Matrix3<f64>,
+    c: Matrix3<f64>,
+    control_dt: f64,
+    fresh_age: u64,
+    gap: f64,
+    strategy: Strategy,
+    reweight: bool,
+    u_min: f64,
+    u_max: f64,
+}
+
+impl Follower {
+    /// Controller of follower `id` at step 0, holding the initial packets of DESIGN section 3.
+    pub fn new(scn: &Scenario, id: usize) -> Self {
+        let t = scn.timing.control_dt;
+        let neighbours: Vec<NeighbourEstimate> = scn
+            .topology
+            .neighbours(id)
+            .into_iter()
+            .map(|(j, w)| {
+                let (prop, u0) = if j == 0 {
+                    (
+                        Propagation::Leader(constant_acceleration(t)),
+                        scn.leader_profile.accel_at(0.0),
+                    )
+                } else {
+                    (Propagation::Follower(scn.control_discrete(j)), 0.0)
+                };
+                let initial = V2vMessage {
+                    sender: j,
+                    step: 0,
+                    state: scn.initial_state(j),
+                    u: u0,
+                };
+                NeighbourEstimate::new(j, w, prop, initial)
+            })
+            .collect();
+        let predecessor_slot = neighbours.iter().position(|n| n.source == id - 1);
+        let radar_observer = (scn.strategy == Strategy::Observer).then(|| {
+            let l = scn.radar_gain();
+            PredecessorObserver::new(scn.initial_state(id - 1), t, [l.l1, l.l4, l.l6])
+        });
+        Self {
+            id,
+            own: scn.control_discrete(id),
+            observer: OwnObserver {
+                predicted: scn.initial_state(id) + scn.initial_estimation_error,
+            },
+            neighbours,
+            predecessor_slot,
+            radar_observer,
+            last_u: 0.0,
+            k: scn.k,
+            g: scn.g,
+            c: scn.c,
+            control_dt: t,
+            fresh_age: scn.timing.fresh_age(),
+            gap: scn.gap,
+            strategy: scn.strategy,
+            reweight: scn.reweight,
+            u_min: scn.u_min,
+            u_max: scn.u_max,
+        }
+    }
+
+    /// Hands a packet received from the network to the neighbour it came from.
+    pub fn receive(&mut self, msg: V2vMessage) -> bool {
+        match self.neighbours.iter_mut().find(|n| n.source == msg.sender) {
+            Some(n) => {
+                n.offer(msg);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Desired offset `D_ij = [-(i-j) d, 0, 0]`.
+    fn offset(&self, j: usize) -> Vector3<f64> {
+        Vector3::new(-((self.id as f64) - (j as f64)) * self.gap, 0.0, 0.0)
+    }
+
+    /// Whether neighbour `n`'s packet is fresh at step `k`.
+    fn fresh(&self, n: &NeighbourEstimate, k: u64) -> bool {
+        n.age(k) <= self.fresh_age
+    }
+
+    /// Runs control step `k` with this step's sensor reading (DESIGN section 3, 2a-2f).
+    pub fn step(&mut self, k: u64, reading: &SensorReading) -> FollowerOutput {
+        let xhat = self
+            .observer
+            .correct(&reading.y, &self.c, &self.g, self.control_dt);
+        for n in self.neighbours.iter_mut() {
+            n.advance(k);
+        }
+        let degraded = self.neighbours.iter().any(|n| !self.fresh(n, k));
+        if let Some(obs) = self.radar_observer.as_mut() {
+            let fresh_pred = self
+                .predecessor_slot
+                .map(|s| &self.neighbours[s])
+                .filter(|n| n.age(k) <= self.fresh_age)
+                .map(|n| &n.estimate);
+            obs.update(k, fresh_pred, reading.radar, &xhat);
+        }
+        let raw = if !degraded {
+            self.consensus(&xhat, k, false)
+        } else {
+            match self.strategy {
+                Strategy::Zero => 0.0,
+                Strategy::Hold => self.last_u,
+                Strategy::Predict => self.consensus(&xhat, k, false),
+                Strategy::Observer => self.consensus(&xhat, k, true),
+            }
+        };
+        let u = raw.clamp(self.u_min, self.u_max);
+        self.last_u = u;
+        self.observer.predict(&xhat, u, &self.own);
+        FollowerOutput {
+            u,
+            degraded,
+            packet: V2vMessage {
+                sender: self.id,
+                step: k,
+                state: xhat,
+                u,
+            },
+        }
+    }
+
+    /// Law (3.7): `K * sum_j w_ij (xhat_i - xhat_j - D_ij)`. With `use_radar`, the predecessor
+    /// comes from the radar observer, stale links are dropped and (with reweight) their weight
+    /// moves to the predecessor link: the attack-time topology `H^delta`.
+    fn consensus(&self, xhat: &Vector3<f64>, k: u64, use_radar: bool) -> f64 {
+        let mut sum = Vector3::zeros();
+        let pred = self.id - 1;
+        let mut pred_weight = 0.0;
+        for n in &self.neighbours {
+            if use_radar && n.source == pred {
+                pred_weight += n.weight;
+            } else if use_radar && !self.fresh(n, k) {
+                if self.reweight {
+                    pred_weight += n.weight;
+                }
+            } else {
+                sum += (xhat - n.estimate - self.offset(n.source)) * n.weight;
+            }
+        }
+        if use_radar && pred_weight != 0.0 {
+            if let Some(obs) = &self.radar_observer {
+                sum += (xhat - obs.state - self.offset(pred)) * pred_weight;
+            }
+        }
+        (self.k * sum)[0]
+    }
+}

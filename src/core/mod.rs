@@ -1,0 +1,21 @@
+//! The math core: model, topology, estimation, control law, strategies, attack schedules and
+//! noise. Pure Rust, no IPC and no clock: the offline simulator, the emulator's processes and
+//! the analysis all run these same functions.
+
+pub mod attack;
+pub mod estimation;
+pub mod follower;
+pub mod metrics;
+pub mod model;
+pub mod noise;
+pub mod plant;
+pub mod scenario;
+pub mod topology;
+
+pub use attack::{gate_forwards, AttackStats, DosSchedule, DosTargets, DosWindow};
+pub use estimation::V2vMessage;
+pub use follower::{Follower, FollowerOutput, SensorReading};
+pub use metrics::{FollowerRow, RunMetrics, Trajectory};
+pub use plant::Plant;
+pub use scenario::{Scenario, Strategy, Timing};
+pub use topology::{Topology, TopologyKind};

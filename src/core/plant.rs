@@ -1,0 +1,129 @@
+//! The plant part of the control step (DESIGN section 3, steps 1 and 4): true vehicle states,
+//! sensors, and exact integration over the control period. What the plant process runs.
+
+use super::estimation::V2vMessage;
+use super::follower::SensorReading;
+use super::model::{Discrete, LeaderProfile};
+use super::noise::GaussianNoise;
+use super::scenario::{Scenario, Timing};
+use nalgebra::{Matrix3, Vector3};
+
+/// True states of the leader and all followers, integrated at the plant rate.
+#[derive(Debug, Clone)]
+pub struct Plant {
+    /// Follower states `[p, v, a]` (index i-1).
+    pub followers: Vec<Vector3<f64>>,
+    /// Leader state `[p, v, a]` with the profile's acceleration.
+    pub leader: Vector3<f64>,
+    /// Inputs held over the current control period (index i-1).
+    pub inputs: Vec<f64>,
+    steps_done: u64,
+    timing: Timing,
+    plant: Vec<Discrete>,
+    profile: LeaderProfile,
+    c: Matrix3<f64>,
+    c_rows: usize,
+    radar_range: f64,
+    sensor_std: f64,
+    radar_std: f64,
+    noise: GaussianNoise,
+}
+
+impl Plant {
+    /// Plant at t = 0 with the scenario's initial states and zero inputs.
+    pub fn new(scn: &Scenario) -> Self {
+        let n = scn.followers();
+        Self {
+            followers: (1..=n).map(|i| scn.initial_state(i)).collect(),
+            leader: scn.initial_state(0),
+            inputs: vec![0.0; n],
+            steps_done: 0,
+            timing: scn.timing,
+            plant: (1..=n)
+                .map(|i| scn.model(i).discretise(scn.timing.plant_dt))
+                .collect(),
+            profile: scn.leader_profile.clone(),
+            c: scn.c,
+            c_rows: scn.c_rows,
+            radar_range: scn.radar_range,
+            sensor_std: scn.noise.sensor_std,
+            radar_std: scn.noise.radar_std,
+            noise: GaussianNoise::new(scn.noise.seed),
+        }
+    }
+
+    /// Plant steps integrated so far.
+    pub fn plant_steps(&self) -> u64 {
+        self.steps_done
+    }
+
+    /// Current time.
+    pub fn time(&self) -> f64 {
+        self.steps_done as f64 * self.timing.plant_dt
+    }
+
+    /// Sensor readings of every follower. Noise is drawn follower by follower, own measurement
+    /// rows first, then range and range rate; also beyond the radar range, so that the draw
+    /// order never depends on the trajectory.
+    pub fn read_sensors(&mut self, out: &mut [SensorReading]) {
+        for (i, reading) in out.iter_mut().enumerate() {
+            let x = self.followers[i];
+            let mut y = self.c * x;
+            for r in 0..self.c_rows {
+                y[r] += self.noise.normal(self.sensor_std);
+            }
+            let ahead = if i == 0 {
+                self.leader
+            } else {
+                self.followers[i - 1]
+            };
+            let range = ahead[0] - x[0] + self.noise.normal(self.radar_std);
+            let rate = ahead[1] - x[1] + self.noise.normal(self.radar_std);
+            let in_range = (ahead[0] - x[0]).abs() <= self.radar_range;
+            *reading = SensorReading {
+                y,
+                radar: in_range.then_some([range, rate]),
+            };
+        }
+    }
+
+    /// The leader's V2V beacon at control step `k`: true state and acceleration.
+    pub fn leader_message(&self, k: u64) -> V2vMessage {
+        V2vMessage {
+            sender: 0,
+            step: k,
+            state: self.leader,
+            u: self.leader[2],
+        }
+    }
+
+    /// Sets follower `id`'s input for the coming control period.
+    pub fn apply(&mut self, id: usize, u: f64) {
+        self.inputs[id - 1] = u;
+    }
+
+    /// Integrates one control period with the inputs held (exact ZOH per plant step; the
+    /// leader's acceleration is the profile's at the start of each plant step).
+    pub fn advance(&mut self) {
+        let h = self.timing.plant_dt;
+        for _ in 0..self.timing.substeps {
+            let t = self.time();
+            let a = self.profile.accel_at(t);
+            self.leader[0] += self.leader[1] * h + 0.5 * a * h * h;
+            self.leader[1] += a * h;
+            for ((x, d), &u) in self.followers.iter_mut().zip(&self.plant).zip(&self.inputs) {
+                *x = d.step(x, u);
+            }
+            self.steps_done += 1;
+        }
+        self.leader[2] = self.profile.accel_at(self.time());
+    }
+
+    /// First follower (1-based) whose state is not finite, if any.
+    pub fn first_non_finite(&self) -> Option<usize> {
+        self.followers
+            .iter()
+            .position(|x| !x.iter().all(|v| v.is_finite()))
+            .map(|i| i + 1)
+    }
+}

@@ -1,0 +1,10 @@
+//! platoon-emu: observer-based secure control of vehicle platoons under DoS.
+//!
+//! `core` is the pure math (no IPC, no clock); `sim` loops over it offline; `config` reads
+//! scenario files; `output` writes the run folder; `analysis` synthesises gains and certifies
+//! DoS tolerance; `ipc` and `emulator` run the same core as separate real-time processes.
+
+pub mod config;
+pub mod core;
+pub mod output;
+pub mod sim;

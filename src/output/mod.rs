@@ -1,0 +1,221 @@
+//! The run folder (DESIGN section 7): `trajectory.csv`, `summary.json`, `spacing.svg`,
+//! `velocity.svg`. One writer for the offline simulator and the emulator.
+
+pub mod plot;
+
+use crate::core::metrics::{Collision, RunMetrics, Trajectory, VehicleMetrics};
+use crate::core::{AttackStats, Scenario};
+use plot::{Panel, Series};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// Writing the run folder failed.
+#[derive(Debug, Error)]
+pub enum OutputError {
+    /// File system error with the path.
+    #[error("cannot write {path}: {source}")]
+    Io {
+        /// File or folder.
+        path: PathBuf,
+        /// OS error.
+        source: std::io::Error,
+    },
+    /// JSON encoding failed.
+    #[error("cannot encode {path}: {source}")]
+    Json {
+        /// File.
+        path: PathBuf,
+        /// Encoder error.
+        source: serde_json::Error,
+    },
+}
+
+/// Percentiles of one measured latency path (microseconds).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LatencyStats {
+    /// Median.
+    pub p50: f64,
+    /// 90th percentile.
+    pub p90: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// 99.9th percentile.
+    pub p999: f64,
+    /// Largest sample.
+    pub max: f64,
+    /// Number of samples.
+    pub samples: u64,
+}
+
+/// `summary.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    /// Scenario name.
+    pub scenario: String,
+    /// DoS strategy.
+    pub strategy: String,
+    /// `sim`, `emulator-lockstep` or `emulator-realtime`.
+    pub engine: String,
+    /// Whether a gap reached 0.
+    pub collision: bool,
+    /// First collision, if any.
+    pub first_collision: Option<Collision>,
+    /// Smallest gap of any pair (m).
+    pub min_gap: f64,
+    /// Per-follower figures.
+    pub vehicles: Vec<VehicleMetrics>,
+    /// Realised attack statistics.
+    pub attack: AttackStats,
+    /// Control steps recorded (K + 1).
+    pub steps: usize,
+    /// Simulated seconds.
+    pub duration: f64,
+    /// Emulator only: per measured path.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub latency: Option<BTreeMap<String, LatencyStats>>,
+    /// Emulator only: commands that missed their deadline.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub deadline_misses: Option<u64>,
+    /// Emulator only: anything else worth keeping (processes, packet counts, faults).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub emulator: Option<serde_json::Value>,
+}
+
+impl Summary {
+    /// Summary of a run's metrics.
+    pub fn new(scn: &Scenario, metrics: &RunMetrics, traj: &Trajectory, engine: &str) -> Self {
+        Self {
+            scenario: scn.name.clone(),
+            strategy: scn.strategy.name().to_string(),
+            engine: engine.to_string(),
+            collision: metrics.collision,
+            first_collision: metrics.first_collision,
+            min_gap: metrics.min_gap,
+            vehicles: metrics.vehicles.clone(),
+            attack: scn.attack.stats(scn.timing.duration),
+            steps: traj.steps(),
+            duration: scn.timing.duration,
+            latency: None,
+            deadline_misses: None,
+            emulator: None,
+        }
+    }
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> OutputError + '_ {
+    move |source| OutputError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Writes `text` to `dir/name`.
+pub fn write_text(dir: &Path, name: &str, text: &str) -> Result<PathBuf, OutputError> {
+    let path = dir.join(name);
+    std::fs::write(&path, text).map_err(io_err(&path))?;
+    Ok(path)
+}
+
+/// Writes any serialisable value as pretty JSON to `dir/name`.
+pub fn write_json<T: Serialize>(dir: &Path, name: &str, v: &T) -> Result<PathBuf, OutputError> {
+    let path = dir.join(name);
+    let text = serde_json::to_string_pretty(v).map_err(|source| OutputError::Json {
+        path: path.clone(),
+        source,
+    })?;
+    std::fs::write(&path, text + "\n").map_err(io_err(&path))?;
+    Ok(path)
+}
+
+/// Header of `trajectory.csv`.
+pub const TRAJECTORY_HEADER: &str = "t,vehicle,p,v,a,u,spacing_error,mode";
+
+/// Writes `trajectory.csv`: one row per control step and follower. Floats are printed with
+/// Rust's shortest round-trip form, so reading them back gives the same bits.
+pub fn write_trajectory(dir: &Path, traj: &Trajectory) -> Result<PathBuf, OutputError> {
+    let path = dir.join("trajectory.csv");
+    let f = std::fs::File::create(&path).map_err(io_err(&path))?;
+    let mut w = std::io::BufWriter::new(f);
+    let mut body = || -> std::io::Result<()> {
+        writeln!(w, "{TRAJECTORY_HEADER}")?;
+        for r in &traj.rows {
+            writeln!(
+                w,
+                "{},{},{},{},{},{},{},{}",
+                r.t, r.vehicle, r.p, r.v, r.a, r.u, r.spacing_error, r.mode
+            )?;
+        }
+        w.flush()
+    };
+    body().map_err(io_err(&path))?;
+    Ok(path)
+}
+
+/// Spacing-error and velocity figures with the DoS windows shaded.
+pub fn trajectory_panels(scn: &Scenario, traj: &Trajectory, title: &str) -> (Panel, Panel) {
+    let n = traj.followers;
+    let shaded: Vec<(f64, f64)> = scn
+        .attack
+        .windows
+        .iter()
+        .map(|w| (w.start, w.end))
+        .collect();
+    let mut spacing = Vec::with_capacity(n);
+    let mut velocity = Vec::with_capacity(n + 1);
+    velocity.push(Series {
+        label: "leader".into(),
+        points: (0..traj.steps())
+            .map(|s| (traj.step_rows(s)[0].t, traj.leader[s][1]))
+            .collect(),
+    });
+    for i in 0..n {
+        let rows = (0..traj.steps()).map(|s| traj.step_rows(s)[i]);
+        spacing.push(Series {
+            label: format!("e{}", i + 1),
+            points: rows.clone().map(|r| (r.t, r.spacing_error)).collect(),
+        });
+        velocity.push(Series {
+            label: format!("v{}", i + 1),
+            points: rows.map(|r| (r.t, r.v)).collect(),
+        });
+    }
+    let base = Panel {
+        x_label: "time t (s)".into(),
+        shaded,
+        shaded_label: "DoS".into(),
+        ..Panel::default()
+    };
+    (
+        Panel {
+            title: format!("Spacing errors: {title}"),
+            y_label: "spacing error e_i (m)".into(),
+            series: spacing,
+            ..base.clone()
+        },
+        Panel {
+            title: format!("Velocities: {title}"),
+            y_label: "velocity v_i (m/s)".into(),
+            series: velocity,
+            ..base
+        },
+    )
+}
+
+/// Writes the whole run folder and returns the summary path.
+pub fn write_run(
+    dir: &Path,
+    scn: &Scenario,
+    traj: &Trajectory,
+    summary: &Summary,
+) -> Result<PathBuf, OutputError> {
+    std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    write_trajectory(dir, traj)?;
+    let title = format!("{} ({})", scn.name, scn.strategy.name());
+    let (spacing, velocity) = trajectory_panels(scn, traj, &title);
+    write_text(dir, "spacing.svg", &plot::render(&[spacing]))?;
+    write_text(dir, "velocity.svg", &plot::render(&[velocity]))?;
+    write_json(dir, "summary.json", summary)
+}

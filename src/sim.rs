@@ -1,0 +1,108 @@
+//! The offline simulator: a loop over the core's step function with an in-memory network
+//! that applies the DoS schedule exactly as the gate process does.
+
+use crate::core::{
+    gate_forwards, Follower, Plant, RunMetrics, Scenario, SensorReading, Trajectory, V2vMessage,
+};
+use nalgebra::Vector3;
+use thiserror::Error;
+
+/// Why a run stopped early.
+#[derive(Debug, Error, PartialEq)]
+pub enum SimError {
+    /// A state became NaN or infinite.
+    #[error("state of vehicle {vehicle} is not finite at step {step} (t = {time:.3} s): the closed loop diverged")]
+    Diverged {
+        /// Follower id.
+        vehicle: usize,
+        /// Control step.
+        step: u64,
+        /// Time (s).
+        time: f64,
+    },
+}
+
+/// Result of an offline run.
+#[derive(Debug, Clone)]
+pub struct SimRun {
+    /// Recorded rows.
+    pub trajectory: Trajectory,
+    /// Figures over those rows.
+    pub metrics: RunMetrics,
+}
+
+/// Runs the scenario from t = 0 to its duration (steps 0..=K).
+pub fn simulate(scn: &Scenario) -> Result<SimRun, SimError> {
+    let trajectory = simulate_trajectory(scn)?;
+    let metrics = RunMetrics::from_trajectory(&trajectory, scn.gap, scn.vehicle_length);
+    Ok(SimRun {
+        trajectory,
+        metrics,
+    })
+}
+
+/// Runs the scenario and returns only the recorded rows.
+pub fn simulate_trajectory(scn: &Scenario) -> Result<Trajectory, SimError> {
+    let n = scn.followers();
+    let timing = scn.timing;
+    let mut plant = Plant::new(scn);
+    let mut followers: Vec<Follower> = (1..=n).map(|i| Follower::new(scn, i)).collect();
+    let mut readings = vec![
+        SensorReading {
+            y: Vector3::zeros(),
+            radar: None
+        };
+        n
+    ];
+    let mut u = vec![0.0; n];
+    let mut degraded = vec![false; n];
+    let mut sent: Vec<V2vMessage> = Vec::with_capacity(n + 1);
+    let mut traj = Trajectory::new(n);
+    traj.rows.reserve((timing.steps as usize + 1) * n);
+    traj.leader.reserve(timing.steps as usize + 1);
+    // Receivers of each sender, so the network loop does not rescan the topology.
+    let receivers: Vec<Vec<usize>> = (0..=n)
+        .map(|j| {
+            (1..=n)
+                .filter(|&i| i != j && scn.topology.weight(i, j) != 0.0)
+                .collect()
+        })
+        .collect();
+    for k in 0..=timing.steps {
+        let t = timing.time_of(k);
+        plant.read_sensors(&mut readings);
+        sent.clear();
+        for (i, f) in followers.iter_mut().enumerate() {
+            let out = f.step(k, &readings[i]);
+            u[i] = out.u;
+            degraded[i] = out.degraded;
+            sent.push(out.packet);
+        }
+        traj.record(k, t, plant.leader, &plant.followers, &u, &degraded, scn.gap);
+        if k == timing.steps {
+            break;
+        }
+        if timing.is_beacon(k) {
+            sent.push(plant.leader_message(k));
+            for msg in &sent {
+                for &i in &receivers[msg.sender] {
+                    if gate_forwards(&scn.attack, msg.sender, i, t) {
+                        followers[i - 1].receive(*msg);
+                    }
+                }
+            }
+        }
+        for (i, &ui) in u.iter().enumerate() {
+            plant.apply(i + 1, ui);
+        }
+        plant.advance();
+        if let Some(vehicle) = plant.first_non_finite() {
+            return Err(SimError::Diverged {
+                vehicle,
+                step: k + 1,
+                time: timing.time_of(k + 1),
+            });
+        }
+    }
+    Ok(traj)
+}
