@@ -77,7 +77,7 @@ impl Timing {
 
     /// Whether control step k sends V2V beacons.
     pub fn is_beacon(&self, k: u64) -> bool {
-        k % self.beacon_steps == 0
+        k.is_multiple_of(self.beacon_steps)
     }
 }
 
