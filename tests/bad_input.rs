@@ -1,0 +1,43 @@
+//! Every file in `tests/bad_input/` is malformed: `platoon sim` must exit with code 2 and a
+//! message naming the file and the key (the file's first line says what to expect), no panic.
+
+use std::path::Path;
+use std::process::Command;
+
+#[test]
+fn malformed_scenarios_are_rejected_clearly() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/bad_input");
+    let mut checked = 0;
+    let mut failures = Vec::new();
+    let mut entries: Vec<_> = std::fs::read_dir(&dir)
+        .map(|d| d.filter_map(|e| e.ok()).map(|e| e.path()).collect())
+        .unwrap_or_default();
+    entries.sort();
+    let out_dir = std::env::temp_dir().join(format!("platoon-bad-input-{}", std::process::id()));
+    for path in entries.iter().filter(|p| p.extension().is_some_and(|e| e == "toml")) {
+        let text = std::fs::read(path).unwrap_or_default();
+        let first = String::from_utf8_lossy(&text).lines().next().unwrap_or("").to_string();
+        let expect = first.trim_start_matches("# expect:").trim().to_string();
+        assert!(!expect.is_empty(), "{} has no `# expect:` line", path.display());
+        let out = Command::new(env!("CARGO_BIN_EXE_platoon"))
+            .arg("sim")
+            .arg(path)
+            .arg("--out")
+            .arg(&out_dir)
+            .output()
+            .unwrap_or_else(|e| panic!("cannot start platoon: {e}"));
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+        if out.status.code() != Some(2) || stderr.contains("panicked") {
+            failures.push(format!("{name}: exit {:?}, stderr {stderr}", out.status));
+        } else if !stderr.contains(&name) {
+            failures.push(format!("{name}: message does not name the file: {stderr}"));
+        } else if !stderr.contains(&expect) {
+            failures.push(format!("{name}: expected `{expect}` in: {stderr}"));
+        }
+        checked += 1;
+    }
+    let _ = std::fs::remove_dir_all(&out_dir);
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+    assert!(checked >= 30, "only {checked} malformed files");
+}
