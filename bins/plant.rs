@@ -1,1 +1,13 @@
-fn main() {}
+//! Plant process of the emulator (started by `platoon run`).
+use clap::Parser;
+
+#[derive(Parser)]
+#[command(about = "platoon-emu plant process")]
+struct Cli {
+    #[command(flatten)]
+    args: platoon_emu::emulator::ProcessArgs,
+}
+
+fn main() -> anyhow::Result<()> {
+    platoon_emu::emulator::plant::run(&Cli::parse().args)
+}

@@ -4,6 +4,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use platoon_emu::config::{load_scenario, ConfigError};
 use platoon_emu::core::{Scenario, Strategy};
+use platoon_emu::emulator::launcher::{self, RunOptions};
 use platoon_emu::output::{self, plot, Summary};
 use platoon_emu::sim;
 use std::path::{Path, PathBuf};
@@ -36,6 +37,44 @@ enum Command {
         #[arg(long, value_delimiter = ',')]
         compare: Vec<String>,
     },
+    /// Multi-process emulation over iceoryx2 shared memory (real time or lockstep).
+    Run {
+        /// Scenario file (TOML).
+        scenario: PathBuf,
+        /// Output folder.
+        #[arg(long, default_value = "out/run")]
+        out: PathBuf,
+        /// Override `[controller] strategy`.
+        #[arg(long)]
+        strategy: Option<String>,
+        /// The plant waits for every command each step: output equals `platoon sim`.
+        #[arg(long)]
+        lockstep: bool,
+        /// Control rate in Hz (default from the scenario's control_dt).
+        #[arg(long)]
+        control_rate: Option<f64>,
+        /// Plant rate in Hz (default from the scenario's plant_dt).
+        #[arg(long)]
+        plant_rate: Option<f64>,
+        /// Real-time speed factor (0.5 = half speed, 2 = twice as fast).
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
+        /// Spin instead of blocking waits (burns a core per process).
+        #[arg(long)]
+        busy_poll: bool,
+        /// Pin processes to CPUs (plant 0, gate 1, vehicles round-robin).
+        #[arg(long)]
+        pin: bool,
+        /// SCHED_FIFO priority for every process (plus mlockall).
+        #[arg(long)]
+        fifo: Option<i32>,
+        /// Run id: prefix of every shared-memory service (unique by default).
+        #[arg(long)]
+        run_id: Option<String>,
+        /// Start no process for follower I: an outside controller takes its seat.
+        #[arg(long)]
+        external: Vec<usize>,
+    },
 }
 
 /// Input the user must fix: exit code 2.
@@ -58,7 +97,7 @@ fn parse_strategy(s: &str) -> Result<Strategy> {
 }
 
 fn load(path: &Path) -> Result<Scenario> {
-    load_scenario(path).map_err(|e: ConfigError| UserError(e.to_string()).into())
+    Ok(load_scenario(path)?)
 }
 
 fn print_summary(s: &Summary, dir: &Path) {
@@ -120,6 +159,26 @@ fn cmd_sim(
     Ok(())
 }
 
+fn cmd_run(opts: &RunOptions) -> Result<()> {
+    if !(opts.speed.is_finite() && opts.speed > 0.0) {
+        return Err(UserError(format!("--speed must be > 0, got {}", opts.speed)).into());
+    }
+    for (flag, v) in [
+        ("--control-rate", opts.control_rate),
+        ("--plant-rate", opts.plant_rate),
+    ] {
+        if let Some(hz) = v {
+            if !(hz.is_finite() && hz > 0.0) {
+                return Err(UserError(format!("{flag} must be > 0 Hz, got {hz}")).into());
+            }
+        }
+    }
+    let run = launcher::run(opts)?;
+    print_summary(&run.summary, &opts.out);
+    print!("{}", run.latency_table);
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
@@ -129,12 +188,44 @@ fn main() -> ExitCode {
             strategy,
             compare,
         } => cmd_sim(&scenario, &out, strategy, compare),
+        Command::Run {
+            scenario,
+            out,
+            strategy,
+            lockstep,
+            control_rate,
+            plant_rate,
+            speed,
+            busy_poll,
+            pin,
+            fifo,
+            run_id,
+            external,
+        } => (|| {
+            let opts = RunOptions {
+                scenario,
+                out,
+                strategy: strategy.as_deref().map(parse_strategy).transpose()?,
+                lockstep,
+                control_rate,
+                plant_rate,
+                speed,
+                busy_poll,
+                pin,
+                fifo,
+                run_id,
+                external,
+                progress: true,
+            };
+            cmd_run(&opts)
+        })(),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            if e.downcast_ref::<UserError>().is_some() {
+            if e.downcast_ref::<UserError>().is_some() || e.downcast_ref::<ConfigError>().is_some()
+            {
                 ExitCode::from(2)
             } else {
                 ExitCode::FAILURE

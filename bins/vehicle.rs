@@ -1,1 +1,18 @@
-fn main() {}
+//! Vehicle-controller process of the emulator (started by `platoon run`, or by hand for
+//! `--external`).
+use clap::Parser;
+
+#[derive(Parser)]
+#[command(about = "platoon-emu vehicle controller process")]
+struct Cli {
+    #[command(flatten)]
+    args: platoon_emu::emulator::ProcessArgs,
+    /// Follower id (1..=N).
+    #[arg(long)]
+    id: usize,
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    platoon_emu::emulator::vehicle::run(&cli.args, cli.id)
+}

@@ -274,20 +274,30 @@ fn default_topology() -> TopologyKind {
 /// Reads and validates a scenario file.
 pub fn load_scenario(path: &Path) -> Result<Scenario, ConfigError> {
     let file = path.display().to_string();
+    validate(&load_scenario_file(path)?, &file)
+}
+
+/// Reads a scenario file without validating it (for overrides before validation).
+pub fn load_scenario_file(path: &Path) -> Result<ScenarioFile, ConfigError> {
+    let file = path.display().to_string();
     let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
         file: file.clone(),
         source,
     })?;
-    parse_scenario(&text, &file)
+    parse_scenario_file(&text, &file)
+}
+
+/// Parses scenario text into the file schema; `file` is used in messages.
+pub fn parse_scenario_file(text: &str, file: &str) -> Result<ScenarioFile, ConfigError> {
+    toml::from_str(text).map_err(|e| ConfigError::Parse {
+        file: file.into(),
+        message: e.to_string().trim_end().to_string(),
+    })
 }
 
 /// Parses and validates scenario text; `file` is used in messages.
 pub fn parse_scenario(text: &str, file: &str) -> Result<Scenario, ConfigError> {
-    let raw: ScenarioFile = toml::from_str(text).map_err(|e| ConfigError::Parse {
-        file: file.into(),
-        message: e.to_string().trim_end().to_string(),
-    })?;
-    validate(&raw, file)
+    validate(&parse_scenario_file(text, file)?, file)
 }
 
 struct Checker<'a> {

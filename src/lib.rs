@@ -6,5 +6,7 @@
 
 pub mod config;
 pub mod core;
+pub mod emulator;
+pub mod ipc;
 pub mod output;
 pub mod sim;

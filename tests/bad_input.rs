@@ -14,11 +14,22 @@ fn malformed_scenarios_are_rejected_clearly() {
         .unwrap_or_default();
     entries.sort();
     let out_dir = std::env::temp_dir().join(format!("platoon-bad-input-{}", std::process::id()));
-    for path in entries.iter().filter(|p| p.extension().is_some_and(|e| e == "toml")) {
+    for path in entries
+        .iter()
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+    {
         let text = std::fs::read(path).unwrap_or_default();
-        let first = String::from_utf8_lossy(&text).lines().next().unwrap_or("").to_string();
+        let first = String::from_utf8_lossy(&text)
+            .lines()
+            .next()
+            .unwrap_or("")
+            .to_string();
         let expect = first.trim_start_matches("# expect:").trim().to_string();
-        assert!(!expect.is_empty(), "{} has no `# expect:` line", path.display());
+        assert!(
+            !expect.is_empty(),
+            "{} has no `# expect:` line",
+            path.display()
+        );
         let out = Command::new(env!("CARGO_BIN_EXE_platoon"))
             .arg("sim")
             .arg(path)
@@ -27,7 +38,10 @@ fn malformed_scenarios_are_rejected_clearly() {
             .output()
             .unwrap_or_else(|e| panic!("cannot start platoon: {e}"));
         let stderr = String::from_utf8_lossy(&out.stderr);
-        let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_default();
         if out.status.code() != Some(2) || stderr.contains("panicked") {
             failures.push(format!("{name}: exit {:?}, stderr {stderr}", out.status));
         } else if !stderr.contains(&name) {

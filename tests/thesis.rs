@@ -41,7 +41,10 @@ fn without_attack_every_follower_converges() {
 fn case2_zero_collides_and_observer_does_not() {
     let zero = run(&thesis("case2").with_strategy(Strategy::Zero));
     assert!(zero.metrics.collision);
-    let c = zero.metrics.first_collision.unwrap_or_else(|| unreachable!());
+    let c = zero
+        .metrics
+        .first_collision
+        .unwrap_or_else(|| unreachable!());
     // The leader brakes at 35 s while the followers coast with u = 0.
     assert!(c.t > 35.0 && c.t < 45.0, "{c:?}");
     let obs = run(&thesis("case2").with_strategy(Strategy::Observer));
@@ -66,7 +69,12 @@ fn case1_observer_tracks_and_zero_drifts() {
             .map(|row| row.spacing_error.abs())
             .fold(0.0, f64::max)
     };
-    assert!(worst(&zero) > 2.0 * worst(&obs), "{} vs {}", worst(&zero), worst(&obs));
+    assert!(
+        worst(&zero) > 2.0 * worst(&obs),
+        "{} vs {}",
+        worst(&zero),
+        worst(&obs)
+    );
 }
 
 #[test]
@@ -112,7 +120,12 @@ fn freshness_flips_exactly_at_window_edges() {
 #[test]
 fn strategies_follow_their_rules_while_degraded() {
     let zero = run(&thesis("case1").with_strategy(Strategy::Zero));
-    assert!(zero.trajectory.rows.iter().filter(|r| r.mode == 1).all(|r| r.u == 0.0));
+    assert!(zero
+        .trajectory
+        .rows
+        .iter()
+        .filter(|r| r.mode == 1)
+        .all(|r| r.u == 0.0));
     let hold = run(&thesis("case1").with_strategy(Strategy::Hold));
     let n = hold.trajectory.followers;
     for s in 1..hold.trajectory.steps() {

@@ -102,20 +102,24 @@ impl Plant {
         self.inputs[id - 1] = u;
     }
 
-    /// Integrates one control period with the inputs held (exact ZOH per plant step; the
-    /// leader's acceleration is the profile's at the start of each plant step).
+    /// Integrates one control period with the inputs held.
     pub fn advance(&mut self) {
-        let h = self.timing.plant_dt;
         for _ in 0..self.timing.substeps {
-            let t = self.time();
-            let a = self.profile.accel_at(t);
-            self.leader[0] += self.leader[1] * h + 0.5 * a * h * h;
-            self.leader[1] += a * h;
-            for ((x, d), &u) in self.followers.iter_mut().zip(&self.plant).zip(&self.inputs) {
-                *x = d.step(x, u);
-            }
-            self.steps_done += 1;
+            self.advance_substep();
         }
+    }
+
+    /// Integrates one plant step (exact ZOH for the followers; the leader's acceleration is
+    /// the profile's at the start of the step). The real-time plant calls this once per tick.
+    pub fn advance_substep(&mut self) {
+        let h = self.timing.plant_dt;
+        let a = self.profile.accel_at(self.time());
+        self.leader[0] += self.leader[1] * h + 0.5 * a * h * h;
+        self.leader[1] += a * h;
+        for ((x, d), &u) in self.followers.iter_mut().zip(&self.plant).zip(&self.inputs) {
+            *x = d.step(x, u);
+        }
+        self.steps_done += 1;
         self.leader[2] = self.profile.accel_at(self.time());
     }
 

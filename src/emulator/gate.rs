@@ -1,0 +1,169 @@
+//! The attack-gate process: forwards V2V packets from the senders' channels to the receivers'
+//! channels, withholding those whose link is under DoS at their send time (`core::gate_forwards`).
+
+use super::report::{process_cpu_us, LatencyRecorder, ProcessReport};
+use super::{apply_realtime, die_with_parent, wire, ProcessArgs, HANDSHAKE_TIMEOUT};
+use crate::core::gate_forwards;
+use crate::ipc::{
+    monotonic_ns, new_waitset, Control, ControlKind, Pollable, RunNode, Waiter, WakeTarget,
+    PROCESS_GATE,
+};
+use anyhow::{Context, Result};
+
+/// Runs the gate until the launcher says stop.
+pub fn run(args: &ProcessArgs) -> Result<()> {
+    die_with_parent();
+    let scn = args.scenario().context("reading the run's scenario")?;
+    let n = scn.followers();
+    let node = RunNode::new(args.names(n)?, "gate")?;
+    let uplinks = (0..=n)
+        .map(|j| node.v2v_up_receiver(j as u32))
+        .collect::<Result<Vec<_>, _>>()?;
+    let downlinks = (1..=n)
+        .map(|i| node.v2v_down_sender(i as u32))
+        .collect::<Result<Vec<_>, _>>()?;
+    let wake_vehicles = (1..=n)
+        .map(|i| node.wake_notifier(WakeTarget::Vehicle(i as u32)))
+        .collect::<Result<Vec<_>, _>>()?;
+    let status = node.gate_status_sender()?;
+    let wake_plant = node.wake_notifier(WakeTarget::Plant)?;
+    let ctrl_down = node.control_down_receiver()?;
+    let ctrl_up = node.control_up_sender()?;
+    let wake_launcher = node.wake_notifier(WakeTarget::Launcher)?;
+    let my_wake = node.wake_listener(WakeTarget::Gate)?;
+
+    let mut report = ProcessReport::new("gate");
+    report.notes = apply_realtime(args.pin, args.fifo);
+    for u in &uplinks {
+        u.wait_for_publishers(1, HANDSHAKE_TIMEOUT)?;
+    }
+    for (d, w) in downlinks.iter().zip(&wake_vehicles) {
+        d.wait_for_subscribers(1, HANDSHAKE_TIMEOUT)?;
+        w.wait_for_listeners(1, HANDSHAKE_TIMEOUT)?;
+    }
+    status.wait_for_subscribers(1, HANDSHAKE_TIMEOUT)?;
+    ctrl_up.send(Control::new(
+        ControlKind::Ready,
+        PROCESS_GATE,
+        0,
+        monotonic_ns(),
+    ))?;
+    wake_launcher.notify()?;
+
+    let receivers: Vec<Vec<usize>> = (0..=n)
+        .map(|j| {
+            (1..=n)
+                .filter(|&i| i != j && scn.topology.weight(i, j) != 0.0)
+                .collect()
+        })
+        .collect();
+    // Per-link counters indexed [from][to]: no allocation while forwarding.
+    let mut forwarded = vec![vec![0u64; n + 1]; n + 1];
+    let mut withheld = vec![vec![0u64; n + 1]; n + 1];
+    let mut last_step: Vec<Option<u64>> = vec![None; n + 1];
+    let mut dirty = vec![false; n];
+    let mut invalid = 0u64;
+    // Lockstep: packets seen per beacon step, to tell the plant when a step is through.
+    let expected = n as u64 + 1;
+    let mut seen_step: u64 = 0;
+    let mut seen_count: u64 = 0;
+    let mut forward_time = LatencyRecorder::new();
+    let notify = args.wait_mode().notifies();
+    let waitset = new_waitset()?;
+    let mut pollables: Vec<&dyn Pollable> = uplinks.iter().map(|u| u as &dyn Pollable).collect();
+    pollables.push(&ctrl_down);
+    let mut waiter = if args.busy_poll {
+        Waiter::busy(&pollables)
+    } else {
+        Waiter::blocking(&waitset, &[&my_wake], None)?
+    };
+    'run: loop {
+        let wake = waiter.wait()?;
+        if wake.terminate {
+            break;
+        }
+        while let Some(c) = ctrl_down.receive()? {
+            if c.kind() == Some(ControlKind::Stop) {
+                break 'run;
+            }
+        }
+        for (j, up) in uplinks.iter().enumerate() {
+            while let Some(p) = up.receive()? {
+                let got = monotonic_ns();
+                let valid = wire::from_packet(&p, n).is_some()
+                    && p.sender as usize == j
+                    && last_step[j].is_none_or(|l| p.step > l);
+                if !valid {
+                    invalid += 1;
+                    continue;
+                }
+                last_step[j] = Some(p.step);
+                let t = scn.timing.time_of(p.step);
+                for &i in &receivers[j] {
+                    if gate_forwards(&scn.attack, j, i, t) {
+                        downlinks[i - 1].send(p)?;
+                        forwarded[j][i] += 1;
+                        dirty[i - 1] = true;
+                    } else {
+                        withheld[j][i] += 1;
+                    }
+                }
+                forward_time.record_ns(monotonic_ns().saturating_sub(got));
+                if args.lockstep {
+                    if p.step != seen_step {
+                        seen_step = p.step;
+                        seen_count = 0;
+                    }
+                    seen_count += 1;
+                    if seen_count == expected {
+                        // Vehicles first, then the plant: a vehicle sees these packets before
+                        // the next sample.
+                        for (d, w) in dirty.iter_mut().zip(&wake_vehicles) {
+                            if std::mem::take(d) && notify {
+                                w.notify()?;
+                            }
+                        }
+                        status.send(Control::new(
+                            ControlKind::Heartbeat,
+                            PROCESS_GATE,
+                            seen_step,
+                            monotonic_ns(),
+                        ))?;
+                        if notify {
+                            wake_plant.notify()?;
+                        }
+                    }
+                }
+            }
+        }
+        for (d, w) in dirty.iter_mut().zip(&wake_vehicles) {
+            if std::mem::take(d) && notify {
+                w.notify()?;
+            }
+        }
+    }
+    report.add_histogram("gate_forwarding", &forward_time);
+    for j in 0..=n {
+        for i in 1..=n {
+            if forwarded[j][i] + withheld[j][i] > 0 {
+                report
+                    .counters
+                    .insert(format!("forwarded {j}->{i}"), forwarded[j][i]);
+                report
+                    .counters
+                    .insert(format!("withheld {j}->{i}"), withheld[j][i]);
+            }
+        }
+    }
+    report.counters.insert("invalid_packets".into(), invalid);
+    report.cpu_us = process_cpu_us();
+    report.write(&args.run_dir)?;
+    ctrl_up.send(Control::new(
+        ControlKind::Done,
+        PROCESS_GATE,
+        0,
+        monotonic_ns(),
+    ))?;
+    wake_launcher.notify()?;
+    Ok(())
+}

@@ -1,0 +1,154 @@
+//! The multi-process real-time emulator (DESIGN section 6): thin process shells around the
+//! core's step function, talking over iceoryx2 shared memory.
+//!
+//! - `plant`: true dynamics at the plant rate, sensor samples, commands, the leader's beacon;
+//! - `gate`: forwards V2V packets, withholding those the DoS schedule hits;
+//! - `vehicle`: one follower's controller (`core::Follower`, unchanged);
+//! - `launcher`: `platoon run`, which starts the others and collects their reports.
+
+pub mod gate;
+pub mod launcher;
+pub mod plant;
+pub mod report;
+pub mod stream;
+pub mod vehicle;
+pub mod wire;
+
+use crate::config::{load_scenario, ConfigError};
+use crate::core::Scenario;
+use crate::ipc::{RunPrefix, ServiceNames, WaitMode};
+use clap::Args;
+use std::path::{Path, PathBuf};
+
+/// File name of the effective scenario inside `<run dir>/processes/`.
+pub const SCENARIO_FILE: &str = "scenario.toml";
+
+/// Arguments every emulator process takes (the launcher passes them; an external controller
+/// started by hand passes the same).
+#[derive(Debug, Clone, Args)]
+pub struct ProcessArgs {
+    /// The run's `processes/` folder (effective scenario in, reports out).
+    #[arg(long)]
+    pub run_dir: PathBuf,
+    /// Run id: the prefix of every shared-memory service of the run.
+    #[arg(long)]
+    pub run_id: String,
+    /// Plant waits for every command (and the gate) each step: output equals `platoon sim`.
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Spin instead of blocking (burns a core per process).
+    #[arg(long)]
+    pub busy_poll: bool,
+    /// Pin this process to a CPU.
+    #[arg(long)]
+    pub pin: Option<usize>,
+    /// SCHED_FIFO priority (also mlockall).
+    #[arg(long)]
+    pub fifo: Option<i32>,
+    /// Real-time speed factor (2 = twice as fast as real time).
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+}
+
+impl ProcessArgs {
+    /// Scenario the launcher wrote for this run.
+    pub fn scenario(&self) -> Result<Scenario, ConfigError> {
+        load_scenario(&self.run_dir.join(SCENARIO_FILE))
+    }
+
+    /// Service names of this run.
+    pub fn names(&self, followers: usize) -> Result<ServiceNames, crate::ipc::IpcError> {
+        Ok(ServiceNames::new(
+            RunPrefix::new(&self.run_id)?,
+            followers as u32,
+        ))
+    }
+
+    /// Blocking or busy-poll waits.
+    pub fn wait_mode(&self) -> WaitMode {
+        if self.busy_poll {
+            WaitMode::BusyPoll
+        } else {
+            WaitMode::Blocking
+        }
+    }
+
+    /// Arguments to pass on to a child process.
+    pub fn to_args(&self) -> Vec<String> {
+        let mut a = vec![
+            "--run-dir".to_string(),
+            self.run_dir.display().to_string(),
+            "--run-id".to_string(),
+            self.run_id.clone(),
+            "--speed".to_string(),
+            self.speed.to_string(),
+        ];
+        if self.lockstep {
+            a.push("--lockstep".into());
+        }
+        if self.busy_poll {
+            a.push("--busy-poll".into());
+        }
+        if let Some(p) = self.fifo {
+            a.push("--fifo".into());
+            a.push(p.to_string());
+        }
+        a
+    }
+}
+
+/// Applies `--pin` and `--fifo`; what the OS refuses is returned as a note, never fatal.
+pub fn apply_realtime(pin: Option<usize>, fifo: Option<i32>) -> Vec<String> {
+    let mut notes = Vec::new();
+    if let Some(cpu) = pin {
+        // SAFETY: cpu_set_t is plain data; sched_setaffinity reads it.
+        let ok = unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(cpu, &mut set);
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+        };
+        if !ok {
+            notes.push(format!(
+                "pinning to CPU {cpu} refused: {}",
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    if let Some(prio) = fifo {
+        let param = libc::sched_param {
+            sched_priority: prio,
+        };
+        // SAFETY: plain system calls on this process.
+        let ok = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) == 0 };
+        if !ok {
+            notes.push(format!(
+                "SCHED_FIFO {prio} refused: {} (needs root or RLIMIT_RTPRIO)",
+                std::io::Error::last_os_error()
+            ));
+        }
+        // SAFETY: as above.
+        if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
+            notes.push(format!(
+                "mlockall refused: {}",
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    notes
+}
+
+/// Exits this child when its launcher dies, so no process runs on as an orphan.
+pub fn die_with_parent() {
+    // SAFETY: prctl with integer arguments.
+    unsafe {
+        libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+    }
+}
+
+/// Path of a process's report in the run folder.
+pub fn report_path(run_dir: &Path, process: &str) -> PathBuf {
+    run_dir.join(format!("{process}.json"))
+}
+
+/// How long a process waits for its peers during the start-up handshake.
+pub const HANDSHAKE_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(30);

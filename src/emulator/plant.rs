@@ -1,0 +1,350 @@
+//! The plant process: integrates every vehicle at the plant rate on absolute CLOCK_MONOTONIC
+//! deadlines (or in lockstep), publishes sensor samples at the control rate, applies commands
+//! and sends the leader's beacon. It streams the trajectory as it goes.
+
+use super::report::{process_cpu_us, LatencyRecorder, ProcessReport};
+use super::stream::{TrajectoryStream, STREAM_FILE};
+use super::{apply_realtime, die_with_parent, wire, ProcessArgs, HANDSHAKE_TIMEOUT};
+use crate::core::{Plant, SensorReading};
+use crate::ipc::{
+    monotonic_ns, new_waitset, Control, ControlKind, Pollable, RunNode, TimerFd, Waiter,
+    WakeTarget, PROCESS_PLANT,
+};
+use anyhow::{bail, Context, Result};
+use nalgebra::Vector3;
+
+/// Delay between the start signal and step 0, so every process is waiting when it comes.
+const START_DELAY_NS: u64 = 20_000_000;
+
+/// Runs the plant for the whole scenario.
+pub fn run(args: &ProcessArgs) -> Result<()> {
+    die_with_parent();
+    let scn = args.scenario().context("reading the run's scenario")?;
+    let n = scn.followers();
+    let timing = scn.timing;
+    let node = RunNode::new(args.names(n)?, "plant")?;
+    let sensors = (1..=n)
+        .map(|i| node.sensor_sender(i as u32))
+        .collect::<Result<Vec<_>, _>>()?;
+    let commands = (1..=n)
+        .map(|i| node.command_receiver(i as u32))
+        .collect::<Result<Vec<_>, _>>()?;
+    let wake_vehicles = (1..=n)
+        .map(|i| node.wake_notifier(WakeTarget::Vehicle(i as u32)))
+        .collect::<Result<Vec<_>, _>>()?;
+    let leader_up = node.v2v_up_sender(0)?;
+    let wake_gate = node.wake_notifier(WakeTarget::Gate)?;
+    let gate_status = node.gate_status_receiver()?;
+    let ctrl_down = node.control_down_receiver()?;
+    let ctrl_up = node.control_up_sender()?;
+    let wake_launcher = node.wake_notifier(WakeTarget::Launcher)?;
+    let my_wake = node.wake_listener(WakeTarget::Plant)?;
+
+    let mut report = ProcessReport::new("plant");
+    report.notes = apply_realtime(args.pin, args.fifo);
+    for (s, w) in sensors.iter().zip(&wake_vehicles) {
+        s.wait_for_subscribers(1, HANDSHAKE_TIMEOUT)?;
+        w.wait_for_listeners(1, HANDSHAKE_TIMEOUT)?;
+    }
+    for c in &commands {
+        c.wait_for_publishers(1, HANDSHAKE_TIMEOUT)?;
+    }
+    leader_up.wait_for_subscribers(1, HANDSHAKE_TIMEOUT)?;
+    wake_gate.wait_for_listeners(1, HANDSHAKE_TIMEOUT)?;
+    gate_status.wait_for_publishers(1, HANDSHAKE_TIMEOUT)?;
+    ctrl_up.send(Control::new(
+        ControlKind::Ready,
+        PROCESS_PLANT,
+        0,
+        monotonic_ns(),
+    ))?;
+    wake_launcher.notify()?;
+
+    let stream_path = args.run_dir.join(STREAM_FILE);
+    let file = std::fs::File::create(&stream_path)
+        .with_context(|| format!("creating {}", stream_path.display()))?;
+    let mut stream = TrajectoryStream::new(std::io::BufWriter::new(file));
+
+    let notify = args.wait_mode().notifies();
+    let timer = TimerFd::new()?;
+    let waitset = new_waitset()?;
+    let mut pollables: Vec<&dyn Pollable> = commands.iter().map(|c| c as &dyn Pollable).collect();
+    pollables.push(&gate_status);
+    pollables.push(&ctrl_down);
+    let mut waiter = if args.busy_poll {
+        Waiter::busy(&pollables)
+    } else {
+        Waiter::blocking(&waitset, &[&my_wake], Some(&timer))?
+    };
+
+    // Wait for the launcher's start signal.
+    loop {
+        let wake = waiter.wait()?;
+        if wake.terminate {
+            bail!("stopped before the start signal");
+        }
+        let mut start = false;
+        while let Some(c) = ctrl_down.receive()? {
+            match c.kind() {
+                Some(ControlKind::Start) => start = true,
+                Some(ControlKind::Stop) => bail!("stopped before the start signal"),
+                _ => {}
+            }
+        }
+        if start {
+            break;
+        }
+    }
+
+    let mut plant = Plant::new(&scn);
+    let mut readings = vec![
+        SensorReading {
+            y: Vector3::zeros(),
+            radar: None
+        };
+        n
+    ];
+    let mut got = vec![false; n];
+    let mut degraded = vec![false; n];
+    let mut row_states = vec![Vector3::zeros(); n];
+    let mut row_leader;
+    let mut control_loop = LatencyRecorder::new();
+    let mut lateness = LatencyRecorder::new();
+    let (mut misses, mut late, mut stale_cmds, mut invalid) = (0u64, 0u64, 0u64, 0u64);
+    let mut stopped = false;
+    let period_ns = (timing.plant_dt * 1e9 / args.speed.max(1e-6)) as u64;
+    let t0 = monotonic_ns() + START_DELAY_NS;
+    let substeps = timing.substeps as u64;
+    let mut gate_done: Option<u64> = None;
+    let heartbeat_every = (1.0 / timing.control_dt).round().max(1.0) as u64;
+
+    for k in 0..=timing.steps {
+        // Step k: sample the plant at t_k and publish.
+        if !args.lockstep {
+            waiter.set_deadline(t0 + k * substeps * period_ns)?;
+            loop {
+                let w = waiter.wait()?;
+                if w.terminate {
+                    stopped = true;
+                }
+                drain_controls(&ctrl_down, &mut stopped)?;
+                if w.deadline_reached || stopped {
+                    break;
+                }
+                // Commands of the previous step arriving now are too late for their period.
+                drain_commands(
+                    &commands,
+                    k,
+                    &mut got,
+                    &mut degraded,
+                    &mut plant,
+                    &mut control_loop,
+                    &mut stale_cmds,
+                    &mut invalid,
+                    n,
+                )?;
+            }
+            if k == 0 {
+                lateness.record_ns(monotonic_ns().saturating_sub(t0));
+            }
+        }
+        if stopped {
+            break;
+        }
+        plant.read_sensors(&mut readings);
+        row_leader = plant.leader;
+        row_states.copy_from_slice(&plant.followers);
+        let t = timing.time_of(k);
+        got.iter_mut().for_each(|g| *g = false);
+        for (i, (s, r)) in sensors.iter().zip(&readings).enumerate() {
+            s.send(wire::to_sample(r, i + 1, k, t, scn.c_rows, monotonic_ns()))?;
+            if notify {
+                wake_vehicles[i].notify()?;
+            }
+        }
+        if k < timing.steps && timing.is_beacon(k) {
+            leader_up.send(wire::to_packet(&plant.leader_message(k), monotonic_ns()))?;
+            if notify {
+                wake_gate.notify()?;
+            }
+        }
+        if k % heartbeat_every == 0 {
+            ctrl_up.send(Control::new(
+                ControlKind::Heartbeat,
+                PROCESS_PLANT,
+                k,
+                monotonic_ns(),
+            ))?;
+            if notify {
+                wake_launcher.notify()?;
+            }
+        }
+        if args.lockstep {
+            // Every command of step k, and (at beacon steps) the gate through step k.
+            let need_gate = k < timing.steps && timing.is_beacon(k);
+            loop {
+                drain_commands(
+                    &commands,
+                    k,
+                    &mut got,
+                    &mut degraded,
+                    &mut plant,
+                    &mut control_loop,
+                    &mut stale_cmds,
+                    &mut invalid,
+                    n,
+                )?;
+                while let Some(s) = gate_status.receive()? {
+                    gate_done = Some(s.step);
+                }
+                drain_controls(&ctrl_down, &mut stopped)?;
+                let gate_ok = !need_gate || gate_done.is_some_and(|s| s >= k);
+                if (got.iter().all(|&g| g) && gate_ok) || stopped {
+                    break;
+                }
+                if waiter.wait()?.terminate {
+                    stopped = true;
+                }
+            }
+            if stopped {
+                break;
+            }
+        } else {
+            // Real time: integrate this control period tick by tick; a command that arrives
+            // before the first tick is applied from t_k, as in the simulator. The last step
+            // only waits for its commands.
+            {
+                for j in 1..=substeps {
+                    let deadline = t0 + (k * substeps + j) * period_ns;
+                    waiter.set_deadline(deadline)?;
+                    loop {
+                        let w = waiter.wait()?;
+                        if w.terminate {
+                            stopped = true;
+                        }
+                        let before = got.iter().filter(|&&g| g).count();
+                        drain_commands(
+                            &commands,
+                            k,
+                            &mut got,
+                            &mut degraded,
+                            &mut plant,
+                            &mut control_loop,
+                            &mut stale_cmds,
+                            &mut invalid,
+                            n,
+                        )?;
+                        if j > 1 {
+                            late += (got.iter().filter(|&&g| g).count() - before) as u64;
+                        }
+                        drain_controls(&ctrl_down, &mut stopped)?;
+                        if w.deadline_reached || stopped {
+                            break;
+                        }
+                    }
+                    lateness.record_ns(monotonic_ns().saturating_sub(deadline));
+                    if stopped {
+                        break;
+                    }
+                    if k < timing.steps {
+                        plant.advance_substep();
+                    }
+                }
+            }
+            misses += got.iter().filter(|&&g| !g).count() as u64;
+        }
+        stream.write_step(
+            k,
+            timing.time_of(k),
+            &row_leader,
+            &row_states,
+            &plant.inputs,
+            &degraded,
+        )?;
+        if k % heartbeat_every == 0 {
+            stream.flush()?;
+        }
+        if stopped {
+            break;
+        }
+        if args.lockstep && k < timing.steps {
+            plant.advance();
+        }
+        if let Some(vehicle) = plant.first_non_finite() {
+            stream.flush()?;
+            report.notes.push(format!(
+                "state of vehicle {vehicle} is not finite at step {} (t = {:.3} s): the closed loop diverged",
+                k + 1,
+                timing.time_of(k + 1)
+            ));
+            report
+                .counters
+                .insert("diverged_vehicle".into(), vehicle as u64);
+            report.counters.insert("diverged_step".into(), k + 1);
+            break;
+        }
+    }
+    stream.flush()?;
+    report.add_histogram("control_loop", &control_loop);
+    report.add_histogram("plant_tick_lateness", &lateness);
+    report.counters.insert("deadline_misses".into(), misses);
+    report.counters.insert("late_commands".into(), late);
+    report.counters.insert("stale_commands".into(), stale_cmds);
+    report.counters.insert("invalid_packets".into(), invalid);
+    report
+        .counters
+        .insert("stopped_early".into(), u64::from(stopped));
+    report.cpu_us = process_cpu_us();
+    report.write(&args.run_dir)?;
+    ctrl_up.send(Control::new(
+        ControlKind::Done,
+        PROCESS_PLANT,
+        plant.plant_steps(),
+        monotonic_ns(),
+    ))?;
+    wake_launcher.notify()?;
+    Ok(())
+}
+
+fn drain_controls(ctrl: &crate::ipc::Receiver<Control>, stopped: &mut bool) -> Result<()> {
+    while let Some(c) = ctrl.receive()? {
+        if c.kind() == Some(ControlKind::Stop) {
+            *stopped = true;
+        }
+    }
+    Ok(())
+}
+
+/// Takes every queued command: those answering step `k` are applied (and timed), older ones
+/// missed their period and are dropped.
+#[allow(clippy::too_many_arguments)]
+fn drain_commands(
+    commands: &[crate::ipc::Receiver<crate::ipc::Command>],
+    k: u64,
+    got: &mut [bool],
+    degraded: &mut [bool],
+    plant: &mut Plant,
+    control_loop: &mut LatencyRecorder,
+    stale: &mut u64,
+    invalid: &mut u64,
+    n: usize,
+) -> Result<()> {
+    for (i, rx) in commands.iter().enumerate() {
+        while let Some(c) = rx.receive()? {
+            let now = monotonic_ns();
+            if c.vehicle as usize != i + 1 || c.vehicle as usize > n || !c.u.is_finite() {
+                *invalid += 1;
+                continue;
+            }
+            if c.step != k {
+                *stale += 1;
+                continue;
+            }
+            control_loop.record_ns(now.saturating_sub(c.sample_sent_ns));
+            plant.apply(i + 1, c.u);
+            got[i] = true;
+            degraded[i] = c.degraded != 0;
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,265 @@
+//! Two-process V2V ping-pong benchmark (the multi-process test and `examples/ipc_pingpong`).
+//!
+//! The parent plays vehicle 1 (publishes on `v2v_up/1`, notifies `wake/gate`), the child plays
+//! the gate (answers on `v2v_down/1`, notifies `wake/vehicle/1`). The child is the same
+//! executable, started with [`CHILD_ENV`] set to the run prefix.
+
+use super::cleanup::CleanupGuard;
+use super::clock::monotonic_ns;
+use super::names::{RunPrefix, ServiceNames, WakeTarget};
+use super::packets::V2vPacket;
+use super::ports::RunNode;
+use super::wait::{new_waitset, Pollable, TimerFd, WaitMode, Waiter};
+use super::IpcError;
+use std::path::Path;
+use std::process::{Child, Command as Process, Stdio};
+use std::time::{Duration, Instant};
+
+/// Environment variable that turns the process into the ping-pong child (value: run prefix).
+pub const CHILD_ENV: &str = "PE_IPC_PINGPONG_CHILD";
+/// Environment variable with the child's wait mode (`busy` or `blocking`).
+pub const MODE_ENV: &str = "PE_IPC_PINGPONG_MODE";
+
+const STOP_STEP: u64 = u64::MAX;
+const WARMUP: usize = 100;
+const HANDSHAKE: Duration = Duration::from_secs(10);
+const REPLY_TIMEOUT_NS: u64 = 2_000_000_000;
+const IDLE_TIMEOUT_NS: u64 = 10_000_000_000;
+
+/// Round-trip statistics in microseconds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PingPongStats {
+    /// Measured round trips (after warm-up).
+    pub iterations: usize,
+    /// Median round trip.
+    pub p50_us: f64,
+    /// 99th percentile round trip.
+    pub p99_us: f64,
+    /// Largest round trip.
+    pub max_us: f64,
+}
+
+fn mode_name(mode: WaitMode) -> &'static str {
+    match mode {
+        WaitMode::Blocking => "blocking",
+        WaitMode::BusyPoll => "busy",
+    }
+}
+
+/// If [`CHILD_ENV`] is set, runs the child side and returns its result; otherwise `None`.
+pub fn child_from_env() -> Option<Result<(), IpcError>> {
+    let prefix = std::env::var(CHILD_ENV).ok()?;
+    let mode = match std::env::var(MODE_ENV).as_deref() {
+        Ok("busy") => WaitMode::BusyPoll,
+        _ => WaitMode::Blocking,
+    };
+    Some(RunPrefix::new(&prefix).and_then(|p| run_child(&p, mode)))
+}
+
+fn run_child(prefix: &RunPrefix, mode: WaitMode) -> Result<(), IpcError> {
+    let node = RunNode::new(ServiceNames::new(prefix.clone(), 1), "pingpong_gate")?;
+    let up = node.v2v_up_receiver(1)?;
+    let wake = node.wake_listener(WakeTarget::Gate)?;
+    let down = node.v2v_down_sender(1)?;
+    let notify = node.wake_notifier(WakeTarget::Vehicle(1))?;
+    down.wait_for_subscribers(1, HANDSHAKE)?;
+    notify.wait_for_listeners(1, HANDSHAKE)?;
+    up.wait_for_publishers(1, HANDSHAKE)?;
+
+    let waitset = new_waitset()?;
+    let timer = TimerFd::new()?;
+    let mut waiter = match mode {
+        WaitMode::Blocking => Waiter::blocking(&waitset, &[&wake], Some(&timer))?,
+        WaitMode::BusyPoll => Waiter::busy(&[&up as &dyn Pollable]),
+    };
+    loop {
+        waiter.set_deadline(monotonic_ns() + IDLE_TIMEOUT_NS)?;
+        let w = waiter.wait()?;
+        if w.terminate {
+            return Err(IpcError::PingPong("child: terminated".into()));
+        }
+        let mut stop = false;
+        let mut failure = None;
+        up.drain(|p| {
+            if p.step == STOP_STEP {
+                stop = true;
+            } else if let Err(e) = down.send(p) {
+                failure = Some(e);
+            }
+        })?;
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        if mode.notifies() {
+            notify.notify()?;
+        }
+        if stop {
+            return Ok(());
+        }
+        if w.deadline_reached {
+            return Err(IpcError::PingPong("child: parent silent for 10 s".into()));
+        }
+    }
+}
+
+fn kill_child(child: &mut Child) {
+    let _ = child.kill();
+    let _ = child.wait();
+}
+
+fn child_exited(child: &mut Child) -> Result<(), IpcError> {
+    match child.try_wait() {
+        Ok(Some(status)) => Err(IpcError::PingPong(format!("child exited early: {status}"))),
+        Ok(None) => Ok(()),
+        Err(e) => Err(IpcError::Sys {
+            call: "waitpid(child)",
+            source: e,
+        }),
+    }
+}
+
+/// Spawns `exe child_args…` as the child and measures `iterations` V2V round trips.
+pub fn run_parent(
+    exe: &Path,
+    child_args: &[&str],
+    iterations: usize,
+    mode: WaitMode,
+) -> Result<PingPongStats, IpcError> {
+    let prefix = RunPrefix::unique();
+    let _guard = CleanupGuard::new(prefix.clone());
+    let node = RunNode::new(ServiceNames::new(prefix.clone(), 1), "pingpong_vehicle")?;
+    let down = node.v2v_down_receiver(1)?;
+    let wake = node.wake_listener(WakeTarget::Vehicle(1))?;
+    let up = node.v2v_up_sender(1)?;
+    let notify = node.wake_notifier(WakeTarget::Gate)?;
+
+    let mut child = Process::new(exe)
+        .args(child_args)
+        .env(CHILD_ENV, prefix.as_str())
+        .env(MODE_ENV, mode_name(mode))
+        .stdin(Stdio::null())
+        .spawn()
+        .map_err(|e| IpcError::Io {
+            path: exe.display().to_string(),
+            source: e,
+        })?;
+    let result = parent_loop(&mut child, &down, &wake, &up, &notify, iterations, mode);
+    match result {
+        Ok(stats) => {
+            let deadline = Instant::now() + HANDSHAKE;
+            loop {
+                match child.try_wait() {
+                    Ok(Some(status)) if status.success() => return Ok(stats),
+                    Ok(Some(status)) => {
+                        return Err(IpcError::PingPong(format!("child failed: {status}")));
+                    }
+                    Ok(None) if Instant::now() < deadline => {
+                        std::thread::sleep(Duration::from_millis(5))
+                    }
+                    _ => {
+                        kill_child(&mut child);
+                        return Err(IpcError::PingPong("child did not exit".into()));
+                    }
+                }
+            }
+        }
+        Err(e) => {
+            kill_child(&mut child);
+            Err(e)
+        }
+    }
+}
+
+fn parent_loop(
+    child: &mut Child,
+    down: &super::Receiver<V2vPacket>,
+    wake: &super::WakeListener,
+    up: &super::Sender<V2vPacket>,
+    notify: &super::WakeNotifier,
+    iterations: usize,
+    mode: WaitMode,
+) -> Result<PingPongStats, IpcError> {
+    // handshake, watching for an early child death
+    let start = Instant::now();
+    loop {
+        let ready = up.subscribers() >= 1
+            && notify.listeners() >= 1
+            && down.publishers() >= 1
+            && wake.notifiers() >= 1;
+        if ready {
+            break;
+        }
+        child_exited(child)?;
+        if start.elapsed() > HANDSHAKE {
+            return Err(IpcError::HandshakeTimeout {
+                what: "ping-pong child ports".into(),
+                expected: 4,
+                got: 0,
+            });
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+
+    let waitset = new_waitset()?;
+    let timer = TimerFd::new()?;
+    let mut waiter = match mode {
+        WaitMode::Blocking => Waiter::blocking(&waitset, &[wake], Some(&timer))?,
+        WaitMode::BusyPoll => Waiter::busy(&[down as &dyn Pollable]),
+    };
+    let mut rtts = Vec::with_capacity(iterations);
+    for k in 0..(WARMUP + iterations) as u64 {
+        let t0 = monotonic_ns();
+        up.send(V2vPacket {
+            sender: 1,
+            step: k,
+            state: [k as f64, 1.0, 2.0],
+            u: -1.0,
+            sent_ns: t0,
+            ..V2vPacket::default()
+        })?;
+        if mode.notifies() {
+            notify.notify()?;
+        }
+        waiter.set_deadline(t0 + REPLY_TIMEOUT_NS)?;
+        let mut got = false;
+        while !got {
+            let w = waiter.wait()?;
+            if w.terminate {
+                return Err(IpcError::PingPong("parent: terminated".into()));
+            }
+            down.drain(|p| got |= p.step == k && p.sent_ns == t0)?;
+            if !got && w.deadline_reached {
+                child_exited(child)?;
+                return Err(IpcError::PingPong(format!(
+                    "no reply to step {k} within 2 s"
+                )));
+            }
+        }
+        let t1 = monotonic_ns();
+        if k as usize >= WARMUP {
+            rtts.push(t1.saturating_sub(t0));
+        }
+    }
+    up.send(V2vPacket {
+        sender: 1,
+        step: STOP_STEP,
+        ..V2vPacket::default()
+    })?;
+    if mode.notifies() {
+        notify.notify()?;
+    }
+    rtts.sort_unstable();
+    let pct = |q: f64| -> f64 {
+        if rtts.is_empty() {
+            return 0.0;
+        }
+        let idx = ((rtts.len() - 1) as f64 * q).round() as usize;
+        rtts[idx.min(rtts.len() - 1)] as f64 / 1000.0
+    };
+    Ok(PingPongStats {
+        iterations: rtts.len(),
+        p50_us: pct(0.5),
+        p99_us: pct(0.99),
+        max_us: pct(1.0),
+    })
+}

@@ -1,0 +1,465 @@
+//! Node creation and thin port wrappers carrying the QoS of each service.
+//!
+//! QoS (N = followers). Publish-subscribe: history 0, safe overflow on (the oldest sample is
+//! dropped, so the newest is never lost); opening an existing service treats the numbers as
+//! minimum requirements, so every process of a run must use the same N.
+//!
+//! | service | publishers | subscribers | nodes | subscriber buffer |
+//! |---|---|---|---|---|
+//! | `sensor/i`, `command/i` | 2 | 2 | 4 | 4 |
+//! | `v2v_up/j` | 2 | 2 | 4 | 8 |
+//! | `v2v_down/i` | 2 | 2 | 4 | max(8, 2(N+1)) |
+//! | `control_down` | 2 | N+4 | N+6 | 16 |
+//! | `gate_status` | 2 | 2 | 4 | 16 |
+//! | `control_up` | N+4 | 2 | N+6 | 4(N+3)+16 |
+//!
+//! Events (one listener each, one spare): `wake/vehicle/i` 4 notifiers (plant, gate,
+//! launcher, spare), `wake/plant` N+3, `wake/gate` N+4, `wake/launcher` N+5; nodes =
+//! notifiers + listeners. The spares let a restarted process attach before dead-node clean-up.
+
+use super::names::{RunPrefix, ServiceNames, WakeTarget};
+use super::packets::{Command, Control, SensorSample, V2vPacket};
+use super::wait::Pollable;
+use super::{cleanup, IpcError};
+use iceoryx2::node::Node;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::{
+    set_log_level_from_env_or, Config, FileName, LogLevel, NodeBuilder, NodeName, PortFactory as _,
+    SemanticString as _, ServiceName, ZeroCopySend,
+};
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+use std::fmt::Debug;
+use std::time::{Duration, Instant};
+
+/// The iceoryx2 service flavour used for every port (inter-process, ports not `Send`).
+pub type Svc = iceoryx2::service::ipc::Service;
+
+/// Sets the iceoryx2 log level to `Error` (so "No config file was loaded" is not printed),
+/// unless `IOX2_LOG_LEVEL` says otherwise.
+pub fn quiet_logging() {
+    set_log_level_from_env_or(LogLevel::Error);
+}
+
+/// The iceoryx2 config of a run: defaults with `global.prefix` = the run prefix.
+pub fn run_config(prefix: &RunPrefix) -> Result<Config, IpcError> {
+    let mut config = Config::default();
+    config.global.prefix =
+        FileName::new(prefix.as_str().as_bytes()).map_err(|source| IpcError::InvalidName {
+            name: prefix.as_str().to_owned(),
+            source,
+        })?;
+    Ok(config)
+}
+
+/// Polls `count` every millisecond until it is at least `expected` or `timeout` has passed.
+pub fn wait_until_count(
+    what: &str,
+    expected: usize,
+    timeout: Duration,
+    mut count: impl FnMut() -> usize,
+) -> Result<(), IpcError> {
+    let start = Instant::now();
+    loop {
+        let got = count();
+        if got >= expected {
+            return Ok(());
+        }
+        if start.elapsed() >= timeout {
+            return Err(IpcError::HandshakeTimeout {
+                what: what.to_owned(),
+                expected,
+                got,
+            });
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct PubSubQos {
+    publishers: usize,
+    subscribers: usize,
+    nodes: usize,
+    buffer: usize,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct EventQos {
+    notifiers: usize,
+    listeners: usize,
+}
+
+/// An iceoryx2 node of one run plus the run's service names; creates every port.
+#[derive(Debug)]
+pub struct RunNode {
+    node: Node<Svc>,
+    names: ServiceNames,
+}
+
+impl RunNode {
+    /// Creates a node named `name` for the run: quiet logging, umask 077 (so iceoryx2's
+    /// files are owner-only), per-run config prefix.
+    pub fn new(names: ServiceNames, name: &str) -> Result<Self, IpcError> {
+        quiet_logging();
+        cleanup::restrict_umask();
+        let config = run_config(names.prefix())?;
+        let node_name = NodeName::new(name).map_err(|source| IpcError::InvalidName {
+            name: name.to_owned(),
+            source,
+        })?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .config(&config)
+            .create::<Svc>()?;
+        Ok(Self { node, names })
+    }
+
+    /// The underlying iceoryx2 node.
+    pub fn node(&self) -> &Node<Svc> {
+        &self.node
+    }
+
+    /// The run's service names.
+    pub fn names(&self) -> &ServiceNames {
+        &self.names
+    }
+
+    fn n(&self) -> usize {
+        self.names.followers() as usize
+    }
+
+    fn pubsub<T: Debug + Copy + ZeroCopySend>(
+        &self,
+        name: &ServiceName,
+        q: PubSubQos,
+    ) -> Result<publish_subscribe::PortFactory<Svc, T, ()>, IpcError> {
+        self.node
+            .service_builder(name)
+            .publish_subscribe::<T>()
+            .history_size(0)
+            .enable_safe_overflow(true)
+            .subscriber_max_buffer_size(q.buffer)
+            .max_publishers(q.publishers)
+            .max_subscribers(q.subscribers)
+            .max_nodes(q.nodes)
+            .open_or_create()
+            .map_err(|source| IpcError::PubSubService {
+                service: name.to_string(),
+                source,
+            })
+    }
+
+    fn sender<T: Debug + Copy + ZeroCopySend>(
+        &self,
+        name: ServiceName,
+        q: PubSubQos,
+    ) -> Result<Sender<T>, IpcError> {
+        let service = self.pubsub::<T>(&name, q)?;
+        let port = service.publisher_builder().create()?;
+        Ok(Sender { service, port })
+    }
+
+    fn receiver<T: Debug + Copy + ZeroCopySend>(
+        &self,
+        name: ServiceName,
+        q: PubSubQos,
+    ) -> Result<Receiver<T>, IpcError> {
+        let service = self.pubsub::<T>(&name, q)?;
+        let port = service
+            .subscriber_builder()
+            .buffer_size(q.buffer)
+            .create()?;
+        Ok(Receiver { service, port })
+    }
+
+    fn point_qos(buffer: usize) -> PubSubQos {
+        PubSubQos {
+            publishers: 2,
+            subscribers: 2,
+            nodes: 4,
+            buffer,
+        }
+    }
+
+    fn down_qos(&self) -> PubSubQos {
+        Self::point_qos(8.max(2 * (self.n() + 1)))
+    }
+
+    fn control_down_qos(&self) -> PubSubQos {
+        PubSubQos {
+            publishers: 2,
+            subscribers: self.n() + 4,
+            nodes: self.n() + 6,
+            buffer: 16,
+        }
+    }
+
+    fn control_up_qos(&self) -> PubSubQos {
+        PubSubQos {
+            publishers: self.n() + 4,
+            subscribers: 2,
+            nodes: self.n() + 6,
+            buffer: 4 * (self.n() + 3) + 16,
+        }
+    }
+
+    /// Gate side of `gate_status`.
+    pub fn gate_status_sender(&self) -> Result<Sender<Control>, IpcError> {
+        self.sender(self.names.gate_status()?, Self::point_qos(16))
+    }
+
+    /// Plant side of `gate_status`.
+    pub fn gate_status_receiver(&self) -> Result<Receiver<Control>, IpcError> {
+        self.receiver(self.names.gate_status()?, Self::point_qos(16))
+    }
+
+    /// Plant side of `sensor/i`.
+    pub fn sensor_sender(&self, i: u32) -> Result<Sender<SensorSample>, IpcError> {
+        self.sender(self.names.sensor(i)?, Self::point_qos(4))
+    }
+
+    /// Vehicle side of `sensor/i`.
+    pub fn sensor_receiver(&self, i: u32) -> Result<Receiver<SensorSample>, IpcError> {
+        self.receiver(self.names.sensor(i)?, Self::point_qos(4))
+    }
+
+    /// Vehicle side of `command/i`.
+    pub fn command_sender(&self, i: u32) -> Result<Sender<Command>, IpcError> {
+        self.sender(self.names.command(i)?, Self::point_qos(4))
+    }
+
+    /// Plant side of `command/i`.
+    pub fn command_receiver(&self, i: u32) -> Result<Receiver<Command>, IpcError> {
+        self.receiver(self.names.command(i)?, Self::point_qos(4))
+    }
+
+    /// Sender j's side of `v2v_up/j` (the plant for j = 0).
+    pub fn v2v_up_sender(&self, j: u32) -> Result<Sender<V2vPacket>, IpcError> {
+        self.sender(self.names.v2v_up(j)?, Self::point_qos(8))
+    }
+
+    /// Gate side of `v2v_up/j`.
+    pub fn v2v_up_receiver(&self, j: u32) -> Result<Receiver<V2vPacket>, IpcError> {
+        self.receiver(self.names.v2v_up(j)?, Self::point_qos(8))
+    }
+
+    /// Gate side of `v2v_down/i`.
+    pub fn v2v_down_sender(&self, i: u32) -> Result<Sender<V2vPacket>, IpcError> {
+        self.sender(self.names.v2v_down(i)?, self.down_qos())
+    }
+
+    /// Receiver i's side of `v2v_down/i`.
+    pub fn v2v_down_receiver(&self, i: u32) -> Result<Receiver<V2vPacket>, IpcError> {
+        self.receiver(self.names.v2v_down(i)?, self.down_qos())
+    }
+
+    /// Launcher side of `control_down`.
+    pub fn control_down_sender(&self) -> Result<Sender<Control>, IpcError> {
+        self.sender(self.names.control_down()?, self.control_down_qos())
+    }
+
+    /// Process side of `control_down`.
+    pub fn control_down_receiver(&self) -> Result<Receiver<Control>, IpcError> {
+        self.receiver(self.names.control_down()?, self.control_down_qos())
+    }
+
+    /// Process side of `control_up`.
+    pub fn control_up_sender(&self) -> Result<Sender<Control>, IpcError> {
+        self.sender(self.names.control_up()?, self.control_up_qos())
+    }
+
+    /// Launcher side of `control_up`.
+    pub fn control_up_receiver(&self) -> Result<Receiver<Control>, IpcError> {
+        self.receiver(self.names.control_up()?, self.control_up_qos())
+    }
+
+    fn event_qos(&self, target: WakeTarget) -> EventQos {
+        let n = self.n();
+        let notifiers = match target {
+            WakeTarget::Vehicle(_) => 4,
+            WakeTarget::Plant => n + 3,
+            WakeTarget::Gate => n + 4,
+            WakeTarget::Launcher => n + 5,
+        };
+        EventQos {
+            notifiers,
+            listeners: 2,
+        }
+    }
+
+    fn event(&self, target: WakeTarget) -> Result<event::PortFactory<Svc>, IpcError> {
+        let name = self.names.wake(target)?;
+        let q = self.event_qos(target);
+        self.node
+            .service_builder(&name)
+            .event()
+            .max_notifiers(q.notifiers)
+            .max_listeners(q.listeners)
+            .max_nodes(q.notifiers + q.listeners)
+            .open_or_create()
+            .map_err(|source| IpcError::EventService {
+                service: name.to_string(),
+                source,
+            })
+    }
+
+    /// A notifier on `target`'s wake event.
+    pub fn wake_notifier(&self, target: WakeTarget) -> Result<WakeNotifier, IpcError> {
+        let service = self.event(target)?;
+        let port = service.notifier_builder().create()?;
+        Ok(WakeNotifier { service, port })
+    }
+
+    /// The listener of `target`'s wake event (the process `target` itself).
+    pub fn wake_listener(&self, target: WakeTarget) -> Result<WakeListener, IpcError> {
+        let service = self.event(target)?;
+        let port = service.listener_builder().create()?;
+        Ok(WakeListener { service, port })
+    }
+}
+
+/// A publisher plus its service (for the handshake count).
+#[derive(Debug)]
+pub struct Sender<T: Debug + Copy + ZeroCopySend + 'static> {
+    service: publish_subscribe::PortFactory<Svc, T, ()>,
+    port: Publisher<Svc, T, ()>,
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static> Sender<T> {
+    /// Publishes a copy of `value` (zero-copy loan + write); returns the number of receivers.
+    pub fn send(&self, value: T) -> Result<usize, IpcError> {
+        Ok(self.port.loan_uninit()?.write_payload(value).send()?)
+    }
+
+    /// Number of subscribers currently attached to the service.
+    pub fn subscribers(&self) -> usize {
+        self.service.dynamic_config().number_of_subscribers()
+    }
+
+    /// Handshake: waits until at least `n` subscribers are attached.
+    pub fn wait_for_subscribers(&self, n: usize, timeout: Duration) -> Result<(), IpcError> {
+        let what = format!("subscribers of {}", self.service.name());
+        wait_until_count(&what, n, timeout, || self.subscribers())
+    }
+
+    /// The raw iceoryx2 publisher.
+    pub fn port(&self) -> &Publisher<Svc, T, ()> {
+        &self.port
+    }
+}
+
+/// A subscriber plus its service (for the handshake count).
+#[derive(Debug)]
+pub struct Receiver<T: Debug + Copy + ZeroCopySend + 'static> {
+    service: publish_subscribe::PortFactory<Svc, T, ()>,
+    port: Subscriber<Svc, T, ()>,
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static> Receiver<T> {
+    /// Takes the oldest buffered sample (a copy), `None` if empty.
+    pub fn receive(&self) -> Result<Option<T>, IpcError> {
+        Ok(self.port.receive()?.map(|s| *s.payload()))
+    }
+
+    /// Receives until `None`, calling `f` on each sample in order; returns how many.
+    pub fn drain(&self, mut f: impl FnMut(T)) -> Result<usize, IpcError> {
+        let mut n = 0;
+        while let Some(v) = self.receive()? {
+            f(v);
+            n += 1;
+        }
+        Ok(n)
+    }
+
+    /// Receives until `None` and returns only the newest sample.
+    pub fn latest(&self) -> Result<Option<T>, IpcError> {
+        let mut last = None;
+        self.drain(|v| last = Some(v))?;
+        Ok(last)
+    }
+
+    /// Number of publishers currently attached to the service.
+    pub fn publishers(&self) -> usize {
+        self.service.dynamic_config().number_of_publishers()
+    }
+
+    /// Handshake: waits until at least `n` publishers are attached.
+    pub fn wait_for_publishers(&self, n: usize, timeout: Duration) -> Result<(), IpcError> {
+        let what = format!("publishers of {}", self.service.name());
+        wait_until_count(&what, n, timeout, || self.publishers())
+    }
+
+    /// The raw iceoryx2 subscriber.
+    pub fn port(&self) -> &Subscriber<Svc, T, ()> {
+        &self.port
+    }
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static> Pollable for Receiver<T> {
+    fn has_pending(&self) -> bool {
+        self.port.has_samples().unwrap_or(true)
+    }
+}
+
+/// A notifier plus its event service (for the handshake count).
+#[derive(Debug)]
+pub struct WakeNotifier {
+    service: event::PortFactory<Svc>,
+    port: Notifier<Svc>,
+}
+
+impl WakeNotifier {
+    /// Wakes the listener(s); returns how many were notified.
+    pub fn notify(&self) -> Result<usize, IpcError> {
+        Ok(self.port.notify()?)
+    }
+
+    /// Number of listeners attached to the event.
+    pub fn listeners(&self) -> usize {
+        self.service.dynamic_config().number_of_listeners()
+    }
+
+    /// Handshake: waits until at least `n` listeners are attached.
+    pub fn wait_for_listeners(&self, n: usize, timeout: Duration) -> Result<(), IpcError> {
+        let what = format!("listeners of {}", self.service.name());
+        wait_until_count(&what, n, timeout, || self.listeners())
+    }
+
+    /// The raw iceoryx2 notifier.
+    pub fn port(&self) -> &Notifier<Svc> {
+        &self.port
+    }
+}
+
+/// A listener plus its event service (for the handshake count).
+#[derive(Debug)]
+pub struct WakeListener {
+    service: event::PortFactory<Svc>,
+    port: Listener<Svc>,
+}
+
+impl WakeListener {
+    /// Consumes every pending notification without blocking; returns how many.
+    pub fn drain(&self) -> Result<u64, IpcError> {
+        Ok(self.port.try_wait(|_| {})?)
+    }
+
+    /// Number of notifiers attached to the event.
+    pub fn notifiers(&self) -> usize {
+        self.service.dynamic_config().number_of_notifiers()
+    }
+
+    /// Handshake: waits until at least `n` notifiers are attached.
+    pub fn wait_for_notifiers(&self, n: usize, timeout: Duration) -> Result<(), IpcError> {
+        let what = format!("notifiers of {}", self.service.name());
+        wait_until_count(&what, n, timeout, || self.notifiers())
+    }
+
+    /// The raw iceoryx2 listener (attachable to a `WaitSet`).
+    pub fn port(&self) -> &Listener<Svc> {
+        &self.port
+    }
+}
