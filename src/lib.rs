@@ -4,6 +4,7 @@
 //! scenario files; `output` writes the run folder; `analysis` synthesises gains and certifies
 //! DoS tolerance; `ipc` and `emulator` run the same core as separate real-time processes.
 
+pub mod analysis;
 pub mod config;
 pub mod core;
 pub mod emulator;

@@ -98,7 +98,7 @@ impl LatencyRecorder {
 
     /// Parses `to_hex` output.
     pub fn from_hex(hex: &str) -> Option<Self> {
-        if hex.len() % 2 != 0 {
+        if !hex.len().is_multiple_of(2) {
             return None;
         }
         let bytes: Option<Vec<u8>> = (0..hex.len())

@@ -1,0 +1,1565 @@
+//! Gain synthesis for the platoon (thesis 3.38) with SDPs on the continuous-time model.
+//!
+//! Vehicle: `A(tau) = [[0,1,0],[0,0,1],[0,0,-1/tau]]`, `B(tau) = [0,0,1/tau]'`, output
+//! `y = C x`. The control law `u_i = K sum_j w_ij (x_i - x_j - D_ij)` makes the error dynamics
+//! block-diagonalisable by the eigenvectors of `H = L + diag(pinning)`, one block
+//! `A + lambda B K` per eigenvalue lambda of H. With a common `X >= I` and `Y = K X`:
+//!
+//! * real lambda: `A X + X A' + lambda (B Y + Y' B') + 2 alpha X <= -margin I`;
+//! * complex lambda = a + ib: the Hermitian LMI `M = Mr + i Mi <= 0` with
+//!   `Mr = A X + X A' + a (B Y + Y' B') + 2 alpha X`, `Mi = b (B Y - Y' B')`, posed as its real
+//!   embedding `[[Mr, -Mi], [Mi, Mr]] <= 0`. The embedding of conj(lambda) is congruent to it
+//!   (by `diag(I, -I)`), so one eigenvalue per conjugate pair suffices.
+//!
+//! The LMI is affine in lambda, so for real spectra the extreme eigenvalues suffice.
+//!
+//! Gain bound (the `gain_bound` knob, kappa): `X >= I` and `[[kappa^2, Y], [Y', X]] >= 0`.
+//! The Schur complement gives `K X K' <= kappa^2`, and `X >= I` gives `|K|^2 = K K' <= K X K'`,
+//! so `|K| <= kappa` is guaranteed. The decay LMI is homogeneous in (X, Y), so `X >= I` only
+//! fixes the scale; the bound is sufficient, not necessary (conservative by up to cond(X)), so
+//! the alpha found is a lower bound on the best decay with `|K| <= kappa`.
+//! Without a bound the decay rate grows without limit (gains in the hundreds).
+//! (Posed in Y / kappa and W / kappa, which is the same set but keeps clarabel well scaled for
+//! small bounds: with kappa^2 in the block it could not certify infeasibility.)
+//!
+//! Observer (dual LMI on (A, C)): `A' P + P A - C' W' - W C + 2 alpha_o P <= -margin I`,
+//! `P >= I`, `[[kappa_o^2 I, W'], [W, P]] >= 0`, `G = P^-1 W`. Then `W' P^-1 W <= kappa_o^2 I`
+//! and `P^-2 <= P^-1` give `|G| <= kappa_o`.
+//!
+//! Heterogeneous platoons: one LMI per (tau, lambda) pair sharing X, Y (and per tau for the
+//! observer, sharing P, W). For distinct taus this is a per-block design heuristic: the
+//! platoon's error dynamics no longer decouple by eigenvectors of H.
+//!
+//! Every returned gain has been checked by eigenvalues: a failed check is an error.
+
+use nalgebra::{Complex, DMatrix, Schur, SVD};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use super::lmi::{LmiError, MatExpr, Problem, SolveStats, Status};
+
+/// The thesis's actuator time constant (s).
+pub const THESIS_TAU: f64 = 0.54;
+pub use crate::core::scenario::{THESIS_G, THESIS_K};
+/// The thesis's output matrix C = [1, 1, 0].
+pub const THESIS_C: [f64; 3] = [1.0, 1.0, 0.0];
+/// Default bound on |K| and |G|: the order of the thesis's gains (|K| ~ 6.6, |G| ~ 3.2).
+pub const DEFAULT_GAIN_BOUND: f64 = 6.0;
+
+/// Relative tolerance for telling eigenvalues apart and for calling one real.
+const EIG_TOL: f64 = 1e-7;
+/// Iteration cap for the Schur and SVD routines (they return None instead of looping).
+const MAX_EIG_ITER: usize = 10_000;
+/// Relative tolerance for the gain-norm check after solving.
+const NORM_TOL: f64 = 1e-6;
+
+/// Errors from gain synthesis.
+#[derive(Debug, Error)]
+pub enum SynthesisError {
+    /// A time constant is not a positive finite number.
+    #[error("vehicle time constant tau = {0} must be positive and finite")]
+    InvalidTau(f64),
+    /// No time constants were given.
+    #[error("no vehicle time constants given")]
+    NoVehicles,
+    /// The topology matrix H is malformed.
+    #[error("invalid topology matrix H: {0}")]
+    InvalidTopology(String),
+    /// H has an eigenvalue with non-positive real part: some follower does not reach the leader.
+    #[error(
+        "H has eigenvalue {re} + {im}i with non-positive real part: every follower must be \
+         reachable from the leader"
+    )]
+    TopologyNotRooted {
+        /// Real part of the offending eigenvalue.
+        re: f64,
+        /// Imaginary part.
+        im: f64,
+    },
+    /// The output matrix C is malformed.
+    #[error("invalid output matrix C: {0}")]
+    InvalidOutput(String),
+    /// A configuration value is out of range.
+    #[error("invalid synthesis configuration: {0}")]
+    InvalidConfig(String),
+    /// (A, B) has an uncontrollable mode that the decay target needs to move.
+    #[error(
+        "(A, B) is not stabilisable for tau = {tau}: mode {re} + {im}i is uncontrollable \
+         (PBH rank test)"
+    )]
+    NotStabilisable {
+        /// Time constant of the model.
+        tau: f64,
+        /// Real part of the uncontrollable mode.
+        re: f64,
+        /// Imaginary part.
+        im: f64,
+    },
+    /// (A, C) has an unobservable mode that the observer decay target needs to move.
+    #[error(
+        "(A, C) is not observable for tau = {tau}: mode {re} + {im}i is unobservable \
+         (PBH rank test); measure more of the state"
+    )]
+    NotObservable {
+        /// Time constant of the model.
+        tau: f64,
+        /// Real part of the unobservable mode.
+        re: f64,
+        /// Imaginary part.
+        im: f64,
+    },
+    /// No gain within the bound achieves the required decay.
+    #[error(
+        "{what} LMI infeasible: no gain with |gain| <= {gain_bound} reaches decay rate {alpha} \
+         1/s; raise the gain bound or lower the decay target"
+    )]
+    Infeasible {
+        /// "controller" or "observer".
+        what: &'static str,
+        /// The gain bound in force.
+        gain_bound: f64,
+        /// The decay rate that could not be reached.
+        alpha: f64,
+    },
+    /// The SDP solver ended without a full-accuracy answer at a point that had to be solved.
+    #[error(
+        "{what} LMI solver failed at alpha = {alpha} with status {status} (often a problem at \
+         the edge of feasibility: the gain bound may be too small for this decay target)"
+    )]
+    SolverFailed {
+        /// "controller" or "observer".
+        what: &'static str,
+        /// Decay rate of the failing solve.
+        alpha: f64,
+        /// clarabel's status.
+        status: Status,
+    },
+    /// A solved gain failed the eigenvalue or norm check.
+    #[error("{what} gain failed verification: {detail}")]
+    VerificationFailed {
+        /// "controller" or "observer".
+        what: &'static str,
+        /// What was violated.
+        detail: String,
+    },
+    /// An eigenvalue or singular value routine did not converge.
+    #[error("{0} did not converge")]
+    NoConvergence(&'static str),
+    /// An error from the LMI layer (a bug in posing the problem, not infeasibility).
+    #[error(transparent)]
+    Lmi(#[from] LmiError),
+}
+
+/// Knobs of the synthesis.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SynthesisConfig {
+    /// Bound on the controller gain, |K| <= gain_bound (2-norm).
+    pub gain_bound: f64,
+    /// Bound on the observer gain, |G| <= observer_gain_bound (spectral norm).
+    pub observer_gain_bound: f64,
+    /// Controller decay target (1/s); None: maximise by bisection.
+    pub alpha: Option<f64>,
+    /// Observer decay target (1/s); None: maximise by bisection.
+    pub observer_alpha: Option<f64>,
+    /// Lower end of the bisection: the least decay accepted (1/s).
+    pub alpha_min: f64,
+    /// Upper end of the bisection (1/s); reaching it is reported as capped.
+    pub alpha_max: f64,
+    /// Bisection tolerance on alpha (1/s).
+    pub alpha_tol: f64,
+    /// Strictness margin of the decay LMIs (they are `<= -margin I`, with X >= I).
+    pub lmi_margin: f64,
+    /// Slack allowed in the eigenvalue check, max Re <= -alpha + verify_tol.
+    pub verify_tol: f64,
+}
+
+impl Default for SynthesisConfig {
+    fn default() -> Self {
+        SynthesisConfig {
+            gain_bound: DEFAULT_GAIN_BOUND,
+            observer_gain_bound: DEFAULT_GAIN_BOUND,
+            alpha: None,
+            observer_alpha: None,
+            alpha_min: 1e-2,
+            alpha_max: 10.0,
+            alpha_tol: 1e-3,
+            lmi_margin: 1e-6,
+            verify_tol: 1e-6,
+        }
+    }
+}
+
+impl SynthesisConfig {
+    /// Check ranges, so that bad input gives a message instead of a strange solve.
+    pub fn validate(&self) -> Result<(), SynthesisError> {
+        let bad = |m: String| Err(SynthesisError::InvalidConfig(m));
+        for (name, v) in [
+            ("gain_bound", self.gain_bound),
+            ("observer_gain_bound", self.observer_gain_bound),
+            ("alpha_tol", self.alpha_tol),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(format!("{name} = {v} must be positive and finite"));
+            }
+        }
+        for (name, v) in [
+            ("lmi_margin", self.lmi_margin),
+            ("verify_tol", self.verify_tol),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(format!("{name} = {v} must be non-negative and finite"));
+            }
+        }
+        if !(self.alpha_min.is_finite() && self.alpha_max.is_finite())
+            || self.alpha_min < 0.0
+            || self.alpha_min >= self.alpha_max
+        {
+            return bad(format!(
+                "need 0 <= alpha_min < alpha_max, got {} and {}",
+                self.alpha_min, self.alpha_max
+            ));
+        }
+        for (name, v) in [
+            ("alpha", self.alpha),
+            ("observer_alpha", self.observer_alpha),
+        ] {
+            if let Some(a) = v {
+                if !(a.is_finite() && a >= 0.0) {
+                    return bad(format!("{name} = {a} must be non-negative and finite"));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A synthesised controller gain with its certificate data.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ControllerGain {
+    /// K (1 x 3), u = K * sum_j w_ij (x_i - x_j - D_ij).
+    pub k: [f64; 3],
+    /// Decay rate reached (1/s): every block has max Re <= -alpha.
+    pub alpha: f64,
+    /// True when alpha hit `alpha_max` (the bound, not the LMI, stopped the search).
+    pub alpha_capped: bool,
+    /// The gain bound in force.
+    pub gain_bound: f64,
+    /// |K| (2-norm).
+    pub k_norm: f64,
+    /// Time constants designed for.
+    pub taus: Vec<f64>,
+    /// Distinct eigenvalues of H, [re, im].
+    pub lambdas: Vec<[f64; 2]>,
+    /// Eigenvalues of A(tau) + lambda B(tau) K over all taus and distinct lambdas, [re, im].
+    pub closed_loop_eigenvalues: Vec<[f64; 2]>,
+    /// Largest real part among them.
+    pub max_real_part: f64,
+    /// Number of SDP solves.
+    pub solves: usize,
+    /// Solved candidates rejected by the eigenvalue/norm check (inaccurate near the boundary).
+    pub rejected_solves: usize,
+    /// Interior-point iterations over all solves.
+    pub iterations: u32,
+    /// Wall time of all solves (ms).
+    pub solve_ms: f64,
+}
+
+/// A synthesised observer gain with its certificate data.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ObserverGain {
+    /// G (3 x m), stored one column per measured output.
+    pub g: Vec<[f64; 3]>,
+    /// Decay rate reached (1/s): A - G C has max Re <= -observer_alpha.
+    pub observer_alpha: f64,
+    /// True when the decay hit `alpha_max`.
+    pub alpha_capped: bool,
+    /// The gain bound in force.
+    pub observer_gain_bound: f64,
+    /// |G| (spectral norm).
+    pub g_norm: f64,
+    /// Time constants designed for.
+    pub taus: Vec<f64>,
+    /// Eigenvalues of A(tau) - G C over all taus, [re, im].
+    pub observer_eigenvalues: Vec<[f64; 2]>,
+    /// Largest real part among them.
+    pub max_real_part: f64,
+    /// Number of SDP solves.
+    pub solves: usize,
+    /// Solved candidates rejected by the eigenvalue/norm check (inaccurate near the boundary).
+    pub rejected_solves: usize,
+    /// Interior-point iterations over all solves.
+    pub iterations: u32,
+    /// Wall time of all solves (ms).
+    pub solve_ms: f64,
+}
+
+/// Controller and observer gains together (the report's record).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Gains {
+    /// Controller gain K.
+    pub k: [f64; 3],
+    /// Observer gain G, one column per measured output.
+    pub g: Vec<[f64; 3]>,
+    /// Controller decay rate reached (1/s).
+    pub alpha: f64,
+    /// Observer decay rate reached (1/s).
+    pub observer_alpha: f64,
+    /// Bound on |K|.
+    pub gain_bound: f64,
+    /// Bound on |G|.
+    pub observer_gain_bound: f64,
+    /// |K|.
+    pub k_norm: f64,
+    /// |G|.
+    pub g_norm: f64,
+    /// Eigenvalues of every A + lambda B K, [re, im].
+    pub closed_loop_eigenvalues: Vec<[f64; 2]>,
+    /// Eigenvalues of every A - G C, [re, im].
+    pub observer_eigenvalues: Vec<[f64; 2]>,
+    /// Total wall time of all solves (ms).
+    pub solve_ms: f64,
+    /// Total interior-point iterations.
+    pub iterations: u32,
+    /// Total number of SDP solves.
+    pub solves: usize,
+    /// Solved candidates rejected by the checks.
+    pub rejected_solves: usize,
+}
+
+impl Gains {
+    /// K as a 1 x 3 matrix.
+    pub fn k_matrix(&self) -> DMatrix<f64> {
+        DMatrix::from_row_slice(1, 3, &self.k)
+    }
+
+    /// G as a 3 x m matrix.
+    pub fn g_matrix(&self) -> DMatrix<f64> {
+        g_to_matrix(&self.g)
+    }
+}
+
+/// G columns back to a 3 x m matrix.
+fn g_to_matrix(g: &[[f64; 3]]) -> DMatrix<f64> {
+    DMatrix::from_fn(3, g.len(), |i, j| g[j][i])
+}
+
+/// A(tau) of the vehicle model.
+pub fn vehicle_a(tau: f64) -> Result<DMatrix<f64>, SynthesisError> {
+    check_tau(tau)?;
+    let a = crate::core::model::VehicleModel::new(tau).a();
+    Ok(DMatrix::from_fn(3, 3, |r, c| a[(r, c)]))
+}
+
+/// B(tau) = [0, 0, 1/tau]' of the vehicle model.
+pub fn vehicle_b(tau: f64) -> Result<DMatrix<f64>, SynthesisError> {
+    check_tau(tau)?;
+    let b = crate::core::model::VehicleModel::new(tau).b();
+    Ok(DMatrix::from_column_slice(3, 1, b.as_slice()))
+}
+
+/// The thesis's C = [1, 1, 0] as a 1 x 3 matrix.
+pub fn thesis_c() -> DMatrix<f64> {
+    DMatrix::from_row_slice(1, 3, &THESIS_C)
+}
+
+/// H of the `plf` topology for n followers: 2 on the diagonal, -1 below it (test reference,
+/// written out independently of `core::topology`).
+pub fn plf_h(n: usize) -> DMatrix<f64> {
+    DMatrix::from_fn(n, n, |i, j| {
+        if i == j {
+            2.0
+        } else if i == j + 1 {
+            -1.0
+        } else {
+            0.0
+        }
+    })
+}
+
+/// Reject non-positive or non-finite time constants.
+fn check_tau(tau: f64) -> Result<(), SynthesisError> {
+    if tau.is_finite() && tau > 0.0 {
+        Ok(())
+    } else {
+        Err(SynthesisError::InvalidTau(tau))
+    }
+}
+
+/// Distinct time constants, validated (duplicates would only repeat LMIs).
+fn distinct_taus(taus: &[f64]) -> Result<Vec<f64>, SynthesisError> {
+    if taus.is_empty() {
+        return Err(SynthesisError::NoVehicles);
+    }
+    let mut out: Vec<f64> = Vec::new();
+    for &t in taus {
+        check_tau(t)?;
+        if !out.contains(&t) {
+            out.push(t);
+        }
+    }
+    Ok(out)
+}
+
+/// Validate C: m x 3, m >= 1, finite.
+fn check_c(c: &DMatrix<f64>) -> Result<(), SynthesisError> {
+    if c.ncols() != 3 || c.nrows() == 0 {
+        return Err(SynthesisError::InvalidOutput(format!(
+            "C must be m x 3 with m >= 1, got {}x{}",
+            c.nrows(),
+            c.ncols()
+        )));
+    }
+    if !c.iter().all(|v| v.is_finite()) {
+        return Err(SynthesisError::InvalidOutput("non-finite entry".into()));
+    }
+    Ok(())
+}
+
+/// Strictly upper (or lower) part is exactly zero: eigenvalues are the diagonal.
+fn is_triangular(m: &DMatrix<f64>) -> bool {
+    let n = m.nrows();
+    let upper_zero = (0..n).all(|j| (0..j).all(|i| m[(i, j)] == 0.0));
+    let lower_zero = (0..n).all(|j| (j + 1..n).all(|i| m[(i, j)] == 0.0));
+    upper_zero || lower_zero
+}
+
+/// Eigenvalues of a real square matrix; exact for triangular ones (a Jordan block such as
+/// plf's H scatters by eps^(1/n) under a dense routine).
+pub fn eigenvalues(m: &DMatrix<f64>) -> Result<Vec<Complex<f64>>, SynthesisError> {
+    if is_triangular(m) {
+        return Ok(m.diagonal().iter().map(|&d| Complex::new(d, 0.0)).collect());
+    }
+    let schur = Schur::try_new(m.clone(), f64::EPSILON, MAX_EIG_ITER)
+        .ok_or(SynthesisError::NoConvergence("real Schur decomposition"))?;
+    Ok(schur.complex_eigenvalues().iter().copied().collect())
+}
+
+/// Eigenvalues of a complex square matrix (diagonal of its complex Schur form).
+pub fn complex_eigenvalues(m: &DMatrix<Complex<f64>>) -> Result<Vec<Complex<f64>>, SynthesisError> {
+    let schur = Schur::try_new(m.clone(), f64::EPSILON, MAX_EIG_ITER)
+        .ok_or(SynthesisError::NoConvergence("complex Schur decomposition"))?;
+    let (_, t) = schur.unpack();
+    Ok(t.diagonal().iter().copied().collect())
+}
+
+/// Merge eigenvalues closer than the relative tolerance (repeated ones, conjugate dust).
+fn distinct(values: &[Complex<f64>]) -> Vec<Complex<f64>> {
+    let mut out: Vec<Complex<f64>> = Vec::new();
+    for &v in values {
+        let v = if v.im.abs() <= EIG_TOL * (1.0 + v.norm()) {
+            Complex::new(v.re, 0.0)
+        } else {
+            v
+        };
+        if !out
+            .iter()
+            .any(|u| (u - v).norm() <= EIG_TOL * (1.0 + v.norm()))
+        {
+            out.push(v);
+        }
+    }
+    out
+}
+
+/// Distinct eigenvalues of H, validated: H must be square, finite, with Re(lambda) > 0.
+pub fn topology_spectrum(h: &DMatrix<f64>) -> Result<Vec<Complex<f64>>, SynthesisError> {
+    if h.nrows() != h.ncols() || h.nrows() == 0 {
+        return Err(SynthesisError::InvalidTopology(format!(
+            "H must be square and non-empty, got {}x{}",
+            h.nrows(),
+            h.ncols()
+        )));
+    }
+    if !h.iter().all(|v| v.is_finite()) {
+        return Err(SynthesisError::InvalidTopology("non-finite entry".into()));
+    }
+    let spec = distinct(&eigenvalues(h)?);
+    if let Some(l) = spec.iter().find(|l| l.re <= EIG_TOL * (1.0 + l.norm())) {
+        return Err(SynthesisError::TopologyNotRooted { re: l.re, im: l.im });
+    }
+    Ok(spec)
+}
+
+/// The eigenvalues that need an LMI: real extremes, plus one of each complex pair (the LMI is
+/// affine in lambda and conjugates give congruent embeddings).
+fn constrained_lambdas(spec: &[Complex<f64>]) -> Vec<Complex<f64>> {
+    let reals: Vec<f64> = spec.iter().filter(|l| l.im == 0.0).map(|l| l.re).collect();
+    let mut out = Vec::new();
+    if let (Some(lo), Some(hi)) = (
+        reals.iter().copied().reduce(f64::min),
+        reals.iter().copied().reduce(f64::max),
+    ) {
+        out.push(Complex::new(lo, 0.0));
+        if hi > lo {
+            out.push(Complex::new(hi, 0.0));
+        }
+    }
+    out.extend(spec.iter().filter(|l| l.im > 0.0));
+    out
+}
+
+/// Numerical rank of a complex matrix via its real embedding (rank doubles).
+fn complex_rank(mr: &DMatrix<f64>, mi: &DMatrix<f64>) -> Result<usize, SynthesisError> {
+    let (r, c) = mr.shape();
+    let mut e = DMatrix::zeros(2 * r, 2 * c);
+    e.view_mut((0, 0), (r, c)).copy_from(mr);
+    e.view_mut((r, c), (r, c)).copy_from(mr);
+    e.view_mut((0, c), (r, c)).copy_from(&(-mi));
+    e.view_mut((r, 0), (r, c)).copy_from(mi);
+    let svd = SVD::try_new(e, false, false, f64::EPSILON, MAX_EIG_ITER)
+        .ok_or(SynthesisError::NoConvergence("SVD"))?;
+    let sv = svd.singular_values;
+    let tol = 1e-9 * sv.max().max(1.0);
+    Ok(sv.iter().filter(|&&s| s > tol).count() / 2)
+}
+
+/// PBH test: the first mode of A with Re >= -alpha at which [A - mu I, B] (or [A - mu I; C]
+/// for `dual`) loses rank. Only these modes matter for a decay target alpha.
+fn pbh_defect(
+    a: &DMatrix<f64>,
+    other: &DMatrix<f64>,
+    dual: bool,
+    alpha: f64,
+) -> Result<Option<Complex<f64>>, SynthesisError> {
+    let n = a.nrows();
+    for mu in distinct(&eigenvalues(a)?) {
+        if mu.re < -alpha - EIG_TOL {
+            continue;
+        }
+        let ar = a - DMatrix::identity(n, n) * mu.re;
+        let ai = DMatrix::identity(n, n) * (-mu.im);
+        let zero = DMatrix::zeros(other.nrows(), other.ncols());
+        let (mr, mi) = if dual {
+            (stack_rows(&ar, other), stack_rows(&ai, &zero))
+        } else {
+            (stack_cols(&ar, other), stack_cols(&ai, &zero))
+        };
+        if complex_rank(&mr, &mi)? < n {
+            return Ok(Some(mu));
+        }
+    }
+    Ok(None)
+}
+
+/// [top; bottom].
+fn stack_rows(top: &DMatrix<f64>, bottom: &DMatrix<f64>) -> DMatrix<f64> {
+    let mut m = DMatrix::zeros(top.nrows() + bottom.nrows(), top.ncols());
+    m.view_mut((0, 0), top.shape()).copy_from(top);
+    m.view_mut((top.nrows(), 0), bottom.shape())
+        .copy_from(bottom);
+    m
+}
+
+/// [left, right].
+fn stack_cols(left: &DMatrix<f64>, right: &DMatrix<f64>) -> DMatrix<f64> {
+    let mut m = DMatrix::zeros(left.nrows(), left.ncols() + right.ncols());
+    m.view_mut((0, 0), left.shape()).copy_from(left);
+    m.view_mut((0, left.ncols()), right.shape())
+        .copy_from(right);
+    m
+}
+
+/// Eigenvalues of A(tau) + lambda * b_sign * B(tau) K (b_sign = -1 reads B as -1/tau).
+pub fn closed_loop_eigenvalues(
+    tau: f64,
+    k: &[f64; 3],
+    lambda: Complex<f64>,
+    b_sign: f64,
+) -> Result<Vec<Complex<f64>>, SynthesisError> {
+    let a = vehicle_a(tau)?;
+    let bk = vehicle_b(tau)? * DMatrix::from_row_slice(1, 3, k) * b_sign;
+    let m = DMatrix::from_fn(3, 3, |i, j| {
+        Complex::new(a[(i, j)], 0.0) + lambda * bk[(i, j)]
+    });
+    complex_eigenvalues(&m)
+}
+
+/// Eigenvalues of A(tau) - G C.
+pub fn observer_eigenvalues(
+    tau: f64,
+    g: &DMatrix<f64>,
+    c: &DMatrix<f64>,
+) -> Result<Vec<Complex<f64>>, SynthesisError> {
+    check_c(c)?;
+    if g.shape() != (3, c.nrows()) {
+        return Err(SynthesisError::InvalidOutput(format!(
+            "G must be 3x{} for this C, got {}x{}",
+            c.nrows(),
+            g.nrows(),
+            g.ncols()
+        )));
+    }
+    eigenvalues(&(vehicle_a(tau)? - g * c))
+}
+
+/// Largest real part (-inf for none).
+fn max_re(v: &[Complex<f64>]) -> f64 {
+    v.iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max)
+}
+
+/// [re, im] pairs for serialisation.
+fn pairs(v: &[Complex<f64>]) -> Vec<[f64; 2]> {
+    v.iter().map(|z| [z.re, z.im]).collect()
+}
+
+/// Spectral norm (largest singular value).
+fn spectral_norm(m: &DMatrix<f64>) -> Result<f64, SynthesisError> {
+    let svd = SVD::try_new(m.clone(), false, false, f64::EPSILON, MAX_EIG_ITER)
+        .ok_or(SynthesisError::NoConvergence("SVD"))?;
+    Ok(svd.singular_values.max())
+}
+
+/// Outcome of a bisection on the decay rate.
+struct Bisection<T> {
+    alpha: f64,
+    value: T,
+    capped: bool,
+    solves: usize,
+    rejected: usize,
+    iterations: u32,
+    solve_ms: f64,
+}
+
+/// Why a bisection stopped without a result.
+enum BisectStop {
+    /// Infeasible at this alpha (the least acceptable one).
+    Infeasible(f64),
+    /// The solver failed at this alpha (the least acceptable one).
+    Failed(f64, Status),
+    /// The solution at this alpha (the least acceptable one) failed its check.
+    Unverified(String),
+    /// Any other error (posing, eigenvalue routines).
+    Error(SynthesisError),
+}
+
+/// One solve's verdict: only a `Solved` answer that passes its check counts as feasible.
+enum Attempt<T> {
+    /// Solved and verified.
+    Feasible(T),
+    /// Infeasibility certificate.
+    Infeasible,
+    /// Any other solver status.
+    Failed(Status),
+    /// Solved, but the check failed (an inaccurate answer near the boundary).
+    Unverified(String),
+}
+
+/// Largest feasible alpha in [lo, hi] to within tol, or the single point `fixed`. `verify`
+/// returns a reason to reject a solved candidate. Inside the bracket a failed or rejected
+/// solve counts as infeasible (conservative); at the required point (lo or `fixed`) it is
+/// reported, so no unverified gain ever comes out.
+fn bisect<T>(
+    fixed: Option<f64>,
+    lo: f64,
+    hi: f64,
+    tol: f64,
+    mut solve: impl FnMut(f64) -> Result<(T, SolveStats), LmiError>,
+    mut verify: impl FnMut(&T, f64) -> Result<Option<String>, SynthesisError>,
+) -> Result<Bisection<T>, BisectStop> {
+    let (mut solves, mut rejected, mut iterations, mut solve_ms) = (0usize, 0usize, 0u32, 0.0);
+    let mut attempt = |alpha: f64| -> Result<Attempt<T>, BisectStop> {
+        let r = solve(alpha);
+        solves += 1;
+        let stats = match &r {
+            Ok((_, s)) => Some(*s),
+            Err(e) => e.stats(),
+        };
+        if let Some(s) = stats {
+            iterations += s.iterations;
+            solve_ms += s.solve_ms;
+        }
+        match r {
+            Ok((v, _)) => match verify(&v, alpha).map_err(BisectStop::Error)? {
+                None => Ok(Attempt::Feasible(v)),
+                Some(why) => {
+                    rejected += 1;
+                    Ok(Attempt::Unverified(why))
+                }
+            },
+            Err(LmiError::Infeasible { .. }) => Ok(Attempt::Infeasible),
+            Err(LmiError::Unbounded { status, .. })
+            | Err(LmiError::SolverFailed { status, .. }) => Ok(Attempt::Failed(status)),
+            Err(e) => Err(BisectStop::Error(e.into())),
+        }
+    };
+    let required = fixed.unwrap_or(lo);
+    let mut best = match attempt(required)? {
+        Attempt::Feasible(v) => (required, v),
+        Attempt::Infeasible => return Err(BisectStop::Infeasible(required)),
+        Attempt::Failed(status) => return Err(BisectStop::Failed(required, status)),
+        Attempt::Unverified(why) => return Err(BisectStop::Unverified(why)),
+    };
+    let mut capped = false;
+    if fixed.is_none() {
+        if let Attempt::Feasible(v) = attempt(hi)? {
+            best = (hi, v);
+            capped = true;
+        } else {
+            let (mut lo, mut hi) = (lo, hi);
+            while hi - lo > tol {
+                let mid = 0.5 * (lo + hi);
+                match attempt(mid)? {
+                    Attempt::Feasible(v) => {
+                        lo = mid;
+                        best = (mid, v);
+                    }
+                    _ => hi = mid,
+                }
+            }
+        }
+    }
+    Ok(Bisection {
+        alpha: best.0,
+        value: best.1,
+        capped,
+        solves,
+        rejected,
+        iterations,
+        solve_ms,
+    })
+}
+
+/// Turn a bisection stop into a synthesis error with context.
+fn stop_error(stop: BisectStop, what: &'static str, gain_bound: f64) -> SynthesisError {
+    match stop {
+        BisectStop::Infeasible(alpha) => SynthesisError::Infeasible {
+            what,
+            gain_bound,
+            alpha,
+        },
+        BisectStop::Failed(alpha, status) => SynthesisError::SolverFailed {
+            what,
+            alpha,
+            status,
+        },
+        BisectStop::Unverified(detail) => SynthesisError::VerificationFailed { what, detail },
+        BisectStop::Error(e) => e,
+    }
+}
+
+/// One vehicle model: tau, A(tau), B(tau).
+struct Model {
+    tau: f64,
+    a: DMatrix<f64>,
+    b: DMatrix<f64>,
+}
+
+/// Models for the distinct taus.
+fn models(taus: &[f64]) -> Result<Vec<Model>, SynthesisError> {
+    distinct_taus(taus)?
+        .into_iter()
+        .map(|tau| {
+            Ok(Model {
+                tau,
+                a: vehicle_a(tau)?,
+                b: vehicle_b(tau)?,
+            })
+        })
+        .collect()
+}
+
+/// Solve the controller LMI at one decay rate; returns K = Y X^-1.
+fn controller_at(
+    models: &[Model],
+    lambdas: &[Complex<f64>],
+    alpha: f64,
+    kappa: f64,
+    margin: f64,
+) -> Result<(DMatrix<f64>, SolveStats), LmiError> {
+    let mut p = Problem::new();
+    let xv = p.symmetric(3);
+    let yv = p.matrix(1, 3);
+    let (x, y) = (xv.expr(), yv.expr());
+    // X >= I fixes the scale of the homogeneous decay LMI and makes |K| <= kappa follow.
+    // The variable is Y / kappa (so the bound block is [[1, Y/kappa], [., X]]): with
+    // kappa^2 in the block, small bounds left clarabel unable to certify infeasibility.
+    p.psd(&x, 1.0)?;
+    let one = MatExpr::identity(1);
+    p.psd(&MatExpr::block2(&one, &y, &y.transpose(), &x)?, 0.0)?;
+    for m in models {
+        let base = MatExpr::lyapunov(&m.a, &x)?.add(&x.scale(2.0 * alpha))?;
+        let by = y.premul(&(&m.b * kappa))?;
+        let sym = by.plus_transpose()?;
+        let skew = by.minus_transpose()?;
+        for l in lambdas {
+            let mr = base.add(&sym.scale(l.re))?;
+            if l.im == 0.0 {
+                p.nsd(&mr, margin)?;
+            } else {
+                // Real embedding of Mr + i Mi, Mi = b (BY - Y'B').
+                let mi = skew.scale(l.im);
+                p.nsd(&MatExpr::block2(&mr, &mi.scale(-1.0), &mi, &mr)?, margin)?;
+            }
+        }
+    }
+    let sol = p.solve()?;
+    let xs = sol.sym(&xv)?;
+    let ys = sol.mat(&yv)?;
+    // X >= I, so the Cholesky factor exists unless the solve is garbage.
+    let chol = xs.cholesky().ok_or(LmiError::SolverFailed {
+        status: Status::NumericalError,
+        stats: sol.stats,
+    })?;
+    Ok((ys * chol.inverse() * kappa, sol.stats))
+}
+
+/// Result of checking a solved gain: its eigenvalues, its norm, and a reason to reject it.
+struct Check {
+    eigs: Vec<Complex<f64>>,
+    norm: f64,
+    why: Option<String>,
+}
+
+impl Check {
+    /// A rejection before any eigenvalue was computed.
+    fn reject(norm: f64, why: String) -> Self {
+        Check {
+            eigs: Vec::new(),
+            norm,
+            why: Some(why),
+        }
+    }
+}
+
+/// Closed-loop eigenvalues of K over every (tau, lambda), and a reason to reject K if any
+/// block decays slower than alpha (within tol) or |K| exceeds kappa.
+fn check_controller(
+    models: &[Model],
+    spec: &[Complex<f64>],
+    k: &DMatrix<f64>,
+    alpha: f64,
+    kappa: f64,
+    tol: f64,
+) -> Result<Check, SynthesisError> {
+    if k.shape() != (1, 3) || !k.iter().all(|v| v.is_finite()) {
+        return Ok(Check::reject(
+            f64::NAN,
+            format!("K = {k} is not a finite 1x3 gain"),
+        ));
+    }
+    let norm = k.norm();
+    if norm > kappa * (1.0 + NORM_TOL) {
+        let why = format!("|K| = {norm} exceeds the bound {kappa}");
+        return Ok(Check::reject(norm, why));
+    }
+    let kk = [k[(0, 0)], k[(0, 1)], k[(0, 2)]];
+    let mut eigs = Vec::new();
+    for m in models {
+        for &l in spec {
+            let e = closed_loop_eigenvalues(m.tau, &kk, l, 1.0)?;
+            let worst = max_re(&e);
+            if worst > -alpha + tol {
+                let why = format!(
+                    "A + lambda B K has an eigenvalue with real part {worst} > -alpha = {} \
+                     (tau = {}, lambda = {l})",
+                    -alpha, m.tau
+                );
+                return Ok(Check {
+                    eigs,
+                    norm,
+                    why: Some(why),
+                });
+            }
+            eigs.extend(e);
+        }
+    }
+    Ok(Check {
+        eigs,
+        norm,
+        why: None,
+    })
+}
+
+/// Synthesise K for topology H and vehicle time constants `taus` (one LMI per pair).
+pub fn synthesise_controller(
+    h: &DMatrix<f64>,
+    taus: &[f64],
+    cfg: &SynthesisConfig,
+) -> Result<ControllerGain, SynthesisError> {
+    cfg.validate()?;
+    let models = models(taus)?;
+    let spec = topology_spectrum(h)?;
+    let lambdas = constrained_lambdas(&spec);
+    let target = cfg.alpha.unwrap_or(cfg.alpha_min);
+    for m in &models {
+        if let Some(mu) = pbh_defect(&m.a, &m.b, false, target)? {
+            return Err(SynthesisError::NotStabilisable {
+                tau: m.tau,
+                re: mu.re,
+                im: mu.im,
+            });
+        }
+    }
+    let kappa = cfg.gain_bound;
+    let res = bisect(
+        cfg.alpha,
+        cfg.alpha_min,
+        cfg.alpha_max,
+        cfg.alpha_tol,
+        |a| controller_at(&models, &lambdas, a, kappa, cfg.lmi_margin),
+        |k, a| Ok(check_controller(&models, &spec, k, a, kappa, cfg.verify_tol)?.why),
+    )
+    .map_err(|s| stop_error(s, "controller", kappa))?;
+    // Recompute for the report; `bisect` only returns verified candidates.
+    let check = check_controller(&models, &spec, &res.value, res.alpha, kappa, cfg.verify_tol)?;
+    if let Some(detail) = check.why {
+        return Err(SynthesisError::VerificationFailed {
+            what: "controller",
+            detail,
+        });
+    }
+    let k = &res.value;
+    Ok(ControllerGain {
+        k: [k[(0, 0)], k[(0, 1)], k[(0, 2)]],
+        alpha: res.alpha,
+        alpha_capped: res.capped,
+        gain_bound: kappa,
+        k_norm: check.norm,
+        taus: models.iter().map(|m| m.tau).collect(),
+        lambdas: pairs(&spec),
+        max_real_part: max_re(&check.eigs),
+        closed_loop_eigenvalues: pairs(&check.eigs),
+        solves: res.solves,
+        rejected_solves: res.rejected,
+        iterations: res.iterations,
+        solve_ms: res.solve_ms,
+    })
+}
+
+/// Solve the observer LMI at one decay rate; returns G = P^-1 W.
+fn observer_at(
+    models: &[Model],
+    c: &DMatrix<f64>,
+    alpha: f64,
+    kappa: f64,
+    margin: f64,
+) -> Result<(DMatrix<f64>, SolveStats), LmiError> {
+    let m_out = c.nrows();
+    let mut p = Problem::new();
+    let pv = p.symmetric(3);
+    let wv = p.matrix(3, m_out);
+    let (pm, w) = (pv.expr(), wv.expr());
+    // P >= I fixes the scale and, with the Schur block, gives |G| <= kappa; the variable is
+    // W / kappa for the same scaling reason as in the controller LMI.
+    p.psd(&pm, 1.0)?;
+    let eye = MatExpr::identity(m_out);
+    p.psd(&MatExpr::block2(&eye, &w.transpose(), &w, &pm)?, 0.0)?;
+    let wc = w.postmul(&(c * kappa))?.plus_transpose()?;
+    for m in models {
+        let lmi = MatExpr::lyapunov(&m.a.transpose(), &pm)?
+            .sub(&wc)?
+            .add(&pm.scale(2.0 * alpha))?;
+        p.nsd(&lmi, margin)?;
+    }
+    let sol = p.solve()?;
+    let ps = sol.sym(&pv)?;
+    let ws = sol.mat(&wv)?;
+    let chol = ps.cholesky().ok_or(LmiError::SolverFailed {
+        status: Status::NumericalError,
+        stats: sol.stats,
+    })?;
+    Ok((chol.solve(&ws) * kappa, sol.stats))
+}
+
+/// Observer eigenvalues of G over every tau, |G|, and a reason to reject G if any A - G C
+/// decays slower than alpha (within tol) or |G| exceeds kappa.
+fn check_observer(
+    models: &[Model],
+    c: &DMatrix<f64>,
+    g: &DMatrix<f64>,
+    alpha: f64,
+    kappa: f64,
+    tol: f64,
+) -> Result<Check, SynthesisError> {
+    if !g.iter().all(|v| v.is_finite()) {
+        return Ok(Check::reject(f64::NAN, format!("non-finite G {g}")));
+    }
+    let norm = spectral_norm(g)?;
+    if norm > kappa * (1.0 + NORM_TOL) {
+        let why = format!("|G| = {norm} exceeds the bound {kappa}");
+        return Ok(Check::reject(norm, why));
+    }
+    let mut eigs = Vec::new();
+    for m in models {
+        let e = observer_eigenvalues(m.tau, g, c)?;
+        let worst = max_re(&e);
+        if worst > -alpha + tol {
+            let why = format!(
+                "A - G C has an eigenvalue with real part {worst} > -alpha_o = {} (tau = {})",
+                -alpha, m.tau
+            );
+            return Ok(Check {
+                eigs,
+                norm,
+                why: Some(why),
+            });
+        }
+        eigs.extend(e);
+    }
+    Ok(Check {
+        eigs,
+        norm,
+        why: None,
+    })
+}
+
+/// Synthesise the observer gain G for output matrix C (m x 3) and time constants `taus`.
+pub fn synthesise_observer(
+    taus: &[f64],
+    c: &DMatrix<f64>,
+    cfg: &SynthesisConfig,
+) -> Result<ObserverGain, SynthesisError> {
+    cfg.validate()?;
+    check_c(c)?;
+    let models = models(taus)?;
+    let target = cfg.observer_alpha.unwrap_or(cfg.alpha_min);
+    for m in &models {
+        if let Some(mu) = pbh_defect(&m.a, c, true, target)? {
+            return Err(SynthesisError::NotObservable {
+                tau: m.tau,
+                re: mu.re,
+                im: mu.im,
+            });
+        }
+    }
+    let kappa = cfg.observer_gain_bound;
+    let tol = cfg.verify_tol;
+    let res = bisect(
+        cfg.observer_alpha,
+        cfg.alpha_min,
+        cfg.alpha_max,
+        cfg.alpha_tol,
+        |a| observer_at(&models, c, a, kappa, cfg.lmi_margin),
+        |g, a| Ok(check_observer(&models, c, g, a, kappa, tol)?.why),
+    )
+    .map_err(|s| stop_error(s, "observer", kappa))?;
+    let g = &res.value;
+    let check = check_observer(&models, c, g, res.alpha, kappa, tol)?;
+    if let Some(detail) = check.why {
+        return Err(SynthesisError::VerificationFailed {
+            what: "observer",
+            detail,
+        });
+    }
+    Ok(ObserverGain {
+        g: (0..g.ncols())
+            .map(|j| [g[(0, j)], g[(1, j)], g[(2, j)]])
+            .collect(),
+        observer_alpha: res.alpha,
+        alpha_capped: res.capped,
+        observer_gain_bound: kappa,
+        g_norm: check.norm,
+        taus: models.iter().map(|m| m.tau).collect(),
+        max_real_part: max_re(&check.eigs),
+        observer_eigenvalues: pairs(&check.eigs),
+        solves: res.solves,
+        rejected_solves: res.rejected,
+        iterations: res.iterations,
+        solve_ms: res.solve_ms,
+    })
+}
+
+/// Synthesise K and G together.
+pub fn synthesise(
+    h: &DMatrix<f64>,
+    taus: &[f64],
+    c: &DMatrix<f64>,
+    cfg: &SynthesisConfig,
+) -> Result<Gains, SynthesisError> {
+    let ctrl = synthesise_controller(h, taus, cfg)?;
+    let obs = synthesise_observer(taus, c, cfg)?;
+    Ok(Gains {
+        k: ctrl.k,
+        g: obs.g,
+        alpha: ctrl.alpha,
+        observer_alpha: obs.observer_alpha,
+        gain_bound: ctrl.gain_bound,
+        observer_gain_bound: obs.observer_gain_bound,
+        k_norm: ctrl.k_norm,
+        g_norm: obs.g_norm,
+        closed_loop_eigenvalues: ctrl.closed_loop_eigenvalues,
+        observer_eigenvalues: obs.observer_eigenvalues,
+        solve_ms: ctrl.solve_ms + obs.solve_ms,
+        iterations: ctrl.iterations + obs.iterations,
+        solves: ctrl.solves + obs.solves,
+        rejected_solves: ctrl.rejected_solves + obs.rejected_solves,
+    })
+}
+
+/// Controller eigenvalues under one reading of B's sign.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ControllerReading {
+    /// +1: B = [0,0,+1/tau]'; -1: B = [0,0,-1/tau]'.
+    pub b_sign: f64,
+    /// Eigenvalues of A + lambda B K over the distinct lambdas of H, [re, im].
+    pub eigenvalues: Vec<[f64; 2]>,
+    /// Largest real part.
+    pub max_real_part: f64,
+    /// Whether every block is Hurwitz.
+    pub stabilising: bool,
+}
+
+/// Observer eigenvalues under one reading of G's sign.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ObserverReading {
+    /// +1: the gain as given; -1: its negative.
+    pub g_sign: f64,
+    /// Eigenvalues of A - (g_sign G) C, [re, im].
+    pub eigenvalues: Vec<[f64; 2]>,
+    /// Largest real part.
+    pub max_real_part: f64,
+    /// Whether A - G C is Hurwitz.
+    pub stable: bool,
+}
+
+/// Eigenvalues of given gains under both sign readings (the "explain the sign" report).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SignReport {
+    /// Time constant used.
+    pub tau: f64,
+    /// Controller gain checked.
+    pub k: [f64; 3],
+    /// Observer gain checked (single output).
+    pub g: [f64; 3],
+    /// Output matrix row used.
+    pub c: [f64; 3],
+    /// Distinct eigenvalues of H, [re, im].
+    pub lambdas: Vec<[f64; 2]>,
+    /// Readings B = +1/tau and B = -1/tau.
+    pub controller: Vec<ControllerReading>,
+    /// Readings G and -G.
+    pub observer: Vec<ObserverReading>,
+}
+
+/// Check gains K and G (single output row c) under both sign readings of B and G.
+pub fn check_gain_signs(
+    tau: f64,
+    h: &DMatrix<f64>,
+    k: [f64; 3],
+    g: [f64; 3],
+    c: [f64; 3],
+) -> Result<SignReport, SynthesisError> {
+    let spec = topology_spectrum(h)?;
+    let mut controller = Vec::new();
+    for b_sign in [1.0, -1.0] {
+        let mut e = Vec::new();
+        for &l in &spec {
+            e.extend(closed_loop_eigenvalues(tau, &k, l, b_sign)?);
+        }
+        let worst = max_re(&e);
+        controller.push(ControllerReading {
+            b_sign,
+            eigenvalues: pairs(&e),
+            max_real_part: worst,
+            stabilising: worst < 0.0,
+        });
+    }
+    let cm = DMatrix::from_row_slice(1, 3, &c);
+    let mut observer = Vec::new();
+    for g_sign in [1.0, -1.0] {
+        let gm = DMatrix::from_column_slice(3, 1, &g) * g_sign;
+        let e = observer_eigenvalues(tau, &gm, &cm)?;
+        let worst = max_re(&e);
+        observer.push(ObserverReading {
+            g_sign,
+            eigenvalues: pairs(&e),
+            max_real_part: worst,
+            stable: worst < 0.0,
+        });
+    }
+    Ok(SignReport {
+        tau,
+        k,
+        g,
+        c,
+        lambdas: pairs(&spec),
+        controller,
+        observer,
+    })
+}
+
+/// The thesis's printed K and (sign-corrected) G on the thesis model, plf with n followers.
+pub fn check_thesis_signs(n_followers: usize) -> Result<SignReport, SynthesisError> {
+    check_gain_signs(
+        THESIS_TAU,
+        &plf_h(n_followers),
+        THESIS_K,
+        THESIS_G,
+        THESIS_C,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    type R<T> = Result<T, Box<dyn std::error::Error>>;
+
+    /// Routh-Hurwitz for a real 3x3 matrix: every eigenvalue has Re < -shift. Independent
+    /// of the Schur routines used by the synthesis.
+    fn decays_faster_than(m: &DMatrix<f64>, shift: f64) -> bool {
+        let s = m + DMatrix::identity(3, 3) * shift;
+        let minor = |i: usize, j: usize| s[(i, i)] * s[(j, j)] - s[(i, j)] * s[(j, i)];
+        let c2 = -s.trace();
+        let c1 = minor(0, 1) + minor(0, 2) + minor(1, 2);
+        let c0 = -s.determinant();
+        c2 > 0.0 && c0 > 0.0 && c2 * c1 > c0
+    }
+
+    /// Max real part of the whole platoon's error dynamics I (x) A + H (x) B K (dense).
+    fn platoon_max_re(h: &DMatrix<f64>, tau: f64, k: &[f64; 3]) -> R<f64> {
+        let n = h.nrows();
+        let a = vehicle_a(tau)?;
+        let bk = vehicle_b(tau)? * DMatrix::from_row_slice(1, 3, k);
+        let big = DMatrix::<f64>::identity(n, n).kronecker(&a) + h.kronecker(&bk);
+        let e = Schur::try_new(big, f64::EPSILON, 10_000)
+            .ok_or("schur")?
+            .complex_eigenvalues();
+        Ok(e.iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max))
+    }
+
+    /// bd: path graph among followers, follower 1 pinned to the leader.
+    fn bd_h(n: usize) -> DMatrix<f64> {
+        let mut h = DMatrix::zeros(n, n);
+        for i in 0..n {
+            if i > 0 {
+                h[(i, i - 1)] = -1.0;
+                h[(i, i)] += 1.0;
+            }
+            if i + 1 < n {
+                h[(i, i + 1)] = -1.0;
+                h[(i, i)] += 1.0;
+            }
+        }
+        h[(0, 0)] += 1.0;
+        h
+    }
+
+    /// Directed ring among 3 followers, all pinned: eigenvalues 1 and 2.5 +/- 0.866i.
+    fn ring_h() -> DMatrix<f64> {
+        DMatrix::from_row_slice(3, 3, &[2.0, 0.0, -1.0, -1.0, 2.0, 0.0, 0.0, -1.0, 2.0])
+    }
+
+    fn assert_controller_ok(
+        h: &DMatrix<f64>,
+        taus: &[f64],
+        g: &ControllerGain,
+        cfg: &SynthesisConfig,
+    ) -> R<()> {
+        assert!(g.alpha >= cfg.alpha_min, "alpha {}", g.alpha);
+        assert!(
+            g.k_norm <= cfg.gain_bound * (1.0 + 1e-6),
+            "|K| {}",
+            g.k_norm
+        );
+        assert!(g.max_real_part <= -g.alpha + 1e-6);
+        let kbk = DMatrix::from_row_slice(1, 3, &g.k);
+        for &tau in taus {
+            for l in eigenvalues(h)? {
+                if l.im == 0.0 {
+                    let m = vehicle_a(tau)? + vehicle_b(tau)? * &kbk * l.re;
+                    assert!(
+                        decays_faster_than(&m, g.alpha - 1e-5),
+                        "tau {tau} lambda {l}"
+                    );
+                }
+            }
+            // plf's H is a Jordan block: a dense routine scatters its spectrum, so the
+            // whole-platoon check is only meaningful for the other topologies.
+            if !is_triangular(h) {
+                assert!(platoon_max_re(h, tau, &g.k)? <= -g.alpha + 1e-6);
+            }
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn thesis_plf_controller_decays_at_alpha() -> R<()> {
+        let cfg = SynthesisConfig::default();
+        let h = plf_h(6);
+        let g = synthesise_controller(&h, &[THESIS_TAU], &cfg)?;
+        assert_controller_ok(&h, &[THESIS_TAU], &g, &cfg)?;
+        assert!(!g.alpha_capped);
+        assert_eq!(g.lambdas, vec![[2.0, 0.0]]);
+        assert!(g.solves > 5 && g.iterations > 0);
+        Ok(())
+    }
+
+    #[test]
+    fn bidirectional_real_spectrum() -> R<()> {
+        let cfg = SynthesisConfig::default();
+        let h = bd_h(6);
+        let g = synthesise_controller(&h, &[THESIS_TAU], &cfg)?;
+        assert_eq!(g.lambdas.len(), 6);
+        assert!(g.lambdas.iter().all(|l| l[1] == 0.0 && l[0] > 0.0));
+        assert_controller_ok(&h, &[THESIS_TAU], &g, &cfg)?;
+        // A smaller lambda_min makes the design harder than plf's lambda = 2.
+        let plf = synthesise_controller(&plf_h(6), &[THESIS_TAU], &cfg)?;
+        assert!(g.alpha < plf.alpha);
+        Ok(())
+    }
+
+    #[test]
+    fn complex_spectrum_uses_embedding() -> R<()> {
+        let cfg = SynthesisConfig::default();
+        let h = ring_h();
+        let spec = topology_spectrum(&h)?;
+        assert!(spec.iter().any(|l| l.im.abs() > 0.5));
+        let g = synthesise_controller(&h, &[THESIS_TAU], &cfg)?;
+        assert_controller_ok(&h, &[THESIS_TAU], &g, &cfg)?;
+        // Per-block check on the complex eigenvalues, against the dense platoon check above.
+        for l in spec {
+            let e = closed_loop_eigenvalues(THESIS_TAU, &g.k, l, 1.0)?;
+            assert!(max_re(&e) <= -g.alpha + 1e-6);
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn embedding_matches_hermitian_eigenvalues() -> R<()> {
+        // [[Mr, -Mi], [Mi, Mr]] has the eigenvalues of Mr + i Mi, each twice.
+        let mr = DMatrix::from_row_slice(2, 2, &[1.0, 0.3, 0.3, -2.0]);
+        let mi = DMatrix::from_row_slice(2, 2, &[0.0, 0.7, -0.7, 0.0]);
+        let emb = stack_cols(&stack_rows(&mr, &mi), &stack_rows(&(-&mi), &mr));
+        let mut e: Vec<f64> = emb.symmetric_eigenvalues().iter().copied().collect();
+        e.sort_by(f64::total_cmp);
+        let herm = DMatrix::from_fn(2, 2, |i, j| Complex::new(mr[(i, j)], mi[(i, j)]));
+        let mut hz: Vec<f64> = complex_eigenvalues(&herm)?.iter().map(|z| z.re).collect();
+        hz.sort_by(f64::total_cmp);
+        for (k, v) in e.iter().enumerate() {
+            assert!((v - hz[k / 2]).abs() < 1e-9, "{e:?} vs {hz:?}");
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn heterogeneous_taus() -> R<()> {
+        let cfg = SynthesisConfig::default();
+        let taus = [0.4, 0.54, 0.8, 0.54];
+        let h = plf_h(4);
+        let g = synthesise_controller(&h, &taus, &cfg)?;
+        assert_eq!(g.taus, vec![0.4, 0.54, 0.8]);
+        assert_controller_ok(&h, &taus, &g, &cfg)?;
+        Ok(())
+    }
+
+    #[test]
+    fn larger_gain_bound_gives_faster_decay() -> R<()> {
+        let h = plf_h(6);
+        let small = synthesise_controller(&h, &[THESIS_TAU], &SynthesisConfig::default())?;
+        let cfg = SynthesisConfig {
+            gain_bound: 30.0,
+            ..SynthesisConfig::default()
+        };
+        let big = synthesise_controller(&h, &[THESIS_TAU], &cfg)?;
+        assert!(
+            big.alpha > small.alpha + 0.1,
+            "{} vs {}",
+            big.alpha,
+            small.alpha
+        );
+        assert!(big.k_norm > DEFAULT_GAIN_BOUND);
+        Ok(())
+    }
+
+    #[test]
+    fn observer_decays_at_alpha() -> R<()> {
+        let cfg = SynthesisConfig::default();
+        let c = thesis_c();
+        let o = synthesise_observer(&[THESIS_TAU], &c, &cfg)?;
+        assert!(o.observer_alpha > 0.1);
+        assert!(o.g_norm <= cfg.observer_gain_bound * (1.0 + 1e-6));
+        let g = g_to_matrix(&o.g);
+        let m = vehicle_a(THESIS_TAU)? - &g * &c;
+        assert!(decays_faster_than(&m, o.observer_alpha - 1e-5));
+        Ok(())
+    }
+
+    #[test]
+    fn observer_two_outputs_and_fixed_alpha() -> R<()> {
+        let c = DMatrix::from_row_slice(2, 3, &[1.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
+        let cfg = SynthesisConfig {
+            observer_alpha: Some(1.0),
+            ..SynthesisConfig::default()
+        };
+        let o = synthesise_observer(&[THESIS_TAU], &c, &cfg)?;
+        assert_eq!(o.g.len(), 2);
+        assert_eq!(o.observer_alpha, 1.0);
+        assert_eq!(o.solves, 1);
+        assert!(o.max_real_part <= -1.0 + 1e-6);
+        Ok(())
+    }
+
+    #[test]
+    fn unobservable_outputs_are_refused() {
+        for row in [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]] {
+            let c = DMatrix::from_row_slice(1, 3, &row);
+            let r = synthesise_observer(&[THESIS_TAU], &c, &SynthesisConfig::default());
+            assert!(
+                matches!(r, Err(SynthesisError::NotObservable { .. })),
+                "{row:?}: {r:?}"
+            );
+        }
+        // Position alone is observable.
+        let c = DMatrix::from_row_slice(1, 3, &[1.0, 0.0, 0.0]);
+        assert!(synthesise_observer(&[THESIS_TAU], &c, &SynthesisConfig::default()).is_ok());
+    }
+
+    #[test]
+    fn thesis_c_at_tau_one_is_only_detectable() -> R<()> {
+        // C A^2 = [0, 0, 1 - 1/tau]: with tau = 1 the mode -1/tau is unobservable, so an
+        // observer decay target beyond 1 is refused and the bisection stops at 1.
+        let cfg = SynthesisConfig {
+            observer_alpha: Some(1.5),
+            ..SynthesisConfig::default()
+        };
+        let r = synthesise_observer(&[1.0], &thesis_c(), &cfg);
+        assert!(
+            matches!(r, Err(SynthesisError::NotObservable { re, .. }) if (re + 1.0).abs() < 1e-12),
+            "{r:?}"
+        );
+        let o = synthesise_observer(&[1.0], &thesis_c(), &SynthesisConfig::default())?;
+        assert!(o.observer_alpha <= 1.0 && o.observer_alpha > 0.99);
+        Ok(())
+    }
+
+    #[test]
+    fn tiny_gain_bound_is_infeasible() {
+        let cfg = SynthesisConfig {
+            gain_bound: 1e-3,
+            observer_gain_bound: 1e-3,
+            ..SynthesisConfig::default()
+        };
+        let r = synthesise_controller(&plf_h(6), &[THESIS_TAU], &cfg);
+        assert!(
+            matches!(
+                r,
+                Err(SynthesisError::Infeasible {
+                    what: "controller",
+                    ..
+                })
+            ),
+            "{r:?}"
+        );
+        let r = synthesise_observer(&[THESIS_TAU], &thesis_c(), &cfg);
+        assert!(
+            matches!(
+                r,
+                Err(SynthesisError::Infeasible {
+                    what: "observer",
+                    ..
+                })
+            ),
+            "{r:?}"
+        );
+    }
+
+    #[test]
+    fn unreachable_decay_target_is_infeasible() {
+        let cfg = SynthesisConfig {
+            alpha: Some(5.0),
+            ..SynthesisConfig::default()
+        };
+        let r = synthesise_controller(&plf_h(6), &[THESIS_TAU], &cfg);
+        assert!(matches!(r, Err(SynthesisError::Infeasible { alpha, .. }) if alpha == 5.0));
+    }
+
+    #[test]
+    fn bad_inputs_are_refused() {
+        let cfg = SynthesisConfig::default();
+        let unrooted = DMatrix::from_row_slice(2, 2, &[1.0, -1.0, -1.0, 1.0]);
+        assert!(matches!(
+            synthesise_controller(&unrooted, &[0.5], &cfg),
+            Err(SynthesisError::TopologyNotRooted { .. })
+        ));
+        assert!(matches!(
+            synthesise_controller(&plf_h(2), &[0.0], &cfg),
+            Err(SynthesisError::InvalidTau(_))
+        ));
+        assert!(matches!(
+            synthesise_controller(&plf_h(2), &[], &cfg),
+            Err(SynthesisError::NoVehicles)
+        ));
+        assert!(matches!(
+            synthesise_controller(&DMatrix::zeros(2, 3), &[0.5], &cfg),
+            Err(SynthesisError::InvalidTopology(_))
+        ));
+        assert!(matches!(
+            synthesise_observer(&[0.5], &DMatrix::zeros(1, 2), &cfg),
+            Err(SynthesisError::InvalidOutput(_))
+        ));
+        let bad = SynthesisConfig {
+            gain_bound: -1.0,
+            ..SynthesisConfig::default()
+        };
+        assert!(matches!(
+            synthesise_controller(&plf_h(2), &[0.5], &bad),
+            Err(SynthesisError::InvalidConfig(_))
+        ));
+    }
+
+    #[test]
+    fn pbh_detects_uncontrollable_mode() -> R<()> {
+        let a = vehicle_a(0.5)?;
+        let b_bad = DMatrix::from_column_slice(3, 1, &[1.0, 0.0, 0.0]);
+        assert!(pbh_defect(&a, &b_bad, false, 0.0)?.is_some());
+        assert!(pbh_defect(&a, &vehicle_b(0.5)?, false, 0.0)?.is_none());
+        Ok(())
+    }
+
+    #[test]
+    fn thesis_signs() -> R<()> {
+        let r = check_thesis_signs(6)?;
+        let plus = &r.controller[0];
+        let minus = &r.controller[1];
+        assert!(plus.b_sign > 0.0 && plus.stabilising);
+        assert!(!minus.stabilising);
+        let good = &r.observer[0];
+        assert!(good.stable);
+        let mut re: Vec<[f64; 2]> = good.eigenvalues.clone();
+        re.sort_by(|a, b| a[0].total_cmp(&b[0]));
+        // About -2.41 +/- 0.96i and -0.93.
+        assert!((re[0][0] + 2.41).abs() < 0.02 && (re[0][1].abs() - 0.96).abs() < 0.02);
+        assert!((re[2][0] + 0.93).abs() < 0.02 && re[2][1] == 0.0);
+        let printed = &r.observer[1];
+        assert!(!printed.stable);
+        assert!(
+            (printed.max_real_part - 4.7).abs() < 0.1,
+            "{}",
+            printed.max_real_part
+        );
+        Ok(())
+    }
+
+    #[test]
+    fn complex_eigenvalues_match_real_routine() -> R<()> {
+        let m = DMatrix::from_row_slice(3, 3, &[0.0, 1.0, 0.0, 0.0, 0.0, 1.0, -6.0, -5.0, -1.5]);
+        let mut a: Vec<Complex<f64>> = eigenvalues(&m)?;
+        let mut b = complex_eigenvalues(&m.map(|v| Complex::new(v, 0.0)))?;
+        let key = |z: &Complex<f64>| {
+            (z.re * 1e6).round() as i64 * 1_000_000 + (z.im * 1e3).round() as i64
+        };
+        a.sort_by_key(key);
+        b.sort_by_key(key);
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).norm() < 1e-9, "{a:?} vs {b:?}");
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn gains_serialise() -> R<()> {
+        let g = synthesise(
+            &plf_h(6),
+            &[THESIS_TAU],
+            &thesis_c(),
+            &SynthesisConfig::default(),
+        )?;
+        let j = serde_json::to_string(&g)?;
+        assert!(j.contains("\"closed_loop_eigenvalues\""));
+        assert_eq!(g.g_matrix().shape(), (3, 1));
+        assert_eq!(g.k_matrix().shape(), (1, 3));
+        Ok(())
+    }
+}
