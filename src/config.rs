@@ -227,6 +227,59 @@ pub struct AttackSection {
     pub targets: Option<TargetsEntry>,
 }
 
+/// What the plant does with a follower whose controller process is gone.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum VehicleLoss {
+    /// Keep its last input.
+    Hold,
+    /// Brake at `brake_decel` until it stands still.
+    Brake,
+    /// Stop the whole run.
+    Abort,
+}
+
+/// `[emulator]`: settings of `platoon run` only (the offline simulator ignores them).
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EmulatorSection {
+    /// Fail-safe of a lost vehicle, default `brake`.
+    #[serde(default)]
+    pub on_vehicle_loss: Option<VehicleLoss>,
+    /// Deceleration of the `brake` fail-safe (m/s^2), default 3.
+    #[serde(default)]
+    pub brake_decel: Option<f64>,
+    /// Seconds without a sample after which a vehicle process gives up on the plant, default 5.
+    #[serde(default)]
+    pub peer_timeout: Option<f64>,
+}
+
+/// Validated `[emulator]` settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EmulatorSettings {
+    /// Fail-safe of a lost vehicle.
+    pub on_vehicle_loss: VehicleLoss,
+    /// Deceleration of the brake fail-safe (m/s^2, > 0).
+    pub brake_decel: f64,
+    /// Plant-silence timeout of vehicle processes (s).
+    pub peer_timeout: f64,
+}
+
+/// Checks `[emulator]`.
+pub fn emulator_settings(raw: &ScenarioFile, file: &str) -> Result<EmulatorSettings, ConfigError> {
+    let ck = Checker { file };
+    let e = &raw.emulator;
+    Ok(EmulatorSettings {
+        on_vehicle_loss: e.on_vehicle_loss.unwrap_or(VehicleLoss::Brake),
+        brake_decel: e
+            .brake_decel
+            .map_or(Ok(3.0), |x| ck.positive("emulator.brake_decel", x))?,
+        peer_timeout: e
+            .peer_timeout
+            .map_or(Ok(5.0), |x| ck.positive("emulator.peer_timeout", x))?,
+    })
+}
+
 /// A whole scenario file.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -253,6 +306,9 @@ pub struct ScenarioFile {
     /// `[attack]`.
     #[serde(default)]
     pub attack: AttackSection,
+    /// `[emulator]`.
+    #[serde(default)]
+    pub emulator: EmulatorSection,
 }
 
 fn default_name() -> String {
@@ -363,6 +419,7 @@ impl Checker<'_> {
 
 /// Checks every key of a parsed file and builds the core's scenario.
 pub fn validate(raw: &ScenarioFile, file: &str) -> Result<Scenario, ConfigError> {
+    emulator_settings(raw, file)?;
     let ck = Checker { file };
     let s = &raw.scenario;
     let duration = ck.positive("scenario.duration", s.duration)?;

@@ -5,15 +5,15 @@ use super::report::{process_cpu_us, LatencyRecorder, ProcessReport};
 use super::{apply_realtime, die_with_parent, wire, ProcessArgs, HANDSHAKE_TIMEOUT};
 use crate::core::gate_forwards;
 use crate::ipc::{
-    monotonic_ns, new_waitset, Control, ControlKind, Pollable, RunNode, Waiter, WakeTarget,
-    PROCESS_GATE,
+    monotonic_ns, new_waitset, Control, ControlKind, Pollable, RunNode, TimerFd, Waiter,
+    WakeTarget, PROCESS_GATE,
 };
 use anyhow::{Context, Result};
 
 /// Runs the gate until the launcher says stop.
 pub fn run(args: &ProcessArgs) -> Result<()> {
     die_with_parent();
-    let scn = args.scenario().context("reading the run's scenario")?;
+    let (scn, _settings) = args.load().context("reading the run's scenario")?;
     let n = scn.followers();
     let node = RunNode::new(args.names(n)?, "gate")?;
     let uplinks = (0..=n)
@@ -69,18 +69,25 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     let mut seen_count: u64 = 0;
     let mut forward_time = LatencyRecorder::new();
     let notify = args.wait_mode().notifies();
+    let timer = TimerFd::new()?;
     let waitset = new_waitset()?;
     let mut pollables: Vec<&dyn Pollable> = uplinks.iter().map(|u| u as &dyn Pollable).collect();
     pollables.push(&ctrl_down);
     let mut waiter = if args.busy_poll {
         Waiter::busy(&pollables)
     } else {
-        Waiter::blocking(&waitset, &[&my_wake], None)?
+        Waiter::blocking(&waitset, &[&my_wake], Some(&timer))?
     };
     'run: loop {
+        if args.lockstep && !args.busy_poll {
+            waiter.set_deadline(monotonic_ns() + 2_000_000_000)?;
+        }
         let wake = waiter.wait()?;
         if wake.terminate {
             break;
+        }
+        if wake.deadline_reached && !wake.notified {
+            eprintln!("gate: no packet for 2 s; step {seen_step} has {seen_count} of {expected}");
         }
         while let Some(c) = ctrl_down.receive()? {
             if c.kind() == Some(ControlKind::Stop) {

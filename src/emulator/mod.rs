@@ -14,7 +14,9 @@ pub mod stream;
 pub mod vehicle;
 pub mod wire;
 
-use crate::config::{load_scenario, ConfigError};
+use crate::config::{
+    emulator_settings, load_scenario_file, validate, ConfigError, EmulatorSettings,
+};
 use crate::core::Scenario;
 use crate::ipc::{RunPrefix, ServiceNames, WaitMode};
 use clap::Args;
@@ -51,9 +53,12 @@ pub struct ProcessArgs {
 }
 
 impl ProcessArgs {
-    /// Scenario the launcher wrote for this run.
-    pub fn scenario(&self) -> Result<Scenario, ConfigError> {
-        load_scenario(&self.run_dir.join(SCENARIO_FILE))
+    /// Scenario and emulator settings the launcher wrote for this run.
+    pub fn load(&self) -> Result<(Scenario, EmulatorSettings), ConfigError> {
+        let path = self.run_dir.join(SCENARIO_FILE);
+        let file = path.display().to_string();
+        let raw = load_scenario_file(&path)?;
+        Ok((validate(&raw, &file)?, emulator_settings(&raw, &file)?))
     }
 
     /// Service names of this run.

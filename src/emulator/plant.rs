@@ -2,13 +2,15 @@
 //! deadlines (or in lockstep), publishes sensor samples at the control rate, applies commands
 //! and sends the leader's beacon. It streams the trajectory as it goes.
 
+use super::report::Fault;
 use super::report::{process_cpu_us, LatencyRecorder, ProcessReport};
 use super::stream::{TrajectoryStream, STREAM_FILE};
 use super::{apply_realtime, die_with_parent, wire, ProcessArgs, HANDSHAKE_TIMEOUT};
+use crate::config::VehicleLoss;
 use crate::core::{Plant, SensorReading};
 use crate::ipc::{
     monotonic_ns, new_waitset, Control, ControlKind, Pollable, RunNode, TimerFd, Waiter,
-    WakeTarget, PROCESS_PLANT,
+    WakeTarget, PROCESS_GATE, PROCESS_PLANT,
 };
 use anyhow::{bail, Context, Result};
 use nalgebra::Vector3;
@@ -19,7 +21,7 @@ const START_DELAY_NS: u64 = 20_000_000;
 /// Runs the plant for the whole scenario.
 pub fn run(args: &ProcessArgs) -> Result<()> {
     die_with_parent();
-    let scn = args.scenario().context("reading the run's scenario")?;
+    let (scn, settings) = args.load().context("reading the run's scenario")?;
     let n = scn.followers();
     let timing = scn.timing;
     let node = RunNode::new(args.names(n)?, "plant")?;
@@ -111,7 +113,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     let mut control_loop = LatencyRecorder::new();
     let mut lateness = LatencyRecorder::new();
     let (mut misses, mut late, mut stale_cmds, mut invalid) = (0u64, 0u64, 0u64, 0u64);
-    let mut stopped = false;
+    let mut peers = Peers::new(n);
     let period_ns = (timing.plant_dt * 1e9 / args.speed.max(1e-6)) as u64;
     let t0 = monotonic_ns() + START_DELAY_NS;
     let substeps = timing.substeps as u64;
@@ -125,10 +127,10 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
             loop {
                 let w = waiter.wait()?;
                 if w.terminate {
-                    stopped = true;
+                    peers.stopped = true;
                 }
-                drain_controls(&ctrl_down, &mut stopped)?;
-                if w.deadline_reached || stopped {
+                drain_controls(&ctrl_down, &mut peers)?;
+                if w.deadline_reached || peers.stopped {
                     break;
                 }
                 // Commands of the previous step arriving now are too late for their period.
@@ -141,14 +143,40 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
                     &mut control_loop,
                     &mut stale_cmds,
                     &mut invalid,
-                    n,
+                    &peers.lost,
                 )?;
             }
             if k == 0 {
                 lateness.record_ns(monotonic_ns().saturating_sub(t0));
             }
         }
-        if stopped {
+        // Peers lost since the last step: record the fault and apply the fail-safe from now on.
+        for p in std::mem::take(&mut peers.newly_lost) {
+            let (process, action) = if p == PROCESS_GATE {
+                ("gate".to_string(), "links stale".to_string())
+            } else {
+                let action = match settings.on_vehicle_loss {
+                    VehicleLoss::Hold => "hold",
+                    VehicleLoss::Brake => "brake",
+                    VehicleLoss::Abort => "abort",
+                };
+                (format!("vehicle-{p}"), action.to_string())
+            };
+            eprintln!(
+                "plant: {process} lost at step {k} (t = {:.3} s): {action}",
+                timing.time_of(k)
+            );
+            report.faults.push(Fault {
+                process,
+                step: k,
+                time: timing.time_of(k),
+                action,
+            });
+            if p != PROCESS_GATE && settings.on_vehicle_loss == VehicleLoss::Abort {
+                peers.stopped = true;
+            }
+        }
+        if peers.stopped {
             break;
         }
         plant.read_sensors(&mut readings);
@@ -156,7 +184,23 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         row_states.copy_from_slice(&plant.followers);
         let t = timing.time_of(k);
         got.iter_mut().for_each(|g| *g = false);
+        for i in 0..n {
+            if peers.lost[i] {
+                let u = fail_safe(
+                    settings.on_vehicle_loss,
+                    settings.brake_decel,
+                    &plant.followers[i],
+                    plant.inputs[i],
+                    timing.control_dt,
+                );
+                plant.apply(i + 1, u);
+                degraded[i] = true;
+            }
+        }
         for (i, (s, r)) in sensors.iter().zip(&readings).enumerate() {
+            if peers.lost[i] {
+                continue;
+            }
             s.send(wire::to_sample(r, i + 1, k, t, scn.c_rows, monotonic_ns()))?;
             if notify {
                 wake_vehicles[i].notify()?;
@@ -181,8 +225,8 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         }
         if args.lockstep {
             // Every command of step k, and (at beacon steps) the gate through step k.
-            let need_gate = k < timing.steps && timing.is_beacon(k);
             loop {
+                let need_gate = k < timing.steps && timing.is_beacon(k) && !peers.gate_lost;
                 drain_commands(
                     &commands,
                     k,
@@ -192,21 +236,30 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
                     &mut control_loop,
                     &mut stale_cmds,
                     &mut invalid,
-                    n,
+                    &peers.lost,
                 )?;
                 while let Some(s) = gate_status.receive()? {
                     gate_done = Some(s.step);
                 }
-                drain_controls(&ctrl_down, &mut stopped)?;
+                drain_controls(&ctrl_down, &mut peers)?;
                 let gate_ok = !need_gate || gate_done.is_some_and(|s| s >= k);
-                if (got.iter().all(|&g| g) && gate_ok) || stopped {
+                if (peers.settled(&got) && gate_ok) || peers.stopped {
                     break;
                 }
-                if waiter.wait()?.terminate {
-                    stopped = true;
+                // A bounded wait, so that a silent peer is reported instead of hanging.
+                waiter.set_deadline(monotonic_ns() + 2_000_000_000)?;
+                let w = waiter.wait()?;
+                if w.terminate {
+                    peers.stopped = true;
+                }
+                if w.deadline_reached && !w.notified {
+                    eprintln!(
+                        "plant: step {k} still waiting after 2 s: commands {:?}, gate through step {:?}",
+                        got, gate_done
+                    );
                 }
             }
-            if stopped {
+            if peers.stopped {
                 break;
             }
         } else {
@@ -220,7 +273,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
                     loop {
                         let w = waiter.wait()?;
                         if w.terminate {
-                            stopped = true;
+                            peers.stopped = true;
                         }
                         let before = got.iter().filter(|&&g| g).count();
                         drain_commands(
@@ -232,18 +285,18 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
                             &mut control_loop,
                             &mut stale_cmds,
                             &mut invalid,
-                            n,
+                            &peers.lost,
                         )?;
                         if j > 1 {
                             late += (got.iter().filter(|&&g| g).count() - before) as u64;
                         }
-                        drain_controls(&ctrl_down, &mut stopped)?;
-                        if w.deadline_reached || stopped {
+                        drain_controls(&ctrl_down, &mut peers)?;
+                        if w.deadline_reached || peers.stopped {
                             break;
                         }
                     }
                     lateness.record_ns(monotonic_ns().saturating_sub(deadline));
-                    if stopped {
+                    if peers.stopped {
                         break;
                     }
                     if k < timing.steps {
@@ -251,7 +304,11 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
                     }
                 }
             }
-            misses += got.iter().filter(|&&g| !g).count() as u64;
+            misses += got
+                .iter()
+                .zip(&peers.lost)
+                .filter(|(&g, &l)| !g && !l)
+                .count() as u64;
         }
         stream.write_step(
             k,
@@ -261,10 +318,11 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
             &plant.inputs,
             &degraded,
         )?;
-        if k % heartbeat_every == 0 {
+        // Flushed often, so that a crash keeps the trajectory up to the fault.
+        if k % 10 == 0 {
             stream.flush()?;
         }
-        if stopped {
+        if peers.stopped {
             break;
         }
         if args.lockstep && k < timing.steps {
@@ -293,7 +351,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     report.counters.insert("invalid_packets".into(), invalid);
     report
         .counters
-        .insert("stopped_early".into(), u64::from(stopped));
+        .insert("stopped_early".into(), u64::from(peers.stopped));
     report.cpu_us = process_cpu_us();
     report.write(&args.run_dir)?;
     ctrl_up.send(Control::new(
@@ -306,13 +364,58 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     Ok(())
 }
 
-fn drain_controls(ctrl: &crate::ipc::Receiver<Control>, stopped: &mut bool) -> Result<()> {
+/// What the launcher has told the plant about its peers.
+struct Peers {
+    stopped: bool,
+    lost: Vec<bool>,
+    gate_lost: bool,
+    newly_lost: Vec<u32>,
+}
+
+impl Peers {
+    fn new(n: usize) -> Self {
+        Self {
+            stopped: false,
+            lost: vec![false; n],
+            gate_lost: false,
+            newly_lost: Vec::new(),
+        }
+    }
+
+    /// Whether follower `i` (0-based) has either answered or is known to be gone.
+    fn settled(&self, got: &[bool]) -> bool {
+        got.iter().zip(&self.lost).all(|(&g, &l)| g || l)
+    }
+}
+
+fn drain_controls(ctrl: &crate::ipc::Receiver<Control>, peers: &mut Peers) -> Result<()> {
     while let Some(c) = ctrl.receive()? {
-        if c.kind() == Some(ControlKind::Stop) {
-            *stopped = true;
+        match c.kind() {
+            Some(ControlKind::Stop) => peers.stopped = true,
+            Some(ControlKind::Lost) => {
+                let i = c.process as usize;
+                if c.process == PROCESS_GATE && !peers.gate_lost {
+                    peers.gate_lost = true;
+                    peers.newly_lost.push(c.process);
+                } else if (1..=peers.lost.len()).contains(&i) && !peers.lost[i - 1] {
+                    peers.lost[i - 1] = true;
+                    peers.newly_lost.push(c.process);
+                }
+            }
+            _ => {}
         }
     }
     Ok(())
+}
+
+/// Input of a follower whose controller is gone.
+fn fail_safe(loss: VehicleLoss, decel: f64, x: &Vector3<f64>, held: f64, t: f64) -> f64 {
+    match loss {
+        VehicleLoss::Hold | VehicleLoss::Abort => held,
+        // A bounded deceleration that fades out as the vehicle comes to rest.
+        VehicleLoss::Brake if x[1] > 0.0 => -decel.min(x[1] / t),
+        VehicleLoss::Brake => 0.0,
+    }
 }
 
 /// Takes every queued command: those answering step `k` are applied (and timed), older ones
@@ -327,12 +430,15 @@ fn drain_commands(
     control_loop: &mut LatencyRecorder,
     stale: &mut u64,
     invalid: &mut u64,
-    n: usize,
+    lost: &[bool],
 ) -> Result<()> {
     for (i, rx) in commands.iter().enumerate() {
         while let Some(c) = rx.receive()? {
             let now = monotonic_ns();
-            if c.vehicle as usize != i + 1 || c.vehicle as usize > n || !c.u.is_finite() {
+            if lost[i] {
+                continue;
+            }
+            if c.vehicle as usize != i + 1 || !c.u.is_finite() {
                 *invalid += 1;
                 continue;
             }

@@ -113,6 +113,19 @@ impl LatencyRecorder {
     }
 }
 
+/// A process that died during a run, and what was done about it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Fault {
+    /// `plant`, `gate` or `vehicle-<i>`.
+    pub process: String,
+    /// Control step at which the loss was handled.
+    pub step: u64,
+    /// Simulated time of that step (s).
+    pub time: f64,
+    /// What was done: `brake`, `hold`, `abort`, `links stale`, `run stopped`.
+    pub action: String,
+}
+
 /// One process's report, `processes/<name>.json` in the run folder.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct ProcessReport {
@@ -128,6 +141,9 @@ pub struct ProcessReport {
     pub notes: Vec<String>,
     /// CPU time of the process (user + system), microseconds.
     pub cpu_us: u64,
+    /// Peers lost during the run (the plant records them).
+    #[serde(default)]
+    pub faults: Vec<Fault>,
 }
 
 impl ProcessReport {

@@ -4,14 +4,15 @@ use super::report::{process_cpu_us, LatencyRecorder, ProcessReport};
 use super::{apply_realtime, die_with_parent, wire, ProcessArgs, HANDSHAKE_TIMEOUT};
 use crate::core::Follower;
 use crate::ipc::{
-    monotonic_ns, new_waitset, Command, Control, ControlKind, Pollable, RunNode, Waiter, WakeTarget,
+    monotonic_ns, new_waitset, Command, Control, ControlKind, Pollable, RunNode, TimerFd, Waiter,
+    WakeTarget,
 };
 use anyhow::{bail, Context, Result};
 
 /// Runs follower `id` until the launcher says stop.
 pub fn run(args: &ProcessArgs, id: usize) -> Result<()> {
     die_with_parent();
-    let scn = args.scenario().context("reading the run's scenario")?;
+    let (scn, settings) = args.load().context("reading the run's scenario")?;
     let n = scn.followers();
     if id == 0 || id > n {
         bail!("vehicle id {id} is not a follower of this scenario (1..={n})");
@@ -48,12 +49,13 @@ pub fn run(args: &ProcessArgs, id: usize) -> Result<()> {
 
     let mut follower = Follower::new(&scn, id);
     let notify = args.wait_mode().notifies();
+    let timer = TimerFd::new()?;
     let waitset = new_waitset()?;
     let pollables: [&dyn Pollable; 3] = [&sensor, &v2v_in, &ctrl_down];
     let mut waiter = if args.busy_poll {
         Waiter::busy(&pollables)
     } else {
-        Waiter::blocking(&waitset, &[&my_wake], None)?
+        Waiter::blocking(&waitset, &[&my_wake], Some(&timer))?
     };
     let mut v2v_latency = LatencyRecorder::new();
     let mut wake_latency = LatencyRecorder::new();
@@ -61,14 +63,34 @@ pub fn run(args: &ProcessArgs, id: usize) -> Result<()> {
     let (mut steps, mut skipped, mut invalid, mut unknown) = (0u64, 0u64, 0u64, 0u64);
     let mut last_step: Option<u64> = None;
     let mut started = false;
+    let timeout_ns = (settings.peer_timeout * 1e9) as u64;
+    let mut last_sample_ns = monotonic_ns();
     'run: loop {
+        // Bounded wait: a plant that has gone silent (crashed) stops this process too.
+        if started && !args.busy_poll {
+            waiter.set_deadline(last_sample_ns + timeout_ns)?;
+        }
         let wake = waiter.wait()?;
         if wake.terminate {
             break;
         }
+        if started && monotonic_ns() >= last_sample_ns + timeout_ns {
+            report.notes.push(format!(
+                "no sample from the plant for {:.1} s after step {:?}: stopping",
+                settings.peer_timeout, last_step
+            ));
+            eprintln!(
+                "{name}: plant silent for {:.1} s, stopping",
+                settings.peer_timeout
+            );
+            break;
+        }
         while let Some(c) = ctrl_down.receive()? {
             match c.kind() {
-                Some(ControlKind::Start) => started = true,
+                Some(ControlKind::Start) => {
+                    started = true;
+                    last_sample_ns = monotonic_ns();
+                }
                 Some(ControlKind::Stop) => break 'run,
                 _ => {}
             }
@@ -106,6 +128,7 @@ pub fn run(args: &ProcessArgs, id: usize) -> Result<()> {
             continue;
         };
         let woke = monotonic_ns();
+        last_sample_ns = woke;
         wake_latency.record_ns(woke.saturating_sub(sample.sent_ns));
         let reading = match wire::from_sample(&sample) {
             Some(r)

@@ -114,6 +114,8 @@ pub enum ControlKind {
     Heartbeat = 4,
     /// Process -> launcher: finished the last step.
     Done = 5,
+    /// Launcher -> all: the process named by `Control::process` is gone (crashed or killed).
+    Lost = 6,
 }
 
 impl ControlKind {
@@ -125,6 +127,7 @@ impl ControlKind {
             3 => Some(Self::Stop),
             4 => Some(Self::Heartbeat),
             5 => Some(Self::Done),
+            6 => Some(Self::Lost),
             _ => None,
         }
     }

@@ -273,6 +273,26 @@ impl<'a> Waiter<'a> {
                 listeners,
                 timer,
             } => {
+                // iceoryx2 0.10's event can lose a wake-up: a drain that races a notifier
+                // leaves the listener "notified" with an empty socket, and later notifiers
+                // then skip the socket write, so epoll never fires again. Draining before
+                // every block resets that state; if it found events, the caller has work and
+                // must not block.
+                let mut pending = 0;
+                for (l, _) in listeners.iter() {
+                    pending += l.drain()?;
+                }
+                if pending > 0 {
+                    wake.notified = true;
+                    if self.deadline_ns.is_some_and(|d| monotonic_ns() >= d) {
+                        if let Some((t, _)) = timer {
+                            t.consume()?;
+                        }
+                        wake.deadline_reached = true;
+                        self.deadline_ns = None;
+                    }
+                    return Ok(wake);
+                }
                 let mut fired: u64 = 0;
                 let mut timer_fired = false;
                 let timer_id = timer.as_ref().map(|(_, (id, _))| id);

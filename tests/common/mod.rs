@@ -1,0 +1,94 @@
+//! Helpers shared by the tests that start emulator processes.
+#![allow(dead_code)]
+
+use platoon_emu::ipc::{list_prefix_files, CleanupGuard, RunPrefix};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// A unique run id and output folder per test; removes the run's iceoryx2 files and the
+/// folder when dropped, also when the test fails.
+pub struct RunGuard {
+    /// Run id passed to `--run-id`.
+    pub run_id: String,
+    /// Output folder.
+    pub out: PathBuf,
+    _cleanup: CleanupGuard,
+}
+
+impl RunGuard {
+    /// Guard for a test named `name`.
+    pub fn new(name: &str) -> Self {
+        let run_id = format!("pet_{}_{}_", name, std::process::id());
+        let prefix = RunPrefix::new(&run_id).unwrap_or_else(|e| panic!("{e}"));
+        let out = std::env::temp_dir().join(format!("platoon-test-{run_id}"));
+        let _ = std::fs::remove_dir_all(&out);
+        Self {
+            run_id,
+            out,
+            _cleanup: CleanupGuard::new(prefix),
+        }
+    }
+
+    /// Files of this run still in /dev/shm or /tmp/iceoryx2.
+    pub fn leftovers(&self) -> Vec<PathBuf> {
+        RunPrefix::new(&self.run_id)
+            .ok()
+            .and_then(|p| list_prefix_files(&p).ok())
+            .unwrap_or_default()
+    }
+}
+
+impl Drop for RunGuard {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.out);
+    }
+}
+
+/// Path of a file in the repository.
+pub fn repo(path: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(path)
+}
+
+/// Runs `platoon` with arguments.
+pub fn platoon(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_platoon"))
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot start platoon: {e}"))
+}
+
+/// Reads a JSON file.
+pub fn json(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// A copy of a thesis scenario with a shorter duration, written into `dir`.
+pub fn short_scenario(dir: &Path, case: &str, duration: f64) -> PathBuf {
+    let text = std::fs::read_to_string(repo(&format!("config/thesis_{case}.toml")))
+        .unwrap_or_else(|e| panic!("{e}"))
+        .replace("duration = 65.0", &format!("duration = {duration:?}"));
+    std::fs::create_dir_all(dir).unwrap_or_else(|e| panic!("{e}"));
+    let path = dir.join(format!("{case}-{duration}.toml"));
+    std::fs::write(&path, text).unwrap_or_else(|e| panic!("{e}"));
+    path
+}
+
+/// Asserts two text files are equal, reporting only the first differing line.
+pub fn assert_same_lines(a: &Path, b: &Path) {
+    let ta = std::fs::read_to_string(a).unwrap_or_else(|e| panic!("{}: {e}", a.display()));
+    let tb = std::fs::read_to_string(b).unwrap_or_else(|e| panic!("{}: {e}", b.display()));
+    let (la, lb): (Vec<&str>, Vec<&str>) = (ta.lines().collect(), tb.lines().collect());
+    if let Some(i) = (0..la.len().max(lb.len())).find(|&i| la.get(i) != lb.get(i)) {
+        panic!(
+            "{} and {} differ at line {} ({} vs {} lines):\n  {:?}\n  {:?}",
+            a.display(),
+            b.display(),
+            i + 1,
+            la.len(),
+            lb.len(),
+            la.get(i),
+            lb.get(i)
+        );
+    }
+}
