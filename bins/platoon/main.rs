@@ -10,6 +10,8 @@ use platoon_emu::sim;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+mod bench;
+
 #[derive(Parser)]
 #[command(
     name = "platoon",
@@ -75,6 +77,8 @@ enum Command {
         #[arg(long)]
         external: Vec<usize>,
     },
+    /// Latency benchmarks: IPC round trips, the 1 kHz emulator cycle, simulator timing.
+    Bench(bench::BenchArgs),
 }
 
 /// Input the user must fix: exit code 2.
@@ -219,6 +223,7 @@ fn main() -> ExitCode {
             };
             cmd_run(&opts)
         })(),
+        Command::Bench(args) => bench::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

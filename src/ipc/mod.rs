@@ -35,7 +35,7 @@ pub use cleanup::{
     cleanup_dead_nodes, list_prefix_files, remove_prefix_files, restrict_file_modes, CleanupGuard,
     DeadNodeReport, SHM_DIR,
 };
-pub use clock::monotonic_ns;
+pub use clock::{monotonic_ns, own_cpu_ns, process_cpu_ns};
 pub use names::{
     unique_run_id, RunPrefix, ServiceNames, WakeTarget, PROCESS_GATE, PROCESS_LAUNCHER,
     PROCESS_PLANT,

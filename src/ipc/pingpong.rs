@@ -5,7 +5,7 @@
 //! executable, started with [`CHILD_ENV`] set to the run prefix.
 
 use super::cleanup::CleanupGuard;
-use super::clock::monotonic_ns;
+use super::clock::{monotonic_ns, own_cpu_ns, process_cpu_ns};
 use super::names::{RunPrefix, ServiceNames, WakeTarget};
 use super::packets::V2vPacket;
 use super::ports::RunNode;
@@ -118,6 +118,28 @@ fn child_exited(child: &mut Child) -> Result<(), IpcError> {
     }
 }
 
+/// What [`run_parent_with`] measures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PingPongOptions {
+    /// Measured round trips.
+    pub iterations: usize,
+    /// Unmeasured round trips before (caches, page faults, scheduler settle).
+    pub warmup: usize,
+    /// Wait strategy of both sides.
+    pub mode: WaitMode,
+}
+
+/// Raw result of [`run_parent_with`]: every measured round trip plus both sides' CPU time.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PingPongRun {
+    /// Round-trip times in ns, in measurement order.
+    pub rtts_ns: Vec<u64>,
+    /// CPU time of this process during the measured round trips, ns.
+    pub own_cpu_ns: u64,
+    /// CPU time of the child during the measured round trips, ns (`None` if unreadable).
+    pub peer_cpu_ns: Option<u64>,
+}
+
 /// Spawns `exe child_args…` as the child and measures `iterations` V2V round trips.
 pub fn run_parent(
     exe: &Path,
@@ -125,6 +147,36 @@ pub fn run_parent(
     iterations: usize,
     mode: WaitMode,
 ) -> Result<PingPongStats, IpcError> {
+    let opts = PingPongOptions {
+        iterations,
+        warmup: WARMUP,
+        mode,
+    };
+    let mut rtts = run_parent_with(exe, child_args, &opts)?.rtts_ns;
+    rtts.sort_unstable();
+    let pct = |q: f64| -> f64 {
+        if rtts.is_empty() {
+            return 0.0;
+        }
+        let idx = ((rtts.len() - 1) as f64 * q).round() as usize;
+        rtts[idx.min(rtts.len() - 1)] as f64 / 1000.0
+    };
+    Ok(PingPongStats {
+        iterations: rtts.len(),
+        p50_us: pct(0.5),
+        p99_us: pct(0.99),
+        max_us: pct(1.0),
+    })
+}
+
+/// Like [`run_parent`], with a chosen warm-up, returning every sample and the CPU time of
+/// both processes (the `emulator` variant of `platoon bench ipc`).
+pub fn run_parent_with(
+    exe: &Path,
+    child_args: &[&str],
+    opts: &PingPongOptions,
+) -> Result<PingPongRun, IpcError> {
+    let mode = opts.mode;
     let prefix = RunPrefix::unique();
     let _guard = CleanupGuard::new(prefix.clone());
     let node = RunNode::new(ServiceNames::new(prefix.clone(), 1), "pingpong_vehicle")?;
@@ -143,7 +195,7 @@ pub fn run_parent(
             path: exe.display().to_string(),
             source: e,
         })?;
-    let result = parent_loop(&mut child, &down, &wake, &up, &notify, iterations, mode);
+    let result = parent_loop(&mut child, &down, &wake, &up, &notify, opts);
     match result {
         Ok(stats) => {
             let deadline = Instant::now() + HANDSHAKE;
@@ -176,9 +228,9 @@ fn parent_loop(
     wake: &super::WakeListener,
     up: &super::Sender<V2vPacket>,
     notify: &super::WakeNotifier,
-    iterations: usize,
-    mode: WaitMode,
-) -> Result<PingPongStats, IpcError> {
+    opts: &PingPongOptions,
+) -> Result<PingPongRun, IpcError> {
+    let (mode, iterations, warmup) = (opts.mode, opts.iterations, opts.warmup);
     // handshake, watching for an early child death
     let start = Instant::now();
     loop {
@@ -207,7 +259,12 @@ fn parent_loop(
         WaitMode::BusyPoll => Waiter::busy(&[down as &dyn Pollable]),
     };
     let mut rtts = Vec::with_capacity(iterations);
-    for k in 0..(WARMUP + iterations) as u64 {
+    let peer = child.id();
+    let mut cpu0 = (own_cpu_ns(), process_cpu_ns(peer));
+    for k in 0..(warmup + iterations) as u64 {
+        if k as usize == warmup {
+            cpu0 = (own_cpu_ns(), process_cpu_ns(peer));
+        }
         let t0 = monotonic_ns();
         up.send(V2vPacket {
             sender: 1,
@@ -236,10 +293,11 @@ fn parent_loop(
             }
         }
         let t1 = monotonic_ns();
-        if k as usize >= WARMUP {
+        if k as usize >= warmup {
             rtts.push(t1.saturating_sub(t0));
         }
     }
+    let cpu1 = (own_cpu_ns(), process_cpu_ns(peer));
     up.send(V2vPacket {
         sender: 1,
         step: STOP_STEP,
@@ -248,18 +306,9 @@ fn parent_loop(
     if mode.notifies() {
         notify.notify()?;
     }
-    rtts.sort_unstable();
-    let pct = |q: f64| -> f64 {
-        if rtts.is_empty() {
-            return 0.0;
-        }
-        let idx = ((rtts.len() - 1) as f64 * q).round() as usize;
-        rtts[idx.min(rtts.len() - 1)] as f64 / 1000.0
-    };
-    Ok(PingPongStats {
-        iterations: rtts.len(),
-        p50_us: pct(0.5),
-        p99_us: pct(0.99),
-        max_us: pct(1.0),
+    Ok(PingPongRun {
+        rtts_ns: rtts,
+        own_cpu_ns: cpu1.0.saturating_sub(cpu0.0),
+        peer_cpu_ns: cpu1.1.zip(cpu0.1).map(|(b, a)| b.saturating_sub(a)),
     })
 }

@@ -1,0 +1,140 @@
+//! `platoon bench`: the CLI shell over `platoon_emu::bench` (ipc, loop, sim, hidden peer).
+
+use super::UserError;
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use platoon_emu::bench::{cycle, ipc, sim, BenchError, BenchReport};
+use std::path::{Path, PathBuf};
+
+/// Latency benchmarks of the emulator against its alternatives.
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    #[command(subcommand)]
+    kind: Kind,
+}
+
+#[derive(Debug, Subcommand)]
+enum Kind {
+    /// Round-trip ping-pong: emulator path, raw iceoryx2, Unix/UDP sockets, crossbeam.
+    Ipc {
+        /// Output folder (bench.json, bench-meta.json, bench.md).
+        #[arg(long, default_value = "out/bench/ipc")]
+        out: PathBuf,
+        /// Measured round trips per variant (>= 10000 for a meaningful p99.9).
+        #[arg(long, default_value_t = 20_000)]
+        samples: usize,
+        /// Unmeasured round trips before each variant.
+        #[arg(long, default_value_t = 1_000)]
+        warmup: usize,
+        /// Only these variants: families (emulator, iceoryx2-busy, iceoryx2-waitset,
+        /// unix-dgram, udp, crossbeam, crossbeam-spin) or id prefixes (udp/blocking/64B).
+        #[arg(long, value_delimiter = ',')]
+        only: Vec<String>,
+    },
+    /// The full emulator cycle at 1 kHz, plain and with SCHED_FIFO + pinning, and a bare tick.
+    Loop {
+        /// Output folder.
+        #[arg(long, default_value = "out/bench/loop")]
+        out: PathBuf,
+        /// Number of followers.
+        #[arg(long, default_value_t = 6)]
+        followers: usize,
+        /// Emulated seconds per configuration.
+        #[arg(long, default_value_t = 10.0)]
+        duration: f64,
+        /// Cycles per configuration (overrides --duration; 1 cycle = 1 ms).
+        #[arg(long)]
+        samples: Option<u64>,
+        /// SCHED_FIFO priority of the fifo-pin configuration.
+        #[arg(long, default_value_t = 50)]
+        fifo: i32,
+        /// Only these configurations: default, fifo-pin.
+        #[arg(long, value_delimiter = ',')]
+        only: Vec<String>,
+    },
+    /// Offline simulator timing: thesis run and N = 10, 100, 1000.
+    Sim {
+        /// Output folder.
+        #[arg(long, default_value = "out/bench/sim")]
+        out: PathBuf,
+        /// Measured runs per case.
+        #[arg(long, default_value_t = 10)]
+        samples: usize,
+        /// Only these cases: sim-thesis, sim-n10, sim-n100, sim-n1000.
+        #[arg(long, value_delimiter = ',')]
+        only: Vec<String>,
+    },
+    /// The peer side of `bench ipc` (started by it).
+    #[command(hide = true)]
+    Peer {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
+}
+
+/// Usage mistakes become `UserError` (exit code 2).
+fn user(e: BenchError) -> anyhow::Error {
+    match e {
+        BenchError::Usage(m) => UserError(m).into(),
+        BenchError::Config(c) => c.into(),
+        other => other.into(),
+    }
+}
+
+fn finish(report: &BenchReport, out: &Path) -> Result<()> {
+    let md = report.write(out).map_err(user)?;
+    print!("{}\n{}", report.table(), report.conclusions());
+    println!(
+        "written: {} and {}",
+        out.join("bench.json").display(),
+        md.display()
+    );
+    Ok(())
+}
+
+/// Runs `platoon bench …`.
+pub fn run(args: BenchArgs) -> Result<()> {
+    let command = std::env::args().collect::<Vec<_>>().join(" ");
+    match args.kind {
+        Kind::Ipc {
+            out,
+            samples,
+            warmup,
+            only,
+        } => {
+            let exe = std::env::current_exe().context("locating the platoon binary")?;
+            let opts = ipc::IpcOptions {
+                exe,
+                peer_args: vec!["bench".into(), "peer".into()],
+                samples,
+                warmup,
+                only,
+            };
+            let report = ipc::bench(&opts, &command).map_err(user)?;
+            finish(&report, &out)
+        }
+        Kind::Loop {
+            out,
+            followers,
+            duration,
+            samples,
+            fifo,
+            only,
+        } => {
+            let opts = cycle::LoopOptions {
+                out: out.clone(),
+                followers,
+                duration_s: samples.map_or(duration, |s| s as f64 / 1000.0),
+                fifo,
+                only,
+            };
+            let report = cycle::bench(&opts, &command).map_err(user)?;
+            finish(&report, &out)
+        }
+        Kind::Sim { out, samples, only } => {
+            let report = sim::bench(&sim::SimOptions { samples, only }, &command).map_err(user)?;
+            finish(&report, &out)
+        }
+        Kind::Peer { args } => Ok(ipc::peer_main(&args).map_err(user)?),
+    }
+}

@@ -1,0 +1,335 @@
+//! `platoon bench loop`: the full emulator cycle (plant -> every vehicle -> gate -> plant) at
+//! 1 kHz through [`launcher::run`], next to a bare 1 kHz timerfd tick measured alone with the
+//! same scheduling, so the emulator's jitter can be told apart from the machine's.
+
+use super::{
+    check_selectors, selected, BenchEntry, BenchError, BenchReport, Environment, Ratio, Target,
+};
+use crate::config::parse_scenario_file;
+use crate::emulator::launcher::{self, RunOptions};
+use crate::emulator::report::LatencyRecorder;
+use crate::ipc::monotonic_ns;
+use std::path::PathBuf;
+
+/// Run configurations: plain, and SCHED_FIFO plus pinning.
+pub const CONFIGS: [&str; 2] = ["default", "fifo-pin"];
+
+/// The scenario every loop bench starts from (only N, rates and duration are changed).
+const BASE: &str = include_str!("../../config/thesis_no_attack.toml");
+const BASE_FILE: &str = "config/thesis_no_attack.toml";
+
+/// What `platoon bench loop` was asked to do.
+#[derive(Debug, Clone)]
+pub struct LoopOptions {
+    /// Output folder (each configuration's emulator run goes to `out/<config>/`).
+    pub out: PathBuf,
+    /// Number of followers N.
+    pub followers: usize,
+    /// Emulated seconds per configuration.
+    pub duration_s: f64,
+    /// SCHED_FIFO priority of the `fifo-pin` configuration.
+    pub fifo: i32,
+    /// `--only` selectors ([`CONFIGS`]); empty = all.
+    pub only: Vec<String>,
+}
+
+/// The 1 kHz scenario with `n` followers and `duration_s` seconds, as TOML text.
+pub fn scenario_text(n: usize, duration_s: f64) -> Result<String, BenchError> {
+    let mut raw = parse_scenario_file(BASE, BASE_FILE)?;
+    raw.scenario.name = format!("bench-loop-n{n}");
+    raw.scenario.duration = (duration_s * 1000.0).round() / 1000.0;
+    raw.scenario.plant_dt = 0.001;
+    raw.scenario.control_dt = 0.001;
+    raw.scenario.v2v_dt = Some(0.001);
+    raw.platoon.followers = n as i64;
+    raw.platoon.initial_positions = Some(
+        (1..=n)
+            .map(|i| -(i as f64) * raw.platoon.gap - 1.0)
+            .collect(),
+    );
+    raw.platoon.initial_speeds = None;
+    raw.vehicle.taus = None;
+    toml::to_string(&raw).map_err(|e| BenchError::Write {
+        path: "bench loop scenario".into(),
+        reason: e.to_string(),
+    })
+}
+
+/// Lateness of a bare blocking timerfd loop at 1 kHz (absolute deadlines), `ticks` ticks.
+pub fn bare_tick(ticks: u64, period_ns: u64) -> Result<LatencyRecorder, BenchError> {
+    // SAFETY: plain system call without pointers.
+    let fd = unsafe { libc::timerfd_create(libc::CLOCK_MONOTONIC, libc::TFD_CLOEXEC) };
+    if fd < 0 {
+        return Err(BenchError::io(
+            "timerfd_create",
+            std::io::Error::last_os_error(),
+        ));
+    }
+    let result = (|| {
+        let mut rec = LatencyRecorder::new();
+        let t0 = monotonic_ns() + 10 * period_ns;
+        for k in 0..ticks {
+            let deadline = t0 + k * period_ns;
+            let spec = libc::itimerspec {
+                it_interval: libc::timespec {
+                    tv_sec: 0,
+                    tv_nsec: 0,
+                },
+                it_value: libc::timespec {
+                    tv_sec: (deadline / 1_000_000_000) as libc::time_t,
+                    tv_nsec: (deadline % 1_000_000_000) as libc::c_long,
+                },
+            };
+            // SAFETY: valid itimerspec, null old value.
+            let rc = unsafe {
+                libc::timerfd_settime(fd, libc::TFD_TIMER_ABSTIME, &spec, std::ptr::null_mut())
+            };
+            if rc < 0 {
+                return Err(BenchError::io(
+                    "timerfd_settime",
+                    std::io::Error::last_os_error(),
+                ));
+            }
+            let mut count = 0u64;
+            // SAFETY: reads 8 bytes into a u64 we own; blocks until the deadline.
+            let n = unsafe { libc::read(fd, (&mut count as *mut u64).cast(), 8) };
+            if n < 0 {
+                let e = std::io::Error::last_os_error();
+                if e.kind() == std::io::ErrorKind::Interrupted {
+                    continue;
+                }
+                return Err(BenchError::io("read(timerfd)", e));
+            }
+            rec.record_ns(monotonic_ns().saturating_sub(deadline));
+        }
+        Ok(rec)
+    })();
+    // SAFETY: closes the descriptor we created.
+    unsafe { libc::close(fd) };
+    result
+}
+
+/// [`bare_tick`] on a thread with the given pin and SCHED_FIFO priority (refusals are notes).
+fn bare_tick_with(
+    ticks: u64,
+    pin: Option<usize>,
+    fifo: Option<i32>,
+) -> Result<(LatencyRecorder, Vec<String>), BenchError> {
+    std::thread::scope(|s| {
+        s.spawn(move || {
+            let notes = crate::emulator::apply_realtime(pin, fifo);
+            bare_tick(ticks, 1_000_000).map(|r| (r, notes))
+        })
+        .join()
+        .map_err(|_| BenchError::Peer("bare-tick thread panicked".into()))?
+    })
+}
+
+/// Runs every selected configuration and returns the report.
+pub fn bench(opts: &LoopOptions, command: &str) -> Result<BenchReport, BenchError> {
+    check_selectors(&opts.only, &CONFIGS)?;
+    if opts.followers == 0 || opts.followers > crate::config::MAX_FOLLOWERS {
+        return Err(BenchError::Usage(format!(
+            "--followers must be 1..={}, got {}",
+            crate::config::MAX_FOLLOWERS,
+            opts.followers
+        )));
+    }
+    if !(opts.duration_s.is_finite() && opts.duration_s >= 0.01) {
+        return Err(BenchError::Usage(format!(
+            "--duration must be at least 0.01 s, got {}",
+            opts.duration_s
+        )));
+    }
+    std::fs::create_dir_all(&opts.out).map_err(|e| BenchError::Write {
+        path: opts.out.display().to_string(),
+        reason: e.to_string(),
+    })?;
+    let scenario = opts.out.join("loop-scenario.toml");
+    std::fs::write(&scenario, scenario_text(opts.followers, opts.duration_s)?).map_err(|e| {
+        BenchError::Write {
+            path: scenario.display().to_string(),
+            reason: e.to_string(),
+        }
+    })?;
+    let n = opts.followers;
+    let mut env = Environment::begin();
+    let mut entries = Vec::new();
+    let mut ratios = Vec::new();
+    let mut targets = Vec::new();
+    let mut notes = vec![format!(
+        "scenario: {BASE_FILE} with N = {n}, plant_dt = control_dt = v2v_dt = 1 ms, {} s; \
+         control_loop = sample published -> command received by the plant (one sample per \
+         vehicle and step), the emulator's cycle; bare_tick = lateness of a lone blocking \
+         timerfd loop at 1 kHz with the same scheduling; jitter = p99 - p50",
+        opts.duration_s
+    )];
+    for config in CONFIGS {
+        if !selected(&opts.only, config, config) {
+            continue;
+        }
+        let rt = config == "fifo-pin";
+        let fifo = rt.then_some(opts.fifo);
+        let ticks = (opts.duration_s * 1000.0).round() as u64;
+        let (tick, tick_notes) = bare_tick_with(ticks, rt.then_some(0), fifo)?;
+        for t in tick_notes {
+            notes.push(format!("{config} bare tick: {t}"));
+        }
+        let run_opts = RunOptions {
+            scenario: scenario.clone(),
+            out: opts.out.join(config),
+            strategy: None,
+            lockstep: false,
+            control_rate: None,
+            plant_rate: None,
+            speed: 1.0,
+            busy_poll: false,
+            pin: rt,
+            fifo,
+            run_id: None,
+            external: Vec::new(),
+            progress: false,
+        };
+        let run = launcher::run(&run_opts).map_err(BenchError::Emulator)?;
+        let s = &run.summary;
+        let steps = run.scenario.timing.steps.max(1);
+        let emu = s.emulator.clone().unwrap_or_default();
+        let cpu_us = emu
+            .get("cpu_us_total")
+            .and_then(|v| v.as_u64())
+            .unwrap_or(0);
+        if let Some(procs) = emu.get("processes").and_then(|p| p.as_array()) {
+            let mut seen = std::collections::BTreeSet::new();
+            for p in procs {
+                for note in p
+                    .get("notes")
+                    .and_then(|v| v.as_array())
+                    .into_iter()
+                    .flatten()
+                {
+                    if let Some(t) = note.as_str() {
+                        if seen.insert(t.to_string()) {
+                            notes.push(format!("{config}: {t}"));
+                        }
+                    }
+                }
+            }
+        }
+        let misses = s.deadline_misses.unwrap_or(0);
+        let commands = steps * n as u64;
+        let mut cycle = None;
+        for (path, l) in s.latency.iter().flatten() {
+            let mut e = BenchEntry {
+                name: path.clone(),
+                id: format!("{config}/{path}"),
+                wait: Some("blocking".into()),
+                bytes: None,
+                config: Some(config.into()),
+                p50_us: l.p50,
+                p90_us: l.p90,
+                p99_us: l.p99,
+                p999_us: l.p999,
+                max_us: l.max,
+                samples: l.samples,
+                cpu_us_per_op: None,
+                misses: None,
+                note: None,
+            };
+            if path == "control_loop" {
+                e.cpu_us_per_op = Some(cpu_us as f64 / steps as f64);
+                e.misses = Some(misses);
+                e.note = Some(format!(
+                    "{misses} of {commands} commands missed their period; CPU us/op = all \
+                     {} processes per 1 ms cycle",
+                    n + 2
+                ));
+                cycle = Some(e.clone());
+            }
+            entries.push(e);
+        }
+        let mut t = BenchEntry::from_recorder("bare_tick", format!("{config}/bare_tick"), &tick);
+        t.config = Some(config.into());
+        t.wait = Some("blocking".into());
+        let tick_lateness = entries
+            .iter()
+            .find(|e| e.id == format!("{config}/plant_tick_lateness"))
+            .cloned();
+        if let Some(c) = &cycle {
+            let jitter_tick = (t.p99_us - t.p50_us).max(0.001);
+            ratios.push(Ratio {
+                what: format!(
+                    "{config}: emulator cycle jitter (control_loop p99 - p50) / bare tick jitter"
+                ),
+                numerator: c.id.clone(),
+                denominator: t.id.clone(),
+                value: (c.p99_us - c.p50_us) / jitter_tick,
+                target: None,
+            });
+            targets.push(Target {
+                what: format!("{config}: control_loop p50 (N = {n}, 1 kHz)"),
+                value: c.p50_us,
+                limit: 100.0,
+                unit: "us".into(),
+            });
+            targets.push(Target {
+                what: format!("{config}: control_loop p99"),
+                value: c.p99_us,
+                limit: 250.0,
+                unit: "us".into(),
+            });
+            targets.push(Target {
+                what: format!("{config}: missed commands"),
+                value: misses as f64 * 100.0 / commands as f64,
+                limit: 0.1,
+                unit: "%".into(),
+            });
+        }
+        if let Some(p) = &tick_lateness {
+            if t.p99_us > 0.0 {
+                ratios.push(Ratio {
+                    what: format!("{config}: plant tick lateness p99 / bare tick lateness p99"),
+                    numerator: p.id.clone(),
+                    denominator: t.id.clone(),
+                    value: p.p99_us / t.p99_us,
+                    target: None,
+                });
+            }
+        }
+        entries.push(t);
+    }
+    env.finish();
+    let warnings = env.warnings();
+    Ok(BenchReport {
+        bench: "loop".into(),
+        command: command.into(),
+        environment: env,
+        entries,
+        ratios,
+        targets,
+        warnings,
+        notes,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn generated_scenario_validates() {
+        let text = scenario_text(6, 0.5).unwrap_or_default();
+        let scn = crate::config::parse_scenario(&text, "generated");
+        let scn = match scn {
+            Ok(s) => s,
+            Err(e) => panic!("{e}"),
+        };
+        assert_eq!(scn.followers(), 6);
+        assert_eq!(scn.timing.steps, 500);
+    }
+
+    #[test]
+    fn bare_tick_records_every_tick() {
+        let r = bare_tick(20, 200_000).unwrap_or_default();
+        assert_eq!(r.len(), 20);
+    }
+}
