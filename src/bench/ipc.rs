@@ -36,6 +36,10 @@ const STOP: u64 = u64::MAX;
 const REPLY_TIMEOUT: Duration = Duration::from_secs(2);
 const IDLE_TIMEOUT: Duration = Duration::from_secs(10);
 const HANDSHAKE: Duration = Duration::from_secs(10);
+/// Measurement rounds per variant (each with a fresh peer).
+const ROUNDS: usize = 4;
+/// Least warm-up per round.
+const MIN_WARMUP: usize = 50;
 
 /// Transport families, in report order.
 pub const FAMILIES: [&str; 7] = [
@@ -188,14 +192,53 @@ pub fn bench(opts: &IpcOptions, command: &str) -> Result<BenchReport, BenchError
         .filter(|v| selected(&opts.only, v.family, &v.id()))
         .collect();
     let mut env = Environment::begin();
-    let mut entries = Vec::new();
-    for v in chosen {
-        let (parent_cpu, peer_cpu) = match v.placement {
+    // Rounds with a fresh peer each, the variants of one placement interleaved and the order
+    // reversed every other round: load drifts and the scheduler's placement of a new process
+    // then hit every variant alike, which keeps the same-run ratios fair on a busy machine.
+    let rounds = ROUNDS.min(opts.samples).max(1);
+    let mut acc: Vec<Option<Sampled>> = vec![None; chosen.len()];
+    for placement in [Placement::Unpinned, Placement::SameCpu, Placement::OtherCpu] {
+        let group: Vec<usize> = (0..chosen.len())
+            .filter(|&i| chosen[i].placement == placement)
+            .collect();
+        let (parent_cpu, peer_cpu) = match placement {
             Placement::Unpinned => (None, None),
             Placement::SameCpu => (Some(cpus[0]), Some(cpus[0])),
             Placement::OtherCpu => (Some(cpus[0]), cpus.get(1).copied()),
         };
-        let s = on_thread(parent_cpu, || run_variant(v, peer_cpu, opts))?;
+        for r in 0..rounds {
+            let round = IpcOptions {
+                samples: opts.samples / rounds
+                    + if r + 1 == rounds {
+                        opts.samples % rounds
+                    } else {
+                        0
+                    },
+                warmup: (opts.warmup / rounds).max(MIN_WARMUP.min(opts.warmup)),
+                ..opts.clone()
+            };
+            let mut order = group.clone();
+            if r % 2 == 1 {
+                order.reverse();
+            }
+            for i in order {
+                let v = chosen[i];
+                let s = on_thread(parent_cpu, || run_variant(v, peer_cpu, &round))?;
+                acc[i] = Some(match acc[i].take() {
+                    None => s,
+                    Some(mut a) => {
+                        a.rtts.merge(&s.rtts);
+                        a.own_cpu_ns += s.own_cpu_ns;
+                        a.peer_cpu_ns = a.peer_cpu_ns.zip(s.peer_cpu_ns).map(|(x, y)| x + y);
+                        a
+                    }
+                });
+            }
+        }
+    }
+    let mut entries = Vec::new();
+    for (v, s) in chosen.iter().zip(acc) {
+        let Some(s) = s else { continue };
         let mut e = BenchEntry::from_recorder(v.family, v.id(), &s.rtts);
         e.wait = Some(if v.busy { "busy" } else { "blocking" }.into());
         e.bytes = Some(v.bytes);
@@ -228,6 +271,12 @@ pub fn bench(opts: &IpcOptions, command: &str) -> Result<BenchReport, BenchError
              has_samples); the other variants send 64 B or 4096 B"
                 .into(),
             "CPU us/op = CPU time of both sides (process CPU clocks) per round trip".into(),
+            format!(
+                "each variant runs in {rounds} rounds with a fresh peer, the variants of one \
+                 placement interleaved (order reversed every other round), warm-up {} round \
+                 trips per round",
+                (opts.warmup / rounds).max(MIN_WARMUP.min(opts.warmup))
+            ),
             "spinning variants are not run on a single CPU (they would measure the time slice)"
                 .into(),
         ],
