@@ -180,6 +180,19 @@ fn cmd_run(opts: &RunOptions) -> Result<()> {
     let run = launcher::run(opts)?;
     print_summary(&run.summary, &opts.out);
     print!("{}", run.latency_table);
+    if !run.faults.is_empty() {
+        for f in &run.faults {
+            eprintln!(
+                "fault: {} lost at step {} (t = {:.3} s): {}",
+                f.process, f.step, f.time, f.action
+            );
+        }
+        anyhow::bail!(
+            "{} process(es) lost during the run; outputs up to the end are in {}",
+            run.faults.len(),
+            opts.out.display()
+        );
+    }
     Ok(())
 }
 

@@ -2,7 +2,7 @@
 //! runs the start-up handshake, waits, collects every report, writes the same outputs as
 //! `platoon sim` plus the latency report, and removes every shared-memory file of the run.
 
-use super::report::{LatencyRecorder, ProcessReport};
+use super::report::{Fault, LatencyRecorder, ProcessReport};
 use super::stream::{read_stream, STREAM_FILE};
 use super::{ProcessArgs, SCENARIO_FILE};
 use crate::config::{load_scenario_file, validate, ConfigError, ScenarioFile};
@@ -10,7 +10,7 @@ use crate::core::{RunMetrics, Scenario, Strategy, Trajectory};
 use crate::ipc::{
     cleanup_dead_nodes, monotonic_ns, new_waitset, remove_prefix_files, restrict_file_modes,
     unique_run_id, Control, ControlKind, RunNode, RunPrefix, ServiceNames, TimerFd, Waiter,
-    WakeTarget, PROCESS_LAUNCHER, PROCESS_PLANT,
+    WakeTarget, PROCESS_GATE, PROCESS_LAUNCHER, PROCESS_PLANT,
 };
 use crate::output::{self, plot, LatencyStats, Summary};
 use anyhow::{bail, Context, Result};
@@ -63,6 +63,8 @@ pub struct EmulatorRun {
     pub summary: Summary,
     /// The readable latency table.
     pub latency_table: String,
+    /// Processes lost during the run (the launcher exits non-zero when there are any).
+    pub faults: Vec<Fault>,
 }
 
 /// Applies the command-line overrides to the file and validates the result.
@@ -244,6 +246,11 @@ fn run_with_prefix(
     };
     let outcome = (|| -> Result<EmulatorRun> {
         start(&mut procs)?;
+        let pids: BTreeMap<&str, u32> = procs
+            .iter()
+            .map(|p| (p.name.as_str(), p.child.id()))
+            .collect();
+        output::write_json(run_dir, "pids.json", &pids)?;
         for &i in &opts.external {
             let mut a = args.to_args();
             a.push("--id".into());
@@ -285,6 +292,9 @@ fn run_with_prefix(
         broadcast(ControlKind::Start)?;
         let mut interrupted = false;
         let mut plant_done = false;
+        let mut lost = std::collections::BTreeSet::new();
+        let mut plant_lost: Option<Fault> = None;
+        let mut last_step = 0u64;
         let mut last_print = Instant::now();
         let duration = scn.timing.duration;
         while !plant_done {
@@ -298,6 +308,7 @@ fn run_with_prefix(
                 match (c.kind(), c.process) {
                     (Some(ControlKind::Done), PROCESS_PLANT) => plant_done = true,
                     (Some(ControlKind::Heartbeat), PROCESS_PLANT) => {
+                        last_step = c.step;
                         if opts.progress && last_print.elapsed() > Duration::from_millis(500) {
                             let t = scn.timing.time_of(c.step);
                             eprint!("\r  t = {t:7.2} / {duration:.2} s");
@@ -308,13 +319,44 @@ fn run_with_prefix(
                     _ => {}
                 }
             }
-            if let Err(e) = check_children(&mut procs, run_dir) {
-                if !plant_done {
-                    eprintln!();
-                    broadcast(ControlKind::Stop)?;
-                    stop_all(&mut procs);
-                    return Err(e);
+            // A process that exits before the plant is done has crashed or been killed.
+            for (name, status) in reap(&mut procs, &mut lost) {
+                let step = last_step;
+                eprintln!(
+                    "\n{name} exited during the run ({status}) near step {step} (t = {:.2} s)",
+                    scn.timing.time_of(step)
+                );
+                let id = match name.as_str() {
+                    "plant" => None,
+                    "gate" => Some(PROCESS_GATE),
+                    v => v
+                        .strip_prefix("vehicle-")
+                        .and_then(|i| i.parse::<u32>().ok()),
+                };
+                match id {
+                    None => {
+                        plant_lost = Some(Fault {
+                            process: name.clone(),
+                            step,
+                            time: scn.timing.time_of(step),
+                            action: "run stopped".into(),
+                        });
+                    }
+                    Some(id) => {
+                        ctrl_down.send(Control::new(
+                            ControlKind::Lost,
+                            id,
+                            step,
+                            monotonic_ns(),
+                        ))?;
+                        for w in &wakes {
+                            w.notify()?;
+                        }
+                    }
                 }
+            }
+            if plant_lost.is_some() {
+                break;
             }
         }
         if opts.progress {
@@ -331,6 +373,7 @@ fn run_with_prefix(
             run_id,
             &procs,
             opts.lockstep,
+            plant_lost,
         )
     })();
     if outcome.is_err() {
@@ -361,6 +404,24 @@ fn check_children(procs: &mut [Proc], run_dir: &Path) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// Children that have exited since the last call (any status), by name.
+fn reap(
+    procs: &mut [Proc],
+    lost: &mut std::collections::BTreeSet<String>,
+) -> Vec<(String, std::process::ExitStatus)> {
+    let mut out = Vec::new();
+    for p in procs.iter_mut() {
+        if lost.contains(&p.name) {
+            continue;
+        }
+        if let Ok(Some(status)) = p.child.try_wait() {
+            lost.insert(p.name.clone());
+            out.push((p.name.clone(), status));
+        }
+    }
+    out
 }
 
 /// Waits up to 5 s for every child to exit, then kills what is left.
@@ -399,13 +460,19 @@ fn collect(
     run_id: &str,
     procs: &[Proc],
     lockstep: bool,
+    plant_lost: Option<Fault>,
 ) -> Result<EmulatorRun> {
     let mut reports = Vec::new();
     let mut names = vec!["plant".to_string(), "gate".to_string()];
     names.extend((1..=scn.followers()).map(|i| format!("vehicle-{i}")));
+    let mut missing = Vec::new();
     for name in &names {
         let path = super::report_path(run_dir, name);
-        reports.push(ProcessReport::read(&path).with_context(|| format!("report of {name}"))?);
+        match ProcessReport::read(&path) {
+            Ok(r) => reports.push(r),
+            // A process killed during the run leaves no report; the others still count.
+            Err(_) => missing.push(name.clone()),
+        }
     }
     let mut merged: BTreeMap<&str, LatencyRecorder> = BTreeMap::new();
     for r in &reports {
@@ -427,8 +494,14 @@ fn collect(
                 .map(|h| (p.to_string(), h.stats()))
         })
         .collect();
-    let plant = &reports[0];
+    let empty = ProcessReport::default();
+    let plant = reports
+        .iter()
+        .find(|r| r.process == "plant")
+        .unwrap_or(&empty);
     let misses = plant.counters.get("deadline_misses").copied().unwrap_or(0);
+    let mut faults = plant.faults.clone();
+    faults.extend(plant_lost);
     let trajectory = read_stream(&run_dir.join(STREAM_FILE), scn.followers(), scn.gap)
         .with_context(|| format!("reading {}", run_dir.join(STREAM_FILE).display()))?;
     if let (Some(v), Some(s)) = (
@@ -471,6 +544,9 @@ fn collect(
         "processes": processes,
         "spawned": spawned,
         "late_commands": plant.counters.get("late_commands").copied().unwrap_or(0),
+        "invalid_packets": reports.iter().filter_map(|r| r.counters.get("invalid_packets")).sum::<u64>(),
+        "missing_reports": missing,
+        "faults": faults,
     }));
     summary.deadline_misses = Some(misses);
     summary.latency = Some(latency);
@@ -480,6 +556,7 @@ fn collect(
         trajectory,
         summary,
         latency_table,
+        faults,
     })
 }
 
