@@ -39,6 +39,12 @@ enum Command {
         #[arg(long, value_delimiter = ',')]
         compare: Vec<String>,
     },
+    /// Remove the shared-memory files of crashed or killed runs (live runs are left alone).
+    Clean {
+        /// Also clean this run id (ids given with `--run-id`).
+        #[arg(long)]
+        run_id: Vec<String>,
+    },
     /// Multi-process emulation over iceoryx2 shared memory (real time or lockstep).
     Run {
         /// Scenario file (TOML).
@@ -163,6 +169,38 @@ fn cmd_sim(
     Ok(())
 }
 
+fn cmd_clean(run_ids: &[String]) -> Result<()> {
+    use platoon_emu::ipc::{clean_stale_runs, cleanup_dead_nodes, remove_prefix_files, RunPrefix};
+    let mut c = clean_stale_runs(&[launcher::DEFAULT_RUN_TAG, "pet"])?;
+    for id in run_ids {
+        let prefix = RunPrefix::new(id).map_err(|e| UserError(format!("--run-id {id:?}: {e}")))?;
+        if cleanup_dead_nodes(&prefix)?.alive > 0 {
+            c.live_runs.push(id.clone());
+        } else {
+            c.removed_files += remove_prefix_files(&prefix)?;
+            c.removed_runs.push(id.clone());
+        }
+    }
+    println!(
+        "removed {} files of {} stale run(s){}",
+        c.removed_files,
+        c.removed_runs.len(),
+        if c.removed_runs.is_empty() {
+            String::new()
+        } else {
+            format!(": {}", c.removed_runs.join(", "))
+        }
+    );
+    if !c.live_runs.is_empty() {
+        println!(
+            "left {} live run(s) alone: {}",
+            c.live_runs.len(),
+            c.live_runs.join(", ")
+        );
+    }
+    Ok(())
+}
+
 fn cmd_run(opts: &RunOptions) -> Result<()> {
     if !(opts.speed.is_finite() && opts.speed > 0.0) {
         return Err(UserError(format!("--speed must be > 0, got {}", opts.speed)).into());
@@ -205,6 +243,7 @@ fn main() -> ExitCode {
             strategy,
             compare,
         } => cmd_sim(&scenario, &out, strategy, compare),
+        Command::Clean { run_id } => cmd_clean(&run_id),
         Command::Run {
             scenario,
             out,

@@ -64,7 +64,10 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     let mut dirty = vec![false; n];
     let mut invalid = 0u64;
     // Lockstep: packets seen per beacon step, to tell the plant when a step is through.
-    let expected = n as u64 + 1;
+    // Packets per beacon step: every live follower plus the leader.
+    let mut expected = n as u64 + 1;
+    let mut alive = vec![true; n + 1];
+    let mut status_sent: Option<u64> = None;
     let mut seen_step: u64 = 0;
     let mut seen_count: u64 = 0;
     let mut forward_time = LatencyRecorder::new();
@@ -89,9 +92,17 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         if wake.deadline_reached && !wake.notified {
             eprintln!("gate: no packet for 2 s; step {seen_step} has {seen_count} of {expected}");
         }
+        let mut lost_now = false;
         while let Some(c) = ctrl_down.receive()? {
-            if c.kind() == Some(ControlKind::Stop) {
-                break 'run;
+            match c.kind() {
+                Some(ControlKind::Stop) => break 'run,
+                Some(ControlKind::Lost) if (1..=n).contains(&(c.process as usize)) => {
+                    if std::mem::take(&mut alive[c.process as usize]) {
+                        expected -= 1;
+                        lost_now = true;
+                    }
+                }
+                _ => {}
             }
         }
         for (j, up) in uplinks.iter().enumerate() {
@@ -122,25 +133,27 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
                         seen_count = 0;
                     }
                     seen_count += 1;
-                    if seen_count == expected {
-                        // Vehicles first, then the plant: a vehicle sees these packets before
-                        // the next sample.
-                        for (d, w) in dirty.iter_mut().zip(&wake_vehicles) {
-                            if std::mem::take(d) && notify {
-                                w.notify()?;
-                            }
-                        }
-                        status.send(Control::new(
-                            ControlKind::Heartbeat,
-                            PROCESS_GATE,
-                            seen_step,
-                            monotonic_ns(),
-                        ))?;
-                        if notify {
-                            wake_plant.notify()?;
-                        }
-                    }
                 }
+            }
+        }
+        // Lockstep: tell the plant when every packet of the step is through (vehicles are
+        // woken first, so that they see the packets before the next sample).
+        let through = seen_count >= expected && status_sent != Some(seen_step);
+        if args.lockstep && (through || (lost_now && seen_count >= expected)) {
+            for (d, w) in dirty.iter_mut().zip(&wake_vehicles) {
+                if std::mem::take(d) && notify {
+                    w.notify()?;
+                }
+            }
+            status.send(Control::new(
+                ControlKind::Heartbeat,
+                PROCESS_GATE,
+                seen_step,
+                monotonic_ns(),
+            ))?;
+            status_sent = Some(seen_step);
+            if notify {
+                wake_plant.notify()?;
             }
         }
         for (d, w) in dirty.iter_mut().zip(&wake_vehicles) {

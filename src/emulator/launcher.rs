@@ -8,9 +8,9 @@ use super::{ProcessArgs, SCENARIO_FILE};
 use crate::config::{load_scenario_file, validate, ConfigError, ScenarioFile};
 use crate::core::{RunMetrics, Scenario, Strategy, Trajectory};
 use crate::ipc::{
-    cleanup_dead_nodes, monotonic_ns, new_waitset, remove_prefix_files, restrict_file_modes,
-    unique_run_id, Control, ControlKind, RunNode, RunPrefix, ServiceNames, TimerFd, Waiter,
-    WakeTarget, PROCESS_GATE, PROCESS_LAUNCHER, PROCESS_PLANT,
+    clean_stale_runs, cleanup_dead_nodes, monotonic_ns, new_waitset, remove_prefix_files,
+    restrict_file_modes, unique_run_id, Control, ControlKind, RunNode, RunPrefix, ServiceNames,
+    TimerFd, Waiter, WakeTarget, PROCESS_GATE, PROCESS_LAUNCHER, PROCESS_PLANT,
 };
 use crate::output::{self, plot, LatencyStats, Summary};
 use anyhow::{bail, Context, Result};
@@ -20,6 +20,9 @@ use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
+
+/// Tag of default run ids (`pe_<unique id>_`), so stale runs can be found and removed.
+pub const DEFAULT_RUN_TAG: &str = "pe";
 
 /// What `platoon run` was asked to do.
 #[derive(Debug, Clone)]
@@ -146,11 +149,21 @@ pub fn run(opts: &RunOptions) -> Result<EmulatorRun> {
     let run_id = opts
         .run_id
         .clone()
-        .unwrap_or_else(|| format!("pe_{}_", unique_run_id()));
+        .unwrap_or_else(|| format!("{DEFAULT_RUN_TAG}_{}_", unique_run_id()));
     let prefix = RunPrefix::new(&run_id).with_context(|| format!("--run-id {run_id:?}"))?;
-    // Leftovers of a crashed run with the same id.
+    // Leftovers of crashed runs: this id, and every default-id run whose processes are dead.
     let _ = cleanup_dead_nodes(&prefix);
     let _ = remove_prefix_files(&prefix);
+    if let Ok(c) = clean_stale_runs(&[DEFAULT_RUN_TAG]) {
+        if !c.removed_runs.is_empty() && opts.progress {
+            eprintln!(
+                "removed {} files of {} stale run(s): {}",
+                c.removed_files,
+                c.removed_runs.len(),
+                c.removed_runs.join(", ")
+            );
+        }
+    }
     let result = run_with_prefix(opts, &scn, &run_dir, &run_id, &prefix);
     // Whatever happened, the run's shared memory goes.
     let _ = cleanup_dead_nodes(&prefix);

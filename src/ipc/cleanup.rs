@@ -125,6 +125,58 @@ pub fn remove_prefix_files(prefix: &RunPrefix) -> Result<usize, IpcError> {
     Ok(removed)
 }
 
+/// What `clean_stale_runs` found and did.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct StaleCleanup {
+    /// Prefixes whose nodes were all dead: their files were removed.
+    pub removed_runs: Vec<String>,
+    /// Files and directories removed.
+    pub removed_files: usize,
+    /// Prefixes with a live node, left alone.
+    pub live_runs: Vec<String>,
+}
+
+/// Run prefixes (`<tag>_<id>_`) that own files in `/dev/shm` or the iceoryx2 root path, for
+/// every `tag` in `tags` (the launcher's default ids are `pe_<id>_`).
+pub fn prefixes_on_disk(tags: &[&str]) -> Result<Vec<RunPrefix>, IpcError> {
+    let root = root_dir(&RunPrefix::new("probe_")?)?;
+    let mut names = Vec::new();
+    for tag in tags {
+        let start = format!("{tag}_");
+        let mut found = Vec::new();
+        collect(Path::new(SHM_DIR), &start, false, &mut found)?;
+        collect(&root, &start, true, &mut found)?;
+        for f in found {
+            let Some(name) = f.file_name().and_then(|n| n.to_str()) else {
+                continue;
+            };
+            // The prefix ends at the underscore after the id.
+            if let Some(end) = name[start.len()..].find('_') {
+                names.push(name[..start.len() + end + 1].to_string());
+            }
+        }
+    }
+    names.sort();
+    names.dedup();
+    names.iter().map(|n| RunPrefix::new(n)).collect()
+}
+
+/// Removes the files of every run with one of `tags` whose processes are all dead (a
+/// crashed or killed run); runs with a live node are left alone.
+pub fn clean_stale_runs(tags: &[&str]) -> Result<StaleCleanup, IpcError> {
+    let mut out = StaleCleanup::default();
+    for prefix in prefixes_on_disk(tags)? {
+        let report = cleanup_dead_nodes(&prefix)?;
+        if report.alive > 0 {
+            out.live_runs.push(prefix.as_str().to_string());
+            continue;
+        }
+        out.removed_files += remove_prefix_files(&prefix)?;
+        out.removed_runs.push(prefix.as_str().to_string());
+    }
+    Ok(out)
+}
+
 fn tighten(path: &Path, changed: &mut usize) -> Result<(), IpcError> {
     let meta = match std::fs::symlink_metadata(path) {
         Ok(m) => m,

@@ -32,8 +32,8 @@ pub mod wait;
 mod tests;
 
 pub use cleanup::{
-    cleanup_dead_nodes, list_prefix_files, remove_prefix_files, restrict_file_modes, CleanupGuard,
-    DeadNodeReport, SHM_DIR,
+    clean_stale_runs, cleanup_dead_nodes, list_prefix_files, prefixes_on_disk, remove_prefix_files,
+    restrict_file_modes, CleanupGuard, DeadNodeReport, StaleCleanup, SHM_DIR,
 };
 pub use clock::{monotonic_ns, own_cpu_ns, process_cpu_ns};
 pub use names::{

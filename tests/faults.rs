@@ -1,0 +1,242 @@
+//! Process faults during `platoon run`, with real SIGKILLs: a lost vehicle gets its fail-safe,
+//! a lost gate leaves every link stale, a lost plant stops the run with its outputs kept, a
+//! killed launcher takes its children with it, and no shared-memory file outlives any of it.
+
+mod common;
+
+use common::{json, short_scenario, RunGuard};
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn launch(g: &RunGuard, scenario: &Path, extra: &[&str]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_platoon"))
+        .args([
+            "run",
+            &scenario.to_string_lossy(),
+            "--run-id",
+            &g.run_id,
+            "--out",
+            &g.out.join("run").to_string_lossy(),
+        ])
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("cannot start platoon: {e}"))
+}
+
+/// Waits until the run has streamed `rows` control steps, then returns the pids of its processes.
+fn pids_after(g: &RunGuard, rows: usize) -> BTreeMap<String, i32> {
+    let dir = g.out.join("run/processes");
+    let until = Instant::now() + Duration::from_secs(60);
+    loop {
+        let lines = std::fs::read_to_string(dir.join("plant_trajectory.csv"))
+            .map(|t| t.lines().count())
+            .unwrap_or(0);
+        if lines >= rows && dir.join("pids.json").exists() {
+            break;
+        }
+        assert!(Instant::now() < until, "run did not reach {rows} steps");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let v = json(&dir.join("pids.json"));
+    v.as_object()
+        .map(|o| {
+            o.iter()
+                .filter_map(|(k, p)| Some((k.clone(), p.as_i64()? as i32)))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+fn kill9(pid: i32) {
+    // SAFETY: plain kill(2) on a process this test started (through the launcher).
+    unsafe {
+        libc::kill(pid, libc::SIGKILL);
+    }
+}
+
+fn alive(pid: i32) -> bool {
+    // A zombie still has /proc/<pid>; its state is Z.
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .map(|s| !s.contains(") Z "))
+        .unwrap_or(false)
+}
+
+fn finish(child: Child) -> (Option<i32>, String) {
+    let out = child.wait_with_output().unwrap_or_else(|e| panic!("{e}"));
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).to_string(),
+    )
+}
+
+fn rows(g: &RunGuard) -> Vec<Vec<String>> {
+    std::fs::read_to_string(g.out.join("run/trajectory.csv"))
+        .unwrap_or_default()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect()
+}
+
+fn fault_step(g: &RunGuard, process: &str) -> u64 {
+    let s = json(&g.out.join("run/summary.json"));
+    let faults = s["emulator"]["faults"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
+    let f = faults
+        .iter()
+        .find(|f| f["process"] == process)
+        .unwrap_or_else(|| panic!("no fault for {process} in {faults:?}"));
+    assert!(f["time"].as_f64().is_some());
+    f["step"].as_u64().unwrap_or(0)
+}
+
+#[test]
+fn killed_vehicle_brakes_and_its_neighbours_degrade() {
+    let g = RunGuard::new("killveh");
+    let scn = short_scenario(&g.out, "no_attack", 6.0);
+    let child = launch(&g, &scn, &["--speed", "2"]);
+    let pids = pids_after(&g, 150);
+    kill9(pids["vehicle-3"]);
+    let (code, stderr) = finish(child);
+    assert_ne!(code, Some(0), "{stderr}");
+    assert!(stderr.contains("vehicle-3"), "{stderr}");
+    let k = fault_step(&g, "vehicle-3");
+    let s = json(&g.out.join("run/summary.json"));
+    assert_eq!(s["emulator"]["faults"][0]["action"], "brake");
+    let all = rows(&g);
+    assert_eq!(all.len(), 601 * 6, "the run goes on to the end");
+    let at = |step: u64, v: &str| {
+        all.iter()
+            .find(|r| {
+                r[1] == v && (r[0].parse::<f64>().unwrap_or(-1.0) * 100.0).round() as u64 == step
+            })
+            .cloned()
+            .unwrap_or_default()
+    };
+    // Vehicle 3 brakes; vehicle 4 (which hears 3) is degraded a couple of steps later.
+    let v3 = at(k + 5, "3");
+    assert!(v3[5].parse::<f64>().unwrap_or(0.0) < 0.0, "{v3:?}");
+    assert_eq!(at(k + 5, "4")[7], "1");
+    assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
+}
+
+#[test]
+fn killed_gate_leaves_every_link_stale() {
+    let g = RunGuard::new("killgate");
+    let scn = short_scenario(&g.out, "no_attack", 5.0);
+    let child = launch(&g, &scn, &["--speed", "2"]);
+    let pids = pids_after(&g, 150);
+    kill9(pids["gate"]);
+    let (code, stderr) = finish(child);
+    assert_ne!(code, Some(0), "{stderr}");
+    let k = fault_step(&g, "gate");
+    let all = rows(&g);
+    assert_eq!(all.len(), 501 * 6);
+    let late: Vec<&Vec<String>> = all
+        .iter()
+        .filter(|r| (r[0].parse::<f64>().unwrap_or(0.0) * 100.0).round() as u64 > k + 5)
+        .collect();
+    assert!(!late.is_empty());
+    assert!(
+        late.iter().all(|r| r[7] == "1"),
+        "every follower degraded after the gate died"
+    );
+    assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
+}
+
+#[test]
+fn killed_plant_stops_the_run_and_keeps_the_outputs() {
+    let g = RunGuard::new("killplant");
+    let scn = short_scenario(&g.out, "case2", 20.0);
+    let child = launch(&g, &scn, &["--speed", "2"]);
+    let pids = pids_after(&g, 200);
+    kill9(pids["plant"]);
+    let started = Instant::now();
+    let (code, stderr) = finish(child);
+    assert_ne!(code, Some(0), "{stderr}");
+    assert!(
+        started.elapsed() < Duration::from_secs(15),
+        "stopped in bounded time"
+    );
+    assert!(stderr.contains("plant"), "{stderr}");
+    let all = rows(&g);
+    assert!(
+        all.len() >= 150 * 6 && all.len() < 2001 * 6,
+        "{} rows",
+        all.len()
+    );
+    for (name, pid) in &pids {
+        assert!(!alive(*pid), "{name} still running");
+    }
+    assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
+}
+
+#[test]
+fn killed_launcher_takes_its_children_and_clean_removes_the_files() {
+    let g = RunGuard::new("killlaunch");
+    let scn = short_scenario(&g.out, "case2", 30.0);
+    let child = launch(&g, &scn, &[]);
+    let pids = pids_after(&g, 100);
+    kill9(child.id() as i32);
+    let _ = finish(child);
+    let until = Instant::now() + Duration::from_secs(10);
+    while pids.values().any(|&p| alive(p)) && Instant::now() < until {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    for (name, pid) in &pids {
+        assert!(!alive(*pid), "{name} outlived its launcher");
+    }
+    let out = Command::new(env!("CARGO_BIN_EXE_platoon"))
+        .args(["clean", "--run-id", &g.run_id])
+        .output()
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert!(out.status.success());
+    assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
+}
+
+#[test]
+fn run_files_are_owner_only() {
+    use std::os::unix::fs::PermissionsExt;
+    let g = RunGuard::new("modes");
+    let scn = short_scenario(&g.out, "case2", 4.0);
+    let child = launch(&g, &scn, &[]);
+    let _ = pids_after(&g, 100);
+    let files = g.leftovers();
+    assert!(!files.is_empty(), "a live run has files");
+    for f in &files {
+        let mode = std::fs::symlink_metadata(f)
+            .map(|m| m.permissions().mode())
+            .unwrap_or(0);
+        if std::fs::symlink_metadata(f).is_ok() {
+            assert_eq!(mode & 0o077, 0, "{} has mode {:o}", f.display(), mode);
+        }
+    }
+    let (code, stderr) = finish(child);
+    assert_eq!(code, Some(0), "{stderr}");
+    assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
+}
+
+#[test]
+fn divergence_stops_the_emulator_with_vehicle_and_step() {
+    let g = RunGuard::new("diverge");
+    let text = std::fs::read_to_string(common::repo("config/thesis_no_attack.toml"))
+        .unwrap_or_default()
+        .replace("K = [-2.7386, -5.3068, -2.7725]", "K = [50.0, 50.0, 50.0]")
+        .replace("duration = 65.0", "duration = 600.0");
+    std::fs::create_dir_all(&g.out).unwrap_or_else(|e| panic!("{e}"));
+    let scn = g.out.join("unstable.toml");
+    std::fs::write(&scn, text).unwrap_or_else(|e| panic!("{e}"));
+    let (code, stderr) = finish(launch(&g, &scn, &["--lockstep"]));
+    assert_ne!(code, Some(0));
+    assert!(
+        stderr.contains("not finite") && stderr.contains("vehicle"),
+        "{stderr}"
+    );
+    assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
+}
