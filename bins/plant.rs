@@ -1,6 +1,11 @@
 //! Plant process of the emulator (started by `platoon run`).
 use clap::Parser;
 
+// Counts allocations so the run report can prove the steady-state loop makes none.
+#[global_allocator]
+static ALLOCATOR: platoon_emu::ipc::alloc::CountingAllocator =
+    platoon_emu::ipc::alloc::CountingAllocator;
+
 #[derive(Parser)]
 #[command(about = "platoon-emu plant process")]
 struct Cli {

@@ -2,6 +2,11 @@
 //! `--external`).
 use clap::Parser;
 
+// Counts allocations so the run report can prove the steady-state loop makes none.
+#[global_allocator]
+static ALLOCATOR: platoon_emu::ipc::alloc::CountingAllocator =
+    platoon_emu::ipc::alloc::CountingAllocator;
+
 #[derive(Parser)]
 #[command(about = "platoon-emu vehicle controller process")]
 struct Cli {

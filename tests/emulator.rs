@@ -63,6 +63,19 @@ fn lockstep_equals_offline_simulator_and_runs_separate_processes() {
         unique.dedup();
         assert_eq!(unique.len(), 8, "{pids:?}");
         assert!(!pids.contains(&(std::process::id() as u64)));
+        // The counting allocator in each process: our steady-state loops allocate nothing
+        // (iceoryx2's own allocations inside its calls are counted apart).
+        for p in summary["emulator"]["processes"]
+            .as_array()
+            .into_iter()
+            .flatten()
+        {
+            assert_eq!(
+                p["counters"]["steady_state_allocations"], 0,
+                "{}",
+                p["process"]
+            );
+        }
         for path in ["control_loop", "v2v", "gate_forwarding", "vehicle_wakeup"] {
             assert!(
                 summary["latency"][path]["samples"].as_u64().unwrap_or(0) > 0,
@@ -144,7 +157,7 @@ fn external_controller_takes_a_seat() {
     let g = RunGuard::new("external");
     let scn = short_scenario(&g.out, "case2", 5.0);
     let out = g.out.join("ext");
-    let mut launcher = Command::new(env!("CARGO_BIN_EXE_platoon"))
+    let launcher = Command::new(env!("CARGO_BIN_EXE_platoon"))
         .args([
             "run",
             &scn.to_string_lossy(),

@@ -71,6 +71,8 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     let mut seen_step: u64 = 0;
     let mut seen_count: u64 = 0;
     let mut forward_time = LatencyRecorder::new();
+    let mut handled = 0u64;
+    let mut alloc_baseline = None;
     let notify = args.wait_mode().notifies();
     let timer = TimerFd::new()?;
     let waitset = new_waitset()?;
@@ -96,11 +98,12 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         while let Some(c) = ctrl_down.receive()? {
             match c.kind() {
                 Some(ControlKind::Stop) => break 'run,
-                Some(ControlKind::Lost) if (1..=n).contains(&(c.process as usize)) => {
-                    if std::mem::take(&mut alive[c.process as usize]) {
-                        expected -= 1;
-                        lost_now = true;
-                    }
+                Some(ControlKind::Lost)
+                    if (1..=n).contains(&(c.process as usize)) && alive[c.process as usize] =>
+                {
+                    alive[c.process as usize] = false;
+                    expected -= 1;
+                    lost_now = true;
                 }
                 _ => {}
             }
@@ -127,6 +130,10 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
                     }
                 }
                 forward_time.record_ns(monotonic_ns().saturating_sub(got));
+                handled += 1;
+                if handled == 100 {
+                    alloc_baseline = Some(crate::ipc::alloc::allocations());
+                }
                 if args.lockstep {
                     if p.step != seen_step {
                         seen_step = p.step;
@@ -162,6 +169,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
             }
         }
     }
+    report.add_allocations(alloc_baseline);
     report.add_histogram("gate_forwarding", &forward_time);
     for j in 0..=n {
         for i in 1..=n {

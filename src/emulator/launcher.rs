@@ -381,12 +381,14 @@ fn run_with_prefix(
         collect(
             scn,
             run_dir,
-            wall_s,
-            interrupted,
             run_id,
             &procs,
-            opts.lockstep,
-            plant_lost,
+            Ending {
+                wall_s,
+                interrupted,
+                lockstep: opts.lockstep,
+                plant_lost,
+            },
         )
     })();
     if outcome.is_err() {
@@ -465,16 +467,27 @@ const PATHS: [&str; 6] = [
     "vehicle_compute",
 ];
 
+/// How the run ended, as the launcher saw it.
+struct Ending {
+    wall_s: f64,
+    interrupted: bool,
+    lockstep: bool,
+    plant_lost: Option<Fault>,
+}
+
 fn collect(
     scn: &Scenario,
     run_dir: &Path,
-    wall_s: f64,
-    interrupted: bool,
     run_id: &str,
     procs: &[Proc],
-    lockstep: bool,
-    plant_lost: Option<Fault>,
+    end: Ending,
 ) -> Result<EmulatorRun> {
+    let Ending {
+        wall_s,
+        interrupted,
+        lockstep,
+        plant_lost,
+    } = end;
     let mut reports = Vec::new();
     let mut names = vec!["plant".to_string(), "gate".to_string()];
     names.extend((1..=scn.followers()).map(|i| format!("vehicle-{i}")));

@@ -120,7 +120,12 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     let mut gate_done: Option<u64> = None;
     let heartbeat_every = (1.0 / timing.control_dt).round().max(1.0) as u64;
 
+    // Steady state starts once every buffer has been touched a few times.
+    let mut alloc_baseline = None;
     for k in 0..=timing.steps {
+        if k == 10 {
+            alloc_baseline = Some(crate::ipc::alloc::allocations());
+        }
         // Step k: sample the plant at t_k and publish.
         if !args.lockstep {
             waiter.set_deadline(t0 + k * substeps * period_ns)?;
@@ -184,8 +189,8 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         row_states.copy_from_slice(&plant.followers);
         let t = timing.time_of(k);
         got.iter_mut().for_each(|g| *g = false);
-        for i in 0..n {
-            if peers.lost[i] {
+        for (i, lost) in peers.lost.iter().enumerate() {
+            if *lost {
                 let u = fail_safe(
                     settings.on_vehicle_loss,
                     settings.brake_decel,
@@ -342,6 +347,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
             break;
         }
     }
+    report.add_allocations(alloc_baseline);
     stream.flush()?;
     report.add_histogram("control_loop", &control_loop);
     report.add_histogram("plant_tick_lateness", &lateness);

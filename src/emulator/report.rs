@@ -161,6 +161,18 @@ impl ProcessReport {
         self.histograms.insert(path.to_string(), rec.to_hex());
     }
 
+    /// Records the allocations made since `baseline` (from `ipc::alloc::allocations`), split
+    /// into the process's own and those inside iceoryx2 calls.
+    pub fn add_allocations(&mut self, baseline: Option<(u64, u64)>) {
+        if let Some((own0, ipc0)) = baseline {
+            let (own, ipc) = crate::ipc::alloc::allocations();
+            self.counters
+                .insert("steady_state_allocations".into(), own - own0);
+            self.counters
+                .insert("steady_state_iceoryx2_allocations".into(), ipc - ipc0);
+        }
+    }
+
     /// Writes `dir/<process>.json`.
     pub fn write(&self, dir: &Path) -> Result<(), ReportError> {
         let path = dir.join(format!("{}.json", self.process));

@@ -64,6 +64,7 @@ pub fn run(args: &ProcessArgs, id: usize) -> Result<()> {
     let mut last_step: Option<u64> = None;
     let mut started = false;
     let timeout_ns = (settings.peer_timeout * 1e9) as u64;
+    let mut alloc_baseline = None;
     let mut last_sample_ns = monotonic_ns();
     'run: loop {
         // Bounded wait: a plant that has gone silent (crashed) stops this process too.
@@ -163,7 +164,11 @@ pub fn run(args: &ProcessArgs, id: usize) -> Result<()> {
         }
         compute.record_ns(monotonic_ns().saturating_sub(woke));
         steps += 1;
+        if steps == 10 {
+            alloc_baseline = Some(crate::ipc::alloc::allocations());
+        }
     }
+    report.add_allocations(alloc_baseline);
     report.add_histogram("v2v", &v2v_latency);
     report.add_histogram("vehicle_wakeup", &wake_latency);
     report.add_histogram("vehicle_compute", &compute);

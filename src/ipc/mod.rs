@@ -19,6 +19,7 @@
 //! launcher), `wake/launcher` (every process). Each process waits on its one wake listener
 //! (plus a timer), then drains every subscriber it owns.
 
+pub mod alloc;
 pub mod cleanup;
 pub mod clock;
 pub mod names;

@@ -17,6 +17,7 @@
 //! launcher, spare), `wake/plant` N+3, `wake/gate` N+4, `wake/launcher` N+5; nodes =
 //! notifiers + listeners. The spares let a restarted process attach before dead-node clean-up.
 
+use super::alloc::in_ipc;
 use super::names::{RunPrefix, ServiceNames, WakeTarget};
 use super::packets::{Command, Control, SensorSample, V2vPacket};
 use super::wait::Pollable;
@@ -331,7 +332,7 @@ pub struct Sender<T: Debug + Copy + ZeroCopySend + 'static> {
 impl<T: Debug + Copy + ZeroCopySend + 'static> Sender<T> {
     /// Publishes a copy of `value` (zero-copy loan + write); returns the number of receivers.
     pub fn send(&self, value: T) -> Result<usize, IpcError> {
-        Ok(self.port.loan_uninit()?.write_payload(value).send()?)
+        in_ipc(|| Ok(self.port.loan_uninit()?.write_payload(value).send()?))
     }
 
     /// Number of subscribers currently attached to the service.
@@ -361,7 +362,7 @@ pub struct Receiver<T: Debug + Copy + ZeroCopySend + 'static> {
 impl<T: Debug + Copy + ZeroCopySend + 'static> Receiver<T> {
     /// Takes the oldest buffered sample (a copy), `None` if empty.
     pub fn receive(&self) -> Result<Option<T>, IpcError> {
-        Ok(self.port.receive()?.map(|s| *s.payload()))
+        in_ipc(|| Ok(self.port.receive()?.map(|s| *s.payload())))
     }
 
     /// Receives until `None`, calling `f` on each sample in order; returns how many.
@@ -414,7 +415,7 @@ pub struct WakeNotifier {
 impl WakeNotifier {
     /// Wakes the listener(s); returns how many were notified.
     pub fn notify(&self) -> Result<usize, IpcError> {
-        Ok(self.port.notify()?)
+        in_ipc(|| Ok(self.port.notify()?))
     }
 
     /// Number of listeners attached to the event.
@@ -444,7 +445,7 @@ pub struct WakeListener {
 impl WakeListener {
     /// Consumes every pending notification without blocking; returns how many.
     pub fn drain(&self) -> Result<u64, IpcError> {
-        Ok(self.port.try_wait(|_| {})?)
+        in_ipc(|| Ok(self.port.try_wait(|_| {})?))
     }
 
     /// Number of notifiers attached to the event.

@@ -296,13 +296,17 @@ impl<'a> Waiter<'a> {
                 let mut fired: u64 = 0;
                 let mut timer_fired = false;
                 let timer_id = timer.as_ref().map(|(_, (id, _))| id);
-                let result = waitset.wait_and_process_once(|id| {
-                    if timer_id == Some(&id) {
-                        timer_fired = true;
-                    } else if let Some(k) = listeners.iter().position(|(_, (lid, _))| lid == &id) {
-                        fired |= 1u64 << k.min(63);
-                    }
-                    CallbackProgression::Continue
+                let result = super::alloc::in_ipc(|| {
+                    waitset.wait_and_process_once(|id| {
+                        if timer_id == Some(&id) {
+                            timer_fired = true;
+                        } else if let Some(k) =
+                            listeners.iter().position(|(_, (lid, _))| lid == &id)
+                        {
+                            fired |= 1u64 << k.min(63);
+                        }
+                        CallbackProgression::Continue
+                    })
                 })?;
                 for (k, (l, _)) in listeners.iter().enumerate() {
                     if fired & (1u64 << k.min(63)) != 0 {
