@@ -625,8 +625,9 @@ fn write_latency(dir: &Path, lat: Option<&BTreeMap<String, LatencyStats>>) -> Re
     let panel = plot::Panel {
         title: "Latency percentiles per path".into(),
         x_label: "percentile in nines (0.3 = p50, 1 = p90, 2 = p99, 3 = p99.9)".into(),
-        y_label: "latency (us)".into(),
+        y_label: "latency (us, log scale)".into(),
         series,
+        log_y: true,
         ..plot::Panel::default()
     };
     output::write_text(dir, "latency.svg", &plot::render(&[panel]))?;

@@ -193,6 +193,7 @@ pub fn trajectory_panels(scn: &Scenario, traj: &Trajectory, title: &str) -> (Pan
             title: format!("Spacing errors: {title}"),
             y_label: "spacing error e_i (m)".into(),
             series: spacing,
+            hlines: vec![(scn.vehicle_length - scn.gap, "collision (gap 0)".into())],
             ..base.clone()
         },
         Panel {

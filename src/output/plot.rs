@@ -27,6 +27,10 @@ pub struct Panel {
     pub shaded: Vec<(f64, f64)>,
     /// Label of the shading in the legend.
     pub shaded_label: String,
+    /// Logarithmic y axis (positive values only; latency plots).
+    pub log_y: bool,
+    /// Dashed horizontal reference lines `(y, label)`, e.g. the collision threshold.
+    pub hlines: Vec<(f64, String)>,
 }
 
 const COLOURS: [&str; 10] = [
@@ -36,7 +40,7 @@ const COLOURS: [&str; 10] = [
 const W: f64 = 640.0;
 const H: f64 = 400.0;
 const ML: f64 = 70.0;
-const MR: f64 = 130.0;
+const MR: f64 = 170.0;
 const MT: f64 = 36.0;
 const MB: f64 = 52.0;
 
@@ -60,6 +64,17 @@ fn tick_step(span: f64) -> f64 {
     nice * mag
 }
 
+/// The y value as drawn (log10 on a logarithmic axis; non-positive values are not drawn).
+fn ty(p: &Panel, y: f64) -> f64 {
+    if !p.log_y {
+        y
+    } else if y > 0.0 {
+        y.log10()
+    } else {
+        f64::NAN
+    }
+}
+
 fn bounds(p: &Panel) -> (f64, f64, f64, f64) {
     let (mut x0, mut x1, mut y0, mut y1) = (
         f64::INFINITY,
@@ -69,6 +84,7 @@ fn bounds(p: &Panel) -> (f64, f64, f64, f64) {
     );
     for s in &p.series {
         for &(x, y) in &s.points {
+            let y = ty(p, y);
             if x.is_finite() && y.is_finite() {
                 x0 = x0.min(x);
                 x1 = x1.max(x);
@@ -79,6 +95,14 @@ fn bounds(p: &Panel) -> (f64, f64, f64, f64) {
     }
     if !x0.is_finite() {
         return (0.0, 1.0, 0.0, 1.0);
+    }
+    // Reference lines are shown only when the data come near them.
+    for (y, _) in &p.hlines {
+        let y = ty(p, *y);
+        if y.is_finite() && y >= y0 - 0.2 * (y1 - y0) && y <= y1 + 0.2 * (y1 - y0) {
+            y0 = y0.min(y);
+            y1 = y1.max(y);
+        }
     }
     if x1 <= x0 {
         x1 = x0 + 1.0;
@@ -134,7 +158,7 @@ fn panel_svg(out: &mut String, p: &Panel, ox: f64) {
         );
         t += xs;
     }
-    let ys = tick_step(y1 - y0);
+    let ys = if p.log_y { 1.0 } else { tick_step(y1 - y0) };
     let mut t = (y0 / ys).ceil() * ys;
     while t <= y1 + 1e-9 * ys {
         let _ = writeln!(
@@ -145,9 +169,28 @@ fn panel_svg(out: &mut String, p: &Panel, ox: f64) {
             ox + ML + pw,
             ox + ML - 6.0,
             sy(t) + 4.0,
-            fmt_tick(t, ys)
+            if p.log_y {
+                fmt_tick(10f64.powf(t), 10f64.powf(t))
+            } else {
+                fmt_tick(t, ys)
+            }
         );
         t += ys;
+    }
+    for (y, label) in &p.hlines {
+        let y = ty(p, *y);
+        if y.is_finite() && y >= y0 && y <= y1 {
+            let _ = writeln!(
+                out,
+                r##"<line x1="{0:.1}" y1="{1:.1}" x2="{2:.1}" y2="{1:.1}" stroke="#000" stroke-dasharray="6,4"/><text x="{3:.1}" y="{4:.1}" font-size="11">{5}</text>"##,
+                ox + ML,
+                sy(y),
+                ox + ML + pw,
+                ox + ML + 4.0,
+                sy(y) - 4.0,
+                escape(label)
+            );
+        }
     }
     let _ = writeln!(
         out,
@@ -173,6 +216,7 @@ fn panel_svg(out: &mut String, p: &Panel, ox: f64) {
             if idx % stride != 0 && idx + 1 != s.points.len() {
                 continue;
             }
+            let y = ty(p, y);
             if !(x.is_finite() && y.is_finite()) {
                 first = true;
                 continue;
