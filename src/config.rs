@@ -1,7 +1,9 @@
 //! Scenario files (TOML, DESIGN section 7): the one schema, its defaults and its validation.
 //! Every error names the file, the key and what is wrong.
 
-use crate::core::attack::{DosSchedule, DosTargets, DosWindow};
+use crate::core::attack::{
+    DosSchedule, DosTargets, DosWindow, PacketLoss, PeriodicSpec, RandomSpec,
+};
 use crate::core::model::{LeaderProfile, ProfileBreakpoint, TIME_TOLERANCE};
 use crate::core::scenario::{NoiseSpec, Scenario, Strategy, Timing, THESIS_G, THESIS_K};
 use crate::core::topology::{Topology, TopologyKind};
@@ -215,7 +217,8 @@ pub enum TargetsEntry {
     Links(Vec<Vec<i64>>),
 }
 
-/// `[attack]`.
+/// `[attack]`: explicit windows, or a generator (`periodic`, `random`) that produces them,
+/// plus optional Bernoulli packet loss on top of either.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AttackSection {
@@ -225,6 +228,45 @@ pub struct AttackSection {
     /// Targets, default `all`.
     #[serde(default)]
     pub targets: Option<TargetsEntry>,
+    /// `periodic` or `random`; none = the explicit windows.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub generator: Option<String>,
+    /// Periodic: time between onsets (s); or give `frequency`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub period: Option<f64>,
+    /// Onsets per second: periodic 1/period, random the target F = 1/tau_D.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frequency: Option<f64>,
+    /// Periodic: attacked share of each period, in (0, 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub duty: Option<f64>,
+    /// Attacked-time fraction: periodic the duty, random the target f = 1/tau_a.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fraction: Option<f64>,
+    /// Periodic: length of each window (s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub duration: Option<f64>,
+    /// Periodic: first onset after `start` (s), default 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub phase: Option<f64>,
+    /// Generators: no attack before this time (s), default 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start: Option<f64>,
+    /// Generators: no attack from this time on (s), default the run's duration.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stop: Option<f64>,
+    /// Random: onset offset eta of Assumption 1 (>= 1), default 2.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eta: Option<f64>,
+    /// Random: duration offset T0 of Assumption 2 (s), default twice the mean window f/F.
+    #[serde(default, rename = "T0", skip_serializing_if = "Option::is_none")]
+    pub t0: Option<f64>,
+    /// Seed of the random generator and of the Bernoulli loss, default 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
+    /// Bernoulli loss probability on the targeted links, in [0, 1].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bernoulli: Option<f64>,
 }
 
 /// A whole scenario file.
@@ -334,6 +376,14 @@ impl Checker<'_> {
             Ok(v)
         } else {
             Err(self.err(key, format!("must be >= 0, got {v}")))
+        }
+    }
+
+    fn fraction_open(&self, key: &str, v: f64) -> Result<f64, ConfigError> {
+        if self.finite(key, v)? > 0.0 && v < 1.0 {
+            Ok(v)
+        } else {
+            Err(self.err(key, format!("must lie in (0, 1), got {v}")))
         }
     }
 
@@ -558,7 +608,7 @@ pub fn validate(raw: &ScenarioFile, file: &str) -> Result<Scenario, ConfigError>
             .map_or(Ok(0.0), |x| ck.non_negative("noise.radar_std", x))?,
     };
 
-    let attack = build_attack(&ck, &raw.attack, &topology)?;
+    let attack = build_attack(&ck, &raw.attack, &topology, &timing)?;
 
     Ok(Scenario {
         name: s.name.clone(),
@@ -644,11 +694,230 @@ fn build_topology(ck: &Checker, p: &PlatoonSection, n: usize) -> Result<Topology
     Ok(Topology { adjacency, pinning })
 }
 
+/// Keys of `[attack]` that only one generator reads, for the "not read here" errors.
+const PERIODIC_KEYS: [&str; 8] = [
+    "period",
+    "frequency",
+    "duty",
+    "fraction",
+    "duration",
+    "phase",
+    "start",
+    "stop",
+];
+const RANDOM_KEYS: [&str; 6] = ["frequency", "fraction", "eta", "T0", "start", "stop"];
+
+fn given_attack_keys(a: &AttackSection) -> Vec<(&'static str, bool)> {
+    vec![
+        ("period", a.period.is_some()),
+        ("frequency", a.frequency.is_some()),
+        ("duty", a.duty.is_some()),
+        ("fraction", a.fraction.is_some()),
+        ("duration", a.duration.is_some()),
+        ("phase", a.phase.is_some()),
+        ("start", a.start.is_some()),
+        ("stop", a.stop.is_some()),
+        ("eta", a.eta.is_some()),
+        ("T0", a.t0.is_some()),
+    ]
+}
+
+/// The generator's windows, validated; `None` without a generator.
+fn generated_windows(
+    ck: &Checker,
+    a: &AttackSection,
+    timing: &Timing,
+) -> Result<Option<Vec<DosWindow>>, ConfigError> {
+    let given = given_attack_keys(a);
+    let Some(gen) = a.generator.as_deref() else {
+        if let Some((k, _)) = given.iter().find(|(_, g)| *g) {
+            return Err(ck.err(
+                &format!("attack.{k}"),
+                "only read with a generator: set `generator = \"periodic\"` or \"random\"",
+            ));
+        }
+        return Ok(None);
+    };
+    let allowed: &[&str] = match gen {
+        "periodic" => &PERIODIC_KEYS,
+        "random" => &RANDOM_KEYS,
+        other => {
+            return Err(ck.err(
+                "attack.generator",
+                format!("unknown generator `{other}`: use \"periodic\" or \"random\""),
+            ))
+        }
+    };
+    for (k, g) in &given {
+        if *g && !allowed.contains(k) {
+            return Err(ck.err(
+                &format!("attack.{k}"),
+                format!("not read by generator = \"{gen}\""),
+            ));
+        }
+    }
+    if !a.windows.is_empty() {
+        return Err(ck.err(
+            "attack.windows",
+            format!("give either explicit windows or generator = \"{gen}\", not both"),
+        ));
+    }
+    let horizon = timing.duration;
+    let start = a
+        .start
+        .map_or(Ok(0.0), |x| ck.non_negative("attack.start", x))?;
+    let stop = a
+        .stop
+        .map_or(Ok(horizon), |x| ck.non_negative("attack.stop", x))?;
+    if stop < start {
+        return Err(ck.err(
+            "attack.stop",
+            format!("must not precede attack.start ({start}), got {stop}"),
+        ));
+    }
+    if gen == "periodic" {
+        let period = match (a.period, a.frequency) {
+            (Some(_), Some(_)) => {
+                return Err(ck.err(
+                    "attack.frequency",
+                    "give either `period` or `frequency`, not both",
+                ))
+            }
+            (Some(p), None) => ck.positive("attack.period", p)?,
+            (None, Some(f)) => 1.0 / ck.positive("attack.frequency", f)?,
+            (None, None) => {
+                return Err(ck.err(
+                    "attack.period",
+                    "generator = \"periodic\" needs `period` or `frequency`",
+                ))
+            }
+        };
+        let duration = match (a.duty, a.fraction, a.duration) {
+            (Some(d), None, None) => period * ck.fraction_open("attack.duty", d)?,
+            (None, Some(d), None) => period * ck.fraction_open("attack.fraction", d)?,
+            (None, None, Some(d)) => {
+                let d = ck.positive("attack.duration", d)?;
+                if d >= period - TIME_TOLERANCE {
+                    return Err(ck.err(
+                        "attack.duration",
+                        format!("must be shorter than the period ({period} s), got {d}"),
+                    ));
+                }
+                d
+            }
+            (None, None, None) => {
+                return Err(ck.err(
+                    "attack.duty",
+                    "generator = \"periodic\" needs one of `duty`, `fraction` or `duration`",
+                ))
+            }
+            _ => {
+                return Err(ck.err(
+                    "attack.duty",
+                    "give only one of `duty`, `fraction` or `duration`",
+                ))
+            }
+        };
+        let phase = a
+            .phase
+            .map_or(Ok(0.0), |x| ck.non_negative("attack.phase", x))?;
+        if phase >= period - TIME_TOLERANCE {
+            return Err(ck.err(
+                "attack.phase",
+                format!("must be below the period ({period} s), got {phase}"),
+            ));
+        }
+        return Ok(Some(
+            PeriodicSpec {
+                period,
+                duration,
+                phase,
+                start,
+                stop,
+            }
+            .windows(),
+        ));
+    }
+    let frequency = a
+        .frequency
+        .ok_or_else(|| ck.err("attack.frequency", "generator = \"random\" needs it"))?;
+    let frequency = ck.non_negative("attack.frequency", frequency)?;
+    let fraction = a
+        .fraction
+        .ok_or_else(|| ck.err("attack.fraction", "generator = \"random\" needs it"))?;
+    let fraction = ck.non_negative("attack.fraction", fraction)?;
+    if fraction >= 1.0 {
+        return Err(ck.err(
+            "attack.fraction",
+            format!("must be below 1 (1 = attacked all the time), got {fraction}"),
+        ));
+    }
+    let eta = a.eta.map_or(Ok(2.0), |x| ck.finite("attack.eta", x))?;
+    if eta < 1.0 {
+        return Err(ck.err(
+            "attack.eta",
+            format!("must be >= 1 (every onset uses one), got {eta}"),
+        ));
+    }
+    let mean_window = if frequency > 0.0 {
+        fraction / frequency
+    } else {
+        0.0
+    };
+    let t0 = match a.t0 {
+        Some(x) => {
+            let x = ck.finite("attack.T0", x)?;
+            if x < timing.control_dt {
+                return Err(ck.err(
+                    "attack.T0",
+                    format!(
+                        "must be at least one control period ({} s) for any window to fit, got {x}",
+                        timing.control_dt
+                    ),
+                ));
+            }
+            x
+        }
+        None => (2.0 * mean_window).max(timing.control_dt),
+    };
+    Ok(Some(
+        RandomSpec {
+            frequency,
+            fraction,
+            eta,
+            t0,
+            seed: a.seed.unwrap_or(0),
+            start,
+            stop,
+            grid: timing.control_dt,
+        }
+        .windows(),
+    ))
+}
+
 fn build_attack(
     ck: &Checker,
     a: &AttackSection,
     topology: &Topology,
+    timing: &Timing,
 ) -> Result<DosSchedule, ConfigError> {
+    let generated = generated_windows(ck, a, timing)?;
+    let loss = match a.bernoulli {
+        None => None,
+        Some(p) => {
+            let p = ck.non_negative("attack.bernoulli", p)?;
+            if p > 1.0 {
+                return Err(ck.err(
+                    "attack.bernoulli",
+                    format!("is a probability in [0, 1], got {p}"),
+                ));
+            }
+            Some(PacketLoss {
+                probability: p,
+                seed: a.seed.unwrap_or(0),
+            })
+        }
+    };
     let mut windows = Vec::with_capacity(a.windows.len());
     for (i, w) in a.windows.iter().enumerate() {
         let key = format!("attack.windows[{i}]");
@@ -723,7 +992,8 @@ fn build_attack(
         }
     };
     Ok(DosSchedule {
-        windows: windows.into_iter().map(|(_, w)| w).collect(),
+        windows: generated.unwrap_or_else(|| windows.into_iter().map(|(_, w)| w).collect()),
         targets,
+        loss,
     })
 }

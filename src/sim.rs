@@ -44,6 +44,37 @@ pub fn simulate(scn: &Scenario) -> Result<SimRun, SimError> {
 /// Runs the scenario and returns only the recorded rows.
 pub fn simulate_trajectory(scn: &Scenario) -> Result<Trajectory, SimError> {
     let n = scn.followers();
+    let mut traj = Trajectory::new(n);
+    traj.rows.reserve((scn.timing.steps as usize + 1) * n);
+    traj.leader.reserve(scn.timing.steps as usize + 1);
+    simulate_with(scn, |v| {
+        traj.record(v.k, v.t, *v.leader, v.followers, v.u, v.degraded, scn.gap)
+    })?;
+    Ok(traj)
+}
+
+/// What the loop shows its observer at each control step k = 0..=K, after the followers have
+/// computed their commands and before the network and the plant move on.
+#[derive(Debug, Clone, Copy)]
+pub struct StepView<'a> {
+    /// Control step k.
+    pub k: u64,
+    /// Time t_k (s).
+    pub t: f64,
+    /// Leader's true state.
+    pub leader: &'a Vector3<f64>,
+    /// Followers' true states (index i-1).
+    pub followers: &'a [Vector3<f64>],
+    /// Commands u_i(k).
+    pub u: &'a [f64],
+    /// Whether follower i's strategy was active.
+    pub degraded: &'a [bool],
+}
+
+/// Runs the scenario, handing every control step to `on_step` instead of storing it (the
+/// campaign runner computes its figures on the fly, without a trajectory in memory).
+pub fn simulate_with(scn: &Scenario, mut on_step: impl FnMut(&StepView)) -> Result<(), SimError> {
+    let n = scn.followers();
     let timing = scn.timing;
     let mut plant = Plant::new(scn);
     let mut followers: Vec<Follower> = (1..=n).map(|i| Follower::new(scn, i)).collect();
@@ -57,9 +88,6 @@ pub fn simulate_trajectory(scn: &Scenario) -> Result<Trajectory, SimError> {
     let mut u = vec![0.0; n];
     let mut degraded = vec![false; n];
     let mut sent: Vec<V2vMessage> = Vec::with_capacity(n + 1);
-    let mut traj = Trajectory::new(n);
-    traj.rows.reserve((timing.steps as usize + 1) * n);
-    traj.leader.reserve(timing.steps as usize + 1);
     // Receivers of each sender, so the network loop does not rescan the topology.
     let receivers: Vec<Vec<usize>> = (0..=n)
         .map(|j| {
@@ -78,7 +106,14 @@ pub fn simulate_trajectory(scn: &Scenario) -> Result<Trajectory, SimError> {
             degraded[i] = out.degraded;
             sent.push(out.packet);
         }
-        traj.record(k, t, plant.leader, &plant.followers, &u, &degraded, scn.gap);
+        on_step(&StepView {
+            k,
+            t,
+            leader: &plant.leader,
+            followers: &plant.followers,
+            u: &u,
+            degraded: &degraded,
+        });
         if k == timing.steps {
             break;
         }
@@ -86,7 +121,7 @@ pub fn simulate_trajectory(scn: &Scenario) -> Result<Trajectory, SimError> {
             sent.push(plant.leader_message(k));
             for msg in &sent {
                 for &i in &receivers[msg.sender] {
-                    if gate_forwards(&scn.attack, msg.sender, i, t) {
+                    if gate_forwards(&scn.attack, msg.sender, i, msg.step, t) {
                         followers[i - 1].receive(*msg);
                     }
                 }
@@ -104,5 +139,5 @@ pub fn simulate_trajectory(scn: &Scenario) -> Result<Trajectory, SimError> {
             });
         }
     }
-    Ok(traj)
+    Ok(())
 }

@@ -34,16 +34,56 @@ impl DosTargets {
     }
 }
 
-/// A DoS schedule: windows plus targets.
+/// A DoS schedule: windows plus targets, and optional random packet loss on top.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DosSchedule {
     /// Windows sorted by start, non-overlapping.
     pub windows: Vec<DosWindow>,
     /// Links the windows hit.
     pub targets: DosTargets,
+    /// Bernoulli loss on the targeted links outside (and inside) the windows.
+    pub loss: Option<PacketLoss>,
 }
 
-/// Realised statistics of a schedule over a horizon.
+/// Bernoulli packet loss: each packet on a targeted link is lost with `probability`, decided by
+/// a hash of `(seed, from, to, send step)` so that every engine drops the same packets.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PacketLoss {
+    /// Loss probability in [0, 1].
+    pub probability: f64,
+    /// Seed of the hash.
+    pub seed: u64,
+}
+
+impl PacketLoss {
+    /// Whether the packet `from -> to` sent at control step `step` is lost.
+    pub fn drops(&self, from: usize, to: usize, step: u64) -> bool {
+        let mut h = mix(self.seed ^ 0x5851_F42D_4C95_7F2D);
+        h = mix(h ^ from as u64);
+        h = mix(h ^ (to as u64).rotate_left(32));
+        h = mix(h ^ step);
+        unit(h) < self.probability
+    }
+}
+
+/// SplitMix64's finaliser: a bijective 64-bit mix with good avalanche.
+fn mix(z: u64) -> u64 {
+    let mut x = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    x ^ (x >> 31)
+}
+
+/// Top 53 bits of `h` as a number in [0, 1).
+fn unit(h: u64) -> f64 {
+    (h >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+/// Realised statistics of a schedule over a horizon `[0, H)`, in the thesis's terms
+/// (Assumptions 1-2): `n(t1,t2) <= eta + (t2-t1)/tau_D` and
+/// `|attacked time in [t1,t2]| <= T0 + (t2-t1)/tau_a` for every interval inside the horizon,
+/// with the rates taken as the realised ones (`1/tau_D = frequency`, `1/tau_a = fraction`) and
+/// the offsets as the smallest that make the bounds hold.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct AttackStats {
     /// Fraction of the horizon under attack.
@@ -52,6 +92,16 @@ pub struct AttackStats {
     pub onsets: usize,
     /// Onsets per second.
     pub frequency: f64,
+    /// Duration offset T_0 (s) with rate `fraction`.
+    #[serde(rename = "T0")]
+    pub t0: f64,
+    /// 1 / fraction (null without attack).
+    pub tau_a: Option<f64>,
+    /// Onset offset eta with rate `frequency`.
+    pub eta: f64,
+    /// 1 / frequency (null without onsets).
+    #[serde(rename = "tau_D")]
+    pub tau_d: Option<f64>,
 }
 
 impl DosSchedule {
@@ -60,6 +110,7 @@ impl DosSchedule {
         Self {
             windows: Vec::new(),
             targets: DosTargets::All,
+            loss: None,
         }
     }
 
@@ -70,25 +121,66 @@ impl DosSchedule {
             .any(|w| w.start <= t + TIME_TOLERANCE && t + TIME_TOLERANCE < w.end)
     }
 
-    /// Whether a packet on `from -> to` sent at `t` is withheld.
-    pub fn withholds(&self, from: usize, to: usize, t: f64) -> bool {
-        self.targets.covers(from, to) && self.active_at(t)
+    /// Whether a packet on `from -> to` sent at control step `step` (time `t`) is withheld:
+    /// by a DoS window, or by the Bernoulli loss.
+    pub fn withholds(&self, from: usize, to: usize, step: u64, t: f64) -> bool {
+        self.targets.covers(from, to)
+            && (self.active_at(t) || self.loss.is_some_and(|l| l.drops(from, to, step)))
     }
 
-    /// Fraction of `[0, horizon)` under attack, onsets in it and their frequency.
-    pub fn stats(&self, horizon: f64) -> AttackStats {
-        let mut covered = 0.0;
-        let mut onsets = 0;
-        for w in &self.windows {
-            let s = w.start.max(0.0);
-            let e = w.end.min(horizon);
-            if e > s {
-                covered += e - s;
-            }
-            if w.start >= -TIME_TOLERANCE && w.start < horizon - TIME_TOLERANCE {
-                onsets += 1;
-            }
+    /// Windows clipped to `[0, horizon)`, empty ones dropped.
+    fn clipped(&self, horizon: f64) -> impl Iterator<Item = (f64, f64)> + '_ {
+        self.windows
+            .iter()
+            .map(move |w| (w.start.max(0.0), w.end.min(horizon)))
+            .filter(|(s, e)| e > s)
+    }
+
+    /// Smallest `T0` with `|attacked time in [t1, t2]| <= T0 + rate (t2 - t1)` for every
+    /// interval inside `[0, horizon)`. The worst interval starts at a window start and ends at
+    /// a window end, so this is a maximum-subarray scan over the windows.
+    pub fn duration_offset(&self, horizon: f64, rate: f64) -> f64 {
+        let mut best = 0.0f64;
+        let mut cur = 0.0f64;
+        let mut last_end: Option<f64> = None;
+        for (s, e) in self.clipped(horizon) {
+            let gap = last_end.map_or(0.0, |le| (s - le).max(0.0));
+            cur = (cur - rate * gap).max(0.0) + (1.0 - rate) * (e - s);
+            best = best.max(cur);
+            last_end = Some(e);
         }
+        best
+    }
+
+    /// Smallest `eta` with `n(t1, t2) <= eta + rate (t2 - t1)` for every interval inside
+    /// `[0, horizon)` (n counts onsets in `[t1, t2)`; the worst interval starts at an onset and
+    /// ends just after one).
+    pub fn onset_offset(&self, horizon: f64, rate: f64) -> f64 {
+        let mut best = 0.0f64;
+        let mut cur = 0.0f64;
+        let mut last: Option<f64> = None;
+        for w in self.windows.iter().filter(|w| Self::onset_in(w, horizon)) {
+            let gap = last.map_or(0.0, |l| w.start - l);
+            cur = (cur - rate * gap).max(0.0) + 1.0;
+            best = best.max(cur);
+            last = Some(w.start);
+        }
+        best
+    }
+
+    fn onset_in(w: &DosWindow, horizon: f64) -> bool {
+        w.start >= -TIME_TOLERANCE && w.start < horizon - TIME_TOLERANCE
+    }
+
+    /// Fraction of `[0, horizon)` under attack, onsets in it, their frequency and the
+    /// Assumption 1-2 offsets at those realised rates.
+    pub fn stats(&self, horizon: f64) -> AttackStats {
+        let covered: f64 = self.clipped(horizon).map(|(s, e)| e - s).sum();
+        let onsets = self
+            .windows
+            .iter()
+            .filter(|w| Self::onset_in(w, horizon))
+            .count();
         let fraction = if horizon > 0.0 {
             covered / horizon
         } else {
@@ -103,13 +195,161 @@ impl DosSchedule {
             fraction,
             onsets,
             frequency,
+            t0: self.duration_offset(horizon, fraction),
+            tau_a: (fraction > 0.0).then(|| 1.0 / fraction),
+            eta: self.onset_offset(horizon, frequency),
+            tau_d: (frequency > 0.0).then(|| 1.0 / frequency),
         }
     }
 }
 
-/// The gate's forwarding rule: a packet passes unless its link is under DoS at its send time.
-pub fn gate_forwards(schedule: &DosSchedule, from: usize, to: usize, send_time: f64) -> bool {
-    !schedule.withholds(from, to, send_time)
+/// The gate's forwarding rule: a packet passes unless its link is under DoS at its send time
+/// or the Bernoulli loss drops it (a function of the send step, so every engine agrees).
+pub fn gate_forwards(
+    schedule: &DosSchedule,
+    from: usize,
+    to: usize,
+    send_step: u64,
+    send_time: f64,
+) -> bool {
+    !schedule.withholds(from, to, send_step, send_time)
+}
+
+/// Periodic DoS: onsets at `start + phase + k period`, each lasting `duration`, clipped to
+/// `[start, stop)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PeriodicSpec {
+    /// Time between onsets (s).
+    pub period: f64,
+    /// Length of each window (s), `0 < duration < period`.
+    pub duration: f64,
+    /// First onset after `start` (s), in `[0, period)`.
+    pub phase: f64,
+    /// No attack before this time (s).
+    pub start: f64,
+    /// No attack from this time on (s).
+    pub stop: f64,
+}
+
+impl PeriodicSpec {
+    /// The windows of the pattern.
+    pub fn windows(&self) -> Vec<DosWindow> {
+        let mut out = Vec::new();
+        let mut k = 0u64;
+        loop {
+            // Multiply rather than accumulate, so onsets stay on the decimal grid.
+            let s = self.start + self.phase + k as f64 * self.period;
+            if s >= self.stop - TIME_TOLERANCE {
+                break;
+            }
+            let e = (s + self.duration).min(self.stop);
+            out.push(DosWindow { start: s, end: e });
+            k += 1;
+        }
+        out
+    }
+}
+
+/// Random (aperiodic) DoS regulated so that every realised schedule meets the thesis's
+/// Assumptions 1-2 with the given rates and offsets:
+/// `n(t1,t2) <= eta + frequency (t2-t1)` and `|attacked in [t1,t2]| <= T0 + fraction (t2-t1)`.
+/// Off and on times are drawn from exponentials with means `(1-f)/F` and `f/F` (so the
+/// unregulated pattern has the target rates) and then cut by two token buckets, of depth `eta`
+/// (onsets, refilled at F) and `T0` (attack time, refilled at f); a bucket that starts full
+/// and is never overdrawn bounds consumption over any interval by depth + rate x length.
+/// Onsets and ends lie on the control grid, so the gate sees exactly these windows.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RandomSpec {
+    /// Target onset frequency F = 1/tau_D (onsets/s).
+    pub frequency: f64,
+    /// Target attacked-time fraction f = 1/tau_a, in [0, 1).
+    pub fraction: f64,
+    /// Onset offset eta (>= 1).
+    pub eta: f64,
+    /// Duration offset T0 (s).
+    pub t0: f64,
+    /// Seed of the draws.
+    pub seed: u64,
+    /// No attack before this time (s).
+    pub start: f64,
+    /// No attack from this time on (s).
+    pub stop: f64,
+    /// Grid the onsets and ends are placed on (the control period, s).
+    pub grid: f64,
+}
+
+/// xoshiro-free tiny generator for the schedule draws: SplitMix64 is enough here.
+struct SplitMix(u64);
+
+impl SplitMix {
+    fn exponential(&mut self, mean: f64) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        // 1 - u lies in (0, 1], so the logarithm is finite.
+        -mean * (1.0 - unit(mix(self.0))).ln()
+    }
+}
+
+impl RandomSpec {
+    /// The windows of one realisation.
+    pub fn windows(&self) -> Vec<DosWindow> {
+        let (big_f, f, dt) = (self.frequency, self.fraction, self.grid);
+        let mut out = Vec::new();
+        if !(big_f > 0.0 && f > 0.0 && dt > 0.0 && f < 1.0) {
+            return out;
+        }
+        let mut rng = SplitMix(mix(self.seed ^ 0xD1B5_4A32_D192_ED03));
+        let mean_on = f / big_f;
+        let mean_off = (1.0 - f) / big_f;
+        let to_steps_up = |t: f64| (t / dt - 1e-9).ceil() as i64;
+        let stop_k = (self.stop / dt + 1e-9).floor() as i64;
+        // Bucket levels at the cursor (the end of the last window, or start).
+        let mut cursor_k = to_steps_up(self.start.max(0.0));
+        let mut onset_level = self.eta;
+        let mut time_level = self.t0;
+        let mut first = true;
+        loop {
+            let cursor = cursor_k as f64 * dt;
+            let off = rng.exponential(mean_off);
+            let mut s_k = to_steps_up(cursor + off);
+            if !first {
+                // At least one step of quiet, so windows never merge into one onset.
+                s_k = s_k.max(cursor_k + 1);
+            }
+            // Wait for a whole onset token and for one step's worth of attack time.
+            let need_onset = if onset_level >= 1.0 {
+                0.0
+            } else {
+                (1.0 - onset_level) / big_f
+            };
+            let need_time = (1.0 - f) * dt;
+            let wait_time = if time_level >= need_time {
+                0.0
+            } else {
+                (need_time - time_level) / f
+            };
+            s_k = s_k.max(cursor_k + to_steps_up(need_onset.max(wait_time)));
+            if s_k >= stop_k {
+                break;
+            }
+            let elapsed = (s_k - cursor_k) as f64 * dt;
+            let on_at_s = (onset_level + big_f * elapsed).min(self.eta);
+            let time_at_s = (time_level + f * elapsed).min(self.t0);
+            let max_steps = ((time_at_s / ((1.0 - f) * dt)) + 1e-9).floor() as i64;
+            let want = rng.exponential(mean_on);
+            let d_k = ((want / dt).round() as i64)
+                .clamp(1, max_steps.max(1))
+                .min(stop_k - s_k);
+            out.push(DosWindow {
+                start: s_k as f64 * dt,
+                end: (s_k + d_k) as f64 * dt,
+            });
+            onset_level = on_at_s - 1.0;
+            time_level = (time_at_s - (1.0 - f) * d_k as f64 * dt).max(0.0);
+            cursor_k = s_k + d_k;
+            first = false;
+        }
+        out
+    }
 }
 
 #[cfg(test)]
@@ -129,29 +369,30 @@ mod tests {
                 },
             ],
             targets: DosTargets::All,
+            loss: None,
         }
     }
 
     #[test]
     fn windows_are_half_open_on_the_grid() {
         let s = case2();
-        assert!(!gate_forwards(&s, 0, 1, 0.0));
-        assert!(!gate_forwards(&s, 0, 1, 9.99));
+        assert!(!gate_forwards(&s, 0, 1, 0, 0.0));
+        assert!(!gate_forwards(&s, 0, 1, 0, 9.99));
         // 1000 * 0.01 is not exactly 10.0 in floating point; the tolerance makes it the end.
-        assert!(gate_forwards(&s, 0, 1, 1000.0 * 0.01));
-        assert!(gate_forwards(&s, 0, 1, 15.99));
-        assert!(!gate_forwards(&s, 0, 1, 1600.0 * 0.01));
+        assert!(gate_forwards(&s, 0, 1, 0, 1000.0 * 0.01));
+        assert!(gate_forwards(&s, 0, 1, 0, 15.99));
+        assert!(!gate_forwards(&s, 0, 1, 0, 1600.0 * 0.01));
     }
 
     #[test]
     fn targets_select_links() {
         let mut s = case2();
         s.targets = DosTargets::Leader;
-        assert!(!gate_forwards(&s, 0, 3, 1.0));
-        assert!(gate_forwards(&s, 2, 3, 1.0));
+        assert!(!gate_forwards(&s, 0, 3, 0, 1.0));
+        assert!(gate_forwards(&s, 2, 3, 0, 1.0));
         s.targets = DosTargets::Links(vec![(2, 3)]);
-        assert!(gate_forwards(&s, 0, 3, 1.0));
-        assert!(!gate_forwards(&s, 2, 3, 1.0));
+        assert!(gate_forwards(&s, 0, 3, 0, 1.0));
+        assert!(!gate_forwards(&s, 2, 3, 0, 1.0));
     }
 
     #[test]

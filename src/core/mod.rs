@@ -12,7 +12,10 @@ pub mod plant;
 pub mod scenario;
 pub mod topology;
 
-pub use attack::{gate_forwards, AttackStats, DosSchedule, DosTargets, DosWindow};
+pub use attack::{
+    gate_forwards, AttackStats, DosSchedule, DosTargets, DosWindow, PacketLoss, PeriodicSpec,
+    RandomSpec,
+};
 pub use estimation::V2vMessage;
 pub use follower::{Follower, FollowerOutput, SensorReading};
 pub use metrics::{FollowerRow, RunMetrics, Trajectory};

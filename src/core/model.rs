@@ -100,6 +100,14 @@ impl LeaderProfile {
         a
     }
 
+    /// Whether a breakpoint takes effect in `(t0, t1]` (both ends with the grid tolerance),
+    /// i.e. whether `accel_at` differs somewhere on the plant steps from `t0` to `t1`.
+    pub fn changes_within(&self, t0: f64, t1: f64) -> bool {
+        self.breakpoints
+            .iter()
+            .any(|bp| bp.t > t0 + TIME_TOLERANCE && bp.t <= t1 + TIME_TOLERANCE)
+    }
+
     /// Last time at which the acceleration changes (0 if never).
     pub fn last_change(&self) -> f64 {
         self.breakpoints.last().map_or(0.0, |b| b.t)

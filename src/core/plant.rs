@@ -20,6 +20,8 @@ pub struct Plant {
     steps_done: u64,
     timing: Timing,
     plant: Vec<Discrete>,
+    /// The plant steps of one control period composed (`plant^substeps`), per follower.
+    period: Vec<Discrete>,
     profile: LeaderProfile,
     c: Matrix3<f64>,
     c_rows: usize,
@@ -33,15 +35,21 @@ impl Plant {
     /// Plant at t = 0 with the scenario's initial states and zero inputs.
     pub fn new(scn: &Scenario) -> Self {
         let n = scn.followers();
+        let plant: Vec<Discrete> = (1..=n)
+            .map(|i| scn.model(i).discretise(scn.timing.plant_dt))
+            .collect();
+        let period = plant
+            .iter()
+            .map(|d| compose(d, scn.timing.substeps))
+            .collect();
         Self {
             followers: (1..=n).map(|i| scn.initial_state(i)).collect(),
             leader: scn.initial_state(0),
             inputs: vec![0.0; n],
             steps_done: 0,
             timing: scn.timing,
-            plant: (1..=n)
-                .map(|i| scn.model(i).discretise(scn.timing.plant_dt))
-                .collect(),
+            plant,
+            period,
             profile: scn.leader_profile.clone(),
             c: scn.c,
             c_rows: scn.c_rows,
@@ -102,11 +110,35 @@ impl Plant {
         self.inputs[id - 1] = u;
     }
 
-    /// Integrates one control period with the inputs held.
+    /// Integrates one control period with the inputs held. When the leader's acceleration
+    /// does not change inside the period (the usual case) the plant steps are applied as one
+    /// composed map: the same exact ZOH solution, ten times fewer operations, equal to the
+    /// step-by-step result up to round-off.
     pub fn advance(&mut self) {
-        for _ in 0..self.timing.substeps {
-            self.advance_substep();
+        let n = self.timing.substeps;
+        let h = self.timing.plant_dt;
+        let t0 = self.time();
+        let t_last = (self.steps_done + n as u64 - 1) as f64 * h;
+        if n <= 1 || self.profile.changes_within(t0, t_last) {
+            for _ in 0..n {
+                self.advance_substep();
+            }
+            return;
         }
+        let a = self.profile.accel_at(t0);
+        let big_t = n as f64 * h;
+        self.leader[0] += self.leader[1] * big_t + 0.5 * a * big_t * big_t;
+        self.leader[1] += a * big_t;
+        for ((x, d), &u) in self
+            .followers
+            .iter_mut()
+            .zip(&self.period)
+            .zip(&self.inputs)
+        {
+            *x = d.step(x, u);
+        }
+        self.steps_done += n as u64;
+        self.leader[2] = self.profile.accel_at(self.time());
     }
 
     /// Integrates one plant step (exact ZOH for the followers; the leader's acceleration is
@@ -129,5 +161,55 @@ impl Plant {
             .iter()
             .position(|x| !x.iter().all(|v| v.is_finite()))
             .map(|i| i + 1)
+    }
+}
+
+/// `d` applied `n` times with the input held: `Phi^n`, `sum_{j<n} Phi^j Gamma`.
+fn compose(d: &Discrete, n: usize) -> Discrete {
+    let mut phi = nalgebra::Matrix3::identity();
+    let mut gamma = nalgebra::Vector3::zeros();
+    for _ in 0..n {
+        gamma = d.phi * gamma + d.gamma;
+        phi = d.phi * phi;
+    }
+    Discrete { phi, gamma }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::parse_scenario;
+
+    #[test]
+    fn composed_period_matches_plant_steps() {
+        let text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/config/thesis_case2.toml"
+        ))
+        .unwrap_or_default();
+        let Ok(scn) = parse_scenario(&text, "thesis_case2.toml") else {
+            panic!("thesis_case2.toml does not parse");
+        };
+        let mut fast = Plant::new(&scn);
+        let mut slow = Plant::new(&scn);
+        for k in 0..2000u64 {
+            let u = (k as f64 * 0.01).sin();
+            for i in 1..=scn.followers() {
+                fast.apply(i, u * i as f64);
+                slow.apply(i, u * i as f64);
+            }
+            fast.advance();
+            for _ in 0..scn.timing.substeps {
+                slow.advance_substep();
+            }
+            assert_eq!(fast.plant_steps(), slow.plant_steps());
+            assert!(
+                (fast.leader - slow.leader).norm() < 1e-9,
+                "leader at step {k}"
+            );
+            for (a, b) in fast.followers.iter().zip(&slow.followers) {
+                assert!((a - b).norm() < 1e-9, "follower at step {k}: {a} vs {b}");
+            }
+        }
     }
 }

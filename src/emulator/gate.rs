@@ -100,7 +100,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
                 last_step[j] = Some(p.step);
                 let t = scn.timing.time_of(p.step);
                 for &i in &receivers[j] {
-                    if gate_forwards(&scn.attack, j, i, t) {
+                    if gate_forwards(&scn.attack, j, i, p.step, t) {
                         downlinks[i - 1].send(p)?;
                         forwarded[j][i] += 1;
                         dirty[i - 1] = true;
