@@ -261,6 +261,9 @@ pub struct AttackSection {
     /// Random: duration offset T0 of Assumption 2 (s), default twice the mean window f/F.
     #[serde(default, rename = "T0", skip_serializing_if = "Option::is_none")]
     pub t0: Option<f64>,
+    /// Random: relative spread of the off and on times in [0, 1], default 0.5.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub jitter: Option<f64>,
     /// Seed of the random generator and of the Bernoulli loss, default 0.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seed: Option<u64>,
@@ -705,7 +708,15 @@ const PERIODIC_KEYS: [&str; 8] = [
     "start",
     "stop",
 ];
-const RANDOM_KEYS: [&str; 6] = ["frequency", "fraction", "eta", "T0", "start", "stop"];
+const RANDOM_KEYS: [&str; 7] = [
+    "frequency",
+    "fraction",
+    "eta",
+    "T0",
+    "jitter",
+    "start",
+    "stop",
+];
 
 fn given_attack_keys(a: &AttackSection) -> Vec<(&'static str, bool)> {
     vec![
@@ -719,6 +730,7 @@ fn given_attack_keys(a: &AttackSection) -> Vec<(&'static str, bool)> {
         ("stop", a.stop.is_some()),
         ("eta", a.eta.is_some()),
         ("T0", a.t0.is_some()),
+        ("jitter", a.jitter.is_some()),
     ]
 }
 
@@ -880,12 +892,22 @@ fn generated_windows(
         }
         None => (2.0 * mean_window).max(timing.control_dt),
     };
+    let jitter = a
+        .jitter
+        .map_or(Ok(0.5), |x| ck.non_negative("attack.jitter", x))?;
+    if jitter > 1.0 {
+        return Err(ck.err(
+            "attack.jitter",
+            format!("is a relative spread in [0, 1], got {jitter}"),
+        ));
+    }
     Ok(Some(
         RandomSpec {
             frequency,
             fraction,
             eta,
             t0,
+            jitter,
             seed: a.seed.unwrap_or(0),
             start,
             stop,

@@ -5,6 +5,7 @@
 //! DoS tolerance; `ipc` and `emulator` run the same core as separate real-time processes.
 
 pub mod analysis;
+pub mod campaign;
 pub mod config;
 pub mod core;
 pub mod emulator;

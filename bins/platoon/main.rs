@@ -1,4 +1,6 @@
-//! `platoon`: the command-line front end (sim, run, synth, analyze, clean).
+//! `platoon`: the command-line front end (sim, run, campaign, synth, analyze, clean).
+
+mod campaign;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -75,6 +77,8 @@ enum Command {
         #[arg(long)]
         external: Vec<usize>,
     },
+    /// DoS attack campaign: sweep scenario keys, tolerance map, certificate check; `merge`.
+    Campaign(campaign::CampaignCmd),
 }
 
 /// Input the user must fix: exit code 2.
@@ -219,6 +223,7 @@ fn main() -> ExitCode {
             };
             cmd_run(&opts)
         })(),
+        Command::Campaign(c) => campaign::run(c),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

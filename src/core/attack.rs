@@ -114,11 +114,13 @@ impl DosSchedule {
         }
     }
 
-    /// Whether some window is active at `t` (half-open, with the grid tolerance).
+    /// Whether some window is active at `t` (half-open, with the grid tolerance). Windows are
+    /// sorted and disjoint, so only the last one starting at or before `t` can hold it: a
+    /// binary search keeps long random schedules cheap (this runs for every packet).
     pub fn active_at(&self, t: f64) -> bool {
-        self.windows
-            .iter()
-            .any(|w| w.start <= t + TIME_TOLERANCE && t + TIME_TOLERANCE < w.end)
+        let x = t + TIME_TOLERANCE;
+        let n = self.windows.partition_point(|w| w.start <= x);
+        n > 0 && x < self.windows[n - 1].end
     }
 
     /// Whether a packet on `from -> to` sent at control step `step` (time `t`) is withheld:
@@ -175,7 +177,7 @@ impl DosSchedule {
     /// Fraction of `[0, horizon)` under attack, onsets in it, their frequency and the
     /// Assumption 1-2 offsets at those realised rates.
     pub fn stats(&self, horizon: f64) -> AttackStats {
-        let covered: f64 = self.clipped(horizon).map(|(s, e)| e - s).sum();
+        let covered = self.clipped(horizon).fold(0.0, |acc, (s, e)| acc + (e - s));
         let onsets = self
             .windows
             .iter()
@@ -253,8 +255,9 @@ impl PeriodicSpec {
 /// Random (aperiodic) DoS regulated so that every realised schedule meets the thesis's
 /// Assumptions 1-2 with the given rates and offsets:
 /// `n(t1,t2) <= eta + frequency (t2-t1)` and `|attacked in [t1,t2]| <= T0 + fraction (t2-t1)`.
-/// Off and on times are drawn from exponentials with means `(1-f)/F` and `f/F` (so the
-/// unregulated pattern has the target rates) and then cut by two token buckets, of depth `eta`
+/// Off and on times are drawn uniformly from `mean x [1 - jitter, 1 + jitter]` with means
+/// `(1-f)/F` and `f/F` (so the unregulated pattern has the target rates) and then cut by two
+/// token buckets, of depth `eta`
 /// (onsets, refilled at F) and `T0` (attack time, refilled at f); a bucket that starts full
 /// and is never overdrawn bounds consumption over any interval by depth + rate x length.
 /// Onsets and ends lie on the control grid, so the gate sees exactly these windows.
@@ -268,6 +271,9 @@ pub struct RandomSpec {
     pub eta: f64,
     /// Duration offset T0 (s).
     pub t0: f64,
+    /// Relative spread of the off and on times, in [0, 1] (0: periodic until a bucket
+    /// binds).
+    pub jitter: f64,
     /// Seed of the draws.
     pub seed: u64,
     /// No attack before this time (s).
@@ -278,14 +284,14 @@ pub struct RandomSpec {
     pub grid: f64,
 }
 
-/// xoshiro-free tiny generator for the schedule draws: SplitMix64 is enough here.
+/// Tiny generator for the schedule draws: a SplitMix64 counter is enough here.
 struct SplitMix(u64);
 
 impl SplitMix {
-    fn exponential(&mut self, mean: f64) -> f64 {
+    /// Uniform in `mean x [1 - jitter, 1 + jitter)`.
+    fn around(&mut self, mean: f64, jitter: f64) -> f64 {
         self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        // 1 - u lies in (0, 1], so the logarithm is finite.
-        -mean * (1.0 - unit(mix(self.0))).ln()
+        mean * (1.0 + jitter * (2.0 * unit(mix(self.0)) - 1.0))
     }
 }
 
@@ -309,7 +315,7 @@ impl RandomSpec {
         let mut first = true;
         loop {
             let cursor = cursor_k as f64 * dt;
-            let off = rng.exponential(mean_off);
+            let off = rng.around(mean_off, self.jitter);
             let mut s_k = to_steps_up(cursor + off);
             if !first {
                 // At least one step of quiet, so windows never merge into one onset.
@@ -335,7 +341,7 @@ impl RandomSpec {
             let on_at_s = (onset_level + big_f * elapsed).min(self.eta);
             let time_at_s = (time_level + f * elapsed).min(self.t0);
             let max_steps = ((time_at_s / ((1.0 - f) * dt)) + 1e-9).floor() as i64;
-            let want = rng.exponential(mean_on);
+            let want = rng.around(mean_on, self.jitter);
             let d_k = ((want / dt).round() as i64)
                 .clamp(1, max_steps.max(1))
                 .min(stop_k - s_k);
@@ -343,7 +349,8 @@ impl RandomSpec {
                 start: s_k as f64 * dt,
                 end: (s_k + d_k) as f64 * dt,
             });
-            onset_level = on_at_s - 1.0;
+            // The onset bucket keeps refilling during the window.
+            onset_level = (on_at_s - 1.0 + big_f * d_k as f64 * dt).min(self.eta);
             time_level = (time_at_s - (1.0 - f) * d_k as f64 * dt).max(0.0);
             cursor_k = s_k + d_k;
             first = false;

@@ -1,5 +1,6 @@
 //! Minimal SVG line charts: one panel per figure or side-by-side panels, DoS windows shaded,
 //! labelled axes and a legend (the thesis's Figs 3.5-3.12 as a reader expects them).
+//! Heatmap panels (campaign tolerance maps) share the same frame.
 
 use std::fmt::Write;
 
@@ -240,6 +241,195 @@ pub fn render(panels: &[Panel]) -> String {
     );
     for (n, p) in panels.iter().enumerate() {
         panel_svg(&mut out, p, W * n as f64);
+    }
+    out.push_str("</svg>\n");
+    out
+}
+
+/// A heatmap panel: cells over x and y bins coloured by a value in [0, 1] (red 0, green 1,
+/// empty cells left white), with lines drawn on top (e.g. a certified boundary).
+#[derive(Debug, Clone, Default)]
+pub struct Heatmap {
+    /// Title above the panel.
+    pub title: String,
+    /// X axis label.
+    pub x_label: String,
+    /// Y axis label.
+    pub y_label: String,
+    /// Bin edges along x (ascending, at least 2).
+    pub x_edges: Vec<f64>,
+    /// Bin edges along y (ascending, at least 2).
+    pub y_edges: Vec<f64>,
+    /// `cells[yi * nx + xi]`, `None` for an empty cell.
+    pub cells: Vec<Option<f64>>,
+    /// What the colour means (legend).
+    pub value_label: String,
+    /// Lines over the cells.
+    pub lines: Vec<Series>,
+}
+
+/// Red (0) through yellow (0.5) to green (1).
+fn ramp(v: f64) -> String {
+    let v = v.clamp(0.0, 1.0);
+    let (r, g) = if v < 0.5 {
+        (215.0, 48.0 + (200.0 - 48.0) * v * 2.0)
+    } else {
+        (
+            215.0 - (215.0 - 44.0) * (v - 0.5) * 2.0,
+            200.0 - (200.0 - 160.0) * (v - 0.5) * 2.0,
+        )
+    };
+    format!("#{:02x}{:02x}{:02x}", r as u8, g as u8, 60)
+}
+
+fn heatmap_svg(out: &mut String, h: &Heatmap, ox: f64, clip: usize) {
+    let nx = h.x_edges.len().saturating_sub(1);
+    let ny = h.y_edges.len().saturating_sub(1);
+    let (x0, x1) = match (h.x_edges.first(), h.x_edges.last()) {
+        (Some(&a), Some(&b)) if b > a => (a, b),
+        _ => (0.0, 1.0),
+    };
+    let (y0, y1) = match (h.y_edges.first(), h.y_edges.last()) {
+        (Some(&a), Some(&b)) if b > a => (a, b),
+        _ => (0.0, 1.0),
+    };
+    let pw = W - ML - MR;
+    let ph = H - MT - MB;
+    let sx = |x: f64| ox + ML + (x - x0) / (x1 - x0) * pw;
+    let sy = |y: f64| MT + (1.0 - (y - y0) / (y1 - y0)) * ph;
+    let _ = writeln!(
+        out,
+        r##"<text x="{:.1}" y="22" font-size="15" text-anchor="middle" font-weight="bold">{}</text>"##,
+        ox + ML + pw / 2.0,
+        escape(&h.title)
+    );
+    for yi in 0..ny {
+        for xi in 0..nx {
+            if let Some(Some(v)) = h.cells.get(yi * nx + xi) {
+                let (a, b) = (sx(h.x_edges[xi]), sx(h.x_edges[xi + 1]));
+                let (c, d) = (sy(h.y_edges[yi + 1]), sy(h.y_edges[yi]));
+                let _ = writeln!(
+                    out,
+                    r##"<rect x="{a:.1}" y="{c:.1}" width="{:.1}" height="{:.1}" fill="{}"><title>{:.2}</title></rect>"##,
+                    (b - a).max(0.5),
+                    (d - c).max(0.5),
+                    ramp(*v),
+                    v
+                );
+            }
+        }
+    }
+    let _ = writeln!(
+        out,
+        r##"<clipPath id="hm{clip}"><rect x="{:.1}" y="{MT}" width="{pw}" height="{ph}"/></clipPath><rect x="{:.1}" y="{MT}" width="{pw}" height="{ph}" fill="none" stroke="#333"/>"##,
+        ox + ML,
+        ox + ML
+    );
+    let xs = tick_step(x1 - x0);
+    let mut t = (x0 / xs).ceil() * xs;
+    while t <= x1 + 1e-9 * xs {
+        let _ = writeln!(
+            out,
+            r##"<line x1="{0:.1}" y1="{1:.1}" x2="{0:.1}" y2="{2:.1}" stroke="#333"/><text x="{0:.1}" y="{3:.1}" font-size="12" text-anchor="middle">{4}</text>"##,
+            sx(t),
+            MT + ph,
+            MT + ph + 5.0,
+            MT + ph + 19.0,
+            fmt_tick(t, xs)
+        );
+        t += xs;
+    }
+    let ys = tick_step(y1 - y0);
+    let mut t = (y0 / ys).ceil() * ys;
+    while t <= y1 + 1e-9 * ys {
+        let _ = writeln!(
+            out,
+            r##"<line x1="{0:.1}" y1="{1:.1}" x2="{2:.1}" y2="{1:.1}" stroke="#333"/><text x="{3:.1}" y="{4:.1}" font-size="12" text-anchor="end">{5}</text>"##,
+            ox + ML - 5.0,
+            sy(t),
+            ox + ML,
+            ox + ML - 7.0,
+            sy(t) + 4.0,
+            fmt_tick(t, ys)
+        );
+        t += ys;
+    }
+    let _ = writeln!(
+        out,
+        r##"<text x="{:.1}" y="{:.1}" font-size="13" text-anchor="middle">{}</text>"##,
+        ox + ML + pw / 2.0,
+        H - 12.0,
+        escape(&h.x_label)
+    );
+    let _ = writeln!(
+        out,
+        r##"<text x="{0:.1}" y="{1:.1}" font-size="13" text-anchor="middle" transform="rotate(-90 {0:.1} {1:.1})">{2}</text>"##,
+        ox + 18.0,
+        MT + ph / 2.0,
+        escape(&h.y_label)
+    );
+    let lx = ox + W - MR + 10.0;
+    for (n, s) in h.lines.iter().enumerate() {
+        let mut d = String::new();
+        for (i, &(x, y)) in s
+            .points
+            .iter()
+            .filter(|p| p.0.is_finite() && p.1.is_finite())
+            .enumerate()
+        {
+            let _ = write!(
+                d,
+                "{}{:.1},{:.1} ",
+                if i == 0 { "M" } else { "L" },
+                sx(x),
+                sy(y)
+            );
+        }
+        let _ = writeln!(
+            out,
+            r##"<path d="{d}" fill="none" stroke="#000" stroke-width="2.2" stroke-dasharray="{}" clip-path="url(#hm{clip})"/>"##,
+            if n == 0 { "none" } else { "6 3" }
+        );
+        let ly = MT + 10.0 + 18.0 * n as f64;
+        let _ = writeln!(
+            out,
+            r##"<line x1="{lx:.1}" y1="{ly:.1}" x2="{:.1}" y2="{ly:.1}" stroke="#000" stroke-width="2"/><text x="{:.1}" y="{:.1}" font-size="11">{}</text>"##,
+            lx + 20.0,
+            lx + 25.0,
+            ly + 4.0,
+            escape(&s.label)
+        );
+    }
+    // Colour scale.
+    let top = MT + 18.0 * h.lines.len() as f64 + 20.0;
+    let _ = writeln!(
+        out,
+        r##"<text x="{lx:.1}" y="{top:.1}" font-size="11">{}</text>"##,
+        escape(&h.value_label)
+    );
+    for k in 0..=4 {
+        let v = k as f64 / 4.0;
+        let y = top + 8.0 + 16.0 * (4 - k) as f64;
+        let _ = writeln!(
+            out,
+            r##"<rect x="{lx:.1}" y="{y:.1}" width="16" height="16" fill="{}"/><text x="{:.1}" y="{:.1}" font-size="11">{v:.2}</text>"##,
+            ramp(v),
+            lx + 22.0,
+            y + 12.0
+        );
+    }
+}
+
+/// Renders heatmap panels side by side as one SVG document.
+pub fn render_heatmaps(maps: &[Heatmap]) -> String {
+    let mut out = String::new();
+    let total = W * maps.len().max(1) as f64;
+    let _ = writeln!(
+        out,
+        r##"<svg xmlns="http://www.w3.org/2000/svg" width="{total}" height="{H}" viewBox="0 0 {total} {H}" font-family="sans-serif"><rect width="100%" height="100%" fill="white"/>"##
+    );
+    for (n, m) in maps.iter().enumerate() {
+        heatmap_svg(&mut out, m, W * n as f64, n);
     }
     out.push_str("</svg>\n");
     out

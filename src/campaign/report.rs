@@ -1,0 +1,480 @@
+//! What a campaign concludes: counts, per-strategy empirical tolerance per frequency bin, the
+//! certified boundary from `certificate.json` with the soundness count and the conservatism
+//! ratio, and the (frequency, fraction) map.
+
+use super::outcome::Criteria;
+use super::results::Results;
+use super::CampaignError;
+use crate::output::plot::{self, Heatmap, Series};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// A certified DoS-tolerance boundary for one strategy (`platoon analyze`'s certificate.json):
+/// every (F, f) with `f < f_max(F)` is certified.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct Certificate {
+    /// Strategy name.
+    pub strategy: String,
+    /// `[F, f_max]` pairs.
+    pub boundary: Vec<[f64; 2]>,
+    /// File it came from (set on loading).
+    #[serde(skip)]
+    pub file: String,
+}
+
+impl Certificate {
+    /// Certified largest fraction at onset frequency `freq`: linear between the boundary's
+    /// points (exact when the admissible region's edge is a line, as for the switched-system
+    /// condition), the first point's value below its frequency (f_max does not increase with
+    /// F), none beyond the last point.
+    pub fn f_max(&self, freq: f64) -> Option<f64> {
+        let b = &self.boundary;
+        let first = b.first()?;
+        if freq <= first[0] {
+            return Some(first[1]);
+        }
+        for w in b.windows(2) {
+            let ([f0, m0], [f1, m1]) = (w[0], w[1]);
+            if freq <= f1 {
+                let s = if f1 > f0 {
+                    (freq - f0) / (f1 - f0)
+                } else {
+                    1.0
+                };
+                return Some(m0 + s * (m1 - m0));
+            }
+        }
+        None
+    }
+
+    /// Whether realised (F, f) lies in the certified region.
+    pub fn covers(&self, freq: f64, fraction: f64) -> bool {
+        self.f_max(freq).is_some_and(|m| fraction < m)
+    }
+}
+
+/// Reads certificate files: each an object `{strategy, boundary}` or a list of them.
+pub fn load_certificates(paths: &[std::path::PathBuf]) -> Result<Vec<Certificate>, CampaignError> {
+    let mut out = Vec::new();
+    for p in paths {
+        let file = p.display().to_string();
+        let bad = |reason: String| CampaignError::Certificate {
+            file: file.clone(),
+            reason,
+        };
+        let text = std::fs::read_to_string(p).map_err(|e| bad(format!("cannot read: {e}")))?;
+        let v: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| bad(format!("not JSON: {e}")))?;
+        let items = match v {
+            serde_json::Value::Array(a) => a,
+            other => vec![other],
+        };
+        for (n, item) in items.into_iter().enumerate() {
+            let mut c: Certificate = serde_json::from_value(item).map_err(|e| {
+                bad(format!(
+                    "entry {n}: needs `strategy` (string) and `boundary` (list of [F, f_max]): {e}"
+                ))
+            })?;
+            if c.boundary.is_empty() {
+                return Err(bad(format!("entry {n}: `boundary` is empty")));
+            }
+            for (k, [f, m]) in c.boundary.iter().enumerate() {
+                if !(f.is_finite() && m.is_finite() && *f >= 0.0 && (0.0..=1.0).contains(m)) {
+                    return Err(bad(format!(
+                        "entry {n}: boundary[{k}] = [{f}, {m}]: needs F >= 0 and 0 <= f_max <= 1"
+                    )));
+                }
+            }
+            c.boundary.sort_by(|a, b| a[0].total_cmp(&b[0]));
+            c.file = file.clone();
+            out.push(c);
+        }
+    }
+    Ok(out)
+}
+
+/// Campaign-level run counts.
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct Counts {
+    /// Rows in results.csv.
+    pub runs: usize,
+    /// Runs that went through.
+    pub ok: usize,
+    /// Runs stopped on a non-finite state.
+    pub diverged: usize,
+    /// Points whose scenario did not validate.
+    pub invalid: usize,
+    /// Engine failures.
+    pub failed: usize,
+    /// Converged runs.
+    pub converged: usize,
+    /// Runs with a collision.
+    pub collisions: usize,
+}
+
+/// Empirical and certified tolerance in one frequency bin.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ToleranceBin {
+    /// `[low, high)` realised onset frequency (1/s).
+    pub frequency: [f64; 2],
+    /// Runs in the bin.
+    pub runs: usize,
+    /// Of which not converged.
+    pub failures: usize,
+    /// Largest realised fraction with every run at or below it converged (a lower bound on
+    /// the true tolerance when `censored`).
+    pub max_tolerated_fraction: Option<f64>,
+    /// Smallest realised fraction of a run that did not converge.
+    pub first_failure_fraction: Option<f64>,
+    /// No failure seen: the tolerance is at least `max_tolerated_fraction`.
+    pub censored: bool,
+    /// Certified f_max at the bin's centre.
+    pub certified_fraction: Option<f64>,
+    /// max_tolerated_fraction / certified_fraction (>= 1: the certificate is conservative).
+    pub conservatism: Option<f64>,
+}
+
+/// Certificate check for one strategy.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Soundness {
+    /// Certificate file.
+    pub certificate: String,
+    /// Runs whose realised (F, f) is inside the certified region.
+    pub inside: usize,
+    /// Of those, runs that did not converge (must be 0).
+    pub inside_not_converged: usize,
+    /// Their run ids (first 20).
+    pub violations: Vec<u64>,
+}
+
+/// Per-strategy figures.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct StrategySummary {
+    /// Runs (ok or diverged).
+    pub runs: usize,
+    /// Converged runs.
+    pub converged: usize,
+    /// Runs with a collision.
+    pub collisions: usize,
+    /// Tolerance per frequency bin.
+    pub tolerance: Vec<ToleranceBin>,
+    /// Against the certificate, when one was given.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub soundness: Option<Soundness>,
+}
+
+/// Wall-clock figures of one invocation.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct Timing {
+    /// Runs done by this invocation.
+    pub runs: usize,
+    /// Elapsed seconds.
+    pub wall_s: f64,
+    /// runs / wall_s.
+    pub runs_per_s: f64,
+    /// CPU seconds the process used meanwhile (all threads; differs from jobs x wall_s when
+    /// the machine is shared).
+    pub cpu_s: f64,
+    /// Worker threads.
+    pub jobs: usize,
+}
+
+/// `summary.json` of a campaign.
+#[derive(Debug, Clone, Serialize)]
+pub struct CampaignSummary {
+    /// Campaign name.
+    pub campaign: String,
+    /// Campaign file.
+    pub file: String,
+    /// `sim` or `emulator-lockstep`.
+    pub engine: String,
+    /// Runs the campaign defines (before caps and shards).
+    pub planned_runs: u64,
+    /// Convergence criterion used.
+    pub criteria: Criteria,
+    /// Counts over results.csv.
+    pub counts: Counts,
+    /// Runs inside a certified region that did not converge, over all certified strategies
+    /// (null without a certificate).
+    pub soundness_count: Option<usize>,
+    /// Per strategy.
+    pub strategies: BTreeMap<String, StrategySummary>,
+    /// This invocation's timing (merge: the inputs' sum).
+    pub timing: Option<Timing>,
+}
+
+/// The parsed columns the summary needs, per row.
+#[derive(Debug, Clone, Copy)]
+struct Row<'a> {
+    id: u64,
+    strategy: &'a str,
+    status: &'a str,
+    converged: bool,
+    collision: bool,
+    frequency: f64,
+    fraction: f64,
+}
+
+fn rows(res: &Results) -> Result<Vec<Row<'_>>, CampaignError> {
+    let need = |n: &str| {
+        res.col(n).ok_or_else(|| CampaignError::Results {
+            path: "results.csv".into(),
+            reason: format!("no `{n}` column"),
+        })
+    };
+    let (cs, cst, cc, ccol, cf, cfr) = (
+        need("strategy")?,
+        need("status")?,
+        need("converged")?,
+        need("collision")?,
+        need("attack_frequency")?,
+        need("attack_fraction")?,
+    );
+    Ok(res
+        .rows
+        .iter()
+        .map(|r| Row {
+            id: res.id(r),
+            strategy: &r[cs],
+            status: &r[cst],
+            converged: r[cc] == "true",
+            collision: r[ccol] == "true",
+            frequency: r[cf].parse().unwrap_or(f64::NAN),
+            fraction: r[cfr].parse().unwrap_or(f64::NAN),
+        })
+        .collect())
+}
+
+/// Frequency bin edges over the realised frequencies: `n` equal bins on `[0, max]`.
+fn edges(max: f64, n: usize) -> Vec<f64> {
+    let top = if max > 0.0 { max * (1.0 + 1e-9) } else { 1.0 };
+    (0..=n).map(|i| top * i as f64 / n as f64).collect()
+}
+
+fn bin_of(edges: &[f64], x: f64) -> Option<usize> {
+    if !x.is_finite() || x < edges[0] {
+        return None;
+    }
+    let n = edges.len() - 1;
+    (0..n)
+        .find(|&i| x < edges[i + 1])
+        .or((x <= edges[n]).then_some(n - 1))
+}
+
+/// Computes the summary of a whole results table.
+#[allow(clippy::too_many_arguments)]
+pub fn summarise(
+    res: &Results,
+    campaign: &str,
+    file: &str,
+    engine: &str,
+    planned_runs: u64,
+    criteria: Criteria,
+    bins: (usize, usize),
+    certificates: &[Certificate],
+    timing: Option<Timing>,
+) -> Result<CampaignSummary, CampaignError> {
+    let all = rows(res)?;
+    let mut counts = Counts {
+        runs: all.len(),
+        ..Counts::default()
+    };
+    for r in &all {
+        match r.status {
+            "ok" => counts.ok += 1,
+            "diverged" => counts.diverged += 1,
+            "invalid" => counts.invalid += 1,
+            _ => counts.failed += 1,
+        }
+        counts.converged += usize::from(r.converged);
+        counts.collisions += usize::from(r.collision);
+    }
+    let ran: Vec<&Row> = all
+        .iter()
+        .filter(|r| r.status == "ok" || r.status == "diverged")
+        .collect();
+    let fmax = ran
+        .iter()
+        .map(|r| r.frequency)
+        .filter(|f| f.is_finite())
+        .fold(0.0, f64::max);
+    let fedges = edges(fmax, bins.0);
+    let mut strategies = BTreeMap::new();
+    let mut soundness_total: Option<usize> = None;
+    let names: std::collections::BTreeSet<&str> = ran.iter().map(|r| r.strategy).collect();
+    for name in names {
+        let mine: Vec<&&Row> = ran.iter().filter(|r| r.strategy == name).collect();
+        let cert = certificates.iter().find(|c| c.strategy == name);
+        let mut tolerance = Vec::new();
+        for b in 0..bins.0 {
+            let inb: Vec<&&&Row> = mine
+                .iter()
+                .filter(|r| bin_of(&fedges, r.frequency) == Some(b))
+                .collect();
+            if inb.is_empty() {
+                continue;
+            }
+            let first_fail = inb
+                .iter()
+                .filter(|r| !r.converged)
+                .map(|r| r.fraction)
+                .fold(None, |m: Option<f64>, f| Some(m.map_or(f, |m| m.min(f))));
+            let tol = inb
+                .iter()
+                .filter(|r| r.converged && first_fail.is_none_or(|ff| r.fraction < ff))
+                .map(|r| r.fraction)
+                .fold(None, |m: Option<f64>, f| Some(m.map_or(f, |m| m.max(f))));
+            let centre = 0.5 * (fedges[b] + fedges[b + 1]);
+            let certified = cert.and_then(|c| c.f_max(centre));
+            tolerance.push(ToleranceBin {
+                frequency: [fedges[b], fedges[b + 1]],
+                runs: inb.len(),
+                failures: inb.iter().filter(|r| !r.converged).count(),
+                max_tolerated_fraction: tol,
+                first_failure_fraction: first_fail,
+                censored: first_fail.is_none(),
+                certified_fraction: certified,
+                conservatism: match (tol, certified) {
+                    (Some(t), Some(c)) if c > 0.0 => Some(t / c),
+                    _ => None,
+                },
+            });
+        }
+        let soundness = cert.map(|c| {
+            let inside: Vec<&&&Row> = mine
+                .iter()
+                .filter(|r| c.covers(r.frequency, r.fraction))
+                .collect();
+            let bad: Vec<u64> = inside
+                .iter()
+                .filter(|r| !r.converged)
+                .map(|r| r.id)
+                .collect();
+            *soundness_total.get_or_insert(0) += bad.len();
+            Soundness {
+                certificate: c.file.clone(),
+                inside: inside.len(),
+                inside_not_converged: bad.len(),
+                violations: bad.into_iter().take(20).collect(),
+            }
+        });
+        strategies.insert(
+            name.to_string(),
+            StrategySummary {
+                runs: mine.len(),
+                converged: mine.iter().filter(|r| r.converged).count(),
+                collisions: mine.iter().filter(|r| r.collision).count(),
+                tolerance,
+                soundness,
+            },
+        );
+    }
+    Ok(CampaignSummary {
+        campaign: campaign.into(),
+        file: file.into(),
+        engine: engine.into(),
+        planned_runs,
+        criteria,
+        counts,
+        soundness_count: soundness_total,
+        strategies,
+        timing,
+    })
+}
+
+/// `map.svg`: per strategy, the converged share of the runs in each (frequency, fraction)
+/// cell, with the certified boundary drawn on top.
+pub fn render_map(
+    res: &Results,
+    bins: (usize, usize),
+    certificates: &[Certificate],
+) -> Result<String, CampaignError> {
+    let all = rows(res)?;
+    let ran: Vec<&Row> = all
+        .iter()
+        .filter(|r| r.status == "ok" || r.status == "diverged")
+        .collect();
+    let fmax = ran
+        .iter()
+        .map(|r| r.frequency)
+        .filter(|f| f.is_finite())
+        .fold(0.0, f64::max);
+    let amax = ran
+        .iter()
+        .map(|r| r.fraction)
+        .filter(|f| f.is_finite())
+        .fold(0.0, f64::max);
+    let xe = edges(fmax, bins.0);
+    let ye = edges(amax, bins.1);
+    let names: std::collections::BTreeSet<&str> = ran.iter().map(|r| r.strategy).collect();
+    let mut maps = Vec::new();
+    for name in names {
+        let mut conv = vec![0usize; bins.0 * bins.1];
+        let mut tot = vec![0usize; bins.0 * bins.1];
+        for r in ran.iter().filter(|r| r.strategy == name) {
+            if let (Some(x), Some(y)) = (bin_of(&xe, r.frequency), bin_of(&ye, r.fraction)) {
+                tot[y * bins.0 + x] += 1;
+                conv[y * bins.0 + x] += usize::from(r.converged);
+            }
+        }
+        let mut lines = Vec::new();
+        for c in certificates.iter().filter(|c| c.strategy == name) {
+            let mut pts: Vec<(f64, f64)> = c.boundary.iter().map(|p| (p[0], p[1])).collect();
+            if let Some(&(f0, m0)) = pts.first() {
+                if f0 > 0.0 {
+                    pts.insert(0, (0.0, m0));
+                }
+            }
+            lines.push(Series {
+                label: "certified f_max".into(),
+                points: pts,
+            });
+        }
+        maps.push(Heatmap {
+            title: format!("{name}: converged share"),
+            x_label: "realised onset frequency F (1/s)".into(),
+            y_label: "realised attack fraction f".into(),
+            x_edges: xe.clone(),
+            y_edges: ye.clone(),
+            cells: conv
+                .iter()
+                .zip(&tot)
+                .map(|(&c, &t)| (t > 0).then(|| c as f64 / t as f64))
+                .collect(),
+            value_label: "converged share".into(),
+            lines,
+        });
+    }
+    Ok(plot::render_heatmaps(&maps))
+}
+
+/// Writes summary.json and map.svg into `dir`.
+pub fn write_reports(
+    dir: &Path,
+    summary: &CampaignSummary,
+    map: &str,
+) -> Result<(), CampaignError> {
+    crate::output::write_json(dir, "summary.json", summary)?;
+    crate::output::write_text(dir, "map.svg", map)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn boundary_interpolates_and_ends() {
+        let c = Certificate {
+            strategy: "observer".into(),
+            boundary: vec![[0.1, 0.8], [0.3, 0.4]],
+            file: String::new(),
+        };
+        assert_eq!(c.f_max(0.0), Some(0.8));
+        assert!((c.f_max(0.2).unwrap_or(0.0) - 0.6).abs() < 1e-12);
+        assert_eq!(c.f_max(0.31), None);
+        assert!(c.covers(0.2, 0.59));
+        assert!(!c.covers(0.2, 0.61));
+    }
+}
