@@ -16,6 +16,9 @@ use std::path::Path;
 pub struct Certificate {
     /// Strategy name.
     pub strategy: String,
+    /// Topology it was computed for; when absent it applies to every topology.
+    #[serde(default)]
+    pub topology: Option<String>,
     /// `[F, f_max]` pairs.
     pub boundary: Vec<[f64; 2]>,
     /// File it came from (set on loading).
@@ -46,6 +49,11 @@ impl Certificate {
             }
         }
         None
+    }
+
+    /// Whether this certificate is about `strategy` on `topology`.
+    pub fn applies(&self, strategy: &str, topology: &str) -> bool {
+        self.strategy == strategy && self.topology.as_deref().is_none_or(|t| t == topology)
     }
 
     /// Whether realised (F, f) lies in the certified region.
@@ -148,9 +156,13 @@ pub struct Soundness {
     pub violations: Vec<u64>,
 }
 
-/// Per-strategy figures.
+/// Per-strategy figures (per strategy and topology when the campaign varies the topology).
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct StrategySummary {
+    /// Strategy.
+    pub strategy: String,
+    /// Topology.
+    pub topology: String,
     /// Runs (ok or diverged).
     pub runs: usize,
     /// Converged runs.
@@ -198,7 +210,7 @@ pub struct CampaignSummary {
     /// Runs inside a certified region that did not converge, over all certified strategies
     /// (null without a certificate).
     pub soundness_count: Option<usize>,
-    /// Per strategy.
+    /// Per strategy, keyed `strategy` (or `strategy@topology` when several topologies ran).
     pub strategies: BTreeMap<String, StrategySummary>,
     /// This invocation's timing (merge: the inputs' sum).
     pub timing: Option<Timing>,
@@ -209,6 +221,7 @@ pub struct CampaignSummary {
 struct Row<'a> {
     id: u64,
     strategy: &'a str,
+    topology: &'a str,
     status: &'a str,
     converged: bool,
     collision: bool,
@@ -223,8 +236,9 @@ fn rows(res: &Results) -> Result<Vec<Row<'_>>, CampaignError> {
             reason: format!("no `{n}` column"),
         })
     };
-    let (cs, cst, cc, ccol, cf, cfr) = (
+    let (cs, ct, cst, cc, ccol, cf, cfr) = (
         need("strategy")?,
+        need("topology")?,
         need("status")?,
         need("converged")?,
         need("collision")?,
@@ -237,6 +251,7 @@ fn rows(res: &Results) -> Result<Vec<Row<'_>>, CampaignError> {
         .map(|r| Row {
             id: res.id(r),
             strategy: &r[cs],
+            topology: &r[ct],
             status: &r[cst],
             converged: r[cc] == "true",
             collision: r[ccol] == "true",
@@ -250,6 +265,26 @@ fn rows(res: &Results) -> Result<Vec<Row<'_>>, CampaignError> {
 fn edges(max: f64, n: usize) -> Vec<f64> {
     let top = if max > 0.0 { max * (1.0 + 1e-9) } else { 1.0 };
     (0..=n).map(|i| top * i as f64 / n as f64).collect()
+}
+
+/// Groups of runs: per strategy, or per strategy and topology when more than one topology ran.
+fn groups<'a>(ran: &[&Row<'a>]) -> Vec<(String, &'a str, &'a str)> {
+    let topologies: std::collections::BTreeSet<&str> = ran.iter().map(|r| r.topology).collect();
+    let pairs: std::collections::BTreeSet<(&str, &str)> =
+        ran.iter().map(|r| (r.strategy, r.topology)).collect();
+    if topologies.len() > 1 {
+        pairs
+            .into_iter()
+            .map(|(s, t)| (format!("{s}@{t}"), s, t))
+            .collect()
+    } else {
+        let strategies: std::collections::BTreeSet<&str> = ran.iter().map(|r| r.strategy).collect();
+        let t = topologies.into_iter().next().unwrap_or("");
+        strategies
+            .into_iter()
+            .map(|s| (s.to_string(), s, t))
+            .collect()
+    }
 }
 
 fn bin_of(edges: &[f64], x: f64) -> Option<usize> {
@@ -302,10 +337,12 @@ pub fn summarise(
     let fedges = edges(fmax, bins.0);
     let mut strategies = BTreeMap::new();
     let mut soundness_total: Option<usize> = None;
-    let names: std::collections::BTreeSet<&str> = ran.iter().map(|r| r.strategy).collect();
-    for name in names {
-        let mine: Vec<&&Row> = ran.iter().filter(|r| r.strategy == name).collect();
-        let cert = certificates.iter().find(|c| c.strategy == name);
+    for (name, strategy, topology) in groups(&ran) {
+        let mine: Vec<&&Row> = ran
+            .iter()
+            .filter(|r| r.strategy == strategy && r.topology == topology)
+            .collect();
+        let cert = certificates.iter().find(|c| c.applies(strategy, topology));
         let mut tolerance = Vec::new();
         for b in 0..bins.0 {
             let inb: Vec<&&&Row> = mine
@@ -360,8 +397,10 @@ pub fn summarise(
             }
         });
         strategies.insert(
-            name.to_string(),
+            name,
             StrategySummary {
+                strategy: strategy.into(),
+                topology: topology.into(),
                 runs: mine.len(),
                 converged: mine.iter().filter(|r| r.converged).count(),
                 collisions: mine.iter().filter(|r| r.collision).count(),
@@ -407,19 +446,24 @@ pub fn render_map(
         .fold(0.0, f64::max);
     let xe = edges(fmax, bins.0);
     let ye = edges(amax, bins.1);
-    let names: std::collections::BTreeSet<&str> = ran.iter().map(|r| r.strategy).collect();
     let mut maps = Vec::new();
-    for name in names {
+    for (name, strategy, topology) in groups(&ran) {
         let mut conv = vec![0usize; bins.0 * bins.1];
         let mut tot = vec![0usize; bins.0 * bins.1];
-        for r in ran.iter().filter(|r| r.strategy == name) {
+        for r in ran
+            .iter()
+            .filter(|r| r.strategy == strategy && r.topology == topology)
+        {
             if let (Some(x), Some(y)) = (bin_of(&xe, r.frequency), bin_of(&ye, r.fraction)) {
                 tot[y * bins.0 + x] += 1;
                 conv[y * bins.0 + x] += usize::from(r.converged);
             }
         }
         let mut lines = Vec::new();
-        for c in certificates.iter().filter(|c| c.strategy == name) {
+        for c in certificates
+            .iter()
+            .filter(|c| c.applies(strategy, topology))
+        {
             let mut pts: Vec<(f64, f64)> = c.boundary.iter().map(|p| (p[0], p[1])).collect();
             if let Some(&(f0, m0)) = pts.first() {
                 if f0 > 0.0 {
@@ -468,6 +512,7 @@ mod tests {
     fn boundary_interpolates_and_ends() {
         let c = Certificate {
             strategy: "observer".into(),
+            topology: None,
             boundary: vec![[0.1, 0.8], [0.3, 0.4]],
             file: String::new(),
         };

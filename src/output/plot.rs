@@ -268,6 +268,9 @@ pub struct Heatmap {
     pub lines: Vec<Series>,
 }
 
+/// Heatmap panels per row in `render_heatmaps`.
+pub const HEATMAP_COLUMNS: usize = 4;
+
 /// Red (0) through yellow (0.5) to green (1).
 fn ramp(v: f64) -> String {
     let v = v.clamp(0.0, 1.0);
@@ -420,16 +423,24 @@ fn heatmap_svg(out: &mut String, h: &Heatmap, ox: f64, clip: usize) {
     }
 }
 
-/// Renders heatmap panels side by side as one SVG document.
+/// Renders heatmap panels as one SVG document, up to `HEATMAP_COLUMNS` per row.
 pub fn render_heatmaps(maps: &[Heatmap]) -> String {
     let mut out = String::new();
-    let total = W * maps.len().max(1) as f64;
+    let cols = maps.len().clamp(1, HEATMAP_COLUMNS);
+    let rows = maps.len().div_ceil(cols).max(1);
+    let (total_w, total_h) = (W * cols as f64, H * rows as f64);
     let _ = writeln!(
         out,
-        r##"<svg xmlns="http://www.w3.org/2000/svg" width="{total}" height="{H}" viewBox="0 0 {total} {H}" font-family="sans-serif"><rect width="100%" height="100%" fill="white"/>"##
+        r##"<svg xmlns="http://www.w3.org/2000/svg" width="{total_w}" height="{total_h}" viewBox="0 0 {total_w} {total_h}" font-family="sans-serif"><rect width="100%" height="100%" fill="white"/>"##
     );
     for (n, m) in maps.iter().enumerate() {
-        heatmap_svg(&mut out, m, W * n as f64, n);
+        let _ = writeln!(
+            out,
+            r#"<g transform="translate(0 {})">"#,
+            H * (n / cols) as f64
+        );
+        heatmap_svg(&mut out, m, W * (n % cols) as f64, n);
+        out.push_str("</g>\n");
     }
     out.push_str("</svg>\n");
     out
