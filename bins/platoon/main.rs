@@ -1,4 +1,6 @@
-//! `platoon`: the command-line front end (sim, run, synth, analyze, clean).
+//! `platoon`: the command-line front end (sim, run, campaign, synth, analyze, clean).
+
+mod campaign;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -85,6 +87,8 @@ enum Command {
     },
     /// Latency benchmarks: IPC round trips, the 1 kHz emulator cycle, simulator timing.
     Bench(bench::BenchArgs),
+    /// DoS attack campaign: sweep scenario keys, tolerance map, certificate check; `merge`.
+    Campaign(campaign::CampaignCmd),
 }
 
 /// Input the user must fix: exit code 2.
@@ -276,6 +280,7 @@ fn main() -> ExitCode {
             cmd_run(&opts)
         })(),
         Command::Bench(args) => bench::run(args),
+        Command::Campaign(c) => campaign::run(c),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
