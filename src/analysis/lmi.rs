@@ -736,6 +736,11 @@ pub struct SolveOptions {
     pub time_limit_s: f64,
     /// Print clarabel's progress.
     pub verbose: bool,
+    /// Also return `AlmostSolved` points, for callers that verify the numbers themselves
+    /// (certificates are checked by Cholesky and eigenvalues, whatever the solver says).
+    pub accept_almost_solved: bool,
+    /// Gap and feasibility tolerance (clarabel's tol_gap_abs, tol_gap_rel, tol_feas).
+    pub tolerance: f64,
 }
 
 impl Default for SolveOptions {
@@ -744,6 +749,8 @@ impl Default for SolveOptions {
             max_iter: 200,
             time_limit_s: f64::INFINITY,
             verbose: false,
+            accept_almost_solved: false,
+            tolerance: 1e-8,
         }
     }
 }
@@ -958,6 +965,9 @@ impl Problem {
             verbose: self.options.verbose,
             max_iter: self.options.max_iter,
             time_limit: self.options.time_limit_s,
+            tol_gap_abs: self.options.tolerance,
+            tol_gap_rel: self.options.tolerance,
+            tol_feas: self.options.tolerance,
             ..DefaultSettings::default()
         };
         let mut solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings)
@@ -971,12 +981,16 @@ impl Problem {
             iterations: sol.iterations,
         };
         match status {
-            Status::Solved => Ok(Solution {
-                x: sol.x.clone(),
-                status,
-                objective: sol.obj_val + self.objective.constant,
-                stats,
-            }),
+            Status::Solved | Status::AlmostSolved
+                if status == Status::Solved || self.options.accept_almost_solved =>
+            {
+                Ok(Solution {
+                    x: sol.x.clone(),
+                    status,
+                    objective: sol.obj_val + self.objective.constant,
+                    stats,
+                })
+            }
             Status::PrimalInfeasible | Status::AlmostPrimalInfeasible => {
                 Err(LmiError::Infeasible { status, stats })
             }
@@ -992,7 +1006,7 @@ impl Problem {
 #[derive(Debug, Clone)]
 pub struct Solution {
     x: Vec<f64>,
-    /// Always `Solved` (other statuses are errors).
+    /// `Solved`, or `AlmostSolved` when the options accept it (other statuses are errors).
     pub status: Status,
     /// Objective value (including its constant).
     pub objective: f64,

@@ -1,5 +1,8 @@
 //! Gain synthesis and DoS-tolerance analysis (DESIGN section 5): an LMI layer over clarabel's
-//! PSD cones and the thesis's (3.38) synthesis stated soundly.
+//! PSD cones, the thesis's (3.38) synthesis stated soundly, the mode matrices taken from the
+//! simulator, and the switched-system certificate.
 
+pub mod certificate;
 pub mod lmi;
+pub mod modes;
 pub mod synthesis;

@@ -1,0 +1,834 @@
+//! Switched-system DoS-tolerance certificate (DESIGN section 5, the thesis's Theorem II.1 stated
+//! soundly) on the reduced mode matrices of [`super::modes`].
+//!
+//! A certificate is `P_s, P_a > 0`, rates `gs`, `ga` (1/s, rates of the quadratic forms) and
+//! `mu >= 1` with, for T = control_dt,
+//! `Ms' Ps Ms <= exp(-gs T) Ps`, `Ma' Pa Ma <= exp(ga T) Pa`, `Ps <= mu Pa`, `Pa <= mu Ps`.
+//! The first two are linear in P for fixed rates, so they are posed directly (no Schur
+//! complement), each as one PSD cone, with per-vehicle block-diagonal P (valid, cheaper, more
+//! conservative than a full P). Every solve is normalised (`P >= I`, `P <= max_condition I`)
+//! and minimises trace; it is posed with the rates tightened by `rate_slack`, and the posed
+//! rates are then checked on the numbers (Cholesky factors of P and of each gap, generalised
+//! eigenvalues with a round-off allowance): only certificates that pass are kept.
+//!
+//! **Admissible DoS.** Let a DoS pattern (all V2V links) have long-run attack fraction f and
+//! onset frequency F (onsets/s). Map k is attacked iff the DoS is active at t_{k-1}; a window of
+//! length D covers between D/T - 1 and D/T + 1 grid points, so the attacked time differs from
+//! the DoS time by at most Delta* = T per window, in either direction, and each window costs at
+//! most two switches (factor mu each). Over [0, t):
+//! `ln V(t) - ln V(0) <= -gs t + (gs + ga) |attacked| + 2 ln(mu) n_windows` and
+//! `(gs + ga) |attacked| <= (gs + ga) f t + |gs + ga| Delta* n_windows`. Hence exponential
+//! convergence whenever `-gs (1 - f) + ga f + (2 ln mu + |gs + ga| Delta*) F < 0`.
+//! DESIGN writes `(gs + ga) Delta*`; with `gs + ga < 0` that term would reward misalignment,
+//! which is not a valid bound (windows can also be shorter on the grid), hence `|gs + ga|`.
+//! The condition is affine in f, so `f_max(F)` (every fraction in [0, f_max) admissible) is
+//! `(gs - cF) / (gs + ga)` clipped to [0, 1] when `gs + ga > 0`, and 1 (if `gs > cF`) or 0
+//! otherwise, with `c = 2 ln mu + |gs + ga| Delta*`.
+//!
+//! **Thesis form** ((3.13)-(3.14) with the slips fixed): with `1/tau_a = f` and
+//! `xi* = (2 ln mu + |gs + ga| Delta*) F` the frequency bound (3.13) reads
+//! `F <= xi* / (2 ln mu + |gs + ga| Delta*)` (two switches per window, not one), and (3.14)
+//! must read `tau_a > (gs + ga) / (gs - xi*)` (the thesis prints `gs + xi*`), needing
+//! `xi* < gs`.
+
+use std::ops::Range;
+use std::time::Instant;
+
+use nalgebra::{Cholesky, DMatrix, SymmetricEigen};
+use serde::Serialize;
+use thiserror::Error;
+
+use super::lmi::{LinExpr, LmiError, MatExpr, Problem, SolveOptions, Status, SymVar};
+use super::modes::{Mode, ModesError, Reduced};
+use super::synthesis::eigenvalues;
+use crate::core::Strategy;
+
+/// Errors of the certificate search.
+#[derive(Debug, Error)]
+pub enum CertificateError {
+    /// The scenario is outside what the two-mode model covers.
+    #[error(transparent)]
+    Modes(#[from] ModesError),
+    /// An LMI solve failed (infeasible, or clarabel's status when it did not finish).
+    #[error(transparent)]
+    Lmi(#[from] LmiError),
+    /// The normal mode itself is not stable: no DoS tolerance to certify.
+    #[error("the normal mode of strategy {strategy} is not stable (spectral radius {rho:.6} >= 1): fix the gains before certifying DoS tolerance")]
+    NormalUnstable {
+        /// Strategy.
+        strategy: &'static str,
+        /// Spectral radius of the normal step map.
+        rho: f64,
+    },
+    /// No (gs, ga, mu) of the search passed the LMIs and the numerical checks.
+    #[error("strategy {strategy}: no certificate found ({solves} LMI solves; last status {last_status}): {reason}")]
+    Uncertifiable {
+        /// Strategy.
+        strategy: &'static str,
+        /// Solves run.
+        solves: usize,
+        /// Status of the last failed solve.
+        last_status: String,
+        /// Why.
+        reason: String,
+    },
+    /// A solved LMI whose numbers fail the checks.
+    #[error("certificate check failed: {0}")]
+    NotVerified(String),
+    /// Bad search settings.
+    #[error("invalid certificate search setting: {0}")]
+    InvalidConfig(String),
+}
+
+/// What the LMI solves minimise.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Objective {
+    /// Pure feasibility (clarabel ends near the analytic centre: larger margins, fewer
+    /// iterations than minimum trace on these problems).
+    Feasibility,
+    /// Feasibility, retried with minimum trace when the solver fails (slower).
+    FeasibilityThenTrace,
+    /// Minimum trace of the P's only.
+    MinTrace,
+}
+
+/// Knobs of the certificate search.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CertificateConfig {
+    /// (gs as a fraction of its supremum `-2 ln(rho_s) / T`, mu) pairs, tried in this order;
+    /// mu = 1 is the single-P attempt. Each gets a bisection on ga.
+    pub grid: Vec<(f64, f64)>,
+    /// Bisection steps on ga per grid point.
+    pub bisection_steps: usize,
+    /// Rates are posed this much (1/s) tighter than reported, so the check has a margin.
+    pub rate_slack: f64,
+    /// Couplings are posed with mu reduced by this relative amount, for the same reason.
+    pub mu_slack: f64,
+    /// `P <= max_condition I` (with `P >= I`): bounds the condition number of P.
+    pub max_condition: f64,
+    /// What the solves minimise.
+    pub objective: Objective,
+    /// Onset frequencies of the reported boundary (1/s).
+    pub frequencies: Vec<f64>,
+    /// Stop starting new solves after this many seconds (the search is then coarser).
+    pub time_budget_s: f64,
+    /// Interior-point iteration cap per solve.
+    pub max_iter: u32,
+}
+
+impl Default for CertificateConfig {
+    fn default() -> Self {
+        Self {
+            grid: vec![(0.5, 1.0), (0.5, 2.0), (0.5, 10.0), (0.8, 10.0), (0.5, 1e3)],
+            bisection_steps: 3,
+            rate_slack: 1e-3,
+            mu_slack: 1e-3,
+            max_condition: 1e8,
+            objective: Objective::Feasibility,
+            frequencies: default_frequencies(),
+            time_budget_s: 25.0,
+            max_iter: 100,
+        }
+    }
+}
+
+/// F = 0.01, 0.02, ..., 1.00 onsets/s.
+pub fn default_frequencies() -> Vec<f64> {
+    (1..=100).map(|i| i as f64 / 100.0).collect()
+}
+
+impl CertificateConfig {
+    /// Check ranges so that bad settings give a message, not a strange search.
+    pub fn validate(&self) -> Result<(), CertificateError> {
+        let bad = |m: String| Err(CertificateError::InvalidConfig(m));
+        if self.grid.is_empty()
+            || self
+                .grid
+                .iter()
+                .any(|&(f, mu)| !(f > 0.0 && f < 1.0 && mu.is_finite() && mu >= 1.0))
+        {
+            return bad(
+                "grid must be non-empty, gs fractions in (0, 1), mu >= 1 and finite".into(),
+            );
+        }
+        if !(self.mu_slack >= 0.0 && self.mu_slack < 0.5) {
+            return bad(format!("mu_slack = {} must be in [0, 0.5)", self.mu_slack));
+        }
+        if !(self.rate_slack.is_finite() && self.rate_slack > 0.0) {
+            return bad(format!("rate_slack = {} must be > 0", self.rate_slack));
+        }
+        if !(self.max_condition.is_finite() && self.max_condition > 1.0) {
+            return bad(format!(
+                "max_condition = {} must be > 1",
+                self.max_condition
+            ));
+        }
+        if self
+            .frequencies
+            .iter()
+            .any(|&f| !(f.is_finite() && f > 0.0))
+        {
+            return bad("frequencies must be positive".into());
+        }
+        if !(self.time_budget_s > 0.0) {
+            return bad("time_budget_s must be > 0".into());
+        }
+        Ok(())
+    }
+}
+
+/// Numbers behind a verified certificate.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Verification {
+    /// `lambda_max(Ps^-1/2 Ms' Ps Ms Ps^-1/2)`: must be <= exp(-gs T).
+    pub normal_ratio: f64,
+    /// `lambda_max(Pa^-1/2 Ma' Pa Ma Pa^-1/2)`: must be <= exp(ga T).
+    pub attacked_ratio: f64,
+    /// `max(lambda_max(Pa^-1 Ps), lambda_max(Ps^-1 Pa))`: must be <= mu.
+    pub mu_needed: f64,
+    /// Round-off allowance the ratios were checked with.
+    pub allowance: f64,
+    /// Condition number of Ps.
+    pub cond_ps: f64,
+    /// Condition number of Pa.
+    pub cond_pa: f64,
+    /// Smallest eigenvalue of `exp(-gs T) Ps - Ms' Ps Ms` (>= 0 by Cholesky).
+    pub normal_gap_min_eig: f64,
+    /// Smallest eigenvalue of `exp(ga T) Pa - Ma' Pa Ma`.
+    pub attacked_gap_min_eig: f64,
+}
+
+/// A verified certificate.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Certificate {
+    /// Strategy.
+    pub strategy: Strategy,
+    /// T (s).
+    pub control_dt: f64,
+    /// Normal-mode decay rate of V (1/s).
+    pub gamma_s: f64,
+    /// Attacked-mode growth rate of V (1/s; negative: it decays too).
+    pub gamma_a: f64,
+    /// Switching factor.
+    pub mu: f64,
+    /// Extra attacked time per window (s).
+    pub delta_star: f64,
+    /// One P for both modes.
+    pub single_p: bool,
+    /// `P_s` (reduced coordinates).
+    #[serde(skip)]
+    pub ps: DMatrix<f64>,
+    /// `P_a`.
+    #[serde(skip)]
+    pub pa: DMatrix<f64>,
+    /// Checks it passed.
+    pub verification: Verification,
+    /// Wall time of its solve (ms).
+    pub solve_ms: f64,
+}
+
+impl Certificate {
+    /// `2 ln mu + |gs + ga| Delta*`: the cost of one onset.
+    pub fn onset_cost(&self) -> f64 {
+        2.0 * self.mu.ln() + (self.gamma_s + self.gamma_a).abs() * self.delta_star
+    }
+
+    /// Whether a DoS with fraction f and frequency F satisfies the sound condition.
+    pub fn admissible(&self, frequency: f64, fraction: f64) -> bool {
+        -self.gamma_s * (1.0 - fraction) + self.gamma_a * fraction + self.onset_cost() * frequency
+            < 0.0
+    }
+
+    /// Largest f such that every fraction in [0, f) is admissible at frequency F.
+    pub fn f_max(&self, frequency: f64) -> f64 {
+        let margin = self.gamma_s - self.onset_cost() * frequency;
+        if margin <= 0.0 {
+            return 0.0;
+        }
+        let slope = self.gamma_s + self.gamma_a;
+        if slope <= 0.0 {
+            1.0
+        } else {
+            (margin / slope).clamp(0.0, 1.0)
+        }
+    }
+
+    /// f_max as F -> 0 (the attack fraction tolerated at vanishing onset frequency).
+    pub fn max_fraction(&self) -> f64 {
+        let slope = self.gamma_s + self.gamma_a;
+        if slope <= 0.0 {
+            1.0
+        } else {
+            (self.gamma_s / slope).min(1.0)
+        }
+    }
+
+    /// Largest onset frequency tolerated at f -> 0.
+    pub fn max_frequency(&self) -> f64 {
+        let c = self.onset_cost();
+        if c > 0.0 {
+            self.gamma_s / c
+        } else {
+            f64::INFINITY
+        }
+    }
+
+    /// The thesis's (3.13)-(3.14), slips fixed, at frequency F.
+    pub fn thesis_form(&self, frequency: f64) -> ThesisForm {
+        let c = self.onset_cost();
+        let xi = c * frequency;
+        let slope = self.gamma_s + self.gamma_a;
+        let tau_a_min = if xi >= self.gamma_s {
+            None
+        } else if slope <= 0.0 {
+            Some(1.0)
+        } else {
+            Some((slope / (self.gamma_s - xi)).max(1.0))
+        };
+        ThesisForm {
+            frequency,
+            xi_star: xi,
+            frequency_bound_denominator: c,
+            tau_a_min,
+            f_max: self.f_max(frequency),
+        }
+    }
+}
+
+/// The thesis-form numbers at one frequency.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ThesisForm {
+    /// F (onsets/s).
+    pub frequency: f64,
+    /// `xi* = (2 ln mu + |gs + ga| Delta*) F`, so that (3.13) holds with equality.
+    pub xi_star: f64,
+    /// Denominator of (3.13): `2 ln mu + |gs + ga| Delta*`.
+    pub frequency_bound_denominator: f64,
+    /// (3.14) fixed: `tau_a > (gs + ga) / (gs - xi*)` (None: no duration works, xi* >= gs).
+    pub tau_a_min: Option<f64>,
+    /// `1 / tau_a_min` clipped: the admissible fraction.
+    pub f_max: f64,
+}
+
+/// One (gs, mu, ga) the search tried.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Attempt {
+    /// Posed gs.
+    pub gamma_s: f64,
+    /// Posed mu (1: single P).
+    pub mu: f64,
+    /// Posed ga.
+    pub gamma_a: f64,
+    /// Outcome: "verified", a solver status, or the failed check.
+    pub outcome: String,
+    /// Wall time (ms).
+    pub solve_ms: f64,
+}
+
+/// Result of the search for one strategy.
+#[derive(Debug, Clone, Serialize)]
+pub struct SearchReport {
+    /// Strategy.
+    pub strategy: Strategy,
+    /// T (s).
+    pub control_dt: f64,
+    /// Reduced state dimension.
+    pub reduced_dim: usize,
+    /// Block sizes of P.
+    pub blocks: Vec<usize>,
+    /// Spectral radius of the normal mode (from the diagonal blocks).
+    pub rho_normal: f64,
+    /// Spectral radius of the attacked mode.
+    pub rho_attacked: f64,
+    /// Supremum of gs: `-2 ln(rho_s) / T`.
+    pub gamma_s_sup: f64,
+    /// Infimum of ga: `2 ln(rho_a) / T`.
+    pub gamma_a_inf: f64,
+    /// Every verified certificate.
+    pub certificates: Vec<Certificate>,
+    /// Index of the one with the widest region (largest mean f_max over the frequencies).
+    pub best: usize,
+    /// Whether a single P (mu = 1) was verified.
+    pub single_p_found: bool,
+    /// Everything tried.
+    pub attempts: Vec<Attempt>,
+    /// LMI solves run.
+    pub solves: usize,
+    /// Whole search wall time (ms).
+    pub search_ms: f64,
+    /// Whether the time budget cut the search short.
+    pub budget_exhausted: bool,
+}
+
+impl SearchReport {
+    /// The certificate with the widest region.
+    pub fn best(&self) -> &Certificate {
+        &self.certificates[self.best]
+    }
+
+    /// `[F, f_max(F)]` of the best certificate.
+    pub fn boundary(&self, frequencies: &[f64]) -> Vec<[f64; 2]> {
+        let c = self.best();
+        frequencies.iter().map(|&f| [f, c.f_max(f)]).collect()
+    }
+
+    /// `[F, max over certificates of f_max(F)]`: the union of the verified regions (each
+    /// certificate is valid on its own).
+    pub fn envelope(&self, frequencies: &[f64]) -> Vec<[f64; 2]> {
+        frequencies
+            .iter()
+            .map(|&f| {
+                let best = self
+                    .certificates
+                    .iter()
+                    .map(|c| c.f_max(f))
+                    .fold(0.0, f64::max);
+                [f, best]
+            })
+            .collect()
+    }
+}
+
+/// Eigenvalue modulus maximum over the diagonal blocks (exact for block-triangular maps,
+/// whose dense spectra scatter). Falls back to the whole matrix when not block triangular.
+pub fn spectral_radius(m: &DMatrix<f64>, blocks: &[Range<usize>]) -> Result<f64, CertificateError> {
+    let triangular = super::modes::upper_block_residual(m, blocks) == 0.0;
+    let parts: Vec<Range<usize>> = if triangular {
+        blocks.to_vec()
+    } else {
+        vec![0..m.nrows()]
+    };
+    let mut rho: f64 = 0.0;
+    for r in parts {
+        let b = m.view((r.start, r.start), (r.len(), r.len())).into_owned();
+        let e = eigenvalues(&b).map_err(|e| CertificateError::NotVerified(e.to_string()))?;
+        rho = e.iter().map(|z| z.norm()).fold(rho, f64::max);
+    }
+    Ok(rho)
+}
+
+/// Symmetric part.
+fn sym(m: &DMatrix<f64>) -> DMatrix<f64> {
+    (m + m.transpose()) * 0.5
+}
+
+/// Cholesky factor of a symmetric matrix, or an error naming it.
+fn chol(m: &DMatrix<f64>, what: &str) -> Result<Cholesky<f64, nalgebra::Dyn>, CertificateError> {
+    Cholesky::new(sym(m))
+        .ok_or_else(|| CertificateError::NotVerified(format!("{what} is not positive definite")))
+}
+
+/// Largest eigenvalue of `L^-1 Q L^-T` for `P = L L'`.
+fn generalized_max(
+    l: &Cholesky<f64, nalgebra::Dyn>,
+    q: &DMatrix<f64>,
+) -> Result<f64, CertificateError> {
+    let lm = l.l();
+    let x = lm
+        .solve_lower_triangular(&sym(q))
+        .ok_or_else(|| CertificateError::NotVerified("singular Cholesky factor".into()))?;
+    let y = lm
+        .solve_lower_triangular(&x.transpose())
+        .ok_or_else(|| CertificateError::NotVerified("singular Cholesky factor".into()))?;
+    let e = SymmetricEigen::new(sym(&y)).eigenvalues;
+    Ok(e.max())
+}
+
+fn eig_range(m: &DMatrix<f64>) -> (f64, f64) {
+    let e = SymmetricEigen::new(sym(m)).eigenvalues;
+    (e.min(), e.max())
+}
+
+/// Checks a candidate on the numbers: P > 0, both decay inequalities and both couplings, with a
+/// round-off allowance that grows with the condition numbers.
+#[allow(clippy::too_many_arguments)]
+pub fn verify(
+    ms: &DMatrix<f64>,
+    ma: &DMatrix<f64>,
+    ps: &DMatrix<f64>,
+    pa: &DMatrix<f64>,
+    gamma_s: f64,
+    gamma_a: f64,
+    mu: f64,
+    t: f64,
+) -> Result<Verification, CertificateError> {
+    let n = ms.nrows() as f64;
+    let (ps_lo, ps_hi) = eig_range(ps);
+    let (pa_lo, pa_hi) = eig_range(pa);
+    if !(ps_lo > 0.0 && pa_lo > 0.0) {
+        return Err(CertificateError::NotVerified(format!(
+            "P not positive definite (smallest eigenvalues {ps_lo:e}, {pa_lo:e})"
+        )));
+    }
+    let cond_ps = ps_hi / ps_lo;
+    let cond_pa = pa_hi / pa_lo;
+    let ls = chol(ps, "Ps")?;
+    let la = chol(pa, "Pa")?;
+    let qs = ms.transpose() * ps * ms;
+    let qa = ma.transpose() * pa * ma;
+    let norm2 = |m: &DMatrix<f64>| SymmetricEigen::new(m.transpose() * m).eigenvalues.max();
+    // Relative round-off of the generalised eigenvalues: ~ n eps cond(P) |M|^2, with room.
+    let allowance =
+        8.0 * n * f64::EPSILON * cond_ps.max(cond_pa) * (1.0 + norm2(ms).max(norm2(ma)));
+    let normal_ratio = generalized_max(&ls, &qs)?;
+    let attacked_ratio = generalized_max(&la, &qa)?;
+    let mu_needed = generalized_max(&la, ps)?.max(generalized_max(&ls, pa)?);
+    let cs = (-gamma_s * t).exp();
+    let ca = (gamma_a * t).exp();
+    if normal_ratio + allowance > cs {
+        return Err(CertificateError::NotVerified(format!(
+            "normal mode: ratio {normal_ratio:.9} + allowance {allowance:e} > exp(-gs T) = {cs:.9}"
+        )));
+    }
+    if attacked_ratio + allowance > ca {
+        return Err(CertificateError::NotVerified(format!(
+            "attacked mode: ratio {attacked_ratio:.9} + allowance {allowance:e} > exp(ga T) = {ca:.9}"
+        )));
+    }
+    if mu_needed > mu * (1.0 + allowance) {
+        return Err(CertificateError::NotVerified(format!(
+            "coupling: needs mu {mu_needed:.9}, posed {mu}"
+        )));
+    }
+    // Direct forms by Cholesky, too.
+    let gap_s = ps * cs - &qs;
+    let gap_a = pa * ca - &qa;
+    chol(&gap_s, "exp(-gs T) Ps - Ms' Ps Ms")?;
+    chol(&gap_a, "exp(ga T) Pa - Ma' Pa Ma")?;
+    Ok(Verification {
+        normal_ratio,
+        attacked_ratio,
+        mu_needed,
+        allowance,
+        cond_ps,
+        cond_pa,
+        normal_gap_min_eig: eig_range(&gap_s).0,
+        attacked_gap_min_eig: eig_range(&gap_a).0,
+    })
+}
+
+/// Block-diagonal matrix expression of per-block symmetric variables.
+fn block_diag(vars: &[SymVar]) -> Result<MatExpr, LmiError> {
+    let sizes: Vec<usize> = vars.iter().map(|v| v.dim()).collect();
+    let exprs: Vec<MatExpr> = vars.iter().map(|v| v.expr()).collect();
+    let zeros: Vec<Vec<MatExpr>> = sizes
+        .iter()
+        .map(|&r| sizes.iter().map(|&c| MatExpr::zeros(r, c)).collect())
+        .collect();
+    let rows: Vec<Vec<&MatExpr>> = (0..vars.len())
+        .map(|i| {
+            (0..vars.len())
+                .map(|j| if i == j { &exprs[i] } else { &zeros[i][j] })
+                .collect()
+        })
+        .collect();
+    let refs: Vec<&[&MatExpr]> = rows.iter().map(|r| r.as_slice()).collect();
+    MatExpr::block(&refs)
+}
+
+fn trace(e: &MatExpr) -> LinExpr {
+    (0..e.rows()).fold(LinExpr::default(), |acc, i| {
+        acc.plus(e.entry(i, i).unwrap_or(&LinExpr::default()))
+    })
+}
+
+/// Precomputed pieces of the block-diagonal LMIs of one reduced system.
+pub struct BlockLmi<'a> {
+    reduced: &'a Reduced,
+    options: SolveOptions,
+    max_condition: f64,
+    rate_slack: f64,
+    mu_slack: f64,
+    objective: Objective,
+}
+
+impl<'a> BlockLmi<'a> {
+    /// LMIs for `reduced` with the search's normalisation.
+    pub fn new(reduced: &'a Reduced, cfg: &CertificateConfig) -> Self {
+        Self {
+            reduced,
+            options: SolveOptions {
+                max_iter: cfg.max_iter,
+                accept_almost_solved: true,
+                ..SolveOptions::default()
+            },
+            max_condition: cfg.max_condition,
+            rate_slack: cfg.rate_slack,
+            mu_slack: cfg.mu_slack,
+            objective: cfg.objective,
+        }
+    }
+
+    /// One solve at (gs, ga, mu) (mu = 1: one P for both modes) and its verification.
+    pub fn solve(
+        &self,
+        gamma_s: f64,
+        gamma_a: f64,
+        mu: f64,
+    ) -> Result<Certificate, CertificateError> {
+        let first = self.solve_with(gamma_s, gamma_a, mu, self.objective == Objective::MinTrace);
+        match first {
+            Err(CertificateError::Lmi(LmiError::Infeasible { .. })) | Ok(_) => first,
+            Err(_) if self.objective == Objective::FeasibilityThenTrace => {
+                self.solve_with(gamma_s, gamma_a, mu, true)
+            }
+            Err(_) => first,
+        }
+    }
+
+    fn solve_with(
+        &self,
+        gamma_s: f64,
+        gamma_a: f64,
+        mu: f64,
+        min_trace: bool,
+    ) -> Result<Certificate, CertificateError> {
+        let start = Instant::now();
+        let r = self.reduced;
+        let t = r.control_dt;
+        let single = mu == 1.0;
+        let mut p = Problem::with_options(self.options);
+        let ps_vars: Vec<SymVar> = r.blocks.iter().map(|&b| p.symmetric(b)).collect();
+        let pa_vars: Vec<SymVar> = if single {
+            ps_vars.clone()
+        } else {
+            r.blocks.iter().map(|&b| p.symmetric(b)).collect()
+        };
+        for v in ps_vars
+            .iter()
+            .chain(if single { [].iter() } else { pa_vars.iter() })
+        {
+            let e = v.expr();
+            p.psd(&e, 1.0)?;
+            p.psd(
+                &e.scale(-1.0)
+                    .add_constant(&(DMatrix::identity(v.dim(), v.dim()) * self.max_condition))?,
+                0.0,
+            )?;
+        }
+        if !single {
+            for (s, a) in ps_vars.iter().zip(&pa_vars) {
+                let posed = mu * (1.0 - self.mu_slack);
+                p.psd(&a.expr().scale(posed).sub(&s.expr())?, 0.0)?;
+                p.psd(&s.expr().scale(posed).sub(&a.expr())?, 0.0)?;
+            }
+        }
+        let ps = block_diag(&ps_vars)?;
+        let pa = if single {
+            ps.clone()
+        } else {
+            block_diag(&pa_vars)?
+        };
+        // Posed tighter than reported by rate_slack, so the check below has a margin.
+        let cs = (-(gamma_s + self.rate_slack) * t).exp();
+        let ca = ((gamma_a - self.rate_slack) * t).exp();
+        let decay = |m: &DMatrix<f64>, pe: &MatExpr, c: f64| -> Result<MatExpr, LmiError> {
+            pe.premul(&m.transpose())?.postmul(m)?.sub(&pe.scale(c))
+        };
+        p.nsd(&decay(&r.normal, &ps, cs)?, 0.0)?;
+        p.nsd(&decay(&r.attacked, &pa, ca)?, 0.0)?;
+        let obj = if !min_trace {
+            LinExpr::default()
+        } else if single {
+            trace(&ps)
+        } else {
+            trace(&ps).plus(&trace(&pa))
+        };
+        p.minimize(obj)?;
+        let sol = p.solve()?;
+        if std::env::var_os("PLATOON_CERT_DEBUG").is_some() {
+            eprintln!(
+                "solve gs {gamma_s} ga {gamma_a} mu {mu}: {:?} {:?}",
+                sol.status, sol.stats
+            );
+        }
+        let ps_v = sol.eval(&ps)?;
+        let pa_v = sol.eval(&pa)?;
+        let verification = verify(
+            &r.normal,
+            &r.attacked,
+            &ps_v,
+            &pa_v,
+            gamma_s,
+            gamma_a,
+            mu,
+            t,
+        )?;
+        Ok(Certificate {
+            strategy: r.strategy,
+            control_dt: t,
+            gamma_s,
+            gamma_a,
+            mu,
+            delta_star: t,
+            single_p: single,
+            ps: ps_v,
+            pa: pa_v,
+            verification,
+            solve_ms: start.elapsed().as_secs_f64() * 1e3,
+        })
+    }
+}
+
+/// Status text of a failed attempt.
+fn outcome(e: &CertificateError) -> String {
+    match e {
+        CertificateError::Lmi(LmiError::Infeasible { status, .. })
+        | CertificateError::Lmi(LmiError::SolverFailed { status, .. })
+        | CertificateError::Lmi(LmiError::Unbounded { status, .. }) => status.to_string(),
+        other => other.to_string(),
+    }
+}
+
+/// Searches (gs, mu) with bisection on ga for the widest verified region (module docs).
+pub fn search(
+    reduced: &Reduced,
+    cfg: &CertificateConfig,
+) -> Result<SearchReport, CertificateError> {
+    cfg.validate()?;
+    let start = Instant::now();
+    let t = reduced.control_dt;
+    let name = reduced.strategy.name();
+    let blocks = reduced.block_ranges();
+    let rho_s = spectral_radius(&reduced.normal, &blocks)?;
+    let rho_a = spectral_radius(&reduced.attacked, &blocks)?;
+    if !(rho_s < 1.0) {
+        return Err(CertificateError::NormalUnstable {
+            strategy: name,
+            rho: rho_s,
+        });
+    }
+    let gs_sup = -2.0 * rho_s.ln() / t;
+    let ga_inf = 2.0 * rho_a.ln() / t;
+    // A growth rate that any Pa with Ma' Pa Ma <= e^{ga T} Pa for Pa = I satisfies.
+    let ma_norm = SymmetricEigen::new(reduced.attacked.transpose() * &reduced.attacked)
+        .eigenvalues
+        .max()
+        .sqrt();
+    let ga_cap = (2.0 * ma_norm.ln() / t).max(ga_inf + 1.0) + 1.0;
+    let lmi = BlockLmi::new(reduced, cfg);
+    let mut report = SearchReport {
+        strategy: reduced.strategy,
+        control_dt: t,
+        reduced_dim: reduced.dim(),
+        blocks: reduced.blocks.clone(),
+        rho_normal: rho_s,
+        rho_attacked: rho_a,
+        gamma_s_sup: gs_sup,
+        gamma_a_inf: ga_inf,
+        certificates: Vec::new(),
+        best: 0,
+        single_p_found: false,
+        attempts: Vec::new(),
+        solves: 0,
+        search_ms: 0.0,
+        budget_exhausted: false,
+    };
+    let mut last_status = String::from("none");
+    let lo0 = ga_inf + cfg.rate_slack;
+    'grid: for &(frac, mu) in &cfg.grid {
+        let gs = frac * gs_sup;
+        let mut try_one = |ga: f64, report: &mut SearchReport| -> Option<Option<Certificate>> {
+            if start.elapsed().as_secs_f64() > cfg.time_budget_s {
+                report.budget_exhausted = true;
+                return None;
+            }
+            let t0 = Instant::now();
+            report.solves += 1;
+            let (out, cert) = match lmi.solve(gs, ga, mu) {
+                Ok(c) => ("verified".to_string(), Some(c)),
+                Err(e) => (outcome(&e), None),
+            };
+            if cert.is_none() {
+                last_status = out.clone();
+            }
+            report.attempts.push(Attempt {
+                gamma_s: gs,
+                mu,
+                gamma_a: ga,
+                outcome: out,
+                solve_ms: t0.elapsed().as_secs_f64() * 1e3,
+            });
+            Some(cert)
+        };
+        // A feasible upper end: lo0 + 2, + 4, + 8, ... up to the cap.
+        let mut lo = lo0;
+        let mut step = 2.0;
+        let mut best = None;
+        while best.is_none() {
+            let hi = (lo0 + step).min(ga_cap);
+            match try_one(hi, &mut report) {
+                None => break 'grid,
+                Some(Some(c)) => best = Some(c),
+                Some(None) => {
+                    lo = hi;
+                    if hi >= ga_cap {
+                        break;
+                    }
+                    step *= 2.0;
+                }
+            }
+        }
+        let Some(mut best) = best else { continue };
+        // Bisection on ga between the infeasible lo and the verified best.
+        for _ in 0..cfg.bisection_steps {
+            let ga = 0.5 * (lo + best.gamma_a);
+            match try_one(ga, &mut report) {
+                None => {
+                    report.certificates.push(best);
+                    break 'grid;
+                }
+                Some(Some(c)) => best = c,
+                Some(None) => lo = ga,
+            }
+        }
+        if mu == 1.0 {
+            report.single_p_found = true;
+        }
+        let everything = cfg.frequencies.iter().all(|&f| best.f_max(f) >= 1.0);
+        report.certificates.push(best);
+        if everything {
+            // Every fraction at every frequency: nothing wider to find.
+            break;
+        }
+    }
+    report.search_ms = start.elapsed().as_secs_f64() * 1e3;
+    if report.certificates.is_empty() {
+        return Err(CertificateError::Uncertifiable {
+            strategy: name,
+            solves: report.solves,
+            last_status,
+            reason: if report.budget_exhausted {
+                "the time budget ran out before any certificate was verified".into()
+            } else {
+                format!(
+                    "no verified (gs, ga, mu) with gs up to {:.3}/s, mu up to {:.0}, ga up to {ga_cap:.2}/s",
+                    cfg.grid.iter().map(|g| g.0).fold(0.0, f64::max) * gs_sup,
+                    cfg.grid.iter().map(|g| g.1).fold(1.0, f64::max)
+                )
+            },
+        });
+    }
+    let score =
+        |c: &Certificate| -> f64 { cfg.frequencies.iter().map(|&f| c.f_max(f)).sum::<f64>() };
+    report.best = (0..report.certificates.len())
+        .max_by(|&a, &b| score(&report.certificates[a]).total_cmp(&score(&report.certificates[b])))
+        .unwrap_or(0);
+    Ok(report)
+}
+
+/// The reduced system's matrix of a mode (re-exported for reports).
+pub fn mode_matrix(reduced: &Reduced, mode: Mode) -> &DMatrix<f64> {
+    reduced.matrix(mode)
+}
+
+/// Status of an LMI error, if it came from a solve.
+pub fn solver_status(e: &CertificateError) -> Option<Status> {
+    match e {
+        CertificateError::Lmi(LmiError::Infeasible { status, .. })
+        | CertificateError::Lmi(LmiError::SolverFailed { status, .. })
+        | CertificateError::Lmi(LmiError::Unbounded { status, .. }) => Some(*status),
+        _ => None,
+    }
+}

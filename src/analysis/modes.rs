@@ -1,0 +1,966 @@
+//! Mode matrices of the control step, taken from the simulator itself (DESIGN section 5).
+//!
+//! With the leader cruising, noise off, no saturation and unlimited radar range, one control
+//! step of the core is an affine map of the stacked state in error coordinates relative to the
+//! leader. The map is read off by running the real [`Plant`] and [`Follower`] code on basis
+//! vectors: no copy of the dynamics lives here.
+//!
+//! **The cut.** The stacked state is taken after the plant has integrated step k-1 and before
+//! the network has delivered the packets sent at step k-1. One map `z(k) -> z(k+1)` is then:
+//! deliver those packets (normal mode) or withhold them all (attacked mode), read the sensors,
+//! run every follower's step k, integrate the plant. Freshness at step k depends only on that
+//! one delivery (stale_after = 1), so each step has exactly one mode bit: the mode of map k is
+//! "attacked" iff the DoS is active at t_{k-1}. sim.rs runs the same calls; it delivers before
+//! integrating, which is the same thing because delivery only fills receive buffers.
+//!
+//! **The stacked state**, per follower i (block of vehicle i), all relative to the cruising
+//! leader `x_0` and the desired offsets `D_j0 = [-j d, 0, 0]`:
+//! * tracking error `x_i(k) - x_0(k) - D_i0` (3);
+//! * the estimate `xhat_i(k-1)` it sent in its last packet (3) and its last command u_i(k-1)
+//!   (1): together they are the packet in flight and the observer's prediction
+//!   `xhat_i(k|k-1) = Phi xhat_i(k-1) + Gamma u_i(k-1)`, which unpacking recomputes with the
+//!   observer's own `predict`;
+//! * per V2V neighbour j: the dead-reckoned estimate at step k-1 (3) and the input of the
+//!   packet it is propagated with (1);
+//! * the radar observer's state at step k-1 (observer strategy, 3).
+//!
+//! Packets in flight need no state of their own (they are the senders' last packets), and
+//! neighbour estimates hold packets stamped at most k-2, so a withheld delivery leaves every
+//! link stale at step k. Real runs are at such a cut from step 2 on (the packets every vehicle
+//! holds before step 0 are fresh at steps 0 and 1 regardless of the network).
+//!
+//! **The reduction.** Coordinates no strategy reads (a neighbour estimate that is overwritten
+//! each normal step and ignored under attack, a packet input that only dead reckoning uses)
+//! add eigenvalues at 1 to the attacked matrix. [`reduce`] quotients out the largest subspace
+//! inside the kernel of the tracking-error output that is invariant under both matrices (the
+//! jointly unobservable part), computed with SVDs; when it splits by vehicle (it does for the
+//! presets) the reduced state keeps one block per vehicle, tracking error first.
+
+use std::ops::Range;
+
+use nalgebra::{DMatrix, DVector, Vector3, SVD};
+use serde::Serialize;
+use thiserror::Error;
+
+use crate::core::attack::DosTargets;
+use crate::core::model::LeaderProfile;
+use crate::core::noise::GaussianNoise;
+use crate::core::scenario::NoiseSpec;
+use crate::core::{
+    gate_forwards, DosSchedule, Follower, Plant, Scenario, SensorReading, Strategy, V2vMessage,
+};
+
+/// Control step at which the maps are taken (any k >= 2 gives the same map).
+const MAP_STEP: u64 = 10;
+/// Relative tolerance for the affinity check of the extracted maps.
+const AFFINE_TOL: f64 = 1e-9;
+/// Relative singular-value tolerance for kernels and subspace intersections.
+pub const SUBSPACE_TOL: f64 = 1e-9;
+/// Iteration cap for the SVD routine.
+const MAX_SVD_ITER: usize = 10_000;
+
+/// Settings the two-mode model does not cover, and numerical failures.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum ModesError {
+    /// Aged but fresh packets add modes.
+    #[error("scenario.stale_after = {0}: the two-mode certificate covers only stale_after = 1 (packets that are aged but still fresh add modes it does not certify)")]
+    StaleAfter(u64),
+    /// Beacons slower than the control loop add modes.
+    #[error("scenario.v2v_dt is {0} control periods: the two-mode certificate needs v2v_dt = control_dt (slower beacons add aged-but-fresh modes)")]
+    BeaconPeriod(u64),
+    /// Saturation makes the step map nonlinear.
+    #[error("vehicle.u_min/u_max = [{u_min}, {u_max}]: saturation makes the step nonlinear, and the certificate covers only the unsaturated loop; remove the bounds to certify")]
+    Saturation {
+        /// Lower bound.
+        u_min: f64,
+        /// Upper bound.
+        u_max: f64,
+    },
+    /// Only some links attacked: a third mode.
+    #[error("attack.targets = {0}: attacks on some links only are a mode the two-mode certificate (all V2V links stale) does not cover; use targets = \"all\"")]
+    PartialTargets(String),
+    /// Finite radar range makes the observer strategy nonlinear.
+    #[error("controller.radar_range = {0} m: a finite radar range makes the observer strategy nonlinear; the certificate needs an unlimited range")]
+    RadarRange(f64),
+    /// A stacked state of the wrong length.
+    #[error("stacked state has {got} entries, the layout needs {want}")]
+    Dimension {
+        /// Entries given.
+        got: usize,
+        /// Entries expected.
+        want: usize,
+    },
+    /// A core state that is not at the cut the stacked state describes.
+    #[error("core state at step {step} is not at a two-mode cut: {reason}")]
+    NotAtCut {
+        /// Next control step of the state.
+        step: u64,
+        /// What does not fit.
+        reason: String,
+    },
+    /// The step map turned out not to be affine (would be a bug in the set-up checks).
+    #[error("the {mode} step map is not affine: residual {residual:e} (relative)")]
+    NotAffine {
+        /// Mode name.
+        mode: &'static str,
+        /// Relative residual of the affinity check.
+        residual: f64,
+    },
+    /// A strategy's degraded flag disagrees with the mode the map was taken in.
+    #[error("follower {vehicle} reported degraded = {degraded} in the {mode} mode")]
+    ModeMismatch {
+        /// Follower id.
+        vehicle: usize,
+        /// Its flag.
+        degraded: bool,
+        /// Mode name.
+        mode: &'static str,
+    },
+    /// An SVD did not converge.
+    #[error("SVD did not converge while reducing the stacked state")]
+    NoConvergence,
+}
+
+/// The two modes of one control step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Every V2V packet of the previous step delivered: all links fresh.
+    Normal,
+    /// No V2V packet delivered: every link stale, the strategy active.
+    Attacked,
+}
+
+impl Mode {
+    /// Name for messages.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Normal => "normal",
+            Mode::Attacked => "attacked",
+        }
+    }
+}
+
+/// What one slice of the stacked state holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum Component {
+    /// `x_i(k) - x_0(k) - D_i0` (p, v, a).
+    TrackingError,
+    /// Estimate sent in the last packet, `xhat_i(k-1) - x_0(k-1) - D_i0`.
+    SentEstimate,
+    /// Last command `u_i(k-1)`.
+    LastInput,
+    /// Dead-reckoned estimate of neighbour `source` at step k-1, as its error.
+    NeighbourEstimate {
+        /// Neighbour id (0 = leader).
+        source: usize,
+    },
+    /// Input of the packet the estimate of `source` is propagated with.
+    NeighbourInput {
+        /// Neighbour id (0 = leader).
+        source: usize,
+    },
+    /// Radar-fed predecessor observer at step k-1, as the predecessor's error.
+    RadarObserver,
+}
+
+/// One slice of the stacked state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Slot {
+    /// Follower id 1..N whose block holds it.
+    pub vehicle: usize,
+    /// What it holds.
+    pub component: Component,
+    /// First index.
+    pub offset: usize,
+    /// Length.
+    pub len: usize,
+}
+
+/// Layout of the stacked state: contiguous blocks per follower.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StateLayout {
+    /// Number of followers.
+    pub followers: usize,
+    /// Every slice, vehicle by vehicle.
+    pub slots: Vec<Slot>,
+    /// Index range of each follower's block (index i-1).
+    pub vehicles: Vec<Range<usize>>,
+    /// Total dimension.
+    pub dim: usize,
+}
+
+impl StateLayout {
+    /// Layout for the scenario's topology and strategy.
+    pub fn new(scn: &Scenario) -> Self {
+        let n = scn.followers();
+        let mut slots = Vec::new();
+        let mut vehicles = Vec::with_capacity(n);
+        let mut off = 0;
+        let push = |slots: &mut Vec<Slot>, off: &mut usize, vehicle, component, len| {
+            slots.push(Slot {
+                vehicle,
+                component,
+                offset: *off,
+                len,
+            });
+            *off += len;
+        };
+        for i in 1..=n {
+            let start = off;
+            push(&mut slots, &mut off, i, Component::TrackingError, 3);
+            push(&mut slots, &mut off, i, Component::SentEstimate, 3);
+            push(&mut slots, &mut off, i, Component::LastInput, 1);
+            for (j, _) in scn.topology.neighbours(i) {
+                push(
+                    &mut slots,
+                    &mut off,
+                    i,
+                    Component::NeighbourEstimate { source: j },
+                    3,
+                );
+                push(
+                    &mut slots,
+                    &mut off,
+                    i,
+                    Component::NeighbourInput { source: j },
+                    1,
+                );
+            }
+            if scn.strategy == Strategy::Observer {
+                push(&mut slots, &mut off, i, Component::RadarObserver, 3);
+            }
+            vehicles.push(start..off);
+        }
+        Self {
+            followers: n,
+            slots,
+            vehicles,
+            dim: off,
+        }
+    }
+
+    /// The slot of `component` in vehicle `i`'s block.
+    pub fn slot(&self, vehicle: usize, component: Component) -> Option<&Slot> {
+        self.slots
+            .iter()
+            .find(|s| s.vehicle == vehicle && s.component == component)
+    }
+
+    /// Indices of every tracking error, vehicle by vehicle (the error output).
+    pub fn tracking_indices(&self) -> Vec<usize> {
+        self.slots
+            .iter()
+            .filter(|s| s.component == Component::TrackingError)
+            .flat_map(|s| s.offset..s.offset + s.len)
+            .collect()
+    }
+
+    /// The error output `C_e`: rows = tracking errors of followers 1..N.
+    pub fn error_output(&self) -> DMatrix<f64> {
+        let idx = self.tracking_indices();
+        let mut c = DMatrix::zeros(idx.len(), self.dim);
+        for (r, &i) in idx.iter().enumerate() {
+            c[(r, i)] = 1.0;
+        }
+        c
+    }
+}
+
+/// The core's whole state between two control steps, at the cut described in the module docs:
+/// plant integrated to t_k, packets of step k-1 not yet delivered.
+#[derive(Debug, Clone)]
+pub struct CoreState {
+    /// Next control step.
+    pub k: u64,
+    /// True states.
+    pub plant: Plant,
+    /// Controllers of followers 1..N.
+    pub followers: Vec<Follower>,
+    /// Packets sent at step k-1 (followers, then the leader), not yet delivered.
+    pub in_flight: Vec<V2vMessage>,
+    /// Followers that hear each sender (index = sender id, 0 = leader), as in sim.rs.
+    receivers: Vec<Vec<usize>>,
+    /// Sensor buffer.
+    readings: Vec<SensorReading>,
+}
+
+/// What a control step produced.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepOutput {
+    /// Step that ran.
+    pub k: u64,
+    /// Commands `u_i(k)` (index i-1).
+    pub u: Vec<f64>,
+    /// Degraded flags (index i-1).
+    pub degraded: Vec<bool>,
+    /// True follower states at t_k (before integration).
+    pub states: Vec<Vector3<f64>>,
+    /// Leader state at t_k.
+    pub leader: Vector3<f64>,
+}
+
+impl CoreState {
+    /// The scenario at t = 0 (no packet in flight).
+    pub fn new(scn: &Scenario) -> Self {
+        let n = scn.followers();
+        let receivers = (0..=n)
+            .map(|j| {
+                (1..=n)
+                    .filter(|&i| i != j && scn.topology.weight(i, j) != 0.0)
+                    .collect()
+            })
+            .collect();
+        Self {
+            k: 0,
+            plant: Plant::new(scn),
+            followers: (1..=n).map(|i| Follower::new(scn, i)).collect(),
+            in_flight: Vec::new(),
+            receivers,
+            readings: vec![
+                SensorReading {
+                    y: Vector3::zeros(),
+                    radar: None,
+                };
+                n
+            ],
+        }
+    }
+
+    /// Hands each packet in flight to the receivers `forward(from, to)` lets through.
+    pub fn deliver(&mut self, forward: impl Fn(usize, usize) -> bool) {
+        for msg in self.in_flight.drain(..) {
+            for &i in &self.receivers[msg.sender] {
+                if forward(msg.sender, i) {
+                    self.followers[i - 1].receive(msg);
+                }
+            }
+        }
+    }
+
+    /// Delivers the packets in flight through the scenario's DoS schedule (send time t_{k-1}).
+    pub fn deliver_scheduled(&mut self, schedule: &DosSchedule, control_dt: f64) {
+        let send_time = self.k.saturating_sub(1) as f64 * control_dt;
+        self.deliver(|from, to| gate_forwards(schedule, from, to, send_time));
+    }
+
+    /// Control step k: sensors, every follower's step, plant integration (DESIGN section 3).
+    pub fn control_step(&mut self, beacon: bool) -> StepOutput {
+        let k = self.k;
+        self.plant.read_sensors(&mut self.readings);
+        let n = self.followers.len();
+        let mut out = StepOutput {
+            k,
+            u: Vec::with_capacity(n),
+            degraded: Vec::with_capacity(n),
+            states: self.plant.followers.clone(),
+            leader: self.plant.leader,
+        };
+        self.in_flight.clear();
+        for (f, r) in self.followers.iter_mut().zip(&self.readings) {
+            let o = f.step(k, r);
+            out.u.push(o.u);
+            out.degraded.push(o.degraded);
+            if beacon {
+                self.in_flight.push(o.packet);
+            }
+        }
+        if beacon {
+            self.in_flight.push(self.plant.leader_message(k));
+        }
+        for (i, &u) in out.u.iter().enumerate() {
+            self.plant.apply(i + 1, u);
+        }
+        self.plant.advance();
+        self.k += 1;
+        out
+    }
+}
+
+/// Check that the two-mode certificate covers the scenario's settings.
+pub fn check_supported(scn: &Scenario) -> Result<(), ModesError> {
+    if scn.timing.stale_after != 1 {
+        return Err(ModesError::StaleAfter(scn.timing.stale_after));
+    }
+    if scn.timing.beacon_steps != 1 {
+        return Err(ModesError::BeaconPeriod(scn.timing.beacon_steps));
+    }
+    if scn.u_min.is_finite() || scn.u_max.is_finite() {
+        return Err(ModesError::Saturation {
+            u_min: scn.u_min,
+            u_max: scn.u_max,
+        });
+    }
+    if !scn.attack.windows.is_empty() {
+        match &scn.attack.targets {
+            DosTargets::All => {}
+            DosTargets::Leader => return Err(ModesError::PartialTargets("\"leader\"".into())),
+            DosTargets::Links(l) => {
+                return Err(ModesError::PartialTargets(format!(
+                    "{} explicit links",
+                    l.len()
+                )))
+            }
+        }
+    }
+    if scn.strategy == Strategy::Observer && scn.radar_range.is_finite() {
+        return Err(ModesError::RadarRange(scn.radar_range));
+    }
+    Ok(())
+}
+
+/// The scenario the maps are taken on: same vehicles, gains, topology and strategy, with the
+/// leader cruising, noise off and no attack (those are inputs, not dynamics).
+pub fn linearisation_scenario(scn: &Scenario) -> Scenario {
+    let mut s = scn.clone();
+    s.leader_profile = LeaderProfile {
+        initial_accel: 0.0,
+        breakpoints: Vec::new(),
+    };
+    s.noise = NoiseSpec {
+        seed: scn.noise.seed,
+        sensor_std: 0.0,
+        radar_std: 0.0,
+    };
+    s.attack = DosSchedule::none();
+    s
+}
+
+/// Reference of vehicle `j` when the leader is at `leader`: `x_0 + D_j0`.
+fn reference(leader: &Vector3<f64>, j: usize, gap: f64) -> Vector3<f64> {
+    leader + Vector3::new(-(j as f64) * gap, 0.0, 0.0)
+}
+
+fn put(z: &mut DVector<f64>, slot: &Slot, v: &Vector3<f64>) {
+    for r in 0..slot.len.min(3) {
+        z[slot.offset + r] = v[r];
+    }
+}
+
+fn get3(z: &DVector<f64>, slot: &Slot) -> Vector3<f64> {
+    Vector3::new(z[slot.offset], z[slot.offset + 1], z[slot.offset + 2])
+}
+
+/// Reads the stacked state of a core state at a two-mode cut (k >= 2, nothing delivered yet).
+pub fn pack(layout: &StateLayout, st: &CoreState, gap: f64) -> Result<DVector<f64>, ModesError> {
+    let k = st.k;
+    let bad = |reason: String| ModesError::NotAtCut { step: k, reason };
+    if k < 2 {
+        return Err(bad("the two-mode model starts at step 2".into()));
+    }
+    let leader_now = st.plant.leader;
+    let leader_prev = st
+        .in_flight
+        .iter()
+        .find(|m| m.sender == 0)
+        .map(|m| m.state)
+        .ok_or_else(|| bad("no leader packet in flight".into()))?;
+    let mut z = DVector::zeros(layout.dim);
+    for slot in &layout.slots {
+        let i = slot.vehicle;
+        let f = &st.followers[i - 1];
+        match slot.component {
+            Component::TrackingError => put(
+                &mut z,
+                slot,
+                &(st.plant.followers[i - 1] - reference(&leader_now, i, gap)),
+            ),
+            Component::SentEstimate => {
+                let m = st
+                    .in_flight
+                    .iter()
+                    .find(|m| m.sender == i)
+                    .ok_or_else(|| bad(format!("no packet of follower {i} in flight")))?;
+                if m.step + 1 != k || m.u != f.last_u {
+                    return Err(bad(format!(
+                        "follower {i}'s packet in flight is not its last"
+                    )));
+                }
+                let mut check = f.observer.clone();
+                check.predict(&m.state, m.u, &f.own);
+                let scale = 1.0 + f.observer.predicted.norm();
+                if (check.predicted - f.observer.predicted).norm() > 1e-12 * scale {
+                    return Err(bad(format!(
+                        "follower {i}'s observer prediction is not the prediction of its last packet"
+                    )));
+                }
+                put(&mut z, slot, &(m.state - reference(&leader_prev, i, gap)));
+            }
+            Component::LastInput => z[slot.offset] = f.last_u,
+            Component::NeighbourEstimate { source } | Component::NeighbourInput { source } => {
+                let n = f
+                    .neighbours
+                    .iter()
+                    .find(|n| n.source == source)
+                    .ok_or_else(|| bad(format!("follower {i} has no neighbour {source}")))?;
+                if n.estimate_step + 1 != k
+                    || n.packet.step + 2 > k
+                    || n.pending.iter().any(Option::is_some)
+                {
+                    return Err(bad(format!(
+                        "follower {i}'s estimate of {source} (packet step {}, estimate step {}) is not at the cut",
+                        n.packet.step, n.estimate_step
+                    )));
+                }
+                if matches!(slot.component, Component::NeighbourInput { .. }) {
+                    z[slot.offset] = n.packet.u;
+                } else {
+                    put(
+                        &mut z,
+                        slot,
+                        &(n.estimate - reference(&leader_prev, source, gap)),
+                    );
+                }
+            }
+            Component::RadarObserver => {
+                let obs = f
+                    .radar_observer
+                    .as_ref()
+                    .ok_or_else(|| bad(format!("follower {i} has no radar observer")))?;
+                put(
+                    &mut z,
+                    slot,
+                    &(obs.state - reference(&leader_prev, i - 1, gap)),
+                );
+            }
+        }
+    }
+    Ok(z)
+}
+
+/// Builds a core state at the cut before step `k` from a stacked state, with the leader at
+/// `leader_prev` at step k-1 and `leader_now` at step k.
+pub fn unpack(
+    scn: &Scenario,
+    layout: &StateLayout,
+    z: &DVector<f64>,
+    k: u64,
+    leader_prev: Vector3<f64>,
+    leader_now: Vector3<f64>,
+) -> Result<CoreState, ModesError> {
+    if z.len() != layout.dim {
+        return Err(ModesError::Dimension {
+            got: z.len(),
+            want: layout.dim,
+        });
+    }
+    if k < 2 {
+        return Err(ModesError::NotAtCut {
+            step: k,
+            reason: "the two-mode model starts at step 2".into(),
+        });
+    }
+    let gap = scn.gap;
+    let mut st = CoreState::new(scn);
+    st.k = k;
+    st.plant.leader = leader_now;
+    let mut sent = vec![(Vector3::zeros(), 0.0); layout.followers];
+    for slot in &layout.slots {
+        let i = slot.vehicle;
+        match slot.component {
+            Component::TrackingError => {
+                st.plant.followers[i - 1] = reference(&leader_now, i, gap) + get3(z, slot);
+            }
+            Component::SentEstimate => {
+                sent[i - 1].0 = reference(&leader_prev, i, gap) + get3(z, slot);
+            }
+            Component::LastInput => sent[i - 1].1 = z[slot.offset],
+            Component::NeighbourEstimate { source } | Component::NeighbourInput { source } => {
+                let f = &mut st.followers[i - 1];
+                if let Some(n) = f.neighbours.iter_mut().find(|n| n.source == source) {
+                    n.estimate_step = k - 1;
+                    n.packet.step = k - 2;
+                    n.packet.sender = source;
+                    n.pending.iter_mut().for_each(|p| *p = None);
+                    if matches!(slot.component, Component::NeighbourInput { .. }) {
+                        n.packet.u = z[slot.offset];
+                    } else {
+                        n.estimate = reference(&leader_prev, source, gap) + get3(z, slot);
+                        n.packet.state = n.estimate;
+                    }
+                }
+            }
+            Component::RadarObserver => {
+                if let Some(obs) = st.followers[i - 1].radar_observer.as_mut() {
+                    obs.state = reference(&leader_prev, i - 1, gap) + get3(z, slot);
+                }
+            }
+        }
+    }
+    st.in_flight.clear();
+    for (i, (x, u)) in sent.iter().enumerate() {
+        let f = &mut st.followers[i];
+        let own = f.own;
+        f.observer.predict(x, *u, &own);
+        f.last_u = *u;
+        st.in_flight.push(V2vMessage {
+            sender: i + 1,
+            step: k - 1,
+            state: *x,
+            u: *u,
+        });
+    }
+    // The leader's beacon of step k-1, as Plant::leader_message builds it.
+    st.in_flight.push(V2vMessage {
+        sender: 0,
+        step: k - 1,
+        state: leader_prev,
+        u: leader_prev[2],
+    });
+    Ok(st)
+}
+
+/// Normal and attacked step maps `z(k+1) = M z(k) + c` of one strategy.
+#[derive(Debug, Clone)]
+pub struct ModeModel {
+    /// Strategy the maps belong to.
+    pub strategy: Strategy,
+    /// Control period T (s).
+    pub control_dt: f64,
+    /// Stacked-state layout.
+    pub layout: StateLayout,
+    /// Normal mode `Ms`.
+    pub normal: DMatrix<f64>,
+    /// Attacked mode `Ma`.
+    pub attacked: DMatrix<f64>,
+    /// Affine offset of the normal map (round-off only when the leader cruises).
+    pub normal_offset: DVector<f64>,
+    /// Affine offset of the attacked map.
+    pub attacked_offset: DVector<f64>,
+    /// Tracking-error output `C_e`.
+    pub error_output: DMatrix<f64>,
+    /// Relative residual of the affinity check (both modes).
+    pub affine_residual: f64,
+}
+
+/// Applies one real control step of the core to a stacked state.
+struct StepMap<'a> {
+    scn: Scenario,
+    layout: &'a StateLayout,
+    leader_prev: Vector3<f64>,
+    leader_now: Vector3<f64>,
+}
+
+impl<'a> StepMap<'a> {
+    fn new(scn: &Scenario, layout: &'a StateLayout) -> Self {
+        let scn = linearisation_scenario(scn);
+        // Leader at step k-1 near the origin (small round-off), at step k as the plant moves it.
+        let leader_prev = Vector3::new(0.0, scn.leader_speed, 0.0);
+        let mut p = Plant::new(&scn);
+        p.leader = leader_prev;
+        p.advance();
+        let leader_now = p.leader;
+        Self {
+            scn,
+            layout,
+            leader_prev,
+            leader_now,
+        }
+    }
+
+    fn apply(&self, z: &DVector<f64>, mode: Mode) -> Result<DVector<f64>, ModesError> {
+        let mut st = unpack(
+            &self.scn,
+            self.layout,
+            z,
+            MAP_STEP,
+            self.leader_prev,
+            self.leader_now,
+        )?;
+        st.deliver(|_, _| mode == Mode::Normal);
+        let out = st.control_step(true);
+        for (i, &d) in out.degraded.iter().enumerate() {
+            if d != (mode == Mode::Attacked) {
+                return Err(ModesError::ModeMismatch {
+                    vehicle: i + 1,
+                    degraded: d,
+                    mode: mode.name(),
+                });
+            }
+        }
+        pack(self.layout, &st, self.scn.gap)
+    }
+
+    /// Matrix and offset of the map, from basis vectors, with an affinity check.
+    fn matrix(&self, mode: Mode) -> Result<(DMatrix<f64>, DVector<f64>, f64), ModesError> {
+        let n = self.layout.dim;
+        let c = self.apply(&DVector::zeros(n), mode)?;
+        let mut m = DMatrix::zeros(n, n);
+        for j in 0..n {
+            let mut e = DVector::zeros(n);
+            e[j] = 1.0;
+            let col = self.apply(&e, mode)? - &c;
+            m.set_column(j, &col);
+        }
+        // Affinity: a dense, deterministic test vector must map to M z + c.
+        let mut g = GaussianNoise::new(0x5eed);
+        let z = DVector::from_fn(n, |_, _| g.standard_normal());
+        let got = self.apply(&z, mode)?;
+        let want = &m * &z + &c;
+        let residual = (&got - &want).norm() / (1.0 + got.norm());
+        if residual.is_nan() || residual > AFFINE_TOL {
+            return Err(ModesError::NotAffine {
+                mode: mode.name(),
+                residual,
+            });
+        }
+        Ok((m, c, residual))
+    }
+}
+
+/// Extracts both mode maps of the scenario's strategy from the core.
+pub fn extract(scn: &Scenario) -> Result<ModeModel, ModesError> {
+    check_supported(scn)?;
+    let lin = linearisation_scenario(scn);
+    let layout = StateLayout::new(&lin);
+    let map = StepMap::new(&lin, &layout);
+    let (normal, normal_offset, r1) = map.matrix(Mode::Normal)?;
+    let (attacked, attacked_offset, r2) = map.matrix(Mode::Attacked)?;
+    Ok(ModeModel {
+        strategy: scn.strategy,
+        control_dt: scn.timing.control_dt,
+        error_output: layout.error_output(),
+        layout,
+        normal,
+        attacked,
+        normal_offset,
+        attacked_offset,
+        affine_residual: r1.max(r2),
+    })
+}
+
+/// Mode of map k (from cut k to cut k+1) for a schedule on all links: attacked iff the DoS is
+/// active when the packets of step k-1 are sent.
+pub fn mode_of_step(schedule: &DosSchedule, k: u64, control_dt: f64) -> Mode {
+    if k >= 1 && schedule.active_at((k - 1) as f64 * control_dt) {
+        Mode::Attacked
+    } else {
+        Mode::Normal
+    }
+}
+
+/// Orthonormal basis of the null space of `m` (columns), relative tolerance `tol`.
+fn null_space(m: &DMatrix<f64>, tol: f64) -> Result<DMatrix<f64>, ModesError> {
+    let cols = m.ncols();
+    if m.nrows() == 0 {
+        return Ok(DMatrix::identity(cols, cols));
+    }
+    // Pad to at least as many rows as columns so that V is square.
+    let mut a = m.clone();
+    if a.nrows() < cols {
+        a = a.resize_vertically(cols, 0.0);
+    }
+    let svd = SVD::try_new(a, false, true, f64::EPSILON, MAX_SVD_ITER)
+        .ok_or(ModesError::NoConvergence)?;
+    let v_t = svd.v_t.ok_or(ModesError::NoConvergence)?;
+    let scale = svd.singular_values.max().max(1.0);
+    let keep: Vec<usize> = (0..svd.singular_values.len())
+        .filter(|&r| svd.singular_values[r] <= tol * scale)
+        .collect();
+    let mut out = DMatrix::zeros(cols, keep.len());
+    for (c, &r) in keep.iter().enumerate() {
+        out.set_column(c, &v_t.row(r).transpose());
+    }
+    Ok(out)
+}
+
+/// Orthonormal basis of the range of `m` (columns), relative tolerance `tol`.
+fn range_space(m: &DMatrix<f64>, tol: f64) -> Result<DMatrix<f64>, ModesError> {
+    if m.ncols() == 0 {
+        return Ok(DMatrix::zeros(m.nrows(), 0));
+    }
+    let svd = SVD::try_new(m.clone(), true, false, f64::EPSILON, MAX_SVD_ITER)
+        .ok_or(ModesError::NoConvergence)?;
+    let u = svd.u.ok_or(ModesError::NoConvergence)?;
+    let scale = svd.singular_values.max().max(1.0);
+    let keep: Vec<usize> = (0..svd.singular_values.len())
+        .filter(|&r| svd.singular_values[r] > tol * scale)
+        .collect();
+    let mut out = DMatrix::zeros(m.nrows(), keep.len());
+    for (c, &r) in keep.iter().enumerate() {
+        out.set_column(c, &u.column(r));
+    }
+    Ok(out)
+}
+
+/// The largest subspace inside `ker C` invariant under every matrix of `modes` (orthonormal
+/// basis): `U_0 = ker C`, `U_{t+1} = {x in U_t : M x in U_t for every M}`.
+pub fn unobservable_subspace(
+    c: &DMatrix<f64>,
+    modes: &[&DMatrix<f64>],
+    tol: f64,
+) -> Result<DMatrix<f64>, ModesError> {
+    let n = c.ncols();
+    let mut b = null_space(c, tol)?;
+    loop {
+        let m = b.ncols();
+        if m == 0 {
+            return Ok(b);
+        }
+        let proj = DMatrix::identity(n, n) - &b * b.transpose();
+        let mut stacked = DMatrix::zeros(modes.len() * n, m);
+        for (r, mode) in modes.iter().enumerate() {
+            stacked
+                .view_mut((r * n, 0), (n, m))
+                .copy_from(&(&proj * *mode * &b));
+        }
+        let a = null_space(&stacked, tol)?;
+        if a.ncols() == m {
+            return Ok(b);
+        }
+        b = range_space(&(&b * a), tol)?;
+    }
+}
+
+/// The reduced two-mode system: the quotient by the jointly unobservable subspace.
+#[derive(Debug, Clone)]
+pub struct Reduced {
+    /// Strategy.
+    pub strategy: Strategy,
+    /// Control period T (s).
+    pub control_dt: f64,
+    /// Reduced normal mode `W' Ms W`.
+    pub normal: DMatrix<f64>,
+    /// Reduced attacked mode `W' Ma W`.
+    pub attacked: DMatrix<f64>,
+    /// Tracking-error output `C_e W`.
+    pub error_output: DMatrix<f64>,
+    /// Orthonormal basis W of the kept coordinates (stacked dim x reduced dim).
+    pub basis: DMatrix<f64>,
+    /// Size of each block of the reduced state (one per vehicle, or one in all).
+    pub blocks: Vec<usize>,
+    /// Whether the blocks are per vehicle (else a single block).
+    pub per_vehicle: bool,
+    /// Dimension of the stacked state.
+    pub full_dim: usize,
+    /// Dimension of the quotiented (jointly unobservable) subspace.
+    pub unobservable_dim: usize,
+}
+
+impl Reduced {
+    /// Reduced dimension.
+    pub fn dim(&self) -> usize {
+        self.basis.ncols()
+    }
+
+    /// Reduced coordinates `W' z` of a stacked state.
+    pub fn project(&self, z: &DVector<f64>) -> DVector<f64> {
+        self.basis.transpose() * z
+    }
+
+    /// The reduced matrix of a mode.
+    pub fn matrix(&self, mode: Mode) -> &DMatrix<f64> {
+        match mode {
+            Mode::Normal => &self.normal,
+            Mode::Attacked => &self.attacked,
+        }
+    }
+
+    /// Index ranges of the blocks.
+    pub fn block_ranges(&self) -> Vec<Range<usize>> {
+        let mut off = 0;
+        self.blocks
+            .iter()
+            .map(|&b| {
+                let r = off..off + b;
+                off += b;
+                r
+            })
+            .collect()
+    }
+}
+
+/// Quotients out the jointly unobservable part, keeping one block per vehicle when the
+/// subspace splits by vehicle (tracking error first in each block).
+pub fn reduce(model: &ModeModel) -> Result<Reduced, ModesError> {
+    let tol = SUBSPACE_TOL;
+    let n = model.layout.dim;
+    let u = unobservable_subspace(&model.error_output, &[&model.normal, &model.attacked], tol)?;
+    // Per-vehicle parts U_i = U ∩ V_i: vectors of U with no entries outside vehicle i's block.
+    let mut parts = Vec::with_capacity(model.layout.followers);
+    let mut total = 0;
+    for r in &model.layout.vehicles {
+        let outside: Vec<usize> = (0..n).filter(|j| !r.contains(j)).collect();
+        let sel = DMatrix::from_fn(outside.len(), u.ncols(), |a, b| u[(outside[a], b)]);
+        let a = null_space(&sel, tol)?;
+        let ui = range_space(&(&u * a), tol)?;
+        total += ui.ncols();
+        parts.push(ui);
+    }
+    let (basis, blocks, per_vehicle) = if total == u.ncols() {
+        let mut cols: Vec<DVector<f64>> = Vec::new();
+        let mut blocks = Vec::new();
+        for (r, ui) in model.layout.vehicles.iter().zip(&parts) {
+            let len = r.len();
+            // Complement of U_i inside V_i, tracking-error coordinates first.
+            let local_u = ui.rows(r.start, len).into_owned();
+            let track: Vec<usize> = model
+                .layout
+                .slots
+                .iter()
+                .filter(|s| r.contains(&s.offset) && s.component == Component::TrackingError)
+                .flat_map(|s| s.offset - r.start..s.offset - r.start + s.len)
+                .collect();
+            let mut local = Vec::new();
+            for &t in &track {
+                let mut e = DVector::zeros(len);
+                e[t] = 1.0;
+                local.push(e);
+            }
+            // Remaining directions: orthogonal to U_i and to the tracking coordinates.
+            let mut spanned = DMatrix::zeros(len, local_u.ncols() + track.len());
+            spanned
+                .view_mut((0, 0), local_u.shape())
+                .copy_from(&local_u);
+            for (c, e) in local.iter().enumerate() {
+                spanned.set_column(local_u.ncols() + c, e);
+            }
+            let rest = null_space(&spanned.transpose(), tol)?;
+            for c in 0..rest.ncols() {
+                local.push(rest.column(c).into_owned());
+            }
+            blocks.push(local.len());
+            for v in local {
+                let mut full = DVector::zeros(n);
+                full.rows_mut(r.start, len).copy_from(&v);
+                cols.push(full);
+            }
+        }
+        (DMatrix::from_columns(&cols), blocks, true)
+    } else {
+        // Not split by vehicle: one block, the orthogonal complement of U.
+        let w = null_space(&u.transpose(), tol)?;
+        let d = w.ncols();
+        (w, vec![d], false)
+    };
+    let wt = basis.transpose();
+    Ok(Reduced {
+        strategy: model.strategy,
+        control_dt: model.control_dt,
+        normal: &wt * &model.normal * &basis,
+        attacked: &wt * &model.attacked * &basis,
+        error_output: &model.error_output * &basis,
+        full_dim: n,
+        unobservable_dim: u.ncols(),
+        basis,
+        blocks,
+        per_vehicle,
+    })
+}
+
+/// Largest |entry| above the block diagonal, relative to the largest entry (0: block lower
+/// triangular).
+pub fn upper_block_residual(m: &DMatrix<f64>, blocks: &[Range<usize>]) -> f64 {
+    let mut worst: f64 = 0.0;
+    for (bi, ri) in blocks.iter().enumerate() {
+        for rj in &blocks[bi + 1..] {
+            for r in ri.clone() {
+                for c in rj.clone() {
+                    worst = worst.max(m[(r, c)].abs());
+                }
+            }
+        }
+    }
+    worst / m.amax().max(f64::MIN_POSITIVE)
+}
