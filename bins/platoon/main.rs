@@ -1,5 +1,7 @@
 //! `platoon`: the command-line front end (sim, run, synth, analyze, clean).
 
+mod analysis;
+
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use platoon_emu::config::{load_scenario, ConfigError};
@@ -75,11 +77,39 @@ enum Command {
         #[arg(long)]
         external: Vec<usize>,
     },
+    /// Synthesise K and G by SDPs (gains.json; optionally a scenario with them).
+    Synth {
+        /// Scenario file (TOML).
+        scenario: PathBuf,
+        /// Output folder.
+        #[arg(long, default_value = "out/synth")]
+        out: PathBuf,
+        /// Bound on |K| (default 6, the thesis's order of magnitude).
+        #[arg(long)]
+        gain_bound: Option<f64>,
+        /// Bound on |G| (default 6).
+        #[arg(long)]
+        observer_gain_bound: Option<f64>,
+        /// Also write the scenario with the synthesised gains to this file.
+        #[arg(long)]
+        write_scenario: Option<PathBuf>,
+    },
+    /// Certify DoS tolerance per strategy (certificate.json, tolerance.svg, sign_check.json).
+    Analyze {
+        /// Scenario file (TOML).
+        scenario: PathBuf,
+        /// Strategy, comma list or `all` (default: the scenario's).
+        #[arg(long)]
+        strategy: Option<String>,
+        /// Output folder.
+        #[arg(long, default_value = "out/analyze")]
+        out: PathBuf,
+    },
 }
 
 /// Input the user must fix: exit code 2.
 #[derive(Debug)]
-struct UserError(String);
+pub(crate) struct UserError(pub(crate) String);
 impl std::fmt::Display for UserError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(&self.0)
@@ -87,7 +117,7 @@ impl std::fmt::Display for UserError {
 }
 impl std::error::Error for UserError {}
 
-fn parse_strategy(s: &str) -> Result<Strategy> {
+pub(crate) fn parse_strategy(s: &str) -> Result<Strategy> {
     Strategy::parse(s).ok_or_else(|| {
         UserError(format!(
             "unknown strategy `{s}`: use one of zero, hold, predict, observer"
@@ -219,6 +249,24 @@ fn main() -> ExitCode {
             };
             cmd_run(&opts)
         })(),
+        Command::Synth {
+            scenario,
+            out,
+            gain_bound,
+            observer_gain_bound,
+            write_scenario,
+        } => analysis::cmd_synth(
+            &scenario,
+            &out,
+            gain_bound,
+            observer_gain_bound,
+            write_scenario.as_deref(),
+        ),
+        Command::Analyze {
+            scenario,
+            strategy,
+            out,
+        } => analysis::cmd_analyze(&scenario, strategy.as_deref(), &out),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -171,7 +171,7 @@ impl CertificateConfig {
         {
             return bad("frequencies must be positive".into());
         }
-        if !(self.time_budget_s > 0.0) {
+        if self.time_budget_s.is_nan() || self.time_budget_s <= 0.0 {
             return bad("time_budget_s must be > 0".into());
         }
         Ok(())
@@ -397,7 +397,7 @@ pub fn spectral_radius(m: &DMatrix<f64>, blocks: &[Range<usize>]) -> Result<f64,
     let parts: Vec<Range<usize>> = if triangular {
         blocks.to_vec()
     } else {
-        vec![0..m.nrows()]
+        std::iter::once(0..m.nrows()).collect()
     };
     let mut rho: f64 = 0.0;
     for r in parts {
@@ -693,7 +693,7 @@ pub fn search(
     let blocks = reduced.block_ranges();
     let rho_s = spectral_radius(&reduced.normal, &blocks)?;
     let rho_a = spectral_radius(&reduced.attacked, &blocks)?;
-    if !(rho_s < 1.0) {
+    if rho_s.is_nan() || rho_s >= 1.0 {
         return Err(CertificateError::NormalUnstable {
             strategy: name,
             rho: rho_s,

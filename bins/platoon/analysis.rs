@@ -1,0 +1,320 @@
+//! `platoon synth` and `platoon analyze`: gain synthesis and the DoS-tolerance certificate
+//! (DESIGN section 5) as command-line shells over `platoon_emu::analysis`.
+
+use anyhow::{Context, Result};
+use nalgebra::DMatrix;
+use platoon_emu::analysis::certificate::{self, Certificate, CertificateConfig, SearchReport};
+use platoon_emu::analysis::modes::{self, ModesError, Reduced};
+use platoon_emu::analysis::synthesis::{self, SynthesisConfig};
+use platoon_emu::config::{load_scenario_file, validate, ObserverGainEntry};
+use platoon_emu::core::{Scenario, Strategy};
+use platoon_emu::output::{self, plot};
+use serde::Serialize;
+use serde_json::json;
+use std::path::Path;
+use std::time::Instant;
+
+use super::{parse_strategy, UserError};
+
+/// Onset frequencies at which the summary compares strategies.
+const REPORT_FREQUENCIES: [f64; 3] = [0.05, 0.2, 0.5];
+
+/// Rows of a matrix as lists (row-major JSON).
+fn rows(m: &DMatrix<f64>) -> Vec<Vec<f64>> {
+    (0..m.nrows())
+        .map(|i| m.row(i).iter().copied().collect())
+        .collect()
+}
+
+fn c_matrix(scn: &Scenario) -> DMatrix<f64> {
+    DMatrix::from_fn(scn.c_rows, 3, |i, j| scn.c[(i, j)])
+}
+
+/// `platoon synth`.
+pub fn cmd_synth(
+    scenario: &Path,
+    out: &Path,
+    gain_bound: Option<f64>,
+    observer_gain_bound: Option<f64>,
+    write_scenario: Option<&Path>,
+) -> Result<()> {
+    let file = scenario.display().to_string();
+    let mut raw = load_scenario_file(scenario)?;
+    let scn = validate(&raw, &file)?;
+    let mut cfg = SynthesisConfig::default();
+    if let Some(b) = gain_bound {
+        cfg.gain_bound = b;
+    }
+    if let Some(b) = observer_gain_bound {
+        cfg.observer_gain_bound = b;
+    }
+    cfg.validate()
+        .map_err(|e| UserError(format!("--gain-bound/--observer-gain-bound: {e}")))?;
+    let gains = synthesis::synthesise(&scn.topology.h_matrix(), &scn.taus, &c_matrix(&scn), &cfg)
+        .with_context(|| format!("synthesising gains for {file}"))?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let path = output::write_json(out, "gains.json", &gains)?;
+    println!(
+        "K = [{:.4}, {:.4}, {:.4}] (|K| {:.3} <= {}), decay alpha {:.3} 1/s",
+        gains.k[0], gains.k[1], gains.k[2], gains.k_norm, gains.gain_bound, gains.alpha
+    );
+    for (n, g) in gains.g.iter().enumerate() {
+        println!(
+            "G[:, {n}] = [{:.4}, {:.4}, {:.4}] (|G| {:.3} <= {}), observer alpha {:.3} 1/s",
+            g[0], g[1], g[2], gains.g_norm, gains.observer_gain_bound, gains.observer_alpha
+        );
+    }
+    println!(
+        "{} SDP solves, {} iterations, {:.1} ms; written {}",
+        gains.solves,
+        gains.iterations,
+        gains.solve_ms,
+        path.display()
+    );
+    if let Some(target) = write_scenario {
+        raw.gains.k = Some(gains.k.to_vec());
+        raw.gains.g = Some(if gains.g.len() == 1 {
+            ObserverGainEntry::Column(gains.g[0].to_vec())
+        } else {
+            ObserverGainEntry::Matrix(
+                (0..3)
+                    .map(|i| gains.g.iter().map(|col| col[i]).collect())
+                    .collect(),
+            )
+        });
+        let text = toml::to_string(&raw).context("serialising the scenario with the new gains")?;
+        // The written file must load as a scenario again.
+        validate(&raw, &target.display().to_string())?;
+        if let Some(dir) = target.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        std::fs::write(target, text).with_context(|| format!("writing {}", target.display()))?;
+        println!("scenario with these gains: {}", target.display());
+    }
+    Ok(())
+}
+
+/// Unsupported settings are the user's to change: exit code 2.
+fn modes_error(e: ModesError, file: &str) -> anyhow::Error {
+    match e {
+        ModesError::StaleAfter(_)
+        | ModesError::BeaconPeriod(_)
+        | ModesError::Saturation { .. }
+        | ModesError::PartialTargets(_)
+        | ModesError::RadarRange(_) => UserError(format!("{file}: {e}")).into(),
+        other => anyhow::Error::new(other).context(format!("mode matrices of {file}")),
+    }
+}
+
+/// One strategy's analysis result.
+struct Analysed {
+    reduced: Reduced,
+    report: SearchReport,
+    extract_ms: f64,
+}
+
+fn analyse(scn: &Scenario, file: &str, cfg: &CertificateConfig) -> Result<Analysed> {
+    let t0 = Instant::now();
+    let model = modes::extract(scn).map_err(|e| modes_error(e, file))?;
+    let reduced = modes::reduce(&model).map_err(|e| modes_error(e, file))?;
+    let extract_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let report = certificate::search(&reduced, cfg)
+        .with_context(|| format!("certifying strategy {} of {file}", scn.strategy.name()))?;
+    Ok(Analysed {
+        reduced,
+        report,
+        extract_ms,
+    })
+}
+
+#[derive(Serialize)]
+struct CertificateSummary {
+    gamma_s: f64,
+    gamma_a: f64,
+    mu: f64,
+    single_p: bool,
+    f_max_at: Vec<[f64; 2]>,
+}
+
+fn certificate_json(scn: &Scenario, a: &Analysed, cfg: &CertificateConfig) -> serde_json::Value {
+    let rep = &a.report;
+    let best: &Certificate = rep.best();
+    let stats = scn.attack.stats(scn.timing.duration);
+    let others: Vec<CertificateSummary> = rep
+        .certificates
+        .iter()
+        .map(|c| CertificateSummary {
+            gamma_s: c.gamma_s,
+            gamma_a: c.gamma_a,
+            mu: c.mu,
+            single_p: c.single_p,
+            f_max_at: REPORT_FREQUENCIES
+                .iter()
+                .map(|&f| [f, c.f_max(f)])
+                .collect(),
+        })
+        .collect();
+    json!({
+        "strategy": rep.strategy.name(),
+        "control_dt": rep.control_dt,
+        "gamma_s": best.gamma_s,
+        "gamma_a": best.gamma_a,
+        "mu": best.mu,
+        "delta_star": best.delta_star,
+        "max_fraction": best.max_fraction(),
+        "max_frequency": best.max_frequency(),
+        "boundary": rep.boundary(&cfg.frequencies),
+        "condition": "-gamma_s (1 - f) + gamma_a f + (2 ln mu + |gamma_s + gamma_a| delta_star) F < 0",
+        "rates_are_of": "V = z' P z (quadratic forms), per second; T = control_dt",
+        "single_p": best.single_p,
+        "single_p_found": rep.single_p_found,
+        "thesis_form": REPORT_FREQUENCIES
+            .iter()
+            .chain(std::iter::once(&stats.frequency))
+            .map(|&f| best.thesis_form(f))
+            .collect::<Vec<_>>(),
+        "scenario_attack": stats,
+        "scenario_attack_admissible": best.admissible(stats.frequency, stats.fraction),
+        "envelope": rep.envelope(&cfg.frequencies),
+        "certificates": others,
+        "verification": best.verification,
+        "reduced_dim": a.reduced.dim(),
+        "stacked_dim": a.reduced.full_dim,
+        "blocks": a.reduced.blocks,
+        "rho_normal": rep.rho_normal,
+        "rho_attacked": rep.rho_attacked,
+        "gamma_s_sup": rep.gamma_s_sup,
+        "gamma_a_inf": rep.gamma_a_inf,
+        "p_structure": "per-vehicle block diagonal",
+        "search": {
+            "solves": rep.solves,
+            "search_ms": rep.search_ms,
+            "extract_ms": a.extract_ms,
+            "budget_exhausted": rep.budget_exhausted,
+            "attempts": rep.attempts,
+            "config": cfg,
+        },
+        "Ms": rows(&a.reduced.normal),
+        "Ma": rows(&a.reduced.attacked),
+        "Ps": rows(&best.ps),
+        "Pa": rows(&best.pa),
+    })
+}
+
+fn sign_check_json(scn: &Scenario) -> Result<serde_json::Value> {
+    let n = scn.followers();
+    let thesis = synthesis::check_thesis_signs(n).context("checking the thesis's gains")?;
+    let g = [scn.g[(0, 0)], scn.g[(1, 0)], scn.g[(2, 0)]];
+    let c = [scn.c[(0, 0)], scn.c[(0, 1)], scn.c[(0, 2)]];
+    let k = [scn.k[0], scn.k[1], scn.k[2]];
+    let own = synthesis::check_gain_signs(scn.taus[0], &scn.topology.h_matrix(), k, g, c)
+        .context("checking the scenario's gains")?;
+    Ok(json!({
+        "explanation": "The thesis prints B = [0, 0, -1/tau] and G_ob = -[1.2247, 2.6814, 1.3229]. \
+            With B = -1/tau its K is destabilising (every A + lambda B K has an eigenvalue with \
+            positive real part); with B = +1/tau (the physical engine lag) K = [-2.7386, -5.3068, \
+            -2.7725] stabilises every block. Its observer gain as printed makes A - G C unstable; \
+            the negated G is stable. So the printed B and G both carry a sign slip; this tool uses \
+            B = +1/tau and G = [1.2247, 2.6814, 1.3229] (DESIGN section 3). The readings below give \
+            the eigenvalues under both signs.",
+        "thesis_gains": thesis,
+        "scenario_gains": own,
+    }))
+}
+
+fn tolerance_panel(
+    results: &[(Strategy, &Analysed)],
+    scn: &Scenario,
+    cfg: &CertificateConfig,
+) -> plot::Panel {
+    let mut series: Vec<plot::Series> = results
+        .iter()
+        .map(|(s, a)| plot::Series {
+            label: format!("{} (mu {})", s.name(), a.report.best().mu),
+            points: a
+                .report
+                .boundary(&cfg.frequencies)
+                .iter()
+                .map(|p| (p[0], p[1]))
+                .collect(),
+        })
+        .collect();
+    let stats = scn.attack.stats(scn.timing.duration);
+    let (x, y) = (stats.frequency, stats.fraction);
+    let (dx, dy) = (0.02, 0.03);
+    series.push(plot::Series {
+        label: format!("scenario F={x:.3}, f={y:.2}"),
+        points: vec![
+            (x - dx, y),
+            (x + dx, y),
+            (f64::NAN, f64::NAN),
+            (x, y - dy),
+            (x, y + dy),
+        ],
+    });
+    plot::Panel {
+        title: format!(
+            "{}: certified DoS tolerance (admissible below each line)",
+            scn.name
+        ),
+        x_label: "onset frequency F (1/s)".into(),
+        y_label: "attack fraction f_max".into(),
+        series,
+        shaded: Vec::new(),
+        shaded_label: String::new(),
+    }
+}
+
+/// `platoon analyze`.
+pub fn cmd_analyze(scenario: &Path, strategy: Option<&str>, out: &Path) -> Result<()> {
+    let file = scenario.display().to_string();
+    let scn = validate(&load_scenario_file(scenario)?, &file)?;
+    let strategies: Vec<Strategy> = match strategy {
+        None => vec![scn.strategy],
+        Some("all") => Strategy::ALL.to_vec(),
+        Some(list) => list
+            .split(',')
+            .map(|s| parse_strategy(s.trim()))
+            .collect::<Result<_>>()?,
+    };
+    modes::check_supported(&scn.with_strategy(strategies[0])).map_err(|e| modes_error(e, &file))?;
+    let cfg = CertificateConfig::default();
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let mut done: Vec<(Strategy, Analysed)> = Vec::new();
+    for &s in &strategies {
+        let a = analyse(&scn.with_strategy(s), &file, &cfg)?;
+        let name = if strategies.len() == 1 {
+            "certificate.json".to_string()
+        } else {
+            format!("certificate_{}.json", s.name())
+        };
+        let path = output::write_json(out, &name, &certificate_json(&scn, &a, &cfg))?;
+        let b = a.report.best();
+        let at: Vec<String> = REPORT_FREQUENCIES
+            .iter()
+            .map(|&f| format!("f_max({f}) = {:.3}", b.f_max(f)))
+            .collect();
+        println!(
+            "{:8} reduced state {:3} ({} stacked), gs {:.3}, ga {:+.3}, mu {}: {}; mu = 1 {}; {} solves in {:.1} s{} -> {}",
+            s.name(),
+            a.reduced.dim(),
+            a.reduced.full_dim,
+            b.gamma_s,
+            b.gamma_a,
+            b.mu,
+            at.join(", "),
+            if a.report.single_p_found { "found" } else { "not found" },
+            a.report.solves,
+            a.report.search_ms / 1e3,
+            if a.report.budget_exhausted { " (time budget hit: coarse search)" } else { "" },
+            path.display()
+        );
+        done.push((s, a));
+    }
+    let refs: Vec<(Strategy, &Analysed)> = done.iter().map(|(s, a)| (*s, a)).collect();
+    let svg = plot::render(&[tolerance_panel(&refs, &scn, &cfg)]);
+    let fig = output::write_text(out, "tolerance.svg", &svg)?;
+    let signs = output::write_json(out, "sign_check.json", &sign_check_json(&scn)?)?;
+    println!("figure {}; sign check {}", fig.display(), signs.display());
+    Ok(())
+}

@@ -1,0 +1,250 @@
+//! The analysis is about the system that runs: mode matrices against the simulator, the
+//! reduction against full trajectories, certificates against their own inequalities.
+
+use nalgebra::{DMatrix, DVector, SymmetricEigen};
+use platoon_emu::analysis::certificate::{self, CertificateConfig};
+use platoon_emu::analysis::modes::{self, CoreState, Mode, ModesError};
+use platoon_emu::config::parse_scenario;
+use platoon_emu::core::{Scenario, Strategy, Topology, TopologyKind};
+use platoon_emu::sim::simulate_trajectory;
+
+/// Three followers, cruising leader, off-gap start, one DoS window on every link.
+fn small(strategy: Strategy, extra: &str) -> Scenario {
+    let text = format!(
+        r#"
+[scenario]
+name = "analysis-test"
+duration = 6.0
+plant_dt = 0.002
+control_dt = 0.01
+[vehicle]
+taus = [0.54, 0.6, 0.45]
+[platoon]
+followers = 3
+gap = 10.0
+initial_positions = [-8.0, -21.0, -29.0]
+initial_speeds = [15.0, 14.0, 16.5]
+topology = "plf"
+[leader]
+initial_speed = 15.0
+[controller]
+strategy = "{}"
+initial_estimation_error = [0.5, -0.3, 0.1]
+[attack]
+windows = [[1.005, 2.5], [3.2, 3.9]]
+{extra}
+"#,
+        strategy.name()
+    );
+    match parse_scenario(&text, "analysis-test.toml") {
+        Ok(s) => s,
+        Err(e) => panic!("{e}"),
+    }
+}
+
+fn tracking_errors(scn: &Scenario, k: usize, traj: &platoon_emu::core::Trajectory) -> DVector<f64> {
+    let lead = traj.leader[k];
+    let rows = traj.step_rows(k);
+    DVector::from_fn(3 * rows.len(), |r, _| {
+        let row = &rows[r / 3];
+        let i = row.vehicle as f64;
+        match r % 3 {
+            0 => row.p - (lead[0] - i * scn.gap),
+            1 => row.v - lead[1],
+            _ => row.a - lead[2],
+        }
+    })
+}
+
+/// The rotated loop the analysis uses equals sim.rs bit for bit.
+#[test]
+fn core_state_driver_is_the_simulator() {
+    for s in Strategy::ALL {
+        let scn = small(s, "");
+        let traj = simulate_trajectory(&scn).unwrap_or_else(|e| panic!("{e}"));
+        let mut st = CoreState::new(&scn);
+        for k in 0..=scn.timing.steps as usize {
+            st.deliver_scheduled(&scn.attack, scn.timing.control_dt);
+            let out = st.control_step(true);
+            for (i, row) in traj.step_rows(k).iter().enumerate() {
+                assert_eq!(row.u, out.u[i], "{s:?} step {k} vehicle {}", i + 1);
+                assert_eq!(row.p, out.states[i][0], "{s:?} step {k}");
+                assert_eq!(row.mode == 1, out.degraded[i], "{s:?} step {k}");
+            }
+        }
+    }
+}
+
+/// Ms and Ma reproduce one step of the core from a state of a real run, to round-off.
+#[test]
+fn mode_matrices_reproduce_a_simulated_step() {
+    for s in Strategy::ALL {
+        let scn = small(s, "");
+        let model = modes::extract(&scn).unwrap_or_else(|e| panic!("{e}"));
+        let mut st = CoreState::new(&scn);
+        for _ in 0..50 {
+            st.deliver_scheduled(&scn.attack, scn.timing.control_dt);
+            st.control_step(true);
+        }
+        let z = modes::pack(&model.layout, &st, scn.gap).unwrap_or_else(|e| panic!("{e}"));
+        assert!(z.amax() > 0.1, "the run is not trivially at rest");
+        for mode in [Mode::Normal, Mode::Attacked] {
+            let mut next = st.clone();
+            next.deliver(|_, _| mode == Mode::Normal);
+            let out = next.control_step(true);
+            assert!(out.degraded.iter().all(|&d| d == (mode == Mode::Attacked)));
+            let got = modes::pack(&model.layout, &next, scn.gap).unwrap_or_else(|e| panic!("{e}"));
+            let (m, c) = match mode {
+                Mode::Normal => (&model.normal, &model.normal_offset),
+                Mode::Attacked => (&model.attacked, &model.attacked_offset),
+            };
+            let want = m * &z + c;
+            let err = (&got - &want).amax();
+            assert!(err < 1e-11 * (1.0 + z.amax()), "{s:?} {mode:?}: {err:e}");
+        }
+    }
+}
+
+/// Iterating the reduced matrices gives the tracking errors of the full simulation, attack
+/// windows included: the reduction changes no trajectory.
+#[test]
+fn reduction_changes_no_trajectory() {
+    for s in Strategy::ALL {
+        let scn = small(s, "");
+        let model = modes::extract(&scn).unwrap_or_else(|e| panic!("{e}"));
+        let red = modes::reduce(&model).unwrap_or_else(|e| panic!("{e}"));
+        assert!(red.dim() < model.layout.dim, "{s:?}: nothing reduced");
+        assert!(red.per_vehicle, "{s:?}: blocks by vehicle");
+        let traj = simulate_trajectory(&scn).unwrap_or_else(|e| panic!("{e}"));
+        // From cut 2 on the two-mode model is exact (DESIGN section 3's initial packets).
+        let mut st = CoreState::new(&scn);
+        for _ in 0..2 {
+            st.deliver_scheduled(&scn.attack, scn.timing.control_dt);
+            st.control_step(true);
+        }
+        let z = modes::pack(&model.layout, &st, scn.gap).unwrap_or_else(|e| panic!("{e}"));
+        let mut r = red.project(&z);
+        let mut attacked_steps = 0;
+        let mut worst: f64 = 0.0;
+        for k in 2..=scn.timing.steps {
+            let e_sim = tracking_errors(&scn, k as usize, &traj);
+            let e_red = &red.error_output * &r;
+            worst = worst.max((&e_sim - &e_red).amax());
+            let mode = modes::mode_of_step(&scn.attack, k, scn.timing.control_dt);
+            if mode == Mode::Attacked {
+                attacked_steps += 1;
+            }
+            r = red.matrix(mode) * &r;
+        }
+        assert!(attacked_steps > 100, "the window must be exercised");
+        assert!(worst < 1e-8, "{s:?}: reduced vs simulated error {worst:e}");
+    }
+}
+
+#[test]
+fn settings_outside_the_two_mode_model_are_refused() {
+    let base = small(Strategy::Zero, "");
+    let mut s = base.clone();
+    s.timing.stale_after = 2;
+    assert!(matches!(
+        modes::extract(&s).unwrap_err(),
+        ModesError::StaleAfter(2)
+    ));
+    let mut s = base.clone();
+    s.u_min = -6.0;
+    assert!(matches!(
+        modes::extract(&s).unwrap_err(),
+        ModesError::Saturation { .. }
+    ));
+    let mut s = base.clone();
+    s.timing.beacon_steps = 2;
+    assert!(matches!(
+        modes::extract(&s).unwrap_err(),
+        ModesError::BeaconPeriod(2)
+    ));
+    let s = small(Strategy::Zero, "targets = \"leader\"");
+    assert!(matches!(
+        modes::extract(&s).unwrap_err(),
+        ModesError::PartialTargets(_)
+    ));
+    let s = small(Strategy::Zero, "targets = [[1, 2]]");
+    assert!(matches!(
+        modes::extract(&s).unwrap_err(),
+        ModesError::PartialTargets(_)
+    ));
+    let mut s = small(Strategy::Observer, "");
+    s.radar_range = 50.0;
+    let e = modes::extract(&s).unwrap_err();
+    assert!(matches!(e, ModesError::RadarRange(_)));
+    assert!(e.to_string().contains("radar_range"), "{e}");
+}
+
+fn min_eig(m: &DMatrix<f64>) -> f64 {
+    SymmetricEigen::new((m + m.transpose()) * 0.5)
+        .eigenvalues
+        .min()
+}
+
+/// The exported matrices satisfy every inequality of the certificate, re-checked here with
+/// plain symmetric eigenvalues; the region formula agrees with the condition.
+#[test]
+fn certificates_hold_on_their_matrices() {
+    let cfg = CertificateConfig {
+        grid: vec![(0.5, 1.0), (0.5, 10.0)],
+        bisection_steps: 2,
+        time_budget_s: 60.0,
+        ..CertificateConfig::default()
+    };
+    for s in [Strategy::Zero, Strategy::Observer] {
+        // Two followers keep the solves in the tens of milliseconds.
+        let mut scn = small(s, "");
+        scn.taus.truncate(2);
+        scn.initial_positions.truncate(2);
+        scn.initial_speeds.truncate(2);
+        scn.topology = Topology::preset(TopologyKind::Plf, 2).unwrap_or_else(|| unreachable!());
+        let red = modes::reduce(&modes::extract(&scn).unwrap_or_else(|e| panic!("{e}")))
+            .unwrap_or_else(|e| panic!("{e}"));
+        let rep = certificate::search(&red, &cfg).unwrap_or_else(|e| panic!("{s:?}: {e}"));
+        assert!(!rep.certificates.is_empty());
+        let t = scn.timing.control_dt;
+        for c in &rep.certificates {
+            let (ms, ma) = (&red.normal, &red.attacked);
+            let gap_s = &c.ps * (-c.gamma_s * t).exp() - ms.transpose() * &c.ps * ms;
+            let gap_a = &c.pa * (c.gamma_a * t).exp() - ma.transpose() * &c.pa * ma;
+            assert!(min_eig(&c.ps) >= 1.0 - 1e-6 && min_eig(&c.pa) >= 1.0 - 1e-6);
+            assert!(
+                min_eig(&gap_s) > 0.0,
+                "{s:?} normal gap {}",
+                min_eig(&gap_s)
+            );
+            assert!(
+                min_eig(&gap_a) > 0.0,
+                "{s:?} attacked gap {}",
+                min_eig(&gap_a)
+            );
+            assert!(min_eig(&(&c.pa * c.mu - &c.ps)) > -1e-9 * c.ps.amax());
+            assert!(min_eig(&(&c.ps * c.mu - &c.pa)) > -1e-9 * c.pa.amax());
+            assert!(c.gamma_s > 0.0 && c.gamma_s < rep.gamma_s_sup);
+            assert!(c.gamma_a > rep.gamma_a_inf);
+            for f in [0.05, 0.2, 0.5] {
+                let fm = c.f_max(f);
+                if fm > 0.0 {
+                    assert!(c.admissible(f, 0.0) && c.admissible(f, 0.999 * fm));
+                }
+                if fm < 1.0 {
+                    assert!(!c.admissible(f, (fm + 1e-6).min(1.0)));
+                }
+            }
+        }
+        if s == Strategy::Observer {
+            // The attacked mode is as stable as the normal one: ga may be negative.
+            assert!(rep.rho_attacked < 1.0);
+        } else {
+            assert!(
+                (rep.rho_attacked - 1.0).abs() < 1e-6,
+                "zero coasts: eigenvalue 1, got {}",
+                rep.rho_attacked
+            );
+        }
+    }
+}
