@@ -832,3 +832,81 @@ pub fn solver_status(e: &CertificateError) -> Option<Status> {
         _ => None,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cert(gs: f64, ga: f64, mu: f64) -> Certificate {
+        Certificate {
+            strategy: Strategy::Zero,
+            control_dt: 0.01,
+            gamma_s: gs,
+            gamma_a: ga,
+            mu,
+            delta_star: 0.01,
+            single_p: mu == 1.0,
+            ps: DMatrix::identity(1, 1),
+            pa: DMatrix::identity(1, 1),
+            verification: Verification {
+                normal_ratio: 0.0,
+                attacked_ratio: 0.0,
+                mu_needed: 1.0,
+                allowance: 0.0,
+                cond_ps: 1.0,
+                cond_pa: 1.0,
+                normal_gap_min_eig: 0.0,
+                attacked_gap_min_eig: 0.0,
+            },
+            solve_ms: 0.0,
+        }
+    }
+
+    #[test]
+    fn f_max_is_the_edge_of_the_condition() {
+        for c in [
+            cert(1.0, 2.0, 10.0),
+            cert(0.9, 1.2, 1.0),
+            cert(0.5, -1.5, 3.0),
+        ] {
+            for f in [0.01, 0.05, 0.2, 0.5, 1.0] {
+                let m = c.f_max(f);
+                if m > 0.0 {
+                    assert!(
+                        c.admissible(f, 0.0) && c.admissible(f, 0.999 * m),
+                        "{f} {m}"
+                    );
+                }
+                if m < 1.0 {
+                    assert!(!c.admissible(f, m + 1e-9), "{f} {m}");
+                }
+            }
+        }
+        // gs + ga < 0: every fraction or none, and |gs + ga| Delta* still costs per onset.
+        let c = cert(0.5, -1.5, 1.0);
+        assert_eq!(c.f_max(0.5), 1.0);
+        assert!((c.onset_cost() - 0.01).abs() < 1e-15);
+        let t = cert(1.0, 2.0, 10.0).thesis_form(0.05);
+        assert!(t
+            .tau_a_min
+            .is_some_and(|tau| (1.0 / tau - t.f_max).abs() < 1e-12));
+    }
+
+    #[test]
+    fn verify_rejects_what_does_not_hold() {
+        let ms = DMatrix::from_row_slice(2, 2, &[0.99, 0.01, 0.0, 0.98]);
+        let ma = DMatrix::from_row_slice(2, 2, &[1.0, 0.01, 0.0, 1.0]);
+        let p = DMatrix::identity(2, 2);
+        let t = 0.01;
+        // |Ms|^2 is about 0.9802 + coupling: a decay of 0.5/s (e^-0.005) does not hold with P = I
+        // for Ma, and ga = 0 cannot hold for a Jordan block at 1.
+        assert!(verify(&ms, &ma, &p, &p, 0.5, 0.0, 1.0, t).is_err());
+        assert!(verify(&ms, &ma, &p, &p, 0.5, 3.0, 1.0, t).is_ok());
+        let pa = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![1.0, 4.0]));
+        assert!(
+            verify(&ms, &ma, &p, &pa, 0.5, 5.0, 2.0, t).is_err(),
+            "mu 2 < 4"
+        );
+        assert!(verify(&ms, &ma, &p, &pa, 0.5, 5.0, 4.01, t).is_ok());
+    }
+}

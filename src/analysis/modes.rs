@@ -964,3 +964,53 @@ pub fn upper_block_residual(m: &DMatrix<f64>, blocks: &[Range<usize>]) -> f64 {
     }
     worst / m.amax().max(f64::MIN_POSITIVE)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::load_scenario;
+    use std::path::Path;
+
+    fn thesis(strategy: Strategy) -> Scenario {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case1.toml");
+        match load_scenario(&path) {
+            Ok(s) => s.with_strategy(strategy),
+            Err(e) => panic!("{e}"),
+        }
+    }
+
+    #[test]
+    fn pack_inverts_unpack() {
+        for s in Strategy::ALL {
+            let scn = linearisation_scenario(&thesis(s));
+            let layout = StateLayout::new(&scn);
+            let mut g = GaussianNoise::new(7);
+            let z = DVector::from_fn(layout.dim, |_, _| g.standard_normal());
+            let lead_prev = Vector3::new(3.0, 15.0, 0.0);
+            let lead_now = Vector3::new(3.15, 15.0, 0.0);
+            let st =
+                unpack(&scn, &layout, &z, 7, lead_prev, lead_now).unwrap_or_else(|e| panic!("{e}"));
+            let back = pack(&layout, &st, scn.gap).unwrap_or_else(|e| panic!("{e}"));
+            assert!((&back - &z).amax() < 1e-12, "{s:?}");
+        }
+    }
+
+    #[test]
+    fn thesis_platoon_reduces_to_the_expected_sizes() {
+        // Zero: tracking error + observer per vehicle; hold adds the held input; observer the
+        // radar observer (the sizes an independent construction found, NOTES-clarabel.md).
+        for (s, dim) in [
+            (Strategy::Zero, 36),
+            (Strategy::Hold, 42),
+            (Strategy::Observer, 54),
+        ] {
+            let m = extract(&thesis(s)).unwrap_or_else(|e| panic!("{e}"));
+            let r = reduce(&m).unwrap_or_else(|e| panic!("{e}"));
+            assert_eq!(r.dim(), dim, "{s:?}");
+            assert!(r.per_vehicle);
+            let blocks = r.block_ranges();
+            assert_eq!(upper_block_residual(&r.normal, &blocks), 0.0);
+            assert_eq!(upper_block_residual(&r.attacked, &blocks), 0.0);
+        }
+    }
+}
