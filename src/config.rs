@@ -13,6 +13,10 @@ use thiserror::Error;
 /// Largest platoon accepted: beyond it runs get slow and iceoryx2 port limits are exceeded.
 pub const MAX_FOLLOWERS: usize = 1000;
 
+/// Most trajectory rows ((steps + 1) x followers) a run may record: the simulator keeps them
+/// all in memory (72 bytes each, about 1.5 GB here), so longer runs are rejected, not crashed.
+pub const MAX_RECORDED_ROWS: u64 = 20_000_000;
+
 /// A scenario file that cannot be used.
 #[derive(Debug, Error)]
 pub enum ConfigError {
@@ -453,6 +457,16 @@ pub fn validate(raw: &ScenarioFile, file: &str) -> Result<Scenario, ConfigError>
         ));
     }
     let n = p.followers as usize;
+    let rows = steps.saturating_add(1).saturating_mul(n as u64);
+    if rows > MAX_RECORDED_ROWS {
+        return Err(ck.err(
+            "scenario.duration",
+            format!(
+                "{duration} s is {steps} control steps; with {n} followers that records {rows} \
+                 trajectory rows, more than the limit of {MAX_RECORDED_ROWS}"
+            ),
+        ));
+    }
     let gap = ck.non_negative("platoon.gap", p.gap)?;
 
     let v = &raw.vehicle;

@@ -72,7 +72,8 @@ impl Timing {
 
     /// Largest packet age (control steps) that still counts as fresh.
     pub fn fresh_age(&self) -> u64 {
-        self.stale_after * self.beacon_steps
+        // Saturates: a limit beyond any representable age means "never stale", not overflow.
+        self.stale_after.saturating_mul(self.beacon_steps)
     }
 
     /// Whether control step k sends V2V beacons.
@@ -218,5 +219,27 @@ impl Scenario {
         let mut c = self.clone();
         c.strategy = s;
         c
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fresh_age_saturates_instead_of_overflowing() {
+        let mut t = Timing {
+            duration: 1.0,
+            plant_dt: 0.001,
+            control_dt: 0.01,
+            substeps: 10,
+            beacon_steps: 3,
+            stale_after: 2,
+            steps: 100,
+        };
+        assert_eq!(t.fresh_age(), 6);
+        // Found by the `scenario` fuzz target: stale_after = i64::MAX with v2v_dt = 3 control_dt.
+        t.stale_after = i64::MAX as u64;
+        assert_eq!(t.fresh_age(), u64::MAX);
     }
 }
