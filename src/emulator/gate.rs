@@ -22,9 +22,6 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     let downlinks = (1..=n)
         .map(|i| node.v2v_down_sender(i as u32))
         .collect::<Result<Vec<_>, _>>()?;
-    let wake_vehicles = (1..=n)
-        .map(|i| node.wake_notifier(WakeTarget::Vehicle(i as u32)))
-        .collect::<Result<Vec<_>, _>>()?;
     let status = node.gate_status_sender()?;
     let wake_plant = node.wake_notifier(WakeTarget::Plant)?;
     let ctrl_down = node.control_down_receiver()?;
@@ -37,9 +34,8 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     for u in &uplinks {
         u.wait_for_publishers(1, HANDSHAKE_TIMEOUT)?;
     }
-    for (d, w) in downlinks.iter().zip(&wake_vehicles) {
+    for d in &downlinks {
         d.wait_for_subscribers(1, HANDSHAKE_TIMEOUT)?;
-        w.wait_for_listeners(1, HANDSHAKE_TIMEOUT)?;
     }
     status.wait_for_subscribers(1, HANDSHAKE_TIMEOUT)?;
     ctrl_up.send(Control::new(
@@ -61,7 +57,6 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     let mut forwarded = vec![vec![0u64; n + 1]; n + 1];
     let mut withheld = vec![vec![0u64; n + 1]; n + 1];
     let mut last_step: Vec<Option<u64>> = vec![None; n + 1];
-    let mut dirty = vec![false; n];
     let mut invalid = 0u64;
     // Lockstep: packets seen per beacon step, to tell the plant when a step is through.
     // Packets per beacon step: every live follower plus the leader.
@@ -71,6 +66,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     let mut seen_step: u64 = 0;
     let mut seen_count: u64 = 0;
     let mut forward_time = LatencyRecorder::new();
+    let mut v2v_latency = LatencyRecorder::new();
     let mut handled = 0u64;
     let mut alloc_baseline = None;
     let notify = args.wait_mode().notifies();
@@ -120,16 +116,23 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
                 }
                 last_step[j] = Some(p.step);
                 let t = scn.timing.time_of(p.step);
+                let mut passed = false;
                 for &i in &receivers[j] {
                     if gate_forwards(&scn.attack, j, i, p.step, t) {
                         downlinks[i - 1].send(p)?;
                         forwarded[j][i] += 1;
-                        dirty[i - 1] = true;
+                        passed = true;
                     } else {
                         withheld[j][i] += 1;
                     }
                 }
-                forward_time.record_ns(monotonic_ns().saturating_sub(got));
+                let done = monotonic_ns();
+                forward_time.record_ns(done.saturating_sub(got));
+                if passed {
+                    // Sent -> in every receiver's channel; the receiver reads it with its next
+                    // sample (no wake-up needed: packets are only used from the next step).
+                    v2v_latency.record_ns(done.saturating_sub(p.sent_ns));
+                }
                 handled += 1;
                 if handled == 100 {
                     alloc_baseline = Some(crate::ipc::alloc::allocations());
@@ -147,11 +150,6 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         // woken first, so that they see the packets before the next sample).
         let through = seen_count >= expected && status_sent != Some(seen_step);
         if args.lockstep && (through || (lost_now && seen_count >= expected)) {
-            for (d, w) in dirty.iter_mut().zip(&wake_vehicles) {
-                if std::mem::take(d) && notify {
-                    w.notify()?;
-                }
-            }
             status.send(Control::new(
                 ControlKind::Heartbeat,
                 PROCESS_GATE,
@@ -163,14 +161,10 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
                 wake_plant.notify()?;
             }
         }
-        for (d, w) in dirty.iter_mut().zip(&wake_vehicles) {
-            if std::mem::take(d) && notify {
-                w.notify()?;
-            }
-        }
     }
     report.add_allocations(alloc_baseline);
     report.add_histogram("gate_forwarding", &forward_time);
+    report.add_histogram("v2v", &v2v_latency);
     for j in 0..=n {
         for i in 1..=n {
             if forwarded[j][i] + withheld[j][i] > 0 {

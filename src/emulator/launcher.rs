@@ -457,14 +457,15 @@ fn stop_all(procs: &mut [Proc]) {
     }
 }
 
-/// Latency paths in the order of the report, and the process reports they come from.
-const PATHS: [&str; 6] = [
+/// Latency paths of the report (each measured by one kind of process, merged over them).
+const PATHS: [&str; 7] = [
     "control_loop",
     "v2v",
     "gate_forwarding",
     "plant_tick_lateness",
     "vehicle_wakeup",
     "vehicle_compute",
+    "v2v_pickup",
 ];
 
 /// How the run ended, as the launcher saw it.

@@ -440,7 +440,6 @@ fn drain_commands(
 ) -> Result<()> {
     for (i, rx) in commands.iter().enumerate() {
         while let Some(c) = rx.receive()? {
-            let now = monotonic_ns();
             if lost[i] {
                 continue;
             }
@@ -452,7 +451,9 @@ fn drain_commands(
                 *stale += 1;
                 continue;
             }
-            control_loop.record_ns(now.saturating_sub(c.sample_sent_ns));
+            // Sample published -> command published: from then on it sits in the plant's
+            // shared-memory channel, whether or not the plant is awake.
+            control_loop.record_ns(c.sent_ns.saturating_sub(c.sample_sent_ns));
             plant.apply(i + 1, c.u);
             got[i] = true;
             degraded[i] = c.degraded != 0;

@@ -57,7 +57,7 @@ pub fn run(args: &ProcessArgs, id: usize) -> Result<()> {
     } else {
         Waiter::blocking(&waitset, &[&my_wake], Some(&timer))?
     };
-    let mut v2v_latency = LatencyRecorder::new();
+    let mut v2v_pickup = LatencyRecorder::new();
     let mut wake_latency = LatencyRecorder::new();
     let mut compute = LatencyRecorder::new();
     let (mut steps, mut skipped, mut invalid, mut unknown) = (0u64, 0u64, 0u64, 0u64);
@@ -114,7 +114,7 @@ pub fn run(args: &ProcessArgs, id: usize) -> Result<()> {
                 let now = monotonic_ns();
                 match wire::from_packet(&p, n) {
                     Some(msg) => {
-                        v2v_latency.record_ns(now.saturating_sub(p.sent_ns));
+                        v2v_pickup.record_ns(now.saturating_sub(p.sent_ns));
                         if !f.receive(msg) {
                             unknown += 1;
                         }
@@ -153,7 +153,9 @@ pub fn run(args: &ProcessArgs, id: usize) -> Result<()> {
             sample_sent_ns: sample.sent_ns,
             sent_ns: sent,
         })?;
-        if notify {
+        // In real time the plant reads commands at its own ticks, so waking it is wasted
+        // work; in lockstep it waits for them.
+        if notify && args.lockstep {
             wake_plant.notify()?;
         }
         if scn.timing.is_beacon(sample.step) {
@@ -169,7 +171,7 @@ pub fn run(args: &ProcessArgs, id: usize) -> Result<()> {
         }
     }
     report.add_allocations(alloc_baseline);
-    report.add_histogram("v2v", &v2v_latency);
+    report.add_histogram("v2v_pickup", &v2v_pickup);
     report.add_histogram("vehicle_wakeup", &wake_latency);
     report.add_histogram("vehicle_compute", &compute);
     report.counters.insert("steps".into(), steps);
