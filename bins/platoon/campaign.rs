@@ -416,8 +416,8 @@ fn report(
             s.soundness
                 .as_ref()
                 .map(|x| format!(
-                    ", {} inside the certified region, {} of them not converged",
-                    x.inside, x.inside_not_converged
+                    ", {} inside the certified region: {} with a non-converging error, {} with a collision",
+                    x.inside, x.inside_not_converged, x.inside_collisions
                 ))
                 .unwrap_or_default()
         );
@@ -438,7 +438,7 @@ fn report(
         );
     }
     if let Some(n) = summary.soundness_count {
-        println!("  soundness count (certified but not converged): {n}");
+        println!("  soundness count (certified, tracking error not converged): {n}");
     }
     println!(
         "  outputs in {} (results.csv, summary.json, map.svg)",

@@ -26,6 +26,9 @@ pub struct Criteria {
 pub struct Outcome {
     /// The criterion above held.
     pub converged: bool,
+    /// The tracking error decayed (the criterion without the collision clause): what the
+    /// certificate, a statement about the linear error dynamics, speaks about.
+    pub error_converged: bool,
     /// Some gap reached 0.
     pub collision: bool,
     /// Time of the first collision.
@@ -137,7 +140,8 @@ impl Tracker {
         let collision = self.collision_time.is_some();
         let th = self.criteria.threshold;
         let decreasing = self.final_max <= self.prev_max || self.final_max <= th / 10.0;
-        let converged = !diverged && !collision && self.final_max <= th && decreasing;
+        let error_converged = !diverged && self.final_max <= th && decreasing;
+        let converged = error_converged && !collision;
         let string_amplification = self
             .max_abs
             .windows(2)
@@ -150,6 +154,7 @@ impl Tracker {
         };
         Outcome {
             converged,
+            error_converged,
             collision,
             collision_time: self.collision_time,
             max_abs_spacing_error: self.max_abs.iter().copied().fold(0.0, f64::max),

@@ -150,8 +150,10 @@ pub struct Soundness {
     pub certificate: String,
     /// Runs whose realised (F, f) is inside the certified region.
     pub inside: usize,
-    /// Of those, runs that did not converge (must be 0).
+    /// Of those, runs whose tracking error did not converge (must be 0).
     pub inside_not_converged: usize,
+    /// Of those, runs with a collision (outside what the certificate bounds).
+    pub inside_collisions: usize,
     /// Their run ids (first 20).
     pub violations: Vec<u64>,
 }
@@ -224,6 +226,7 @@ struct Row<'a> {
     topology: &'a str,
     status: &'a str,
     converged: bool,
+    error_converged: bool,
     collision: bool,
     frequency: f64,
     fraction: f64,
@@ -236,11 +239,12 @@ fn rows(res: &Results) -> Result<Vec<Row<'_>>, CampaignError> {
             reason: format!("no `{n}` column"),
         })
     };
-    let (cs, ct, cst, cc, ccol, cf, cfr) = (
+    let (cs, ct, cst, cc, cec, ccol, cf, cfr) = (
         need("strategy")?,
         need("topology")?,
         need("status")?,
         need("converged")?,
+        need("error_converged")?,
         need("collision")?,
         need("attack_frequency")?,
         need("attack_fraction")?,
@@ -254,6 +258,7 @@ fn rows(res: &Results) -> Result<Vec<Row<'_>>, CampaignError> {
             topology: &r[ct],
             status: &r[cst],
             converged: r[cc] == "true",
+            error_converged: r[cec] == "true",
             collision: r[ccol] == "true",
             frequency: r[cf].parse().unwrap_or(f64::NAN),
             fraction: r[cfr].parse().unwrap_or(f64::NAN),
@@ -383,15 +388,18 @@ pub fn summarise(
                 .iter()
                 .filter(|r| c.covers(r.frequency, r.fraction))
                 .collect();
+            // The certificate bounds the decay of the tracking error; a collision is a
+            // transient-amplitude event it does not speak about, so it is counted apart.
             let bad: Vec<u64> = inside
                 .iter()
-                .filter(|r| !r.converged)
+                .filter(|r| !r.error_converged)
                 .map(|r| r.id)
                 .collect();
             *soundness_total.get_or_insert(0) += bad.len();
             Soundness {
                 certificate: c.file.clone(),
                 inside: inside.len(),
+                inside_collisions: inside.iter().filter(|r| r.collision).count(),
                 inside_not_converged: bad.len(),
                 violations: bad.into_iter().take(20).collect(),
             }

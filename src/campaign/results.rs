@@ -11,12 +11,13 @@ use toml::Value;
 /// Columns before the swept keys.
 pub const LEADING: [&str; 4] = ["run_id", "point", "repeat", "seed"];
 /// Columns after the swept keys.
-pub const TRAILING: [&str; 22] = [
+pub const TRAILING: [&str; 23] = [
     "strategy",
     "topology",
     "followers",
     "status",
     "converged",
+    "error_converged",
     "collision",
     "collision_time",
     "max_abs_spacing_error",
@@ -150,6 +151,7 @@ pub fn format_row(spec: &RunSpec, result: &RunResult) -> String {
                 followers.to_string(),
                 if diverged.is_some() { "diverged" } else { "ok" }.into(),
                 o.converged.to_string(),
+                o.error_converged.to_string(),
                 o.collision.to_string(),
                 opt(o.collision_time),
                 format!("{}", o.max_abs_spacing_error),
