@@ -55,58 +55,23 @@ pub fn scenario_text(n: usize, duration_s: f64) -> Result<String, BenchError> {
     })
 }
 
-/// Lateness of a bare blocking timerfd loop at 1 kHz (absolute deadlines), `ticks` ticks.
+/// Lateness of a bare 1 kHz tick on absolute deadlines, `ticks` ticks: the plant's own timer
+/// (`ipc::TimerFd` in an iceoryx2 WaitSet) with no work attached, the jitter floor.
 pub fn bare_tick(ticks: u64, period_ns: u64) -> Result<LatencyRecorder, BenchError> {
-    // SAFETY: plain system call without pointers.
-    let fd = unsafe { libc::timerfd_create(libc::CLOCK_MONOTONIC, libc::TFD_CLOEXEC) };
-    if fd < 0 {
-        return Err(BenchError::io(
-            "timerfd_create",
-            std::io::Error::last_os_error(),
-        ));
+    use crate::ipc::{new_waitset, TimerFd, Waiter};
+    let ipc = |e: crate::ipc::IpcError| BenchError::Peer(format!("bare tick: {e}"));
+    let timer = TimerFd::new().map_err(ipc)?;
+    let waitset = new_waitset().map_err(ipc)?;
+    let mut waiter = Waiter::blocking(&waitset, &[], Some(&timer)).map_err(ipc)?;
+    let mut rec = LatencyRecorder::new();
+    let t0 = monotonic_ns() + 10 * period_ns;
+    for k in 0..ticks {
+        let deadline = t0 + k * period_ns;
+        waiter.set_deadline(deadline).map_err(ipc)?;
+        while !waiter.wait().map_err(ipc)?.deadline_reached {}
+        rec.record_ns(monotonic_ns().saturating_sub(deadline));
     }
-    let result = (|| {
-        let mut rec = LatencyRecorder::new();
-        let t0 = monotonic_ns() + 10 * period_ns;
-        for k in 0..ticks {
-            let deadline = t0 + k * period_ns;
-            let spec = libc::itimerspec {
-                it_interval: libc::timespec {
-                    tv_sec: 0,
-                    tv_nsec: 0,
-                },
-                it_value: libc::timespec {
-                    tv_sec: (deadline / 1_000_000_000) as libc::time_t,
-                    tv_nsec: (deadline % 1_000_000_000) as libc::c_long,
-                },
-            };
-            // SAFETY: valid itimerspec, null old value.
-            let rc = unsafe {
-                libc::timerfd_settime(fd, libc::TFD_TIMER_ABSTIME, &spec, std::ptr::null_mut())
-            };
-            if rc < 0 {
-                return Err(BenchError::io(
-                    "timerfd_settime",
-                    std::io::Error::last_os_error(),
-                ));
-            }
-            let mut count = 0u64;
-            // SAFETY: reads 8 bytes into a u64 we own; blocks until the deadline.
-            let n = unsafe { libc::read(fd, (&mut count as *mut u64).cast(), 8) };
-            if n < 0 {
-                let e = std::io::Error::last_os_error();
-                if e.kind() == std::io::ErrorKind::Interrupted {
-                    continue;
-                }
-                return Err(BenchError::io("read(timerfd)", e));
-            }
-            rec.record_ns(monotonic_ns().saturating_sub(deadline));
-        }
-        Ok(rec)
-    })();
-    // SAFETY: closes the descriptor we created.
-    unsafe { libc::close(fd) };
-    result
+    Ok(rec)
 }
 
 /// [`bare_tick`] on a thread with the given pin and SCHED_FIFO priority (refusals are notes).
@@ -159,9 +124,9 @@ pub fn bench(opts: &LoopOptions, command: &str) -> Result<BenchReport, BenchErro
     let mut targets = Vec::new();
     let mut notes = vec![format!(
         "scenario: {BASE_FILE} with N = {n}, plant_dt = control_dt = v2v_dt = 1 ms, {} s; \
-         control_loop = sample published -> command received by the plant (one sample per \
-         vehicle and step), the emulator's cycle; bare_tick = lateness of a lone blocking \
-         timerfd loop at 1 kHz with the same scheduling; jitter = p99 - p50",
+         control_loop = sample published -> command published into the plant's channel (one \
+         sample per vehicle and step), the emulator's cycle; bare_tick = lateness of a lone \
+         1 kHz timerfd tick in a WaitSet with the same scheduling; jitter = p99 - p50",
         opts.duration_s
     )];
     for config in CONFIGS {
