@@ -122,6 +122,9 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
 
     // Steady state starts once every buffer has been touched a few times.
     let mut alloc_baseline = None;
+    // The first steps with a miss, kept without allocating.
+    let mut miss_steps = [0u64; 16];
+    let mut miss_steps_len = 0;
     for k in 0..=timing.steps {
         if k == 10 {
             alloc_baseline = Some(crate::ipc::alloc::allocations());
@@ -309,11 +312,16 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
                     }
                 }
             }
-            misses += got
+            let missed = got
                 .iter()
                 .zip(&peers.lost)
                 .filter(|(&g, &l)| !g && !l)
                 .count() as u64;
+            if missed > 0 && miss_steps_len < miss_steps.len() {
+                miss_steps[miss_steps_len] = k;
+                miss_steps_len += 1;
+            }
+            misses += missed;
         }
         stream.write_step(
             k,
@@ -352,6 +360,12 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     report.add_histogram("control_loop", &control_loop);
     report.add_histogram("plant_tick_lateness", &lateness);
     report.counters.insert("deadline_misses".into(), misses);
+    if miss_steps_len > 0 {
+        report.notes.push(format!(
+            "first steps with a deadline miss: {:?}",
+            &miss_steps[..miss_steps_len]
+        ));
+    }
     report.counters.insert("late_commands".into(), late);
     report.counters.insert("stale_commands".into(), stale_cmds);
     report.counters.insert("invalid_packets".into(), invalid);
