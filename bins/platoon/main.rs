@@ -252,6 +252,20 @@ fn cmd_run(opts: &RunOptions) -> Result<()> {
     let run = launcher::run(opts)?;
     print_summary(&run.summary, &opts.out);
     print!("{}", run.latency_table);
+    let interrupted = run
+        .summary
+        .emulator
+        .as_ref()
+        .and_then(|e| e["interrupted"].as_bool())
+        .unwrap_or(false);
+    if interrupted {
+        anyhow::bail!(
+            "interrupted after {} of {} steps; outputs up to then are in {}",
+            run.summary.steps,
+            run.scenario.timing.steps + 1,
+            opts.out.display()
+        );
+    }
     if !run.faults.is_empty() {
         for f in &run.faults {
             eprintln!(
