@@ -89,13 +89,7 @@ pub fn simulate_with(scn: &Scenario, mut on_step: impl FnMut(&StepView)) -> Resu
     let mut degraded = vec![false; n];
     let mut sent: Vec<V2vMessage> = Vec::with_capacity(n + 1);
     // Receivers of each sender, so the network loop does not rescan the topology.
-    let receivers: Vec<Vec<usize>> = (0..=n)
-        .map(|j| {
-            (1..=n)
-                .filter(|&i| i != j && scn.topology.weight(i, j) != 0.0)
-                .collect()
-        })
-        .collect();
+    let receivers: Vec<Vec<usize>> = scn.topology.receivers();
     for k in 0..=timing.steps {
         let t = timing.time_of(k);
         plant.read_sensors(&mut readings);

@@ -305,13 +305,7 @@ impl CoreState {
     /// The scenario at t = 0 (no packet in flight).
     pub fn new(scn: &Scenario) -> Self {
         let n = scn.followers();
-        let receivers = (0..=n)
-            .map(|j| {
-                (1..=n)
-                    .filter(|&i| i != j && scn.topology.weight(i, j) != 0.0)
-                    .collect()
-            })
-            .collect();
+        let receivers = scn.topology.receivers();
         Self {
             k: 0,
             plant: Plant::new(scn),

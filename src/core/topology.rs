@@ -108,6 +108,19 @@ impl Topology {
             .collect()
     }
 
+    /// For every sender j = 0..=N, the followers that hear it: the network's fan-out, computed
+    /// once so that forwarding loops never rescan the topology.
+    pub fn receivers(&self) -> Vec<Vec<usize>> {
+        let n = self.followers();
+        (0..=n)
+            .map(|j| {
+                (1..=n)
+                    .filter(|&i| i != j && self.weight(i, j) != 0.0)
+                    .collect()
+            })
+            .collect()
+    }
+
     /// `H = L + diag(a_i0)` with `L` the Laplacian of the follower adjacency.
     pub fn h_matrix(&self) -> DMatrix<f64> {
         let n = self.followers();

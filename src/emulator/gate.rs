@@ -46,13 +46,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     ))?;
     wake_launcher.notify()?;
 
-    let receivers: Vec<Vec<usize>> = (0..=n)
-        .map(|j| {
-            (1..=n)
-                .filter(|&i| i != j && scn.topology.weight(i, j) != 0.0)
-                .collect()
-        })
-        .collect();
+    let receivers: Vec<Vec<usize>> = scn.topology.receivers();
     // Per-link counters indexed [from][to]: no allocation while forwarding.
     let mut forwarded = vec![vec![0u64; n + 1]; n + 1];
     let mut withheld = vec![vec![0u64; n + 1]; n + 1];

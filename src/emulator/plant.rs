@@ -106,13 +106,11 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         };
         n
     ];
-    let mut got = vec![false; n];
-    let mut degraded = vec![false; n];
+    let mut ledger = CommandLedger::new(n);
     let mut row_states = vec![Vector3::zeros(); n];
     let mut row_leader;
-    let mut control_loop = LatencyRecorder::new();
     let mut lateness = LatencyRecorder::new();
-    let (mut misses, mut late, mut stale_cmds, mut invalid) = (0u64, 0u64, 0u64, 0u64);
+    let (mut misses, mut late) = (0u64, 0u64);
     let mut peers = Peers::new(n);
     let period_ns = (timing.plant_dt * 1e9 / args.speed.max(1e-6)) as u64;
     let t0 = monotonic_ns() + START_DELAY_NS;
@@ -142,17 +140,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
                     break;
                 }
                 // Commands of the previous step arriving now are too late for their period.
-                drain_commands(
-                    &commands,
-                    k,
-                    &mut got,
-                    &mut degraded,
-                    &mut plant,
-                    &mut control_loop,
-                    &mut stale_cmds,
-                    &mut invalid,
-                    &peers.lost,
-                )?;
+                ledger.drain(&commands, k, &mut plant, &peers.lost)?;
             }
             if k == 0 {
                 lateness.record_ns(monotonic_ns().saturating_sub(t0));
@@ -191,7 +179,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         row_leader = plant.leader;
         row_states.copy_from_slice(&plant.followers);
         let t = timing.time_of(k);
-        got.iter_mut().for_each(|g| *g = false);
+        ledger.got.iter_mut().for_each(|g| *g = false);
         for (i, lost) in peers.lost.iter().enumerate() {
             if *lost {
                 let u = fail_safe(
@@ -202,7 +190,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
                     timing.control_dt,
                 );
                 plant.apply(i + 1, u);
-                degraded[i] = true;
+                ledger.degraded[i] = true;
             }
         }
         for (i, (s, r)) in sensors.iter().zip(&readings).enumerate() {
@@ -235,23 +223,13 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
             // Every command of step k, and (at beacon steps) the gate through step k.
             loop {
                 let need_gate = k < timing.steps && timing.is_beacon(k) && !peers.gate_lost;
-                drain_commands(
-                    &commands,
-                    k,
-                    &mut got,
-                    &mut degraded,
-                    &mut plant,
-                    &mut control_loop,
-                    &mut stale_cmds,
-                    &mut invalid,
-                    &peers.lost,
-                )?;
+                ledger.drain(&commands, k, &mut plant, &peers.lost)?;
                 while let Some(s) = gate_status.receive()? {
                     gate_done = Some(s.step);
                 }
                 drain_controls(&ctrl_down, &mut peers)?;
                 let gate_ok = !need_gate || gate_done.is_some_and(|s| s >= k);
-                if (peers.settled(&got) && gate_ok) || peers.stopped {
+                if (peers.settled(&ledger.got) && gate_ok) || peers.stopped {
                     break;
                 }
                 // A bounded wait, so that a silent peer is reported instead of hanging.
@@ -263,7 +241,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
                 if w.deadline_reached && !w.notified {
                     eprintln!(
                         "plant: step {k} still waiting after 2 s: commands {:?}, gate through step {:?}",
-                        got, gate_done
+                        ledger.got, gate_done
                     );
                 }
             }
@@ -283,20 +261,10 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
                         if w.terminate {
                             peers.stopped = true;
                         }
-                        let before = got.iter().filter(|&&g| g).count();
-                        drain_commands(
-                            &commands,
-                            k,
-                            &mut got,
-                            &mut degraded,
-                            &mut plant,
-                            &mut control_loop,
-                            &mut stale_cmds,
-                            &mut invalid,
-                            &peers.lost,
-                        )?;
+                        let before = ledger.answered();
+                        ledger.drain(&commands, k, &mut plant, &peers.lost)?;
                         if j > 1 {
-                            late += (got.iter().filter(|&&g| g).count() - before) as u64;
+                            late += (ledger.answered() - before) as u64;
                         }
                         drain_controls(&ctrl_down, &mut peers)?;
                         if w.deadline_reached || peers.stopped {
@@ -312,7 +280,8 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
                     }
                 }
             }
-            let missed = got
+            let missed = ledger
+                .got
                 .iter()
                 .zip(&peers.lost)
                 .filter(|(&g, &l)| !g && !l)
@@ -329,7 +298,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
             &row_leader,
             &row_states,
             &plant.inputs,
-            &degraded,
+            &ledger.degraded,
         )?;
         // Flushed often, so that a crash keeps the trajectory up to the fault.
         if k % 10 == 0 {
@@ -357,7 +326,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     }
     report.add_allocations(alloc_baseline);
     stream.flush()?;
-    report.add_histogram("control_loop", &control_loop);
+    report.add_histogram("control_loop", &ledger.control_loop);
     report.add_histogram("plant_tick_lateness", &lateness);
     report.counters.insert("deadline_misses".into(), misses);
     if miss_steps_len > 0 {
@@ -367,8 +336,12 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         ));
     }
     report.counters.insert("late_commands".into(), late);
-    report.counters.insert("stale_commands".into(), stale_cmds);
-    report.counters.insert("invalid_packets".into(), invalid);
+    report
+        .counters
+        .insert("stale_commands".into(), ledger.stale);
+    report
+        .counters
+        .insert("invalid_packets".into(), ledger.invalid);
     report
         .counters
         .insert("stopped_early".into(), u64::from(peers.stopped));
@@ -438,40 +411,67 @@ fn fail_safe(loss: VehicleLoss, decel: f64, x: &Vector3<f64>, held: f64, t: f64)
     }
 }
 
-/// Takes every queued command: those answering step `k` are applied (and timed), older ones
-/// missed their period and are dropped.
-#[allow(clippy::too_many_arguments)]
-fn drain_commands(
-    commands: &[crate::ipc::Receiver<crate::ipc::Command>],
-    k: u64,
-    got: &mut [bool],
-    degraded: &mut [bool],
-    plant: &mut Plant,
-    control_loop: &mut LatencyRecorder,
-    stale: &mut u64,
-    invalid: &mut u64,
-    lost: &[bool],
-) -> Result<()> {
-    for (i, rx) in commands.iter().enumerate() {
-        while let Some(c) = rx.receive()? {
-            if lost[i] {
-                continue;
-            }
-            if c.vehicle as usize != i + 1 || !c.u.is_finite() {
-                *invalid += 1;
-                continue;
-            }
-            if c.step != k {
-                *stale += 1;
-                continue;
-            }
-            // Sample published -> command published: from then on it sits in the plant's
-            // shared-memory channel, whether or not the plant is awake.
-            control_loop.record_ns(c.sent_ns.saturating_sub(c.sample_sent_ns));
-            plant.apply(i + 1, c.u);
-            got[i] = true;
-            degraded[i] = c.degraded != 0;
+/// The commands of the current step as the plant has received them, and their accounting.
+struct CommandLedger {
+    /// Follower i (0-based) has answered the current step.
+    got: Vec<bool>,
+    /// Its last command came with some link stale (the `mode` column).
+    degraded: Vec<bool>,
+    /// Sample published -> command published.
+    control_loop: LatencyRecorder,
+    /// Commands for an older step (they missed their period).
+    stale: u64,
+    /// Commands that failed validation.
+    invalid: u64,
+}
+
+impl CommandLedger {
+    fn new(n: usize) -> Self {
+        Self {
+            got: vec![false; n],
+            degraded: vec![false; n],
+            control_loop: LatencyRecorder::new(),
+            stale: 0,
+            invalid: 0,
         }
     }
-    Ok(())
+
+    /// Followers that have answered so far.
+    fn answered(&self) -> usize {
+        self.got.iter().filter(|&&g| g).count()
+    }
+
+    /// Takes every queued command: those answering step `k` are applied (and timed), older
+    /// ones missed their period and are dropped, and lost vehicles are ignored.
+    fn drain(
+        &mut self,
+        commands: &[crate::ipc::Receiver<crate::ipc::Command>],
+        k: u64,
+        plant: &mut Plant,
+        lost: &[bool],
+    ) -> Result<()> {
+        for (i, rx) in commands.iter().enumerate() {
+            while let Some(c) = rx.receive()? {
+                if lost[i] {
+                    continue;
+                }
+                if c.vehicle as usize != i + 1 || !c.u.is_finite() {
+                    self.invalid += 1;
+                    continue;
+                }
+                if c.step != k {
+                    self.stale += 1;
+                    continue;
+                }
+                // Sample published -> command published: from then on it sits in the plant's
+                // shared-memory channel, whether or not the plant is awake.
+                self.control_loop
+                    .record_ns(c.sent_ns.saturating_sub(c.sample_sent_ns));
+                plant.apply(i + 1, c.u);
+                self.got[i] = true;
+                self.degraded[i] = c.degraded != 0;
+            }
+        }
+        Ok(())
+    }
 }
