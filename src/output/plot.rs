@@ -145,20 +145,7 @@ fn panel_svg(out: &mut String, p: &Panel, ox: f64) {
         r##"<rect x="{:.1}" y="{MT}" width="{pw}" height="{ph}" fill="none" stroke="#333"/>"##,
         ox + ML
     );
-    let xs = tick_step(x1 - x0);
-    let mut t = (x0 / xs).ceil() * xs;
-    while t <= x1 + 1e-9 * xs {
-        let _ = writeln!(
-            out,
-            r##"<line x1="{0:.1}" y1="{1:.1}" x2="{0:.1}" y2="{2:.1}" stroke="#333"/><text x="{0:.1}" y="{3:.1}" font-size="12" text-anchor="middle">{4}</text>"##,
-            sx(t),
-            MT + ph,
-            MT + ph + 5.0,
-            MT + ph + 19.0,
-            fmt_tick(t, xs)
-        );
-        t += xs;
-    }
+    x_ticks(out, x0, x1, &sx, ph);
     let ys = if p.log_y { 1.0 } else { tick_step(y1 - y0) };
     let mut t = (y0 / ys).ceil() * ys;
     while t <= y1 + 1e-9 * ys {
@@ -257,6 +244,24 @@ fn panel_svg(out: &mut String, p: &Panel, ox: f64) {
             ly + 4.0,
             escape(&p.shaded_label)
         );
+    }
+}
+
+/// Tick marks and labels along the bottom of a panel of plot height `ph`.
+fn x_ticks(out: &mut String, x0: f64, x1: f64, sx: &dyn Fn(f64) -> f64, ph: f64) {
+    let xs = tick_step(x1 - x0);
+    let mut t = (x0 / xs).ceil() * xs;
+    while t <= x1 + 1e-9 * xs {
+        let _ = writeln!(
+            out,
+            r##"<line x1="{0:.1}" y1="{1:.1}" x2="{0:.1}" y2="{2:.1}" stroke="#333"/><text x="{0:.1}" y="{3:.1}" font-size="12" text-anchor="middle">{4}</text>"##,
+            sx(t),
+            MT + ph,
+            MT + ph + 5.0,
+            MT + ph + 19.0,
+            fmt_tick(t, xs)
+        );
+        t += xs;
     }
 }
 
@@ -372,20 +377,7 @@ fn heatmap_svg(out: &mut String, h: &Heatmap, ox: f64, clip: usize) {
         ox + ML,
         ox + ML
     );
-    let xs = tick_step(x1 - x0);
-    let mut t = (x0 / xs).ceil() * xs;
-    while t <= x1 + 1e-9 * xs {
-        let _ = writeln!(
-            out,
-            r##"<line x1="{0:.1}" y1="{1:.1}" x2="{0:.1}" y2="{2:.1}" stroke="#333"/><text x="{0:.1}" y="{3:.1}" font-size="12" text-anchor="middle">{4}</text>"##,
-            sx(t),
-            MT + ph,
-            MT + ph + 5.0,
-            MT + ph + 19.0,
-            fmt_tick(t, xs)
-        );
-        t += xs;
-    }
+    x_ticks(out, x0, x1, &sx, ph);
     let ys = tick_step(y1 - y0);
     let mut t = (y0 / ys).ceil() * ys;
     while t <= y1 + 1e-9 * ys {
