@@ -3,10 +3,12 @@
 
 use anyhow::{Context, Result};
 use nalgebra::DMatrix;
-use platoon_emu::analysis::certificate::{self, Certificate, CertificateConfig, SearchReport};
+use platoon_emu::analysis::certificate::{
+    self, Certificate, CertificateConfig, FullPConfig, FullPReport, SearchReport,
+};
 use platoon_emu::analysis::modes::{self, ModesError, Reduced};
 use platoon_emu::analysis::synthesis::{self, SynthesisConfig};
-use platoon_emu::config::{load_scenario_file, validate, ObserverGainEntry};
+use platoon_emu::config::{load_scenario_file, validate, ObserverGainEntry, ScenarioFile};
 use platoon_emu::core::{Scenario, Strategy};
 use platoon_emu::output::{self, plot};
 use serde::Serialize;
@@ -37,10 +39,25 @@ pub fn cmd_synth(
     gain_bound: Option<f64>,
     observer_gain_bound: Option<f64>,
     write_scenario: Option<&Path>,
+    maximize_tolerance: bool,
+    frequency: Option<f64>,
 ) -> Result<()> {
     let file = scenario.display().to_string();
     let mut raw = load_scenario_file(scenario)?;
     let scn = validate(&raw, &file)?;
+    if maximize_tolerance {
+        return co_design(
+            scenario,
+            &raw,
+            &scn,
+            out,
+            frequency.unwrap_or(0.2),
+            write_scenario,
+        );
+    }
+    if frequency.is_some() {
+        return Err(UserError("--frequency only applies with --maximize-tolerance".into()).into());
+    }
     let mut cfg = SynthesisConfig::default();
     if let Some(b) = gain_bound {
         cfg.gain_bound = b;
@@ -72,24 +89,208 @@ pub fn cmd_synth(
         path.display()
     );
     if let Some(target) = write_scenario {
-        raw.gains.k = Some(gains.k.to_vec());
-        raw.gains.g = Some(if gains.g.len() == 1 {
-            ObserverGainEntry::Column(gains.g[0].to_vec())
-        } else {
-            ObserverGainEntry::Matrix(
-                (0..3)
-                    .map(|i| gains.g.iter().map(|col| col[i]).collect())
-                    .collect(),
-            )
-        });
-        let text = toml::to_string(&raw).context("serialising the scenario with the new gains")?;
-        // The written file must load as a scenario again.
-        validate(&raw, &target.display().to_string())?;
-        if let Some(dir) = target.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        set_gains(&mut raw, &gains);
+        write_scenario_file(&raw, target)?;
+    }
+    Ok(())
+}
+
+/// Puts synthesised K and G into a scenario file's gains section.
+fn set_gains(raw: &mut ScenarioFile, gains: &synthesis::Gains) {
+    raw.gains.k = Some(gains.k.to_vec());
+    raw.gains.g = Some(if gains.g.len() == 1 {
+        ObserverGainEntry::Column(gains.g[0].to_vec())
+    } else {
+        ObserverGainEntry::Matrix(
+            (0..3)
+                .map(|i| gains.g.iter().map(|col| col[i]).collect())
+                .collect(),
+        )
+    });
+}
+
+/// Writes a scenario file that must load again.
+fn write_scenario_file(raw: &ScenarioFile, target: &Path) -> Result<()> {
+    let text = toml::to_string(raw).context("serialising the scenario with the new gains")?;
+    validate(raw, &target.display().to_string())?;
+    if let Some(dir) = target.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    std::fs::write(target, text).with_context(|| format!("writing {}", target.display()))?;
+    println!("scenario with these gains: {}", target.display());
+    Ok(())
+}
+
+/// Grid of the co-design: |K| bounds, |G| bounds, radar poles (only the observer strategy
+/// reads the radar observer, so other strategies get one pole set).
+const CODESIGN_GAIN_BOUNDS: [f64; 3] = [3.0, 6.0, 10.0];
+const CODESIGN_OBSERVER_BOUNDS: [f64; 2] = [3.0, 6.0];
+const CODESIGN_RADAR_POLES: [[f64; 3]; 2] = [[4.0, 5.0, 6.0], [8.0, 10.0, 12.0]];
+/// Time budget of the certificate search per grid point (s).
+const CODESIGN_POINT_BUDGET_S: f64 = 6.0;
+
+/// One point of the co-design grid and its certified tolerance.
+#[derive(Serialize)]
+struct CoDesignPoint {
+    gain_bound: f64,
+    observer_gain_bound: f64,
+    radar_poles: [f64; 3],
+    k: Option<[f64; 3]>,
+    g: Option<Vec<[f64; 3]>>,
+    alpha: Option<f64>,
+    observer_alpha: Option<f64>,
+    /// Certified f_max at the frequency (0 when nothing was certified).
+    f_max: f64,
+    gamma_s: Option<f64>,
+    gamma_a: Option<f64>,
+    mu: Option<f64>,
+    outcome: String,
+    search_ms: f64,
+}
+
+/// `platoon synth --maximize-tolerance`: synthesis knobs chosen by the certified f_max at F.
+fn co_design(
+    scenario: &Path,
+    raw: &ScenarioFile,
+    scn: &Scenario,
+    out: &Path,
+    frequency: f64,
+    write_scenario: Option<&Path>,
+) -> Result<()> {
+    if !(frequency.is_finite() && frequency > 0.0) {
+        return Err(UserError(format!("--frequency = {frequency} must be positive")).into());
+    }
+    let file = scenario.display().to_string();
+    modes::check_supported(scn).map_err(|e| modes_error(e, &file))?;
+    let start = Instant::now();
+    let ccfg = CertificateConfig {
+        frequencies: vec![frequency],
+        time_budget_s: CODESIGN_POINT_BUDGET_S,
+        ..CertificateConfig::default()
+    };
+    let poles: Vec<[f64; 3]> = if scn.strategy == Strategy::Observer {
+        CODESIGN_RADAR_POLES.to_vec()
+    } else {
+        vec![scn.radar_poles]
+    };
+    let mut points: Vec<CoDesignPoint> = Vec::new();
+    let mut best: Option<(usize, ScenarioFile)> = None;
+    for &kb in &CODESIGN_GAIN_BOUNDS {
+        for &gb in &CODESIGN_OBSERVER_BOUNDS {
+            let cfg = SynthesisConfig {
+                gain_bound: kb,
+                observer_gain_bound: gb,
+                ..SynthesisConfig::default()
+            };
+            let gains =
+                synthesis::synthesise(&scn.topology.h_matrix(), &scn.taus, &c_matrix(scn), &cfg);
+            for &rp in &poles {
+                let t0 = Instant::now();
+                let mut point = CoDesignPoint {
+                    gain_bound: kb,
+                    observer_gain_bound: gb,
+                    radar_poles: rp,
+                    k: None,
+                    g: None,
+                    alpha: None,
+                    observer_alpha: None,
+                    f_max: 0.0,
+                    gamma_s: None,
+                    gamma_a: None,
+                    mu: None,
+                    outcome: String::new(),
+                    search_ms: 0.0,
+                };
+                match &gains {
+                    Err(e) => point.outcome = format!("synthesis failed: {e}"),
+                    Ok(g) => {
+                        point.k = Some(g.k);
+                        point.g = Some(g.g.clone());
+                        point.alpha = Some(g.alpha);
+                        point.observer_alpha = Some(g.observer_alpha);
+                        let mut cand = raw.clone();
+                        set_gains(&mut cand, g);
+                        cand.controller.radar_poles = Some(rp.to_vec());
+                        let s = validate(&cand, &file)?;
+                        let reduced = modes::extract(&s)
+                            .and_then(|m| modes::reduce(&m))
+                            .map_err(|e| modes_error(e, &file))?;
+                        match certificate::search(&reduced, &ccfg) {
+                            Err(e) => point.outcome = e.to_string(),
+                            Ok(rep) => {
+                                let c = rep.best();
+                                point.f_max = rep.envelope(&[frequency])[0][1];
+                                point.gamma_s = Some(c.gamma_s);
+                                point.gamma_a = Some(c.gamma_a);
+                                point.mu = Some(c.mu);
+                                point.outcome = format!(
+                                    "certified ({} solves{})",
+                                    rep.solves,
+                                    if rep.budget_exhausted {
+                                        ", budget hit"
+                                    } else {
+                                        ""
+                                    }
+                                );
+                            }
+                        }
+                        let better = best
+                            .as_ref()
+                            .is_none_or(|(i, _)| point.f_max > points[*i].f_max);
+                        if better && point.f_max > 0.0 {
+                            best = Some((points.len(), cand));
+                        }
+                    }
+                }
+                point.search_ms = t0.elapsed().as_secs_f64() * 1e3;
+                println!(
+                    "|K| <= {kb:4}, |G| <= {gb:4}, radar poles {rp:?}: f_max({frequency}) = {:.3} ({}, {:.1} s)",
+                    point.f_max,
+                    point.outcome,
+                    point.search_ms / 1e3
+                );
+                points.push(point);
+            }
         }
-        std::fs::write(target, text).with_context(|| format!("writing {}", target.display()))?;
-        println!("scenario with these gains: {}", target.display());
+    }
+    let total_s = start.elapsed().as_secs_f64();
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let best_idx = best.as_ref().map(|(i, _)| *i);
+    let path = output::write_json(
+        out,
+        "gains.json",
+        &json!({
+            "mode": "maximize_tolerance",
+            "strategy": scn.strategy.name(),
+            "frequency": frequency,
+            "objective": "largest certified f_max(F) (block-diagonal certificate search per point)",
+            "point_budget_s": CODESIGN_POINT_BUDGET_S,
+            "search_s": total_s,
+            "best": best_idx,
+            "points": points,
+        }),
+    )?;
+    match &best {
+        None => println!(
+            "no grid point was certified at F = {frequency} ({} points, {total_s:.1} s); written {}",
+            points.len(),
+            path.display()
+        ),
+        Some((i, cand)) => {
+            let p = &points[*i];
+            println!(
+                "best: |K| <= {}, |G| <= {}, radar poles {:?}: f_max({frequency}) = {:.3}; {} points in {total_s:.1} s; written {}",
+                p.gain_bound,
+                p.observer_gain_bound,
+                p.radar_poles,
+                p.f_max,
+                points.len(),
+                path.display()
+            );
+            if let Some(target) = write_scenario {
+                write_scenario_file(cand, target)?;
+            }
+        }
     }
     Ok(())
 }
@@ -110,6 +311,8 @@ fn modes_error(e: ModesError, file: &str) -> anyhow::Error {
 struct Analysed {
     reduced: Reduced,
     report: SearchReport,
+    /// The dense single-P attempt (run when the attacked mode is Schur stable).
+    full_p: Option<FullPReport>,
     extract_ms: f64,
 }
 
@@ -118,11 +321,21 @@ fn analyse(scn: &Scenario, file: &str, cfg: &CertificateConfig) -> Result<Analys
     let model = modes::extract(scn).map_err(|e| modes_error(e, file))?;
     let reduced = modes::reduce(&model).map_err(|e| modes_error(e, file))?;
     let extract_ms = t0.elapsed().as_secs_f64() * 1e3;
-    let report = certificate::search(&reduced, cfg)
+    let mut report = certificate::search(&reduced, cfg)
         .with_context(|| format!("certifying strategy {} of {file}", scn.strategy.name()))?;
+    // One P for both modes needs Ma Schur stable; the dense P is then worth its cost.
+    let full_p = if report.rho_attacked < 1.0 {
+        let f = certificate::single_p_full(&reduced, cfg, &FullPConfig::default())
+            .with_context(|| format!("full-P attempt for {} of {file}", scn.strategy.name()))?;
+        certificate::merge_full_p(&mut report, &f, &cfg.frequencies);
+        Some(f)
+    } else {
+        None
+    };
     Ok(Analysed {
         reduced,
         report,
+        full_p,
         extract_ms,
     })
 }
@@ -185,7 +398,12 @@ fn certificate_json(scn: &Scenario, a: &Analysed, cfg: &CertificateConfig) -> se
         "rho_attacked": rep.rho_attacked,
         "gamma_s_sup": rep.gamma_s_sup,
         "gamma_a_inf": rep.gamma_a_inf,
-        "p_structure": "per-vehicle block diagonal",
+        "p_structure": if best.single_p && a.full_p.as_ref().is_some_and(|f| f.certificate.is_some()) {
+            "dense (single full P, verified on the exactly balanced pair)"
+        } else {
+            "per-vehicle block diagonal"
+        },
+        "full_p": a.full_p,
         "search": {
             "solves": rep.solves,
             "search_ms": rep.search_ms,
@@ -294,7 +512,7 @@ pub fn cmd_analyze(scenario: &Path, strategy: Option<&str>, out: &Path) -> Resul
             .map(|&f| format!("f_max({f}) = {:.3}", b.f_max(f)))
             .collect();
         println!(
-            "{:8} reduced state {:3} ({} stacked), gs {:.3}, ga {:+.3}, mu {}: {}; mu = 1 {}; {} solves in {:.1} s{} -> {}",
+            "{:8} reduced state {:3} ({} stacked), gs {:.3}, ga {:+.3}, mu {}: {}; mu = 1 {}{}; {} solves in {:.1} s{} -> {}",
             s.name(),
             a.reduced.dim(),
             a.reduced.full_dim,
@@ -303,6 +521,18 @@ pub fn cmd_analyze(scenario: &Path, strategy: Option<&str>, out: &Path) -> Resul
             b.mu,
             at.join(", "),
             if a.report.single_p_found { "found" } else { "not found" },
+            match &a.full_p {
+                None => String::new(),
+                Some(f) => format!(
+                    " (full-P attempt {:.1} s: {})",
+                    f.search_ms / 1e3,
+                    f.attempts
+                        .iter()
+                        .map(|t| format!("gs {:.2} ga {:+.2} {} {:.1} s", t.gamma_s, t.gamma_a, t.outcome, t.solve_ms / 1e3))
+                        .collect::<Vec<_>>()
+                        .join("; ")
+                ),
+            },
             a.report.solves,
             a.report.search_ms / 1e3,
             if a.report.budget_exhausted { " (time budget hit: coarse search)" } else { "" },

@@ -107,6 +107,13 @@ enum Command {
         /// Also write the scenario with the synthesised gains to this file.
         #[arg(long)]
         write_scenario: Option<PathBuf>,
+        /// Co-design: pick |K|, |G| bounds and radar poles from a small grid by the certified
+        /// f_max at --frequency (the scenario's strategy).
+        #[arg(long)]
+        maximize_tolerance: bool,
+        /// Onset frequency (1/s) of the co-design objective (default 0.2).
+        #[arg(long)]
+        frequency: Option<f64>,
     },
     /// Certify DoS tolerance per strategy (certificate.json, tolerance.svg, sign_check.json).
     Analyze {
@@ -317,12 +324,16 @@ fn main() -> ExitCode {
             gain_bound,
             observer_gain_bound,
             write_scenario,
+            maximize_tolerance,
+            frequency,
         } => analysis::cmd_synth(
             &scenario,
             &out,
             gain_bound,
             observer_gain_bound,
             write_scenario.as_deref(),
+            maximize_tolerance,
+            frequency,
         ),
         Command::Analyze {
             scenario,

@@ -818,6 +818,279 @@ pub fn search(
     Ok(report)
 }
 
+/// Knobs of the single full-P attempt (mu = 1, one dense P for both modes).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FullPConfig {
+    /// (gs, ga) targets in 1/s, tried in order until one verifies.
+    pub targets: Vec<(f64, f64)>,
+    /// Bisection steps on ga (towards its infimum) after a verified target.
+    pub bisection_steps: usize,
+    /// Wall-time budget of the whole attempt (s); each solve gets what is left.
+    pub time_budget_s: f64,
+    /// Balance Ms, Ma by an exact power-of-two diagonal similarity before posing.
+    pub balance: bool,
+    /// Interior-point iteration cap per solve.
+    pub max_iter: u32,
+}
+
+impl Default for FullPConfig {
+    fn default() -> Self {
+        Self {
+            // The first is the point measured with cvxpy (NOTES-clarabel.md); the others ask less.
+            targets: vec![(0.45, -1.51), (0.45, -1.0), (0.3, 0.0)],
+            bisection_steps: 2,
+            time_budget_s: 60.0,
+            balance: true,
+            max_iter: 100,
+        }
+    }
+}
+
+/// Result of the single full-P attempt.
+#[derive(Debug, Clone, Serialize)]
+pub struct FullPReport {
+    /// Every solve: posed rates, outcome, wall time.
+    pub attempts: Vec<Attempt>,
+    /// The best verified certificate (lowest ga), if any.
+    #[serde(skip)]
+    pub certificate: Option<Certificate>,
+    /// Powers of two of the balancing similarity (empty: not balanced).
+    pub balancing_log2: Vec<i32>,
+    /// Whole attempt wall time (ms).
+    pub search_ms: f64,
+    /// Whether the time budget cut it short.
+    pub budget_exhausted: bool,
+}
+
+/// Exact diagonal balancing (Osborne, powers of two) of the pair: D with `D^-1 M D` of
+/// comparable row and column norms for `|Ms| + |Ma|`. Powers of two keep the similarity exact
+/// in floating point, so a certificate of the balanced pair is one of the original pair.
+pub fn balance_pair(ms: &DMatrix<f64>, ma: &DMatrix<f64>) -> Vec<i32> {
+    let n = ms.nrows();
+    let mut e = vec![0i32; n];
+    let s = ms.abs() + ma.abs();
+    for _ in 0..50 {
+        let mut changed = false;
+        for i in 0..n {
+            let scale = |k: usize| 2f64.powi(e[k]);
+            // Entry (i, j) of D^-1 S D is s_ij d_j / d_i.
+            let (mut r, mut c) = (0.0, 0.0);
+            for j in 0..n {
+                if j != i {
+                    r += s[(i, j)] * scale(j);
+                    c += s[(j, i)] / scale(j);
+                }
+            }
+            r /= scale(i);
+            c *= scale(i);
+            if r == 0.0 || c == 0.0 {
+                continue;
+            }
+            // d_i -> 2 d_i halves the row sum and doubles the column sum.
+            let mut f = 0i32;
+            let (mut rr, mut cc) = (r, c);
+            while rr > 2.0 * cc && f < 30 {
+                rr /= 2.0;
+                cc *= 2.0;
+                f += 1;
+            }
+            while cc > 2.0 * rr && f > -30 {
+                rr *= 2.0;
+                cc /= 2.0;
+                f -= 1;
+            }
+            if f != 0 && rr + cc < 0.95 * (r + c) {
+                e[i] += f;
+                changed = true;
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    e
+}
+
+/// `D^-1 M D` for `D = diag(2^e)` (exact).
+fn similarity(m: &DMatrix<f64>, e: &[i32]) -> DMatrix<f64> {
+    DMatrix::from_fn(m.nrows(), m.ncols(), |i, j| {
+        m[(i, j)] * 2f64.powi(e[j] - e[i])
+    })
+}
+
+/// One dense-P solve of `P >= I`, `Ms' P Ms <= e^{-gs T} P`, `Ma' P Ma <= e^{ga T} P`
+/// (rates tightened by `rate_slack`), minimum trace, then [`verify`] on the pair it was posed on.
+fn full_p_solve(
+    ms: &DMatrix<f64>,
+    ma: &DMatrix<f64>,
+    t: f64,
+    gamma_s: f64,
+    gamma_a: f64,
+    rate_slack: f64,
+    options: SolveOptions,
+) -> Result<(DMatrix<f64>, Verification), CertificateError> {
+    let n = ms.nrows();
+    let mut p = Problem::with_options(options);
+    let v = p.symmetric(n);
+    let pe = v.expr();
+    p.psd(&pe, 1.0)?;
+    let cs = (-(gamma_s + rate_slack) * t).exp();
+    let ca = ((gamma_a - rate_slack) * t).exp();
+    let decay = |m: &DMatrix<f64>, c: f64| -> Result<MatExpr, LmiError> {
+        pe.premul(&m.transpose())?.postmul(m)?.sub(&pe.scale(c))
+    };
+    p.nsd(&decay(ms, cs)?, 0.0)?;
+    p.nsd(&decay(ma, ca)?, 0.0)?;
+    p.minimize(trace(&pe))?;
+    let sol = p.solve()?;
+    if std::env::var_os("PLATOON_CERT_DEBUG").is_some() {
+        eprintln!(
+            "full P gs {gamma_s} ga {gamma_a}: {:?} {:?}",
+            sol.status, sol.stats
+        );
+    }
+    let pv = sol.sym(&v)?;
+    let ver = verify(ms, ma, &pv, &pv, gamma_s, gamma_a, 1.0, t)?;
+    Ok((pv, ver))
+}
+
+/// Single full-P attempt (mu = 1): the targets of `fcfg` in order, then bisection on ga below the
+/// first verified one. Certificates are verified on the (exactly) balanced pair; the P reported
+/// is mapped back to the reduced coordinates (`P = D^-1 Pb D^-1`).
+pub fn single_p_full(
+    reduced: &Reduced,
+    cfg: &CertificateConfig,
+    fcfg: &FullPConfig,
+) -> Result<FullPReport, CertificateError> {
+    cfg.validate()?;
+    if !(fcfg.time_budget_s > 0.0) || fcfg.targets.is_empty() {
+        return Err(CertificateError::InvalidConfig(
+            "full-P attempt needs targets and a positive time budget".into(),
+        ));
+    }
+    let start = Instant::now();
+    let t = reduced.control_dt;
+    let e = if fcfg.balance {
+        balance_pair(&reduced.normal, &reduced.attacked)
+    } else {
+        vec![0; reduced.dim()]
+    };
+    let ms = similarity(&reduced.normal, &e);
+    let ma = similarity(&reduced.attacked, &e);
+    let blocks = reduced.block_ranges();
+    let ga_inf = 2.0 * spectral_radius(&reduced.attacked, &blocks)?.ln() / t;
+    let mut report = FullPReport {
+        attempts: Vec::new(),
+        certificate: None,
+        balancing_log2: if fcfg.balance { e.clone() } else { Vec::new() },
+        search_ms: 0.0,
+        budget_exhausted: false,
+    };
+    // The same pair, balanced, for the cheap per-vehicle block-diagonal single P (a diagonal
+    // similarity keeps the block structure).
+    let mut balanced = reduced.clone();
+    balanced.normal = ms.clone();
+    balanced.attacked = ma.clone();
+    // Min trace on failure and a wider condition cap: these points sit near the boundary.
+    let block_cfg = CertificateConfig {
+        objective: Objective::FeasibilityThenTrace,
+        max_condition: cfg.max_condition.max(1e10),
+        ..cfg.clone()
+    };
+    let block = BlockLmi::new(&balanced, &block_cfg);
+    let attempt =
+        |gs: f64, ga: f64, dense: bool, report: &mut FullPReport| -> Option<Option<Certificate>> {
+            let left = fcfg.time_budget_s - start.elapsed().as_secs_f64();
+            if left <= 1.0 {
+                report.budget_exhausted = true;
+                return None;
+            }
+            let t0 = Instant::now();
+            let res = if dense {
+                let options = SolveOptions {
+                    max_iter: fcfg.max_iter,
+                    time_limit_s: left,
+                    accept_almost_solved: true,
+                    ..SolveOptions::default()
+                };
+                full_p_solve(&ms, &ma, t, gs, ga, cfg.rate_slack, options)
+            } else {
+                block.solve(gs, ga, 1.0).map(|c| (c.ps, c.verification))
+            };
+            let solve_ms = t0.elapsed().as_secs_f64() * 1e3;
+            let (out, cert) = match res {
+                Ok((pb, verification)) => {
+                    let back = DMatrix::from_fn(pb.nrows(), pb.ncols(), |i, j| {
+                        pb[(i, j)] * 2f64.powi(-e[i] - e[j])
+                    });
+                    let c = Certificate {
+                        strategy: reduced.strategy,
+                        control_dt: t,
+                        gamma_s: gs,
+                        gamma_a: ga,
+                        mu: 1.0,
+                        delta_star: t,
+                        single_p: true,
+                        ps: back.clone(),
+                        pa: back,
+                        verification,
+                        solve_ms,
+                    };
+                    ("verified".to_string(), Some(c))
+                }
+                Err(err) => (outcome(&err), None),
+            };
+            report.attempts.push(Attempt {
+                gamma_s: gs,
+                mu: 1.0,
+                gamma_a: ga,
+                outcome: format!("{}: {out}", if dense { "dense" } else { "block-diagonal" }),
+                solve_ms,
+            });
+            Some(cert)
+        };
+    // Every target block-diagonal first (cheap), then dense.
+    'targets: for dense in [false, true] {
+        for &(gs, ga) in &fcfg.targets {
+            match attempt(gs, ga, dense, &mut report) {
+                None => break 'targets,
+                Some(None) => continue,
+                Some(Some(c)) => {
+                    let mut lo = ga_inf + cfg.rate_slack;
+                    let mut best = c;
+                    for _ in 0..fcfg.bisection_steps {
+                        let mid = 0.5 * (lo + best.gamma_a);
+                        match attempt(gs, mid, dense, &mut report) {
+                            None => break,
+                            Some(Some(c)) => best = c,
+                            Some(None) => lo = mid,
+                        }
+                    }
+                    report.certificate = Some(best);
+                    break 'targets;
+                }
+            }
+        }
+    }
+    report.search_ms = start.elapsed().as_secs_f64() * 1e3;
+    Ok(report)
+}
+
+/// Adds a verified full-P certificate to a block-diagonal search report (and re-picks the
+/// best), so that `single_p_found` says whether any mu = 1 certificate was verified.
+pub fn merge_full_p(report: &mut SearchReport, full: &FullPReport, frequencies: &[f64]) {
+    if let Some(c) = &full.certificate {
+        report.certificates.push(c.clone());
+        report.single_p_found = true;
+        let score = |c: &Certificate| -> f64 { frequencies.iter().map(|&f| c.f_max(f)).sum() };
+        report.best = (0..report.certificates.len())
+            .max_by(|&a, &b| {
+                score(&report.certificates[a]).total_cmp(&score(&report.certificates[b]))
+            })
+            .unwrap_or(0);
+    }
+}
+
 /// The reduced system's matrix of a mode (re-exported for reports).
 pub fn mode_matrix(reduced: &Reduced, mode: Mode) -> &DMatrix<f64> {
     reduced.matrix(mode)
