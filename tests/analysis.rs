@@ -248,3 +248,82 @@ fn certificates_hold_on_their_matrices() {
         }
     }
 }
+
+/// The single full-P attempt (mu = 1): both structures, every solve recorded, and what it
+/// returns holds on the reduced matrices themselves (P mapped back from the balanced pair).
+#[test]
+fn single_full_p_holds_on_the_reduced_matrices() {
+    let mut scn = small(Strategy::Observer, "");
+    scn.taus.truncate(2);
+    scn.initial_positions.truncate(2);
+    scn.initial_speeds.truncate(2);
+    scn.topology = Topology::preset(TopologyKind::Plf, 2).unwrap_or_else(|| unreachable!());
+    let red = modes::reduce(&modes::extract(&scn).unwrap_or_else(|e| panic!("{e}")))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let cfg = CertificateConfig::default();
+    let t = scn.timing.control_dt;
+    for block_first in [true, false] {
+        let fcfg = certificate::FullPConfig {
+            targets: vec![(0.45, -1.51), (0.3, 0.0)],
+            bisection_steps: 1,
+            time_budget_s: 30.0,
+            block_diagonal_first: block_first,
+            ..certificate::FullPConfig::default()
+        };
+        let rep = certificate::single_p_full(&red, &cfg, &fcfg).unwrap_or_else(|e| panic!("{e}"));
+        assert!(!rep.attempts.is_empty());
+        assert_eq!(rep.balancing_log2.len(), red.dim());
+        if !block_first {
+            assert!(rep.attempts.iter().all(|a| a.outcome.starts_with("dense")));
+        }
+        let c = rep
+            .certificate
+            .unwrap_or_else(|| panic!("no single P for N = 2: {:?}", rep.attempts));
+        assert!(c.single_p && c.mu == 1.0 && c.ps == c.pa);
+        let (ms, ma, p) = (&red.normal, &red.attacked, &c.ps);
+        let gap_s = p * (-c.gamma_s * t).exp() - ms.transpose() * p * ms;
+        let gap_a = p * (c.gamma_a * t).exp() - ma.transpose() * p * ma;
+        let scale = p.amax();
+        assert!(min_eig(p) > 0.0);
+        assert!(
+            min_eig(&gap_s) > -1e-9 * scale,
+            "normal gap {}",
+            min_eig(&gap_s)
+        );
+        assert!(
+            min_eig(&gap_a) > -1e-9 * scale,
+            "attacked gap {}",
+            min_eig(&gap_a)
+        );
+        // Merged into a search report, it is the single P found.
+        let mut search = certificate::search(
+            &red,
+            &CertificateConfig {
+                grid: vec![(0.5, 10.0)],
+                bisection_steps: 1,
+                ..CertificateConfig::default()
+            },
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        assert!(!search.single_p_found);
+        certificate::merge_full_p(
+            &mut search,
+            &certificate::FullPReport {
+                certificate: Some(c.clone()),
+                ..rep_without_certificate()
+            },
+            &cfg.frequencies,
+        );
+        assert!(search.single_p_found);
+    }
+}
+
+fn rep_without_certificate() -> certificate::FullPReport {
+    certificate::FullPReport {
+        attempts: Vec::new(),
+        certificate: None,
+        balancing_log2: Vec::new(),
+        search_ms: 0.0,
+        budget_exhausted: false,
+    }
+}

@@ -141,6 +141,8 @@ struct CoDesignPoint {
     observer_alpha: Option<f64>,
     /// Certified f_max at the frequency (0 when nothing was certified).
     f_max: f64,
+    /// Tie-break: mean certified f_max over F = 0.01..1.
+    mean_f_max: f64,
     gamma_s: Option<f64>,
     gamma_a: Option<f64>,
     mu: Option<f64>,
@@ -195,6 +197,7 @@ fn co_design(
                     alpha: None,
                     observer_alpha: None,
                     f_max: 0.0,
+                    mean_f_max: 0.0,
                     gamma_s: None,
                     gamma_a: None,
                     mu: None,
@@ -220,6 +223,10 @@ fn co_design(
                             Ok(rep) => {
                                 let c = rep.best();
                                 point.f_max = rep.envelope(&[frequency])[0][1];
+                                let all = certificate::default_frequencies();
+                                point.mean_f_max =
+                                    rep.envelope(&all).iter().map(|p| p[1]).sum::<f64>()
+                                        / all.len() as f64;
                                 point.gamma_s = Some(c.gamma_s);
                                 point.gamma_a = Some(c.gamma_a);
                                 point.mu = Some(c.mu);
@@ -234,9 +241,10 @@ fn co_design(
                                 );
                             }
                         }
-                        let better = best
-                            .as_ref()
-                            .is_none_or(|(i, _)| point.f_max > points[*i].f_max);
+                        let better = best.as_ref().is_none_or(|(i, _)| {
+                            (point.f_max, point.mean_f_max)
+                                > (points[*i].f_max, points[*i].mean_f_max)
+                        });
                         if better && point.f_max > 0.0 {
                             best = Some((points.len(), cand));
                         }
@@ -244,8 +252,9 @@ fn co_design(
                 }
                 point.search_ms = t0.elapsed().as_secs_f64() * 1e3;
                 println!(
-                    "|K| <= {kb:4}, |G| <= {gb:4}, radar poles {rp:?}: f_max({frequency}) = {:.3} ({}, {:.1} s)",
+                    "|K| <= {kb:4}, |G| <= {gb:4}, radar poles {rp:?}: f_max({frequency}) = {:.3}, mean f_max {:.3} ({}, {:.1} s)",
                     point.f_max,
+                    point.mean_f_max,
                     point.outcome,
                     point.search_ms / 1e3
                 );

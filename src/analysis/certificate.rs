@@ -831,6 +831,8 @@ pub struct FullPConfig {
     pub balance: bool,
     /// Interior-point iteration cap per solve.
     pub max_iter: u32,
+    /// Try every target with per-vehicle block-diagonal P (cheap) before the dense P.
+    pub block_diagonal_first: bool,
 }
 
 impl Default for FullPConfig {
@@ -842,6 +844,7 @@ impl Default for FullPConfig {
             time_budget_s: 60.0,
             balance: true,
             max_iter: 100,
+            block_diagonal_first: true,
         }
     }
 }
@@ -1050,7 +1053,12 @@ pub fn single_p_full(
             Some(cert)
         };
     // Every target block-diagonal first (cheap), then dense.
-    'targets: for dense in [false, true] {
+    let structures: &[bool] = if fcfg.block_diagonal_first {
+        &[false, true]
+    } else {
+        &[true]
+    };
+    'targets: for &dense in structures {
         for &(gs, ga) in &fcfg.targets {
             match attempt(gs, ga, dense, &mut report) {
                 None => break 'targets,
@@ -1163,6 +1171,28 @@ mod tests {
         assert!(t
             .tau_a_min
             .is_some_and(|tau| (1.0 / tau - t.f_max).abs() < 1e-12));
+    }
+
+    #[test]
+    fn balancing_is_exact_and_evens_out_scales() {
+        let ms = DMatrix::from_row_slice(3, 3, &[0.9, 1e6, 0.0, 1e-6, 0.9, 1e3, 0.0, 1e-3, 0.9]);
+        let ma = ms.clone() * 1.01;
+        let e = balance_pair(&ms, &ma);
+        let b = similarity(&ms, &e);
+        // Diagonal unchanged, off-diagonal pairs within a factor 4 of each other.
+        for i in 0..3 {
+            assert_eq!(b[(i, i)], ms[(i, i)]);
+        }
+        for (i, j) in [(0, 1), (1, 2)] {
+            let r = b[(i, j)] / b[(j, i)];
+            assert!(
+                (0.25..=4.0).contains(&r),
+                "({i},{j}) ratio {r}, exponents {e:?}"
+            );
+        }
+        // Powers of two: mapping back is exact.
+        let back = DMatrix::from_fn(3, 3, |i, j| b[(i, j)] * 2f64.powi(e[i] - e[j]));
+        assert_eq!(back, ms);
     }
 
     #[test]
