@@ -2,13 +2,15 @@
 //! certificate LMI solve, and the whole certificate search for N = 6 per strategy.
 //! The searches of `predict` and `observer` take ~25 s each (the time budget), so they run
 //! only with `PLATOON_BENCH_ALL=1` (criterion needs at least 10 samples).
+//! N = 10 (the thesis scenario with ten followers): one block-diagonal solve per strategy and
+//! the whole search of `zero`.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use nalgebra::DMatrix;
 use platoon_emu::analysis::certificate::{search, BlockLmi, CertificateConfig};
 use platoon_emu::analysis::modes::{extract, reduce, Reduced};
 use platoon_emu::analysis::synthesis::{plf_h, synthesise, thesis_c, SynthesisConfig};
-use platoon_emu::config::load_scenario;
+use platoon_emu::config::{load_scenario, parse_scenario};
 use platoon_emu::core::{Scenario, Strategy};
 use std::hint::black_box;
 use std::path::Path;
@@ -16,6 +18,29 @@ use std::time::Duration;
 
 fn thesis() -> Option<Scenario> {
     load_scenario(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case1.toml")).ok()
+}
+
+/// The thesis scenario with ten followers, 10 m apart behind the leader, 2 m off the gap.
+fn thesis_n10() -> Option<Scenario> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case1.toml");
+    let text = std::fs::read_to_string(path).ok()?;
+    let positions: Vec<String> = (1..=10)
+        .map(|i| format!("{:.1}", -10.0 * i as f64 + 2.0))
+        .collect();
+    let text: String = text
+        .lines()
+        .map(|l| {
+            if l.starts_with("followers") {
+                "followers = 10".to_string()
+            } else if l.starts_with("initial_positions") {
+                format!("initial_positions = [{}]", positions.join(", "))
+            } else {
+                l.to_string()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    parse_scenario(&text, "thesis_n10.toml").ok()
 }
 
 fn reduced(base: &Scenario, s: Strategy) -> Option<Reduced> {
@@ -61,6 +86,33 @@ fn bench(c: &mut Criterion) {
         g.bench_with_input(BenchmarkId::from_parameter(s.name()), &r, |b, r| {
             b.iter(|| black_box(search(r, &ccfg).ok()))
         });
+    }
+    g.finish();
+    let Some(n10) = thesis_n10() else {
+        eprintln!("N = 10 scenario did not parse");
+        return;
+    };
+    let mut g = c.benchmark_group("n10");
+    g.sample_size(10).measurement_time(Duration::from_secs(20));
+    for (s, gs, ga, mu) in [
+        (Strategy::Zero, 0.906, 1.0, 10.0),
+        (Strategy::Observer, 0.906, 0.19, 10.0),
+    ] {
+        let Some(r) = reduced(&n10, s) else { continue };
+        let lmi = BlockLmi::new(&r, &ccfg);
+        g.bench_with_input(
+            BenchmarkId::new("block_diagonal_lmi_solve", s.name()),
+            &lmi,
+            |b, lmi| b.iter(|| black_box(lmi.solve(gs, ga, mu).ok())),
+        );
+    }
+    if let Some(r) = reduced(&n10, Strategy::Zero) {
+        g.measurement_time(Duration::from_secs(60));
+        g.bench_with_input(
+            BenchmarkId::new("certificate_search", "zero"),
+            &r,
+            |b, r| b.iter(|| black_box(search(r, &ccfg).ok())),
+        );
     }
     g.finish();
 }
