@@ -966,7 +966,7 @@ pub fn single_p_full(
     fcfg: &FullPConfig,
 ) -> Result<FullPReport, CertificateError> {
     cfg.validate()?;
-    if !(fcfg.time_budget_s > 0.0) || fcfg.targets.is_empty() {
+    if fcfg.time_budget_s.is_nan() || fcfg.time_budget_s <= 0.0 || fcfg.targets.is_empty() {
         return Err(CertificateError::InvalidConfig(
             "full-P attempt needs targets and a positive time budget".into(),
         ));
