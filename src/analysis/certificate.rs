@@ -11,6 +11,12 @@
 //! rates are then checked on the numbers (Cholesky factors of P and of each gap, generalised
 //! eigenvalues with a round-off allowance): only certificates that pass are kept.
 //!
+//! **Single full P.** [`single_p_full`] tries mu = 1 with given (gs, ga) targets on the pair
+//! balanced by an exact power-of-two diagonal similarity `D^-1 M D` (a certificate of the
+//! balanced pair is one of the reduced pair, `P = D^-1 Pb D^-1`): first per-vehicle
+//! block-diagonal, then one dense n x n P (three PSD cones; slow: n = 54 does not finish in a
+//! minute on two cores), each verified as above on the balanced pair.
+//!
 //! **Admissible DoS.** Let a DoS pattern (all V2V links) have long-run attack fraction f and
 //! onset frequency F (onsets/s). Map k is attacked iff the DoS is active at t_{k-1}; a window of
 //! length D covers between D/T - 1 and D/T + 1 grid points, so the attacked time differs from
@@ -1014,6 +1020,8 @@ pub fn single_p_full(
                     max_iter: fcfg.max_iter,
                     time_limit_s: left,
                     accept_almost_solved: true,
+                    // clarabel's per-iteration log: these solves take tens of seconds.
+                    verbose: std::env::var_os("PLATOON_CERT_DEBUG").is_some(),
                     ..SolveOptions::default()
                 };
                 full_p_solve(&ms, &ma, t, gs, ga, cfg.rate_slack, options)
