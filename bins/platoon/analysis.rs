@@ -325,15 +325,16 @@ struct Analysed {
     extract_ms: f64,
 }
 
-fn analyse(scn: &Scenario, file: &str, cfg: &CertificateConfig) -> Result<Analysed> {
+fn analyse(scn: &Scenario, file: &str, cfg: &CertificateConfig, full_p: bool) -> Result<Analysed> {
     let t0 = Instant::now();
     let model = modes::extract(scn).map_err(|e| modes_error(e, file))?;
     let reduced = modes::reduce(&model).map_err(|e| modes_error(e, file))?;
     let extract_ms = t0.elapsed().as_secs_f64() * 1e3;
     let mut report = certificate::search(&reduced, cfg)
         .with_context(|| format!("certifying strategy {} of {file}", scn.strategy.name()))?;
-    // One P for both modes needs Ma Schur stable; the dense P is then worth its cost.
-    let full_p = if report.rho_attacked < 1.0 {
+    // One P for both modes needs Ma Schur stable; the dense P costs minutes at n = 54, so it
+    // runs only when asked for.
+    let full_p = if full_p && report.rho_attacked < 1.0 {
         let f = certificate::single_p_full(&reduced, cfg, &FullPConfig::default())
             .with_context(|| format!("full-P attempt for {} of {file}", scn.strategy.name()))?;
         certificate::merge_full_p(&mut report, &f, &cfg.frequencies);
@@ -492,7 +493,12 @@ fn tolerance_panel(
 }
 
 /// `platoon analyze`.
-pub fn cmd_analyze(scenario: &Path, strategy: Option<&str>, out: &Path) -> Result<()> {
+pub fn cmd_analyze(
+    scenario: &Path,
+    strategy: Option<&str>,
+    out: &Path,
+    full_p: bool,
+) -> Result<()> {
     let file = scenario.display().to_string();
     let scn = validate(&load_scenario_file(scenario)?, &file)?;
     let strategies: Vec<Strategy> = match strategy {
@@ -508,7 +514,7 @@ pub fn cmd_analyze(scenario: &Path, strategy: Option<&str>, out: &Path) -> Resul
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let mut done: Vec<(Strategy, Analysed)> = Vec::new();
     for &s in &strategies {
-        let a = analyse(&scn.with_strategy(s), &file, &cfg)?;
+        let a = analyse(&scn.with_strategy(s), &file, &cfg, full_p)?;
         let name = if strategies.len() == 1 {
             "certificate.json".to_string()
         } else {

@@ -125,6 +125,10 @@ enum Command {
         /// Output folder.
         #[arg(long, default_value = "out/analyze")]
         out: PathBuf,
+        /// Also try one dense P for both modes (strategies with a Schur-stable attacked mode;
+        /// about a minute per try at n = 54).
+        #[arg(long)]
+        full_p: bool,
     },
 }
 
@@ -353,7 +357,8 @@ fn main() -> ExitCode {
             scenario,
             strategy,
             out,
-        } => analysis::cmd_analyze(&scenario, strategy.as_deref(), &out),
+            full_p,
+        } => analysis::cmd_analyze(&scenario, strategy.as_deref(), &out, full_p),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
