@@ -232,6 +232,18 @@ struct Row<'a> {
     fraction: f64,
 }
 
+/// Runs that produced an outcome (converged or not, diverged included), not error rows.
+fn ran_rows<'a, 'b>(all: &'b [Row<'a>]) -> Vec<&'b Row<'a>> {
+    all.iter()
+        .filter(|r| r.status == "ok" || r.status == "diverged")
+        .collect()
+}
+
+/// Largest finite value, 0 when there is none.
+fn max_finite(values: impl Iterator<Item = f64>) -> f64 {
+    values.filter(|v| v.is_finite()).fold(0.0, f64::max)
+}
+
 fn rows(res: &Results) -> Result<Vec<Row<'_>>, CampaignError> {
     let need = |n: &str| {
         res.col(n).ok_or_else(|| CampaignError::Results {
@@ -330,15 +342,8 @@ pub fn summarise(
         counts.converged += usize::from(r.converged);
         counts.collisions += usize::from(r.collision);
     }
-    let ran: Vec<&Row> = all
-        .iter()
-        .filter(|r| r.status == "ok" || r.status == "diverged")
-        .collect();
-    let fmax = ran
-        .iter()
-        .map(|r| r.frequency)
-        .filter(|f| f.is_finite())
-        .fold(0.0, f64::max);
+    let ran = ran_rows(&all);
+    let fmax = max_finite(ran.iter().map(|r| r.frequency));
     let fedges = edges(fmax, bins.0);
     let mut strategies = BTreeMap::new();
     let mut soundness_total: Option<usize> = None;
@@ -438,20 +443,9 @@ pub fn render_map(
     certificates: &[Certificate],
 ) -> Result<String, CampaignError> {
     let all = rows(res)?;
-    let ran: Vec<&Row> = all
-        .iter()
-        .filter(|r| r.status == "ok" || r.status == "diverged")
-        .collect();
-    let fmax = ran
-        .iter()
-        .map(|r| r.frequency)
-        .filter(|f| f.is_finite())
-        .fold(0.0, f64::max);
-    let amax = ran
-        .iter()
-        .map(|r| r.fraction)
-        .filter(|f| f.is_finite())
-        .fold(0.0, f64::max);
+    let ran = ran_rows(&all);
+    let fmax = max_finite(ran.iter().map(|r| r.frequency));
+    let amax = max_finite(ran.iter().map(|r| r.fraction));
     let xe = edges(fmax, bins.0);
     let ye = edges(amax, bins.1);
     let mut maps = Vec::new();

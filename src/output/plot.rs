@@ -180,20 +180,7 @@ fn panel_svg(out: &mut String, p: &Panel, ox: f64) {
             );
         }
     }
-    let _ = writeln!(
-        out,
-        r##"<text x="{:.1}" y="{:.1}" font-size="13" text-anchor="middle">{}</text>"##,
-        ox + ML + pw / 2.0,
-        H - 12.0,
-        escape(&p.x_label)
-    );
-    let _ = writeln!(
-        out,
-        r##"<text x="{0:.1}" y="{1:.1}" font-size="13" text-anchor="middle" transform="rotate(-90 {0:.1} {1:.1})">{2}</text>"##,
-        ox + 18.0,
-        MT + ph / 2.0,
-        escape(&p.y_label)
-    );
+    axis_labels(out, ox, pw, ph, &p.x_label, &p.y_label);
     for (n, s) in p.series.iter().enumerate() {
         let colour = COLOURS[n % COLOURS.len()];
         let mut d = String::with_capacity(s.points.len() * 14);
@@ -245,6 +232,24 @@ fn panel_svg(out: &mut String, p: &Panel, ox: f64) {
             escape(&p.shaded_label)
         );
     }
+}
+
+/// The x label under a panel and the rotated y label beside it.
+fn axis_labels(out: &mut String, ox: f64, pw: f64, ph: f64, x_label: &str, y_label: &str) {
+    let _ = writeln!(
+        out,
+        r##"<text x="{:.1}" y="{:.1}" font-size="13" text-anchor="middle">{}</text>"##,
+        ox + ML + pw / 2.0,
+        H - 12.0,
+        escape(x_label)
+    );
+    let _ = writeln!(
+        out,
+        r##"<text x="{0:.1}" y="{1:.1}" font-size="13" text-anchor="middle" transform="rotate(-90 {0:.1} {1:.1})">{2}</text>"##,
+        ox + 18.0,
+        MT + ph / 2.0,
+        escape(y_label)
+    );
 }
 
 /// Tick marks and labels along the bottom of a panel of plot height `ph`.
@@ -393,20 +398,7 @@ fn heatmap_svg(out: &mut String, h: &Heatmap, ox: f64, clip: usize) {
         );
         t += ys;
     }
-    let _ = writeln!(
-        out,
-        r##"<text x="{:.1}" y="{:.1}" font-size="13" text-anchor="middle">{}</text>"##,
-        ox + ML + pw / 2.0,
-        H - 12.0,
-        escape(&h.x_label)
-    );
-    let _ = writeln!(
-        out,
-        r##"<text x="{0:.1}" y="{1:.1}" font-size="13" text-anchor="middle" transform="rotate(-90 {0:.1} {1:.1})">{2}</text>"##,
-        ox + 18.0,
-        MT + ph / 2.0,
-        escape(&h.y_label)
-    );
+    axis_labels(out, ox, pw, ph, &h.x_label, &h.y_label);
     let lx = ox + W - MR + 10.0;
     for (n, s) in h.lines.iter().enumerate() {
         let mut d = String::new();
