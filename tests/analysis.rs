@@ -208,7 +208,11 @@ fn certificates_hold_on_their_matrices() {
         assert!(!rep.certificates.is_empty());
         let t = scn.timing.control_dt;
         for c in &rep.certificates {
-            let (ms, ma) = (&red.normal, &red.attacked);
+            // Each certificate is stated in its own (exactly scaled) coordinates.
+            let (ms, ma) = (
+                &c.in_coordinates(&red.normal),
+                &c.in_coordinates(&red.attacked),
+            );
             let gap_s = &c.ps * (-c.gamma_s * t).exp() - ms.transpose() * &c.ps * ms;
             let gap_a = &c.pa * (c.gamma_a * t).exp() - ma.transpose() * &c.pa * ma;
             assert!(min_eig(&c.ps) >= 1.0 - 1e-6 && min_eig(&c.pa) >= 1.0 - 1e-6);
@@ -326,4 +330,78 @@ fn rep_without_certificate() -> certificate::FullPReport {
         search_ms: 0.0,
         budget_exhausted: false,
     }
+}
+
+/// The thesis platoon (6 followers, plf, thesis gains): the observer strategy gets one P for
+/// both modes with a decaying attacked mode, so every DoS pattern is tolerated, while zero's
+/// attacked mode (eigenvalue 1) cannot decay. Uses the cascade (block lower-triangular modes).
+#[test]
+fn thesis_observer_tolerates_every_dos_pattern() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
+    let base = platoon_emu::config::load_scenario(&path).unwrap_or_else(|e| panic!("{e}"));
+    let cfg = CertificateConfig::default();
+    let reduced = |s: Strategy| {
+        modes::reduce(&modes::extract(&base.with_strategy(s)).unwrap_or_else(|e| panic!("{e}")))
+            .unwrap_or_else(|e| panic!("{e}"))
+    };
+    let red = reduced(Strategy::Observer);
+    let rep = certificate::search(&red, &cfg).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(rep.method, "cascade");
+    let best = rep.best();
+    assert!(best.single_p && best.mu == 1.0, "mu {}", best.mu);
+    assert!(best.gamma_a < 0.0, "ga {}", best.gamma_a);
+    for f in [0.05, 0.2, 0.5, 1.0] {
+        assert_eq!(best.f_max(f), 1.0, "F = {f}");
+    }
+    // Re-check in the certificate's coordinates, independently of `verify`.
+    let t = red.control_dt;
+    let (ms, ma) = (
+        best.in_coordinates(&red.normal),
+        best.in_coordinates(&red.attacked),
+    );
+    let gap_s = &best.ps * (-best.gamma_s * t).exp() - ms.transpose() * &best.ps * &ms;
+    let gap_a = &best.pa * (best.gamma_a * t).exp() - ma.transpose() * &best.pa * &ma;
+    assert!(min_eig(&gap_s) > 0.0 && min_eig(&gap_a) > 0.0);
+    assert!(min_eig(&best.ps) >= 1.0 - 1e-6);
+    let zero =
+        certificate::search(&reduced(Strategy::Zero), &cfg).unwrap_or_else(|e| panic!("{e}"));
+    assert!(zero.best().gamma_a > 0.0);
+    assert!(zero.best().f_max(0.2) < 1.0);
+}
+
+/// A cascade certificate is one of the reduced system itself: `P = D^-1 P_w D^-1` satisfies the
+/// inequalities in the reduced coordinates (checked by Cholesky, which diagonal scaling does
+/// not upset), and the joint LMI agrees that the point is feasible.
+#[test]
+fn cascade_certificate_maps_back_to_the_reduced_state() {
+    let red = modes::reduce(
+        &modes::extract(&small(Strategy::Zero, "")).unwrap_or_else(|e| panic!("{e}")),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let cfg = CertificateConfig::default();
+    let (gs, ga, mu) = (0.5, 2.0, 2.0);
+    let cascade = platoon_emu::analysis::cascade::Cascade::new(&red, &cfg)
+        .unwrap_or_else(|| panic!("plf modes are block lower triangular"));
+    let c = cascade.solve(gs, ga, mu).unwrap_or_else(|e| panic!("{e}"));
+    let e = &c.coordinate_scale_log2;
+    assert_eq!(e.len(), red.dim());
+    let back = |p: &DMatrix<f64>| {
+        DMatrix::from_fn(p.nrows(), p.ncols(), |i, j| {
+            p[(i, j)] * 2f64.powi(-e[i] - e[j])
+        })
+    };
+    let (ps, pa) = (back(&c.ps), back(&c.pa));
+    let t = red.control_dt;
+    let holds = |m: DMatrix<f64>| {
+        let s = (&m + m.transpose()) * 0.5;
+        nalgebra::Cholesky::new(s).is_some()
+    };
+    let (ms, ma) = (&red.normal, &red.attacked);
+    assert!(holds(&ps * (-gs * t).exp() - ms.transpose() * &ps * ms));
+    assert!(holds(&pa * (ga * t).exp() - ma.transpose() * &pa * ma));
+    assert!(holds(&pa * mu - &ps) && holds(&ps * mu - &pa));
+    let joint = certificate::BlockLmi::new(&red, &cfg)
+        .solve(gs, ga, mu)
+        .unwrap_or_else(|e| panic!("joint LMI: {e}"));
+    assert!(joint.coordinate_scale_log2.is_empty());
 }

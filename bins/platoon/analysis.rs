@@ -413,6 +413,7 @@ fn certificate_json(scn: &Scenario, a: &Analysed, cfg: &CertificateConfig) -> se
         } else {
             "per-vehicle block diagonal"
         },
+        "method": rep.method,
         "full_p": a.full_p,
         "search": {
             "solves": rep.solves,
@@ -422,8 +423,14 @@ fn certificate_json(scn: &Scenario, a: &Analysed, cfg: &CertificateConfig) -> se
             "attempts": rep.attempts,
             "config": cfg,
         },
-        "Ms": rows(&a.reduced.normal),
-        "Ma": rows(&a.reduced.attacked),
+        "coordinates": if best.coordinate_scale_log2.is_empty() {
+            "the reduced state z"
+        } else {
+            "the reduced state scaled by D = diag(2^coordinate_scale_log2): w = D^-1 z, Ms = D^-1 Ms_z D (exact)"
+        },
+        "coordinate_scale_log2": best.coordinate_scale_log2,
+        "Ms": rows(&best.in_coordinates(&a.reduced.normal)),
+        "Ma": rows(&best.in_coordinates(&a.reduced.attacked)),
         "Ps": rows(&best.ps),
         "Pa": rows(&best.pa),
     })

@@ -6,7 +6,7 @@
 //! `Ms' Ps Ms <= exp(-gs T) Ps`, `Ma' Pa Ma <= exp(ga T) Pa`, `Ps <= mu Pa`, `Pa <= mu Ps`.
 //! The first two are linear in P for fixed rates, so they are posed directly (no Schur
 //! complement), each as one PSD cone, with per-vehicle block-diagonal P (valid, cheaper, more
-//! conservative than a full P). Every solve is normalised (`P >= I`, `P <= max_condition I`)
+//! conservative than a full P). Every solve is normalised (`P >= I`, `trace P <= max_condition`)
 //! and minimises trace; it is posed with the rates tightened by `rate_slack`, and the posed
 //! rates are then checked on the numbers (Cholesky factors of P and of each gap, generalised
 //! eigenvalues with a round-off allowance): only certificates that pass are kept.
@@ -44,6 +44,7 @@ use nalgebra::{Cholesky, DMatrix, SymmetricEigen};
 use serde::Serialize;
 use thiserror::Error;
 
+use super::cascade::Cascade;
 use super::lmi::{LinExpr, LmiError, MatExpr, Problem, SolveOptions, Status, SymVar};
 use super::modes::{Mode, ModesError, Reduced};
 use super::synthesis::eigenvalues;
@@ -111,7 +112,7 @@ pub struct CertificateConfig {
     pub rate_slack: f64,
     /// Couplings are posed with mu reduced by this relative amount, for the same reason.
     pub mu_slack: f64,
-    /// `P <= max_condition I` (with `P >= I`): bounds the condition number of P.
+    /// `trace P <= max_condition` (with `P >= I`): bounds the condition number of P.
     pub max_condition: f64,
     /// What the solves minimise.
     pub objective: Objective,
@@ -121,6 +122,11 @@ pub struct CertificateConfig {
     pub time_budget_s: f64,
     /// Interior-point iteration cap per solve.
     pub max_iter: u32,
+    /// Per-vehicle LMIs of the cascade ([`super::cascade`]) are posed this much (1/s) tighter
+    /// than the certificate's rates; the difference absorbs the couplings between vehicles.
+    pub cascade_margin: f64,
+    /// Use the cascade when the modes are block lower triangular (else the joint LMI).
+    pub cascade: bool,
 }
 
 impl Default for CertificateConfig {
@@ -135,6 +141,8 @@ impl Default for CertificateConfig {
             frequencies: default_frequencies(),
             time_budget_s: 25.0,
             max_iter: 100,
+            cascade_margin: 0.01,
+            cascade: true,
         }
     }
 }
@@ -160,6 +168,12 @@ impl CertificateConfig {
         }
         if !(self.mu_slack >= 0.0 && self.mu_slack < 0.5) {
             return bad(format!("mu_slack = {} must be in [0, 0.5)", self.mu_slack));
+        }
+        if !(self.cascade_margin.is_finite() && self.cascade_margin > 0.0) {
+            return bad(format!(
+                "cascade_margin = {} must be > 0",
+                self.cascade_margin
+            ));
         }
         if !(self.rate_slack.is_finite() && self.rate_slack > 0.0) {
             return bad(format!("rate_slack = {} must be > 0", self.rate_slack));
@@ -232,9 +246,22 @@ pub struct Certificate {
     pub verification: Verification,
     /// Wall time of its solve (ms).
     pub solve_ms: f64,
+    /// Coordinates of `ps`, `pa` and of the matrices they were verified with: the reduced
+    /// state scaled by `D = diag(2^e)`, i.e. `w = D^-1 z`, `M_w = D^-1 M D` (exact in floating
+    /// point). Empty: the reduced coordinates themselves.
+    pub coordinate_scale_log2: Vec<i32>,
 }
 
 impl Certificate {
+    /// A reduced-coordinate mode matrix in this certificate's coordinates.
+    pub fn in_coordinates(&self, m: &DMatrix<f64>) -> DMatrix<f64> {
+        if self.coordinate_scale_log2.is_empty() {
+            m.clone()
+        } else {
+            similarity(m, &self.coordinate_scale_log2)
+        }
+    }
+
     /// `2 ln mu + |gs + ga| Delta*`: the cost of one onset.
     pub fn onset_cost(&self) -> f64 {
         2.0 * self.mu.ln() + (self.gamma_s + self.gamma_a).abs() * self.delta_star
@@ -335,6 +362,8 @@ pub struct Attempt {
 /// Result of the search for one strategy.
 #[derive(Debug, Clone, Serialize)]
 pub struct SearchReport {
+    /// How the LMIs were solved: "cascade" (per vehicle) or "joint".
+    pub method: &'static str,
     /// Strategy.
     pub strategy: Strategy,
     /// T (s).
@@ -539,9 +568,13 @@ fn trace(e: &MatExpr) -> LinExpr {
     })
 }
 
-/// Precomputed pieces of the block-diagonal LMIs of one reduced system.
-pub struct BlockLmi<'a> {
-    reduced: &'a Reduced,
+/// The block-diagonal LMIs of one mode pair (a reduced system, or part of one).
+pub struct BlockLmi {
+    strategy: Strategy,
+    control_dt: f64,
+    normal: DMatrix<f64>,
+    attacked: DMatrix<f64>,
+    blocks: Vec<usize>,
     options: SolveOptions,
     max_condition: f64,
     rate_slack: f64,
@@ -549,11 +582,34 @@ pub struct BlockLmi<'a> {
     objective: Objective,
 }
 
-impl<'a> BlockLmi<'a> {
+impl BlockLmi {
     /// LMIs for `reduced` with the search's normalisation.
-    pub fn new(reduced: &'a Reduced, cfg: &CertificateConfig) -> Self {
+    pub fn new(reduced: &Reduced, cfg: &CertificateConfig) -> Self {
+        Self::for_pair(
+            reduced.strategy,
+            reduced.control_dt,
+            reduced.normal.clone(),
+            reduced.attacked.clone(),
+            reduced.blocks.clone(),
+            cfg,
+        )
+    }
+
+    /// LMIs for the pair (`normal`, `attacked`) with one P block per entry of `blocks`.
+    pub fn for_pair(
+        strategy: Strategy,
+        control_dt: f64,
+        normal: DMatrix<f64>,
+        attacked: DMatrix<f64>,
+        blocks: Vec<usize>,
+        cfg: &CertificateConfig,
+    ) -> Self {
         Self {
-            reduced,
+            strategy,
+            control_dt,
+            normal,
+            attacked,
+            blocks,
             options: SolveOptions {
                 max_iter: cfg.max_iter,
                 accept_almost_solved: true,
@@ -591,15 +647,14 @@ impl<'a> BlockLmi<'a> {
         min_trace: bool,
     ) -> Result<Certificate, CertificateError> {
         let start = Instant::now();
-        let r = self.reduced;
-        let t = r.control_dt;
+        let t = self.control_dt;
         let single = mu == 1.0;
         let mut p = Problem::with_options(self.options);
-        let ps_vars: Vec<SymVar> = r.blocks.iter().map(|&b| p.symmetric(b)).collect();
+        let ps_vars: Vec<SymVar> = self.blocks.iter().map(|&b| p.symmetric(b)).collect();
         let pa_vars: Vec<SymVar> = if single {
             ps_vars.clone()
         } else {
-            r.blocks.iter().map(|&b| p.symmetric(b)).collect()
+            self.blocks.iter().map(|&b| p.symmetric(b)).collect()
         };
         for v in ps_vars
             .iter()
@@ -607,11 +662,9 @@ impl<'a> BlockLmi<'a> {
         {
             let e = v.expr();
             p.psd(&e, 1.0)?;
-            p.psd(
-                &e.scale(-1.0)
-                    .add_constant(&(DMatrix::identity(v.dim(), v.dim()) * self.max_condition))?,
-                0.0,
-            )?;
+            // trace(P) <= max_condition implies P <= max_condition I at the cost of one row
+            // instead of a second PSD cone (which doubled the KKT work).
+            p.scalar_leq(trace(&e), self.max_condition)?;
         }
         if !single {
             for (s, a) in ps_vars.iter().zip(&pa_vars) {
@@ -632,8 +685,8 @@ impl<'a> BlockLmi<'a> {
         let decay = |m: &DMatrix<f64>, pe: &MatExpr, c: f64| -> Result<MatExpr, LmiError> {
             pe.premul(&m.transpose())?.postmul(m)?.sub(&pe.scale(c))
         };
-        p.nsd(&decay(&r.normal, &ps, cs)?, 0.0)?;
-        p.nsd(&decay(&r.attacked, &pa, ca)?, 0.0)?;
+        p.nsd(&decay(&self.normal, &ps, cs)?, 0.0)?;
+        p.nsd(&decay(&self.attacked, &pa, ca)?, 0.0)?;
         let obj = if !min_trace {
             LinExpr::default()
         } else if single {
@@ -652,8 +705,8 @@ impl<'a> BlockLmi<'a> {
         let ps_v = sol.eval(&ps)?;
         let pa_v = sol.eval(&pa)?;
         let verification = verify(
-            &r.normal,
-            &r.attacked,
+            &self.normal,
+            &self.attacked,
             &ps_v,
             &pa_v,
             gamma_s,
@@ -662,7 +715,7 @@ impl<'a> BlockLmi<'a> {
             t,
         )?;
         Ok(Certificate {
-            strategy: r.strategy,
+            strategy: self.strategy,
             control_dt: t,
             gamma_s,
             gamma_a,
@@ -673,7 +726,47 @@ impl<'a> BlockLmi<'a> {
             pa: pa_v,
             verification,
             solve_ms: start.elapsed().as_secs_f64() * 1e3,
+            coordinate_scale_log2: Vec::new(),
         })
+    }
+}
+
+/// How a search solves its block-diagonal LMIs.
+pub enum BlockSolver {
+    /// One LMI over the whole reduced system.
+    Joint(BlockLmi),
+    /// Per-vehicle LMIs and exact weights (block lower-triangular modes only).
+    Cascade(Cascade),
+}
+
+impl BlockSolver {
+    /// The cascade when `cfg.cascade` is set and the modes are block lower triangular.
+    pub fn new(reduced: &Reduced, cfg: &CertificateConfig) -> Self {
+        match cfg.cascade.then(|| Cascade::new(reduced, cfg)).flatten() {
+            Some(c) => BlockSolver::Cascade(c),
+            None => BlockSolver::Joint(BlockLmi::new(reduced, cfg)),
+        }
+    }
+
+    /// One verified solve at (gs, ga, mu).
+    pub fn solve(
+        &self,
+        gamma_s: f64,
+        gamma_a: f64,
+        mu: f64,
+    ) -> Result<Certificate, CertificateError> {
+        match self {
+            BlockSolver::Joint(l) => l.solve(gamma_s, gamma_a, mu),
+            BlockSolver::Cascade(c) => c.solve(gamma_s, gamma_a, mu),
+        }
+    }
+
+    /// Name for reports.
+    pub fn name(&self) -> &'static str {
+        match self {
+            BlockSolver::Joint(_) => "joint",
+            BlockSolver::Cascade(_) => "cascade",
+        }
     }
 }
 
@@ -713,8 +806,9 @@ pub fn search(
         .max()
         .sqrt();
     let ga_cap = (2.0 * ma_norm.ln() / t).max(ga_inf + 1.0) + 1.0;
-    let lmi = BlockLmi::new(reduced, cfg);
+    let lmi = BlockSolver::new(reduced, cfg);
     let mut report = SearchReport {
+        method: lmi.name(),
         strategy: reduced.strategy,
         control_dt: t,
         reduced_dim: reduced.dim(),
@@ -921,7 +1015,7 @@ pub fn balance_pair(ms: &DMatrix<f64>, ma: &DMatrix<f64>) -> Vec<i32> {
 }
 
 /// `D^-1 M D` for `D = diag(2^e)` (exact).
-fn similarity(m: &DMatrix<f64>, e: &[i32]) -> DMatrix<f64> {
+pub fn similarity(m: &DMatrix<f64>, e: &[i32]) -> DMatrix<f64> {
     DMatrix::from_fn(m.nrows(), m.ncols(), |i, j| {
         m[(i, j)] * 2f64.powi(e[j] - e[i])
     })
@@ -1046,6 +1140,7 @@ pub fn single_p_full(
                         pa: back,
                         verification,
                         solve_ms,
+                        coordinate_scale_log2: Vec::new(),
                     };
                     ("verified".to_string(), Some(c))
                 }
@@ -1148,6 +1243,7 @@ mod tests {
                 attacked_gap_min_eig: 0.0,
             },
             solve_ms: 0.0,
+            coordinate_scale_log2: Vec::new(),
         }
     }
 

@@ -907,6 +907,7 @@ impl Problem {
 
     /// Solve with clarabel; only `Solved` is returned as a [`Solution`].
     pub fn solve(&self) -> Result<Solution, LmiError> {
+        single_threaded_blas();
         let start = Instant::now();
         let n = self.n_vars;
         if n == 0 {
@@ -1000,6 +1001,20 @@ impl Problem {
             _ => Err(LmiError::SolverFailed { status, stats }),
         }
     }
+}
+
+unsafe extern "C" {
+    /// OpenBLAS's thread-count switch (the library is linked by build.rs).
+    fn openblas_set_num_threads(num_threads: std::ffi::c_int);
+}
+
+/// clarabel's dense calls are on matrices of a few dozen rows: OpenBLAS's own threads cost
+/// far more than they save there (measured: 17 s of system time in a 21 s certificate search)
+/// and fight the per-vehicle solver threads, so BLAS runs on the calling thread.
+fn single_threaded_blas() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    // SAFETY: a plain setter of OpenBLAS's global thread count, called once before any solve.
+    ONCE.call_once(|| unsafe { openblas_set_num_threads(1) });
 }
 
 /// A solved problem: variable values and the cost of the solve.

@@ -2,6 +2,7 @@
 //! PSD cones, the thesis's (3.38) synthesis stated soundly, the mode matrices taken from the
 //! simulator, and the switched-system certificate.
 
+pub mod cascade;
 pub mod certificate;
 pub mod lmi;
 pub mod modes;

@@ -1,0 +1,240 @@
+//! Cascade certificate for block lower-triangular mode pairs (predecessor-type topologies).
+//!
+//! With vehicle `i` driven only by vehicles `j < i`, both mode matrices are block lower
+//! triangular. A per-vehicle block-diagonal `P = diag(P_1, ..., P_N)` then exists exactly when
+//! every diagonal block pair `(Ms_ii, Ma_ii)` has one (strictly), but the joint LMI that finds it
+//! is badly conditioned: the couplings must be absorbed by weights on the blocks that grow
+//! geometrically along the string, so interior-point solves of the whole system end
+//! `NumericalError` or need seconds at n = 54. The cascade instead
+//! 1. solves one small LMI per vehicle on its diagonal blocks, posed `margin` (1/s) tighter than
+//!    the rates it reports, and
+//! 2. finds, vehicle by vehicle, the smallest power-of-two weight `2^e_i` (exact in floating
+//!    point) under which the leading subsystem of vehicles `0..=i` satisfies both decay
+//!    inequalities in the scaled coordinates `w = D^-1 z`, `D = diag(2^e)`, `M_w = D^-1 M D`
+//!    (the couplings below the diagonal shrink by `2^(e_j - e_i)`).
+//!
+//! The result is verified as a whole by [`super::certificate::verify`] on `(D^-1 Ms D,
+//! D^-1 Ma D)` with `P_w = diag(P_i)`; it is a certificate of the reduced system itself because
+//! `P = D^-1 P_w D^-1` satisfies the same inequalities (the similarity is exact). It is reported
+//! in the scaled coordinates, where `P_w` keeps the per-vehicle condition numbers (the reduced-
+//! coordinate `P` would carry the geometric weights, ~1e10 and beyond, as a full P does).
+
+use std::ops::Range;
+use std::time::Instant;
+
+use nalgebra::{Cholesky, DMatrix};
+
+use super::certificate::{
+    similarity, verify, BlockLmi, Certificate, CertificateConfig, CertificateError,
+};
+use super::modes::{upper_block_residual, Reduced};
+use crate::core::Strategy;
+
+/// Largest weight step between consecutive vehicles, as a power of two.
+const MAX_SHIFT: i32 = 60;
+
+/// Per-vehicle LMIs and the scaling search of one block lower-triangular reduced system.
+pub struct Cascade {
+    strategy: Strategy,
+    control_dt: f64,
+    normal: DMatrix<f64>,
+    attacked: DMatrix<f64>,
+    ranges: Vec<Range<usize>>,
+    vehicles: Vec<BlockLmi>,
+    margin: f64,
+}
+
+impl Cascade {
+    /// The cascade for `reduced`, or `None` when it has one block or is not block lower
+    /// triangular (bidirectional topologies): those need the joint LMI.
+    pub fn new(reduced: &Reduced, cfg: &CertificateConfig) -> Option<Self> {
+        let ranges = reduced.block_ranges();
+        if !reduced.per_vehicle
+            || ranges.len() < 2
+            || upper_block_residual(&reduced.normal, &ranges) != 0.0
+            || upper_block_residual(&reduced.attacked, &ranges) != 0.0
+        {
+            return None;
+        }
+        let diag = |m: &DMatrix<f64>, r: &Range<usize>| {
+            m.view((r.start, r.start), (r.len(), r.len())).into_owned()
+        };
+        let vehicles = ranges
+            .iter()
+            .map(|r| {
+                BlockLmi::for_pair(
+                    reduced.strategy,
+                    reduced.control_dt,
+                    diag(&reduced.normal, r),
+                    diag(&reduced.attacked, r),
+                    vec![r.len()],
+                    cfg,
+                )
+            })
+            .collect();
+        Some(Self {
+            strategy: reduced.strategy,
+            control_dt: reduced.control_dt,
+            normal: reduced.normal.clone(),
+            attacked: reduced.attacked.clone(),
+            ranges,
+            vehicles,
+            margin: cfg.cascade_margin,
+        })
+    }
+
+    /// One cascade solve at (gs, ga, mu) (mu = 1: one P for both modes), verified as a whole.
+    pub fn solve(
+        &self,
+        gamma_s: f64,
+        gamma_a: f64,
+        mu: f64,
+    ) -> Result<Certificate, CertificateError> {
+        let start = Instant::now();
+        let t = self.control_dt;
+        let (gs_posed, ga_posed) = (gamma_s + self.margin, gamma_a - self.margin);
+        let solved = self.solve_vehicles(gs_posed, ga_posed, mu)?;
+        let (blocks_s, blocks_a): (Vec<_>, Vec<_>) = solved.into_iter().unzip();
+        let n = self.normal.nrows();
+        let qs = block_diagonal(&blocks_s, n);
+        let qa = block_diagonal(&blocks_a, n);
+        let cs = (-gamma_s * t).exp();
+        let ca = (gamma_a * t).exp();
+        let mut e = vec![0i32; n];
+        let mut base = 0i32;
+        for (v, r) in self.ranges.iter().enumerate().skip(1) {
+            let lead = r.end;
+            let holds = |k: i32, e: &mut [i32]| -> bool {
+                e[r.clone()].fill(base + k);
+                let q = |m: &DMatrix<f64>| {
+                    similarity(&m.view((0, 0), (lead, lead)).into_owned(), &e[..lead])
+                };
+                let sub = |p: &DMatrix<f64>| p.view((0, 0), (lead, lead)).into_owned();
+                decays(&q(&self.normal), &sub(&qs), cs) && decays(&q(&self.attacked), &sub(&qa), ca)
+            };
+            let k = smallest_shift(|k| holds(k, &mut e)).ok_or_else(|| {
+                CertificateError::NotVerified(format!(
+                    "cascade: the couplings into vehicle block {v} are not absorbed by weights up to 2^{MAX_SHIFT}"
+                ))
+            })?;
+            e[r.clone()].fill(base + k);
+            base += k;
+        }
+        let ms_w = similarity(&self.normal, &e);
+        let ma_w = similarity(&self.attacked, &e);
+        let verification = verify(&ms_w, &ma_w, &qs, &qa, gamma_s, gamma_a, mu, t)?;
+        Ok(Certificate {
+            strategy: self.strategy,
+            control_dt: t,
+            gamma_s,
+            gamma_a,
+            mu,
+            delta_star: t,
+            single_p: mu == 1.0,
+            ps: qs,
+            pa: qa,
+            verification,
+            solve_ms: start.elapsed().as_secs_f64() * 1e3,
+            coordinate_scale_log2: e,
+        })
+    }
+}
+
+impl Cascade {
+    /// The per-vehicle LMIs, spread over the available cores (they are independent).
+    fn solve_vehicles(
+        &self,
+        gamma_s: f64,
+        gamma_a: f64,
+        mu: f64,
+    ) -> Result<Vec<(DMatrix<f64>, DMatrix<f64>)>, CertificateError> {
+        let solve = |lmi: &BlockLmi| lmi.solve(gamma_s, gamma_a, mu).map(|c| (c.ps, c.pa));
+        let workers = std::thread::available_parallelism()
+            .map_or(1, |n| n.get())
+            .min(self.vehicles.len());
+        if workers <= 1 {
+            return self.vehicles.iter().map(solve).collect();
+        }
+        let chunk = self.vehicles.len().div_ceil(workers);
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = self
+                .vehicles
+                .chunks(chunk)
+                .map(|part| scope.spawn(move || part.iter().map(solve).collect::<Vec<_>>()))
+                .collect();
+            let mut out = Vec::with_capacity(self.vehicles.len());
+            for h in handles {
+                let part = h.join().map_err(|_| {
+                    CertificateError::NotVerified("a per-vehicle LMI thread panicked".into())
+                })?;
+                for r in part {
+                    out.push(r?);
+                }
+            }
+            Ok(out)
+        })
+    }
+}
+
+/// `diag(blocks)` of total size n.
+fn block_diagonal(blocks: &[DMatrix<f64>], n: usize) -> DMatrix<f64> {
+    let mut out = DMatrix::zeros(n, n);
+    let mut off = 0;
+    for b in blocks {
+        out.view_mut((off, off), b.shape()).copy_from(b);
+        off += b.nrows();
+    }
+    out
+}
+
+/// Quick test of `M' P M < c P` by Cholesky, with a relative allowance for round-off (the
+/// whole certificate is verified properly afterwards).
+fn decays(m: &DMatrix<f64>, p: &DMatrix<f64>, c: f64) -> bool {
+    let gap = p * (c * (1.0 - 1e-9)) - m.transpose() * p * m;
+    Cholesky::new((&gap + gap.transpose()) * 0.5).is_some()
+}
+
+/// Smallest k in [0, MAX_SHIFT] with `holds(k)`, assuming larger k only help (probes 0, 1, 2,
+/// 4, ... then bisects); `None` if even MAX_SHIFT fails.
+fn smallest_shift(mut holds: impl FnMut(i32) -> bool) -> Option<i32> {
+    if holds(0) {
+        return Some(0);
+    }
+    let (mut bad, mut good) = (0, None);
+    let mut k = 1;
+    while k <= MAX_SHIFT {
+        if holds(k) {
+            good = Some(k);
+            break;
+        }
+        bad = k;
+        k = if k * 2 > MAX_SHIFT && k < MAX_SHIFT {
+            MAX_SHIFT
+        } else {
+            k * 2
+        };
+    }
+    let mut good = good?;
+    while good - bad > 1 {
+        let mid = (good + bad) / 2;
+        if holds(mid) {
+            good = mid;
+        } else {
+            bad = mid;
+        }
+    }
+    Some(good)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn smallest_shift_finds_the_threshold() {
+        for threshold in [0, 1, 5, 17, 33, 60] {
+            assert_eq!(smallest_shift(|k| k >= threshold), Some(threshold));
+        }
+        assert_eq!(smallest_shift(|_| false), None);
+    }
+}
