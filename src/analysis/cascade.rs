@@ -30,6 +30,9 @@ use super::certificate::{
 use super::modes::{upper_block_residual, Reduced};
 use crate::core::Strategy;
 
+/// One vehicle's (P_s, P_a).
+type BlockPair = (DMatrix<f64>, DMatrix<f64>);
+
 /// Largest weight step between consecutive vehicles, as a power of two.
 const MAX_SHIFT: i32 = 60;
 
@@ -147,7 +150,7 @@ impl Cascade {
         gamma_s: f64,
         gamma_a: f64,
         mu: f64,
-    ) -> Result<Vec<(DMatrix<f64>, DMatrix<f64>)>, CertificateError> {
+    ) -> Result<Vec<BlockPair>, CertificateError> {
         let solve = |lmi: &BlockLmi| lmi.solve(gamma_s, gamma_a, mu).map(|c| (c.ps, c.pa));
         let workers = std::thread::available_parallelism()
             .map_or(1, |n| n.get())
