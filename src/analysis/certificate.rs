@@ -132,8 +132,29 @@ pub struct CertificateConfig {
 impl Default for CertificateConfig {
     fn default() -> Self {
         Self {
-            grid: vec![(0.5, 1.0), (0.5, 2.0), (0.5, 10.0), (0.8, 10.0), (0.5, 1e3)],
-            bisection_steps: 3,
+            // Single P first (no switching cost: the best at F >= 0.2 when it exists), then
+            // small and large mu; the cascade takes milliseconds per point, the joint LMI
+            // (non-triangular topologies) seconds, and the time budget cuts it short.
+            grid: vec![
+                (0.8, 1.0),
+                (0.5, 1.0),
+                (0.65, 1.0),
+                (0.9, 1.0),
+                (0.35, 1.0),
+                (0.2, 1.0),
+                (0.8, 1.1),
+                (0.65, 1.1),
+                (0.5, 1.1),
+                (0.8, 1.3),
+                (0.65, 1.3),
+                (0.8, 2.0),
+                (0.65, 2.0),
+                (0.5, 2.0),
+                (0.8, 10.0),
+                (0.5, 10.0),
+                (0.5, 1e3),
+            ],
+            bisection_steps: 5,
             rate_slack: 1e-3,
             mu_slack: 1e-3,
             max_condition: 1e8,
@@ -805,8 +826,14 @@ pub fn search(
         .eigenvalues
         .max()
         .sqrt();
-    let ga_cap = (2.0 * ma_norm.ln() / t).max(ga_inf + 1.0) + 1.0;
     let lmi = BlockSolver::new(reduced, cfg);
+    // Pa = I needs at most ga = 2 ln |Ma| / T; a P shared with the normal mode (mu near 1) may
+    // need more, which only the cheap cascade can afford to look for.
+    let ga_cap = (2.0 * ma_norm.ln() / t).max(ga_inf + 1.0)
+        + match lmi {
+            BlockSolver::Cascade(_) => 32.0,
+            BlockSolver::Joint(_) => 1.0,
+        };
     let mut report = SearchReport {
         method: lmi.name(),
         strategy: reduced.strategy,
