@@ -125,6 +125,9 @@ fn write_scenario_file(raw: &ScenarioFile, target: &Path) -> Result<()> {
 /// reads the radar observer, so other strategies get one pole set).
 const CODESIGN_GAIN_BOUNDS: [f64; 3] = [3.0, 6.0, 10.0];
 const CODESIGN_OBSERVER_BOUNDS: [f64; 2] = [3.0, 6.0];
+/// Controller decay targets (1/s; None: the largest the gain bound allows). A slower target
+/// gives a different, less aggressive K inside the same bound.
+const CODESIGN_DECAY_TARGETS: [Option<f64>; 3] = [None, Some(0.25), Some(0.5)];
 const CODESIGN_RADAR_POLES: [[f64; 3]; 2] = [[4.0, 5.0, 6.0], [8.0, 10.0, 12.0]];
 /// Time budget of the certificate search per grid point (s).
 const CODESIGN_POINT_BUDGET_S: f64 = 6.0;
@@ -134,6 +137,8 @@ const CODESIGN_POINT_BUDGET_S: f64 = 6.0;
 struct CoDesignPoint {
     gain_bound: f64,
     observer_gain_bound: f64,
+    /// Controller decay target of the synthesis (None: maximised).
+    decay_target: Option<f64>,
     radar_poles: [f64; 3],
     k: Option<[f64; 3]>,
     g: Option<Vec<[f64; 3]>>,
@@ -177,11 +182,19 @@ fn co_design(
     };
     let mut points: Vec<CoDesignPoint> = Vec::new();
     let mut best: Option<(usize, ScenarioFile)> = None;
-    for &kb in &CODESIGN_GAIN_BOUNDS {
-        for &gb in &CODESIGN_OBSERVER_BOUNDS {
+    let knobs = CODESIGN_GAIN_BOUNDS.iter().flat_map(|&kb| {
+        CODESIGN_OBSERVER_BOUNDS.iter().flat_map(move |&gb| {
+            CODESIGN_DECAY_TARGETS
+                .iter()
+                .map(move |&alpha| (kb, gb, alpha))
+        })
+    });
+    for (kb, gb, alpha_target) in knobs {
+        {
             let cfg = SynthesisConfig {
                 gain_bound: kb,
                 observer_gain_bound: gb,
+                alpha: alpha_target,
                 ..SynthesisConfig::default()
             };
             let gains =
@@ -191,6 +204,7 @@ fn co_design(
                 let mut point = CoDesignPoint {
                     gain_bound: kb,
                     observer_gain_bound: gb,
+                    decay_target: alpha_target,
                     radar_poles: rp,
                     k: None,
                     g: None,
@@ -241,10 +255,13 @@ fn co_design(
                                 );
                             }
                         }
-                        let better = best.as_ref().is_none_or(|(i, _)| {
-                            (point.f_max, point.mean_f_max)
-                                > (points[*i].f_max, points[*i].mean_f_max)
-                        });
+                        // Ties (e.g. every point tolerating every pattern) go to the
+                        // faster certified convergence in normal operation.
+                        let key =
+                            |p: &CoDesignPoint| (p.f_max, p.mean_f_max, p.gamma_s.unwrap_or(0.0));
+                        let better = best
+                            .as_ref()
+                            .is_none_or(|(i, _)| key(&point) > key(&points[*i]));
                         if better && point.f_max > 0.0 {
                             best = Some((points.len(), cand));
                         }
@@ -252,9 +269,11 @@ fn co_design(
                 }
                 point.search_ms = t0.elapsed().as_secs_f64() * 1e3;
                 println!(
-                    "|K| <= {kb:4}, |G| <= {gb:4}, radar poles {rp:?}: f_max({frequency}) = {:.3}, mean f_max {:.3} ({}, {:.1} s)",
+                    "|K| <= {kb:4}, |G| <= {gb:4}, decay {}, radar poles {rp:?}: f_max({frequency}) = {:.3}, mean f_max {:.3}, gs {} ({}, {:.1} s)",
+                    alpha_target.map_or("max".to_string(), |a| format!("{a}")),
                     point.f_max,
                     point.mean_f_max,
+                    point.gamma_s.map_or("-".to_string(), |g| format!("{g:.3}")),
                     point.outcome,
                     point.search_ms / 1e3
                 );
@@ -272,7 +291,7 @@ fn co_design(
             "mode": "maximize_tolerance",
             "strategy": scn.strategy.name(),
             "frequency": frequency,
-            "objective": "largest certified f_max(F) (block-diagonal certificate search per point)",
+            "objective": "largest certified f_max(F), then mean f_max over F = 0.01..1, then the certified normal-mode rate gamma_s (per-vehicle block-diagonal certificate search per point)",
             "point_budget_s": CODESIGN_POINT_BUDGET_S,
             "search_s": total_s,
             "best": best_idx,
@@ -288,11 +307,13 @@ fn co_design(
         Some((i, cand)) => {
             let p = &points[*i];
             println!(
-                "best: |K| <= {}, |G| <= {}, radar poles {:?}: f_max({frequency}) = {:.3}; {} points in {total_s:.1} s; written {}",
+                "best: |K| <= {}, |G| <= {}, decay {}, radar poles {:?}: f_max({frequency}) = {:.3}, gs {}; {} points in {total_s:.1} s; written {}",
                 p.gain_bound,
                 p.observer_gain_bound,
+                p.decay_target.map_or("max".to_string(), |a| format!("{a}")),
                 p.radar_poles,
                 p.f_max,
+                p.gamma_s.map_or("-".to_string(), |g| format!("{g:.3}")),
                 points.len(),
                 path.display()
             );
