@@ -61,8 +61,11 @@ fn co_design_reports_every_point_and_writes_the_best() {
     let text = std::fs::read_to_string(dir.join("out/gains.json")).unwrap_or_default();
     let v: serde_json::Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{e}"));
     let points = v["points"].as_array().cloned().unwrap_or_default();
-    // 3 |K| bounds x 2 |G| bounds, one radar pole set (zero does not read the radar observer).
-    assert_eq!(points.len(), 6, "{text}");
+    // 3 |K| bounds x 2 |G| bounds x 3 decay targets, one radar pole set (zero does not read
+    // the radar observer).
+    assert_eq!(points.len(), 18, "{text}");
+    assert!(points.iter().any(|p| p["decay_target"].is_null()));
+    assert!(points.iter().any(|p| p["decay_target"].as_f64() == Some(0.5)));
     assert_eq!(v["frequency"].as_f64(), Some(0.1));
     let f = |p: &serde_json::Value| p["f_max"].as_f64().unwrap_or(-1.0);
     let best = v["best"]
