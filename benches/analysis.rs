@@ -1,12 +1,14 @@
-//! Criterion benches of the analysis: synthesis for the thesis platoon, one block-diagonal
-//! certificate LMI solve, and the whole certificate search for N = 6 per strategy.
-//! The searches of `predict` and `observer` take ~25 s each (the time budget), so they run
-//! only with `PLATOON_BENCH_ALL=1` (criterion needs at least 10 samples).
-//! N = 10 (the thesis scenario with ten followers): one block-diagonal solve per strategy and
-//! the whole search of `zero`.
+//! Criterion benches of the analysis: synthesis for the thesis platoon, one per-vehicle
+//! block-diagonal certificate solve per strategy (the joint LMI and the cascade, see
+//! `analysis::cascade`), and the whole certificate search for N = 6 per strategy.
+//! The search of `predict` takes ~15 s, so it runs only with `PLATOON_BENCH_ALL=1` (criterion
+//! needs at least 10 samples).
+//! N = 10 (the thesis scenario with ten followers): one cascade solve per strategy and the
+//! whole searches of `zero` and `observer`.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use nalgebra::DMatrix;
+use platoon_emu::analysis::cascade::Cascade;
 use platoon_emu::analysis::certificate::{search, BlockLmi, CertificateConfig};
 use platoon_emu::analysis::modes::{extract, reduce, Reduced};
 use platoon_emu::analysis::synthesis::{plf_h, synthesise, thesis_c, SynthesisConfig};
@@ -59,19 +61,26 @@ fn bench(c: &mut Criterion) {
         return;
     };
     let ccfg = CertificateConfig::default();
-    let mut g = c.benchmark_group("block_diagonal_lmi_solve");
-    g.sample_size(10).measurement_time(Duration::from_secs(10));
     // A feasible point of each strategy (gs, ga, mu) from the CLI's search.
-    for (s, gs, ga, mu) in [
+    let points = [
         (Strategy::Zero, 0.906, 1.0, 10.0),
         (Strategy::Hold, 0.906, 3.0, 10.0),
         (Strategy::Observer, 0.906, 0.19, 10.0),
         (Strategy::Predict, 0.906, 2.0, 10.0),
-    ] {
+    ];
+    let mut g = c.benchmark_group("block_diagonal_lmi_solve");
+    g.sample_size(10).measurement_time(Duration::from_secs(10));
+    for (s, gs, ga, mu) in points {
         let Some(r) = reduced(&base, s) else { continue };
         let lmi = BlockLmi::new(&r, &ccfg);
-        g.bench_with_input(BenchmarkId::from_parameter(s.name()), &lmi, |b, lmi| {
+        g.bench_with_input(BenchmarkId::new("joint", s.name()), &lmi, |b, lmi| {
             b.iter(|| black_box(lmi.solve(gs, ga, mu).ok()))
+        });
+        let Some(cascade) = Cascade::new(&r, &ccfg) else {
+            continue;
+        };
+        g.bench_with_input(BenchmarkId::new("cascade", s.name()), &cascade, |b, c| {
+            b.iter(|| black_box(c.solve(gs, ga, mu).ok()))
         });
     }
     g.finish();
@@ -79,7 +88,7 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("certificate_search_n6");
     g.sample_size(10).measurement_time(Duration::from_secs(30));
     for s in Strategy::ALL {
-        if !all && matches!(s, Strategy::Predict | Strategy::Observer) {
+        if !all && s == Strategy::Predict {
             continue;
         }
         let Some(r) = reduced(&base, s) else { continue };
@@ -94,22 +103,22 @@ fn bench(c: &mut Criterion) {
     };
     let mut g = c.benchmark_group("n10");
     g.sample_size(10).measurement_time(Duration::from_secs(20));
-    for (s, gs, ga, mu) in [
-        (Strategy::Zero, 0.906, 1.0, 10.0),
-        (Strategy::Observer, 0.906, 0.19, 10.0),
-    ] {
+    for (s, gs, ga, mu) in [points[0], points[2]] {
         let Some(r) = reduced(&n10, s) else { continue };
-        let lmi = BlockLmi::new(&r, &ccfg);
+        let Some(cascade) = Cascade::new(&r, &ccfg) else {
+            continue;
+        };
         g.bench_with_input(
-            BenchmarkId::new("block_diagonal_lmi_solve", s.name()),
-            &lmi,
-            |b, lmi| b.iter(|| black_box(lmi.solve(gs, ga, mu).ok())),
+            BenchmarkId::new("cascade_lmi_solve", s.name()),
+            &cascade,
+            |b, c| b.iter(|| black_box(c.solve(gs, ga, mu).ok())),
         );
     }
-    if let Some(r) = reduced(&n10, Strategy::Zero) {
-        g.measurement_time(Duration::from_secs(60));
+    g.measurement_time(Duration::from_secs(60));
+    for s in [Strategy::Zero, Strategy::Observer] {
+        let Some(r) = reduced(&n10, s) else { continue };
         g.bench_with_input(
-            BenchmarkId::new("certificate_search", "zero"),
+            BenchmarkId::new("certificate_search", s.name()),
             &r,
             |b, r| b.iter(|| black_box(search(r, &ccfg).ok())),
         );

@@ -299,6 +299,38 @@ fn single_full_p_holds_on_the_reduced_matrices() {
             "attacked gap {}",
             min_eig(&gap_a)
         );
+        if !block_first {
+            // Full P adds nothing for block lower-triangular pairs: restricted, it certifies
+            // each diagonal block pair at the same rates (the last block by its principal
+            // submatrix, the first through the leading block of P^-1), which is all the
+            // cascade needs (README, "The cascade").
+            let blocks = red.block_ranges();
+            assert_eq!(blocks.len(), 2);
+            let sub = |m: &DMatrix<f64>, r: &std::ops::Range<usize>| {
+                m.view((r.start, r.start), (r.len(), r.len())).into_owned()
+            };
+            let p_inv = p
+                .clone()
+                .try_inverse()
+                .unwrap_or_else(|| panic!("P singular"));
+            let first = sub(&p_inv, &blocks[0])
+                .try_inverse()
+                .unwrap_or_else(|| panic!("block of P^-1 singular"));
+            let last = sub(p, &blocks[1]);
+            for (r, q) in [(&blocks[0], first), (&blocks[1], last)] {
+                certificate::verify(
+                    &sub(ms, r),
+                    &sub(ma, r),
+                    &q,
+                    &q,
+                    c.gamma_s,
+                    c.gamma_a,
+                    1.0,
+                    t,
+                )
+                .unwrap_or_else(|e| panic!("block {r:?}: {e}"));
+            }
+        }
         // Merged into a search report, it is the single P found.
         let mut search = certificate::search(
             &red,

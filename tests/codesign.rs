@@ -65,7 +65,9 @@ fn co_design_reports_every_point_and_writes_the_best() {
     // the radar observer).
     assert_eq!(points.len(), 18, "{text}");
     assert!(points.iter().any(|p| p["decay_target"].is_null()));
-    assert!(points.iter().any(|p| p["decay_target"].as_f64() == Some(0.5)));
+    assert!(points
+        .iter()
+        .any(|p| p["decay_target"].as_f64() == Some(0.5)));
     assert_eq!(v["frequency"].as_f64(), Some(0.1));
     let f = |p: &serde_json::Value| p["f_max"].as_f64().unwrap_or(-1.0);
     let best = v["best"]
