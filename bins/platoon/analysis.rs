@@ -485,11 +485,12 @@ fn tolerance_panel(
 ) -> plot::Panel {
     let mut series: Vec<plot::Series> = results
         .iter()
+        // The union of the verified regions (each certificate holds on its own).
         .map(|(s, a)| plot::Series {
-            label: format!("{} (mu {})", s.name(), a.report.best().mu),
+            label: format!("{} ({} cert.)", s.name(), a.report.certificates.len()),
             points: a
                 .report
-                .boundary(&cfg.frequencies)
+                .envelope(&cfg.frequencies)
                 .iter()
                 .map(|p| (p[0], p[1]))
                 .collect(),
@@ -499,7 +500,7 @@ fn tolerance_panel(
     let (x, y) = (stats.frequency, stats.fraction);
     let (dx, dy) = (0.02, 0.03);
     series.push(plot::Series {
-        label: format!("scenario F={x:.3}, f={y:.2}"),
+        label: format!("scenario ({x:.2}, {y:.2})"),
         points: vec![
             (x - dx, y),
             (x + dx, y),
@@ -509,13 +510,11 @@ fn tolerance_panel(
         ],
     });
     plot::Panel {
-        title: format!(
-            "{}: certified DoS tolerance (admissible below each line)",
-            scn.name
-        ),
+        title: format!("{}: certified DoS tolerance", scn.name),
         x_label: "onset frequency F (1/s)".into(),
-        y_label: "attack fraction f_max".into(),
+        y_label: "attack fraction f (admissible below the line)".into(),
         series,
+        y_range: Some((0.0, 1.0)),
         ..plot::Panel::default()
     }
 }

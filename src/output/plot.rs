@@ -32,6 +32,8 @@ pub struct Panel {
     pub log_y: bool,
     /// Dashed horizontal reference lines `(y, label)`, e.g. the collision threshold.
     pub hlines: Vec<(f64, String)>,
+    /// Fixed y range (e.g. [0, 1] for fractions); None: fitted to the data.
+    pub y_range: Option<(f64, f64)>,
 }
 
 const COLOURS: [&str; 10] = [
@@ -107,6 +109,10 @@ fn bounds(p: &Panel) -> (f64, f64, f64, f64) {
     }
     if x1 <= x0 {
         x1 = x0 + 1.0;
+    }
+    if let Some((lo, hi)) = p.y_range.filter(|(lo, hi)| hi > lo && !p.log_y) {
+        let pad = 0.03 * (hi - lo);
+        return (x0, x1, lo - pad, hi + pad);
     }
     if y1 <= y0 {
         y0 -= 1.0;
@@ -271,6 +277,8 @@ fn x_ticks(out: &mut String, x0: f64, x1: f64, sx: &dyn Fn(f64) -> f64, ph: f64)
 }
 
 fn fmt_tick(v: f64, step: f64) -> String {
+    // A tick at zero reached by accumulating steps can be -1e-17: no "-0.0" labels.
+    let v = if v.abs() < 1e-9 * step { 0.0 } else { v };
     if step >= 1.0 {
         format!("{:.0}", v)
     } else {
