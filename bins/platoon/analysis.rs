@@ -485,12 +485,14 @@ fn tolerance_panel(
 ) -> plot::Panel {
     let mut series: Vec<plot::Series> = results
         .iter()
-        // The union of the verified regions (each certificate holds on its own).
+        // The best certificate's region (the `boundary` campaigns check). The union of all
+        // verified regions (`envelope`) is valid too, but its low-F gains come from mu >> 1
+        // certificates whose decay there is so slow that finite runs do not show it.
         .map(|(s, a)| plot::Series {
-            label: format!("{} ({} cert.)", s.name(), a.report.certificates.len()),
+            label: format!("{} (mu {})", s.name(), a.report.best().mu),
             points: a
                 .report
-                .envelope(&cfg.frequencies)
+                .boundary(&cfg.frequencies)
                 .iter()
                 .map(|p| (p[0], p[1]))
                 .collect(),
