@@ -437,3 +437,77 @@ fn cascade_certificate_maps_back_to_the_reduced_state() {
         .unwrap_or_else(|e| panic!("joint LMI: {e}"));
     assert!(joint.coordinate_scale_log2.is_empty());
 }
+
+/// The certificate along the running system: with the core's own step driving the state (not
+/// the matrices), `V = w' P_mode w` of every verified certificate stays below the bound the
+/// certificate promises step by step: `e^{-gs T}` per normal step, `e^{ga T}` per attacked one,
+/// a factor mu at each mode switch. This is the inequality chain behind the admissible region,
+/// checked on trajectories with DoS windows that are not aligned to the control grid.
+#[test]
+fn certificates_bound_v_along_simulated_runs() {
+    let cfg = CertificateConfig {
+        grid: vec![(0.5, 1.0), (0.8, 2.0), (0.5, 10.0)],
+        bisection_steps: 2,
+        ..CertificateConfig::default()
+    };
+    for s in [Strategy::Zero, Strategy::Predict, Strategy::Observer] {
+        let scn = small(s, "");
+        let model = modes::extract(&scn).unwrap_or_else(|e| panic!("{e}"));
+        let red = modes::reduce(&model).unwrap_or_else(|e| panic!("{e}"));
+        let rep = certificate::search(&red, &cfg).unwrap_or_else(|e| panic!("{s:?}: {e}"));
+        let t = scn.timing.control_dt;
+        for c in &rep.certificates {
+            let scale: Vec<f64> = if c.coordinate_scale_log2.is_empty() {
+                vec![1.0; red.dim()]
+            } else {
+                c.coordinate_scale_log2
+                    .iter()
+                    .map(|&e| 2f64.powi(-e))
+                    .collect()
+            };
+            let v = |r: &DVector<f64>, mode: Mode| {
+                let w = DVector::from_fn(r.len(), |i, _| r[i] * scale[i]);
+                let p = if mode == Mode::Normal { &c.ps } else { &c.pa };
+                (w.transpose() * p * &w)[(0, 0)]
+            };
+            let mut st = CoreState::new(&scn);
+            for _ in 0..2 {
+                st.deliver_scheduled(&scn.attack, t);
+                st.control_step(true);
+            }
+            let state = |st: &CoreState| {
+                red.project(
+                    &modes::pack(&model.layout, st, scn.gap).unwrap_or_else(|e| panic!("{e}")),
+                )
+            };
+            let mut mode = modes::mode_of_step(&scn.attack, 2, t);
+            let v0 = v(&state(&st), mode).ln();
+            let mut bound = 0.0;
+            let mut switches = 0;
+            for k in 2..scn.timing.steps {
+                bound += match mode {
+                    Mode::Normal => -c.gamma_s * t,
+                    Mode::Attacked => c.gamma_a * t,
+                };
+                st.deliver_scheduled(&scn.attack, t);
+                st.control_step(true);
+                let next = modes::mode_of_step(&scn.attack, k + 1, t);
+                if next != mode {
+                    bound += c.mu.ln();
+                    switches += 1;
+                }
+                mode = next;
+                let vk = v(&state(&st), mode).ln();
+                assert!(
+                    vk <= v0 + bound + 1e-6,
+                    "{s:?} (gs {}, ga {}, mu {}) step {k}: ln V - ln V0 = {} > bound {bound}",
+                    c.gamma_s,
+                    c.gamma_a,
+                    c.mu,
+                    vk - v0
+                );
+            }
+            assert_eq!(switches, 4, "two windows: four switches");
+        }
+    }
+}
