@@ -511,3 +511,28 @@ fn certificates_bound_v_along_simulated_runs() {
         }
     }
 }
+
+/// A bidirectional topology does not split by vehicle: one dense block, where an LMI would take
+/// minutes; the search then uses Lyapunov-equation candidates, still verified.
+#[test]
+fn bidirectional_platoon_is_certified_by_lyapunov_candidates() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
+    let mut scn = platoon_emu::config::load_scenario(&path)
+        .unwrap_or_else(|e| panic!("{e}"))
+        .with_strategy(Strategy::Zero);
+    scn.topology = Topology::preset(TopologyKind::Bd, 6).unwrap_or_else(|| unreachable!());
+    let red = modes::reduce(&modes::extract(&scn).unwrap_or_else(|e| panic!("{e}")))
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert!(!red.per_vehicle && red.blocks.len() == 1);
+    let rep =
+        certificate::search(&red, &CertificateConfig::default()).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(rep.method, "lyapunov");
+    let t = red.control_dt;
+    for c in &rep.certificates {
+        let (ms, ma) = (&red.normal, &red.attacked);
+        let gap_s = &c.ps * (-c.gamma_s * t).exp() - ms.transpose() * &c.ps * ms;
+        let gap_a = &c.pa * (c.gamma_a * t).exp() - ma.transpose() * &c.pa * ma;
+        assert!(min_eig(&gap_s) > 0.0 && min_eig(&gap_a) > 0.0);
+    }
+    assert!(rep.best().f_max(0.05) > 0.0);
+}

@@ -542,8 +542,28 @@ pub fn cmd_analyze(
     let cfg = CertificateConfig::default();
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let mut done: Vec<(Strategy, Analysed)> = Vec::new();
+    let mut uncertified: Vec<String> = Vec::new();
     for &s in &strategies {
-        let a = analyse(&scn.with_strategy(s), &file, &cfg, full_p)?;
+        let a = match analyse(&scn.with_strategy(s), &file, &cfg, full_p) {
+            Ok(a) => a,
+            // With several strategies, one that cannot be certified does not hide the others.
+            Err(e)
+                if strategies.len() > 1
+                    && e.downcast_ref::<certificate::CertificateError>()
+                        .is_some_and(|c| {
+                            matches!(
+                                c,
+                                certificate::CertificateError::Uncertifiable { .. }
+                                    | certificate::CertificateError::NormalUnstable { .. }
+                            )
+                        }) =>
+            {
+                println!("{:8} not certified: {e:#}", s.name());
+                uncertified.push(s.name().to_string());
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
         let name = if strategies.len() == 1 {
             "certificate.json".to_string()
         } else {
@@ -584,10 +604,19 @@ pub fn cmd_analyze(
         );
         done.push((s, a));
     }
-    let refs: Vec<(Strategy, &Analysed)> = done.iter().map(|(s, a)| (*s, a)).collect();
-    let svg = plot::render(&[tolerance_panel(&refs, &scn, &cfg)]);
-    let fig = output::write_text(out, "tolerance.svg", &svg)?;
     let signs = output::write_json(out, "sign_check.json", &sign_check_json(&scn)?)?;
-    println!("figure {}; sign check {}", fig.display(), signs.display());
-    Ok(())
+    if !done.is_empty() {
+        let refs: Vec<(Strategy, &Analysed)> = done.iter().map(|(s, a)| (*s, a)).collect();
+        let svg = plot::render(&[tolerance_panel(&refs, &scn, &cfg)]);
+        let fig = output::write_text(out, "tolerance.svg", &svg)?;
+        println!("figure {}; sign check {}", fig.display(), signs.display());
+    }
+    if uncertified.is_empty() {
+        Ok(())
+    } else {
+        anyhow::bail!(
+            "no certificate for {} of {file} (the others are written)",
+            uncertified.join(", ")
+        )
+    }
 }

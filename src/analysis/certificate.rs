@@ -46,6 +46,7 @@ use thiserror::Error;
 
 use super::cascade::Cascade;
 use super::lmi::{LinExpr, LmiError, MatExpr, Problem, SolveOptions, Status, SymVar};
+use super::lyapunov::LyapunovCertificates;
 use super::modes::{Mode, ModesError, Reduced};
 use super::synthesis::eigenvalues;
 use crate::core::Strategy;
@@ -633,6 +634,9 @@ impl BlockLmi {
             blocks,
             options: SolveOptions {
                 max_iter: cfg.max_iter,
+                // One solve never outlasts the search's whole budget (a single dense block,
+                // as for bidirectional topologies, can take minutes).
+                time_limit_s: cfg.time_budget_s,
                 accept_almost_solved: true,
                 ..SolveOptions::default()
             },
@@ -758,13 +762,22 @@ pub enum BlockSolver {
     Joint(BlockLmi),
     /// Per-vehicle LMIs and exact weights (block lower-triangular modes only).
     Cascade(Cascade),
+    /// Lyapunov-equation candidates (one dense block: the LMI would take minutes).
+    Lyapunov(LyapunovCertificates),
 }
+
+/// A single P block larger than this is not posed as an LMI in the search (one interior-point
+/// iteration at n = 36 takes tens of seconds): the Lyapunov candidates are used instead.
+const MAX_DENSE_LMI_BLOCK: usize = 16;
 
 impl BlockSolver {
     /// The cascade when `cfg.cascade` is set and the modes are block lower triangular.
     pub fn new(reduced: &Reduced, cfg: &CertificateConfig) -> Self {
         match cfg.cascade.then(|| Cascade::new(reduced, cfg)).flatten() {
             Some(c) => BlockSolver::Cascade(c),
+            None if reduced.blocks.iter().any(|&b| b > MAX_DENSE_LMI_BLOCK) => {
+                BlockSolver::Lyapunov(LyapunovCertificates::new(reduced, cfg))
+            }
             None => BlockSolver::Joint(BlockLmi::new(reduced, cfg)),
         }
     }
@@ -779,6 +792,7 @@ impl BlockSolver {
         match self {
             BlockSolver::Joint(l) => l.solve(gamma_s, gamma_a, mu),
             BlockSolver::Cascade(c) => c.solve(gamma_s, gamma_a, mu),
+            BlockSolver::Lyapunov(l) => l.solve(gamma_s, gamma_a, mu),
         }
     }
 
@@ -787,6 +801,7 @@ impl BlockSolver {
         match self {
             BlockSolver::Joint(_) => "joint",
             BlockSolver::Cascade(_) => "cascade",
+            BlockSolver::Lyapunov(_) => "lyapunov",
         }
     }
 }
@@ -831,7 +846,7 @@ pub fn search(
     // need more, which only the cheap cascade can afford to look for.
     let ga_cap = (2.0 * ma_norm.ln() / t).max(ga_inf + 1.0)
         + match lmi {
-            BlockSolver::Cascade(_) => 32.0,
+            BlockSolver::Cascade(_) | BlockSolver::Lyapunov(_) => 32.0,
             BlockSolver::Joint(_) => 1.0,
         };
     let mut report = SearchReport {

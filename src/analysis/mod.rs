@@ -5,5 +5,6 @@
 pub mod cascade;
 pub mod certificate;
 pub mod lmi;
+pub mod lyapunov;
 pub mod modes;
 pub mod synthesis;

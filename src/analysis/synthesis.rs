@@ -430,9 +430,75 @@ pub fn eigenvalues(m: &DMatrix<f64>) -> Result<Vec<Complex<f64>>, SynthesisError
     if is_triangular(m) {
         return Ok(m.diagonal().iter().map(|&d| Complex::new(d, 0.0)).collect());
     }
-    let schur = Schur::try_new(m.clone(), f64::EPSILON, MAX_EIG_ITER)
-        .ok_or(SynthesisError::NoConvergence("real Schur decomposition"))?;
-    Ok(schur.complex_eigenvalues().iter().copied().collect())
+    match Schur::try_new(m.clone(), f64::EPSILON, MAX_EIG_ITER) {
+        Some(schur) => Ok(schur.complex_eigenvalues().iter().copied().collect()),
+        // nalgebra's QR iteration stalls on some defective spectra (the Jordan blocks of the
+        // attacked modes of bidirectional topologies); LAPACK's dgeev does not.
+        None => lapack_eigenvalues(m),
+    }
+}
+
+unsafe extern "C" {
+    /// LAPACK's general eigenvalue routine (from the OpenBLAS that build.rs links).
+    fn dgeev_(
+        jobvl: *const std::ffi::c_char,
+        jobvr: *const std::ffi::c_char,
+        n: *const i32,
+        a: *mut f64,
+        lda: *const i32,
+        wr: *mut f64,
+        wi: *mut f64,
+        vl: *mut f64,
+        ldvl: *const i32,
+        vr: *mut f64,
+        ldvr: *const i32,
+        work: *mut f64,
+        lwork: *const i32,
+        info: *mut i32,
+    );
+}
+
+/// Eigenvalues by LAPACK dgeev (no eigenvectors).
+fn lapack_eigenvalues(m: &DMatrix<f64>) -> Result<Vec<Complex<f64>>, SynthesisError> {
+    let failed = || SynthesisError::NoConvergence("eigenvalues (LAPACK dgeev)");
+    let n = i32::try_from(m.nrows()).map_err(|_| failed())?;
+    if m.nrows() != m.ncols() {
+        return Err(failed());
+    }
+    let mut a: Vec<f64> = m.as_slice().to_vec(); // column-major, as LAPACK wants
+    let (mut wr, mut wi) = (vec![0.0; m.nrows()], vec![0.0; m.nrows()]);
+    let mut dummy = [0.0f64; 1];
+    let lwork = 8 * n.max(1);
+    let mut work = vec![0.0; lwork as usize];
+    let (no, one) = (b'N' as std::ffi::c_char, 1i32);
+    let mut info = 0i32;
+    // SAFETY: every buffer has the size dgeev documents for JOBVL = JOBVR = 'N' (work >= 3n).
+    unsafe {
+        dgeev_(
+            &no,
+            &no,
+            &n,
+            a.as_mut_ptr(),
+            &n.max(1),
+            wr.as_mut_ptr(),
+            wi.as_mut_ptr(),
+            dummy.as_mut_ptr(),
+            &one,
+            dummy.as_mut_ptr(),
+            &one,
+            work.as_mut_ptr(),
+            &lwork,
+            &mut info,
+        );
+    }
+    if info != 0 {
+        return Err(failed());
+    }
+    Ok(wr
+        .into_iter()
+        .zip(wi)
+        .map(|(re, im)| Complex::new(re, im))
+        .collect())
 }
 
 /// Eigenvalues of a complex square matrix (diagonal of its complex Schur form).

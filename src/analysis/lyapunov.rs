@@ -1,0 +1,135 @@
+//! Lyapunov-equation certificates: a cheap, SDP-free candidate for reduced systems that do
+//! not split by vehicle (bidirectional topologies), where the block-diagonal LMI is one dense
+//! P and a single interior-point iteration takes tens of seconds at n = 36.
+//!
+//! For posed rates, `Ps` solves `Ms' Ps Ms = cs (Ps - I)` and `Pa` solves
+//! `Ma' Pa Ma = ca (Pa - I)` (`cs = e^{-(gs + slack) T}`, `ca = e^{(ga - slack) T}`; each needs
+//! `rho(M)^2 < c`), i.e. the decay inequalities with a margin of `c I`; mu = 1 uses `Ps` for
+//! both modes. The coupling and everything else is left to [`super::certificate::verify`]:
+//! these are candidates, kept only when they pass. Less tight than an LMI (P is not optimised),
+//! but milliseconds instead of minutes.
+
+use std::time::Instant;
+
+use nalgebra::DMatrix;
+
+use super::certificate::{verify, Certificate, CertificateConfig, CertificateError};
+use super::modes::Reduced;
+use crate::core::Strategy;
+
+/// Doubling steps of the Smith iteration: `A^(2^k)` after k steps, so 2^64 steps of the map.
+const MAX_DOUBLINGS: usize = 64;
+
+/// `P = sum_k (A')^k A^k` for `A = M / sqrt(c)` by Smith's doubling, or `None` when `A` is not
+/// Schur stable (the sum does not settle).
+pub fn discrete_lyapunov(m: &DMatrix<f64>, c: f64) -> Option<DMatrix<f64>> {
+    let n = m.nrows();
+    let mut a = m / c.sqrt();
+    let mut p = DMatrix::<f64>::identity(n, n);
+    for _ in 0..MAX_DOUBLINGS {
+        let next = &p + a.transpose() * &p * &a;
+        a = &a * &a;
+        let settled = (&next - &p).amax() <= 1e-14 * next.amax();
+        p = (&next + next.transpose()) * 0.5;
+        if !p.iter().all(|v| v.is_finite()) || p.amax() > 1e200 {
+            return None;
+        }
+        if settled && a.amax() < 1e-12 {
+            return Some(p);
+        }
+    }
+    None
+}
+
+/// Lyapunov-equation candidates for one reduced system.
+pub struct LyapunovCertificates {
+    strategy: Strategy,
+    control_dt: f64,
+    normal: DMatrix<f64>,
+    attacked: DMatrix<f64>,
+    rate_slack: f64,
+}
+
+impl LyapunovCertificates {
+    /// Candidates for `reduced` with the search's rate slack.
+    pub fn new(reduced: &Reduced, cfg: &CertificateConfig) -> Self {
+        Self {
+            strategy: reduced.strategy,
+            control_dt: reduced.control_dt,
+            normal: reduced.normal.clone(),
+            attacked: reduced.attacked.clone(),
+            rate_slack: cfg.rate_slack,
+        }
+    }
+
+    /// The candidate at (gs, ga, mu), verified.
+    pub fn solve(
+        &self,
+        gamma_s: f64,
+        gamma_a: f64,
+        mu: f64,
+    ) -> Result<Certificate, CertificateError> {
+        let start = Instant::now();
+        let t = self.control_dt;
+        let unstable = |what: &str| {
+            CertificateError::NotVerified(format!(
+                "{what}: the scaled mode is not Schur stable at these rates (no Lyapunov solution)"
+            ))
+        };
+        let ps = discrete_lyapunov(&self.normal, (-(gamma_s + self.rate_slack) * t).exp())
+            .ok_or_else(|| unstable("normal mode"))?;
+        let pa = if mu == 1.0 {
+            ps.clone()
+        } else {
+            discrete_lyapunov(&self.attacked, ((gamma_a - self.rate_slack) * t).exp())
+                .ok_or_else(|| unstable("attacked mode"))?
+        };
+        let verification = verify(
+            &self.normal,
+            &self.attacked,
+            &ps,
+            &pa,
+            gamma_s,
+            gamma_a,
+            mu,
+            t,
+        )?;
+        Ok(Certificate {
+            strategy: self.strategy,
+            control_dt: t,
+            gamma_s,
+            gamma_a,
+            mu,
+            delta_star: t,
+            single_p: mu == 1.0,
+            ps,
+            pa,
+            verification,
+            solve_ms: start.elapsed().as_secs_f64() * 1e3,
+            coordinate_scale_log2: Vec::new(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn smith_doubling_solves_the_equation() {
+        for diag in [[0.9, 0.7, 0.6], [0.9, 0.95, 0.8]] {
+            let m = DMatrix::from_row_slice(
+                3,
+                3,
+                &[diag[0], 0.2, 0.0, 0.0, diag[1], 0.1, 0.02, 0.0, diag[2]],
+            );
+            let c = 0.99;
+            let p = discrete_lyapunov(&m, c).unwrap_or_else(|| panic!("stable: {m}"));
+            // M' P M = c (P - I)
+            let resid = m.transpose() * &p * &m - (&p - DMatrix::identity(3, 3)) * c;
+            assert!(resid.amax() < 1e-10 * p.amax(), "{resid}");
+        }
+        let unstable = DMatrix::from_row_slice(2, 2, &[1.0, 0.1, 0.0, 0.5]);
+        assert!(discrete_lyapunov(&unstable, 0.999).is_none());
+    }
+}
