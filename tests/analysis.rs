@@ -536,3 +536,96 @@ fn bidirectional_platoon_is_certified_by_lyapunov_candidates() {
     }
     assert!(rep.best().f_max(0.05) > 0.0);
 }
+
+/// What `platoon analyze` exports holds on its own: every inequality re-checked from the JSON
+/// matrices alone (as an outside reviewer would), the keys the issue names, the boundary
+/// covering F = 0.01 .. 1, and the figure.
+#[test]
+fn exported_certificate_rechecks_from_the_json_alone() {
+    let dir = std::env::temp_dir().join(format!("pe-analyze-{}", std::process::id()));
+    let cfg = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_platoon"))
+        .arg("analyze")
+        .arg(&cfg)
+        .args(["--strategy", "zero,observer", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap_or_else(|e| panic!("{e}"));
+    let cleanup = || {
+        let _ = std::fs::remove_dir_all(&dir);
+    };
+    if !out.status.success() {
+        cleanup();
+        panic!("{}", String::from_utf8_lossy(&out.stderr));
+    }
+    let matrix = |v: &serde_json::Value| -> DMatrix<f64> {
+        let rows = v.as_array().cloned().unwrap_or_default();
+        let n = rows.len();
+        DMatrix::from_fn(n, n, |i, j| rows[i][j].as_f64().unwrap_or(f64::NAN))
+    };
+    let mut results = Vec::new();
+    for s in ["zero", "observer"] {
+        let text =
+            std::fs::read_to_string(dir.join(format!("certificate_{s}.json"))).unwrap_or_default();
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
+        for key in [
+            "strategy",
+            "control_dt",
+            "gamma_s",
+            "gamma_a",
+            "mu",
+            "delta_star",
+            "max_fraction",
+            "boundary",
+            "Ms",
+            "Ma",
+            "Ps",
+            "Pa",
+        ] {
+            assert!(!v[key].is_null(), "{s}: key {key} missing");
+        }
+        let num = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+        let (t, gs, ga, mu) = (num("control_dt"), num("gamma_s"), num("gamma_a"), num("mu"));
+        let (ms, ma, ps, pa) = (
+            matrix(&v["Ms"]),
+            matrix(&v["Ma"]),
+            matrix(&v["Ps"]),
+            matrix(&v["Pa"]),
+        );
+        // Relative margin: the smallest eigenvalue of each gap against the largest of P.
+        let rel = |gap: DMatrix<f64>, p: &DMatrix<f64>| min_eig(&gap) / p.amax();
+        let margins = [
+            rel(&ps * (-gs * t).exp() - ms.transpose() * &ps * &ms, &ps),
+            rel(&pa * (ga * t).exp() - ma.transpose() * &pa * &ma, &pa),
+            rel(&pa * mu - &ps, &ps),
+            rel(&ps * mu - &pa, &pa),
+            min_eig(&ps) / ps.amax(),
+        ];
+        let b = v["boundary"].as_array().cloned().unwrap_or_default();
+        let fs: Vec<f64> = b
+            .iter()
+            .map(|p| p[0].as_f64().unwrap_or(f64::NAN))
+            .collect();
+        results.push((s, margins, fs, v["gamma_a"].as_f64(), v["mu"].as_f64()));
+    }
+    let svg = dir.join("tolerance.svg").exists();
+    cleanup();
+    assert!(svg, "tolerance.svg not written");
+    for (s, margins, fs, ga, mu) in results {
+        // The coupling gaps are 0 for a single P (mu = 1): allow round-off there only.
+        assert!(
+            margins[0] > 1e-9 && margins[1] > 1e-9,
+            "{s}: decay margins {margins:?}"
+        );
+        assert!(
+            margins[2] > -1e-12 && margins[3] > -1e-12,
+            "{s}: coupling {margins:?}"
+        );
+        assert!(margins[4] > 0.0, "{s}: P not positive definite");
+        assert!(fs.first().is_some_and(|&f| f <= 0.01) && fs.last().is_some_and(|&f| f >= 1.0));
+        if s == "observer" {
+            assert_eq!(mu, Some(1.0));
+            assert!(ga.is_some_and(|g| g < 0.0));
+        }
+    }
+}
