@@ -24,9 +24,7 @@ use std::time::Instant;
 
 use nalgebra::{Cholesky, DMatrix};
 
-use super::certificate::{
-    similarity, verify, BlockLmi, Certificate, CertificateConfig, CertificateError,
-};
+use super::certificate::{similarity, BlockLmi, Certificate, CertificateConfig, CertificateError};
 use super::modes::{upper_block_residual, Reduced};
 use crate::core::Strategy;
 
@@ -125,21 +123,15 @@ impl Cascade {
         }
         let ms_w = similarity(&self.normal, &e);
         let ma_w = similarity(&self.attacked, &e);
-        let verification = verify(&ms_w, &ma_w, &qs, &qa, gamma_s, gamma_a, mu, t)?;
-        Ok(Certificate {
-            strategy: self.strategy,
-            control_dt: t,
-            gamma_s,
-            gamma_a,
-            mu,
-            delta_star: t,
-            single_p: mu == 1.0,
-            ps: qs,
-            pa: qa,
-            verification,
-            solve_ms: start.elapsed().as_secs_f64() * 1e3,
-            coordinate_scale_log2: e,
-        })
+        Certificate::verified(
+            self.strategy,
+            t,
+            (&ms_w, &ma_w),
+            (qs, qa),
+            (gamma_s, gamma_a, mu),
+            start,
+            e,
+        )
     }
 }
 

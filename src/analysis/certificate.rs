@@ -275,6 +275,35 @@ pub struct Certificate {
 }
 
 impl Certificate {
+    /// Verifies `(ps, pa)` on the mode pair `modes` (given in the coordinates
+    /// `coordinate_scale_log2` names) at `rates` = (gs, ga, mu) and wraps the result; `start` is
+    /// when the solve began (for `solve_ms`).
+    pub fn verified(
+        strategy: Strategy,
+        control_dt: f64,
+        modes: (&DMatrix<f64>, &DMatrix<f64>),
+        (ps, pa): (DMatrix<f64>, DMatrix<f64>),
+        (gamma_s, gamma_a, mu): (f64, f64, f64),
+        start: Instant,
+        coordinate_scale_log2: Vec<i32>,
+    ) -> Result<Self, CertificateError> {
+        let verification = verify(modes.0, modes.1, &ps, &pa, gamma_s, gamma_a, mu, control_dt)?;
+        Ok(Certificate {
+            strategy,
+            control_dt,
+            gamma_s,
+            gamma_a,
+            mu,
+            delta_star: control_dt,
+            single_p: mu == 1.0,
+            ps,
+            pa,
+            verification,
+            solve_ms: start.elapsed().as_secs_f64() * 1e3,
+            coordinate_scale_log2,
+        })
+    }
+
     /// A reduced-coordinate mode matrix in this certificate's coordinates.
     pub fn in_coordinates(&self, m: &DMatrix<f64>) -> DMatrix<f64> {
         if self.coordinate_scale_log2.is_empty() {
@@ -727,32 +756,15 @@ impl BlockLmi {
                 sol.status, sol.stats
             );
         }
-        let ps_v = sol.eval(&ps)?;
-        let pa_v = sol.eval(&pa)?;
-        let verification = verify(
-            &self.normal,
-            &self.attacked,
-            &ps_v,
-            &pa_v,
-            gamma_s,
-            gamma_a,
-            mu,
+        Certificate::verified(
+            self.strategy,
             t,
-        )?;
-        Ok(Certificate {
-            strategy: self.strategy,
-            control_dt: t,
-            gamma_s,
-            gamma_a,
-            mu,
-            delta_star: t,
-            single_p: single,
-            ps: ps_v,
-            pa: pa_v,
-            verification,
-            solve_ms: start.elapsed().as_secs_f64() * 1e3,
-            coordinate_scale_log2: Vec::new(),
-        })
+            (&self.normal, &self.attacked),
+            (sol.eval(&ps)?, sol.eval(&pa)?),
+            (gamma_s, gamma_a, mu),
+            start,
+            Vec::new(),
+        )
     }
 }
 

@@ -13,7 +13,7 @@ use std::time::Instant;
 
 use nalgebra::DMatrix;
 
-use super::certificate::{verify, Certificate, CertificateConfig, CertificateError};
+use super::certificate::{Certificate, CertificateConfig, CertificateError};
 use super::modes::Reduced;
 use crate::core::Strategy;
 
@@ -84,30 +84,15 @@ impl LyapunovCertificates {
             discrete_lyapunov(&self.attacked, ((gamma_a - self.rate_slack) * t).exp())
                 .ok_or_else(|| unstable("attacked mode"))?
         };
-        let verification = verify(
-            &self.normal,
-            &self.attacked,
-            &ps,
-            &pa,
-            gamma_s,
-            gamma_a,
-            mu,
+        Certificate::verified(
+            self.strategy,
             t,
-        )?;
-        Ok(Certificate {
-            strategy: self.strategy,
-            control_dt: t,
-            gamma_s,
-            gamma_a,
-            mu,
-            delta_star: t,
-            single_p: mu == 1.0,
-            ps,
-            pa,
-            verification,
-            solve_ms: start.elapsed().as_secs_f64() * 1e3,
-            coordinate_scale_log2: Vec::new(),
-        })
+            (&self.normal, &self.attacked),
+            (ps, pa),
+            (gamma_s, gamma_a, mu),
+            start,
+            Vec::new(),
+        )
     }
 }
 
