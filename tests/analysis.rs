@@ -254,7 +254,7 @@ fn certificates_hold_on_their_matrices() {
 }
 
 /// The single full-P attempt (mu = 1): both structures, every solve recorded, and what it
-/// returns holds on the reduced matrices themselves (P mapped back from the balanced pair).
+/// returns holds on the (exactly) balanced reduced matrices it is stated in.
 #[test]
 fn single_full_p_holds_on_the_reduced_matrices() {
     let mut scn = small(Strategy::Observer, "");
@@ -284,7 +284,13 @@ fn single_full_p_holds_on_the_reduced_matrices() {
             .certificate
             .unwrap_or_else(|| panic!("no single P for N = 2: {:?}", rep.attempts));
         assert!(c.single_p && c.mu == 1.0 && c.ps == c.pa);
-        let (ms, ma, p) = (&red.normal, &red.attacked, &c.ps);
+        // Stated in the balanced coordinates it was verified in.
+        assert_eq!(c.coordinate_scale_log2, rep.balancing_log2);
+        let (ms, ma, p) = (
+            &c.in_coordinates(&red.normal),
+            &c.in_coordinates(&red.attacked),
+            &c.ps,
+        );
         let gap_s = p * (-c.gamma_s * t).exp() - ms.transpose() * p * ms;
         let gap_a = p * (c.gamma_a * t).exp() - ma.transpose() * p * ma;
         let scale = p.amax();

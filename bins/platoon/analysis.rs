@@ -429,7 +429,7 @@ fn certificate_json(scn: &Scenario, a: &Analysed, cfg: &CertificateConfig) -> se
         "rho_attacked": rep.rho_attacked,
         "gamma_s_sup": rep.gamma_s_sup,
         "gamma_a_inf": rep.gamma_a_inf,
-        "p_structure": if best.single_p && a.full_p.as_ref().is_some_and(|f| f.certificate.is_some()) {
+        "p_structure": if a.full_p.as_ref().and_then(|f| f.certificate.as_ref()) == Some(best) {
             "dense (single full P, verified on the exactly balanced pair)"
         } else {
             "per-vehicle block diagonal"

@@ -33,6 +33,9 @@ type BlockPair = (DMatrix<f64>, DMatrix<f64>);
 
 /// Largest weight step between consecutive vehicles, as a power of two.
 const MAX_SHIFT: i32 = 60;
+/// Largest total weight: beyond ~2^1000 between two blocks the scaled couplings would round
+/// away (or overflow), and the similarity would no longer be exact.
+const MAX_TOTAL_SHIFT: i32 = 900;
 
 /// Per-vehicle LMIs and the scaling search of one block lower-triangular reduced system.
 pub struct Cascade {
@@ -120,6 +123,11 @@ impl Cascade {
             })?;
             e[r.clone()].fill(base + k);
             base += k;
+            if base > MAX_TOTAL_SHIFT {
+                return Err(CertificateError::NotVerified(format!(
+                    "cascade: weights reach 2^{base} at vehicle block {v} (more than 2^{MAX_TOTAL_SHIFT} would not be exact)"
+                )));
+            }
         }
         let ms_w = similarity(&self.normal, &e);
         let ma_w = similarity(&self.attacked, &e);
@@ -157,9 +165,11 @@ impl Cascade {
                 .chunks(chunk)
                 .map(|part| scope.spawn(move || part.iter().map(solve).collect::<Vec<_>>()))
                 .collect();
+            // Join every thread before looking at any result.
+            let parts: Vec<_> = handles.into_iter().map(|h| h.join()).collect();
             let mut out = Vec::with_capacity(self.vehicles.len());
-            for h in handles {
-                let part = h.join().map_err(|_| {
+            for part in parts {
+                let part = part.map_err(|_| {
                     CertificateError::NotVerified("a per-vehicle LMI thread panicked".into())
                 })?;
                 for r in part {
@@ -182,10 +192,15 @@ fn block_diagonal(blocks: &[DMatrix<f64>], n: usize) -> DMatrix<f64> {
     out
 }
 
-/// Quick test of `M' P M < c P` by Cholesky, with a relative allowance for round-off (the
-/// whole certificate is verified properly afterwards).
+/// Relative room the scaling search leaves below each rate, larger than the round-off
+/// allowance of the final [`super::certificate::verify`] (~1e-8 at n = 54), so that a weight
+/// the search accepts also passes there.
+const SEARCH_ROOM: f64 = 1e-6;
+
+/// Quick test of `M' P M < c (1 - SEARCH_ROOM) P` by Cholesky (the whole certificate is
+/// verified properly afterwards).
 fn decays(m: &DMatrix<f64>, p: &DMatrix<f64>, c: f64) -> bool {
-    let gap = p * (c * (1.0 - 1e-9)) - m.transpose() * p * m;
+    let gap = p * (c * (1.0 - SEARCH_ROOM)) - m.transpose() * p * m;
     Cholesky::new((&gap + gap.transpose()) * 0.5).is_some()
 }
 

@@ -258,7 +258,7 @@ pub struct Certificate {
     pub delta_star: f64,
     /// One P for both modes.
     pub single_p: bool,
-    /// `P_s` (reduced coordinates).
+    /// `P_s` (in the coordinates of `coordinate_scale_log2`).
     #[serde(skip)]
     pub ps: DMatrix<f64>,
     /// `P_a`.
@@ -572,10 +572,15 @@ pub fn verify(
             "attacked mode: ratio {attacked_ratio:.9} + allowance {allowance:e} > exp(ga T) = {ca:.9}"
         )));
     }
-    if mu_needed > mu * (1.0 + allowance) {
-        return Err(CertificateError::NotVerified(format!(
-            "coupling: needs mu {mu_needed:.9}, posed {mu}"
-        )));
+    // One P for both modes couples with mu = 1 exactly; two must leave room for round-off.
+    if ps != pa {
+        if mu_needed * (1.0 + allowance) > mu {
+            return Err(CertificateError::NotVerified(format!(
+                "coupling: needs mu {mu_needed:.9} (+ allowance {allowance:e}), posed {mu}"
+            )));
+        }
+        chol(&(pa * mu - ps), "mu Pa - Ps")?;
+        chol(&(ps * mu - pa), "mu Ps - Pa")?;
     }
     // Direct forms by Cholesky, too.
     let gap_s = ps * cs - &qs;
@@ -964,11 +969,7 @@ pub fn search(
             },
         });
     }
-    let score =
-        |c: &Certificate| -> f64 { cfg.frequencies.iter().map(|&f| c.f_max(f)).sum::<f64>() };
-    report.best = (0..report.certificates.len())
-        .max_by(|&a, &b| score(&report.certificates[a]).total_cmp(&score(&report.certificates[b])))
-        .unwrap_or(0);
+    report.best = widest(&report.certificates, &cfg.frequencies);
     Ok(report)
 }
 
@@ -1113,7 +1114,7 @@ fn full_p_solve(
 
 /// Single full-P attempt (mu = 1): the targets of `fcfg` in order, then bisection on ga below the
 /// first verified one. Certificates are verified on the (exactly) balanced pair; the P reported
-/// is mapped back to the reduced coordinates (`P = D^-1 Pb D^-1`).
+/// is stated in the balanced coordinates (`coordinate_scale_log2` = the balancing exponents).
 pub fn single_p_full(
     reduced: &Reduced,
     cfg: &CertificateConfig,
@@ -1179,9 +1180,9 @@ pub fn single_p_full(
             let solve_ms = t0.elapsed().as_secs_f64() * 1e3;
             let (out, cert) = match res {
                 Ok((pb, verification)) => {
-                    let back = DMatrix::from_fn(pb.nrows(), pb.ncols(), |i, j| {
-                        pb[(i, j)] * 2f64.powi(-e[i] - e[j])
-                    });
+                    // Stated in the balanced coordinates it was verified in (like the
+                    // cascade's): the reduced-coordinate P = D^-1 Pb D^-1 is just as valid but
+                    // far worse conditioned for anyone re-checking it.
                     let c = Certificate {
                         strategy: reduced.strategy,
                         control_dt: t,
@@ -1190,11 +1191,11 @@ pub fn single_p_full(
                         mu: 1.0,
                         delta_star: t,
                         single_p: true,
-                        ps: back.clone(),
-                        pa: back,
+                        ps: pb.clone(),
+                        pa: pb,
                         verification,
                         solve_ms,
-                        coordinate_scale_log2: Vec::new(),
+                        coordinate_scale_log2: e.clone(),
                     };
                     ("verified".to_string(), Some(c))
                 }
@@ -1241,18 +1242,26 @@ pub fn single_p_full(
     Ok(report)
 }
 
+/// Index of the certificate with the largest summed f_max over `frequencies`; on ties the
+/// earlier one (the cheaper structure, tried first).
+fn widest(certificates: &[Certificate], frequencies: &[f64]) -> usize {
+    let score = |c: &Certificate| -> f64 { frequencies.iter().map(|&f| c.f_max(f)).sum() };
+    let mut best = 0;
+    for (i, c) in certificates.iter().enumerate() {
+        if score(c) > score(&certificates[best]) {
+            best = i;
+        }
+    }
+    best
+}
+
 /// Adds a verified full-P certificate to a block-diagonal search report (and re-picks the
 /// best), so that `single_p_found` says whether any mu = 1 certificate was verified.
 pub fn merge_full_p(report: &mut SearchReport, full: &FullPReport, frequencies: &[f64]) {
     if let Some(c) = &full.certificate {
         report.certificates.push(c.clone());
         report.single_p_found = true;
-        let score = |c: &Certificate| -> f64 { frequencies.iter().map(|&f| c.f_max(f)).sum() };
-        report.best = (0..report.certificates.len())
-            .max_by(|&a, &b| {
-                score(&report.certificates[a]).total_cmp(&score(&report.certificates[b]))
-            })
-            .unwrap_or(0);
+        report.best = widest(&report.certificates, frequencies);
     }
 }
 

@@ -84,21 +84,52 @@ impl LyapunovCertificates {
             discrete_lyapunov(&self.attacked, ((gamma_a - self.rate_slack) * t).exp())
                 .ok_or_else(|| unstable("attacked mode"))?
         };
-        Certificate::verified(
-            self.strategy,
-            t,
-            (&self.normal, &self.attacked),
-            (ps, pa),
-            (gamma_s, gamma_a, mu),
-            start,
-            Vec::new(),
-        )
+        let certify = |mu: f64, ps: DMatrix<f64>, pa: DMatrix<f64>| {
+            Certificate::verified(
+                self.strategy,
+                t,
+                (&self.normal, &self.attacked),
+                (ps, pa),
+                (gamma_s, gamma_a, mu),
+                start,
+                Vec::new(),
+            )
+        };
+        let c = certify(mu, ps.clone(), pa.clone())?;
+        if c.single_p {
+            return Ok(c);
+        }
+        // Nothing optimised the coupling: report what these P need (rounded up to four
+        // significant digits) rather than the grid's mu, which only bounds it.
+        let v = &c.verification;
+        let tight = round_up(v.mu_needed * (1.0 + v.allowance) * (1.0 + 1e-9));
+        if tight < mu {
+            if let Ok(t) = certify(tight, ps, pa) {
+                return Ok(t);
+            }
+        }
+        Ok(c)
     }
+}
+
+/// x rounded up to four significant digits (printed short: the nearest double to the
+/// decimal; the caller re-verifies with it).
+fn round_up(x: f64) -> f64 {
+    let unit = 10f64.powi(x.abs().log10().floor() as i32 - 3);
+    let up = (x / unit).ceil() * unit;
+    format!("{up:.3e}").parse().unwrap_or(up)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn round_up_keeps_four_digits_and_never_rounds_down() {
+        assert_eq!(round_up(1.0), 1.0);
+        assert_eq!(round_up(986.01), 986.1);
+        assert!(round_up(1.234_51) >= 1.234_51 && round_up(1.234_51) <= 1.2351);
+    }
 
     #[test]
     fn smith_doubling_solves_the_equation() {
