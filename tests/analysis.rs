@@ -444,11 +444,76 @@ fn cascade_certificate_maps_back_to_the_reduced_state() {
     assert!(joint.coordinate_scale_log2.is_empty());
 }
 
-/// The certificate along the running system: with the core's own step driving the state (not
-/// the matrices), `V = w' P_mode w` of every verified certificate stays below the bound the
-/// certificate promises step by step: `e^{-gs T}` per normal step, `e^{ga T}` per attacked one,
-/// a factor mu at each mode switch. This is the inequality chain behind the admissible region,
-/// checked on trajectories with DoS windows that are not aligned to the control grid.
+/// Drives the core's own step over `steps` control steps under `scn.attack` and checks that
+/// `V = w' P_mode w` of `c` stays below the certificate's step-by-step bound: `e^{-gs T}` per
+/// normal step, `e^{ga T}` per attacked one, a factor mu at each mode switch (the inequality
+/// chain behind the admissible region), until V has fallen by e^30. Returns the number of
+/// switches seen and ln V_last - ln V_0.
+fn check_v_bound(
+    scn: &Scenario,
+    model: &modes::ModeModel,
+    red: &modes::Reduced,
+    c: &certificate::Certificate,
+    steps: u64,
+) -> (usize, f64) {
+    let t = scn.timing.control_dt;
+    let scale: Vec<f64> = if c.coordinate_scale_log2.is_empty() {
+        vec![1.0; red.dim()]
+    } else {
+        c.coordinate_scale_log2
+            .iter()
+            .map(|&e| 2f64.powi(-e))
+            .collect()
+    };
+    let v = |r: &DVector<f64>, mode: Mode| {
+        let w = DVector::from_fn(r.len(), |i, _| r[i] * scale[i]);
+        let p = if mode == Mode::Normal { &c.ps } else { &c.pa };
+        (w.transpose() * p * &w)[(0, 0)]
+    };
+    let state = |st: &CoreState| {
+        red.project(&modes::pack(&model.layout, st, scn.gap).unwrap_or_else(|e| panic!("{e}")))
+    };
+    let mut st = CoreState::new(scn);
+    for _ in 0..2 {
+        st.deliver_scheduled(&scn.attack, t);
+        st.control_step(true);
+    }
+    let mut mode = modes::mode_of_step(&scn.attack, 2, t);
+    let v0 = v(&state(&st), mode).ln();
+    let (mut bound, mut switches, mut last) = (0.0, 0, 0.0);
+    for k in 2..steps {
+        bound += match mode {
+            Mode::Normal => -c.gamma_s * t,
+            Mode::Attacked => c.gamma_a * t,
+        };
+        st.deliver_scheduled(&scn.attack, t);
+        st.control_step(true);
+        let next = modes::mode_of_step(&scn.attack, k + 1, t);
+        if next != mode {
+            bound += c.mu.ln();
+            switches += 1;
+        }
+        mode = next;
+        last = v(&state(&st), mode).ln() - v0;
+        if last < -30.0 {
+            // V has fallen by e^30 (the state by ~3e6): below this, round-off in the state
+            // (positions of ~1e3 m) dominates what is left.
+            break;
+        }
+        assert!(
+            last <= bound + 1e-6,
+            "{:?} (gs {}, ga {}, mu {}) step {k}: ln V - ln V0 = {last} > bound {bound}",
+            scn.strategy,
+            c.gamma_s,
+            c.gamma_a,
+            c.mu
+        );
+    }
+    (switches, last)
+}
+
+/// The certificate along the running system, with DoS windows that are not aligned to the
+/// control grid: every verified certificate of the search bounds V step by step.
 #[test]
 fn certificates_bound_v_along_simulated_runs() {
     let cfg = CertificateConfig {
@@ -461,60 +526,65 @@ fn certificates_bound_v_along_simulated_runs() {
         let model = modes::extract(&scn).unwrap_or_else(|e| panic!("{e}"));
         let red = modes::reduce(&model).unwrap_or_else(|e| panic!("{e}"));
         let rep = certificate::search(&red, &cfg).unwrap_or_else(|e| panic!("{s:?}: {e}"));
-        let t = scn.timing.control_dt;
         for c in &rep.certificates {
-            let scale: Vec<f64> = if c.coordinate_scale_log2.is_empty() {
-                vec![1.0; red.dim()]
-            } else {
-                c.coordinate_scale_log2
-                    .iter()
-                    .map(|&e| 2f64.powi(-e))
-                    .collect()
-            };
-            let v = |r: &DVector<f64>, mode: Mode| {
-                let w = DVector::from_fn(r.len(), |i, _| r[i] * scale[i]);
-                let p = if mode == Mode::Normal { &c.ps } else { &c.pa };
-                (w.transpose() * p * &w)[(0, 0)]
-            };
-            let mut st = CoreState::new(&scn);
-            for _ in 0..2 {
-                st.deliver_scheduled(&scn.attack, t);
-                st.control_step(true);
-            }
-            let state = |st: &CoreState| {
-                red.project(
-                    &modes::pack(&model.layout, st, scn.gap).unwrap_or_else(|e| panic!("{e}")),
-                )
-            };
-            let mut mode = modes::mode_of_step(&scn.attack, 2, t);
-            let v0 = v(&state(&st), mode).ln();
-            let mut bound = 0.0;
-            let mut switches = 0;
-            for k in 2..scn.timing.steps {
-                bound += match mode {
-                    Mode::Normal => -c.gamma_s * t,
-                    Mode::Attacked => c.gamma_a * t,
-                };
-                st.deliver_scheduled(&scn.attack, t);
-                st.control_step(true);
-                let next = modes::mode_of_step(&scn.attack, k + 1, t);
-                if next != mode {
-                    bound += c.mu.ln();
-                    switches += 1;
-                }
-                mode = next;
-                let vk = v(&state(&st), mode).ln();
-                assert!(
-                    vk <= v0 + bound + 1e-6,
-                    "{s:?} (gs {}, ga {}, mu {}) step {k}: ln V - ln V0 = {} > bound {bound}",
-                    c.gamma_s,
-                    c.gamma_a,
-                    c.mu,
-                    vk - v0
-                );
-            }
+            let (switches, _) = check_v_bound(&scn, &model, &red, c, scn.timing.steps);
             assert_eq!(switches, 4, "two windows: four switches");
         }
+    }
+}
+
+/// The thesis platoon (6 followers, leader cruising) under long random DoS inside each
+/// strategy's certified region, 80 s: V stays under the certificate's bound at every step and
+/// ends far below where it started. (Campaign runs judge convergence at a fixed time instead,
+/// which slow decay near the boundary can miss: README, "Attack campaigns".)
+#[test]
+fn thesis_platoon_v_bound_under_long_random_dos() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
+    let base = platoon_emu::config::load_scenario(&path).unwrap_or_else(|e| panic!("{e}"));
+    let cfg = CertificateConfig {
+        grid: vec![(0.8, 1.0)],
+        bisection_steps: 5,
+        ..CertificateConfig::default()
+    };
+    let steps = 8000; // 80 s
+    for (s, frequency, fraction) in [
+        (Strategy::Zero, 0.2, 0.4),
+        (Strategy::Predict, 0.1, 0.65),
+        (Strategy::Observer, 0.3, 0.9),
+    ] {
+        let mut scn = modes::linearisation_scenario(&base.with_strategy(s));
+        scn.attack = platoon_emu::core::DosSchedule {
+            windows: platoon_emu::core::RandomSpec {
+                frequency,
+                fraction,
+                eta: 2.0,
+                t0: 2.0 * fraction / frequency,
+                jitter: 0.5,
+                seed: 11,
+                start: 0.0,
+                stop: steps as f64 * scn.timing.control_dt,
+                grid: scn.timing.control_dt,
+            }
+            .windows(),
+            ..platoon_emu::core::DosSchedule::none()
+        };
+        let model = modes::extract(&scn).unwrap_or_else(|e| panic!("{e}"));
+        let red = modes::reduce(&model).unwrap_or_else(|e| panic!("{e}"));
+        let rep = certificate::search(&red, &cfg).unwrap_or_else(|e| panic!("{s:?}: {e}"));
+        let c = rep.best();
+        let stats = scn.attack.stats(steps as f64 * scn.timing.control_dt);
+        assert!(
+            c.admissible(stats.frequency, stats.fraction),
+            "{s:?}: realised F {} f {} outside (gs {}, ga {}, mu {})",
+            stats.frequency,
+            stats.fraction,
+            c.gamma_s,
+            c.gamma_a,
+            c.mu
+        );
+        let (switches, drop) = check_v_bound(&scn, &model, &red, c, steps);
+        assert!(switches >= 4, "{s:?}: only {switches} switches");
+        assert!(drop < -5.0, "{s:?}: ln V fell by only {drop}");
     }
 }
 
