@@ -50,7 +50,7 @@ pub struct Cascade {
 
 impl Cascade {
     /// The cascade for `reduced`, or `None` when it has one block or is not block lower
-    /// triangular (bidirectional topologies): those need the joint LMI.
+    /// triangular (bidirectional topologies): those go to the joint LMI or Lyapunov candidates.
     pub fn new(reduced: &Reduced, cfg: &CertificateConfig) -> Option<Self> {
         let ranges = reduced.block_ranges();
         if !reduced.per_vehicle
