@@ -46,6 +46,19 @@ const ML: f64 = 70.0;
 const MR: f64 = 170.0;
 const MT: f64 = 36.0;
 const MB: f64 = 52.0;
+/// Plot area width and height inside a panel.
+const PW: f64 = W - ML - MR;
+const PH: f64 = H - MT - MB;
+
+/// The bold title centred over the plot area of the panel at `ox`.
+fn title(out: &mut String, ox: f64, text: &str) {
+    let _ = writeln!(
+        out,
+        r##"<text x="{:.1}" y="22" font-size="15" text-anchor="middle" font-weight="bold">{}</text>"##,
+        ox + ML + PW / 2.0,
+        escape(text)
+    );
+}
 
 /// "Nice" tick step for a span, so axes read 0, 10, 20 rather than 0, 13.7, 27.4.
 fn tick_step(span: f64) -> f64 {
@@ -124,16 +137,10 @@ fn bounds(p: &Panel) -> (f64, f64, f64, f64) {
 
 fn panel_svg(out: &mut String, p: &Panel, ox: f64) {
     let (x0, x1, y0, y1) = bounds(p);
-    let pw = W - ML - MR;
-    let ph = H - MT - MB;
+    let (pw, ph) = (PW, PH);
     let sx = |x: f64| ox + ML + (x - x0) / (x1 - x0) * pw;
     let sy = |y: f64| MT + (1.0 - (y - y0) / (y1 - y0)) * ph;
-    let _ = writeln!(
-        out,
-        r##"<text x="{:.1}" y="22" font-size="15" text-anchor="middle" font-weight="bold">{}</text>"##,
-        ox + ML + pw / 2.0,
-        escape(&p.title)
-    );
+    title(out, ox, &p.title);
     for &(a, b) in &p.shaded {
         let a = a.max(x0);
         let b = b.min(x1);
@@ -358,16 +365,10 @@ fn heatmap_svg(out: &mut String, h: &Heatmap, ox: f64, clip: usize) {
         (Some(&a), Some(&b)) if b > a => (a, b),
         _ => (0.0, 1.0),
     };
-    let pw = W - ML - MR;
-    let ph = H - MT - MB;
+    let (pw, ph) = (PW, PH);
     let sx = |x: f64| ox + ML + (x - x0) / (x1 - x0) * pw;
     let sy = |y: f64| MT + (1.0 - (y - y0) / (y1 - y0)) * ph;
-    let _ = writeln!(
-        out,
-        r##"<text x="{:.1}" y="22" font-size="15" text-anchor="middle" font-weight="bold">{}</text>"##,
-        ox + ML + pw / 2.0,
-        escape(&h.title)
-    );
+    title(out, ox, &h.title);
     for yi in 0..ny {
         for xi in 0..nx {
             if let Some(Some(v)) = h.cells.get(yi * nx + xi) {
