@@ -471,6 +471,17 @@ fn cpu_since(start: (u64, Option<u64>), peer: Option<u32>, rtts: LatencyRecorder
     }
 }
 
+/// The raw side's WaitSet when it blocks (None: it polls).
+fn raw_waitset(waitset: bool) -> Result<Option<iceoryx2::waitset::WaitSet<RawSvc>>, BenchError> {
+    if !waitset {
+        return Ok(None);
+    }
+    WaitSetBuilder::new()
+        .create::<RawSvc>()
+        .map(Some)
+        .map_err(ix("waitset"))
+}
+
 fn ix<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> BenchError {
     move |e| BenchError::Iceoryx2(format!("{what}: {e:?}"))
 }
@@ -651,15 +662,7 @@ fn iox_parent<const W: usize>(
         }
         std::thread::sleep(Duration::from_millis(1));
     }
-    let ws = if waitset {
-        Some(
-            WaitSetBuilder::new()
-                .create::<RawSvc>()
-                .map_err(ix("waitset"))?,
-        )
-    } else {
-        None
-    };
+    let ws = raw_waitset(waitset)?;
     let _attached = match &ws {
         Some(w) => Some(
             w.attach_notification(&ports.listener)
@@ -1084,15 +1087,7 @@ fn iox_peer<const W: usize>(prefix: &RunPrefix, waitset: bool) -> Result<(), Ben
         }
         std::thread::sleep(Duration::from_millis(1));
     }
-    let ws = if waitset {
-        Some(
-            WaitSetBuilder::new()
-                .create::<RawSvc>()
-                .map_err(ix("waitset"))?,
-        )
-    } else {
-        None
-    };
+    let ws = raw_waitset(waitset)?;
     let _attached = match &ws {
         Some(w) => Some(
             w.attach_notification(&ports.listener)
