@@ -2,7 +2,8 @@
 //! that applies the DoS schedule exactly as the gate process does.
 
 use crate::core::{
-    gate_forwards, Follower, Plant, RunMetrics, Scenario, SensorReading, Trajectory, V2vMessage,
+    gate_forwards, Divergence, Follower, Plant, RunMetrics, Scenario, SensorReading, Trajectory,
+    V2vMessage,
 };
 use nalgebra::Vector3;
 use thiserror::Error;
@@ -11,7 +12,7 @@ use thiserror::Error;
 #[derive(Debug, Error, PartialEq)]
 pub enum SimError {
     /// A state became NaN or infinite.
-    #[error("state of vehicle {vehicle} is not finite at step {step} (t = {time:.3} s): the closed loop diverged")]
+    #[error("{}", Divergence { vehicle: *vehicle, step: *step, time: *time })]
     Diverged {
         /// Follower id.
         vehicle: usize,

@@ -3,6 +3,7 @@
 //! the analysis all run these same functions.
 
 pub mod attack;
+pub mod divergence;
 pub mod estimation;
 pub mod follower;
 pub mod metrics;
@@ -16,6 +17,7 @@ pub use attack::{
     gate_forwards, AttackStats, DosSchedule, DosTargets, DosWindow, PacketLoss, PeriodicSpec,
     RandomSpec,
 };
+pub use divergence::Divergence;
 pub use estimation::V2vMessage;
 pub use follower::{Follower, FollowerOutput, SensorReading};
 pub use metrics::{FollowerRow, RunMetrics, Trajectory};
