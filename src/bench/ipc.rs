@@ -4,18 +4,18 @@
 //! A round trip is two hops: the parent publishes a packet carrying a sequence number, the
 //! peer echoes it, the parent waits for the echo. The peer is this executable re-started
 //! with the hidden `peer` arguments ([`peer_main`]); the `emulator` variant reuses
-//! [`crate::ipc::pingpong`] (the emulator's `V2vPacket`, `RunNode` ports and `Waiter`), the
+//! [`super::pingpong`] (the emulator's `V2vPacket`, `RunNode` ports and `Waiter`), the
 //! `iceoryx2-*` variants are written directly against iceoryx2, without `src/ipc`'s wrappers.
 
+use super::pingpong::{self, PingPongOptions};
 use super::{
     check_selectors, pin_thread, restore_affinity, selected, thread_affinity, BenchEntry,
     BenchError, BenchReport, Environment, Ratio,
 };
 use crate::emulator::report::LatencyRecorder;
-use crate::ipc::pingpong::{self, PingPongOptions};
 use crate::ipc::{
-    cleanup, monotonic_ns, own_cpu_ns, process_cpu_ns, run_config, unique_run_id, CleanupGuard,
-    RunPrefix, WaitMode,
+    monotonic_ns, own_cpu_ns, process_cpu_ns, restrict_umask, run_config, unique_run_id,
+    CleanupGuard, RunPrefix, WaitMode,
 };
 use iceoryx2::prelude::{
     CallbackProgression, NodeBuilder, PortFactory as _, ServiceName, WaitSetBuilder,
@@ -509,7 +509,7 @@ impl<const W: usize> RawPorts<W> {
     /// The parent sends on `ping` and listens on `pong`; the peer the other way round.
     fn open(prefix: &RunPrefix, parent: bool) -> Result<Self, BenchError> {
         crate::ipc::quiet_logging();
-        cleanup::restrict_umask();
+        restrict_umask();
         let config = run_config(prefix)?;
         let node = NodeBuilder::new()
             .config(&config)

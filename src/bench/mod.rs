@@ -1,9 +1,9 @@
 //! `platoon bench`: latency benchmarks of the emulator against its alternatives, on the
 //! machine at hand.
 //!
-//! - [`ipc`]: two-process round trips over the emulator's own iceoryx2 path, raw iceoryx2
-//!   (busy poll and WaitSet), Unix datagram sockets, UDP on loopback, and crossbeam channels
-//!   between two threads;
+//! - [`ipc`]: two-process round trips over the emulator's own iceoryx2 path ([`pingpong`]),
+//!   raw iceoryx2 (busy poll and WaitSet), Unix datagram sockets, UDP on loopback, and
+//!   crossbeam channels between two threads;
 //! - [`cycle`]: the full emulator cycle at 1 kHz (through [`crate::emulator::launcher::run`])
 //!   next to a bare timerfd tick;
 //! - [`sim`]: offline simulator timing (thesis run, N-scaling).
@@ -14,6 +14,7 @@
 
 pub mod cycle;
 pub mod ipc;
+pub mod pingpong;
 pub mod sim;
 
 use crate::emulator::report::LatencyRecorder;
@@ -37,6 +38,9 @@ pub enum BenchError {
         /// The OS error.
         source: std::io::Error,
     },
+    /// The ping-pong child or its protocol failed (the `emulator` variant).
+    #[error("ping-pong: {0}")]
+    PingPong(String),
     /// The peer process or thread misbehaved (exited, timed out, answered wrongly).
     #[error("peer: {0}")]
     Peer(String),
@@ -238,15 +242,7 @@ fn machine_busy_ns() -> u64 {
 
 /// CPU time of this process plus its reaped children, ns.
 fn ours_ns() -> u64 {
-    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
-    // SAFETY: getrusage writes into the struct we own.
-    let children = if unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut ru) } == 0 {
-        let us = |t: libc::timeval| t.tv_sec as u64 * 1_000_000 + t.tv_usec as u64;
-        (us(ru.ru_utime) + us(ru.ru_stime)) * 1000
-    } else {
-        0
-    };
-    crate::ipc::own_cpu_ns() + children
+    crate::ipc::own_cpu_ns() + crate::ipc::children_cpu_ns()
 }
 
 /// Machine state around a bench: started by [`Environment::begin`], closed by `finish`.

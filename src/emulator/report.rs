@@ -199,15 +199,10 @@ impl ProcessReport {
     }
 }
 
-/// CPU time (user + system) of the calling process in microseconds.
+/// CPU time (user + system) of the calling process in microseconds (the campaign's reader
+/// too; it is [`crate::ipc::own_cpu_us`]).
 pub fn process_cpu_us() -> u64 {
-    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
-    // SAFETY: getrusage writes into the struct we own.
-    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) } != 0 {
-        return 0;
-    }
-    let us = |t: libc::timeval| t.tv_sec as u64 * 1_000_000 + t.tv_usec as u64;
-    us(ru.ru_utime) + us(ru.ru_stime)
+    crate::ipc::own_cpu_us()
 }
 
 #[cfg(test)]

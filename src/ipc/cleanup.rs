@@ -5,9 +5,9 @@
 //! removes all but one 16-byte `<prefix>…global_mgmt` file in `/dev/shm`, hence
 //! [`remove_prefix_files`] after every run.
 
+use super::error::IpcError;
 use super::names::RunPrefix;
-use super::ports::{run_config, Svc};
-use super::IpcError;
+use super::service::{run_config, Svc};
 use iceoryx2::node::{Node, NodeState};
 use iceoryx2::prelude::CallbackProgression;
 use std::os::unix::fs::PermissionsExt;
@@ -15,14 +15,6 @@ use std::path::{Path, PathBuf};
 
 /// Directory of POSIX shared memory objects on Linux.
 pub const SHM_DIR: &str = "/dev/shm";
-
-/// Sets the process umask to 077, so every file iceoryx2 creates afterwards is owner-only.
-pub fn restrict_umask() {
-    // SAFETY: umask cannot fail and touches no memory.
-    unsafe {
-        libc::umask(0o077);
-    }
-}
 
 fn root_dir(prefix: &RunPrefix) -> Result<PathBuf, IpcError> {
     let config = run_config(prefix)?;

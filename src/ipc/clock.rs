@@ -1,4 +1,6 @@
-//! Monotonic clock.
+//! The clocks of the emulator: `CLOCK_MONOTONIC` (every `sent_ns` and timer deadline) and the
+//! one CPU-time reader (this process, another process by pid, reaped children), so reports,
+//! benchmarks and the campaign count CPU time the same way.
 
 /// CLOCK_MONOTONIC in nanoseconds (the time base of every `sent_ns` and of timer deadlines).
 pub fn monotonic_ns() -> u64 {
@@ -28,6 +30,24 @@ pub fn process_cpu_ns(pid: u32) -> Option<u64> {
 /// CPU time (user + system, all threads) of the calling process in nanoseconds.
 pub fn own_cpu_ns() -> u64 {
     read_clock(libc::CLOCK_PROCESS_CPUTIME_ID).unwrap_or(0)
+}
+
+/// [`own_cpu_ns`] in microseconds (the unit of the process reports).
+pub fn own_cpu_us() -> u64 {
+    own_cpu_ns() / 1000
+}
+
+/// CPU time (user + system) of every child this process has reaped, in nanoseconds; the
+/// kernel keeps no clock for them, only the `RUSAGE_CHILDREN` sum (0 if unreadable).
+pub fn children_cpu_ns() -> u64 {
+    // SAFETY: rusage is plain data; getrusage writes into the struct we own.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: as above.
+    if unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut ru) } != 0 {
+        return 0;
+    }
+    let ns = |t: libc::timeval| t.tv_sec as u64 * 1_000_000_000 + t.tv_usec as u64 * 1000;
+    ns(ru.ru_utime) + ns(ru.ru_stime)
 }
 
 fn read_clock(clock: libc::clockid_t) -> Option<u64> {

@@ -1,6 +1,6 @@
 //! Per-run prefixes and the service names of one run.
 
-use super::IpcError;
+use super::error::IpcError;
 use iceoryx2::prelude::ServiceName;
 use std::sync::atomic::{AtomicU32, Ordering};
 

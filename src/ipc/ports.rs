@@ -18,42 +18,19 @@
 //! notifiers + listeners. The spares let a restarted process attach before dead-node clean-up.
 
 use super::alloc::in_ipc;
-use super::names::{RunPrefix, ServiceNames, WakeTarget};
+use super::error::IpcError;
+use super::names::{ServiceNames, WakeTarget};
 use super::packets::{Command, Control, SensorSample, V2vPacket};
-use super::wait::Pollable;
-use super::{cleanup, IpcError};
+use super::service::{quiet_logging, restrict_umask, run_config, Pollable, Svc};
 use iceoryx2::node::Node;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::prelude::{
-    set_log_level_from_env_or, Config, FileName, LogLevel, NodeBuilder, NodeName, PortFactory as _,
-    SemanticString as _, ServiceName, ZeroCopySend,
-};
+use iceoryx2::prelude::{NodeBuilder, NodeName, PortFactory as _, ServiceName, ZeroCopySend};
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use std::fmt::Debug;
 use std::time::{Duration, Instant};
-
-/// The iceoryx2 service flavour used for every port (inter-process, ports not `Send`).
-pub type Svc = iceoryx2::service::ipc::Service;
-
-/// Sets the iceoryx2 log level to `Error` (so "No config file was loaded" is not printed),
-/// unless `IOX2_LOG_LEVEL` says otherwise.
-pub fn quiet_logging() {
-    set_log_level_from_env_or(LogLevel::Error);
-}
-
-/// The iceoryx2 config of a run: defaults with `global.prefix` = the run prefix.
-pub fn run_config(prefix: &RunPrefix) -> Result<Config, IpcError> {
-    let mut config = Config::default();
-    config.global.prefix =
-        FileName::new(prefix.as_str().as_bytes()).map_err(|source| IpcError::InvalidName {
-            name: prefix.as_str().to_owned(),
-            source,
-        })?;
-    Ok(config)
-}
 
 /// Polls `count` every millisecond until it is at least `expected` or `timeout` has passed.
 pub fn wait_until_count(
@@ -105,7 +82,7 @@ impl RunNode {
     /// files are owner-only), per-run config prefix.
     pub fn new(names: ServiceNames, name: &str) -> Result<Self, IpcError> {
         quiet_logging();
-        cleanup::restrict_umask();
+        restrict_umask();
         let config = run_config(names.prefix())?;
         let node_name = NodeName::new(name).map_err(|source| IpcError::InvalidName {
             name: name.to_owned(),

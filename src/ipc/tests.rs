@@ -1,6 +1,5 @@
 //! Tests of the ipc module (each test uses its own prefix and a [`CleanupGuard`]).
 
-use super::pingpong::{child_from_env, run_parent, PingPongStats};
 use super::*;
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
@@ -8,7 +7,10 @@ use std::time::Duration;
 
 const T: Duration = Duration::from_secs(10);
 
-type R = Result<(), IpcError>;
+/// A failure of the ipc layer or of a test's own machinery (a thread, a timeout).
+type TestError = Box<dyn std::error::Error + Send + Sync>;
+
+type R = Result<(), TestError>;
 
 fn fresh(followers: u32) -> (CleanupGuard, ServiceNames) {
     let prefix = RunPrefix::unique();
@@ -47,12 +49,12 @@ fn round_trip<P>(
     value: P,
     tx: fn(&RunNode) -> Result<Sender<P>, IpcError>,
     rx: fn(&RunNode) -> Result<Receiver<P>, IpcError>,
-) -> Result<P, IpcError>
+) -> Result<P, TestError>
 where
     P: std::fmt::Debug + Copy + Send + iceoryx2::prelude::ZeroCopySend + 'static,
 {
     let rx_names = names.clone();
-    let receiver = std::thread::spawn(move || -> Result<P, IpcError> {
+    let receiver = std::thread::spawn(move || -> Result<P, TestError> {
         let node = RunNode::new(rx_names, "rx")?;
         let r = rx(&node)?;
         let wake = node.wake_listener(WakeTarget::Launcher)?;
@@ -67,7 +69,7 @@ where
                 return Ok(v);
             }
             if w.deadline_reached || w.terminate {
-                return Err(IpcError::PingPong("receiver timed out".into()));
+                return Err(TestError::from("receiver timed out"));
             }
         }
     });
@@ -81,7 +83,7 @@ where
     notify.notify()?;
     receiver
         .join()
-        .map_err(|_| IpcError::PingPong("receiver thread panicked".into()))?
+        .map_err(|_| TestError::from("receiver thread panicked"))?
 }
 
 #[test]
@@ -205,7 +207,8 @@ fn prefixes_are_isolated() -> R {
     iceoryx2::node::Node::<Svc>::list(&run_config(gb.prefix())?, |_| {
         alive += 1;
         iceoryx2::prelude::CallbackProgression::Continue
-    })?;
+    })
+    .map_err(IpcError::from)?;
     assert_eq!(alive, 1);
     Ok(())
 }
@@ -360,8 +363,7 @@ fn handshake_waits_for_counterparts() -> R {
     notify.wait_for_listeners(1, T)?;
     assert_eq!(tx.subscribers(), 1);
     let _ = done_tx.send(());
-    t.join()
-        .map_err(|_| IpcError::PingPong("thread panicked".into()))??;
+    t.join().map_err(|_| TestError::from("thread panicked"))??;
     Ok(())
 }
 
@@ -404,27 +406,6 @@ fn test_name(f: &str) -> String {
     let module = module_path!();
     let module = module.split_once("::").map_or(module, |(_, rest)| rest);
     format!("{module}::{f}")
-}
-
-#[test]
-fn multiprocess_pingpong() -> R {
-    if let Some(child) = child_from_env() {
-        return child;
-    }
-    let exe = std::env::current_exe().map_err(|e| IpcError::Io {
-        path: "current_exe".into(),
-        source: e,
-    })?;
-    let name = test_name("multiprocess_pingpong");
-    let args = [name.as_str(), "--exact", "--nocapture", "--test-threads=1"];
-    let s: PingPongStats = run_parent(&exe, &args, 1000, WaitMode::Blocking)?;
-    println!(
-        "ping-pong (blocking, {} round trips): p50 {:.1} us, p99 {:.1} us, max {:.1} us",
-        s.iterations, s.p50_us, s.p99_us, s.max_us
-    );
-    assert_eq!(s.iterations, 1000);
-    assert!(s.p50_us > 0.0 && s.p50_us <= s.p99_us && s.p99_us <= s.max_us);
-    Ok(())
 }
 
 const DEAD_ENV: &str = "PE_IPC_TEST_DEAD_NODE";

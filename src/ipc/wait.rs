@@ -8,8 +8,9 @@
 //! every subscriber until `None` (the waiter already drained the listeners).
 
 use super::clock::monotonic_ns;
-use super::ports::{Svc, WakeListener};
-use super::IpcError;
+use super::error::IpcError;
+use super::ports::WakeListener;
+use super::service::{Pollable, Svc};
 use iceoryx2::prelude::{
     CallbackProgression, FileDescriptor, FileDescriptorBased, SynchronousMultiplexing, WaitSet,
     WaitSetAttachmentId, WaitSetBuilder, WaitSetGuard,
@@ -32,12 +33,6 @@ impl WaitMode {
     pub fn notifies(self) -> bool {
         self == WaitMode::Blocking
     }
-}
-
-/// Something a busy-poll waiter can spin on without system calls.
-pub trait Pollable {
-    /// True if a receive would return a sample (or an error).
-    fn has_pending(&self) -> bool;
 }
 
 /// Creates the iceoryx2 WaitSet of a process (SIGINT/SIGTERM are caught and reported as

@@ -1,16 +1,16 @@
-//! Two-process V2V ping-pong benchmark (the multi-process test and `examples/ipc_pingpong`).
+//! Two-process V2V ping-pong over the emulator's own ports (the `emulator` variant of
+//! `platoon bench ipc`, and the multi-process test of the ipc layer).
 //!
 //! The parent plays vehicle 1 (publishes on `v2v_up/1`, notifies `wake/gate`), the child plays
 //! the gate (answers on `v2v_down/1`, notifies `wake/vehicle/1`). The child is the same
 //! executable, started with [`CHILD_ENV`] set to the run prefix.
 
-use super::cleanup::CleanupGuard;
-use super::clock::{monotonic_ns, own_cpu_ns, process_cpu_ns};
-use super::names::{RunPrefix, ServiceNames, WakeTarget};
-use super::packets::V2vPacket;
-use super::ports::RunNode;
-use super::wait::{new_waitset, Pollable, TimerFd, WaitMode, Waiter};
-use super::IpcError;
+use super::BenchError;
+use crate::ipc::{
+    monotonic_ns, new_waitset, own_cpu_ns, process_cpu_ns, CleanupGuard, IpcError, Pollable,
+    Receiver, RunNode, RunPrefix, Sender, ServiceNames, TimerFd, V2vPacket, WaitMode, Waiter,
+    WakeListener, WakeNotifier, WakeTarget,
+};
 use std::path::Path;
 use std::process::{Child, Command as Process, Stdio};
 use std::time::{Duration, Instant};
@@ -47,16 +47,20 @@ fn mode_name(mode: WaitMode) -> &'static str {
 }
 
 /// If [`CHILD_ENV`] is set, runs the child side and returns its result; otherwise `None`.
-pub fn child_from_env() -> Option<Result<(), IpcError>> {
+pub fn child_from_env() -> Option<Result<(), BenchError>> {
     let prefix = std::env::var(CHILD_ENV).ok()?;
     let mode = match std::env::var(MODE_ENV).as_deref() {
         Ok("busy") => WaitMode::BusyPoll,
         _ => WaitMode::Blocking,
     };
-    Some(RunPrefix::new(&prefix).and_then(|p| run_child(&p, mode)))
+    Some(
+        RunPrefix::new(&prefix)
+            .map_err(BenchError::from)
+            .and_then(|p| run_child(&p, mode)),
+    )
 }
 
-fn run_child(prefix: &RunPrefix, mode: WaitMode) -> Result<(), IpcError> {
+fn run_child(prefix: &RunPrefix, mode: WaitMode) -> Result<(), BenchError> {
     let node = RunNode::new(ServiceNames::new(prefix.clone(), 1), "pingpong_gate")?;
     let up = node.v2v_up_receiver(1)?;
     let wake = node.wake_listener(WakeTarget::Gate)?;
@@ -76,7 +80,7 @@ fn run_child(prefix: &RunPrefix, mode: WaitMode) -> Result<(), IpcError> {
         waiter.set_deadline(monotonic_ns() + IDLE_TIMEOUT_NS)?;
         let w = waiter.wait()?;
         if w.terminate {
-            return Err(IpcError::PingPong("child: terminated".into()));
+            return Err(BenchError::PingPong("child: terminated".into()));
         }
         let mut stop = false;
         let mut failure = None;
@@ -88,7 +92,7 @@ fn run_child(prefix: &RunPrefix, mode: WaitMode) -> Result<(), IpcError> {
             }
         })?;
         if let Some(e) = failure {
-            return Err(e);
+            return Err(e.into());
         }
         if mode.notifies() {
             notify.notify()?;
@@ -97,7 +101,7 @@ fn run_child(prefix: &RunPrefix, mode: WaitMode) -> Result<(), IpcError> {
             return Ok(());
         }
         if w.deadline_reached {
-            return Err(IpcError::PingPong("child: parent silent for 10 s".into()));
+            return Err(BenchError::PingPong("child: parent silent for 10 s".into()));
         }
     }
 }
@@ -107,14 +111,13 @@ fn kill_child(child: &mut Child) {
     let _ = child.wait();
 }
 
-fn child_exited(child: &mut Child) -> Result<(), IpcError> {
+fn child_exited(child: &mut Child) -> Result<(), BenchError> {
     match child.try_wait() {
-        Ok(Some(status)) => Err(IpcError::PingPong(format!("child exited early: {status}"))),
+        Ok(Some(status)) => Err(BenchError::PingPong(format!(
+            "child exited early: {status}"
+        ))),
         Ok(None) => Ok(()),
-        Err(e) => Err(IpcError::Sys {
-            call: "waitpid(child)",
-            source: e,
-        }),
+        Err(e) => Err(BenchError::io("waitpid(child)", e)),
     }
 }
 
@@ -146,7 +149,7 @@ pub fn run_parent(
     child_args: &[&str],
     iterations: usize,
     mode: WaitMode,
-) -> Result<PingPongStats, IpcError> {
+) -> Result<PingPongStats, BenchError> {
     let opts = PingPongOptions {
         iterations,
         warmup: WARMUP,
@@ -175,7 +178,7 @@ pub fn run_parent_with(
     exe: &Path,
     child_args: &[&str],
     opts: &PingPongOptions,
-) -> Result<PingPongRun, IpcError> {
+) -> Result<PingPongRun, BenchError> {
     let mode = opts.mode;
     let prefix = RunPrefix::unique();
     let _guard = CleanupGuard::new(prefix.clone());
@@ -191,10 +194,7 @@ pub fn run_parent_with(
         .env(MODE_ENV, mode_name(mode))
         .stdin(Stdio::null())
         .spawn()
-        .map_err(|e| IpcError::Io {
-            path: exe.display().to_string(),
-            source: e,
-        })?;
+        .map_err(|e| BenchError::io(exe.display().to_string(), e))?;
     let result = parent_loop(&mut child, &down, &wake, &up, &notify, opts);
     match result {
         Ok(stats) => {
@@ -203,14 +203,14 @@ pub fn run_parent_with(
                 match child.try_wait() {
                     Ok(Some(status)) if status.success() => return Ok(stats),
                     Ok(Some(status)) => {
-                        return Err(IpcError::PingPong(format!("child failed: {status}")));
+                        return Err(BenchError::PingPong(format!("child failed: {status}")));
                     }
                     Ok(None) if Instant::now() < deadline => {
                         std::thread::sleep(Duration::from_millis(5))
                     }
                     _ => {
                         kill_child(&mut child);
-                        return Err(IpcError::PingPong("child did not exit".into()));
+                        return Err(BenchError::PingPong("child did not exit".into()));
                     }
                 }
             }
@@ -224,12 +224,12 @@ pub fn run_parent_with(
 
 fn parent_loop(
     child: &mut Child,
-    down: &super::Receiver<V2vPacket>,
-    wake: &super::WakeListener,
-    up: &super::Sender<V2vPacket>,
-    notify: &super::WakeNotifier,
+    down: &Receiver<V2vPacket>,
+    wake: &WakeListener,
+    up: &Sender<V2vPacket>,
+    notify: &WakeNotifier,
     opts: &PingPongOptions,
-) -> Result<PingPongRun, IpcError> {
+) -> Result<PingPongRun, BenchError> {
     let (mode, iterations, warmup) = (opts.mode, opts.iterations, opts.warmup);
     // handshake, watching for an early child death
     let start = Instant::now();
@@ -243,11 +243,11 @@ fn parent_loop(
         }
         child_exited(child)?;
         if start.elapsed() > HANDSHAKE {
-            return Err(IpcError::HandshakeTimeout {
+            return Err(BenchError::from(IpcError::HandshakeTimeout {
                 what: "ping-pong child ports".into(),
                 expected: 4,
                 got: 0,
-            });
+            }));
         }
         std::thread::sleep(Duration::from_millis(1));
     }
@@ -282,12 +282,12 @@ fn parent_loop(
         while !got {
             let w = waiter.wait()?;
             if w.terminate {
-                return Err(IpcError::PingPong("parent: terminated".into()));
+                return Err(BenchError::PingPong("parent: terminated".into()));
             }
             down.drain(|p| got |= p.step == k && p.sent_ns == t0)?;
             if !got && w.deadline_reached {
                 child_exited(child)?;
-                return Err(IpcError::PingPong(format!(
+                return Err(BenchError::PingPong(format!(
                     "no reply to step {k} within 2 s"
                 )));
             }
@@ -311,4 +311,34 @@ fn parent_loop(
         own_cpu_ns: cpu1.0.saturating_sub(cpu0.0),
         peer_cpu_ns: cpu1.1.zip(cpu0.1).map(|(b, a)| b.saturating_sub(a)),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn test_name(f: &str) -> String {
+        // libtest names omit the crate: "<crate>::bench::pingpong::tests" -> "bench::…::<f>"
+        let module = module_path!();
+        let module = module.split_once("::").map_or(module, |(_, rest)| rest);
+        format!("{module}::{f}")
+    }
+
+    #[test]
+    fn multiprocess_pingpong() -> Result<(), BenchError> {
+        if let Some(child) = child_from_env() {
+            return child;
+        }
+        let exe = std::env::current_exe().map_err(|e| BenchError::io("current_exe", e))?;
+        let name = test_name("multiprocess_pingpong");
+        let args = [name.as_str(), "--exact", "--nocapture", "--test-threads=1"];
+        let s: PingPongStats = run_parent(&exe, &args, 1000, WaitMode::Blocking)?;
+        println!(
+            "ping-pong (blocking, {} round trips): p50 {:.1} us, p99 {:.1} us, max {:.1} us",
+            s.iterations, s.p50_us, s.p99_us, s.max_us
+        );
+        assert_eq!(s.iterations, 1000);
+        assert!(s.p50_us > 0.0 && s.p50_us <= s.p99_us && s.p99_us <= s.max_us);
+        Ok(())
+    }
 }
