@@ -14,5 +14,5 @@ struct Cli {
 }
 
 fn main() -> anyhow::Result<()> {
-    platoon_emu::emulator::plant::run(&Cli::parse().args)
+    Ok(platoon_emu::emulator::plant::run(&Cli::parse().args)?)
 }

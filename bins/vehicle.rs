@@ -19,5 +19,5 @@ struct Cli {
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
-    platoon_emu::emulator::vehicle::run(&cli.args, cli.id)
+    Ok(platoon_emu::emulator::vehicle::run(&cli.args, cli.id)?)
 }

@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 use platoon_emu::config::{load_scenario, ConfigError};
 use platoon_emu::core::{Scenario, Strategy};
 use platoon_emu::emulator::launcher::{self, RunOptions};
+use platoon_emu::emulator::EmulatorError;
 use platoon_emu::output::{self, plot, Summary};
 use platoon_emu::sim;
 use std::path::{Path, PathBuf};
@@ -246,6 +247,14 @@ fn cmd_clean(run_ids: &[String]) -> Result<()> {
     Ok(())
 }
 
+/// A scenario or override error stays a `ConfigError` (exit code 2), as for `platoon sim`.
+fn emulator_error(e: EmulatorError) -> anyhow::Error {
+    match e {
+        EmulatorError::Config(c) => c.into(),
+        other => other.into(),
+    }
+}
+
 fn cmd_run(opts: &RunOptions) -> Result<()> {
     if !(opts.speed.is_finite() && opts.speed > 0.0) {
         return Err(UserError(format!("--speed must be > 0, got {}", opts.speed)).into());
@@ -260,15 +269,10 @@ fn cmd_run(opts: &RunOptions) -> Result<()> {
             }
         }
     }
-    let run = launcher::run(opts)?;
+    let run = launcher::run(opts).map_err(emulator_error)?;
     print_summary(&run.summary, &opts.out);
     print!("{}", run.latency_table);
-    let interrupted = run
-        .summary
-        .emulator
-        .as_ref()
-        .and_then(|e| e["interrupted"].as_bool())
-        .unwrap_or(false);
+    let interrupted = run.summary.emulator.as_ref().is_some_and(|e| e.interrupted);
     if interrupted {
         anyhow::bail!(
             "interrupted after {} of {} steps; outputs up to then are in {}",

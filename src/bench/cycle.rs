@@ -9,6 +9,7 @@ use crate::config::parse_scenario_file;
 use crate::emulator::launcher::{self, RunOptions};
 use crate::emulator::report::LatencyRecorder;
 use crate::ipc::monotonic_ns;
+use crate::output::LatencyPath;
 use std::path::PathBuf;
 
 /// Run configurations: plain, and SCHED_FIFO plus pinning.
@@ -158,25 +159,12 @@ pub fn bench(opts: &LoopOptions, command: &str) -> Result<BenchReport, BenchErro
         let run = launcher::run(&run_opts).map_err(BenchError::Emulator)?;
         let s = &run.summary;
         let steps = run.scenario.timing.steps.max(1);
-        let emu = s.emulator.clone().unwrap_or_default();
-        let cpu_us = emu
-            .get("cpu_us_total")
-            .and_then(|v| v.as_u64())
-            .unwrap_or(0);
-        if let Some(procs) = emu.get("processes").and_then(|p| p.as_array()) {
-            let mut seen = std::collections::BTreeSet::new();
-            for p in procs {
-                for note in p
-                    .get("notes")
-                    .and_then(|v| v.as_array())
-                    .into_iter()
-                    .flatten()
-                {
-                    if let Some(t) = note.as_str() {
-                        if seen.insert(t.to_string()) {
-                            notes.push(format!("{config}: {t}"));
-                        }
-                    }
+        let cpu_us = s.emulator.as_ref().map_or(0, |e| e.cpu_us_total);
+        let mut seen = std::collections::BTreeSet::new();
+        for p in s.emulator.iter().flat_map(|e| &e.processes) {
+            for t in &p.notes {
+                if seen.insert(t.as_str()) {
+                    notes.push(format!("{config}: {t}"));
                 }
             }
         }
@@ -185,7 +173,7 @@ pub fn bench(opts: &LoopOptions, command: &str) -> Result<BenchReport, BenchErro
         let mut cycle = None;
         for (path, l) in s.latency.iter().flatten() {
             let mut e = BenchEntry {
-                name: path.clone(),
+                name: path.to_string(),
                 id: format!("{config}/{path}"),
                 wait: Some("blocking".into()),
                 bytes: None,
@@ -200,7 +188,7 @@ pub fn bench(opts: &LoopOptions, command: &str) -> Result<BenchReport, BenchErro
                 misses: None,
                 note: None,
             };
-            if path == "control_loop" {
+            if *path == LatencyPath::ControlLoop {
                 e.cpu_us_per_op = Some(cpu_us as f64 / steps as f64);
                 e.misses = Some(misses);
                 e.note = Some(format!(
@@ -217,7 +205,7 @@ pub fn bench(opts: &LoopOptions, command: &str) -> Result<BenchReport, BenchErro
         t.wait = Some("blocking".into());
         let tick_lateness = entries
             .iter()
-            .find(|e| e.id == format!("{config}/plant_tick_lateness"))
+            .find(|e| e.id == format!("{config}/{}", LatencyPath::PlantTickLateness))
             .cloned();
         if let Some(c) = &cycle {
             let jitter_tick = (t.p99_us - t.p50_us).max(0.001);

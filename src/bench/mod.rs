@@ -48,8 +48,8 @@ pub enum BenchError {
     #[error("{0}")]
     Usage(String),
     /// The emulator run of `bench loop` failed.
-    #[error("emulator run: {0:#}")]
-    Emulator(anyhow::Error),
+    #[error("emulator run")]
+    Emulator(#[source] crate::emulator::EmulatorError),
     /// A scenario could not be built or validated.
     #[error(transparent)]
     Config(#[from] crate::config::ConfigError),

@@ -1,79 +1,30 @@
 //! The attack-gate process: forwards V2V packets from the senders' channels to the receivers'
 //! channels, withholding those whose link is under DoS at their send time (`core::gate_forwards`).
 
-use super::report::{process_cpu_us, LatencyRecorder, ProcessReport};
-use super::{apply_realtime, die_with_parent, wire, ProcessArgs, HANDSHAKE_TIMEOUT};
-use crate::core::gate_forwards;
+use super::error::EmulatorError;
+use super::report::{LatencyRecorder, ProcessReport};
+use super::shell::{ProcessShell, Role};
+use super::{wire, ProcessArgs};
+use crate::core::{gate_forwards, Scenario};
 use crate::ipc::{
-    monotonic_ns, new_waitset, Control, ControlKind, Pollable, RunNode, TimerFd, Waiter,
-    WakeTarget, PROCESS_GATE,
+    monotonic_ns, new_waitset, Control, ControlKind, Counterpart, IpcError, Pollable, Receiver,
+    RunNode, Sender, TimerFd, V2vPacket, WakeNotifier, WakeTarget, PROCESS_GATE,
 };
-use anyhow::{Context, Result};
+use crate::output::LatencyPath;
 
 /// Runs the gate until the launcher says stop.
-pub fn run(args: &ProcessArgs) -> Result<()> {
-    die_with_parent();
-    let (scn, _settings) = args.load().context("reading the run's scenario")?;
-    let n = scn.followers();
-    let node = RunNode::new(args.names(n)?, "gate")?;
-    let uplinks = (0..=n)
-        .map(|j| node.v2v_up_receiver(j as u32))
-        .collect::<Result<Vec<_>, _>>()?;
-    let downlinks = (1..=n)
-        .map(|i| node.v2v_down_sender(i as u32))
-        .collect::<Result<Vec<_>, _>>()?;
-    let status = node.gate_status_sender()?;
-    let wake_plant = node.wake_notifier(WakeTarget::Plant)?;
-    let ctrl_down = node.control_down_receiver()?;
-    let ctrl_up = node.control_up_sender()?;
-    let wake_launcher = node.wake_notifier(WakeTarget::Launcher)?;
-    let my_wake = node.wake_listener(WakeTarget::Gate)?;
-
-    let mut report = ProcessReport::new("gate");
-    report.notes = apply_realtime(args.pin, args.fifo);
-    for u in &uplinks {
-        u.wait_for_publishers(1, HANDSHAKE_TIMEOUT)?;
-    }
-    for d in &downlinks {
-        d.wait_for_subscribers(1, HANDSHAKE_TIMEOUT)?;
-    }
-    status.wait_for_subscribers(1, HANDSHAKE_TIMEOUT)?;
-    ctrl_up.send(Control::new(
-        ControlKind::Ready,
-        PROCESS_GATE,
-        0,
-        monotonic_ns(),
-    ))?;
-    wake_launcher.notify()?;
-
-    let receivers: Vec<Vec<usize>> = scn.topology.receivers();
-    // Per-link counters indexed [from][to]: no allocation while forwarding.
-    let mut forwarded = vec![vec![0u64; n + 1]; n + 1];
-    let mut withheld = vec![vec![0u64; n + 1]; n + 1];
-    let mut last_step: Vec<Option<u64>> = vec![None; n + 1];
-    let mut invalid = 0u64;
-    // Lockstep: packets seen per beacon step, to tell the plant when a step is through.
-    // Packets per beacon step: every live follower plus the leader.
-    let mut expected = n as u64 + 1;
-    let mut alive = vec![true; n + 1];
-    let mut status_sent: Option<u64> = None;
-    let mut seen_step: u64 = 0;
-    let mut seen_count: u64 = 0;
-    let mut forward_time = LatencyRecorder::new();
-    let mut v2v_latency = LatencyRecorder::new();
-    let mut handled = 0u64;
-    let mut alloc_baseline = None;
+pub fn run(args: &ProcessArgs) -> Result<(), EmulatorError> {
+    let shell = ProcessShell::open(args, Role::Gate)?;
+    let n = shell.scn.followers();
+    let ports = GatePorts::open(&shell.node, n)?;
+    let mut report = shell.handshake(args, &ports.counterparts())?;
+    let mut gate = Gate::new(&shell.scn, args.lockstep);
     let notify = args.wait_mode().notifies();
     let timer = TimerFd::new()?;
     let waitset = new_waitset()?;
-    let mut pollables: Vec<&dyn Pollable> = uplinks.iter().map(|u| u as &dyn Pollable).collect();
-    pollables.push(&ctrl_down);
-    let mut waiter = if args.busy_poll {
-        Waiter::busy(&pollables)
-    } else {
-        Waiter::blocking(&waitset, &[&my_wake], Some(&timer))?
-    };
-    'run: loop {
+    let pollables: Vec<&dyn Pollable> = ports.uplinks.iter().map(|u| u as &dyn Pollable).collect();
+    let mut waiter = shell.waiter(args, &pollables, &waitset, &timer)?;
+    loop {
         if args.lockstep && !args.busy_poll {
             waiter.set_deadline(monotonic_ns() + 2_000_000_000)?;
         }
@@ -82,104 +33,221 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
             break;
         }
         if wake.deadline_reached && !wake.notified {
-            eprintln!("gate: no packet for 2 s; step {seen_step} has {seen_count} of {expected}");
+            eprintln!(
+                "gate: no packet for 2 s; step {} has {} of {}",
+                gate.seen_step, gate.seen_count, gate.expected
+            );
         }
+        let Some(lost_now) = gate.take_controls(&shell.ctrl_down)? else {
+            break;
+        };
+        for (j, up) in ports.uplinks.iter().enumerate() {
+            while let Some(p) = up.receive()? {
+                gate.pass(j, p, &ports.downlinks)?;
+            }
+        }
+        if gate.step_through(lost_now) {
+            ports.status.send(Control::new(
+                ControlKind::Heartbeat,
+                PROCESS_GATE,
+                gate.seen_step,
+                monotonic_ns(),
+            ))?;
+            gate.status_sent = Some(gate.seen_step);
+            if notify {
+                ports.wake_plant.notify()?;
+            }
+        }
+    }
+    gate.account(&mut report);
+    shell.finish(args, report, 0)
+}
+
+/// The gate's ports besides the shell's.
+struct GatePorts {
+    uplinks: Vec<Receiver<V2vPacket>>,
+    downlinks: Vec<Sender<V2vPacket>>,
+    status: Sender<Control>,
+    wake_plant: WakeNotifier,
+}
+
+impl GatePorts {
+    fn open(node: &RunNode, n: usize) -> Result<Self, IpcError> {
+        Ok(Self {
+            uplinks: (0..=n)
+                .map(|j| node.v2v_up_receiver(j as u32))
+                .collect::<Result<_, _>>()?,
+            downlinks: (1..=n)
+                .map(|i| node.v2v_down_sender(i as u32))
+                .collect::<Result<_, _>>()?,
+            status: node.gate_status_sender()?,
+            wake_plant: node.wake_notifier(WakeTarget::Plant)?,
+        })
+    }
+
+    /// The ports whose other side the handshake waits for, in the order it waits.
+    fn counterparts(&self) -> Vec<&dyn Counterpart> {
+        let mut all: Vec<&dyn Counterpart> = Vec::new();
+        all.extend(self.uplinks.iter().map(|u| u as &dyn Counterpart));
+        all.extend(self.downlinks.iter().map(|d| d as &dyn Counterpart));
+        all.push(&self.status);
+        all
+    }
+}
+
+/// The gate's forwarding state and its accounts.
+struct Gate<'a> {
+    scn: &'a Scenario,
+    lockstep: bool,
+    receivers: Vec<Vec<usize>>,
+    /// Per-link counters indexed [from][to]: no allocation while forwarding.
+    forwarded: Vec<Vec<u64>>,
+    withheld: Vec<Vec<u64>>,
+    last_step: Vec<Option<u64>>,
+    invalid: u64,
+    /// Lockstep: packets per beacon step, every live follower plus the leader.
+    expected: u64,
+    alive: Vec<bool>,
+    /// Lockstep: the last step reported through to the plant.
+    status_sent: Option<u64>,
+    /// Lockstep: packets seen of the current beacon step.
+    seen_step: u64,
+    seen_count: u64,
+    forward_time: LatencyRecorder,
+    v2v_latency: LatencyRecorder,
+    handled: u64,
+    alloc_baseline: Option<(u64, u64)>,
+}
+
+impl<'a> Gate<'a> {
+    fn new(scn: &'a Scenario, lockstep: bool) -> Self {
+        let n = scn.followers();
+        Self {
+            scn,
+            lockstep,
+            receivers: scn.topology.receivers(),
+            forwarded: vec![vec![0u64; n + 1]; n + 1],
+            withheld: vec![vec![0u64; n + 1]; n + 1],
+            last_step: vec![None; n + 1],
+            invalid: 0,
+            expected: n as u64 + 1,
+            alive: vec![true; n + 1],
+            status_sent: None,
+            seen_step: 0,
+            seen_count: 0,
+            forward_time: LatencyRecorder::new(),
+            v2v_latency: LatencyRecorder::new(),
+            handled: 0,
+            alloc_baseline: None,
+        }
+    }
+
+    /// Reads the launcher's messages: `None` on stop, else whether a follower was lost now
+    /// (it is expected no more).
+    fn take_controls(&mut self, ctrl_down: &Receiver<Control>) -> Result<Option<bool>, IpcError> {
+        let n = self.scn.followers();
         let mut lost_now = false;
         while let Some(c) = ctrl_down.receive()? {
             match c.kind() {
-                Some(ControlKind::Stop) => break 'run,
+                Some(ControlKind::Stop) => return Ok(None),
                 Some(ControlKind::Lost)
-                    if (1..=n).contains(&(c.process as usize)) && alive[c.process as usize] =>
+                    if (1..=n).contains(&(c.process as usize))
+                        && self.alive[c.process as usize] =>
                 {
-                    alive[c.process as usize] = false;
-                    expected -= 1;
+                    self.alive[c.process as usize] = false;
+                    self.expected -= 1;
                     lost_now = true;
                 }
                 _ => {}
             }
         }
-        for (j, up) in uplinks.iter().enumerate() {
-            while let Some(p) = up.receive()? {
-                let got = monotonic_ns();
-                let valid = wire::from_packet(&p, n).is_some()
-                    && p.sender as usize == j
-                    && last_step[j].is_none_or(|l| p.step > l);
-                if !valid {
-                    invalid += 1;
-                    continue;
-                }
-                last_step[j] = Some(p.step);
-                let t = scn.timing.time_of(p.step);
-                let mut passed = false;
-                for &i in &receivers[j] {
-                    if gate_forwards(&scn.attack, j, i, p.step, t) {
-                        downlinks[i - 1].send(p)?;
-                        forwarded[j][i] += 1;
-                        passed = true;
-                    } else {
-                        withheld[j][i] += 1;
-                    }
-                }
-                let done = monotonic_ns();
-                forward_time.record_ns(done.saturating_sub(got));
-                if passed {
-                    // Sent -> in every receiver's channel; the receiver reads it with its next
-                    // sample (no wake-up needed: packets are only used from the next step).
-                    v2v_latency.record_ns(done.saturating_sub(p.sent_ns));
-                }
-                handled += 1;
-                if handled == 100 {
-                    alloc_baseline = Some(crate::ipc::alloc::allocations());
-                }
-                if args.lockstep {
-                    if p.step != seen_step {
-                        seen_step = p.step;
-                        seen_count = 0;
-                    }
-                    seen_count += 1;
-                }
-            }
-        }
-        // Lockstep: tell the plant when every packet of the step is through (vehicles are
-        // woken first, so that they see the packets before the next sample).
-        let through = seen_count >= expected && status_sent != Some(seen_step);
-        if args.lockstep && (through || (lost_now && seen_count >= expected)) {
-            status.send(Control::new(
-                ControlKind::Heartbeat,
-                PROCESS_GATE,
-                seen_step,
-                monotonic_ns(),
-            ))?;
-            status_sent = Some(seen_step);
-            if notify {
-                wake_plant.notify()?;
-            }
-        }
+        Ok(Some(lost_now))
     }
-    report.add_allocations(alloc_baseline);
-    report.add_histogram("gate_forwarding", &forward_time);
-    report.add_histogram("v2v", &v2v_latency);
-    for j in 0..=n {
-        for i in 1..=n {
-            if forwarded[j][i] + withheld[j][i] > 0 {
-                report
-                    .counters
-                    .insert(format!("forwarded {j}->{i}"), forwarded[j][i]);
-                report
-                    .counters
-                    .insert(format!("withheld {j}->{i}"), withheld[j][i]);
+
+    /// Checks packet `p` from sender `j` and forwards it on every link the DoS schedule
+    /// leaves open.
+    fn pass(
+        &mut self,
+        j: usize,
+        p: V2vPacket,
+        downlinks: &[Sender<V2vPacket>],
+    ) -> Result<(), IpcError> {
+        let got = monotonic_ns();
+        let scn = self.scn;
+        let valid = wire::from_packet(&p, scn.followers()).is_some()
+            && p.sender as usize == j
+            && self.last_step[j].is_none_or(|l| p.step > l);
+        if !valid {
+            self.invalid += 1;
+            return Ok(());
+        }
+        self.last_step[j] = Some(p.step);
+        let t = scn.timing.time_of(p.step);
+        let Self {
+            receivers,
+            forwarded,
+            withheld,
+            ..
+        } = self;
+        let mut passed = false;
+        for &i in &receivers[j] {
+            if gate_forwards(&scn.attack, j, i, p.step, t) {
+                downlinks[i - 1].send(p)?;
+                forwarded[j][i] += 1;
+                passed = true;
+            } else {
+                withheld[j][i] += 1;
             }
         }
+        let done = monotonic_ns();
+        self.forward_time.record_ns(done.saturating_sub(got));
+        if passed {
+            // Sent -> in every receiver's channel; the receiver reads it with its next
+            // sample (no wake-up needed: packets are only used from the next step).
+            self.v2v_latency.record_ns(done.saturating_sub(p.sent_ns));
+        }
+        self.handled += 1;
+        if self.handled == 100 {
+            self.alloc_baseline = Some(crate::ipc::alloc::allocations());
+        }
+        if self.lockstep {
+            if p.step != self.seen_step {
+                self.seen_step = p.step;
+                self.seen_count = 0;
+            }
+            self.seen_count += 1;
+        }
+        Ok(())
     }
-    report.counters.insert("invalid_packets".into(), invalid);
-    report.cpu_us = process_cpu_us();
-    report.write(&args.run_dir)?;
-    ctrl_up.send(Control::new(
-        ControlKind::Done,
-        PROCESS_GATE,
-        0,
-        monotonic_ns(),
-    ))?;
-    wake_launcher.notify()?;
-    Ok(())
+
+    /// Lockstep: whether to tell the plant that every packet of the step is through
+    /// (vehicles are woken first, so that they see the packets before the next sample).
+    fn step_through(&self, lost_now: bool) -> bool {
+        let complete = self.seen_count >= self.expected;
+        let through = complete && self.status_sent != Some(self.seen_step);
+        self.lockstep && (through || (lost_now && complete))
+    }
+
+    /// Histograms and per-link counters into the report.
+    fn account(&self, report: &mut ProcessReport) {
+        let n = self.scn.followers();
+        report.add_allocations(self.alloc_baseline);
+        report.add_histogram(LatencyPath::GateForwarding, &self.forward_time);
+        report.add_histogram(LatencyPath::V2v, &self.v2v_latency);
+        for j in 0..=n {
+            for i in 1..=n {
+                if self.forwarded[j][i] + self.withheld[j][i] > 0 {
+                    report
+                        .counters
+                        .insert(format!("forwarded {j}->{i}"), self.forwarded[j][i]);
+                    report
+                        .counters
+                        .insert(format!("withheld {j}->{i}"), self.withheld[j][i]);
+                }
+            }
+        }
+        report
+            .counters
+            .insert("invalid_packets".into(), self.invalid);
+    }
 }

@@ -2,23 +2,27 @@
 //! runs the start-up handshake, waits, collects every report, writes the same outputs as
 //! `platoon sim` plus the latency report, and removes every shared-memory file of the run.
 
+use super::error::EmulatorError;
 use super::report::{Fault, LatencyRecorder, ProcessReport};
+use super::shell::Role;
 use super::stream::{read_stream, STREAM_FILE};
 use super::{ProcessArgs, SCENARIO_FILE};
 use crate::config::{load_scenario_file, validate, ConfigError, ScenarioFile};
-use crate::core::{RunMetrics, Scenario, Strategy, Trajectory};
+use crate::core::{Divergence, RunMetrics, Scenario, Strategy, Trajectory};
 use crate::ipc::{
     clean_stale_runs, cleanup_dead_nodes, monotonic_ns, new_waitset, remove_prefix_files,
-    restrict_file_modes, unique_run_id, Control, ControlKind, RunNode, RunPrefix, ServiceNames,
-    TimerFd, Waiter, WakeTarget, PROCESS_GATE, PROCESS_LAUNCHER, PROCESS_PLANT,
+    restrict_file_modes, unique_run_id, Control, ControlKind, IpcError, Receiver, RunNode,
+    RunPrefix, Sender, ServiceNames, TimerFd, Waiter, WakeListener, WakeNotifier, WakeTarget,
+    PROCESS_LAUNCHER, PROCESS_PLANT,
 };
-use crate::output::{self, plot, LatencyStats, Summary};
-use anyhow::{bail, Context, Result};
-use std::collections::BTreeMap;
+use crate::output::{
+    self, plot, EmulatorSummary, LatencyPath, LatencyStats, ProcessSummary, SpawnedProcess, Summary,
+};
+use std::collections::{BTreeMap, BTreeSet};
 use std::io::Write;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 /// Tag of default run ids (`pe_<unique id>_`), so stale runs can be found and removed.
@@ -92,22 +96,29 @@ pub fn effective_scenario(opts: &RunOptions) -> Result<(ScenarioFile, Scenario),
     Ok((raw, scn))
 }
 
-struct Proc {
-    name: String,
+/// A process the launcher started.
+struct Spawned {
+    role: Role,
     child: Child,
 }
 
-fn spawn(exe: &Path, name: &str, args: &[String], log: &Path) -> Result<Proc> {
+fn spawn(
+    exe_dir: &Path,
+    role: Role,
+    args: &[String],
+    run_dir: &Path,
+) -> Result<Spawned, EmulatorError> {
+    let exe = exe_dir.join(role.binary());
     if !exe.exists() {
-        bail!(
-            "{} not found: build every binary first (`cargo build --release`)",
-            exe.display()
-        );
+        return Err(EmulatorError::MissingBinary(exe));
     }
+    let log = run_dir.join(format!("{}.log", role.name()));
     let log_file =
-        std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
-    let err_file = log_file.try_clone()?;
-    let child = Command::new(exe)
+        std::fs::File::create(&log).map_err(|e| EmulatorError::io("creating", &log, e))?;
+    let err_file = log_file
+        .try_clone()
+        .map_err(|e| EmulatorError::io("opening", &log, e))?;
+    let child = Command::new(&exe)
         .args(args)
         .stdin(Stdio::null())
         .stdout(log_file)
@@ -116,46 +127,69 @@ fn spawn(exe: &Path, name: &str, args: &[String], log: &Path) -> Result<Proc> {
         // every process cleanly.
         .process_group(0)
         .spawn()
-        .with_context(|| format!("starting {}", exe.display()))?;
-    Ok(Proc {
-        name: name.to_string(),
-        child,
-    })
+        .map_err(|e| EmulatorError::io("starting", &exe, e))?;
+    Ok(Spawned { role, child })
 }
 
 /// Runs the scenario as a multi-process emulation and writes the run folder.
-pub fn run(opts: &RunOptions) -> Result<EmulatorRun> {
+///
+/// A closed loop that diverges is [`EmulatorError::Diverged`] (with the rows up to it), as
+/// the simulator's `SimError::Diverged`; every other error means the run itself failed.
+pub fn run(opts: &RunOptions) -> Result<EmulatorRun, EmulatorError> {
     let (raw, scn) = effective_scenario(opts)?;
-    let n = scn.followers();
-    for &e in &opts.external {
-        if e == 0 || e > n {
-            return Err(ConfigError::Invalid {
-                file: "--external".into(),
-                key: "external".into(),
-                reason: format!("follower {e} does not exist (1..={n})"),
-            }
-            .into());
-        }
-    }
+    check_external(&opts.external, scn.followers())?;
     let run_dir = opts.out.join("processes");
-    if run_dir.exists() {
-        std::fs::remove_dir_all(&run_dir)
-            .with_context(|| format!("clearing {}", run_dir.display()))?;
-    }
-    std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
-    let toml_text = toml::to_string(&raw).context("encoding the effective scenario")?;
-    std::fs::write(run_dir.join(SCENARIO_FILE), toml_text)?;
-
+    prepare_run_dir(&run_dir, &raw)?;
     let run_id = opts
         .run_id
         .clone()
         .unwrap_or_else(|| format!("{DEFAULT_RUN_TAG}_{}_", unique_run_id()));
-    let prefix = RunPrefix::new(&run_id).with_context(|| format!("--run-id {run_id:?}"))?;
-    // Leftovers of crashed runs: this id, and every default-id run whose processes are dead.
+    let prefix = RunPrefix::new(&run_id).map_err(|source| EmulatorError::RunId {
+        run_id: run_id.clone(),
+        source,
+    })?;
+    remove_leftovers(&prefix, opts.progress);
+    let result = run_with_prefix(opts, &scn, &run_dir, &run_id, &prefix);
+    // Whatever happened, the run's shared memory goes.
     let _ = cleanup_dead_nodes(&prefix);
-    let _ = remove_prefix_files(&prefix);
+    let removed = remove_prefix_files(&prefix);
+    let mut run = result?;
+    removed.map_err(EmulatorError::Cleanup)?;
+    output::write_run(&opts.out, &scn, &run.trajectory, &run.summary)?;
+    write_latency(&opts.out, run.summary.latency.as_ref())?;
+    run.scenario = scn;
+    Ok(run)
+}
+
+/// Every `--external` follower exists.
+fn check_external(external: &[usize], n: usize) -> Result<(), ConfigError> {
+    match external.iter().find(|&&e| e == 0 || e > n) {
+        Some(e) => Err(ConfigError::Invalid {
+            file: "--external".into(),
+            key: "external".into(),
+            reason: format!("follower {e} does not exist (1..={n})"),
+        }),
+        None => Ok(()),
+    }
+}
+
+/// A fresh `processes/` folder holding the effective scenario.
+fn prepare_run_dir(run_dir: &Path, raw: &ScenarioFile) -> Result<(), EmulatorError> {
+    if run_dir.exists() {
+        std::fs::remove_dir_all(run_dir).map_err(|e| EmulatorError::io("clearing", run_dir, e))?;
+    }
+    std::fs::create_dir_all(run_dir).map_err(|e| EmulatorError::io("creating", run_dir, e))?;
+    let toml_text = toml::to_string(raw).map_err(EmulatorError::EncodeScenario)?;
+    let path = run_dir.join(SCENARIO_FILE);
+    std::fs::write(&path, toml_text).map_err(|e| EmulatorError::io("writing", &path, e))
+}
+
+/// Leftovers of crashed runs: this id, and every default-id run whose processes are dead.
+fn remove_leftovers(prefix: &RunPrefix, progress: bool) {
+    let _ = cleanup_dead_nodes(prefix);
+    let _ = remove_prefix_files(prefix);
     if let Ok(c) = clean_stale_runs(&[DEFAULT_RUN_TAG]) {
-        if !c.removed_runs.is_empty() && opts.progress {
+        if !c.removed_runs.is_empty() && progress {
             eprintln!(
                 "removed {} files of {} stale run(s): {}",
                 c.removed_files,
@@ -164,16 +198,50 @@ pub fn run(opts: &RunOptions) -> Result<EmulatorRun> {
             );
         }
     }
-    let result = run_with_prefix(opts, &scn, &run_dir, &run_id, &prefix);
-    // Whatever happened, the run's shared memory goes.
-    let _ = cleanup_dead_nodes(&prefix);
-    let removed = remove_prefix_files(&prefix);
-    let mut run = result?;
-    removed.context("removing the run's iceoryx2 files")?;
-    output::write_run(&opts.out, &scn, &run.trajectory, &run.summary)?;
-    write_latency(&opts.out, run.summary.latency.as_ref())?;
-    run.scenario = scn;
-    Ok(run)
+}
+
+/// The launcher's ports: control both ways, its own wake-up and every process's.
+struct LauncherPorts {
+    ctrl_down: Sender<Control>,
+    ctrl_up: Receiver<Control>,
+    my_wake: WakeListener,
+    wakes: Vec<WakeNotifier>,
+    _node: RunNode,
+}
+
+impl LauncherPorts {
+    fn open(prefix: &RunPrefix, n: usize) -> Result<Self, IpcError> {
+        let node = RunNode::new(ServiceNames::new(prefix.clone(), n as u32), "launcher")?;
+        let mut wakes = vec![
+            node.wake_notifier(WakeTarget::Plant)?,
+            node.wake_notifier(WakeTarget::Gate)?,
+        ];
+        for i in 1..=n {
+            wakes.push(node.wake_notifier(WakeTarget::Vehicle(i as u32))?);
+        }
+        Ok(Self {
+            ctrl_down: node.control_down_sender()?,
+            ctrl_up: node.control_up_receiver()?,
+            my_wake: node.wake_listener(WakeTarget::Launcher)?,
+            wakes,
+            _node: node,
+        })
+    }
+
+    /// Sends `kind` about `process` at `step` to every process and wakes them all.
+    fn tell_all(&self, kind: ControlKind, process: u32, step: u64) -> Result<(), IpcError> {
+        self.ctrl_down
+            .send(Control::new(kind, process, step, monotonic_ns()))?;
+        for w in &self.wakes {
+            w.notify()?;
+        }
+        Ok(())
+    }
+
+    /// Sends `kind` from the launcher to everyone.
+    fn broadcast(&self, kind: ControlKind) -> Result<(), IpcError> {
+        self.tell_all(kind, PROCESS_LAUNCHER, 0)
+    }
 }
 
 fn run_with_prefix(
@@ -182,28 +250,8 @@ fn run_with_prefix(
     run_dir: &Path,
     run_id: &str,
     prefix: &RunPrefix,
-) -> Result<EmulatorRun> {
-    let n = scn.followers();
-    let names = ServiceNames::new(prefix.clone(), n as u32);
-    let node = RunNode::new(names, "launcher")?;
-    let ctrl_down = node.control_down_sender()?;
-    let ctrl_up = node.control_up_receiver()?;
-    let my_wake = node.wake_listener(WakeTarget::Launcher)?;
-    let mut wakes = vec![
-        node.wake_notifier(WakeTarget::Plant)?,
-        node.wake_notifier(WakeTarget::Gate)?,
-    ];
-    for i in 1..=n {
-        wakes.push(node.wake_notifier(WakeTarget::Vehicle(i as u32))?);
-    }
-    let broadcast = |kind: ControlKind| -> Result<()> {
-        ctrl_down.send(Control::new(kind, PROCESS_LAUNCHER, 0, monotonic_ns()))?;
-        for w in &wakes {
-            w.notify()?;
-        }
-        Ok(())
-    };
-
+) -> Result<EmulatorRun, EmulatorError> {
+    let ports = LauncherPorts::open(prefix, scn.followers())?;
     let args = ProcessArgs {
         run_dir: run_dir.to_path_buf(),
         run_id: run_id.to_string(),
@@ -213,189 +261,232 @@ fn run_with_prefix(
         fifo: opts.fifo,
         speed: opts.speed,
     };
-    let exe_dir = std::env::current_exe()
-        .context("locating the platoon binary")?
-        .parent()
-        .map(Path::to_path_buf)
-        .unwrap_or_default();
-    let cpus = std::thread::available_parallelism().map_or(1, |c| c.get());
-    let with_pin = |mut a: Vec<String>, cpu: usize| {
-        if opts.pin {
-            a.push("--pin".into());
-            a.push((cpu % cpus).to_string());
-        }
-        a
-    };
     let mut procs = Vec::new();
-    let start = |procs: &mut Vec<Proc>| -> Result<()> {
-        procs.push(spawn(
-            &exe_dir.join("plant"),
-            "plant",
-            &with_pin(args.to_args(), 0),
-            &run_dir.join("plant.log"),
-        )?);
-        procs.push(spawn(
-            &exe_dir.join("gate"),
-            "gate",
-            &with_pin(args.to_args(), 1),
-            &run_dir.join("gate.log"),
-        )?);
-        for i in 1..=n {
-            if opts.external.contains(&i) {
-                continue;
-            }
-            let mut a = args.to_args();
-            a.push("--id".into());
-            a.push(i.to_string());
-            let name = format!("vehicle-{i}");
-            procs.push(spawn(
-                &exe_dir.join("vehicle"),
-                &name,
-                &with_pin(a, i + 1),
-                &run_dir.join(format!("{name}.log")),
-            )?);
-        }
-        Ok(())
-    };
-    let outcome = (|| -> Result<EmulatorRun> {
-        start(&mut procs)?;
-        let pids: BTreeMap<&str, u32> = procs
-            .iter()
-            .map(|p| (p.name.as_str(), p.child.id()))
-            .collect();
-        output::write_json(run_dir, "pids.json", &pids)?;
-        for &i in &opts.external {
-            let mut a = args.to_args();
-            a.push("--id".into());
-            a.push(i.to_string());
-            eprintln!(
-                "waiting for the external controller of follower {i}; start it with:\n  {} {}",
-                exe_dir.join("vehicle").display(),
-                a.join(" ")
-            );
-        }
+    let outcome = (|| -> Result<EmulatorRun, EmulatorError> {
+        let exe_dir = std::env::current_exe()
+            .map_err(|source| EmulatorError::Io {
+                what: "locating the platoon binary".into(),
+                source,
+            })?
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_default();
+        start_processes(opts, scn.followers(), &args, &exe_dir, &mut procs)?;
         let waitset = new_waitset()?;
         let timer = TimerFd::new()?;
-        let mut waiter = Waiter::blocking(&waitset, &[&my_wake], Some(&timer))?;
-        // Handshake: every process has connected all its ports.
-        let expected = n + 2;
-        let mut ready = std::collections::BTreeSet::new();
-        let handshake_limit = if opts.external.is_empty() { 40 } else { 300 };
-        let t_start = Instant::now();
-        while ready.len() < expected {
-            waiter.set_deadline(monotonic_ns() + 100_000_000)?;
-            if waiter.wait()?.terminate {
-                bail!("interrupted during start-up");
-            }
-            while let Some(c) = ctrl_up.receive()? {
-                if c.kind() == Some(ControlKind::Ready) {
-                    ready.insert(c.process);
-                }
-            }
-            check_children(&mut procs, run_dir)?;
-            if t_start.elapsed() > Duration::from_secs(handshake_limit) {
-                bail!(
-                    "start-up handshake timed out after {handshake_limit} s: {} of {expected} processes ready",
-                    ready.len()
-                );
-            }
-        }
+        let mut waiter = Waiter::blocking(&waitset, &[&ports.my_wake], Some(&timer))?;
+        await_ready(
+            opts,
+            scn.followers(),
+            &mut waiter,
+            &ports,
+            &mut procs,
+            run_dir,
+        )?;
         let _ = restrict_file_modes(prefix);
         let wall = Instant::now();
-        broadcast(ControlKind::Start)?;
-        let mut interrupted = false;
-        let mut plant_done = false;
-        let mut lost = std::collections::BTreeSet::new();
-        let mut plant_lost: Option<Fault> = None;
-        let mut last_step = 0u64;
-        let mut last_print = Instant::now();
-        let duration = scn.timing.duration;
-        while !plant_done {
-            waiter.set_deadline(monotonic_ns() + 200_000_000)?;
-            if waiter.wait()?.terminate {
-                interrupted = true;
-                eprintln!("\ninterrupted: stopping every process");
-                break;
-            }
-            while let Some(c) = ctrl_up.receive()? {
-                match (c.kind(), c.process) {
-                    (Some(ControlKind::Done), PROCESS_PLANT) => plant_done = true,
-                    (Some(ControlKind::Heartbeat), PROCESS_PLANT) => {
-                        last_step = c.step;
-                        if opts.progress && last_print.elapsed() > Duration::from_millis(500) {
-                            let t = scn.timing.time_of(c.step);
-                            eprint!("\r  t = {t:7.2} / {duration:.2} s");
-                            let _ = std::io::stderr().flush();
-                            last_print = Instant::now();
-                        }
-                    }
-                    _ => {}
-                }
-            }
-            // A process that exits before the plant is done has crashed or been killed.
-            for (name, status) in reap(&mut procs, &mut lost) {
-                let step = last_step;
-                eprintln!(
-                    "\n{name} exited during the run ({status}) near step {step} (t = {:.2} s)",
-                    scn.timing.time_of(step)
-                );
-                let id = match name.as_str() {
-                    "plant" => None,
-                    "gate" => Some(PROCESS_GATE),
-                    v => v
-                        .strip_prefix("vehicle-")
-                        .and_then(|i| i.parse::<u32>().ok()),
-                };
-                match id {
-                    None => {
-                        plant_lost = Some(Fault {
-                            process: name.clone(),
-                            step,
-                            time: scn.timing.time_of(step),
-                            action: "run stopped".into(),
-                        });
-                    }
-                    Some(id) => {
-                        ctrl_down.send(Control::new(
-                            ControlKind::Lost,
-                            id,
-                            step,
-                            monotonic_ns(),
-                        ))?;
-                        for w in &wakes {
-                            w.notify()?;
-                        }
-                    }
-                }
-            }
-            if plant_lost.is_some() {
-                break;
-            }
-        }
-        if opts.progress {
-            eprintln!("\r  t = {duration:7.2} / {duration:.2} s");
-        }
-        broadcast(ControlKind::Stop)?;
+        ports.broadcast(ControlKind::Start)?;
+        let seen = supervise(opts, scn, &mut waiter, &ports, &mut procs)?;
+        ports.broadcast(ControlKind::Stop)?;
         stop_all(&mut procs);
-        let wall_s = wall.elapsed().as_secs_f64();
-        collect(
-            scn,
-            run_dir,
-            run_id,
-            &procs,
-            Ending {
-                wall_s,
-                interrupted,
-                lockstep: opts.lockstep,
-                plant_lost,
-            },
-        )
+        let ending = Ending {
+            wall_s: wall.elapsed().as_secs_f64(),
+            interrupted: seen.interrupted,
+            lockstep: opts.lockstep,
+            plant_lost: seen.plant_lost,
+        };
+        collect(scn, run_dir, run_id, &procs, ending)
     })();
     if outcome.is_err() {
-        let _ = broadcast(ControlKind::Stop);
+        let _ = ports.broadcast(ControlKind::Stop);
         stop_all(&mut procs);
     }
     outcome
+}
+
+/// Starts plant, gate and every follower not `--external`; writes `pids.json` and tells the
+/// user how to start the external controllers.
+fn start_processes(
+    opts: &RunOptions,
+    n: usize,
+    args: &ProcessArgs,
+    exe_dir: &Path,
+    procs: &mut Vec<Spawned>,
+) -> Result<(), EmulatorError> {
+    let cpus = std::thread::available_parallelism().map_or(1, |c| c.get());
+    let role_args = |role: Role| {
+        let mut a = args.to_args();
+        if let Role::Vehicle(i) = role {
+            a.push("--id".into());
+            a.push(i.to_string());
+        }
+        a
+    };
+    let mut roles = vec![Role::Plant, Role::Gate];
+    roles.extend(
+        (1..=n)
+            .filter(|i| !opts.external.contains(i))
+            .map(Role::Vehicle),
+    );
+    for role in roles {
+        let mut a = role_args(role);
+        if opts.pin {
+            let cpu = match role {
+                Role::Plant => 0,
+                Role::Gate => 1,
+                Role::Vehicle(i) => i + 1,
+            };
+            a.push("--pin".into());
+            a.push((cpu % cpus).to_string());
+        }
+        procs.push(spawn(exe_dir, role, &a, &args.run_dir)?);
+    }
+    let pids: BTreeMap<String, u32> = procs
+        .iter()
+        .map(|p| (p.role.name(), p.child.id()))
+        .collect();
+    output::write_json(&args.run_dir, "pids.json", &pids)?;
+    for &i in &opts.external {
+        eprintln!(
+            "waiting for the external controller of follower {i}; start it with:\n  {} {}",
+            exe_dir.join(Role::Vehicle(i).binary()).display(),
+            role_args(Role::Vehicle(i)).join(" ")
+        );
+    }
+    Ok(())
+}
+
+/// The start-up handshake: waits until every process (n + 2) has sent `Ready`.
+fn await_ready(
+    opts: &RunOptions,
+    n: usize,
+    waiter: &mut Waiter,
+    ports: &LauncherPorts,
+    procs: &mut [Spawned],
+    run_dir: &Path,
+) -> Result<(), EmulatorError> {
+    let expected = n + 2;
+    let mut ready = BTreeSet::new();
+    let limit_s = if opts.external.is_empty() { 40 } else { 300 };
+    let t_start = Instant::now();
+    while ready.len() < expected {
+        waiter.set_deadline(monotonic_ns() + 100_000_000)?;
+        if waiter.wait()?.terminate {
+            return Err(EmulatorError::InterruptedAtStart);
+        }
+        while let Some(c) = ports.ctrl_up.receive()? {
+            if c.kind() == Some(ControlKind::Ready) {
+                ready.insert(c.process);
+            }
+        }
+        check_children(procs, run_dir)?;
+        if t_start.elapsed() > Duration::from_secs(limit_s) {
+            return Err(EmulatorError::HandshakeTimeout {
+                limit_s,
+                ready: ready.len(),
+                expected,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// What the launcher saw while the run went on.
+#[derive(Default)]
+struct Supervision {
+    interrupted: bool,
+    plant_lost: Option<Fault>,
+}
+
+/// From the start signal until the plant is done (or lost, or the launcher interrupted):
+/// shows progress and tells every process about a lost peer.
+fn supervise(
+    opts: &RunOptions,
+    scn: &Scenario,
+    waiter: &mut Waiter,
+    ports: &LauncherPorts,
+    procs: &mut [Spawned],
+) -> Result<Supervision, EmulatorError> {
+    let mut seen = Supervision::default();
+    let mut progress = Progress::new(opts.progress, scn.timing.duration);
+    let mut plant_done = false;
+    let mut lost = BTreeSet::new();
+    while !plant_done {
+        waiter.set_deadline(monotonic_ns() + 200_000_000)?;
+        if waiter.wait()?.terminate {
+            seen.interrupted = true;
+            eprintln!("\ninterrupted: stopping every process");
+            break;
+        }
+        while let Some(c) = ports.ctrl_up.receive()? {
+            match (c.kind(), c.process) {
+                (Some(ControlKind::Done), PROCESS_PLANT) => plant_done = true,
+                (Some(ControlKind::Heartbeat), PROCESS_PLANT) => progress.heartbeat(scn, c.step),
+                _ => {}
+            }
+        }
+        // A process that exits before the plant is done has crashed or been killed.
+        for (role, status) in reap(procs, &mut lost) {
+            let step = progress.last_step;
+            let time = scn.timing.time_of(step);
+            eprintln!(
+                "\n{} exited during the run ({status}) near step {step} (t = {time:.2} s)",
+                role.name()
+            );
+            match role {
+                Role::Plant => {
+                    seen.plant_lost = Some(Fault {
+                        process: role.name(),
+                        step,
+                        time,
+                        action: "run stopped".into(),
+                    });
+                }
+                peer => ports.tell_all(ControlKind::Lost, peer.process_id(), step)?,
+            }
+        }
+        if seen.plant_lost.is_some() {
+            break;
+        }
+    }
+    progress.finish();
+    Ok(seen)
+}
+
+/// The plant's last heartbeat, shown as a progress line at most twice a second.
+struct Progress {
+    enabled: bool,
+    duration: f64,
+    last_step: u64,
+    last_print: Instant,
+}
+
+impl Progress {
+    fn new(enabled: bool, duration: f64) -> Self {
+        Self {
+            enabled,
+            duration,
+            last_step: 0,
+            last_print: Instant::now(),
+        }
+    }
+
+    fn heartbeat(&mut self, scn: &Scenario, step: u64) {
+        self.last_step = step;
+        if self.enabled && self.last_print.elapsed() > Duration::from_millis(500) {
+            let t = scn.timing.time_of(step);
+            eprint!("\r  t = {t:7.2} / {:.2} s", self.duration);
+            let _ = std::io::stderr().flush();
+            self.last_print = Instant::now();
+        }
+    }
+
+    fn finish(&self) {
+        if self.enabled {
+            let d = self.duration;
+            eprintln!("\r  t = {d:7.2} / {d:.2} s");
+        }
+    }
 }
 
 fn log_tail(run_dir: &Path, name: &str) -> String {
@@ -405,42 +496,40 @@ fn log_tail(run_dir: &Path, name: &str) -> String {
 }
 
 /// Fails if a child has exited with an error.
-fn check_children(procs: &mut [Proc], run_dir: &Path) -> Result<()> {
+fn check_children(procs: &mut [Spawned], run_dir: &Path) -> Result<(), EmulatorError> {
     for p in procs.iter_mut() {
         if let Ok(Some(status)) = p.child.try_wait() {
             if !status.success() {
-                bail!(
-                    "process {} (pid {}) exited with {status}:\n{}",
-                    p.name,
-                    p.child.id(),
-                    log_tail(run_dir, &p.name)
-                );
+                let name = p.role.name();
+                return Err(EmulatorError::ProcessFailed {
+                    log_tail: log_tail(run_dir, &name),
+                    name,
+                    pid: p.child.id(),
+                    status,
+                });
             }
         }
     }
     Ok(())
 }
 
-/// Children that have exited since the last call (any status), by name.
-fn reap(
-    procs: &mut [Proc],
-    lost: &mut std::collections::BTreeSet<String>,
-) -> Vec<(String, std::process::ExitStatus)> {
+/// Children that have exited since the last call (any status).
+fn reap(procs: &mut [Spawned], lost: &mut BTreeSet<Role>) -> Vec<(Role, ExitStatus)> {
     let mut out = Vec::new();
     for p in procs.iter_mut() {
-        if lost.contains(&p.name) {
+        if lost.contains(&p.role) {
             continue;
         }
         if let Ok(Some(status)) = p.child.try_wait() {
-            lost.insert(p.name.clone());
-            out.push((p.name.clone(), status));
+            lost.insert(p.role);
+            out.push((p.role, status));
         }
     }
     out
 }
 
 /// Waits up to 5 s for every child to exit, then kills what is left.
-fn stop_all(procs: &mut [Proc]) {
+fn stop_all(procs: &mut [Spawned]) {
     let until = Instant::now() + Duration::from_secs(5);
     for p in procs.iter_mut() {
         loop {
@@ -457,17 +546,6 @@ fn stop_all(procs: &mut [Proc]) {
     }
 }
 
-/// Latency paths of the report (each measured by one kind of process, merged over them).
-const PATHS: [&str; 7] = [
-    "control_loop",
-    "v2v",
-    "gate_forwarding",
-    "plant_tick_lateness",
-    "vehicle_wakeup",
-    "vehicle_compute",
-    "v2v_pickup",
-];
-
 /// How the run ended, as the launcher saw it.
 struct Ending {
     wall_s: f64,
@@ -476,107 +554,47 @@ struct Ending {
     plant_lost: Option<Fault>,
 }
 
+/// Reads every report and the plant's stream and builds the run's summary; a diverged
+/// closed loop is returned as [`EmulatorError::Diverged`].
 fn collect(
     scn: &Scenario,
     run_dir: &Path,
     run_id: &str,
-    procs: &[Proc],
+    procs: &[Spawned],
     end: Ending,
-) -> Result<EmulatorRun> {
-    let Ending {
-        wall_s,
-        interrupted,
-        lockstep,
-        plant_lost,
-    } = end;
-    let mut reports = Vec::new();
-    let mut names = vec!["plant".to_string(), "gate".to_string()];
-    names.extend((1..=scn.followers()).map(|i| format!("vehicle-{i}")));
-    let mut missing = Vec::new();
-    for name in &names {
-        let path = super::report_path(run_dir, name);
-        match ProcessReport::read(&path) {
-            Ok(r) => reports.push(r),
-            // A process killed during the run leaves no report; the others still count.
-            Err(_) => missing.push(name.clone()),
-        }
-    }
-    let mut merged: BTreeMap<&str, LatencyRecorder> = BTreeMap::new();
-    for r in &reports {
-        for (path, hex) in &r.histograms {
-            if let (Some(key), Some(h)) = (
-                PATHS.iter().find(|p| *p == path),
-                LatencyRecorder::from_hex(hex),
-            ) {
-                merged.entry(key).or_default().merge(&h);
-            }
-        }
-    }
-    let latency: BTreeMap<String, LatencyStats> = PATHS
-        .iter()
-        .filter_map(|p| {
-            merged
-                .get(p)
-                .filter(|h| !h.is_empty())
-                .map(|h| (p.to_string(), h.stats()))
-        })
-        .collect();
-    let empty = ProcessReport::default();
+) -> Result<EmulatorRun, EmulatorError> {
+    let (reports, missing) = read_reports(run_dir, scn.followers());
     let plant = reports
         .iter()
-        .find(|r| r.process == "plant")
-        .unwrap_or(&empty);
-    let misses = plant.counters.get("deadline_misses").copied().unwrap_or(0);
+        .find(|r| r.process == Role::Plant.name())
+        .cloned()
+        .unwrap_or_default();
     let mut faults = plant.faults.clone();
-    faults.extend(plant_lost);
-    let trajectory = read_stream(&run_dir.join(STREAM_FILE), scn.followers(), scn.gap)
-        .with_context(|| format!("reading {}", run_dir.join(STREAM_FILE).display()))?;
-    if let (Some(v), Some(s)) = (
-        plant.counters.get("diverged_vehicle"),
-        plant.counters.get("diverged_step"),
-    ) {
-        bail!(
-            "state of vehicle {v} is not finite at step {s} (t = {:.3} s): the closed loop diverged",
-            scn.timing.time_of(*s)
-        );
+    faults.extend(end.plant_lost.clone());
+    let stream = run_dir.join(STREAM_FILE);
+    let trajectory = read_stream(&stream, scn.followers(), scn.gap)
+        .map_err(|e| EmulatorError::io("reading", &stream, e))?;
+    if let Some(divergence) = divergence(&plant, scn) {
+        return Err(EmulatorError::Diverged {
+            divergence,
+            trajectory: Box::new(trajectory),
+        });
     }
     let metrics = RunMetrics::from_trajectory(&trajectory, scn.gap, scn.vehicle_length);
-    let engine = if lockstep {
+    let engine = if end.lockstep {
         "emulator-lockstep"
     } else {
         "emulator-realtime"
     };
     let mut summary = Summary::new(scn, &metrics, &trajectory, engine);
-    let cpu_total: u64 = reports.iter().map(|r| r.cpu_us).sum();
-    let processes: Vec<serde_json::Value> = reports
-        .iter()
-        .map(|r| {
-            serde_json::json!({
-                "process": r.process, "pid": r.pid, "cpu_us": r.cpu_us,
-                "counters": r.counters, "notes": r.notes,
-            })
-        })
-        .collect();
-    let spawned: Vec<serde_json::Value> = procs
-        .iter()
-        .map(|p| serde_json::json!({"process": p.name, "pid": p.child.id()}))
-        .collect();
-    summary.emulator = Some(serde_json::json!({
-        "run_id": run_id,
-        "wall_time_s": wall_s,
-        "interrupted": interrupted,
-        "complete": trajectory.steps() as u64 == scn.timing.steps + 1,
-        "cpu_us_total": cpu_total,
-        "cpu_percent_of_one_core": if wall_s > 0.0 { cpu_total as f64 / 1e4 / wall_s } else { 0.0 },
-        "processes": processes,
-        "spawned": spawned,
-        "late_commands": plant.counters.get("late_commands").copied().unwrap_or(0),
-        "invalid_packets": reports.iter().filter_map(|r| r.counters.get("invalid_packets")).sum::<u64>(),
-        "missing_reports": missing,
-        "faults": faults,
-    }));
-    summary.deadline_misses = Some(misses);
-    summary.latency = Some(latency);
+    let complete = trajectory.steps() as u64 == scn.timing.steps + 1;
+    let mut emulator = emulator_summary(&reports, &plant, procs, &end, complete);
+    emulator.run_id = run_id.to_string();
+    emulator.missing_reports = missing;
+    emulator.faults = faults.clone();
+    summary.emulator = Some(emulator);
+    summary.deadline_misses = Some(plant.counters.get("deadline_misses").copied().unwrap_or(0));
+    summary.latency = Some(merge_latency(&reports));
     let latency_table = latency_table(&summary);
     Ok(EmulatorRun {
         scenario: scn.clone(),
@@ -585,6 +603,99 @@ fn collect(
         latency_table,
         faults,
     })
+}
+
+/// Every process's report; those missing (a process killed during the run leaves none) by
+/// name, the others still count.
+fn read_reports(run_dir: &Path, n: usize) -> (Vec<ProcessReport>, Vec<String>) {
+    let mut roles = vec![Role::Plant, Role::Gate];
+    roles.extend((1..=n).map(Role::Vehicle));
+    let mut reports = Vec::new();
+    let mut missing = Vec::new();
+    for role in roles {
+        let name = role.name();
+        match ProcessReport::read(&super::report_path(run_dir, &name)) {
+            Ok(r) => reports.push(r),
+            Err(_) => missing.push(name),
+        }
+    }
+    (reports, missing)
+}
+
+/// The divergence the plant noted, if any.
+fn divergence(plant: &ProcessReport, scn: &Scenario) -> Option<Divergence> {
+    let vehicle = *plant.counters.get("diverged_vehicle")?;
+    let step = *plant.counters.get("diverged_step")?;
+    Some(Divergence {
+        vehicle: vehicle as usize,
+        step,
+        time: scn.timing.time_of(step),
+    })
+}
+
+/// Every path's histograms merged over the processes that measured it.
+fn merge_latency(reports: &[ProcessReport]) -> BTreeMap<LatencyPath, LatencyStats> {
+    let mut merged: BTreeMap<LatencyPath, LatencyRecorder> = BTreeMap::new();
+    for r in reports {
+        for (path, hex) in &r.histograms {
+            if let Some(h) = LatencyRecorder::from_hex(hex) {
+                merged.entry(*path).or_default().merge(&h);
+            }
+        }
+    }
+    merged
+        .into_iter()
+        .filter(|(_, h)| !h.is_empty())
+        .map(|(p, h)| (p, h.stats()))
+        .collect()
+}
+
+/// `summary.emulator` from the reports (run id, missing reports and faults are the caller's).
+fn emulator_summary(
+    reports: &[ProcessReport],
+    plant: &ProcessReport,
+    procs: &[Spawned],
+    end: &Ending,
+    complete: bool,
+) -> EmulatorSummary {
+    let cpu_total: u64 = reports.iter().map(|r| r.cpu_us).sum();
+    let wall_s = end.wall_s;
+    EmulatorSummary {
+        complete,
+        cpu_percent_of_one_core: if wall_s > 0.0 {
+            cpu_total as f64 / 1e4 / wall_s
+        } else {
+            0.0
+        },
+        cpu_us_total: cpu_total,
+        faults: Vec::new(),
+        interrupted: end.interrupted,
+        invalid_packets: reports
+            .iter()
+            .filter_map(|r| r.counters.get("invalid_packets"))
+            .sum(),
+        late_commands: plant.counters.get("late_commands").copied().unwrap_or(0),
+        missing_reports: Vec::new(),
+        processes: reports
+            .iter()
+            .map(|r| ProcessSummary {
+                counters: r.counters.clone(),
+                cpu_us: r.cpu_us,
+                notes: r.notes.clone(),
+                pid: r.pid,
+                process: r.process.clone(),
+            })
+            .collect(),
+        run_id: String::new(),
+        spawned: procs
+            .iter()
+            .map(|p| SpawnedProcess {
+                pid: p.child.id(),
+                process: p.role.name(),
+            })
+            .collect(),
+        wall_time_s: wall_s,
+    }
 }
 
 /// Readable table of the latency paths.
@@ -607,7 +718,10 @@ pub fn latency_table(s: &Summary) -> String {
     t
 }
 
-fn write_latency(dir: &Path, lat: Option<&BTreeMap<String, LatencyStats>>) -> Result<()> {
+fn write_latency(
+    dir: &Path,
+    lat: Option<&BTreeMap<LatencyPath, LatencyStats>>,
+) -> Result<(), EmulatorError> {
     let Some(lat) = lat else { return Ok(()) };
     let mut csv = String::from("path,p50_us,p90_us,p99_us,p999_us,max_us,samples\n");
     let mut series = Vec::new();
@@ -618,7 +732,7 @@ fn write_latency(dir: &Path, lat: Option<&BTreeMap<String, LatencyStats>>) -> Re
         ));
         // HDR percentile plot: x = number of nines (1 = p90, 2 = p99, 3 = p99.9).
         series.push(plot::Series {
-            label: name.clone(),
+            label: name.to_string(),
             points: vec![(0.301, l.p50), (1.0, l.p90), (2.0, l.p99), (3.0, l.p999)],
         });
     }

@@ -4,15 +4,22 @@
 //! - `plant`: true dynamics at the plant rate, sensor samples, commands, the leader's beacon;
 //! - `gate`: forwards V2V packets, withholding those the DoS schedule hits;
 //! - `vehicle`: one follower's controller (`core::Follower`, unchanged);
-//! - `launcher`: `platoon run`, which starts the others and collects their reports.
+//! - `launcher`: `platoon run`, which starts the others and collects their reports;
+//! - `shell`: what every process does around its loop (scenario, node, handshake, report);
+//! - `error`: [`EmulatorError`], with the divergence of the closed loop told apart.
 
+pub mod error;
 pub mod gate;
 pub mod launcher;
 pub mod plant;
 pub mod report;
+pub mod shell;
 pub mod stream;
 pub mod vehicle;
 pub mod wire;
+
+pub use error::EmulatorError;
+pub use shell::Role;
 
 use crate::config::{
     emulator_settings, load_scenario_file, validate, ConfigError, EmulatorSettings,

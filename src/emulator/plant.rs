@@ -1,153 +1,281 @@
 //! The plant process: integrates every vehicle at the plant rate on absolute CLOCK_MONOTONIC
 //! deadlines (or in lockstep), publishes sensor samples at the control rate, applies commands
 //! and sends the leader's beacon. It streams the trajectory as it goes.
+//!
+//! Each control step k reads as its steps: wait for t_k (real time), account lost peers,
+//! sample, apply the fail-safe of lost vehicles, publish, receive the commands (and
+//! integrate the period tick by tick in real time), record the row, check for divergence.
 
-use super::report::Fault;
-use super::report::{process_cpu_us, LatencyRecorder, ProcessReport};
+use super::error::EmulatorError;
+use super::report::{LatencyRecorder, ProcessReport};
+use super::shell::{ProcessShell, Role};
 use super::stream::{TrajectoryStream, STREAM_FILE};
-use super::{apply_realtime, die_with_parent, wire, ProcessArgs, HANDSHAKE_TIMEOUT};
+use super::{wire, ProcessArgs};
 use crate::config::VehicleLoss;
-use crate::core::{Plant, SensorReading};
+use crate::core::{Divergence, Plant, SensorReading};
 use crate::ipc::{
-    monotonic_ns, new_waitset, Control, ControlKind, Pollable, RunNode, TimerFd, Waiter,
-    WakeTarget, PROCESS_GATE, PROCESS_PLANT,
+    monotonic_ns, new_waitset, Command, Control, ControlKind, Counterpart, IpcError, Pollable,
+    Receiver, RunNode, Sender, SensorSample, TimerFd, V2vPacket, Waiter, WakeNotifier, WakeTarget,
+    PROCESS_GATE,
 };
-use anyhow::{bail, Context, Result};
+use crate::output::{Fault, LatencyPath};
 use nalgebra::Vector3;
+use std::fs::File;
+use std::io::BufWriter;
 
 /// Delay between the start signal and step 0, so every process is waiting when it comes.
 const START_DELAY_NS: u64 = 20_000_000;
 
 /// Runs the plant for the whole scenario.
-pub fn run(args: &ProcessArgs) -> Result<()> {
-    die_with_parent();
-    let (scn, settings) = args.load().context("reading the run's scenario")?;
-    let n = scn.followers();
-    let timing = scn.timing;
-    let node = RunNode::new(args.names(n)?, "plant")?;
-    let sensors = (1..=n)
-        .map(|i| node.sensor_sender(i as u32))
-        .collect::<Result<Vec<_>, _>>()?;
-    let commands = (1..=n)
-        .map(|i| node.command_receiver(i as u32))
-        .collect::<Result<Vec<_>, _>>()?;
-    let wake_vehicles = (1..=n)
-        .map(|i| node.wake_notifier(WakeTarget::Vehicle(i as u32)))
-        .collect::<Result<Vec<_>, _>>()?;
-    let leader_up = node.v2v_up_sender(0)?;
-    let wake_gate = node.wake_notifier(WakeTarget::Gate)?;
-    let gate_status = node.gate_status_receiver()?;
-    let ctrl_down = node.control_down_receiver()?;
-    let ctrl_up = node.control_up_sender()?;
-    let wake_launcher = node.wake_notifier(WakeTarget::Launcher)?;
-    let my_wake = node.wake_listener(WakeTarget::Plant)?;
-
-    let mut report = ProcessReport::new("plant");
-    report.notes = apply_realtime(args.pin, args.fifo);
-    for (s, w) in sensors.iter().zip(&wake_vehicles) {
-        s.wait_for_subscribers(1, HANDSHAKE_TIMEOUT)?;
-        w.wait_for_listeners(1, HANDSHAKE_TIMEOUT)?;
-    }
-    for c in &commands {
-        c.wait_for_publishers(1, HANDSHAKE_TIMEOUT)?;
-    }
-    leader_up.wait_for_subscribers(1, HANDSHAKE_TIMEOUT)?;
-    wake_gate.wait_for_listeners(1, HANDSHAKE_TIMEOUT)?;
-    gate_status.wait_for_publishers(1, HANDSHAKE_TIMEOUT)?;
-    ctrl_up.send(Control::new(
-        ControlKind::Ready,
-        PROCESS_PLANT,
-        0,
-        monotonic_ns(),
-    ))?;
-    wake_launcher.notify()?;
-
+pub fn run(args: &ProcessArgs) -> Result<(), EmulatorError> {
+    let shell = ProcessShell::open(args, Role::Plant)?;
+    let ports = PlantPorts::open(&shell.node, shell.scn.followers())?;
+    let report = shell.handshake(args, &ports.counterparts())?;
     let stream_path = args.run_dir.join(STREAM_FILE);
-    let file = std::fs::File::create(&stream_path)
-        .with_context(|| format!("creating {}", stream_path.display()))?;
-    let mut stream = TrajectoryStream::new(std::io::BufWriter::new(file));
-
-    let notify = args.wait_mode().notifies();
+    let file =
+        File::create(&stream_path).map_err(|e| EmulatorError::io("creating", &stream_path, e))?;
+    let stream = TrajectoryStream::new(BufWriter::new(file));
     let timer = TimerFd::new()?;
     let waitset = new_waitset()?;
-    let mut pollables: Vec<&dyn Pollable> = commands.iter().map(|c| c as &dyn Pollable).collect();
-    pollables.push(&gate_status);
-    pollables.push(&ctrl_down);
-    let mut waiter = if args.busy_poll {
-        Waiter::busy(&pollables)
-    } else {
-        Waiter::blocking(&waitset, &[&my_wake], Some(&timer))?
-    };
+    let mut pollables: Vec<&dyn Pollable> =
+        ports.commands.iter().map(|c| c as &dyn Pollable).collect();
+    pollables.push(&ports.gate_status);
+    let mut waiter = shell.waiter(args, &pollables, &waitset, &timer)?;
+    wait_for_start(&mut waiter, &shell.ctrl_down)?;
+    let mut plant = PlantLoop::new(args, &shell, &ports, waiter, stream, report);
+    plant.run()?;
+    let (report, plant_steps) = plant.finish()?;
+    shell.finish(args, report, plant_steps)
+}
 
-    // Wait for the launcher's start signal.
+/// The plant's ports besides the shell's.
+struct PlantPorts {
+    sensors: Vec<Sender<SensorSample>>,
+    commands: Vec<Receiver<Command>>,
+    wake_vehicles: Vec<WakeNotifier>,
+    leader_up: Sender<V2vPacket>,
+    wake_gate: WakeNotifier,
+    gate_status: Receiver<Control>,
+}
+
+impl PlantPorts {
+    fn open(node: &RunNode, n: usize) -> Result<Self, IpcError> {
+        let ids = || (1..=n).map(|i| i as u32);
+        Ok(Self {
+            sensors: ids()
+                .map(|i| node.sensor_sender(i))
+                .collect::<Result<_, _>>()?,
+            commands: ids()
+                .map(|i| node.command_receiver(i))
+                .collect::<Result<_, _>>()?,
+            wake_vehicles: ids()
+                .map(|i| node.wake_notifier(WakeTarget::Vehicle(i)))
+                .collect::<Result<_, _>>()?,
+            leader_up: node.v2v_up_sender(0)?,
+            wake_gate: node.wake_notifier(WakeTarget::Gate)?,
+            gate_status: node.gate_status_receiver()?,
+        })
+    }
+
+    /// The ports whose other side the handshake waits for, in the order it waits.
+    fn counterparts(&self) -> Vec<&dyn Counterpart> {
+        let mut all: Vec<&dyn Counterpart> = Vec::new();
+        for (s, w) in self.sensors.iter().zip(&self.wake_vehicles) {
+            all.push(s);
+            all.push(w);
+        }
+        all.extend(self.commands.iter().map(|c| c as &dyn Counterpart));
+        all.push(&self.leader_up);
+        all.push(&self.wake_gate);
+        all.push(&self.gate_status);
+        all
+    }
+}
+
+/// Waits for the launcher's start signal.
+fn wait_for_start(waiter: &mut Waiter, ctrl_down: &Receiver<Control>) -> Result<(), EmulatorError> {
     loop {
-        let wake = waiter.wait()?;
-        if wake.terminate {
-            bail!("stopped before the start signal");
+        if waiter.wait()?.terminate {
+            return Err(EmulatorError::StoppedBeforeStart);
         }
         let mut start = false;
         while let Some(c) = ctrl_down.receive()? {
             match c.kind() {
                 Some(ControlKind::Start) => start = true,
-                Some(ControlKind::Stop) => bail!("stopped before the start signal"),
+                Some(ControlKind::Stop) => return Err(EmulatorError::StoppedBeforeStart),
                 _ => {}
             }
         }
         if start {
-            break;
+            return Ok(());
+        }
+    }
+}
+
+/// Absolute deadlines of real time: tick j of step k is due at `t0 + (k * substeps + j) *
+/// period_ns`.
+#[derive(Debug, Clone, Copy)]
+struct TickClock {
+    t0: u64,
+    period_ns: u64,
+    substeps: u64,
+}
+
+impl TickClock {
+    fn deadline(&self, k: u64, j: u64) -> u64 {
+        self.t0 + (k * self.substeps + j) * self.period_ns
+    }
+}
+
+/// The plant over the run: its state, its ports, and what it accounts for the report.
+struct PlantLoop<'a> {
+    args: &'a ProcessArgs,
+    shell: &'a ProcessShell,
+    ports: &'a PlantPorts,
+    waiter: Waiter<'a>,
+    stream: TrajectoryStream<BufWriter<File>>,
+    report: ProcessReport,
+    plant: Plant,
+    readings: Vec<SensorReading>,
+    ledger: CommandLedger,
+    /// The row of step k, taken before the plant moves on.
+    row_leader: Vector3<f64>,
+    row_states: Vec<Vector3<f64>>,
+    lateness: LatencyRecorder,
+    misses: u64,
+    late: u64,
+    peers: Peers,
+    clock: TickClock,
+    /// Lockstep: the gate has forwarded every packet up to this step.
+    gate_done: Option<u64>,
+    heartbeat_every: u64,
+    notify: bool,
+    /// Steady state starts once every buffer has been touched a few times.
+    alloc_baseline: Option<(u64, u64)>,
+    /// The first steps with a miss, kept without allocating.
+    miss_steps: [u64; 16],
+    miss_steps_len: usize,
+}
+
+impl<'a> PlantLoop<'a> {
+    fn new(
+        args: &'a ProcessArgs,
+        shell: &'a ProcessShell,
+        ports: &'a PlantPorts,
+        waiter: Waiter<'a>,
+        stream: TrajectoryStream<BufWriter<File>>,
+        report: ProcessReport,
+    ) -> Self {
+        let scn = &shell.scn;
+        let n = scn.followers();
+        let timing = scn.timing;
+        let reading = SensorReading {
+            y: Vector3::zeros(),
+            radar: None,
+        };
+        let plant = Plant::new(scn);
+        let readings = vec![reading; n];
+        let ledger = CommandLedger::new(n);
+        let period_ns = (timing.plant_dt * 1e9 / args.speed.max(1e-6)) as u64;
+        Self {
+            args,
+            shell,
+            ports,
+            waiter,
+            stream,
+            report,
+            plant,
+            readings,
+            ledger,
+            row_leader: Vector3::zeros(),
+            row_states: vec![Vector3::zeros(); n],
+            lateness: LatencyRecorder::new(),
+            misses: 0,
+            late: 0,
+            peers: Peers::new(n),
+            clock: TickClock {
+                t0: monotonic_ns() + START_DELAY_NS,
+                period_ns,
+                substeps: timing.substeps as u64,
+            },
+            gate_done: None,
+            heartbeat_every: (1.0 / timing.control_dt).round().max(1.0) as u64,
+            notify: args.wait_mode().notifies(),
+            alloc_baseline: None,
+            miss_steps: [0; 16],
+            miss_steps_len: 0,
         }
     }
 
-    let mut plant = Plant::new(&scn);
-    let mut readings = vec![
-        SensorReading {
-            y: Vector3::zeros(),
-            radar: None
-        };
-        n
-    ];
-    let mut ledger = CommandLedger::new(n);
-    let mut row_states = vec![Vector3::zeros(); n];
-    let mut row_leader;
-    let mut lateness = LatencyRecorder::new();
-    let (mut misses, mut late) = (0u64, 0u64);
-    let mut peers = Peers::new(n);
-    let period_ns = (timing.plant_dt * 1e9 / args.speed.max(1e-6)) as u64;
-    let t0 = monotonic_ns() + START_DELAY_NS;
-    let substeps = timing.substeps as u64;
-    let mut gate_done: Option<u64> = None;
-    let heartbeat_every = (1.0 / timing.control_dt).round().max(1.0) as u64;
-
-    // Steady state starts once every buffer has been touched a few times.
-    let mut alloc_baseline = None;
-    // The first steps with a miss, kept without allocating.
-    let mut miss_steps = [0u64; 16];
-    let mut miss_steps_len = 0;
-    for k in 0..=timing.steps {
-        if k == 10 {
-            alloc_baseline = Some(crate::ipc::alloc::allocations());
-        }
-        // Step k: sample the plant at t_k and publish.
-        if !args.lockstep {
-            waiter.set_deadline(t0 + k * substeps * period_ns)?;
-            loop {
-                let w = waiter.wait()?;
-                if w.terminate {
-                    peers.stopped = true;
-                }
-                drain_controls(&ctrl_down, &mut peers)?;
-                if w.deadline_reached || peers.stopped {
+    /// Control steps 0..=K, until the end, a stop, or a divergence.
+    fn run(&mut self) -> Result<(), EmulatorError> {
+        let steps = self.shell.scn.timing.steps;
+        for k in 0..=steps {
+            if k == 10 {
+                self.alloc_baseline = Some(crate::ipc::alloc::allocations());
+            }
+            if !self.args.lockstep {
+                self.wait_until_step(k)?;
+            }
+            self.account_lost_peers(k);
+            if self.peers.stopped {
+                break;
+            }
+            self.sample();
+            self.apply_fail_safe();
+            self.publish(k)?;
+            if self.args.lockstep {
+                self.receive_lockstep(k)?;
+                if self.peers.stopped {
                     break;
                 }
-                // Commands of the previous step arriving now are too late for their period.
-                ledger.drain(&commands, k, &mut plant, &peers.lost)?;
+            } else {
+                self.integrate_period(k)?;
+                self.account_misses(k);
             }
-            if k == 0 {
-                lateness.record_ns(monotonic_ns().saturating_sub(t0));
+            self.record(k)?;
+            if self.peers.stopped {
+                break;
+            }
+            if self.args.lockstep && k < steps {
+                self.plant.advance();
+            }
+            if self.diverged(k)? {
+                break;
             }
         }
-        // Peers lost since the last step: record the fault and apply the fail-safe from now on.
-        for p in std::mem::take(&mut peers.newly_lost) {
+        Ok(())
+    }
+
+    /// Real time: sleeps until t_k. Commands of the previous step arriving meanwhile are too
+    /// late for their period.
+    fn wait_until_step(&mut self, k: u64) -> Result<(), EmulatorError> {
+        self.waiter.set_deadline(self.clock.deadline(k, 0))?;
+        loop {
+            let w = self.waiter.wait()?;
+            if w.terminate {
+                self.peers.stopped = true;
+            }
+            drain_controls(&self.shell.ctrl_down, &mut self.peers)?;
+            if w.deadline_reached || self.peers.stopped {
+                break;
+            }
+            let commands = &self.ports.commands;
+            self.ledger
+                .drain(commands, k, &mut self.plant, &self.peers.lost)?;
+        }
+        if k == 0 {
+            self.lateness
+                .record_ns(monotonic_ns().saturating_sub(self.clock.t0));
+        }
+        Ok(())
+    }
+
+    /// Peers lost since the last step: records the fault; the fail-safe applies from now on.
+    fn account_lost_peers(&mut self, k: u64) {
+        let settings = &self.shell.settings;
+        let timing = self.shell.scn.timing;
+        for p in std::mem::take(&mut self.peers.newly_lost) {
             let (process, action) = if p == PROCESS_GATE {
                 ("gate".to_string(), "links stale".to_string())
             } else {
@@ -156,205 +284,240 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
                     VehicleLoss::Brake => "brake",
                     VehicleLoss::Abort => "abort",
                 };
-                (format!("vehicle-{p}"), action.to_string())
+                (Role::Vehicle(p as usize).name(), action.to_string())
             };
             eprintln!(
                 "plant: {process} lost at step {k} (t = {:.3} s): {action}",
                 timing.time_of(k)
             );
-            report.faults.push(Fault {
+            self.report.faults.push(Fault {
                 process,
                 step: k,
                 time: timing.time_of(k),
                 action,
             });
             if p != PROCESS_GATE && settings.on_vehicle_loss == VehicleLoss::Abort {
-                peers.stopped = true;
+                self.peers.stopped = true;
             }
         }
-        if peers.stopped {
-            break;
-        }
-        plant.read_sensors(&mut readings);
-        row_leader = plant.leader;
-        row_states.copy_from_slice(&plant.followers);
-        let t = timing.time_of(k);
-        ledger.got.iter_mut().for_each(|g| *g = false);
-        for (i, lost) in peers.lost.iter().enumerate() {
+    }
+
+    /// Samples the plant at t_k and keeps the row of step k.
+    fn sample(&mut self) {
+        self.plant.read_sensors(&mut self.readings);
+        self.row_leader = self.plant.leader;
+        self.row_states.copy_from_slice(&self.plant.followers);
+        self.ledger.got.iter_mut().for_each(|g| *g = false);
+    }
+
+    /// Lost vehicles get their fail-safe input instead of a command.
+    fn apply_fail_safe(&mut self) {
+        let settings = &self.shell.settings;
+        let control_dt = self.shell.scn.timing.control_dt;
+        for (i, lost) in self.peers.lost.iter().enumerate() {
             if *lost {
                 let u = fail_safe(
                     settings.on_vehicle_loss,
                     settings.brake_decel,
-                    &plant.followers[i],
-                    plant.inputs[i],
-                    timing.control_dt,
+                    &self.plant.followers[i],
+                    self.plant.inputs[i],
+                    control_dt,
                 );
-                plant.apply(i + 1, u);
-                ledger.degraded[i] = true;
+                self.plant.apply(i + 1, u);
+                self.ledger.degraded[i] = true;
             }
         }
-        for (i, (s, r)) in sensors.iter().zip(&readings).enumerate() {
-            if peers.lost[i] {
+    }
+
+    /// Publishes the samples of step k, the leader's beacon and (once a second) a heartbeat.
+    fn publish(&mut self, k: u64) -> Result<(), EmulatorError> {
+        let scn = &self.shell.scn;
+        let timing = scn.timing;
+        let ports = self.ports;
+        let t = timing.time_of(k);
+        for (i, (s, r)) in ports.sensors.iter().zip(&self.readings).enumerate() {
+            if self.peers.lost[i] {
                 continue;
             }
             s.send(wire::to_sample(r, i + 1, k, t, scn.c_rows, monotonic_ns()))?;
-            if notify {
-                wake_vehicles[i].notify()?;
+            if self.notify {
+                ports.wake_vehicles[i].notify()?;
             }
         }
         if k < timing.steps && timing.is_beacon(k) {
-            leader_up.send(wire::to_packet(&plant.leader_message(k), monotonic_ns()))?;
-            if notify {
-                wake_gate.notify()?;
+            let beacon = wire::to_packet(&self.plant.leader_message(k), monotonic_ns());
+            ports.leader_up.send(beacon)?;
+            if self.notify {
+                ports.wake_gate.notify()?;
             }
         }
-        if k % heartbeat_every == 0 {
-            ctrl_up.send(Control::new(
-                ControlKind::Heartbeat,
-                PROCESS_PLANT,
-                k,
-                monotonic_ns(),
-            ))?;
-            if notify {
-                wake_launcher.notify()?;
+        if k.is_multiple_of(self.heartbeat_every) {
+            self.shell
+                .tell_launcher(ControlKind::Heartbeat, k, self.notify)?;
+        }
+        Ok(())
+    }
+
+    /// Lockstep: receives every command of step k and (at beacon steps) waits for the gate
+    /// to be through step k.
+    fn receive_lockstep(&mut self, k: u64) -> Result<(), EmulatorError> {
+        let timing = self.shell.scn.timing;
+        loop {
+            let need_gate = k < timing.steps && timing.is_beacon(k) && !self.peers.gate_lost;
+            let commands = &self.ports.commands;
+            self.ledger
+                .drain(commands, k, &mut self.plant, &self.peers.lost)?;
+            while let Some(s) = self.ports.gate_status.receive()? {
+                self.gate_done = Some(s.step);
+            }
+            drain_controls(&self.shell.ctrl_down, &mut self.peers)?;
+            let gate_ok = !need_gate || self.gate_done.is_some_and(|s| s >= k);
+            if (self.peers.settled(&self.ledger.got) && gate_ok) || self.peers.stopped {
+                return Ok(());
+            }
+            // A bounded wait, so that a silent peer is reported instead of hanging.
+            self.waiter.set_deadline(monotonic_ns() + 2_000_000_000)?;
+            let w = self.waiter.wait()?;
+            if w.terminate {
+                self.peers.stopped = true;
+            }
+            if w.deadline_reached && !w.notified {
+                eprintln!(
+                    "plant: step {k} still waiting after 2 s: commands {:?}, gate through step {:?}",
+                    self.ledger.got, self.gate_done
+                );
             }
         }
-        if args.lockstep {
-            // Every command of step k, and (at beacon steps) the gate through step k.
-            loop {
-                let need_gate = k < timing.steps && timing.is_beacon(k) && !peers.gate_lost;
-                ledger.drain(&commands, k, &mut plant, &peers.lost)?;
-                while let Some(s) = gate_status.receive()? {
-                    gate_done = Some(s.step);
-                }
-                drain_controls(&ctrl_down, &mut peers)?;
-                let gate_ok = !need_gate || gate_done.is_some_and(|s| s >= k);
-                if (peers.settled(&ledger.got) && gate_ok) || peers.stopped {
-                    break;
-                }
-                // A bounded wait, so that a silent peer is reported instead of hanging.
-                waiter.set_deadline(monotonic_ns() + 2_000_000_000)?;
-                let w = waiter.wait()?;
-                if w.terminate {
-                    peers.stopped = true;
-                }
-                if w.deadline_reached && !w.notified {
-                    eprintln!(
-                        "plant: step {k} still waiting after 2 s: commands {:?}, gate through step {:?}",
-                        ledger.got, gate_done
-                    );
-                }
-            }
-            if peers.stopped {
+    }
+
+    /// Real time: integrates this control period tick by tick; a command that arrives before
+    /// the first tick is applied from t_k, as in the simulator. The last step only waits for
+    /// its commands.
+    fn integrate_period(&mut self, k: u64) -> Result<(), EmulatorError> {
+        for j in 1..=self.clock.substeps {
+            self.receive_until_tick(k, j)?;
+            if self.peers.stopped {
                 break;
             }
-        } else {
-            // Real time: integrate this control period tick by tick; a command that arrives
-            // before the first tick is applied from t_k, as in the simulator. The last step
-            // only waits for its commands.
-            {
-                for j in 1..=substeps {
-                    let deadline = t0 + (k * substeps + j) * period_ns;
-                    waiter.set_deadline(deadline)?;
-                    loop {
-                        let w = waiter.wait()?;
-                        if w.terminate {
-                            peers.stopped = true;
-                        }
-                        let before = ledger.answered();
-                        ledger.drain(&commands, k, &mut plant, &peers.lost)?;
-                        if j > 1 {
-                            late += (ledger.answered() - before) as u64;
-                        }
-                        drain_controls(&ctrl_down, &mut peers)?;
-                        if w.deadline_reached || peers.stopped {
-                            break;
-                        }
-                    }
-                    lateness.record_ns(monotonic_ns().saturating_sub(deadline));
-                    if peers.stopped {
-                        break;
-                    }
-                    if k < timing.steps {
-                        plant.advance_substep();
-                    }
-                }
+            if k < self.shell.scn.timing.steps {
+                self.plant.advance_substep();
             }
-            let missed = ledger
-                .got
-                .iter()
-                .zip(&peers.lost)
-                .filter(|(&g, &l)| !g && !l)
-                .count() as u64;
-            if missed > 0 && miss_steps_len < miss_steps.len() {
-                miss_steps[miss_steps_len] = k;
-                miss_steps_len += 1;
-            }
-            misses += missed;
         }
-        stream.write_step(
-            k,
-            timing.time_of(k),
-            &row_leader,
-            &row_states,
-            &plant.inputs,
-            &ledger.degraded,
-        )?;
+        Ok(())
+    }
+
+    /// Real time: applies the commands of step k that arrive until tick j; those after the
+    /// first tick count as late.
+    fn receive_until_tick(&mut self, k: u64, j: u64) -> Result<(), EmulatorError> {
+        let deadline = self.clock.deadline(k, j);
+        self.waiter.set_deadline(deadline)?;
+        loop {
+            let w = self.waiter.wait()?;
+            if w.terminate {
+                self.peers.stopped = true;
+            }
+            let before = self.ledger.answered();
+            let commands = &self.ports.commands;
+            self.ledger
+                .drain(commands, k, &mut self.plant, &self.peers.lost)?;
+            if j > 1 {
+                self.late += (self.ledger.answered() - before) as u64;
+            }
+            drain_controls(&self.shell.ctrl_down, &mut self.peers)?;
+            if w.deadline_reached || self.peers.stopped {
+                break;
+            }
+        }
+        self.lateness
+            .record_ns(monotonic_ns().saturating_sub(deadline));
+        Ok(())
+    }
+
+    /// Real time: live followers that did not answer step k missed its deadline.
+    fn account_misses(&mut self, k: u64) {
+        let missed = self
+            .ledger
+            .got
+            .iter()
+            .zip(&self.peers.lost)
+            .filter(|(&g, &l)| !g && !l)
+            .count() as u64;
+        if missed > 0 && self.miss_steps_len < self.miss_steps.len() {
+            self.miss_steps[self.miss_steps_len] = k;
+            self.miss_steps_len += 1;
+        }
+        self.misses += missed;
+    }
+
+    /// Streams the row of step k.
+    fn record(&mut self, k: u64) -> Result<(), EmulatorError> {
+        let run_dir = &self.args.run_dir;
+        let stream_err = |e| EmulatorError::io("writing", &run_dir.join(STREAM_FILE), e);
+        self.stream
+            .write_step(
+                k,
+                self.shell.scn.timing.time_of(k),
+                &self.row_leader,
+                &self.row_states,
+                &self.plant.inputs,
+                &self.ledger.degraded,
+            )
+            .map_err(stream_err)?;
         // Flushed often, so that a crash keeps the trajectory up to the fault.
-        if k % 10 == 0 {
-            stream.flush()?;
+        if k.is_multiple_of(10) {
+            self.stream.flush().map_err(stream_err)?;
         }
-        if peers.stopped {
-            break;
-        }
-        if args.lockstep && k < timing.steps {
-            plant.advance();
-        }
-        if let Some(vehicle) = plant.first_non_finite() {
-            stream.flush()?;
-            report.notes.push(format!(
-                "state of vehicle {vehicle} is not finite at step {} (t = {:.3} s): the closed loop diverged",
-                k + 1,
-                timing.time_of(k + 1)
+        Ok(())
+    }
+
+    /// After step k: whether a state became non-finite (noted in the report for the launcher).
+    fn diverged(&mut self, k: u64) -> Result<bool, EmulatorError> {
+        let Some(vehicle) = self.plant.first_non_finite() else {
+            return Ok(false);
+        };
+        self.flush_stream()?;
+        let divergence = Divergence {
+            vehicle,
+            step: k + 1,
+            time: self.shell.scn.timing.time_of(k + 1),
+        };
+        self.report.notes.push(divergence.to_string());
+        let counters = &mut self.report.counters;
+        counters.insert("diverged_vehicle".into(), vehicle as u64);
+        counters.insert("diverged_step".into(), k + 1);
+        Ok(true)
+    }
+
+    fn flush_stream(&mut self) -> Result<(), EmulatorError> {
+        let path = self.args.run_dir.join(STREAM_FILE);
+        self.stream
+            .flush()
+            .map_err(|e| EmulatorError::io("writing", &path, e))
+    }
+
+    /// The report of the run and the plant steps integrated.
+    fn finish(mut self) -> Result<(ProcessReport, u64), EmulatorError> {
+        self.report.add_allocations(self.alloc_baseline);
+        self.flush_stream()?;
+        let r = &mut self.report;
+        r.add_histogram(LatencyPath::ControlLoop, &self.ledger.control_loop);
+        r.add_histogram(LatencyPath::PlantTickLateness, &self.lateness);
+        r.counters.insert("deadline_misses".into(), self.misses);
+        if self.miss_steps_len > 0 {
+            r.notes.push(format!(
+                "first steps with a deadline miss: {:?}",
+                &self.miss_steps[..self.miss_steps_len]
             ));
-            report
-                .counters
-                .insert("diverged_vehicle".into(), vehicle as u64);
-            report.counters.insert("diverged_step".into(), k + 1);
-            break;
         }
+        r.counters.insert("late_commands".into(), self.late);
+        r.counters
+            .insert("stale_commands".into(), self.ledger.stale);
+        r.counters
+            .insert("invalid_packets".into(), self.ledger.invalid);
+        r.counters
+            .insert("stopped_early".into(), u64::from(self.peers.stopped));
+        Ok((self.report, self.plant.plant_steps()))
     }
-    report.add_allocations(alloc_baseline);
-    stream.flush()?;
-    report.add_histogram("control_loop", &ledger.control_loop);
-    report.add_histogram("plant_tick_lateness", &lateness);
-    report.counters.insert("deadline_misses".into(), misses);
-    if miss_steps_len > 0 {
-        report.notes.push(format!(
-            "first steps with a deadline miss: {:?}",
-            &miss_steps[..miss_steps_len]
-        ));
-    }
-    report.counters.insert("late_commands".into(), late);
-    report
-        .counters
-        .insert("stale_commands".into(), ledger.stale);
-    report
-        .counters
-        .insert("invalid_packets".into(), ledger.invalid);
-    report
-        .counters
-        .insert("stopped_early".into(), u64::from(peers.stopped));
-    report.cpu_us = process_cpu_us();
-    report.write(&args.run_dir)?;
-    ctrl_up.send(Control::new(
-        ControlKind::Done,
-        PROCESS_PLANT,
-        plant.plant_steps(),
-        monotonic_ns(),
-    ))?;
-    wake_launcher.notify()?;
-    Ok(())
 }
 
 /// What the launcher has told the plant about its peers.
@@ -381,7 +544,7 @@ impl Peers {
     }
 }
 
-fn drain_controls(ctrl: &crate::ipc::Receiver<Control>, peers: &mut Peers) -> Result<()> {
+fn drain_controls(ctrl: &Receiver<Control>, peers: &mut Peers) -> Result<(), IpcError> {
     while let Some(c) = ctrl.receive()? {
         match c.kind() {
             Some(ControlKind::Stop) => peers.stopped = true,
@@ -445,11 +608,11 @@ impl CommandLedger {
     /// ones missed their period and are dropped, and lost vehicles are ignored.
     fn drain(
         &mut self,
-        commands: &[crate::ipc::Receiver<crate::ipc::Command>],
+        commands: &[Receiver<Command>],
         k: u64,
         plant: &mut Plant,
         lost: &[bool],
-    ) -> Result<()> {
+    ) -> Result<(), IpcError> {
         for (i, rx) in commands.iter().enumerate() {
             while let Some(c) = rx.receive()? {
                 if lost[i] {

@@ -1,7 +1,8 @@
 //! What each emulator process measures and hands back to the launcher: HDR latency
 //! histograms per path and counters, written as one JSON report per process.
 
-use crate::output::LatencyStats;
+pub use crate::output::Fault;
+use crate::output::{LatencyPath, LatencyStats};
 use hdrhistogram::serialization::{Deserializer, Serializer, V2Serializer};
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
@@ -113,19 +114,6 @@ impl LatencyRecorder {
     }
 }
 
-/// A process that died during a run, and what was done about it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Fault {
-    /// `plant`, `gate` or `vehicle-<i>`.
-    pub process: String,
-    /// Control step at which the loss was handled.
-    pub step: u64,
-    /// Simulated time of that step (s).
-    pub time: f64,
-    /// What was done: `brake`, `hold`, `abort`, `links stale`, `run stopped`.
-    pub action: String,
-}
-
 /// One process's report, `processes/<name>.json` in the run folder.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct ProcessReport {
@@ -134,7 +122,7 @@ pub struct ProcessReport {
     /// OS process id.
     pub pid: u32,
     /// Histograms per path (hex V2 serialisation).
-    pub histograms: BTreeMap<String, String>,
+    pub histograms: BTreeMap<LatencyPath, String>,
     /// Counters (deadline misses, forwarded/withheld packets, dropped invalid packets...).
     pub counters: BTreeMap<String, u64>,
     /// Notes worth showing the user (e.g. a refused SCHED_FIFO).
@@ -157,8 +145,8 @@ impl ProcessReport {
     }
 
     /// Adds a histogram under `path`.
-    pub fn add_histogram(&mut self, path: &str, rec: &LatencyRecorder) {
-        self.histograms.insert(path.to_string(), rec.to_hex());
+    pub fn add_histogram(&mut self, path: LatencyPath, rec: &LatencyRecorder) {
+        self.histograms.insert(path, rec.to_hex());
     }
 
     /// Records the allocations made since `baseline` (from `ipc::alloc::allocations`), split

@@ -1,72 +1,30 @@
 //! The vehicle-controller process: one follower's `core::Follower` behind iceoryx2 ports.
 
-use super::report::{process_cpu_us, LatencyRecorder, ProcessReport};
-use super::{apply_realtime, die_with_parent, wire, ProcessArgs, HANDSHAKE_TIMEOUT};
+use super::error::EmulatorError;
+use super::report::{LatencyRecorder, ProcessReport};
+use super::shell::{ProcessShell, Role};
+use super::{wire, ProcessArgs};
 use crate::core::Follower;
 use crate::ipc::{
-    monotonic_ns, new_waitset, Command, Control, ControlKind, Pollable, RunNode, TimerFd, Waiter,
-    WakeTarget,
+    monotonic_ns, new_waitset, Command, ControlKind, Counterpart, IpcError, Pollable, Receiver,
+    RunNode, Sender, SensorSample, TimerFd, V2vPacket, WakeNotifier, WakeTarget,
 };
-use anyhow::{bail, Context, Result};
+use crate::output::LatencyPath;
 
 /// Runs follower `id` until the launcher says stop.
-pub fn run(args: &ProcessArgs, id: usize) -> Result<()> {
-    die_with_parent();
-    let (scn, settings) = args.load().context("reading the run's scenario")?;
-    let n = scn.followers();
-    if id == 0 || id > n {
-        bail!("vehicle id {id} is not a follower of this scenario (1..={n})");
-    }
-    let name = format!("vehicle-{id}");
-    let node = RunNode::new(args.names(n)?, &name)?;
-    let sensor = node.sensor_receiver(id as u32)?;
-    let v2v_in = node.v2v_down_receiver(id as u32)?;
-    let command = node.command_sender(id as u32)?;
-    let v2v_out = node.v2v_up_sender(id as u32)?;
-    let ctrl_down = node.control_down_receiver()?;
-    let ctrl_up = node.control_up_sender()?;
-    let wake_plant = node.wake_notifier(WakeTarget::Plant)?;
-    let wake_gate = node.wake_notifier(WakeTarget::Gate)?;
-    let wake_launcher = node.wake_notifier(WakeTarget::Launcher)?;
-    let my_wake = node.wake_listener(WakeTarget::Vehicle(id as u32))?;
-
-    let mut report = ProcessReport::new(&name);
-    report.notes = apply_realtime(args.pin, args.fifo);
-    // Handshake: every counterpart connected before step 0.
-    sensor.wait_for_publishers(1, HANDSHAKE_TIMEOUT)?;
-    v2v_in.wait_for_publishers(1, HANDSHAKE_TIMEOUT)?;
-    command.wait_for_subscribers(1, HANDSHAKE_TIMEOUT)?;
-    v2v_out.wait_for_subscribers(1, HANDSHAKE_TIMEOUT)?;
-    wake_plant.wait_for_listeners(1, HANDSHAKE_TIMEOUT)?;
-    wake_gate.wait_for_listeners(1, HANDSHAKE_TIMEOUT)?;
-    ctrl_up.send(Control::new(
-        ControlKind::Ready,
-        id as u32,
-        0,
-        monotonic_ns(),
-    ))?;
-    wake_launcher.notify()?;
-
-    let mut follower = Follower::new(&scn, id);
-    let notify = args.wait_mode().notifies();
+pub fn run(args: &ProcessArgs, id: usize) -> Result<(), EmulatorError> {
+    let shell = ProcessShell::open(args, Role::Vehicle(id))?;
+    let ports = VehiclePorts::open(&shell.node, id as u32)?;
+    let report = shell.handshake(args, &ports.counterparts())?;
+    let mut vehicle = Controller::new(&shell, args, id, report);
     let timer = TimerFd::new()?;
     let waitset = new_waitset()?;
-    let pollables: [&dyn Pollable; 3] = [&sensor, &v2v_in, &ctrl_down];
-    let mut waiter = if args.busy_poll {
-        Waiter::busy(&pollables)
-    } else {
-        Waiter::blocking(&waitset, &[&my_wake], Some(&timer))?
-    };
-    let mut v2v_pickup = LatencyRecorder::new();
-    let mut wake_latency = LatencyRecorder::new();
-    let mut compute = LatencyRecorder::new();
-    let (mut steps, mut skipped, mut invalid, mut unknown) = (0u64, 0u64, 0u64, 0u64);
-    let mut last_step: Option<u64> = None;
+    let pollables: [&dyn Pollable; 2] = [&ports.sensor, &ports.v2v_in];
+    let mut waiter = shell.waiter(args, &pollables, &waitset, &timer)?;
+    let timeout_ns = (shell.settings.peer_timeout * 1e9) as u64;
     let mut started = false;
-    let timeout_ns = (settings.peer_timeout * 1e9) as u64;
-    let mut alloc_baseline = None;
     let mut last_sample_ns = monotonic_ns();
-    'run: loop {
+    loop {
         // Bounded wait: a plant that has gone silent (crashed) stops this process too.
         if started && !args.busy_poll {
             waiter.set_deadline(last_sample_ns + timeout_ns)?;
@@ -76,77 +34,153 @@ pub fn run(args: &ProcessArgs, id: usize) -> Result<()> {
             break;
         }
         if started && monotonic_ns() >= last_sample_ns + timeout_ns {
-            report.notes.push(format!(
-                "no sample from the plant for {:.1} s after step {:?}: stopping",
-                settings.peer_timeout, last_step
-            ));
-            eprintln!(
-                "{name}: plant silent for {:.1} s, stopping",
-                settings.peer_timeout
-            );
+            vehicle.plant_silent();
             break;
         }
-        while let Some(c) = ctrl_down.receive()? {
+        let mut stop = false;
+        while let Some(c) = shell.ctrl_down.receive()? {
             match c.kind() {
                 Some(ControlKind::Start) => {
                     started = true;
                     last_sample_ns = monotonic_ns();
                 }
-                Some(ControlKind::Stop) => break 'run,
+                Some(ControlKind::Stop) => {
+                    stop = true;
+                    break;
+                }
                 _ => {}
             }
         }
-        if !started {
-            continue;
+        if stop {
+            break;
         }
+        if started {
+            if let Some(woke) = vehicle.answer(&ports)? {
+                last_sample_ns = woke;
+            }
+        }
+    }
+    let steps = vehicle.steps;
+    shell.finish(args, vehicle.into_report(), steps)
+}
+
+/// The vehicle's ports besides the shell's.
+struct VehiclePorts {
+    sensor: Receiver<SensorSample>,
+    v2v_in: Receiver<V2vPacket>,
+    command: Sender<Command>,
+    v2v_out: Sender<V2vPacket>,
+    wake_plant: WakeNotifier,
+    wake_gate: WakeNotifier,
+}
+
+impl VehiclePorts {
+    fn open(node: &RunNode, id: u32) -> Result<Self, IpcError> {
+        Ok(Self {
+            sensor: node.sensor_receiver(id)?,
+            v2v_in: node.v2v_down_receiver(id)?,
+            command: node.command_sender(id)?,
+            v2v_out: node.v2v_up_sender(id)?,
+            wake_plant: node.wake_notifier(WakeTarget::Plant)?,
+            wake_gate: node.wake_notifier(WakeTarget::Gate)?,
+        })
+    }
+
+    /// The ports whose other side the handshake waits for, in the order it waits.
+    fn counterparts(&self) -> [&dyn Counterpart; 6] {
+        [
+            &self.sensor,
+            &self.v2v_in,
+            &self.command,
+            &self.v2v_out,
+            &self.wake_plant,
+            &self.wake_gate,
+        ]
+    }
+}
+
+/// One follower's controller and its accounts.
+struct Controller<'a> {
+    args: &'a ProcessArgs,
+    shell: &'a ProcessShell,
+    id: usize,
+    follower: Follower,
+    report: ProcessReport,
+    notify: bool,
+    v2v_pickup: LatencyRecorder,
+    wake_latency: LatencyRecorder,
+    compute: LatencyRecorder,
+    steps: u64,
+    skipped: u64,
+    invalid: u64,
+    unknown: u64,
+    last_step: Option<u64>,
+    alloc_baseline: Option<(u64, u64)>,
+}
+
+impl<'a> Controller<'a> {
+    fn new(
+        shell: &'a ProcessShell,
+        args: &'a ProcessArgs,
+        id: usize,
+        report: ProcessReport,
+    ) -> Self {
+        Self {
+            args,
+            shell,
+            id,
+            follower: Follower::new(&shell.scn, id),
+            report,
+            notify: args.wait_mode().notifies(),
+            v2v_pickup: LatencyRecorder::new(),
+            wake_latency: LatencyRecorder::new(),
+            compute: LatencyRecorder::new(),
+            steps: 0,
+            skipped: 0,
+            invalid: 0,
+            unknown: 0,
+            last_step: None,
+            alloc_baseline: None,
+        }
+    }
+
+    /// Answers the newest sample, if any: takes the packets, steps the follower, sends the
+    /// command and (at beacon steps) the V2V packet. Returns when it woke for the sample.
+    fn answer(&mut self, ports: &VehiclePorts) -> Result<Option<u64>, IpcError> {
         // Take only the newest sample: a controller that fell behind answers the present.
         let mut newest = None;
-        while let Some(s) = sensor.receive()? {
+        while let Some(s) = ports.sensor.receive()? {
             if newest.is_some() {
-                skipped += 1;
+                self.skipped += 1;
             }
             newest = Some(s);
         }
         // Packets that became visible before the sample are usable at its step (lockstep
         // relies on this order: the gate finishes before the plant publishes).
-        let mut take_packets = |f: &mut Follower| -> Result<()> {
-            while let Some(p) = v2v_in.receive()? {
-                let now = monotonic_ns();
-                match wire::from_packet(&p, n) {
-                    Some(msg) => {
-                        v2v_pickup.record_ns(now.saturating_sub(p.sent_ns));
-                        if !f.receive(msg) {
-                            unknown += 1;
-                        }
-                    }
-                    None => invalid += 1,
-                }
-            }
-            Ok(())
-        };
-        take_packets(&mut follower)?;
+        self.take_packets(&ports.v2v_in)?;
         let Some(sample) = newest else {
-            continue;
+            return Ok(None);
         };
         let woke = monotonic_ns();
-        last_sample_ns = woke;
-        wake_latency.record_ns(woke.saturating_sub(sample.sent_ns));
+        self.wake_latency
+            .record_ns(woke.saturating_sub(sample.sent_ns));
         let reading = match wire::from_sample(&sample) {
             Some(r)
-                if sample.vehicle as usize == id && last_step.is_none_or(|l| sample.step > l) =>
+                if sample.vehicle as usize == self.id
+                    && self.last_step.is_none_or(|l| sample.step > l) =>
             {
                 r
             }
             _ => {
-                invalid += 1;
-                continue;
+                self.invalid += 1;
+                return Ok(Some(woke));
             }
         };
-        last_step = Some(sample.step);
-        let out = follower.step(sample.step, &reading);
+        self.last_step = Some(sample.step);
+        let out = self.follower.step(sample.step, &reading);
         let sent = monotonic_ns();
-        command.send(Command {
-            vehicle: id as u32,
+        ports.command.send(Command {
+            vehicle: self.id as u32,
             degraded: u32::from(out.degraded),
             step: sample.step,
             u: out.u,
@@ -155,37 +189,65 @@ pub fn run(args: &ProcessArgs, id: usize) -> Result<()> {
         })?;
         // In real time the plant reads commands at its own ticks, so waking it is wasted
         // work; in lockstep it waits for them.
-        if notify && args.lockstep {
-            wake_plant.notify()?;
+        if self.notify && self.args.lockstep {
+            ports.wake_plant.notify()?;
         }
-        if scn.timing.is_beacon(sample.step) {
-            v2v_out.send(wire::to_packet(&out.packet, sent))?;
-            if notify {
-                wake_gate.notify()?;
+        if self.shell.scn.timing.is_beacon(sample.step) {
+            ports.v2v_out.send(wire::to_packet(&out.packet, sent))?;
+            if self.notify {
+                ports.wake_gate.notify()?;
             }
         }
-        compute.record_ns(monotonic_ns().saturating_sub(woke));
-        steps += 1;
-        if steps == 10 {
-            alloc_baseline = Some(crate::ipc::alloc::allocations());
+        self.compute.record_ns(monotonic_ns().saturating_sub(woke));
+        self.steps += 1;
+        if self.steps == 10 {
+            self.alloc_baseline = Some(crate::ipc::alloc::allocations());
         }
+        Ok(Some(woke))
     }
-    report.add_allocations(alloc_baseline);
-    report.add_histogram("v2v_pickup", &v2v_pickup);
-    report.add_histogram("vehicle_wakeup", &wake_latency);
-    report.add_histogram("vehicle_compute", &compute);
-    report.counters.insert("steps".into(), steps);
-    report.counters.insert("skipped_samples".into(), skipped);
-    report.counters.insert("invalid_packets".into(), invalid);
-    report.counters.insert("unknown_senders".into(), unknown);
-    report.cpu_us = process_cpu_us();
-    report.write(&args.run_dir)?;
-    ctrl_up.send(Control::new(
-        ControlKind::Done,
-        id as u32,
-        steps,
-        monotonic_ns(),
-    ))?;
-    wake_launcher.notify()?;
-    Ok(())
+
+    /// Hands every forwarded packet to the follower.
+    fn take_packets(&mut self, v2v_in: &Receiver<V2vPacket>) -> Result<(), IpcError> {
+        let n = self.shell.scn.followers();
+        while let Some(p) = v2v_in.receive()? {
+            let now = monotonic_ns();
+            match wire::from_packet(&p, n) {
+                Some(msg) => {
+                    self.v2v_pickup.record_ns(now.saturating_sub(p.sent_ns));
+                    if !self.follower.receive(msg) {
+                        self.unknown += 1;
+                    }
+                }
+                None => self.invalid += 1,
+            }
+        }
+        Ok(())
+    }
+
+    /// The plant has been silent for `peer_timeout`: noted, and the process stops.
+    fn plant_silent(&mut self) {
+        let timeout = self.shell.settings.peer_timeout;
+        self.report.notes.push(format!(
+            "no sample from the plant for {timeout:.1} s after step {:?}: stopping",
+            self.last_step
+        ));
+        eprintln!(
+            "{}: plant silent for {timeout:.1} s, stopping",
+            self.shell.role.name()
+        );
+    }
+
+    /// The report with histograms and counters.
+    fn into_report(mut self) -> ProcessReport {
+        let r = &mut self.report;
+        r.add_allocations(self.alloc_baseline);
+        r.add_histogram(LatencyPath::V2vPickup, &self.v2v_pickup);
+        r.add_histogram(LatencyPath::VehicleWakeup, &self.wake_latency);
+        r.add_histogram(LatencyPath::VehicleCompute, &self.compute);
+        r.counters.insert("steps".into(), self.steps);
+        r.counters.insert("skipped_samples".into(), self.skipped);
+        r.counters.insert("invalid_packets".into(), self.invalid);
+        r.counters.insert("unknown_senders".into(), self.unknown);
+        self.report
+    }
 }

@@ -11,7 +11,7 @@
 //! - [`clock`]: `CLOCK_MONOTONIC` in nanoseconds and the one CPU-time reader;
 //! - [`service`]: the base every port and clean-up stands on (iceoryx2 flavour, a run's
 //!   config, quiet logging, umask, the busy-poll trait);
-//! - [`error`]: [`IpcError`].
+//! - [`error`]: every failure of the module, one enum ([`IpcError`]).
 //!
 //! Imports run one way: `names`, `packets`, `clock`, `alloc`, `error` <- `service` <-
 //! `cleanup`, `ports` <- `wait`.
@@ -48,6 +48,8 @@ pub use names::{
     PROCESS_PLANT,
 };
 pub use packets::{Command, Control, ControlKind, SensorSample, V2vPacket};
-pub use ports::{wait_until_count, Receiver, RunNode, Sender, WakeListener, WakeNotifier};
+pub use ports::{
+    wait_until_count, Counterpart, Receiver, RunNode, Sender, WakeListener, WakeNotifier,
+};
 pub use service::{quiet_logging, restrict_umask, run_config, Pollable, Svc};
 pub use wait::{new_waitset, TimerFd, WaitMode, Waiter, Wake};

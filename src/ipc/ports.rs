@@ -56,6 +56,37 @@ pub fn wait_until_count(
     }
 }
 
+/// A port whose other side the start-up handshake waits for (every process of a run attaches
+/// its ports first, then waits until each has its counterpart).
+pub trait Counterpart {
+    /// Waits until at least one port is attached on the other side.
+    fn wait_for_counterpart(&self, timeout: Duration) -> Result<(), IpcError>;
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static> Counterpart for Sender<T> {
+    fn wait_for_counterpart(&self, timeout: Duration) -> Result<(), IpcError> {
+        self.wait_for_subscribers(1, timeout)
+    }
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static> Counterpart for Receiver<T> {
+    fn wait_for_counterpart(&self, timeout: Duration) -> Result<(), IpcError> {
+        self.wait_for_publishers(1, timeout)
+    }
+}
+
+impl Counterpart for WakeNotifier {
+    fn wait_for_counterpart(&self, timeout: Duration) -> Result<(), IpcError> {
+        self.wait_for_listeners(1, timeout)
+    }
+}
+
+impl Counterpart for WakeListener {
+    fn wait_for_counterpart(&self, timeout: Duration) -> Result<(), IpcError> {
+        self.wait_for_notifiers(1, timeout)
+    }
+}
+
 #[derive(Debug, Clone, Copy)]
 struct PubSubQos {
     publishers: usize,

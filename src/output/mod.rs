@@ -1,10 +1,12 @@
 //! The run folder (DESIGN section 7): `trajectory.csv`, `summary.json`, `spacing.svg`,
 //! `velocity.svg`. One writer for the offline simulator and the emulator.
 
+pub mod emulated;
 pub mod plot;
 
 use crate::core::metrics::{Collision, RunMetrics, Trajectory, VehicleMetrics};
 use crate::core::{AttackStats, Scenario};
+pub use emulated::{EmulatorSummary, Fault, LatencyPath, ProcessSummary, SpawnedProcess};
 use plot::{Panel, Series};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -75,13 +77,13 @@ pub struct Summary {
     pub duration: f64,
     /// Emulator only: per measured path.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub latency: Option<BTreeMap<String, LatencyStats>>,
+    pub latency: Option<BTreeMap<LatencyPath, LatencyStats>>,
     /// Emulator only: commands that missed their deadline.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub deadline_misses: Option<u64>,
     /// Emulator only: anything else worth keeping (processes, packet counts, faults).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub emulator: Option<serde_json::Value>,
+    pub emulator: Option<EmulatorSummary>,
 }
 
 impl Summary {

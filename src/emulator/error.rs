@@ -1,0 +1,113 @@
+//! Every failure of the emulator's processes and of the launcher, one enum so that a caller
+//! can tell a diverged closed loop (a result of the run) from a broken run.
+
+use super::report::ReportError;
+use crate::config::ConfigError;
+use crate::core::{Divergence, Trajectory};
+use crate::ipc::IpcError;
+use crate::output::OutputError;
+use std::path::PathBuf;
+use thiserror::Error;
+
+/// Why an emulator process or `platoon run` failed.
+#[derive(Debug, Error)]
+pub enum EmulatorError {
+    /// A follower's state became NaN or infinite: the closed loop diverged. This is a result
+    /// of the run, not a failure of the emulator (the simulator's `SimError::Diverged`); the
+    /// rows the plant streamed up to the divergence come with it.
+    #[error("{divergence}")]
+    Diverged {
+        /// Where and when (the statement shared with the simulator).
+        divergence: Divergence,
+        /// The trajectory up to the divergence.
+        trajectory: Box<Trajectory>,
+    },
+    /// The scenario or a command-line override is invalid.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// A process could not read the effective scenario the launcher wrote.
+    #[error("reading the run's scenario")]
+    RunScenario(#[source] ConfigError),
+    /// The effective scenario could not be encoded for the processes.
+    #[error("encoding the effective scenario")]
+    EncodeScenario(#[source] toml::ser::Error),
+    /// The `--run-id` is not a valid service prefix.
+    #[error("--run-id {run_id:?}")]
+    RunId {
+        /// The id given.
+        run_id: String,
+        /// Why it was refused.
+        source: IpcError,
+    },
+    /// Shared memory, a port or a wait failed.
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    /// The run's iceoryx2 files could not be removed after the run.
+    #[error("removing the run's iceoryx2 files")]
+    Cleanup(#[source] IpcError),
+    /// A file of the run folder could not be written or read.
+    #[error("{what}")]
+    Io {
+        /// What was being done, with the path.
+        what: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// A process report could not be written.
+    #[error(transparent)]
+    Report(#[from] ReportError),
+    /// The run folder could not be written.
+    #[error(transparent)]
+    Output(#[from] OutputError),
+    /// A process binary is missing next to `platoon`.
+    #[error("{} not found: build every binary first (`cargo build --release`)", .0.display())]
+    MissingBinary(PathBuf),
+    /// A process exited with an error during the start-up handshake.
+    #[error("process {name} (pid {pid}) exited with {status}:\n{log_tail}")]
+    ProcessFailed {
+        /// `plant`, `gate` or `vehicle-<i>`.
+        name: String,
+        /// Its OS process id.
+        pid: u32,
+        /// Its exit status.
+        status: std::process::ExitStatus,
+        /// The last lines of its log.
+        log_tail: String,
+    },
+    /// Not every process became ready in time.
+    #[error(
+        "start-up handshake timed out after {limit_s} s: {ready} of {expected} processes ready"
+    )]
+    HandshakeTimeout {
+        /// The limit (s).
+        limit_s: u64,
+        /// Processes ready.
+        ready: usize,
+        /// Processes expected.
+        expected: usize,
+    },
+    /// The launcher was interrupted before the run started.
+    #[error("interrupted during start-up")]
+    InterruptedAtStart,
+    /// A process was stopped before the start signal.
+    #[error("stopped before the start signal")]
+    StoppedBeforeStart,
+    /// A vehicle process was given an id outside the scenario's followers.
+    #[error("vehicle id {id} is not a follower of this scenario (1..={followers})")]
+    NotAFollower {
+        /// The id given.
+        id: usize,
+        /// Followers of the scenario.
+        followers: usize,
+    },
+}
+
+impl EmulatorError {
+    /// A failed file operation on `path`; `what` is the verb (`creating`, `reading`...).
+    pub(crate) fn io(what: &str, path: &std::path::Path, source: std::io::Error) -> Self {
+        EmulatorError::Io {
+            what: format!("{what} {}", path.display()),
+            source,
+        }
+    }
+}

@@ -1,0 +1,172 @@
+//! The shell every emulator process runs in, the same for plant, gate and vehicles: it reads
+//! the run's scenario, opens the node and the control ports, runs the start-up handshake
+//! (counterparts attached, then `Ready` to the launcher) and at the end writes the report and
+//! says `Done`.
+
+use super::error::EmulatorError;
+use super::report::ProcessReport;
+use super::{apply_realtime, die_with_parent, ProcessArgs, HANDSHAKE_TIMEOUT};
+use crate::config::EmulatorSettings;
+use crate::core::Scenario;
+use crate::ipc::{
+    monotonic_ns, own_cpu_us, Control, ControlKind, Counterpart, IpcError, Pollable, Receiver,
+    RunNode, Sender, Svc, TimerFd, Waiter, WakeListener, WakeNotifier, WakeTarget, PROCESS_GATE,
+    PROCESS_PLANT,
+};
+use iceoryx2::waitset::WaitSet;
+
+/// Which emulator process this is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Role {
+    /// The plant (true dynamics, sensors, the leader's beacon).
+    Plant,
+    /// The attack gate (V2V forwarding under DoS).
+    Gate,
+    /// Follower i's controller (1..=N).
+    Vehicle(usize),
+}
+
+impl Role {
+    /// Process name: `plant`, `gate`, `vehicle-<i>` (report, log and binary names follow it).
+    pub fn name(self) -> String {
+        match self {
+            Role::Plant => "plant".into(),
+            Role::Gate => "gate".into(),
+            Role::Vehicle(i) => format!("vehicle-{i}"),
+        }
+    }
+
+    /// Name of its binary next to `platoon`.
+    pub fn binary(self) -> &'static str {
+        match self {
+            Role::Plant => "plant",
+            Role::Gate => "gate",
+            Role::Vehicle(_) => "vehicle",
+        }
+    }
+
+    /// `Control::process` of this process.
+    pub fn process_id(self) -> u32 {
+        match self {
+            Role::Plant => PROCESS_PLANT,
+            Role::Gate => PROCESS_GATE,
+            Role::Vehicle(i) => i as u32,
+        }
+    }
+
+    /// The wake-up event this process waits on.
+    pub fn wake(self) -> WakeTarget {
+        match self {
+            Role::Plant => WakeTarget::Plant,
+            Role::Gate => WakeTarget::Gate,
+            Role::Vehicle(i) => WakeTarget::Vehicle(i as u32),
+        }
+    }
+}
+
+/// Node, scenario and control ports of one emulator process.
+pub struct ProcessShell {
+    /// This process.
+    pub role: Role,
+    /// The run's effective scenario.
+    pub scn: Scenario,
+    /// The run's `[emulator]` settings.
+    pub settings: EmulatorSettings,
+    /// The node every port of the process is created on.
+    pub node: RunNode,
+    /// Launcher -> every process.
+    pub ctrl_down: Receiver<Control>,
+    /// This process's wake-up event.
+    pub my_wake: WakeListener,
+    ctrl_up: Sender<Control>,
+    wake_launcher: WakeNotifier,
+}
+
+impl ProcessShell {
+    /// Start of every process: exits with the launcher, reads the run's scenario, opens the
+    /// node and the control ports.
+    pub fn open(args: &ProcessArgs, role: Role) -> Result<Self, EmulatorError> {
+        die_with_parent();
+        let (scn, settings) = args.load().map_err(EmulatorError::RunScenario)?;
+        let n = scn.followers();
+        if let Role::Vehicle(id) = role {
+            if id == 0 || id > n {
+                return Err(EmulatorError::NotAFollower { id, followers: n });
+            }
+        }
+        let node = RunNode::new(args.names(n)?, &role.name())?;
+        Ok(Self {
+            role,
+            scn,
+            settings,
+            ctrl_down: node.control_down_receiver()?,
+            ctrl_up: node.control_up_sender()?,
+            wake_launcher: node.wake_notifier(WakeTarget::Launcher)?,
+            my_wake: node.wake_listener(role.wake())?,
+            node,
+        })
+    }
+
+    /// The start-up handshake: applies `--pin`/`--fifo` (refusals become notes of the
+    /// returned report), waits for the counterpart of every port, then tells the launcher
+    /// this process is ready.
+    pub fn handshake(
+        &self,
+        args: &ProcessArgs,
+        ports: &[&dyn Counterpart],
+    ) -> Result<ProcessReport, EmulatorError> {
+        let mut report = ProcessReport::new(&self.role.name());
+        report.notes = apply_realtime(args.pin, args.fifo);
+        for p in ports {
+            p.wait_for_counterpart(HANDSHAKE_TIMEOUT)?;
+        }
+        self.tell_launcher(ControlKind::Ready, 0, true)?;
+        Ok(report)
+    }
+
+    /// The waiter of the process's loop: busy polling on `pollables` and the control channel,
+    /// or blocking on the wake-up event with `timer` for deadlines.
+    pub fn waiter<'a>(
+        &'a self,
+        args: &ProcessArgs,
+        pollables: &[&'a dyn Pollable],
+        waitset: &'a WaitSet<Svc>,
+        timer: &'a TimerFd,
+    ) -> Result<Waiter<'a>, EmulatorError> {
+        if args.busy_poll {
+            let mut all = pollables.to_vec();
+            all.push(&self.ctrl_down);
+            Ok(Waiter::busy(&all))
+        } else {
+            Ok(Waiter::blocking(waitset, &[&self.my_wake], Some(timer))?)
+        }
+    }
+
+    /// Sends `kind` for `step` to the launcher, waking it if `wake`.
+    pub fn tell_launcher(&self, kind: ControlKind, step: u64, wake: bool) -> Result<(), IpcError> {
+        self.ctrl_up.send(Control::new(
+            kind,
+            self.role.process_id(),
+            step,
+            monotonic_ns(),
+        ))?;
+        if wake {
+            self.wake_launcher.notify()?;
+        }
+        Ok(())
+    }
+
+    /// End of every process: CPU time into the report, the report into the run folder, then
+    /// `Done` (with `step`) to the launcher.
+    pub fn finish(
+        &self,
+        args: &ProcessArgs,
+        mut report: ProcessReport,
+        step: u64,
+    ) -> Result<(), EmulatorError> {
+        report.cpu_us = own_cpu_us();
+        report.write(&args.run_dir)?;
+        self.tell_launcher(ControlKind::Done, step, true)?;
+        Ok(())
+    }
+}
