@@ -6,11 +6,11 @@ use super::{
     check_selectors, selected, BenchEntry, BenchError, BenchReport, Environment, Ratio, Target,
 };
 use crate::config::parse_scenario_file;
-use crate::emulator::launcher::{self, RunOptions};
+use crate::emulator::launcher::{self, EmulatorRun, RunOptions};
 use crate::emulator::report::LatencyRecorder;
 use crate::ipc::monotonic_ns;
-use crate::output::LatencyPath;
-use std::path::PathBuf;
+use crate::output::{LatencyPath, Summary};
+use std::path::{Path, PathBuf};
 
 /// Run configurations: plain, and SCHED_FIFO plus pinning.
 pub const CONFIGS: [&str; 2] = ["default", "fifo-pin"];
@@ -91,8 +91,51 @@ fn bare_tick_with(
     })
 }
 
+/// Rows, ratios, targets and notes gathered over the configurations.
+#[derive(Default)]
+struct Findings {
+    entries: Vec<BenchEntry>,
+    ratios: Vec<Ratio>,
+    targets: Vec<Target>,
+    notes: Vec<String>,
+}
+
 /// Runs every selected configuration and returns the report.
 pub fn bench(opts: &LoopOptions, command: &str) -> Result<BenchReport, BenchError> {
+    check_options(opts)?;
+    let scenario = write_scenario(opts)?;
+    let n = opts.followers;
+    let mut env = Environment::begin();
+    let mut found = Findings {
+        notes: vec![format!(
+            "scenario: {BASE_FILE} with N = {n}, plant_dt = control_dt = v2v_dt = 1 ms, {} s; \
+         control_loop = sample published -> command published into the plant's channel (one \
+         sample per vehicle and step), the emulator's cycle; bare_tick = lateness of a lone \
+         1 kHz timerfd tick in a WaitSet with the same scheduling; jitter = p99 - p50",
+            opts.duration_s
+        )],
+        ..Findings::default()
+    };
+    for config in CONFIGS {
+        if selected(&opts.only, config, config) {
+            measure(opts, config, &scenario, &mut found)?;
+        }
+    }
+    env.finish();
+    let warnings = env.warnings();
+    Ok(BenchReport {
+        bench: "loop".into(),
+        command: command.into(),
+        environment: env,
+        entries: found.entries,
+        ratios: found.ratios,
+        targets: found.targets,
+        warnings,
+        notes: found.notes,
+    })
+}
+
+fn check_options(opts: &LoopOptions) -> Result<(), BenchError> {
     check_selectors(&opts.only, &CONFIGS)?;
     if opts.followers == 0 || opts.followers > crate::config::MAX_FOLLOWERS {
         return Err(BenchError::Usage(format!(
@@ -107,6 +150,11 @@ pub fn bench(opts: &LoopOptions, command: &str) -> Result<BenchReport, BenchErro
             opts.duration_s
         )));
     }
+    Ok(())
+}
+
+/// Writes `out/loop-scenario.toml` and returns its path.
+fn write_scenario(opts: &LoopOptions) -> Result<PathBuf, BenchError> {
     std::fs::create_dir_all(&opts.out).map_err(|e| BenchError::Write {
         path: opts.out.display().to_string(),
         reason: e.to_string(),
@@ -118,56 +166,71 @@ pub fn bench(opts: &LoopOptions, command: &str) -> Result<BenchReport, BenchErro
             reason: e.to_string(),
         }
     })?;
-    let n = opts.followers;
-    let mut env = Environment::begin();
-    let mut entries = Vec::new();
-    let mut ratios = Vec::new();
-    let mut targets = Vec::new();
-    let mut notes = vec![format!(
-        "scenario: {BASE_FILE} with N = {n}, plant_dt = control_dt = v2v_dt = 1 ms, {} s; \
-         control_loop = sample published -> command published into the plant's channel (one \
-         sample per vehicle and step), the emulator's cycle; bare_tick = lateness of a lone \
-         1 kHz timerfd tick in a WaitSet with the same scheduling; jitter = p99 - p50",
-        opts.duration_s
-    )];
-    for config in CONFIGS {
-        if !selected(&opts.only, config, config) {
-            continue;
-        }
-        let rt = config == "fifo-pin";
-        let fifo = rt.then_some(opts.fifo);
-        let ticks = (opts.duration_s * 1000.0).round() as u64;
-        let (tick, tick_notes) = bare_tick_with(ticks, rt.then_some(0), fifo)?;
-        for t in tick_notes {
-            notes.push(format!("{config} bare tick: {t}"));
-        }
-        let run_opts = RunOptions {
-            scenario: scenario.clone(),
-            out: opts.out.join(config),
-            strategy: None,
-            lockstep: false,
-            control_rate: None,
-            plant_rate: None,
-            speed: 1.0,
-            busy_poll: false,
-            pin: rt,
-            fifo,
-            run_id: None,
-            external: Vec::new(),
-            progress: false,
-        };
-        let run = launcher::run(&run_opts).map_err(BenchError::Emulator)?;
-        let s = &run.summary;
-        let steps = run.scenario.timing.steps.max(1);
-        let cpu_us = s.emulator.as_ref().map_or(0, |e| e.cpu_us_total);
+    Ok(scenario)
+}
+
+/// One configuration: the bare tick, then the emulator run, its rows and their comparison.
+fn measure(
+    opts: &LoopOptions,
+    config: &str,
+    scenario: &Path,
+    found: &mut Findings,
+) -> Result<(), BenchError> {
+    let rt = config == "fifo-pin";
+    let fifo = rt.then_some(opts.fifo);
+    let ticks = (opts.duration_s * 1000.0).round() as u64;
+    let (tick, tick_notes) = bare_tick_with(ticks, rt.then_some(0), fifo)?;
+    for t in tick_notes {
+        found.notes.push(format!("{config} bare tick: {t}"));
+    }
+    let run_opts = RunOptions {
+        scenario: scenario.to_path_buf(),
+        out: opts.out.join(config),
+        strategy: None,
+        lockstep: false,
+        control_rate: None,
+        plant_rate: None,
+        speed: 1.0,
+        busy_poll: false,
+        pin: rt,
+        fifo,
+        run_id: None,
+        external: Vec::new(),
+        progress: false,
+    };
+    let run = launcher::run(&run_opts).map_err(BenchError::Emulator)?;
+    found.process_notes(config, &run.summary);
+    let cycle = found.path_entries(config, opts.followers, &run);
+    let mut t = BenchEntry::from_recorder("bare_tick", format!("{config}/bare_tick"), &tick);
+    t.config = Some(config.into());
+    t.wait = Some("blocking".into());
+    if let Some(c) = &cycle {
+        let commands = run.scenario.timing.steps.max(1) * opts.followers as u64;
+        found.cycle_against_tick(config, opts.followers, commands, c, &t);
+    }
+    found.tick_lateness_against_tick(config, &t);
+    found.entries.push(t);
+    Ok(())
+}
+
+impl Findings {
+    /// Every distinct note of the run's processes (e.g. a refused SCHED_FIFO).
+    fn process_notes(&mut self, config: &str, s: &Summary) {
         let mut seen = std::collections::BTreeSet::new();
         for p in s.emulator.iter().flat_map(|e| &e.processes) {
             for t in &p.notes {
                 if seen.insert(t.as_str()) {
-                    notes.push(format!("{config}: {t}"));
+                    self.notes.push(format!("{config}: {t}"));
                 }
             }
         }
+    }
+
+    /// One row per measured path; returns the cycle's (`control_loop`) row.
+    fn path_entries(&mut self, config: &str, n: usize, run: &EmulatorRun) -> Option<BenchEntry> {
+        let s = &run.summary;
+        let steps = run.scenario.timing.steps.max(1);
+        let cpu_us = s.emulator.as_ref().map_or(0, |e| e.cpu_us_total);
         let misses = s.deadline_misses.unwrap_or(0);
         let commands = steps * n as u64;
         let mut cycle = None;
@@ -198,70 +261,69 @@ pub fn bench(opts: &LoopOptions, command: &str) -> Result<BenchReport, BenchErro
                 ));
                 cycle = Some(e.clone());
             }
-            entries.push(e);
+            self.entries.push(e);
         }
-        let mut t = BenchEntry::from_recorder("bare_tick", format!("{config}/bare_tick"), &tick);
-        t.config = Some(config.into());
-        t.wait = Some("blocking".into());
-        let tick_lateness = entries
-            .iter()
-            .find(|e| e.id == format!("{config}/{}", LatencyPath::PlantTickLateness))
-            .cloned();
-        if let Some(c) = &cycle {
-            let jitter_tick = (t.p99_us - t.p50_us).max(0.001);
-            ratios.push(Ratio {
-                what: format!(
-                    "{config}: emulator cycle jitter (control_loop p99 - p50) / bare tick jitter"
-                ),
-                numerator: c.id.clone(),
-                denominator: t.id.clone(),
-                value: (c.p99_us - c.p50_us) / jitter_tick,
-                target: None,
-            });
-            targets.push(Target {
-                what: format!("{config}: control_loop p50 (N = {n}, 1 kHz)"),
-                value: c.p50_us,
-                limit: 100.0,
-                unit: "us".into(),
-            });
-            targets.push(Target {
-                what: format!("{config}: control_loop p99"),
-                value: c.p99_us,
-                limit: 250.0,
-                unit: "us".into(),
-            });
-            targets.push(Target {
-                what: format!("{config}: missed commands"),
-                value: misses as f64 * 100.0 / commands as f64,
-                limit: 0.1,
-                unit: "%".into(),
-            });
-        }
-        if let Some(p) = &tick_lateness {
-            if t.p99_us > 0.0 {
-                ratios.push(Ratio {
-                    what: format!("{config}: plant tick lateness p99 / bare tick lateness p99"),
-                    numerator: p.id.clone(),
-                    denominator: t.id.clone(),
-                    value: p.p99_us / t.p99_us,
-                    target: None,
-                });
-            }
-        }
-        entries.push(t);
+        cycle
     }
-    env.finish();
-    let warnings = env.warnings();
-    Ok(BenchReport {
-        bench: "loop".into(),
-        command: command.into(),
-        environment: env,
-        entries,
-        ratios,
-        targets,
-        warnings,
-        notes,
-    })
+
+    /// The cycle's jitter against the bare tick's, and the cycle's targets (`commands`: every
+    /// command the run should have sent).
+    fn cycle_against_tick(
+        &mut self,
+        config: &str,
+        n: usize,
+        commands: u64,
+        c: &BenchEntry,
+        t: &BenchEntry,
+    ) {
+        let jitter_tick = (t.p99_us - t.p50_us).max(0.001);
+        self.ratios.push(Ratio {
+            what: format!(
+                "{config}: emulator cycle jitter (control_loop p99 - p50) / bare tick jitter"
+            ),
+            numerator: c.id.clone(),
+            denominator: t.id.clone(),
+            value: (c.p99_us - c.p50_us) / jitter_tick,
+            target: None,
+        });
+        let misses = c.misses.unwrap_or(0);
+        self.targets.push(Target {
+            what: format!("{config}: control_loop p50 (N = {n}, 1 kHz)"),
+            value: c.p50_us,
+            limit: 100.0,
+            unit: "us".into(),
+        });
+        self.targets.push(Target {
+            what: format!("{config}: control_loop p99"),
+            value: c.p99_us,
+            limit: 250.0,
+            unit: "us".into(),
+        });
+        self.targets.push(Target {
+            what: format!("{config}: missed commands"),
+            value: misses as f64 * 100.0 / commands as f64,
+            limit: 0.1,
+            unit: "%".into(),
+        });
+    }
+
+    /// The plant's tick lateness against the bare tick's.
+    fn tick_lateness_against_tick(&mut self, config: &str, t: &BenchEntry) {
+        let id = format!("{config}/{}", LatencyPath::PlantTickLateness);
+        let Some(p) = self.entries.iter().find(|e| e.id == id) else {
+            return;
+        };
+        if t.p99_us > 0.0 {
+            let ratio = Ratio {
+                what: format!("{config}: plant tick lateness p99 / bare tick lateness p99"),
+                numerator: p.id.clone(),
+                denominator: t.id.clone(),
+                value: p.p99_us / t.p99_us,
+                target: None,
+            };
+            self.ratios.push(ratio);
+        }
+    }
 }
 
 #[cfg(test)]

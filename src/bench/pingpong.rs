@@ -222,16 +222,14 @@ pub fn run_parent_with(
     }
 }
 
-fn parent_loop(
+/// The handshake: every port of the child attached, watching for an early child death.
+fn await_child_ports(
     child: &mut Child,
     down: &Receiver<V2vPacket>,
     wake: &WakeListener,
     up: &Sender<V2vPacket>,
     notify: &WakeNotifier,
-    opts: &PingPongOptions,
-) -> Result<PingPongRun, BenchError> {
-    let (mode, iterations, warmup) = (opts.mode, opts.iterations, opts.warmup);
-    // handshake, watching for an early child death
+) -> Result<(), BenchError> {
     let start = Instant::now();
     loop {
         let ready = up.subscribers() >= 1
@@ -251,7 +249,19 @@ fn parent_loop(
         }
         std::thread::sleep(Duration::from_millis(1));
     }
+    Ok(())
+}
 
+fn parent_loop(
+    child: &mut Child,
+    down: &Receiver<V2vPacket>,
+    wake: &WakeListener,
+    up: &Sender<V2vPacket>,
+    notify: &WakeNotifier,
+    opts: &PingPongOptions,
+) -> Result<PingPongRun, BenchError> {
+    let (mode, iterations, warmup) = (opts.mode, opts.iterations, opts.warmup);
+    await_child_ports(child, down, wake, up, notify)?;
     let waitset = new_waitset()?;
     let timer = TimerFd::new()?;
     let mut waiter = match mode {

@@ -261,86 +261,100 @@ impl<'a> Waiter<'a> {
     /// Waits until a wake-up, the deadline or a termination signal; drains the fired
     /// listeners before returning (the caller then receives until `None`).
     pub fn wait(&mut self) -> Result<Wake, IpcError> {
-        let mut wake = Wake::default();
         match &self.mode {
             Mode::Blocking {
                 waitset,
                 listeners,
                 timer,
-            } => {
-                // iceoryx2 0.10's event can lose a wake-up: a drain that races a notifier
-                // leaves the listener "notified" with an empty socket, and later notifiers
-                // then skip the socket write, so epoll never fires again. Draining before
-                // every block resets that state; if it found events, the caller has work and
-                // must not block.
-                let mut pending = 0;
-                for (l, _) in listeners.iter() {
-                    pending += l.drain()?;
-                }
-                if pending > 0 {
-                    wake.notified = true;
-                    if self.deadline_ns.is_some_and(|d| monotonic_ns() >= d) {
-                        if let Some((t, _)) = timer {
-                            t.consume()?;
-                        }
-                        wake.deadline_reached = true;
-                        self.deadline_ns = None;
-                    }
-                    return Ok(wake);
-                }
-                let mut fired: u64 = 0;
-                let mut timer_fired = false;
-                let timer_id = timer.as_ref().map(|(_, (id, _))| id);
-                let result = super::alloc::in_ipc(|| {
-                    waitset.wait_and_process_once(|id| {
-                        if timer_id == Some(&id) {
-                            timer_fired = true;
-                        } else if let Some(k) =
-                            listeners.iter().position(|(_, (lid, _))| lid == &id)
-                        {
-                            fired |= 1u64 << k.min(63);
-                        }
-                        CallbackProgression::Continue
-                    })
-                })?;
-                for (k, (l, _)) in listeners.iter().enumerate() {
-                    if fired & (1u64 << k.min(63)) != 0 {
-                        l.drain()?;
-                        wake.notified = true;
-                    }
-                }
-                let passed = self.deadline_ns.is_some_and(|d| monotonic_ns() >= d);
-                if timer_fired || passed {
-                    if let Some((t, _)) = timer {
-                        t.consume()?;
-                    }
-                    if self.deadline_ns.is_some() {
-                        wake.deadline_reached = true;
-                    }
-                    self.deadline_ns = None;
-                }
-                wake.terminate = matches!(
-                    result,
-                    WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-                );
-            }
-            Mode::Busy { pollables } => {
-                if pollables.is_empty() && self.deadline_ns.is_none() {
-                    return Err(IpcError::NothingToWaitOn);
-                }
-                loop {
-                    wake.notified = pollables.iter().any(|p| p.has_pending());
-                    wake.deadline_reached = self.deadline_ns.is_some_and(|d| monotonic_ns() >= d);
-                    if wake.notified || wake.deadline_reached {
-                        break;
-                    }
-                    std::hint::spin_loop();
-                }
-                if wake.deadline_reached {
-                    self.deadline_ns = None;
-                }
-            }
+            } => wait_blocking(waitset, listeners, timer.as_ref(), &mut self.deadline_ns),
+            Mode::Busy { pollables } => wait_busy(pollables, &mut self.deadline_ns),
         }
-        Ok(wake)
     }
+}
+
+/// The blocking wait: drain, then block in the WaitSet until a listener, the timer or a
+/// signal fires.
+#[inline]
+fn wait_blocking(
+    waitset: &WaitSet<Svc>,
+    listeners: &[(&WakeListener, Attachment<'_>)],
+    timer: Option<&(&TimerFd, Attachment<'_>)>,
+    deadline_ns: &mut Option<u64>,
+) -> Result<Wake, IpcError> {
+    let mut wake = Wake::default();
+    // iceoryx2 0.10's event can lose a wake-up: a drain that races a notifier
+    // leaves the listener "notified" with an empty socket, and later notifiers
+    // then skip the socket write, so epoll never fires again. Draining before
+    // every block resets that state; if it found events, the caller has work and
+    // must not block.
+    let mut pending = 0;
+    for (l, _) in listeners.iter() {
+        pending += l.drain()?;
+    }
+    if pending > 0 {
+        wake.notified = true;
+        if deadline_ns.is_some_and(|d| monotonic_ns() >= d) {
+            if let Some((t, _)) = timer {
+                t.consume()?;
+            }
+            wake.deadline_reached = true;
+            *deadline_ns = None;
+        }
+        return Ok(wake);
+    }
+    let mut fired: u64 = 0;
+    let mut timer_fired = false;
+    let timer_id = timer.map(|(_, (id, _))| id);
+    let result = super::alloc::in_ipc(|| {
+        waitset.wait_and_process_once(|id| {
+            if timer_id == Some(&id) {
+                timer_fired = true;
+            } else if let Some(k) = listeners.iter().position(|(_, (lid, _))| lid == &id) {
+                fired |= 1u64 << k.min(63);
+            }
+            CallbackProgression::Continue
+        })
+    })?;
+    for (k, (l, _)) in listeners.iter().enumerate() {
+        if fired & (1u64 << k.min(63)) != 0 {
+            l.drain()?;
+            wake.notified = true;
+        }
+    }
+    let passed = deadline_ns.is_some_and(|d| monotonic_ns() >= d);
+    if timer_fired || passed {
+        if let Some((t, _)) = timer {
+            t.consume()?;
+        }
+        if deadline_ns.is_some() {
+            wake.deadline_reached = true;
+        }
+        *deadline_ns = None;
+    }
+    wake.terminate = matches!(
+        result,
+        WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+    );
+    Ok(wake)
+}
+
+/// The busy wait: spins on the pollables and the clock.
+#[inline]
+fn wait_busy(pollables: &[&dyn Pollable], deadline_ns: &mut Option<u64>) -> Result<Wake, IpcError> {
+    let mut wake = Wake::default();
+    if pollables.is_empty() && deadline_ns.is_none() {
+        return Err(IpcError::NothingToWaitOn);
+    }
+    loop {
+        wake.notified = pollables.iter().any(|p| p.has_pending());
+        wake.deadline_reached = deadline_ns.is_some_and(|d| monotonic_ns() >= d);
+        if wake.notified || wake.deadline_reached {
+            break;
+        }
+        std::hint::spin_loop();
+    }
+    if wake.deadline_reached {
+        *deadline_ns = None;
+    }
+    Ok(wake)
 }
