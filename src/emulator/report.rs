@@ -1,7 +1,8 @@
 //! What each emulator process measures and hands back to the launcher: HDR latency
 //! histograms per path and counters, written as one JSON report per process.
 
-use crate::output::LatencyStats;
+pub use crate::output::Fault;
+use crate::output::{LatencyPath, LatencyStats};
 use hdrhistogram::serialization::{Deserializer, Serializer, V2Serializer};
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
@@ -113,19 +114,6 @@ impl LatencyRecorder {
     }
 }
 
-/// A process that died during a run, and what was done about it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Fault {
-    /// `plant`, `gate` or `vehicle-<i>`.
-    pub process: String,
-    /// Control step at which the loss was handled.
-    pub step: u64,
-    /// Simulated time of that step (s).
-    pub time: f64,
-    /// What was done: `brake`, `hold`, `abort`, `links stale`, `run stopped`.
-    pub action: String,
-}
-
 /// One process's report, `processes/<name>.json` in the run folder.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct ProcessReport {
@@ -134,7 +122,7 @@ pub struct ProcessReport {
     /// OS process id.
     pub pid: u32,
     /// Histograms per path (hex V2 serialisation).
-    pub histograms: BTreeMap<String, String>,
+    pub histograms: BTreeMap<LatencyPath, String>,
     /// Counters (deadline misses, forwarded/withheld packets, dropped invalid packets...).
     pub counters: BTreeMap<String, u64>,
     /// Notes worth showing the user (e.g. a refused SCHED_FIFO).
@@ -157,8 +145,8 @@ impl ProcessReport {
     }
 
     /// Adds a histogram under `path`.
-    pub fn add_histogram(&mut self, path: &str, rec: &LatencyRecorder) {
-        self.histograms.insert(path.to_string(), rec.to_hex());
+    pub fn add_histogram(&mut self, path: LatencyPath, rec: &LatencyRecorder) {
+        self.histograms.insert(path, rec.to_hex());
     }
 
     /// Records the allocations made since `baseline` (from `ipc::alloc::allocations`), split
@@ -199,15 +187,10 @@ impl ProcessReport {
     }
 }
 
-/// CPU time (user + system) of the calling process in microseconds.
+/// CPU time (user + system) of the calling process in microseconds (the campaign's reader
+/// too; it is [`crate::ipc::own_cpu_us`]).
 pub fn process_cpu_us() -> u64 {
-    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
-    // SAFETY: getrusage writes into the struct we own.
-    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) } != 0 {
-        return 0;
-    }
-    let us = |t: libc::timeval| t.tv_sec as u64 * 1_000_000 + t.tv_usec as u64;
-    us(ru.ru_utime) + us(ru.ru_stime)
+    crate::ipc::own_cpu_us()
 }
 
 #[cfg(test)]
