@@ -1,6 +1,6 @@
 //! Criterion benches of the analysis: synthesis for the thesis platoon, one per-vehicle
 //! block-diagonal certificate solve per strategy (the joint LMI and the cascade, see
-//! `analysis::cascade`), and the whole certificate search for N = 6 per strategy.
+//! `analysis::certificate::cascade`), and the whole certificate search for N = 6 per strategy.
 //! The search of `predict` takes ~15 s, so it runs only with `PLATOON_BENCH_ALL=1` (criterion
 //! needs at least 10 samples).
 //! N = 10 (the thesis scenario with ten followers): one cascade solve per strategy and the
@@ -8,8 +8,7 @@
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use nalgebra::DMatrix;
-use platoon_emu::analysis::cascade::Cascade;
-use platoon_emu::analysis::certificate::{search, BlockLmi, CertificateConfig};
+use platoon_emu::analysis::certificate::{search, BlockLmi, Cascade, CertificateConfig};
 use platoon_emu::analysis::modes::{extract, reduce, Reduced};
 use platoon_emu::analysis::synthesis::{plf_h, synthesise, thesis_c, SynthesisConfig};
 use platoon_emu::config::{load_scenario, parse_scenario};

@@ -192,7 +192,7 @@ fn certificates_hold_on_their_matrices() {
     let cfg = CertificateConfig {
         grid: vec![(0.5, 1.0), (0.5, 10.0)],
         bisection_steps: 2,
-        time_budget_s: 60.0,
+        max_solves: 200,
         ..CertificateConfig::default()
     };
     for s in [Strategy::Zero, Strategy::Observer] {
@@ -270,7 +270,7 @@ fn single_full_p_holds_on_the_reduced_matrices() {
         let fcfg = certificate::FullPConfig {
             targets: vec![(0.45, -1.51), (0.3, 0.0)],
             bisection_steps: 1,
-            time_budget_s: 30.0,
+            max_solves: 12,
             block_diagonal_first: block_first,
             ..certificate::FullPConfig::default()
         };
@@ -418,7 +418,7 @@ fn cascade_certificate_maps_back_to_the_reduced_state() {
     .unwrap_or_else(|e| panic!("{e}"));
     let cfg = CertificateConfig::default();
     let (gs, ga, mu) = (0.5, 2.0, 2.0);
-    let cascade = platoon_emu::analysis::cascade::Cascade::new(&red, &cfg)
+    let cascade = certificate::Cascade::new(&red, &cfg)
         .unwrap_or_else(|| panic!("plf modes are block lower triangular"));
     let c = cascade.solve(gs, ga, mu).unwrap_or_else(|e| panic!("{e}"));
     let e = &c.coordinate_scale_log2;

@@ -4,9 +4,10 @@
 use crate::UserError;
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
+use platoon_emu::analysis::certificate::CertificateFile;
 use platoon_emu::campaign::{
     self, load_campaign, load_certificates, read_results, render_map, results, summarise, Campaign,
-    CampaignError, CampaignMeta, Certificate, Criteria, Results, RowWriter, RunResult, RunSpec,
+    CampaignError, CampaignMeta, Criteria, Results, RowWriter, RunResult, RunSpec,
 };
 use platoon_emu::emulator::launcher::{self, RunOptions};
 use platoon_emu::emulator::report::process_cpu_us;
@@ -381,7 +382,7 @@ fn report(
     out: &Path,
     all: &Results,
     meta: &CampaignMeta,
-    certificates: &[Certificate],
+    certificates: &[CertificateFile],
     timing: Option<campaign::report::Timing>,
 ) -> Result<()> {
     let criteria = Criteria {

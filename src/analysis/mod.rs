@@ -1,10 +1,17 @@
-//! Gain synthesis and DoS-tolerance analysis (DESIGN section 5): an LMI layer over clarabel's
-//! PSD cones, the thesis's (3.38) synthesis stated soundly, the mode matrices taken from the
-//! simulator, and the switched-system certificate.
+//! Gain synthesis and DoS-tolerance analysis (DESIGN section 5): the thesis's (3.38) synthesis
+//! stated soundly, the mode matrices taken from the simulator, the switched-system certificate
+//! and the co-design of gains by certified tolerance. The numerics underneath are the
+//! domain-free [`crate::lmi`] (LMIs over clarabel) and [`crate::linalg`].
 
-pub mod cascade;
 pub mod certificate;
-pub mod lmi;
-pub mod lyapunov;
+pub mod codesign;
 pub mod modes;
 pub mod synthesis;
+
+/// A subspace routine that did not converge while reducing the stacked state (the only
+/// linear-algebra failure the mode extraction can meet).
+impl From<crate::linalg::LinalgError> for modes::ModesError {
+    fn from(_: crate::linalg::LinalgError) -> Self {
+        modes::ModesError::NoConvergence
+    }
+}

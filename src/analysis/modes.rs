@@ -38,7 +38,7 @@
 
 use std::ops::Range;
 
-use nalgebra::{DMatrix, DVector, Vector3, SVD};
+use nalgebra::{DMatrix, DVector, Vector3};
 use serde::Serialize;
 use thiserror::Error;
 
@@ -49,6 +49,9 @@ use crate::core::scenario::NoiseSpec;
 use crate::core::{
     gate_forwards, DosSchedule, Follower, Plant, Scenario, SensorReading, Strategy, V2vMessage,
 };
+#[cfg(test)]
+use crate::linalg::upper_block_residual;
+use crate::linalg::{null_space, range_space, unobservable_subspace};
 
 /// Control step at which the maps are taken (any k >= 2 gives the same map).
 const MAP_STEP: u64 = 10;
@@ -56,8 +59,6 @@ const MAP_STEP: u64 = 10;
 const AFFINE_TOL: f64 = 1e-9;
 /// Relative singular-value tolerance for kernels and subspace intersections.
 pub const SUBSPACE_TOL: f64 = 1e-9;
-/// Iteration cap for the SVD routine.
-const MAX_SVD_ITER: usize = 10_000;
 
 /// Settings the two-mode model does not cover, and numerical failures.
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -735,79 +736,6 @@ pub fn mode_of_step(schedule: &DosSchedule, k: u64, control_dt: f64) -> Mode {
     }
 }
 
-/// Orthonormal basis of the null space of `m` (columns), relative tolerance `tol`.
-fn null_space(m: &DMatrix<f64>, tol: f64) -> Result<DMatrix<f64>, ModesError> {
-    let cols = m.ncols();
-    if m.nrows() == 0 {
-        return Ok(DMatrix::identity(cols, cols));
-    }
-    // Pad to at least as many rows as columns so that V is square.
-    let mut a = m.clone();
-    if a.nrows() < cols {
-        a = a.resize_vertically(cols, 0.0);
-    }
-    let svd = SVD::try_new(a, false, true, f64::EPSILON, MAX_SVD_ITER)
-        .ok_or(ModesError::NoConvergence)?;
-    let v_t = svd.v_t.ok_or(ModesError::NoConvergence)?;
-    let scale = svd.singular_values.max().max(1.0);
-    let keep: Vec<usize> = (0..svd.singular_values.len())
-        .filter(|&r| svd.singular_values[r] <= tol * scale)
-        .collect();
-    let mut out = DMatrix::zeros(cols, keep.len());
-    for (c, &r) in keep.iter().enumerate() {
-        out.set_column(c, &v_t.row(r).transpose());
-    }
-    Ok(out)
-}
-
-/// Orthonormal basis of the range of `m` (columns), relative tolerance `tol`.
-fn range_space(m: &DMatrix<f64>, tol: f64) -> Result<DMatrix<f64>, ModesError> {
-    if m.ncols() == 0 {
-        return Ok(DMatrix::zeros(m.nrows(), 0));
-    }
-    let svd = SVD::try_new(m.clone(), true, false, f64::EPSILON, MAX_SVD_ITER)
-        .ok_or(ModesError::NoConvergence)?;
-    let u = svd.u.ok_or(ModesError::NoConvergence)?;
-    let scale = svd.singular_values.max().max(1.0);
-    let keep: Vec<usize> = (0..svd.singular_values.len())
-        .filter(|&r| svd.singular_values[r] > tol * scale)
-        .collect();
-    let mut out = DMatrix::zeros(m.nrows(), keep.len());
-    for (c, &r) in keep.iter().enumerate() {
-        out.set_column(c, &u.column(r));
-    }
-    Ok(out)
-}
-
-/// The largest subspace inside `ker C` invariant under every matrix of `modes` (orthonormal
-/// basis): `U_0 = ker C`, `U_{t+1} = {x in U_t : M x in U_t for every M}`.
-pub fn unobservable_subspace(
-    c: &DMatrix<f64>,
-    modes: &[&DMatrix<f64>],
-    tol: f64,
-) -> Result<DMatrix<f64>, ModesError> {
-    let n = c.ncols();
-    let mut b = null_space(c, tol)?;
-    loop {
-        let m = b.ncols();
-        if m == 0 {
-            return Ok(b);
-        }
-        let proj = DMatrix::identity(n, n) - &b * b.transpose();
-        let mut stacked = DMatrix::zeros(modes.len() * n, m);
-        for (r, mode) in modes.iter().enumerate() {
-            stacked
-                .view_mut((r * n, 0), (n, m))
-                .copy_from(&(&proj * *mode * &b));
-        }
-        let a = null_space(&stacked, tol)?;
-        if a.ncols() == m {
-            return Ok(b);
-        }
-        b = range_space(&(&b * a), tol)?;
-    }
-}
-
 /// The reduced two-mode system: the quotient by the jointly unobservable subspace.
 #[derive(Debug, Clone)]
 pub struct Reduced {
@@ -942,22 +870,6 @@ pub fn reduce(model: &ModeModel) -> Result<Reduced, ModesError> {
         blocks,
         per_vehicle,
     })
-}
-
-/// Largest |entry| above the block diagonal, relative to the largest entry (0: block lower
-/// triangular).
-pub fn upper_block_residual(m: &DMatrix<f64>, blocks: &[Range<usize>]) -> f64 {
-    let mut worst: f64 = 0.0;
-    for (bi, ri) in blocks.iter().enumerate() {
-        for rj in &blocks[bi + 1..] {
-            for r in ri.clone() {
-                for c in rj.clone() {
-                    worst = worst.max(m[(r, c)].abs());
-                }
-            }
-        }
-    }
-    worst / m.amax().max(f64::MIN_POSITIVE)
 }
 
 #[cfg(test)]

@@ -8,7 +8,7 @@ pub mod results;
 pub mod spec;
 
 pub use outcome::{simulate_outcome, trajectory_outcome, Criteria, Outcome, Tracker};
-pub use report::{load_certificates, render_map, summarise, CampaignSummary, Certificate};
+pub use report::{load_certificates, render_map, summarise, CampaignSummary};
 pub use results::{read_results, Results, RowWriter, RunResult};
 pub use spec::{load_campaign, parse_campaign, Campaign, RunSpec};
 

@@ -5,65 +5,16 @@
 use super::outcome::Criteria;
 use super::results::Results;
 use super::CampaignError;
+use crate::analysis::certificate::CertificateFile;
 use crate::output::plot::{self, Heatmap, Series};
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::Path;
 
-/// A certified DoS-tolerance boundary for one strategy (`platoon analyze`'s certificate.json):
-/// every (F, f) with `f < f_max(F)` is certified.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-pub struct Certificate {
-    /// Strategy name.
-    pub strategy: String,
-    /// Topology it was computed for; when absent it applies to every topology.
-    #[serde(default)]
-    pub topology: Option<String>,
-    /// `[F, f_max]` pairs.
-    pub boundary: Vec<[f64; 2]>,
-    /// File it came from (set on loading).
-    #[serde(skip)]
-    pub file: String,
-}
-
-impl Certificate {
-    /// Certified largest fraction at onset frequency `freq`: linear between the boundary's
-    /// points (exact when the admissible region's edge is a line, as for the switched-system
-    /// condition), the first point's value below its frequency (f_max does not increase with
-    /// F), none beyond the last point.
-    pub fn f_max(&self, freq: f64) -> Option<f64> {
-        let b = &self.boundary;
-        let first = b.first()?;
-        if freq <= first[0] {
-            return Some(first[1]);
-        }
-        for w in b.windows(2) {
-            let ([f0, m0], [f1, m1]) = (w[0], w[1]);
-            if freq <= f1 {
-                let s = if f1 > f0 {
-                    (freq - f0) / (f1 - f0)
-                } else {
-                    1.0
-                };
-                return Some(m0 + s * (m1 - m0));
-            }
-        }
-        None
-    }
-
-    /// Whether this certificate is about `strategy` on `topology`.
-    pub fn applies(&self, strategy: &str, topology: &str) -> bool {
-        self.strategy == strategy && self.topology.as_deref().is_none_or(|t| t == topology)
-    }
-
-    /// Whether realised (F, f) lies in the certified region.
-    pub fn covers(&self, freq: f64, fraction: f64) -> bool {
-        self.f_max(freq).is_some_and(|m| fraction < m)
-    }
-}
-
 /// Reads certificate files: each an object `{strategy, boundary}` or a list of them.
-pub fn load_certificates(paths: &[std::path::PathBuf]) -> Result<Vec<Certificate>, CampaignError> {
+pub fn load_certificates(
+    paths: &[std::path::PathBuf],
+) -> Result<Vec<CertificateFile>, CampaignError> {
     let mut out = Vec::new();
     for p in paths {
         let file = p.display().to_string();
@@ -79,7 +30,7 @@ pub fn load_certificates(paths: &[std::path::PathBuf]) -> Result<Vec<Certificate
             other => vec![other],
         };
         for (n, item) in items.into_iter().enumerate() {
-            let mut c: Certificate = serde_json::from_value(item).map_err(|e| {
+            let mut c: CertificateFile = serde_json::from_value(item).map_err(|e| {
                 bad(format!(
                     "entry {n}: needs `strategy` (string) and `boundary` (list of [F, f_max]): {e}"
                 ))
@@ -324,7 +275,7 @@ pub fn summarise(
     planned_runs: u64,
     criteria: Criteria,
     bins: (usize, usize),
-    certificates: &[Certificate],
+    certificates: &[CertificateFile],
     timing: Option<Timing>,
 ) -> Result<CampaignSummary, CampaignError> {
     let all = rows(res)?;
@@ -440,7 +391,7 @@ pub fn summarise(
 pub fn render_map(
     res: &Results,
     bins: (usize, usize),
-    certificates: &[Certificate],
+    certificates: &[CertificateFile],
 ) -> Result<String, CampaignError> {
     let all = rows(res)?;
     let ran = ran_rows(&all);
@@ -512,10 +463,11 @@ mod tests {
 
     #[test]
     fn boundary_interpolates_and_ends() {
-        let c = Certificate {
+        let c = CertificateFile {
             strategy: "observer".into(),
             topology: None,
             boundary: vec![[0.1, 0.8], [0.3, 0.4]],
+            record: serde_json::Map::new(),
             file: String::new(),
         };
         assert_eq!(c.f_max(0.0), Some(0.8));

@@ -13,20 +13,25 @@
 //!    inequalities in the scaled coordinates `w = D^-1 z`, `D = diag(2^e)`, `M_w = D^-1 M D`
 //!    (the couplings below the diagonal shrink by `2^(e_j - e_i)`).
 //!
-//! The result is verified as a whole by [`super::certificate::verify`] on `(D^-1 Ms D,
+//! The result is verified as a whole by [`super::verify::verify`] on `(D^-1 Ms D,
 //! D^-1 Ma D)` with `P_w = diag(P_i)`; it is a certificate of the reduced system itself because
 //! `P = D^-1 P_w D^-1` satisfies the same inequalities (the similarity is exact). It is reported
 //! in the scaled coordinates, where `P_w` keeps the per-vehicle condition numbers (the reduced-
 //! coordinate `P` would carry the geometric weights, ~1e10 and beyond, as a full P does).
 
 use std::ops::Range;
-use std::time::Instant;
 
 use nalgebra::{Cholesky, DMatrix};
 
-use super::certificate::{similarity, BlockLmi, Certificate, CertificateConfig, CertificateError};
-use super::modes::{upper_block_residual, Reduced};
+use super::config::CertificateConfig;
+use super::joint::BlockLmi;
+use super::solver::CertificateSolver;
+use super::types::Certificate;
+use super::CertificateError;
+use crate::analysis::modes::Reduced;
 use crate::core::Strategy;
+use crate::linalg::blocks::diagonal_block;
+use crate::linalg::{block_diagonal, similarity, upper_block_residual};
 
 /// One vehicle's (P_s, P_a).
 type BlockPair = (DMatrix<f64>, DMatrix<f64>);
@@ -60,17 +65,14 @@ impl Cascade {
         {
             return None;
         }
-        let diag = |m: &DMatrix<f64>, r: &Range<usize>| {
-            m.view((r.start, r.start), (r.len(), r.len())).into_owned()
-        };
         let vehicles = ranges
             .iter()
             .map(|r| {
                 BlockLmi::for_pair(
                     reduced.strategy,
                     reduced.control_dt,
-                    diag(&reduced.normal, r),
-                    diag(&reduced.attacked, r),
+                    diagonal_block(&reduced.normal, r),
+                    diagonal_block(&reduced.attacked, r),
                     vec![r.len()],
                     cfg,
                 )
@@ -94,7 +96,6 @@ impl Cascade {
         gamma_a: f64,
         mu: f64,
     ) -> Result<Certificate, CertificateError> {
-        let start = Instant::now();
         let t = self.control_dt;
         let (gs_posed, ga_posed) = (gamma_s + self.margin, gamma_a - self.margin);
         let solved = self.solve_vehicles(gs_posed, ga_posed, mu)?;
@@ -102,9 +103,29 @@ impl Cascade {
         let n = self.normal.nrows();
         let qs = block_diagonal(&blocks_s, n);
         let qa = block_diagonal(&blocks_a, n);
-        let cs = (-gamma_s * t).exp();
-        let ca = (gamma_a * t).exp();
-        let mut e = vec![0i32; n];
+        let e = self.weights(&qs, &qa, (-gamma_s * t).exp(), (gamma_a * t).exp())?;
+        let ms_w = similarity(&self.normal, &e);
+        let ma_w = similarity(&self.attacked, &e);
+        Certificate::verified(
+            self.strategy,
+            t,
+            (&ms_w, &ma_w),
+            (qs, qa),
+            (gamma_s, gamma_a, mu),
+            e,
+        )
+    }
+
+    /// The power-of-two weights, vehicle by vehicle: the smallest under which the leading
+    /// subsystem decays at `cs` (normal) and `ca` (attacked) with the per-vehicle P's.
+    fn weights(
+        &self,
+        qs: &DMatrix<f64>,
+        qa: &DMatrix<f64>,
+        cs: f64,
+        ca: f64,
+    ) -> Result<Vec<i32>, CertificateError> {
+        let mut e = vec![0i32; self.normal.nrows()];
         let mut base = 0i32;
         for (v, r) in self.ranges.iter().enumerate().skip(1) {
             let lead = r.end;
@@ -114,7 +135,7 @@ impl Cascade {
                     similarity(&m.view((0, 0), (lead, lead)).into_owned(), &e[..lead])
                 };
                 let sub = |p: &DMatrix<f64>| p.view((0, 0), (lead, lead)).into_owned();
-                decays(&q(&self.normal), &sub(&qs), cs) && decays(&q(&self.attacked), &sub(&qa), ca)
+                decays(&q(&self.normal), &sub(qs), cs) && decays(&q(&self.attacked), &sub(qa), ca)
             };
             let k = smallest_shift(|k| holds(k, &mut e)).ok_or_else(|| {
                 CertificateError::NotVerified(format!(
@@ -129,17 +150,22 @@ impl Cascade {
                 )));
             }
         }
-        let ms_w = similarity(&self.normal, &e);
-        let ma_w = similarity(&self.attacked, &e);
-        Certificate::verified(
-            self.strategy,
-            t,
-            (&ms_w, &ma_w),
-            (qs, qa),
-            (gamma_s, gamma_a, mu),
-            start,
-            e,
-        )
+        Ok(e)
+    }
+}
+
+impl CertificateSolver for Cascade {
+    fn name(&self) -> &'static str {
+        "cascade"
+    }
+
+    fn ga_headroom(&self) -> f64 {
+        // Milliseconds per solve: room for a P shared with the normal mode.
+        32.0
+    }
+
+    fn solve(&self, gamma_s: f64, gamma_a: f64, mu: f64) -> Result<Certificate, CertificateError> {
+        Cascade::solve(self, gamma_s, gamma_a, mu)
     }
 }
 
@@ -181,19 +207,8 @@ impl Cascade {
     }
 }
 
-/// `diag(blocks)` of total size n.
-fn block_diagonal(blocks: &[DMatrix<f64>], n: usize) -> DMatrix<f64> {
-    let mut out = DMatrix::zeros(n, n);
-    let mut off = 0;
-    for b in blocks {
-        out.view_mut((off, off), b.shape()).copy_from(b);
-        off += b.nrows();
-    }
-    out
-}
-
 /// Relative room the scaling search leaves below each rate, larger than the round-off
-/// allowance of the final [`super::certificate::verify`] (~1e-8 at n = 54), so that a weight
+/// allowance of the final [`super::verify::verify`] (~1e-8 at n = 54), so that a weight
 /// the search accepts also passes there.
 const SEARCH_ROOM: f64 = 1e-6;
 

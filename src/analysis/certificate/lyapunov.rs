@@ -5,41 +5,19 @@
 //! For posed rates, `Ps` solves `Ms' Ps Ms = cs (Ps - I)` and `Pa` solves
 //! `Ma' Pa Ma = ca (Pa - I)` (`cs = e^{-(gs + slack) T}`, `ca = e^{(ga - slack) T}`; each needs
 //! `rho(M)^2 < c`), i.e. the decay inequalities with a margin of `c I`; mu = 1 uses `Ps` for
-//! both modes. The coupling and everything else is left to [`super::certificate::verify`]:
+//! both modes. The coupling and everything else is left to [`super::verify::verify`]:
 //! these are candidates, kept only when they pass. Less tight than an LMI (P is not optimised),
 //! but milliseconds instead of minutes.
 
-use std::time::Instant;
-
 use nalgebra::DMatrix;
 
-use super::certificate::{Certificate, CertificateConfig, CertificateError};
-use super::modes::Reduced;
+use super::config::CertificateConfig;
+use super::solver::CertificateSolver;
+use super::types::Certificate;
+use super::CertificateError;
+use crate::analysis::modes::Reduced;
 use crate::core::Strategy;
-
-/// Doubling steps of the Smith iteration: `A^(2^k)` after k steps, so 2^64 steps of the map.
-const MAX_DOUBLINGS: usize = 64;
-
-/// `P = sum_k (A')^k A^k` for `A = M / sqrt(c)` by Smith's doubling, or `None` when `A` is not
-/// Schur stable (the sum does not settle).
-pub fn discrete_lyapunov(m: &DMatrix<f64>, c: f64) -> Option<DMatrix<f64>> {
-    let n = m.nrows();
-    let mut a = m / c.sqrt();
-    let mut p = DMatrix::<f64>::identity(n, n);
-    for _ in 0..MAX_DOUBLINGS {
-        let next = &p + a.transpose() * &p * &a;
-        a = &a * &a;
-        let settled = (&next - &p).amax() <= 1e-14 * next.amax();
-        p = (&next + next.transpose()) * 0.5;
-        if !p.iter().all(|v| v.is_finite()) || p.amax() > 1e200 {
-            return None;
-        }
-        if settled && a.amax() < 1e-12 {
-            return Some(p);
-        }
-    }
-    None
-}
+use crate::linalg::discrete_lyapunov;
 
 /// Lyapunov-equation candidates for one reduced system.
 pub struct LyapunovCertificates {
@@ -69,7 +47,6 @@ impl LyapunovCertificates {
         gamma_a: f64,
         mu: f64,
     ) -> Result<Certificate, CertificateError> {
-        let start = Instant::now();
         let t = self.control_dt;
         let unstable = |what: &str| {
             CertificateError::NotVerified(format!(
@@ -91,7 +68,6 @@ impl LyapunovCertificates {
                 (&self.normal, &self.attacked),
                 (ps, pa),
                 (gamma_s, gamma_a, mu),
-                start,
                 Vec::new(),
             )
         };
@@ -112,6 +88,21 @@ impl LyapunovCertificates {
     }
 }
 
+impl CertificateSolver for LyapunovCertificates {
+    fn name(&self) -> &'static str {
+        "lyapunov"
+    }
+
+    fn ga_headroom(&self) -> f64 {
+        // Milliseconds per solve, as the cascade.
+        32.0
+    }
+
+    fn solve(&self, gamma_s: f64, gamma_a: f64, mu: f64) -> Result<Certificate, CertificateError> {
+        LyapunovCertificates::solve(self, gamma_s, gamma_a, mu)
+    }
+}
+
 /// x rounded up to four significant digits (printed short: the nearest double to the
 /// decimal; the caller re-verifies with it).
 fn round_up(x: f64) -> f64 {
@@ -129,23 +120,5 @@ mod tests {
         assert_eq!(round_up(1.0), 1.0);
         assert_eq!(round_up(986.01), 986.1);
         assert!(round_up(1.234_51) >= 1.234_51 && round_up(1.234_51) <= 1.2351);
-    }
-
-    #[test]
-    fn smith_doubling_solves_the_equation() {
-        for diag in [[0.9, 0.7, 0.6], [0.9, 0.95, 0.8]] {
-            let m = DMatrix::from_row_slice(
-                3,
-                3,
-                &[diag[0], 0.2, 0.0, 0.0, diag[1], 0.1, 0.02, 0.0, diag[2]],
-            );
-            let c = 0.99;
-            let p = discrete_lyapunov(&m, c).unwrap_or_else(|| panic!("stable: {m}"));
-            // M' P M = c (P - I)
-            let resid = m.transpose() * &p * &m - (&p - DMatrix::identity(3, 3)) * c;
-            assert!(resid.amax() < 1e-10 * p.amax(), "{resid}");
-        }
-        let unstable = DMatrix::from_row_slice(2, 2, &[1.0, 0.1, 0.0, 0.5]);
-        assert!(discrete_lyapunov(&unstable, 0.999).is_none());
     }
 }

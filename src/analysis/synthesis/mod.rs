@@ -32,11 +32,25 @@
 //!
 //! Every returned gain has been checked by eigenvalues: a failed check is an error.
 
-use nalgebra::{Complex, DMatrix, Schur, SVD};
+mod controller;
+mod gain;
+mod observer;
+mod signs;
+mod spectrum;
+
+pub use controller::synthesise_controller;
+pub use observer::synthesise_observer;
+pub use signs::{
+    check_gain_signs, check_thesis_signs, ControllerReading, ObserverReading, SignReport,
+};
+pub use spectrum::{closed_loop_eigenvalues, observer_eigenvalues, topology_spectrum};
+
+use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use super::lmi::{LmiError, MatExpr, Problem, SolveStats, Status};
+use crate::linalg::LinalgError;
+use crate::lmi::{LmiError, Status};
 
 /// The thesis's actuator time constant (s).
 pub const THESIS_TAU: f64 = 0.54;
@@ -48,8 +62,6 @@ pub const DEFAULT_GAIN_BOUND: f64 = 6.0;
 
 /// Relative tolerance for telling eigenvalues apart and for calling one real.
 const EIG_TOL: f64 = 1e-7;
-/// Iteration cap for the Schur and SVD routines (they return None instead of looping).
-const MAX_EIG_ITER: usize = 10_000;
 /// Relative tolerance for the gain-norm check after solving.
 const NORM_TOL: f64 = 1e-6;
 
@@ -148,6 +160,14 @@ pub enum SynthesisError {
     /// An error from the LMI layer (a bug in posing the problem, not infeasibility).
     #[error(transparent)]
     Lmi(#[from] LmiError),
+}
+
+impl From<LinalgError> for SynthesisError {
+    fn from(e: LinalgError) -> Self {
+        match e {
+            LinalgError::NoConvergence(what) => SynthesisError::NoConvergence(what),
+        }
+    }
 }
 
 /// Knobs of the synthesis.
@@ -358,6 +378,11 @@ pub fn vehicle_b(tau: f64) -> Result<DMatrix<f64>, SynthesisError> {
     Ok(DMatrix::from_column_slice(3, 1, b.as_slice()))
 }
 
+/// The scenario's output matrix C (m x 3), as the synthesis takes it.
+pub fn output_matrix(scn: &crate::core::Scenario) -> DMatrix<f64> {
+    DMatrix::from_fn(scn.c_rows, 3, |i, j| scn.c[(i, j)])
+}
+
 /// The thesis's C = [1, 1, 0] as a 1 x 3 matrix.
 pub fn thesis_c() -> DMatrix<f64> {
     DMatrix::from_row_slice(1, 3, &THESIS_C)
@@ -416,398 +441,13 @@ fn check_c(c: &DMatrix<f64>) -> Result<(), SynthesisError> {
     Ok(())
 }
 
-/// Strictly upper (or lower) part is exactly zero: eigenvalues are the diagonal.
-fn is_triangular(m: &DMatrix<f64>) -> bool {
-    let n = m.nrows();
-    let upper_zero = (0..n).all(|j| (0..j).all(|i| m[(i, j)] == 0.0));
-    let lower_zero = (0..n).all(|j| (j + 1..n).all(|i| m[(i, j)] == 0.0));
-    upper_zero || lower_zero
-}
-
-/// Eigenvalues of a real square matrix; exact for triangular ones (a Jordan block such as
-/// plf's H scatters by eps^(1/n) under a dense routine).
-pub fn eigenvalues(m: &DMatrix<f64>) -> Result<Vec<Complex<f64>>, SynthesisError> {
-    if is_triangular(m) {
-        return Ok(m.diagonal().iter().map(|&d| Complex::new(d, 0.0)).collect());
-    }
-    match Schur::try_new(m.clone(), f64::EPSILON, MAX_EIG_ITER) {
-        Some(schur) => Ok(schur.complex_eigenvalues().iter().copied().collect()),
-        // nalgebra's QR iteration stalls on some defective spectra (the Jordan blocks of the
-        // attacked modes of bidirectional topologies); LAPACK's dgeev does not.
-        None => lapack_eigenvalues(m),
-    }
-}
-
-unsafe extern "C" {
-    /// LAPACK's general eigenvalue routine (from the OpenBLAS that build.rs links).
-    fn dgeev_(
-        jobvl: *const std::ffi::c_char,
-        jobvr: *const std::ffi::c_char,
-        n: *const i32,
-        a: *mut f64,
-        lda: *const i32,
-        wr: *mut f64,
-        wi: *mut f64,
-        vl: *mut f64,
-        ldvl: *const i32,
-        vr: *mut f64,
-        ldvr: *const i32,
-        work: *mut f64,
-        lwork: *const i32,
-        info: *mut i32,
-    );
-}
-
-/// Eigenvalues by LAPACK dgeev (no eigenvectors).
-fn lapack_eigenvalues(m: &DMatrix<f64>) -> Result<Vec<Complex<f64>>, SynthesisError> {
-    let failed = || SynthesisError::NoConvergence("eigenvalues (LAPACK dgeev)");
-    let n = i32::try_from(m.nrows()).map_err(|_| failed())?;
-    if m.nrows() != m.ncols() {
-        return Err(failed());
-    }
-    let mut a: Vec<f64> = m.as_slice().to_vec(); // column-major, as LAPACK wants
-    let (mut wr, mut wi) = (vec![0.0; m.nrows()], vec![0.0; m.nrows()]);
-    let mut dummy = [0.0f64; 1];
-    let lwork = 8 * n.max(1);
-    let mut work = vec![0.0; lwork as usize];
-    let (no, one) = (b'N' as std::ffi::c_char, 1i32);
-    let mut info = 0i32;
-    // SAFETY: every buffer has the size dgeev documents for JOBVL = JOBVR = 'N' (work >= 3n).
-    unsafe {
-        dgeev_(
-            &no,
-            &no,
-            &n,
-            a.as_mut_ptr(),
-            &n.max(1),
-            wr.as_mut_ptr(),
-            wi.as_mut_ptr(),
-            dummy.as_mut_ptr(),
-            &one,
-            dummy.as_mut_ptr(),
-            &one,
-            work.as_mut_ptr(),
-            &lwork,
-            &mut info,
-        );
-    }
-    if info != 0 {
-        return Err(failed());
-    }
-    Ok(wr
-        .into_iter()
-        .zip(wi)
-        .map(|(re, im)| Complex::new(re, im))
-        .collect())
-}
-
-/// Eigenvalues of a complex square matrix (diagonal of its complex Schur form).
-pub fn complex_eigenvalues(m: &DMatrix<Complex<f64>>) -> Result<Vec<Complex<f64>>, SynthesisError> {
-    let schur = Schur::try_new(m.clone(), f64::EPSILON, MAX_EIG_ITER)
-        .ok_or(SynthesisError::NoConvergence("complex Schur decomposition"))?;
-    let (_, t) = schur.unpack();
-    Ok(t.diagonal().iter().copied().collect())
-}
-
-/// Merge eigenvalues closer than the relative tolerance (repeated ones, conjugate dust).
-fn distinct(values: &[Complex<f64>]) -> Vec<Complex<f64>> {
-    let mut out: Vec<Complex<f64>> = Vec::new();
-    for &v in values {
-        let v = if v.im.abs() <= EIG_TOL * (1.0 + v.norm()) {
-            Complex::new(v.re, 0.0)
-        } else {
-            v
-        };
-        if !out
-            .iter()
-            .any(|u| (u - v).norm() <= EIG_TOL * (1.0 + v.norm()))
-        {
-            out.push(v);
-        }
-    }
-    out
-}
-
-/// Distinct eigenvalues of H, validated: H must be square, finite, with Re(lambda) > 0.
-pub fn topology_spectrum(h: &DMatrix<f64>) -> Result<Vec<Complex<f64>>, SynthesisError> {
-    if h.nrows() != h.ncols() || h.nrows() == 0 {
-        return Err(SynthesisError::InvalidTopology(format!(
-            "H must be square and non-empty, got {}x{}",
-            h.nrows(),
-            h.ncols()
-        )));
-    }
-    if !h.iter().all(|v| v.is_finite()) {
-        return Err(SynthesisError::InvalidTopology("non-finite entry".into()));
-    }
-    let spec = distinct(&eigenvalues(h)?);
-    if let Some(l) = spec.iter().find(|l| l.re <= EIG_TOL * (1.0 + l.norm())) {
-        return Err(SynthesisError::TopologyNotRooted { re: l.re, im: l.im });
-    }
-    Ok(spec)
-}
-
-/// The eigenvalues that need an LMI: real extremes, plus one of each complex pair (the LMI is
-/// affine in lambda and conjugates give congruent embeddings).
-fn constrained_lambdas(spec: &[Complex<f64>]) -> Vec<Complex<f64>> {
-    let reals: Vec<f64> = spec.iter().filter(|l| l.im == 0.0).map(|l| l.re).collect();
-    let mut out = Vec::new();
-    if let (Some(lo), Some(hi)) = (
-        reals.iter().copied().reduce(f64::min),
-        reals.iter().copied().reduce(f64::max),
-    ) {
-        out.push(Complex::new(lo, 0.0));
-        if hi > lo {
-            out.push(Complex::new(hi, 0.0));
-        }
-    }
-    out.extend(spec.iter().filter(|l| l.im > 0.0));
-    out
-}
-
-/// Numerical rank of a complex matrix via its real embedding (rank doubles).
-fn complex_rank(mr: &DMatrix<f64>, mi: &DMatrix<f64>) -> Result<usize, SynthesisError> {
-    let (r, c) = mr.shape();
-    let mut e = DMatrix::zeros(2 * r, 2 * c);
-    e.view_mut((0, 0), (r, c)).copy_from(mr);
-    e.view_mut((r, c), (r, c)).copy_from(mr);
-    e.view_mut((0, c), (r, c)).copy_from(&(-mi));
-    e.view_mut((r, 0), (r, c)).copy_from(mi);
-    let svd = SVD::try_new(e, false, false, f64::EPSILON, MAX_EIG_ITER)
-        .ok_or(SynthesisError::NoConvergence("SVD"))?;
-    let sv = svd.singular_values;
-    let tol = 1e-9 * sv.max().max(1.0);
-    Ok(sv.iter().filter(|&&s| s > tol).count() / 2)
-}
-
-/// PBH test: the first mode of A with Re >= -alpha at which [A - mu I, B] (or [A - mu I; C]
-/// for `dual`) loses rank. Only these modes matter for a decay target alpha.
-fn pbh_defect(
-    a: &DMatrix<f64>,
-    other: &DMatrix<f64>,
-    dual: bool,
-    alpha: f64,
-) -> Result<Option<Complex<f64>>, SynthesisError> {
-    let n = a.nrows();
-    for mu in distinct(&eigenvalues(a)?) {
-        if mu.re < -alpha - EIG_TOL {
-            continue;
-        }
-        let ar = a - DMatrix::identity(n, n) * mu.re;
-        let ai = DMatrix::identity(n, n) * (-mu.im);
-        let zero = DMatrix::zeros(other.nrows(), other.ncols());
-        let (mr, mi) = if dual {
-            (stack_rows(&ar, other), stack_rows(&ai, &zero))
-        } else {
-            (stack_cols(&ar, other), stack_cols(&ai, &zero))
-        };
-        if complex_rank(&mr, &mi)? < n {
-            return Ok(Some(mu));
-        }
-    }
-    Ok(None)
-}
-
-/// [top; bottom].
-fn stack_rows(top: &DMatrix<f64>, bottom: &DMatrix<f64>) -> DMatrix<f64> {
-    let mut m = DMatrix::zeros(top.nrows() + bottom.nrows(), top.ncols());
-    m.view_mut((0, 0), top.shape()).copy_from(top);
-    m.view_mut((top.nrows(), 0), bottom.shape())
-        .copy_from(bottom);
-    m
-}
-
-/// [left, right].
-fn stack_cols(left: &DMatrix<f64>, right: &DMatrix<f64>) -> DMatrix<f64> {
-    let mut m = DMatrix::zeros(left.nrows(), left.ncols() + right.ncols());
-    m.view_mut((0, 0), left.shape()).copy_from(left);
-    m.view_mut((0, left.ncols()), right.shape())
-        .copy_from(right);
-    m
-}
-
-/// Eigenvalues of A(tau) + lambda * b_sign * B(tau) K (b_sign = -1 reads B as -1/tau).
-pub fn closed_loop_eigenvalues(
-    tau: f64,
-    k: &[f64; 3],
-    lambda: Complex<f64>,
-    b_sign: f64,
-) -> Result<Vec<Complex<f64>>, SynthesisError> {
-    let a = vehicle_a(tau)?;
-    let bk = vehicle_b(tau)? * DMatrix::from_row_slice(1, 3, k) * b_sign;
-    let m = DMatrix::from_fn(3, 3, |i, j| {
-        Complex::new(a[(i, j)], 0.0) + lambda * bk[(i, j)]
-    });
-    complex_eigenvalues(&m)
-}
-
-/// Eigenvalues of A(tau) - G C.
-pub fn observer_eigenvalues(
-    tau: f64,
-    g: &DMatrix<f64>,
-    c: &DMatrix<f64>,
-) -> Result<Vec<Complex<f64>>, SynthesisError> {
-    check_c(c)?;
-    if g.shape() != (3, c.nrows()) {
-        return Err(SynthesisError::InvalidOutput(format!(
-            "G must be 3x{} for this C, got {}x{}",
-            c.nrows(),
-            g.nrows(),
-            g.ncols()
-        )));
-    }
-    eigenvalues(&(vehicle_a(tau)? - g * c))
-}
-
-/// Largest real part (-inf for none).
-fn max_re(v: &[Complex<f64>]) -> f64 {
-    v.iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max)
-}
-
-/// [re, im] pairs for serialisation.
-fn pairs(v: &[Complex<f64>]) -> Vec<[f64; 2]> {
-    v.iter().map(|z| [z.re, z.im]).collect()
-}
-
-/// Spectral norm (largest singular value).
-fn spectral_norm(m: &DMatrix<f64>) -> Result<f64, SynthesisError> {
-    let svd = SVD::try_new(m.clone(), false, false, f64::EPSILON, MAX_EIG_ITER)
-        .ok_or(SynthesisError::NoConvergence("SVD"))?;
-    Ok(svd.singular_values.max())
-}
-
-/// Outcome of a bisection on the decay rate.
-struct Bisection<T> {
-    alpha: f64,
-    value: T,
-    capped: bool,
-    solves: usize,
-    rejected: usize,
-    iterations: u32,
-    solve_ms: f64,
-}
-
-/// Why a bisection stopped without a result.
-enum BisectStop {
-    /// Infeasible at this alpha (the least acceptable one).
-    Infeasible(f64),
-    /// The solver failed at this alpha (the least acceptable one).
-    Failed(f64, Status),
-    /// The solution at this alpha (the least acceptable one) failed its check.
-    Unverified(String),
-    /// Any other error (posing, eigenvalue routines).
-    Error(SynthesisError),
-}
-
-/// One solve's verdict: only a `Solved` answer that passes its check counts as feasible.
-enum Attempt<T> {
-    /// Solved and verified.
-    Feasible(T),
-    /// Infeasibility certificate.
-    Infeasible,
-    /// Any other solver status.
-    Failed(Status),
-    /// Solved, but the check failed (an inaccurate answer near the boundary).
-    Unverified(String),
-}
-
-/// Largest feasible alpha in [lo, hi] to within tol, or the single point `fixed`. `verify`
-/// returns a reason to reject a solved candidate. Inside the bracket a failed or rejected
-/// solve counts as infeasible (conservative); at the required point (lo or `fixed`) it is
-/// reported, so no unverified gain ever comes out.
-fn bisect<T>(
-    fixed: Option<f64>,
-    lo: f64,
-    hi: f64,
-    tol: f64,
-    mut solve: impl FnMut(f64) -> Result<(T, SolveStats), LmiError>,
-    mut verify: impl FnMut(&T, f64) -> Result<Option<String>, SynthesisError>,
-) -> Result<Bisection<T>, BisectStop> {
-    let (mut solves, mut rejected, mut iterations, mut solve_ms) = (0usize, 0usize, 0u32, 0.0);
-    let mut attempt = |alpha: f64| -> Result<Attempt<T>, BisectStop> {
-        let r = solve(alpha);
-        solves += 1;
-        let stats = match &r {
-            Ok((_, s)) => Some(*s),
-            Err(e) => e.stats(),
-        };
-        if let Some(s) = stats {
-            iterations += s.iterations;
-            solve_ms += s.solve_ms;
-        }
-        match r {
-            Ok((v, _)) => match verify(&v, alpha).map_err(BisectStop::Error)? {
-                None => Ok(Attempt::Feasible(v)),
-                Some(why) => {
-                    rejected += 1;
-                    Ok(Attempt::Unverified(why))
-                }
-            },
-            Err(LmiError::Infeasible { .. }) => Ok(Attempt::Infeasible),
-            Err(LmiError::Unbounded { status, .. })
-            | Err(LmiError::SolverFailed { status, .. }) => Ok(Attempt::Failed(status)),
-            Err(e) => Err(BisectStop::Error(e.into())),
-        }
-    };
-    let required = fixed.unwrap_or(lo);
-    let mut best = match attempt(required)? {
-        Attempt::Feasible(v) => (required, v),
-        Attempt::Infeasible => return Err(BisectStop::Infeasible(required)),
-        Attempt::Failed(status) => return Err(BisectStop::Failed(required, status)),
-        Attempt::Unverified(why) => return Err(BisectStop::Unverified(why)),
-    };
-    let mut capped = false;
-    if fixed.is_none() {
-        if let Attempt::Feasible(v) = attempt(hi)? {
-            best = (hi, v);
-            capped = true;
-        } else {
-            let (mut lo, mut hi) = (lo, hi);
-            while hi - lo > tol {
-                let mid = 0.5 * (lo + hi);
-                match attempt(mid)? {
-                    Attempt::Feasible(v) => {
-                        lo = mid;
-                        best = (mid, v);
-                    }
-                    _ => hi = mid,
-                }
-            }
-        }
-    }
-    Ok(Bisection {
-        alpha: best.0,
-        value: best.1,
-        capped,
-        solves,
-        rejected,
-        iterations,
-        solve_ms,
-    })
-}
-
-/// Turn a bisection stop into a synthesis error with context.
-fn stop_error(stop: BisectStop, what: &'static str, gain_bound: f64) -> SynthesisError {
-    match stop {
-        BisectStop::Infeasible(alpha) => SynthesisError::Infeasible {
-            what,
-            gain_bound,
-            alpha,
-        },
-        BisectStop::Failed(alpha, status) => SynthesisError::SolverFailed {
-            what,
-            alpha,
-            status,
-        },
-        BisectStop::Unverified(detail) => SynthesisError::VerificationFailed { what, detail },
-        BisectStop::Error(e) => e,
-    }
-}
-
 /// One vehicle model: tau, A(tau), B(tau).
 struct Model {
+    /// Time constant (s).
     tau: f64,
+    /// A(tau).
     a: DMatrix<f64>,
+    /// B(tau).
     b: DMatrix<f64>,
 }
 
@@ -823,307 +463,6 @@ fn models(taus: &[f64]) -> Result<Vec<Model>, SynthesisError> {
             })
         })
         .collect()
-}
-
-/// Solve the controller LMI at one decay rate; returns K = Y X^-1.
-fn controller_at(
-    models: &[Model],
-    lambdas: &[Complex<f64>],
-    alpha: f64,
-    kappa: f64,
-    margin: f64,
-) -> Result<(DMatrix<f64>, SolveStats), LmiError> {
-    let mut p = Problem::new();
-    let xv = p.symmetric(3);
-    let yv = p.matrix(1, 3);
-    let (x, y) = (xv.expr(), yv.expr());
-    // X >= I fixes the scale of the homogeneous decay LMI and makes |K| <= kappa follow.
-    // The variable is Y / kappa (so the bound block is [[1, Y/kappa], [., X]]): with
-    // kappa^2 in the block, small bounds left clarabel unable to certify infeasibility.
-    p.psd(&x, 1.0)?;
-    let one = MatExpr::identity(1);
-    p.psd(&MatExpr::block2(&one, &y, &y.transpose(), &x)?, 0.0)?;
-    for m in models {
-        let base = MatExpr::lyapunov(&m.a, &x)?.add(&x.scale(2.0 * alpha))?;
-        let by = y.premul(&(&m.b * kappa))?;
-        let sym = by.plus_transpose()?;
-        let skew = by.minus_transpose()?;
-        for l in lambdas {
-            let mr = base.add(&sym.scale(l.re))?;
-            if l.im == 0.0 {
-                p.nsd(&mr, margin)?;
-            } else {
-                // Real embedding of Mr + i Mi, Mi = b (BY - Y'B').
-                let mi = skew.scale(l.im);
-                p.nsd(&MatExpr::block2(&mr, &mi.scale(-1.0), &mi, &mr)?, margin)?;
-            }
-        }
-    }
-    let sol = p.solve()?;
-    let xs = sol.sym(&xv)?;
-    let ys = sol.mat(&yv)?;
-    // X >= I, so the Cholesky factor exists unless the solve is garbage.
-    let chol = xs.cholesky().ok_or(LmiError::SolverFailed {
-        status: Status::NumericalError,
-        stats: sol.stats,
-    })?;
-    Ok((ys * chol.inverse() * kappa, sol.stats))
-}
-
-/// Result of checking a solved gain: its eigenvalues, its norm, and a reason to reject it.
-struct Check {
-    eigs: Vec<Complex<f64>>,
-    norm: f64,
-    why: Option<String>,
-}
-
-impl Check {
-    /// A rejection before any eigenvalue was computed.
-    fn reject(norm: f64, why: String) -> Self {
-        Check {
-            eigs: Vec::new(),
-            norm,
-            why: Some(why),
-        }
-    }
-}
-
-/// Closed-loop eigenvalues of K over every (tau, lambda), and a reason to reject K if any
-/// block decays slower than alpha (within tol) or |K| exceeds kappa.
-fn check_controller(
-    models: &[Model],
-    spec: &[Complex<f64>],
-    k: &DMatrix<f64>,
-    alpha: f64,
-    kappa: f64,
-    tol: f64,
-) -> Result<Check, SynthesisError> {
-    if k.shape() != (1, 3) || !k.iter().all(|v| v.is_finite()) {
-        return Ok(Check::reject(
-            f64::NAN,
-            format!("K = {k} is not a finite 1x3 gain"),
-        ));
-    }
-    let norm = k.norm();
-    if norm > kappa * (1.0 + NORM_TOL) {
-        let why = format!("|K| = {norm} exceeds the bound {kappa}");
-        return Ok(Check::reject(norm, why));
-    }
-    let kk = [k[(0, 0)], k[(0, 1)], k[(0, 2)]];
-    let mut eigs = Vec::new();
-    for m in models {
-        for &l in spec {
-            let e = closed_loop_eigenvalues(m.tau, &kk, l, 1.0)?;
-            let worst = max_re(&e);
-            if worst > -alpha + tol {
-                let why = format!(
-                    "A + lambda B K has an eigenvalue with real part {worst} > -alpha = {} \
-                     (tau = {}, lambda = {l})",
-                    -alpha, m.tau
-                );
-                return Ok(Check {
-                    eigs,
-                    norm,
-                    why: Some(why),
-                });
-            }
-            eigs.extend(e);
-        }
-    }
-    Ok(Check {
-        eigs,
-        norm,
-        why: None,
-    })
-}
-
-/// Synthesise K for topology H and vehicle time constants `taus` (one LMI per pair).
-pub fn synthesise_controller(
-    h: &DMatrix<f64>,
-    taus: &[f64],
-    cfg: &SynthesisConfig,
-) -> Result<ControllerGain, SynthesisError> {
-    cfg.validate()?;
-    let models = models(taus)?;
-    let spec = topology_spectrum(h)?;
-    let lambdas = constrained_lambdas(&spec);
-    let target = cfg.alpha.unwrap_or(cfg.alpha_min);
-    for m in &models {
-        if let Some(mu) = pbh_defect(&m.a, &m.b, false, target)? {
-            return Err(SynthesisError::NotStabilisable {
-                tau: m.tau,
-                re: mu.re,
-                im: mu.im,
-            });
-        }
-    }
-    let kappa = cfg.gain_bound;
-    let res = bisect(
-        cfg.alpha,
-        cfg.alpha_min,
-        cfg.alpha_max,
-        cfg.alpha_tol,
-        |a| controller_at(&models, &lambdas, a, kappa, cfg.lmi_margin),
-        |k, a| Ok(check_controller(&models, &spec, k, a, kappa, cfg.verify_tol)?.why),
-    )
-    .map_err(|s| stop_error(s, "controller", kappa))?;
-    // Recompute for the report; `bisect` only returns verified candidates.
-    let check = check_controller(&models, &spec, &res.value, res.alpha, kappa, cfg.verify_tol)?;
-    if let Some(detail) = check.why {
-        return Err(SynthesisError::VerificationFailed {
-            what: "controller",
-            detail,
-        });
-    }
-    let k = &res.value;
-    Ok(ControllerGain {
-        k: [k[(0, 0)], k[(0, 1)], k[(0, 2)]],
-        alpha: res.alpha,
-        alpha_capped: res.capped,
-        gain_bound: kappa,
-        k_norm: check.norm,
-        taus: models.iter().map(|m| m.tau).collect(),
-        lambdas: pairs(&spec),
-        max_real_part: max_re(&check.eigs),
-        closed_loop_eigenvalues: pairs(&check.eigs),
-        solves: res.solves,
-        rejected_solves: res.rejected,
-        iterations: res.iterations,
-        solve_ms: res.solve_ms,
-    })
-}
-
-/// Solve the observer LMI at one decay rate; returns G = P^-1 W.
-fn observer_at(
-    models: &[Model],
-    c: &DMatrix<f64>,
-    alpha: f64,
-    kappa: f64,
-    margin: f64,
-) -> Result<(DMatrix<f64>, SolveStats), LmiError> {
-    let m_out = c.nrows();
-    let mut p = Problem::new();
-    let pv = p.symmetric(3);
-    let wv = p.matrix(3, m_out);
-    let (pm, w) = (pv.expr(), wv.expr());
-    // P >= I fixes the scale and, with the Schur block, gives |G| <= kappa; the variable is
-    // W / kappa for the same scaling reason as in the controller LMI.
-    p.psd(&pm, 1.0)?;
-    let eye = MatExpr::identity(m_out);
-    p.psd(&MatExpr::block2(&eye, &w.transpose(), &w, &pm)?, 0.0)?;
-    let wc = w.postmul(&(c * kappa))?.plus_transpose()?;
-    for m in models {
-        let lmi = MatExpr::lyapunov(&m.a.transpose(), &pm)?
-            .sub(&wc)?
-            .add(&pm.scale(2.0 * alpha))?;
-        p.nsd(&lmi, margin)?;
-    }
-    let sol = p.solve()?;
-    let ps = sol.sym(&pv)?;
-    let ws = sol.mat(&wv)?;
-    let chol = ps.cholesky().ok_or(LmiError::SolverFailed {
-        status: Status::NumericalError,
-        stats: sol.stats,
-    })?;
-    Ok((chol.solve(&ws) * kappa, sol.stats))
-}
-
-/// Observer eigenvalues of G over every tau, |G|, and a reason to reject G if any A - G C
-/// decays slower than alpha (within tol) or |G| exceeds kappa.
-fn check_observer(
-    models: &[Model],
-    c: &DMatrix<f64>,
-    g: &DMatrix<f64>,
-    alpha: f64,
-    kappa: f64,
-    tol: f64,
-) -> Result<Check, SynthesisError> {
-    if !g.iter().all(|v| v.is_finite()) {
-        return Ok(Check::reject(f64::NAN, format!("non-finite G {g}")));
-    }
-    let norm = spectral_norm(g)?;
-    if norm > kappa * (1.0 + NORM_TOL) {
-        let why = format!("|G| = {norm} exceeds the bound {kappa}");
-        return Ok(Check::reject(norm, why));
-    }
-    let mut eigs = Vec::new();
-    for m in models {
-        let e = observer_eigenvalues(m.tau, g, c)?;
-        let worst = max_re(&e);
-        if worst > -alpha + tol {
-            let why = format!(
-                "A - G C has an eigenvalue with real part {worst} > -alpha_o = {} (tau = {})",
-                -alpha, m.tau
-            );
-            return Ok(Check {
-                eigs,
-                norm,
-                why: Some(why),
-            });
-        }
-        eigs.extend(e);
-    }
-    Ok(Check {
-        eigs,
-        norm,
-        why: None,
-    })
-}
-
-/// Synthesise the observer gain G for output matrix C (m x 3) and time constants `taus`.
-pub fn synthesise_observer(
-    taus: &[f64],
-    c: &DMatrix<f64>,
-    cfg: &SynthesisConfig,
-) -> Result<ObserverGain, SynthesisError> {
-    cfg.validate()?;
-    check_c(c)?;
-    let models = models(taus)?;
-    let target = cfg.observer_alpha.unwrap_or(cfg.alpha_min);
-    for m in &models {
-        if let Some(mu) = pbh_defect(&m.a, c, true, target)? {
-            return Err(SynthesisError::NotObservable {
-                tau: m.tau,
-                re: mu.re,
-                im: mu.im,
-            });
-        }
-    }
-    let kappa = cfg.observer_gain_bound;
-    let tol = cfg.verify_tol;
-    let res = bisect(
-        cfg.observer_alpha,
-        cfg.alpha_min,
-        cfg.alpha_max,
-        cfg.alpha_tol,
-        |a| observer_at(&models, c, a, kappa, cfg.lmi_margin),
-        |g, a| Ok(check_observer(&models, c, g, a, kappa, tol)?.why),
-    )
-    .map_err(|s| stop_error(s, "observer", kappa))?;
-    let g = &res.value;
-    let check = check_observer(&models, c, g, res.alpha, kappa, tol)?;
-    if let Some(detail) = check.why {
-        return Err(SynthesisError::VerificationFailed {
-            what: "observer",
-            detail,
-        });
-    }
-    Ok(ObserverGain {
-        g: (0..g.ncols())
-            .map(|j| [g[(0, j)], g[(1, j)], g[(2, j)]])
-            .collect(),
-        observer_alpha: res.alpha,
-        alpha_capped: res.capped,
-        observer_gain_bound: kappa,
-        g_norm: check.norm,
-        taus: models.iter().map(|m| m.tau).collect(),
-        max_real_part: max_re(&check.eigs),
-        observer_eigenvalues: pairs(&check.eigs),
-        solves: res.solves,
-        rejected_solves: res.rejected,
-        iterations: res.iterations,
-        solve_ms: res.solve_ms,
-    })
 }
 
 /// Synthesise K and G together.
@@ -1153,112 +492,12 @@ pub fn synthesise(
     })
 }
 
-/// Controller eigenvalues under one reading of B's sign.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct ControllerReading {
-    /// +1: B = [0,0,+1/tau]'; -1: B = [0,0,-1/tau]'.
-    pub b_sign: f64,
-    /// Eigenvalues of A + lambda B K over the distinct lambdas of H, [re, im].
-    pub eigenvalues: Vec<[f64; 2]>,
-    /// Largest real part.
-    pub max_real_part: f64,
-    /// Whether every block is Hurwitz.
-    pub stabilising: bool,
-}
-
-/// Observer eigenvalues under one reading of G's sign.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct ObserverReading {
-    /// +1: the gain as given; -1: its negative.
-    pub g_sign: f64,
-    /// Eigenvalues of A - (g_sign G) C, [re, im].
-    pub eigenvalues: Vec<[f64; 2]>,
-    /// Largest real part.
-    pub max_real_part: f64,
-    /// Whether A - G C is Hurwitz.
-    pub stable: bool,
-}
-
-/// Eigenvalues of given gains under both sign readings (the "explain the sign" report).
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct SignReport {
-    /// Time constant used.
-    pub tau: f64,
-    /// Controller gain checked.
-    pub k: [f64; 3],
-    /// Observer gain checked (single output).
-    pub g: [f64; 3],
-    /// Output matrix row used.
-    pub c: [f64; 3],
-    /// Distinct eigenvalues of H, [re, im].
-    pub lambdas: Vec<[f64; 2]>,
-    /// Readings B = +1/tau and B = -1/tau.
-    pub controller: Vec<ControllerReading>,
-    /// Readings G and -G.
-    pub observer: Vec<ObserverReading>,
-}
-
-/// Check gains K and G (single output row c) under both sign readings of B and G.
-pub fn check_gain_signs(
-    tau: f64,
-    h: &DMatrix<f64>,
-    k: [f64; 3],
-    g: [f64; 3],
-    c: [f64; 3],
-) -> Result<SignReport, SynthesisError> {
-    let spec = topology_spectrum(h)?;
-    let mut controller = Vec::new();
-    for b_sign in [1.0, -1.0] {
-        let mut e = Vec::new();
-        for &l in &spec {
-            e.extend(closed_loop_eigenvalues(tau, &k, l, b_sign)?);
-        }
-        let worst = max_re(&e);
-        controller.push(ControllerReading {
-            b_sign,
-            eigenvalues: pairs(&e),
-            max_real_part: worst,
-            stabilising: worst < 0.0,
-        });
-    }
-    let cm = DMatrix::from_row_slice(1, 3, &c);
-    let mut observer = Vec::new();
-    for g_sign in [1.0, -1.0] {
-        let gm = DMatrix::from_column_slice(3, 1, &g) * g_sign;
-        let e = observer_eigenvalues(tau, &gm, &cm)?;
-        let worst = max_re(&e);
-        observer.push(ObserverReading {
-            g_sign,
-            eigenvalues: pairs(&e),
-            max_real_part: worst,
-            stable: worst < 0.0,
-        });
-    }
-    Ok(SignReport {
-        tau,
-        k,
-        g,
-        c,
-        lambdas: pairs(&spec),
-        controller,
-        observer,
-    })
-}
-
-/// The thesis's printed K and (sign-corrected) G on the thesis model, plf with n followers.
-pub fn check_thesis_signs(n_followers: usize) -> Result<SignReport, SynthesisError> {
-    check_gain_signs(
-        THESIS_TAU,
-        &plf_h(n_followers),
-        THESIS_K,
-        THESIS_G,
-        THESIS_C,
-    )
-}
-
 #[cfg(test)]
 mod tests {
+    use super::spectrum::{max_re, pbh_defect};
     use super::*;
+    use crate::linalg::{complex_eigenvalues, eigenvalues, is_triangular, stack_cols, stack_rows};
+    use nalgebra::{Complex, Schur};
 
     type R<T> = Result<T, Box<dyn std::error::Error>>;
 

@@ -1,0 +1,327 @@
+//! The certificate file (`certificate.json`): one schema that `platoon analyze` writes and
+//! attack campaigns read. Campaigns read `strategy`, `boundary` and the optional `topology`;
+//! everything else is the analysis record ([`CertificateRecord`]), kept as written, so a
+//! hand-written file may leave it out.
+
+use nalgebra::DMatrix;
+use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value};
+
+use super::config::CertificateConfig;
+use super::full_p::FullPReport;
+use super::types::{Certificate, SearchAttempt, SearchReport, ThesisForm, Verification};
+use super::CertificateError;
+use crate::analysis::modes::Reduced;
+use crate::core::attack::AttackStats;
+
+/// Onset frequencies (1/s) at which reports compare certificates.
+pub const REPORT_FREQUENCIES: [f64; 3] = [0.05, 0.2, 0.5];
+
+/// The condition the rates certify, as written into the file.
+const CONDITION: &str =
+    "-gamma_s (1 - f) + gamma_a f + (2 ln mu + |gamma_s + gamma_a| delta_star) F < 0";
+
+/// A certified DoS-tolerance boundary for one strategy: every (F, f) with `f < f_max(F)` is
+/// certified.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CertificateFile {
+    /// Strategy name.
+    pub strategy: String,
+    /// Topology it was computed for; when absent it applies to every topology.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub topology: Option<String>,
+    /// `[F, f_max]` pairs of the best certificate.
+    pub boundary: Vec<[f64; 2]>,
+    /// The rest of the file (the [`CertificateRecord`] analyze writes), by key.
+    #[serde(flatten)]
+    pub record: Map<String, Value>,
+    /// File it came from (set on loading).
+    #[serde(skip)]
+    pub file: String,
+}
+
+impl CertificateFile {
+    /// The file of one analysed strategy.
+    pub fn new(
+        strategy: &str,
+        boundary: Vec<[f64; 2]>,
+        record: &CertificateRecord,
+    ) -> Result<Self, CertificateError> {
+        let record = match serde_json::to_value(record)? {
+            Value::Object(m) => m,
+            _ => Map::new(),
+        };
+        Ok(CertificateFile {
+            strategy: strategy.to_string(),
+            topology: None,
+            boundary,
+            record,
+            file: String::new(),
+        })
+    }
+
+    /// The file as JSON with its keys in sorted order (the order it has always been written
+    /// in), ready for `output::write_json`.
+    pub fn to_value(&self) -> Result<Value, CertificateError> {
+        // A struct serialises its fields in declaration order; through a Value they sort.
+        Ok(serde_json::to_value(self)?)
+    }
+
+    /// Certified largest fraction at onset frequency `freq`: linear between the boundary's
+    /// points (exact when the admissible region's edge is a line, as for the switched-system
+    /// condition), the first point's value below its frequency (f_max does not increase with
+    /// F), none beyond the last point.
+    pub fn f_max(&self, freq: f64) -> Option<f64> {
+        let b = &self.boundary;
+        let first = b.first()?;
+        if freq <= first[0] {
+            return Some(first[1]);
+        }
+        for w in b.windows(2) {
+            let ([f0, m0], [f1, m1]) = (w[0], w[1]);
+            if freq <= f1 {
+                let s = if f1 > f0 {
+                    (freq - f0) / (f1 - f0)
+                } else {
+                    1.0
+                };
+                return Some(m0 + s * (m1 - m0));
+            }
+        }
+        None
+    }
+
+    /// Whether this certificate is about `strategy` on `topology`.
+    pub fn applies(&self, strategy: &str, topology: &str) -> bool {
+        self.strategy == strategy && self.topology.as_deref().is_none_or(|t| t == topology)
+    }
+
+    /// Whether realised (F, f) lies in the certified region.
+    pub fn covers(&self, freq: f64, fraction: f64) -> bool {
+        self.f_max(freq).is_some_and(|m| fraction < m)
+    }
+}
+
+/// One verified certificate in brief: its rates and f_max at the report frequencies.
+#[derive(Debug, Clone, Serialize)]
+pub struct CertificateSummary {
+    /// Normal-mode decay rate of V (1/s).
+    pub gamma_s: f64,
+    /// Attacked-mode growth rate of V (1/s).
+    pub gamma_a: f64,
+    /// Switching factor.
+    pub mu: f64,
+    /// One P for both modes.
+    pub single_p: bool,
+    /// `[F, f_max(F)]` at [`REPORT_FREQUENCIES`].
+    pub f_max_at: Vec<[f64; 2]>,
+}
+
+/// How the search went: its cost and everything it tried.
+#[derive(Debug, Clone, Serialize)]
+pub struct SearchRecord {
+    /// LMI solves run.
+    pub solves: usize,
+    /// Whole search wall time (ms).
+    pub search_ms: f64,
+    /// Wall time of the mode extraction and reduction (ms).
+    pub extract_ms: f64,
+    /// Whether the solve budget cut the search short.
+    pub budget_exhausted: bool,
+    /// Everything tried.
+    pub attempts: Vec<SearchAttempt>,
+    /// The search's knobs.
+    pub config: CertificateConfig,
+}
+
+/// What one analysed strategy puts in its file besides strategy and boundary: the best
+/// certificate (rates, region, checks, matrices), the others in brief, and the search.
+#[derive(Debug, Clone, Serialize)]
+pub struct CertificateRecord {
+    /// T (s).
+    pub control_dt: f64,
+    /// Best certificate's gs (1/s).
+    pub gamma_s: f64,
+    /// Best certificate's ga (1/s).
+    pub gamma_a: f64,
+    /// Best certificate's mu.
+    pub mu: f64,
+    /// Extra attacked time per window (s).
+    pub delta_star: f64,
+    /// f_max as F -> 0.
+    pub max_fraction: f64,
+    /// Largest onset frequency tolerated at f -> 0 (null: any).
+    pub max_frequency: f64,
+    /// The condition the rates certify.
+    pub condition: &'static str,
+    /// What the rates are rates of.
+    pub rates_are_of: &'static str,
+    /// Whether the best certificate has one P.
+    pub single_p: bool,
+    /// Whether any mu = 1 certificate was verified.
+    pub single_p_found: bool,
+    /// The thesis's (3.13)-(3.14) at the report frequencies and the scenario's own.
+    pub thesis_form: Vec<ThesisForm>,
+    /// The scenario's own DoS pattern.
+    pub scenario_attack: AttackStats,
+    /// Whether that pattern is admissible.
+    pub scenario_attack_admissible: bool,
+    /// Union of every verified region.
+    pub envelope: Vec<[f64; 2]>,
+    /// Every verified certificate in brief.
+    pub certificates: Vec<CertificateSummary>,
+    /// Checks the best certificate passed.
+    pub verification: Verification,
+    /// Reduced state dimension.
+    pub reduced_dim: usize,
+    /// Stacked state dimension.
+    pub stacked_dim: usize,
+    /// Block sizes of P.
+    pub blocks: Vec<usize>,
+    /// Spectral radius of the normal mode.
+    pub rho_normal: f64,
+    /// Spectral radius of the attacked mode.
+    pub rho_attacked: f64,
+    /// Supremum of gs.
+    pub gamma_s_sup: f64,
+    /// Infimum of ga.
+    pub gamma_a_inf: f64,
+    /// Structure of the best certificate's P.
+    pub p_structure: &'static str,
+    /// Solver of the search.
+    pub method: &'static str,
+    /// The dense single-P attempt, when run.
+    pub full_p: Option<FullPReport>,
+    /// How the search went.
+    pub search: SearchRecord,
+    /// What `Ms`, `Ma`, `Ps`, `Pa` are coordinates of.
+    pub coordinates: &'static str,
+    /// Exponents of the coordinate scaling (empty: none).
+    pub coordinate_scale_log2: Vec<i32>,
+    /// Normal mode in the certificate's coordinates (rows).
+    #[serde(rename = "Ms")]
+    pub ms: Vec<Vec<f64>>,
+    /// Attacked mode in the certificate's coordinates (rows).
+    #[serde(rename = "Ma")]
+    pub ma: Vec<Vec<f64>>,
+    /// P of the normal mode (rows).
+    #[serde(rename = "Ps")]
+    pub ps: Vec<Vec<f64>>,
+    /// P of the attacked mode (rows).
+    #[serde(rename = "Pa")]
+    pub pa: Vec<Vec<f64>>,
+}
+
+/// One strategy's analysis: the reduced system, the search and the optional full-P attempt.
+#[derive(Debug, Clone)]
+pub struct Analysis {
+    /// The reduced two-mode system.
+    pub reduced: Reduced,
+    /// The block-diagonal search (with a full-P certificate merged in, if one was found).
+    pub report: SearchReport,
+    /// The dense single-P attempt, when run.
+    pub full_p: Option<FullPReport>,
+    /// Wall time of the mode extraction and reduction (ms).
+    pub extract_ms: f64,
+}
+
+/// Rows of a matrix as lists (row-major JSON).
+fn rows(m: &DMatrix<f64>) -> Vec<Vec<f64>> {
+    (0..m.nrows())
+        .map(|i| m.row(i).iter().copied().collect())
+        .collect()
+}
+
+impl CertificateRecord {
+    /// The record of `analysis` for a scenario whose own DoS pattern is `attack`.
+    pub fn new(analysis: &Analysis, attack: AttackStats, cfg: &CertificateConfig) -> Self {
+        let (a, rep) = (analysis, &analysis.report);
+        let best: &Certificate = rep.best();
+        let dense = a.full_p.as_ref().and_then(|f| f.certificate.as_ref()) == Some(best);
+        CertificateRecord {
+            control_dt: rep.control_dt,
+            gamma_s: best.gamma_s,
+            gamma_a: best.gamma_a,
+            mu: best.mu,
+            delta_star: best.delta_star,
+            max_fraction: best.max_fraction(),
+            max_frequency: best.max_frequency(),
+            condition: CONDITION,
+            rates_are_of: "V = z' P z (quadratic forms), per second; T = control_dt",
+            single_p: best.single_p,
+            single_p_found: rep.single_p_found,
+            thesis_form: REPORT_FREQUENCIES
+                .iter()
+                .chain(std::iter::once(&attack.frequency))
+                .map(|&f| best.thesis_form(f))
+                .collect(),
+            scenario_attack_admissible: best.admissible(attack.frequency, attack.fraction),
+            scenario_attack: attack,
+            envelope: rep.envelope(&cfg.frequencies),
+            certificates: rep.certificates.iter().map(summary).collect(),
+            verification: best.verification,
+            reduced_dim: a.reduced.dim(),
+            stacked_dim: a.reduced.full_dim,
+            blocks: a.reduced.blocks.clone(),
+            rho_normal: rep.rho_normal,
+            rho_attacked: rep.rho_attacked,
+            gamma_s_sup: rep.gamma_s_sup,
+            gamma_a_inf: rep.gamma_a_inf,
+            p_structure: if dense {
+                "dense (single full P, verified on the exactly balanced pair)"
+            } else {
+                "per-vehicle block diagonal"
+            },
+            method: rep.method,
+            full_p: a.full_p.clone(),
+            search: SearchRecord {
+                solves: rep.solves,
+                search_ms: rep.search_ms,
+                extract_ms: a.extract_ms,
+                budget_exhausted: rep.budget_exhausted,
+                attempts: rep.attempts.clone(),
+                config: cfg.clone(),
+            },
+            coordinates: if best.coordinate_scale_log2.is_empty() {
+                "the reduced state z"
+            } else {
+                "the reduced state scaled by D = diag(2^coordinate_scale_log2): w = D^-1 z, Ms = D^-1 Ms_z D (exact)"
+            },
+            coordinate_scale_log2: best.coordinate_scale_log2.clone(),
+            ms: rows(&best.in_coordinates(&a.reduced.normal)),
+            ma: rows(&best.in_coordinates(&a.reduced.attacked)),
+            ps: rows(&best.ps),
+            pa: rows(&best.pa),
+        }
+    }
+}
+
+/// One certificate in brief.
+fn summary(c: &Certificate) -> CertificateSummary {
+    CertificateSummary {
+        gamma_s: c.gamma_s,
+        gamma_a: c.gamma_a,
+        mu: c.mu,
+        single_p: c.single_p,
+        f_max_at: REPORT_FREQUENCIES
+            .iter()
+            .map(|&f| [f, c.f_max(f)])
+            .collect(),
+    }
+}
+
+impl Analysis {
+    /// The certificate file of this analysis for a scenario whose own DoS pattern is `attack`.
+    pub fn file(
+        &self,
+        attack: AttackStats,
+        cfg: &CertificateConfig,
+    ) -> Result<CertificateFile, CertificateError> {
+        let record = CertificateRecord::new(self, attack, cfg);
+        CertificateFile::new(
+            self.report.strategy.name(),
+            self.report.boundary(&cfg.frequencies),
+            &record,
+        )
+    }
+}
