@@ -5,7 +5,8 @@ use std::ops::Range;
 
 use nalgebra::{Complex, DMatrix, Schur, SVD};
 
-use super::{upper_block_residual, LinalgError, MAX_ITER};
+use super::blocks::upper_block_residual;
+use super::error::{LinalgError, MAX_ITER};
 
 /// Strictly upper (or lower) part is exactly zero: eigenvalues are the diagonal.
 pub fn is_triangular(m: &DMatrix<f64>) -> bool {

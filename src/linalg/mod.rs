@@ -4,6 +4,7 @@
 
 pub mod blocks;
 pub mod eigen;
+mod error;
 pub mod lyapunov;
 pub mod scaling;
 pub mod subspace;
@@ -13,19 +14,7 @@ pub use eigen::{
     block_spectral_radius, complex_eigenvalues, complex_rank, eigenvalues, is_triangular,
     spectral_norm,
 };
+pub use error::LinalgError;
 pub use lyapunov::discrete_lyapunov;
 pub use scaling::{balance_pair, similarity};
 pub use subspace::{null_space, range_space, unobservable_subspace};
-
-use thiserror::Error;
-
-/// Iteration cap of the Schur and SVD routines (they return None instead of looping).
-const MAX_ITER: usize = 10_000;
-
-/// A numerical routine that gave no answer.
-#[derive(Debug, Error, Clone, PartialEq)]
-pub enum LinalgError {
-    /// An iterative decomposition did not converge (the routine is named).
-    #[error("{0} did not converge")]
-    NoConvergence(&'static str),
-}

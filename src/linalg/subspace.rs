@@ -3,7 +3,7 @@
 
 use nalgebra::{DMatrix, SVD};
 
-use super::{LinalgError, MAX_ITER};
+use super::error::{LinalgError, MAX_ITER};
 
 /// The SVD gave no answer.
 const SVD_FAILED: LinalgError = LinalgError::NoConvergence("SVD");

@@ -3,8 +3,8 @@
 
 use nalgebra::DMatrix;
 
+use super::error::LmiError;
 use super::svec::svec_index;
-use super::LmiError;
 
 /// Relative tolerance for the symmetry check of an LMI expression.
 const SYMMETRY_TOL: f64 = 1e-9;

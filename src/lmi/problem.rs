@@ -7,9 +7,9 @@ use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SupportedConeT}
 use nalgebra::DMatrix;
 use serde::Serialize;
 
+use super::error::{LmiError, SolveStats, Status};
 use super::expr::{LinExpr, MatExpr, MatVar, Scalar, SymVar};
 use super::svec::svec_len;
-use super::{LmiError, SolveStats, Status};
 
 /// Solver options passed to clarabel.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]

@@ -3,7 +3,7 @@
 
 use nalgebra::DMatrix;
 
-use super::LmiError;
+use super::error::LmiError;
 
 /// Length of the svec of an n x n symmetric matrix: n(n+1)/2.
 pub fn svec_len(n: usize) -> usize {

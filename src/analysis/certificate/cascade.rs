@@ -24,10 +24,10 @@ use std::ops::Range;
 use nalgebra::{Cholesky, DMatrix};
 
 use super::config::CertificateConfig;
+use super::error::CertificateError;
 use super::joint::BlockLmi;
 use super::solver::CertificateSolver;
 use super::types::Certificate;
-use super::CertificateError;
 use crate::analysis::modes::Reduced;
 use crate::core::Strategy;
 use crate::linalg::blocks::diagonal_block;

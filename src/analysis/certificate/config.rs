@@ -4,7 +4,7 @@
 
 use serde::Serialize;
 
-use super::CertificateError;
+use super::error::CertificateError;
 
 /// Solve budget of one search (see [`CertificateConfig::max_solves`]).
 pub const DEFAULT_MAX_SOLVES: usize = 200;

@@ -8,9 +8,10 @@ use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 
 use super::config::CertificateConfig;
+use super::error::CertificateError;
 use super::full_p::FullPReport;
-use super::types::{Certificate, SearchAttempt, SearchReport, ThesisForm, Verification};
-use super::CertificateError;
+use super::types::{Certificate, SearchAttempt, SearchReport, ThesisForm};
+use super::verify::Verification;
 use crate::analysis::modes::Reduced;
 use crate::core::attack::AttackStats;
 

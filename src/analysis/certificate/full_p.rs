@@ -10,11 +10,11 @@ use nalgebra::DMatrix;
 use serde::Serialize;
 
 use super::config::{CertificateConfig, Objective};
+use super::error::CertificateError;
 use super::joint::{decay, trace, BlockLmi};
 use super::search::{outcome, widest};
-use super::types::{Certificate, SearchAttempt, SearchReport, Verification};
-use super::verify::{spectral_radius, verify};
-use super::CertificateError;
+use super::types::{Certificate, SearchAttempt, SearchReport};
+use super::verify::{spectral_radius, verify, Verification};
 use crate::analysis::modes::Reduced;
 use crate::linalg::{balance_pair, similarity};
 use crate::lmi::{Problem, SolveOptions};

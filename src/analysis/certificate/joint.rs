@@ -5,9 +5,9 @@
 use nalgebra::DMatrix;
 
 use super::config::{CertificateConfig, Objective};
+use super::error::CertificateError;
 use super::solver::CertificateSolver;
 use super::types::Certificate;
-use super::CertificateError;
 use crate::analysis::modes::Reduced;
 use crate::core::Strategy;
 use crate::lmi::{LinExpr, LmiError, MatExpr, Problem, SolveOptions, SymVar};

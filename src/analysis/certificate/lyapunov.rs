@@ -12,9 +12,9 @@
 use nalgebra::DMatrix;
 
 use super::config::CertificateConfig;
+use super::error::CertificateError;
 use super::solver::CertificateSolver;
 use super::types::Certificate;
-use super::CertificateError;
 use crate::analysis::modes::Reduced;
 use crate::core::Strategy;
 use crate::linalg::discrete_lyapunov;

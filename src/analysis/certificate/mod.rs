@@ -46,6 +46,7 @@
 
 pub mod cascade;
 pub mod config;
+mod error;
 pub mod file;
 pub mod full_p;
 pub mod joint;
@@ -57,56 +58,12 @@ pub mod verify;
 
 pub use cascade::Cascade;
 pub use config::{default_frequencies, CertificateConfig, Objective};
+pub use error::CertificateError;
 pub use file::{Analysis, CertificateFile, CertificateRecord, REPORT_FREQUENCIES};
 pub use full_p::{merge_full_p, single_p_full, FullPConfig, FullPReport};
 pub use joint::BlockLmi;
 pub use lyapunov::LyapunovCertificates;
-pub use search::{search, solver_status};
-pub use solver::{choose_solver, CertificateSolver};
-pub use types::{Certificate, SearchAttempt, SearchReport, ThesisForm, Verification};
-pub use verify::{spectral_radius, verify};
-
-use thiserror::Error;
-
-use super::modes::ModesError;
-use crate::lmi::LmiError;
-
-/// Errors of the certificate search.
-#[derive(Debug, Error)]
-pub enum CertificateError {
-    /// The scenario is outside what the two-mode model covers.
-    #[error(transparent)]
-    Modes(#[from] ModesError),
-    /// An LMI solve failed (infeasible, or clarabel's status when it did not finish).
-    #[error(transparent)]
-    Lmi(#[from] LmiError),
-    /// The normal mode itself is not stable: no DoS tolerance to certify.
-    #[error("the normal mode of strategy {strategy} is not stable (spectral radius {rho:.6} >= 1): fix the gains before certifying DoS tolerance")]
-    NormalUnstable {
-        /// Strategy.
-        strategy: &'static str,
-        /// Spectral radius of the normal step map.
-        rho: f64,
-    },
-    /// No (gs, ga, mu) of the search passed the LMIs and the numerical checks.
-    #[error("strategy {strategy}: no certificate found ({solves} LMI solves; last status {last_status}): {reason}")]
-    Uncertifiable {
-        /// Strategy.
-        strategy: &'static str,
-        /// Solves run.
-        solves: usize,
-        /// Status of the last failed solve.
-        last_status: String,
-        /// Why.
-        reason: String,
-    },
-    /// A solved LMI whose numbers fail the checks.
-    #[error("certificate check failed: {0}")]
-    NotVerified(String),
-    /// Bad search settings.
-    #[error("invalid certificate search setting: {0}")]
-    InvalidConfig(String),
-    /// The certificate file could not be built.
-    #[error("certificate file: {0}")]
-    Json(#[from] serde_json::Error),
-}
+pub use search::{choose_solver, search, solver_status};
+pub use solver::CertificateSolver;
+pub use types::{Certificate, SearchAttempt, SearchReport, ThesisForm};
+pub use verify::{spectral_radius, verify, Verification};

@@ -6,13 +6,32 @@ use std::time::Instant;
 
 use nalgebra::SymmetricEigen;
 
+use super::cascade::Cascade;
 use super::config::CertificateConfig;
-use super::solver::{choose_solver, CertificateSolver};
+use super::error::CertificateError;
+use super::joint::BlockLmi;
+use super::lyapunov::LyapunovCertificates;
+use super::solver::CertificateSolver;
 use super::types::{Certificate, SearchAttempt, SearchReport};
 use super::verify::spectral_radius;
-use super::CertificateError;
 use crate::analysis::modes::Reduced;
 use crate::lmi::{LmiError, Status};
+
+/// A single P block larger than this is not posed as an LMI in the search (one interior-point
+/// iteration at n = 36 takes tens of seconds): the Lyapunov candidates are used instead.
+pub const MAX_DENSE_LMI_BLOCK: usize = 16;
+
+/// The cascade when `cfg.cascade` is set and the modes are block lower triangular, else the
+/// Lyapunov candidates for a block too large for an LMI, else the joint LMI.
+pub fn choose_solver(reduced: &Reduced, cfg: &CertificateConfig) -> Box<dyn CertificateSolver> {
+    match cfg.cascade.then(|| Cascade::new(reduced, cfg)).flatten() {
+        Some(c) => Box::new(c),
+        None if reduced.blocks.iter().any(|&b| b > MAX_DENSE_LMI_BLOCK) => {
+            Box::new(LyapunovCertificates::new(reduced, cfg))
+        }
+        None => Box::new(BlockLmi::new(reduced, cfg)),
+    }
+}
 
 /// Status text of a failed attempt.
 pub(super) fn outcome(e: &CertificateError) -> String {

@@ -5,9 +5,30 @@ use std::ops::Range;
 
 use nalgebra::{Cholesky, DMatrix, SymmetricEigen};
 
-use super::types::Verification;
-use super::CertificateError;
+use super::error::CertificateError;
 use crate::linalg::{block_spectral_radius, sym};
+use serde::Serialize;
+
+/// Numbers behind a verified certificate.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Verification {
+    /// `lambda_max(Ps^-1/2 Ms' Ps Ms Ps^-1/2)`: must be <= exp(-gs T).
+    pub normal_ratio: f64,
+    /// `lambda_max(Pa^-1/2 Ma' Pa Ma Pa^-1/2)`: must be <= exp(ga T).
+    pub attacked_ratio: f64,
+    /// `max(lambda_max(Pa^-1 Ps), lambda_max(Ps^-1 Pa))`: must be <= mu.
+    pub mu_needed: f64,
+    /// Round-off allowance the ratios were checked with.
+    pub allowance: f64,
+    /// Condition number of Ps.
+    pub cond_ps: f64,
+    /// Condition number of Pa.
+    pub cond_pa: f64,
+    /// Smallest eigenvalue of `exp(-gs T) Ps - Ms' Ps Ms` (>= 0 by Cholesky).
+    pub normal_gap_min_eig: f64,
+    /// Smallest eigenvalue of `exp(ga T) Pa - Ma' Pa Ma`.
+    pub attacked_gap_min_eig: f64,
+}
 
 /// Eigenvalue modulus maximum over the diagonal blocks (exact for block-triangular maps,
 /// whose dense spectra scatter); the whole matrix when it is not block triangular.

@@ -3,10 +3,12 @@
 
 use nalgebra::{Complex, DMatrix};
 
+use super::error::SynthesisError;
 use super::gain::{synthesise_gain, Check, DesignedGain, GainDesign};
+use super::model::{models, Model, NORM_TOL};
+use super::spectrum::topology_spectrum;
 use super::spectrum::{closed_loop_eigenvalues, constrained_lambdas, max_re, pairs, pbh_defect};
-use super::NORM_TOL;
-use super::{models, topology_spectrum, ControllerGain, Model, SynthesisConfig, SynthesisError};
+use super::types::{ControllerGain, SynthesisConfig};
 use crate::lmi::{LmiError, MatExpr, Problem, SolveStats, Status};
 
 /// The controller LMIs of one platoon: models, the spectrum of H and the knobs.

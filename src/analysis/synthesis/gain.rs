@@ -4,7 +4,8 @@
 
 use nalgebra::{Complex, DMatrix};
 
-use super::{SynthesisConfig, SynthesisError};
+use super::error::SynthesisError;
+use super::types::SynthesisConfig;
 use crate::lmi::{LmiError, SolveStats, Status};
 
 /// One gain design problem: its LMI at a decay rate, the check of what it returns, and the

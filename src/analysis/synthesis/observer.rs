@@ -3,9 +3,11 @@
 
 use nalgebra::DMatrix;
 
+use super::error::SynthesisError;
 use super::gain::{synthesise_gain, Check, DesignedGain, GainDesign};
+use super::model::{check_c, models, Model, NORM_TOL};
 use super::spectrum::{max_re, observer_eigenvalues, pairs, pbh_defect};
-use super::{check_c, models, Model, ObserverGain, SynthesisConfig, SynthesisError, NORM_TOL};
+use super::types::{ObserverGain, SynthesisConfig};
 use crate::linalg::spectral_norm;
 use crate::lmi::{LmiError, MatExpr, Problem, SolveStats, Status};
 

@@ -4,8 +4,10 @@
 use nalgebra::DMatrix;
 use serde::Serialize;
 
+use super::error::SynthesisError;
+use super::model::{plf_h, THESIS_C, THESIS_G, THESIS_K, THESIS_TAU};
+use super::spectrum::topology_spectrum;
 use super::spectrum::{closed_loop_eigenvalues, max_re, observer_eigenvalues, pairs};
-use super::{plf_h, topology_spectrum, SynthesisError, THESIS_C, THESIS_G, THESIS_K, THESIS_TAU};
 
 /// Controller eigenvalues under one reading of B's sign.
 #[derive(Debug, Clone, PartialEq, Serialize)]

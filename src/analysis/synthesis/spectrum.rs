@@ -3,7 +3,8 @@
 
 use nalgebra::{Complex, DMatrix};
 
-use super::{check_c, vehicle_a, vehicle_b, SynthesisError, EIG_TOL};
+use super::error::SynthesisError;
+use super::model::{check_c, vehicle_a, vehicle_b, EIG_TOL};
 use crate::linalg::{complex_eigenvalues, complex_rank, eigenvalues, stack_cols, stack_rows};
 
 /// Merge eigenvalues closer than the relative tolerance (repeated ones, conjugate dust).
