@@ -4,6 +4,7 @@
 use super::outcome::Criteria;
 use super::CampaignError;
 use crate::config::{validate, ConfigError, ScenarioFile};
+use crate::core::rng::mix;
 use crate::core::Scenario;
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
@@ -650,14 +651,6 @@ pub fn parse_campaign(
     })
 }
 
-/// SplitMix64 step: the campaign's only source of randomness.
-fn splitmix(z: u64) -> u64 {
-    let mut x = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    x ^ (x >> 31)
-}
-
 impl Campaign {
     /// Number of points.
     pub fn points(&self) -> u64 {
@@ -703,11 +696,10 @@ impl Campaign {
                 .iter()
                 .enumerate()
                 .map(|(n, a)| {
-                    let h = splitmix(
-                        splitmix(self.seed ^ 0xA5A5_5A5A_0F0F_F0F0)
-                            ^ point.wrapping_mul(0x100_0000_01B3)
-                            ^ (n as u64) << 48,
-                    );
+                    // SplitMix64 as a hash: the campaign's only source of randomness.
+                    let h = mix(mix(self.seed ^ 0xA5A5_5A5A_0F0F_F0F0)
+                        ^ point.wrapping_mul(0x100_0000_01B3)
+                        ^ (n as u64) << 48);
                     let u = (h >> 11) as f64 / (1u64 << 53) as f64;
                     match &a.values {
                         AxisValues::List(v) => {

@@ -1,6 +1,7 @@
 //! DoS schedules: half-open windows `[start, end)` and the links they hit (DESIGN sections 3, 7).
 
 use super::model::TIME_TOLERANCE;
+use super::rng::{mix, unit, SplitMix64};
 use serde::Serialize;
 
 /// One DoS window `[start, end)` in seconds.
@@ -64,19 +65,6 @@ impl PacketLoss {
         h = mix(h ^ step);
         unit(h) < self.probability
     }
-}
-
-/// SplitMix64's finaliser: a bijective 64-bit mix with good avalanche.
-fn mix(z: u64) -> u64 {
-    let mut x = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    x ^ (x >> 31)
-}
-
-/// Top 53 bits of `h` as a number in [0, 1).
-fn unit(h: u64) -> f64 {
-    (h >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
 }
 
 /// Realised statistics of a schedule over a horizon `[0, H)`, in the thesis's terms
@@ -284,15 +272,9 @@ pub struct RandomSpec {
     pub grid: f64,
 }
 
-/// Tiny generator for the schedule draws: a SplitMix64 counter is enough here.
-struct SplitMix(u64);
-
-impl SplitMix {
-    /// Uniform in `mean x [1 - jitter, 1 + jitter)`.
-    fn around(&mut self, mean: f64, jitter: f64) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        mean * (1.0 + jitter * (2.0 * unit(mix(self.0)) - 1.0))
-    }
+/// Uniform in `mean x [1 - jitter, 1 + jitter)`, from the schedule's generator.
+fn around(rng: &mut SplitMix64, mean: f64, jitter: f64) -> f64 {
+    mean * (1.0 + jitter * (2.0 * rng.next_unit() - 1.0))
 }
 
 impl RandomSpec {
@@ -303,7 +285,9 @@ impl RandomSpec {
         if !(big_f > 0.0 && f > 0.0 && dt > 0.0 && f < 1.0) {
             return out;
         }
-        let mut rng = SplitMix(mix(self.seed ^ 0xD1B5_4A32_D192_ED03));
+        let mut rng = SplitMix64::new(mix(self.seed ^ 0xD1B5_4A32_D192_ED03));
+        // The schedule's draws have always started at the generator's second output.
+        rng.next_u64();
         let mean_on = f / big_f;
         let mean_off = (1.0 - f) / big_f;
         let to_steps_up = |t: f64| (t / dt - 1e-9).ceil() as i64;
@@ -315,7 +299,7 @@ impl RandomSpec {
         let mut first = true;
         loop {
             let cursor = cursor_k as f64 * dt;
-            let off = rng.around(mean_off, self.jitter);
+            let off = around(&mut rng, mean_off, self.jitter);
             let mut s_k = to_steps_up(cursor + off);
             if !first {
                 // At least one step of quiet, so windows never merge into one onset.
@@ -341,7 +325,7 @@ impl RandomSpec {
             let on_at_s = (onset_level + big_f * elapsed).min(self.eta);
             let time_at_s = (time_level + f * elapsed).min(self.t0);
             let max_steps = ((time_at_s / ((1.0 - f) * dt)) + 1e-9).floor() as i64;
-            let want = rng.around(mean_on, self.jitter);
+            let want = around(&mut rng, mean_on, self.jitter);
             let d_k = ((want / dt).round() as i64)
                 .clamp(1, max_steps.max(1))
                 .min(stop_k - s_k);
@@ -408,5 +392,47 @@ mod tests {
         assert_eq!(st.onsets, 2);
         assert!((st.fraction - 39.0 / 65.0).abs() < 1e-12);
         assert!((st.frequency - 2.0 / 65.0).abs() < 1e-12);
+    }
+
+    /// Draws computed with the code before SplitMix64 moved to `rng`: seeded schedules and
+    /// losses must never change.
+    #[test]
+    fn seeded_draws_are_pinned() {
+        let spec = RandomSpec {
+            frequency: 0.5,
+            fraction: 0.3,
+            eta: 2.0,
+            t0: 1.5,
+            jitter: 0.5,
+            seed: 42,
+            start: 0.0,
+            stop: 30.0,
+            grid: 0.01,
+        };
+        let steps: Vec<(i64, i64)> = spec
+            .windows()
+            .iter()
+            .map(|w| {
+                (
+                    (w.start / 0.01).round() as i64,
+                    (w.end / 0.01).round() as i64,
+                )
+            })
+            .collect();
+        assert_eq!(steps[..4], [(71, 152), (336, 384), (503, 581), (729, 804)]);
+        assert_eq!(steps.len(), 15);
+        assert_eq!(steps[14], (2865, 2896));
+        assert_eq!(spec.windows()[2].end.to_bits(), 0x4017_3d70_a3d7_0a3e);
+        let loss = PacketLoss {
+            probability: 0.3,
+            seed: 9,
+        };
+        let lost: Vec<u64> = (0..64).filter(|&k| loss.drops(0, 2, k)).collect();
+        assert_eq!(
+            lost,
+            [0, 1, 2, 11, 14, 15, 18, 19, 24, 27, 29, 44, 48, 49, 50, 53, 58, 60, 63]
+        );
+        let lost: Vec<u64> = (0..16).filter(|&k| loss.drops(3, 1, k)).collect();
+        assert_eq!(lost, [6, 8, 10, 12, 14]);
     }
 }

@@ -10,6 +10,7 @@ pub mod metrics;
 pub mod model;
 pub mod noise;
 pub mod plant;
+pub mod rng;
 pub mod scenario;
 pub mod topology;
 

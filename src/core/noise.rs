@@ -1,5 +1,7 @@
 //! Seeded Gaussian noise for sensors and radar (xoshiro256** + Box-Muller, stable across versions).
 
+use super::rng::SplitMix64;
+
 /// Deterministic Gaussian source; the same seed gives the same draws on every platform.
 #[derive(Debug, Clone)]
 pub struct GaussianNoise {
@@ -10,16 +12,14 @@ pub struct GaussianNoise {
 impl GaussianNoise {
     /// Seeds the generator through SplitMix64, as xoshiro's authors recommend.
     pub fn new(seed: u64) -> Self {
-        let mut z = seed;
-        let mut next = || {
-            z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut x = z;
-            x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            x ^ (x >> 31)
-        };
+        let mut seeder = SplitMix64::new(seed);
         Self {
-            s: [next(), next(), next(), next()],
+            s: [
+                seeder.next_u64(),
+                seeder.next_u64(),
+                seeder.next_u64(),
+                seeder.next_u64(),
+            ],
             spare: None,
         }
     }
@@ -87,5 +87,34 @@ mod tests {
             GaussianNoise::new(8).standard_normal(),
             GaussianNoise::new(7).standard_normal()
         );
+    }
+
+    /// First draws computed with the code before the SplitMix64 seeding moved to `rng`.
+    #[test]
+    fn draws_are_pinned() {
+        let bits = |seed| {
+            let mut g = GaussianNoise::new(seed);
+            [(); 4].map(|()| g.standard_normal().to_bits())
+        };
+        assert_eq!(
+            bits(0),
+            [
+                0xbf8c_e406_4b3a_e66e,
+                0xbff0_232b_91aa_a7a5,
+                0xbffd_88c9_4998_0296,
+                0x3ff1_1223_5001_150c
+            ]
+        );
+        assert_eq!(
+            bits(0x5eed),
+            [
+                0x3fd1_746c_1ee1_6d5c,
+                0xbfcf_b42e_7212_edd8,
+                0x3fe2_4009_b619_b359,
+                0xbfb7_6846_49f5_07bb
+            ]
+        );
+        let mut g = GaussianNoise::new(7);
+        assert_eq!(g.uniform().to_bits(), 0x3fe6_6b1f_5ee9_df2f);
     }
 }
