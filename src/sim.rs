@@ -1,10 +1,8 @@
-//! The offline simulator: a loop over the core's step function with an in-memory network
-//! that applies the DoS schedule exactly as the gate process does.
+//! The offline simulator: a loop over the core's control step ([`Platoon`]) with the core's
+//! delivery routine and DoS gate, the same ones the gate process applies.
 
-use crate::core::{
-    gate_forwards, Divergence, Follower, Plant, RunMetrics, Scenario, SensorReading, Trajectory,
-    V2vMessage,
-};
+use crate::core::step::{DosGate, Platoon};
+use crate::core::{Divergence, RunMetrics, Scenario, Trajectory};
 use nalgebra::Vector3;
 use thiserror::Error;
 
@@ -75,58 +73,25 @@ pub struct StepView<'a> {
 /// Runs the scenario, handing every control step to `on_step` instead of storing it (the
 /// campaign runner computes its figures on the fly, without a trajectory in memory).
 pub fn simulate_with(scn: &Scenario, mut on_step: impl FnMut(&StepView)) -> Result<(), SimError> {
-    let n = scn.followers();
     let timing = scn.timing;
-    let mut plant = Plant::new(scn);
-    let mut followers: Vec<Follower> = (1..=n).map(|i| Follower::new(scn, i)).collect();
-    let mut readings = vec![
-        SensorReading {
-            y: Vector3::zeros(),
-            radar: None
-        };
-        n
-    ];
-    let mut u = vec![0.0; n];
-    let mut degraded = vec![false; n];
-    let mut sent: Vec<V2vMessage> = Vec::with_capacity(n + 1);
-    // Receivers of each sender, so the network loop does not rescan the topology.
-    let receivers: Vec<Vec<usize>> = scn.topology.receivers();
+    let mut platoon = Platoon::new(scn);
+    let mut gate = DosGate::new(scn);
     for k in 0..=timing.steps {
-        let t = timing.time_of(k);
-        plant.read_sensors(&mut readings);
-        sent.clear();
-        for (i, f) in followers.iter_mut().enumerate() {
-            let out = f.step(k, &readings[i]);
-            u[i] = out.u;
-            degraded[i] = out.degraded;
-            sent.push(out.packet);
-        }
+        platoon.control_step(k, timing.is_beacon(k));
         on_step(&StepView {
             k,
-            t,
-            leader: &plant.leader,
-            followers: &plant.followers,
-            u: &u,
-            degraded: &degraded,
+            t: timing.time_of(k),
+            leader: &platoon.plant.leader,
+            followers: &platoon.plant.followers,
+            u: &platoon.u,
+            degraded: &platoon.degraded,
         });
         if k == timing.steps {
             break;
         }
-        if timing.is_beacon(k) {
-            sent.push(plant.leader_message(k));
-            for msg in &sent {
-                for &i in &receivers[msg.sender] {
-                    if gate_forwards(&scn.attack, msg.sender, i, msg.step, t) {
-                        followers[i - 1].receive(*msg);
-                    }
-                }
-            }
-        }
-        for (i, &ui) in u.iter().enumerate() {
-            plant.apply(i + 1, ui);
-        }
-        plant.advance();
-        if let Some(vehicle) = plant.first_non_finite() {
+        platoon.deliver(&mut gate);
+        platoon.integrate();
+        if let Some(vehicle) = platoon.plant.first_non_finite() {
             return Err(SimError::Diverged {
                 vehicle,
                 step: k + 1,

@@ -64,7 +64,7 @@ fn core_state_driver_is_the_simulator() {
         let traj = simulate_trajectory(&scn).unwrap_or_else(|e| panic!("{e}"));
         let mut st = CoreState::new(&scn);
         for k in 0..=scn.timing.steps as usize {
-            st.deliver_scheduled(&scn.attack, scn.timing.control_dt);
+            st.deliver_scheduled();
             let out = st.control_step(true);
             for (i, row) in traj.step_rows(k).iter().enumerate() {
                 assert_eq!(row.u, out.u[i], "{s:?} step {k} vehicle {}", i + 1);
@@ -83,7 +83,7 @@ fn mode_matrices_reproduce_a_simulated_step() {
         let model = modes::extract(&scn).unwrap_or_else(|e| panic!("{e}"));
         let mut st = CoreState::new(&scn);
         for _ in 0..50 {
-            st.deliver_scheduled(&scn.attack, scn.timing.control_dt);
+            st.deliver_scheduled();
             st.control_step(true);
         }
         let z = modes::pack(&model.layout, &st, scn.gap).unwrap_or_else(|e| panic!("{e}"));
@@ -119,7 +119,7 @@ fn reduction_changes_no_trajectory() {
         // From cut 2 on the two-mode model is exact (DESIGN section 3's initial packets).
         let mut st = CoreState::new(&scn);
         for _ in 0..2 {
-            st.deliver_scheduled(&scn.attack, scn.timing.control_dt);
+            st.deliver_scheduled();
             st.control_step(true);
         }
         let z = modes::pack(&model.layout, &st, scn.gap).unwrap_or_else(|e| panic!("{e}"));
@@ -130,7 +130,7 @@ fn reduction_changes_no_trajectory() {
             let e_sim = tracking_errors(&scn, k as usize, &traj);
             let e_red = &red.error_output * &r;
             worst = worst.max((&e_sim - &e_red).amax());
-            let mode = modes::mode_of_step(&scn.attack, k, scn.timing.control_dt);
+            let mode = modes::mode_of_step(&scn, k).unwrap_or_else(|e| panic!("{e}"));
             if mode == Mode::Attacked {
                 attacked_steps += 1;
             }
@@ -475,10 +475,10 @@ fn check_v_bound(
     };
     let mut st = CoreState::new(scn);
     for _ in 0..2 {
-        st.deliver_scheduled(&scn.attack, t);
+        st.deliver_scheduled();
         st.control_step(true);
     }
-    let mut mode = modes::mode_of_step(&scn.attack, 2, t);
+    let mut mode = modes::mode_of_step(scn, 2).unwrap_or_else(|e| panic!("{e}"));
     let v0 = v(&state(&st), mode).ln();
     let (mut bound, mut switches, mut last) = (0.0, 0, 0.0);
     for k in 2..steps {
@@ -486,9 +486,9 @@ fn check_v_bound(
             Mode::Normal => -c.gamma_s * t,
             Mode::Attacked => c.gamma_a * t,
         };
-        st.deliver_scheduled(&scn.attack, t);
+        st.deliver_scheduled();
         st.control_step(true);
-        let next = modes::mode_of_step(&scn.attack, k + 1, t);
+        let next = modes::mode_of_step(scn, k + 1).unwrap_or_else(|e| panic!("{e}"));
         if next != mode {
             bound += c.mu.ln();
             switches += 1;

@@ -46,9 +46,9 @@ use crate::core::attack::DosTargets;
 use crate::core::model::LeaderProfile;
 use crate::core::noise::GaussianNoise;
 use crate::core::scenario::NoiseSpec;
-use crate::core::{
-    gate_forwards, DosSchedule, Follower, Plant, Scenario, SensorReading, Strategy, V2vMessage,
-};
+use crate::core::step::{DosGate, Link, Network, Platoon};
+use crate::core::{DosSchedule, Plant, Scenario, Strategy, V2vMessage};
+use std::convert::Infallible;
 
 /// Control step at which the maps are taken (any k >= 2 gives the same map).
 const MAP_STEP: u64 = 10;
@@ -115,6 +115,17 @@ pub enum ModesError {
         degraded: bool,
         /// Mode name.
         mode: &'static str,
+    },
+    /// A step on which the gate withholds some V2V packets but not all (attack targets or
+    /// Bernoulli loss): a mode between the two.
+    #[error("step {step}: the attack withholds {withheld} of the {links} V2V packets of the previous step (attack.targets or attack.bernoulli); the two-mode model covers only steps where every link is delivered or every link is withheld")]
+    PartialStep {
+        /// Control step of the map.
+        step: u64,
+        /// Links whose packet was withheld.
+        withheld: usize,
+        /// V2V links in all.
+        links: usize,
     },
     /// An SVD did not converge.
     #[error("SVD did not converge while reducing the stacked state")]
@@ -269,21 +280,17 @@ impl StateLayout {
 }
 
 /// The core's whole state between two control steps, at the cut described in the module docs:
-/// plant integrated to t_k, packets of step k-1 not yet delivered.
+/// plant integrated to t_k, packets of step k-1 not yet delivered. It drives the core's own
+/// control step and delivery routine ([`Platoon`]), the ones sim.rs runs.
 #[derive(Debug, Clone)]
 pub struct CoreState {
     /// Next control step.
     pub k: u64,
-    /// True states.
-    pub plant: Plant,
-    /// Controllers of followers 1..N.
-    pub followers: Vec<Follower>,
-    /// Packets sent at step k-1 (followers, then the leader), not yet delivered.
-    pub in_flight: Vec<V2vMessage>,
-    /// Followers that hear each sender (index = sender id, 0 = leader), as in sim.rs.
-    receivers: Vec<Vec<usize>>,
-    /// Sensor buffer.
-    readings: Vec<SensorReading>,
+    /// Plant, controllers of followers 1..N, and the packets sent at step k-1 (followers,
+    /// then the leader) in flight.
+    pub platoon: Platoon,
+    /// The scenario's DoS gate.
+    gate: DosGate,
 }
 
 /// What a control step produced.
@@ -304,72 +311,39 @@ pub struct StepOutput {
 impl CoreState {
     /// The scenario at t = 0 (no packet in flight).
     pub fn new(scn: &Scenario) -> Self {
-        let n = scn.followers();
-        let receivers = scn.topology.receivers();
         Self {
             k: 0,
-            plant: Plant::new(scn),
-            followers: (1..=n).map(|i| Follower::new(scn, i)).collect(),
-            in_flight: Vec::new(),
-            receivers,
-            readings: vec![
-                SensorReading {
-                    y: Vector3::zeros(),
-                    radar: None,
-                };
-                n
-            ],
+            platoon: Platoon::new(scn),
+            gate: DosGate::new(scn),
         }
     }
 
     /// Hands each packet in flight to the receivers `forward(from, to)` lets through.
     pub fn deliver(&mut self, forward: impl Fn(usize, usize) -> bool) {
-        for msg in self.in_flight.drain(..) {
-            for &i in &self.receivers[msg.sender] {
-                if forward(msg.sender, i) {
-                    self.followers[i - 1].receive(msg);
-                }
-            }
-        }
+        self.platoon
+            .deliver(&mut |link: Link, _| forward(link.from, link.to));
     }
 
-    /// Delivers the packets in flight through the scenario's DoS schedule (send time t_{k-1}).
-    pub fn deliver_scheduled(&mut self, schedule: &DosSchedule, control_dt: f64) {
-        let send_step = self.k.saturating_sub(1);
-        let send_time = send_step as f64 * control_dt;
-        self.deliver(|from, to| gate_forwards(schedule, from, to, send_step, send_time));
+    /// Delivers the packets in flight through the scenario's DoS gate, as sim.rs does.
+    pub fn deliver_scheduled(&mut self) {
+        self.platoon.deliver(&mut self.gate);
     }
 
     /// Control step k: sensors, every follower's step, plant integration (DESIGN section 3).
     pub fn control_step(&mut self, beacon: bool) -> StepOutput {
         let k = self.k;
-        self.plant.read_sensors(&mut self.readings);
-        let n = self.followers.len();
-        let mut out = StepOutput {
-            k,
-            u: Vec::with_capacity(n),
-            degraded: Vec::with_capacity(n),
-            states: self.plant.followers.clone(),
-            leader: self.plant.leader,
-        };
-        self.in_flight.clear();
-        for (f, r) in self.followers.iter_mut().zip(&self.readings) {
-            let o = f.step(k, r);
-            out.u.push(o.u);
-            out.degraded.push(o.degraded);
-            if beacon {
-                self.in_flight.push(o.packet);
-            }
-        }
-        if beacon {
-            self.in_flight.push(self.plant.leader_message(k));
-        }
-        for (i, &u) in out.u.iter().enumerate() {
-            self.plant.apply(i + 1, u);
-        }
-        self.plant.advance();
+        let states = self.platoon.plant.followers.clone();
+        let leader = self.platoon.plant.leader;
+        self.platoon.control_step(k, beacon);
+        self.platoon.integrate();
         self.k += 1;
-        out
+        StepOutput {
+            k,
+            u: self.platoon.u.clone(),
+            degraded: self.platoon.degraded.clone(),
+            states,
+            leader,
+        }
     }
 }
 
@@ -444,9 +418,9 @@ pub fn pack(layout: &StateLayout, st: &CoreState, gap: f64) -> Result<DVector<f6
     if k < 2 {
         return Err(bad("the two-mode model starts at step 2".into()));
     }
-    let leader_now = st.plant.leader;
-    let leader_prev = st
-        .in_flight
+    let leader_now = st.platoon.plant.leader;
+    let in_flight = &st.platoon.in_flight;
+    let leader_prev = in_flight
         .iter()
         .find(|m| m.sender == 0)
         .map(|m| m.state)
@@ -454,16 +428,15 @@ pub fn pack(layout: &StateLayout, st: &CoreState, gap: f64) -> Result<DVector<f6
     let mut z = DVector::zeros(layout.dim);
     for slot in &layout.slots {
         let i = slot.vehicle;
-        let f = &st.followers[i - 1];
+        let f = &st.platoon.followers[i - 1];
         match slot.component {
             Component::TrackingError => put(
                 &mut z,
                 slot,
-                &(st.plant.followers[i - 1] - reference(&leader_now, i, gap)),
+                &(st.platoon.plant.followers[i - 1] - reference(&leader_now, i, gap)),
             ),
             Component::SentEstimate => {
-                let m = st
-                    .in_flight
+                let m = in_flight
                     .iter()
                     .find(|m| m.sender == i)
                     .ok_or_else(|| bad(format!("no packet of follower {i} in flight")))?;
@@ -549,20 +522,20 @@ pub fn unpack(
     let gap = scn.gap;
     let mut st = CoreState::new(scn);
     st.k = k;
-    st.plant.leader = leader_now;
+    st.platoon.plant.leader = leader_now;
     let mut sent = vec![(Vector3::zeros(), 0.0); layout.followers];
     for slot in &layout.slots {
         let i = slot.vehicle;
         match slot.component {
             Component::TrackingError => {
-                st.plant.followers[i - 1] = reference(&leader_now, i, gap) + get3(z, slot);
+                st.platoon.plant.followers[i - 1] = reference(&leader_now, i, gap) + get3(z, slot);
             }
             Component::SentEstimate => {
                 sent[i - 1].0 = reference(&leader_prev, i, gap) + get3(z, slot);
             }
             Component::LastInput => sent[i - 1].1 = z[slot.offset],
             Component::NeighbourEstimate { source } | Component::NeighbourInput { source } => {
-                let f = &mut st.followers[i - 1];
+                let f = &mut st.platoon.followers[i - 1];
                 if let Some(n) = f.neighbours.iter_mut().find(|n| n.source == source) {
                     n.estimate_step = k - 1;
                     n.packet.step = k - 2;
@@ -577,19 +550,19 @@ pub fn unpack(
                 }
             }
             Component::RadarObserver => {
-                if let Some(obs) = st.followers[i - 1].radar_observer.as_mut() {
+                if let Some(obs) = st.platoon.followers[i - 1].radar_observer.as_mut() {
                     obs.state = reference(&leader_prev, i - 1, gap) + get3(z, slot);
                 }
             }
         }
     }
-    st.in_flight.clear();
+    st.platoon.in_flight.clear();
     for (i, (x, u)) in sent.iter().enumerate() {
-        let f = &mut st.followers[i];
+        let f = &mut st.platoon.followers[i];
         let own = f.own;
         f.observer.predict(x, *u, &own);
         f.last_u = *u;
-        st.in_flight.push(V2vMessage {
+        st.platoon.in_flight.push(V2vMessage {
             sender: i + 1,
             step: k - 1,
             state: *x,
@@ -597,7 +570,7 @@ pub fn unpack(
         });
     }
     // The leader's beacon of step k-1, as Plant::leader_message builds it.
-    st.in_flight.push(V2vMessage {
+    st.platoon.in_flight.push(V2vMessage {
         sender: 0,
         step: k - 1,
         state: leader_prev,
@@ -725,13 +698,33 @@ pub fn extract(scn: &Scenario) -> Result<ModeModel, ModesError> {
     })
 }
 
-/// Mode of map k (from cut k to cut k+1) for a schedule on all links: attacked iff the DoS is
-/// active when the packets of step k-1 are sent.
-pub fn mode_of_step(schedule: &DosSchedule, k: u64, control_dt: f64) -> Mode {
-    if k >= 1 && schedule.active_at((k - 1) as f64 * control_dt) {
-        Mode::Attacked
-    } else {
-        Mode::Normal
+/// Mode of map k (from cut k to cut k+1): what the scenario's gate does with the packets of
+/// step k-1, link by link through the core's fan-out, attack targets and Bernoulli loss
+/// included. Normal if every link delivers, attacked if none does; a step on which only some
+/// links deliver is a mode the two-mode model does not have, and an error.
+pub fn mode_of_step(scn: &Scenario, k: u64) -> Result<Mode, ModesError> {
+    let Some(send_step) = k.checked_sub(1) else {
+        return Ok(Mode::Normal);
+    };
+    let network = Network::new(scn);
+    let mut gate = DosGate::new(scn);
+    let (mut links, mut withheld) = (0, 0);
+    for sender in 0..network.senders() {
+        let counted = network.fan_out(&mut gate, sender, send_step, |_, passes| {
+            links += 1;
+            withheld += usize::from(!passes);
+            Ok::<(), Infallible>(())
+        });
+        let Ok(()) = counted;
+    }
+    match withheld {
+        0 => Ok(Mode::Normal),
+        w if w == links => Ok(Mode::Attacked),
+        _ => Err(ModesError::PartialStep {
+            step: k,
+            withheld,
+            links,
+        }),
     }
 }
 
@@ -964,6 +957,7 @@ pub fn upper_block_residual(m: &DMatrix<f64>, blocks: &[Range<usize>]) -> f64 {
 mod tests {
     use super::*;
     use crate::config::load_scenario;
+    use crate::core::PacketLoss;
     use std::path::Path;
 
     fn thesis(strategy: Strategy) -> Scenario {
@@ -988,6 +982,62 @@ mod tests {
             let back = pack(&layout, &st, scn.gap).unwrap_or_else(|e| panic!("{e}"));
             assert!((&back - &z).amax() < 1e-12, "{s:?}");
         }
+    }
+
+    /// The mode sequence of the thesis case: attacked exactly on the steps whose packets were
+    /// sent inside a window, and what the followers of a real run report.
+    #[test]
+    fn mode_of_step_follows_the_gate_on_all_links() {
+        let scn = thesis(Strategy::Observer);
+        let mut st = CoreState::new(&scn);
+        for k in 0..3000 {
+            let mode = mode_of_step(&scn, k).unwrap_or_else(|e| panic!("{e}"));
+            let send = k.checked_sub(1).map(|j| scn.timing.time_of(j));
+            let attacked = send.is_some_and(|t| scn.attack.active_at(t));
+            assert_eq!(mode == Mode::Attacked, attacked, "step {k}");
+            st.deliver_scheduled();
+            let out = st.control_step(true);
+            if k >= 2 {
+                assert!(out.degraded.iter().all(|&d| d == attacked), "step {k}");
+            }
+        }
+    }
+
+    /// Targets and Bernoulli loss count as the gate counts them: a step the gate treats the
+    /// same on every link has that mode, a step it splits is refused with a typed error.
+    #[test]
+    fn mode_of_step_respects_targets_and_loss() {
+        let mut scn = thesis(Strategy::Zero);
+        let inside = 500; // t = 4.99 s: packets of step 499 sent inside [0, 10)
+        let outside = 1200; // t = 11.99 s: between the windows
+        scn.attack.targets = DosTargets::Leader;
+        assert_eq!(mode_of_step(&scn, outside), Ok(Mode::Normal));
+        let links = scn.topology.receivers().iter().map(Vec::len).sum::<usize>();
+        let leader_links = scn.topology.receivers()[0].len();
+        assert_eq!(
+            mode_of_step(&scn, inside),
+            Err(ModesError::PartialStep {
+                step: inside,
+                withheld: leader_links,
+                links
+            })
+        );
+        scn.attack = DosSchedule::none();
+        scn.attack.loss = Some(PacketLoss {
+            probability: 1.0,
+            seed: 3,
+        });
+        assert_eq!(mode_of_step(&scn, outside), Ok(Mode::Attacked));
+        scn.attack.loss = Some(PacketLoss {
+            probability: 0.3,
+            seed: 3,
+        });
+        let refused = (1..200).filter(|&k| mode_of_step(&scn, k).is_err()).count();
+        assert!(
+            refused > 150,
+            "Bernoulli loss splits most steps ({refused} of 199)"
+        );
+        assert_eq!(mode_of_step(&scn, 0), Ok(Mode::Normal));
     }
 
     #[test]

@@ -12,6 +12,7 @@ pub mod noise;
 pub mod plant;
 pub mod rng;
 pub mod scenario;
+pub mod step;
 pub mod topology;
 
 pub use attack::{
@@ -24,4 +25,5 @@ pub use follower::{Follower, FollowerOutput, SensorReading};
 pub use metrics::{FollowerRow, RunMetrics, Trajectory};
 pub use plant::Plant;
 pub use scenario::{Scenario, Strategy, Timing};
+pub use step::{DosGate, Gate, Link, Network, Platoon};
 pub use topology::{Topology, TopologyKind};

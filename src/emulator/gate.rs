@@ -1,9 +1,10 @@
 //! The attack-gate process: forwards V2V packets from the senders' channels to the receivers'
-//! channels, withholding those whose link is under DoS at their send time (`core::gate_forwards`).
+//! channels, withholding those whose link is under DoS at their send time (`core::Network::fan_out`
+//! through `core::DosGate`).
 
 use super::report::{process_cpu_us, LatencyRecorder, ProcessReport};
 use super::{apply_realtime, die_with_parent, wire, ProcessArgs, HANDSHAKE_TIMEOUT};
-use crate::core::gate_forwards;
+use crate::core::{DosGate, Network};
 use crate::ipc::{
     monotonic_ns, new_waitset, Control, ControlKind, Pollable, RunNode, TimerFd, Waiter,
     WakeTarget, PROCESS_GATE,
@@ -46,7 +47,8 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     ))?;
     wake_launcher.notify()?;
 
-    let receivers: Vec<Vec<usize>> = scn.topology.receivers();
+    let network = Network::new(&scn);
+    let mut gate = DosGate::new(&scn);
     // Per-link counters indexed [from][to]: no allocation while forwarding.
     let mut forwarded = vec![vec![0u64; n + 1]; n + 1];
     let mut withheld = vec![vec![0u64; n + 1]; n + 1];
@@ -109,17 +111,16 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
                     continue;
                 }
                 last_step[j] = Some(p.step);
-                let t = scn.timing.time_of(p.step);
                 let mut passed = false;
-                for &i in &receivers[j] {
-                    if gate_forwards(&scn.attack, j, i, p.step, t) {
-                        downlinks[i - 1].send(p)?;
-                        forwarded[j][i] += 1;
-                        passed = true;
-                    } else {
-                        withheld[j][i] += 1;
+                network.fan_out(&mut gate, j, p.step, |link, passes| {
+                    if !passes {
+                        withheld[j][link.to] += 1;
+                        return Ok(());
                     }
-                }
+                    forwarded[j][link.to] += 1;
+                    passed = true;
+                    downlinks[link.to - 1].send(p).map(drop)
+                })?;
                 let done = monotonic_ns();
                 forward_time.record_ns(done.saturating_sub(got));
                 if passed {

@@ -1,0 +1,248 @@
+//! The one control step over all followers and the one V2V delivery routine. The offline
+//! simulator loops over them, the mode-matrix extraction runs them on basis vectors, and the
+//! gate process applies the same fan-out to every packet it forwards.
+//!
+//! Delivery is split in two: [`Network`] knows who hears whom (the topology's links) and fans
+//! each packet out over them, and a [`Gate`] decides, packet by packet and link by link, what
+//! gets through. Today's gate is [`DosGate`], a pure function of the send step; a stateful
+//! network model (per-link state, packets delivered later than the next step) is a new `Gate`.
+
+use super::attack::{gate_forwards, DosSchedule};
+use super::estimation::V2vMessage;
+use super::follower::{Follower, SensorReading};
+use super::plant::Plant;
+use super::scenario::{Scenario, Timing};
+use nalgebra::Vector3;
+use std::convert::Infallible;
+
+/// A directed V2V link from sender `from` to receiver `to` (0 = leader).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Link {
+    /// Sender id (0 = leader).
+    pub from: usize,
+    /// Receiving follower id 1..N.
+    pub to: usize,
+}
+
+/// The network model: decides the fate of each packet on each link.
+pub trait Gate {
+    /// Whether the packet sent on `link` at control step `send_step` reaches its receiver
+    /// before the next control step.
+    fn passes(&mut self, link: Link, send_step: u64) -> bool;
+}
+
+/// Any `FnMut(link, send_step) -> bool` is a gate (forced modes, tests).
+impl<F: FnMut(Link, u64) -> bool> Gate for F {
+    fn passes(&mut self, link: Link, send_step: u64) -> bool {
+        self(link, send_step)
+    }
+}
+
+/// The attack gate: withholds a packet whose link is under DoS at its send time `t_k`, or that
+/// the Bernoulli loss drops ([`gate_forwards`]).
+#[derive(Debug, Clone)]
+pub struct DosGate {
+    schedule: DosSchedule,
+    timing: Timing,
+}
+
+impl DosGate {
+    /// The gate of the scenario's attack.
+    pub fn new(scn: &Scenario) -> Self {
+        Self {
+            schedule: scn.attack.clone(),
+            timing: scn.timing,
+        }
+    }
+}
+
+impl Gate for DosGate {
+    fn passes(&mut self, link: Link, send_step: u64) -> bool {
+        let send_time = self.timing.time_of(send_step);
+        gate_forwards(&self.schedule, link.from, link.to, send_step, send_time)
+    }
+}
+
+/// The V2V links of the topology: the followers that hear each sender.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Network {
+    /// Receivers of each sender (index = sender id, 0 = leader).
+    receivers: Vec<Vec<usize>>,
+}
+
+impl Network {
+    /// The links of the scenario's topology.
+    pub fn new(scn: &Scenario) -> Self {
+        Self {
+            receivers: scn.topology.receivers(),
+        }
+    }
+
+    /// Number of senders (the leader and every follower).
+    pub fn senders(&self) -> usize {
+        self.receivers.len()
+    }
+
+    /// The one fan-out: offers the packet `sender` sent at `send_step` to `gate` on each of the
+    /// sender's links, in receiver order, and hands each link with the verdict to `on_link`.
+    pub fn fan_out<E>(
+        &self,
+        gate: &mut impl Gate,
+        sender: usize,
+        send_step: u64,
+        mut on_link: impl FnMut(Link, bool) -> Result<(), E>,
+    ) -> Result<(), E> {
+        for &to in &self.receivers[sender] {
+            let link = Link { from: sender, to };
+            on_link(link, gate.passes(link, send_step))?;
+        }
+        Ok(())
+    }
+
+    /// Delivers `packets` (in order) to every follower `gate` lets each one through to.
+    pub fn deliver(
+        &self,
+        gate: &mut impl Gate,
+        packets: &[V2vMessage],
+        followers: &mut [Follower],
+    ) {
+        for msg in packets {
+            let delivered = self.fan_out(gate, msg.sender, msg.step, |link, passes| {
+                if passes {
+                    followers[link.to - 1].receive(*msg);
+                }
+                Ok::<(), Infallible>(())
+            });
+            let Ok(()) = delivered;
+        }
+    }
+}
+
+/// The platoon between two control steps: true states, controllers, the packets of the last
+/// beacon step not yet delivered, and what the followers produced at the last step.
+#[derive(Debug, Clone)]
+pub struct Platoon {
+    /// True states of the leader and the followers.
+    pub plant: Plant,
+    /// Controllers of followers 1..N.
+    pub followers: Vec<Follower>,
+    /// Packets sent at the last beacon step (followers, then the leader), not yet delivered.
+    pub in_flight: Vec<V2vMessage>,
+    /// Commands `u_i(k)` of the last control step (index i-1).
+    pub u: Vec<f64>,
+    /// Whether follower i's strategy was active at the last control step (index i-1).
+    pub degraded: Vec<bool>,
+    network: Network,
+    readings: Vec<SensorReading>,
+}
+
+impl Platoon {
+    /// The scenario at t = 0, nothing in flight.
+    pub fn new(scn: &Scenario) -> Self {
+        let n = scn.followers();
+        let no_reading = SensorReading {
+            y: Vector3::zeros(),
+            radar: None,
+        };
+        Self {
+            plant: Plant::new(scn),
+            followers: (1..=n).map(|i| Follower::new(scn, i)).collect(),
+            in_flight: Vec::with_capacity(n + 1),
+            u: vec![0.0; n],
+            degraded: vec![false; n],
+            network: Network::new(scn),
+            readings: vec![no_reading; n],
+        }
+    }
+
+    /// The V2V links the packets travel on.
+    pub fn network(&self) -> &Network {
+        &self.network
+    }
+
+    /// Hands every packet in flight to `gate`, and each one it passes to its receiver.
+    pub fn deliver(&mut self, gate: &mut impl Gate) {
+        self.network
+            .deliver(gate, &self.in_flight, &mut self.followers);
+        self.in_flight.clear();
+    }
+
+    /// The one control step `k` over all followers: sensors read, every controller's step run,
+    /// commands and flags kept; with `beacon`, their packets and the leader's go in flight.
+    pub fn control_step(&mut self, k: u64, beacon: bool) {
+        self.plant.read_sensors(&mut self.readings);
+        self.in_flight.clear();
+        let steps = self.followers.iter_mut().zip(&self.readings);
+        for (i, (f, reading)) in steps.enumerate() {
+            let out = f.step(k, reading);
+            self.u[i] = out.u;
+            self.degraded[i] = out.degraded;
+            if beacon {
+                self.in_flight.push(out.packet);
+            }
+        }
+        if beacon {
+            self.in_flight.push(self.plant.leader_message(k));
+        }
+    }
+
+    /// Holds the last commands over one control period and integrates the plant.
+    pub fn integrate(&mut self) {
+        for (i, &u) in self.u.iter().enumerate() {
+            self.plant.apply(i + 1, u);
+        }
+        self.plant.advance();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::attack::{DosTargets, DosWindow};
+    use crate::core::topology::{Topology, TopologyKind};
+
+    fn scenario() -> Scenario {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case1.toml");
+        match crate::config::load_scenario(&path) {
+            Ok(s) => s,
+            Err(e) => panic!("{e}"),
+        }
+    }
+
+    #[test]
+    fn fan_out_offers_every_link_of_the_sender_in_order() {
+        let mut scn = scenario();
+        scn.topology = match Topology::preset(TopologyKind::Bdl, 3) {
+            Some(t) => t,
+            None => panic!("bdl is a preset"),
+        };
+        let network = Network::new(&scn);
+        let mut seen = Vec::new();
+        let mut gate = |link: Link, step: u64| link.to != 3 && step == 4;
+        let r = network.fan_out(&mut gate, 2, 4, |link, passes| {
+            seen.push((link.to, passes));
+            Ok::<(), ()>(())
+        });
+        assert_eq!(r, Ok(()));
+        assert_eq!(seen, [(1, true), (3, false)]);
+    }
+
+    #[test]
+    fn dos_gate_uses_the_send_step_time_and_targets() {
+        let mut scn = scenario();
+        scn.attack = DosSchedule {
+            windows: vec![DosWindow {
+                start: 0.5,
+                end: 1.0,
+            }],
+            targets: DosTargets::Leader,
+            loss: None,
+        };
+        let mut gate = DosGate::new(&scn);
+        let k = (0.5 / scn.timing.control_dt).round() as u64;
+        assert!(gate.passes(Link { from: 0, to: 1 }, k - 1));
+        assert!(!gate.passes(Link { from: 0, to: 1 }, k));
+        assert!(gate.passes(Link { from: 1, to: 2 }, k));
+    }
+}
