@@ -43,11 +43,12 @@ use serde::Serialize;
 use thiserror::Error;
 
 use crate::core::attack::DosTargets;
+use crate::core::estimation::NeighbourEstimate;
 use crate::core::model::LeaderProfile;
 use crate::core::noise::GaussianNoise;
 use crate::core::scenario::NoiseSpec;
 use crate::core::step::{DosGate, Link, Network, Platoon};
-use crate::core::{DosSchedule, Plant, Scenario, Strategy, V2vMessage};
+use crate::core::{DosSchedule, Follower, Plant, Scenario, Strategy, V2vMessage};
 use std::convert::Infallible;
 
 /// Control step at which the maps are taken (any k >= 2 gives the same map).
@@ -411,20 +412,74 @@ fn get3(z: &DVector<f64>, slot: &Slot) -> Vector3<f64> {
     Vector3::new(z[slot.offset], z[slot.offset + 1], z[slot.offset + 2])
 }
 
+fn not_at_cut(step: u64, reason: String) -> ModesError {
+    ModesError::NotAtCut { step, reason }
+}
+
+/// Follower `i`'s packet in flight, checked to be its last one (step k-1, its last command,
+/// the packet its observer's prediction was made from).
+fn last_packet(st: &CoreState, i: usize) -> Result<&V2vMessage, ModesError> {
+    let k = st.k;
+    let f = &st.platoon.followers[i - 1];
+    let m = st
+        .platoon
+        .in_flight
+        .iter()
+        .find(|m| m.sender == i)
+        .ok_or_else(|| not_at_cut(k, format!("no packet of follower {i} in flight")))?;
+    if m.step + 1 != k || m.u != f.last_u {
+        return Err(not_at_cut(
+            k,
+            format!("follower {i}'s packet in flight is not its last"),
+        ));
+    }
+    let mut check = f.observer.clone();
+    check.predict(&m.state, m.u, &f.own);
+    let scale = 1.0 + f.observer.predicted.norm();
+    if (check.predicted - f.observer.predicted).norm() > 1e-12 * scale {
+        return Err(not_at_cut(
+            k,
+            format!("follower {i}'s observer prediction is not the prediction of its last packet"),
+        ));
+    }
+    Ok(m)
+}
+
+/// Follower `f`'s estimate of neighbour `source`, checked to be at the cut before step k
+/// (estimate at step k-1, from a packet of step k-2 at the latest, nothing pending).
+fn neighbour_at_cut(f: &Follower, source: usize, k: u64) -> Result<&NeighbourEstimate, ModesError> {
+    let i = f.id;
+    let n = f
+        .neighbours
+        .iter()
+        .find(|n| n.source == source)
+        .ok_or_else(|| not_at_cut(k, format!("follower {i} has no neighbour {source}")))?;
+    if n.estimate_step + 1 != k || n.packet.step + 2 > k || n.pending.iter().any(Option::is_some) {
+        return Err(not_at_cut(
+            k,
+            format!(
+                "follower {i}'s estimate of {source} (packet step {}, estimate step {}) is not at the cut",
+                n.packet.step, n.estimate_step
+            ),
+        ));
+    }
+    Ok(n)
+}
+
 /// Reads the stacked state of a core state at a two-mode cut (k >= 2, nothing delivered yet).
 pub fn pack(layout: &StateLayout, st: &CoreState, gap: f64) -> Result<DVector<f64>, ModesError> {
     let k = st.k;
-    let bad = |reason: String| ModesError::NotAtCut { step: k, reason };
     if k < 2 {
-        return Err(bad("the two-mode model starts at step 2".into()));
+        return Err(not_at_cut(k, "the two-mode model starts at step 2".into()));
     }
     let leader_now = st.platoon.plant.leader;
-    let in_flight = &st.platoon.in_flight;
-    let leader_prev = in_flight
+    let leader_prev = st
+        .platoon
+        .in_flight
         .iter()
         .find(|m| m.sender == 0)
         .map(|m| m.state)
-        .ok_or_else(|| bad("no leader packet in flight".into()))?;
+        .ok_or_else(|| not_at_cut(k, "no leader packet in flight".into()))?;
     let mut z = DVector::zeros(layout.dim);
     for slot in &layout.slots {
         let i = slot.vehicle;
@@ -436,126 +491,46 @@ pub fn pack(layout: &StateLayout, st: &CoreState, gap: f64) -> Result<DVector<f6
                 &(st.platoon.plant.followers[i - 1] - reference(&leader_now, i, gap)),
             ),
             Component::SentEstimate => {
-                let m = in_flight
-                    .iter()
-                    .find(|m| m.sender == i)
-                    .ok_or_else(|| bad(format!("no packet of follower {i} in flight")))?;
-                if m.step + 1 != k || m.u != f.last_u {
-                    return Err(bad(format!(
-                        "follower {i}'s packet in flight is not its last"
-                    )));
-                }
-                let mut check = f.observer.clone();
-                check.predict(&m.state, m.u, &f.own);
-                let scale = 1.0 + f.observer.predicted.norm();
-                if (check.predicted - f.observer.predicted).norm() > 1e-12 * scale {
-                    return Err(bad(format!(
-                        "follower {i}'s observer prediction is not the prediction of its last packet"
-                    )));
-                }
+                let m = last_packet(st, i)?;
                 put(&mut z, slot, &(m.state - reference(&leader_prev, i, gap)));
             }
             Component::LastInput => z[slot.offset] = f.last_u,
-            Component::NeighbourEstimate { source } | Component::NeighbourInput { source } => {
-                let n = f
-                    .neighbours
-                    .iter()
-                    .find(|n| n.source == source)
-                    .ok_or_else(|| bad(format!("follower {i} has no neighbour {source}")))?;
-                if n.estimate_step + 1 != k
-                    || n.packet.step + 2 > k
-                    || n.pending.iter().any(Option::is_some)
-                {
-                    return Err(bad(format!(
-                        "follower {i}'s estimate of {source} (packet step {}, estimate step {}) is not at the cut",
-                        n.packet.step, n.estimate_step
-                    )));
-                }
-                if matches!(slot.component, Component::NeighbourInput { .. }) {
-                    z[slot.offset] = n.packet.u;
-                } else {
-                    put(
-                        &mut z,
-                        slot,
-                        &(n.estimate - reference(&leader_prev, source, gap)),
-                    );
-                }
+            Component::NeighbourEstimate { source } => {
+                let n = neighbour_at_cut(f, source, k)?;
+                let error = n.estimate - reference(&leader_prev, source, gap);
+                put(&mut z, slot, &error);
+            }
+            Component::NeighbourInput { source } => {
+                z[slot.offset] = neighbour_at_cut(f, source, k)?.packet.u;
             }
             Component::RadarObserver => {
                 let obs = f
                     .radar_observer
                     .as_ref()
-                    .ok_or_else(|| bad(format!("follower {i} has no radar observer")))?;
-                put(
-                    &mut z,
-                    slot,
-                    &(obs.state - reference(&leader_prev, i - 1, gap)),
-                );
+                    .ok_or_else(|| not_at_cut(k, format!("follower {i} has no radar observer")))?;
+                let error = obs.state - reference(&leader_prev, i - 1, gap);
+                put(&mut z, slot, &error);
             }
         }
     }
     Ok(z)
 }
 
-/// Builds a core state at the cut before step `k` from a stacked state, with the leader at
-/// `leader_prev` at step k-1 and `leader_now` at step k.
-pub fn unpack(
-    scn: &Scenario,
-    layout: &StateLayout,
-    z: &DVector<f64>,
-    k: u64,
-    leader_prev: Vector3<f64>,
-    leader_now: Vector3<f64>,
-) -> Result<CoreState, ModesError> {
-    if z.len() != layout.dim {
-        return Err(ModesError::Dimension {
-            got: z.len(),
-            want: layout.dim,
-        });
-    }
-    if k < 2 {
-        return Err(ModesError::NotAtCut {
-            step: k,
-            reason: "the two-mode model starts at step 2".into(),
-        });
-    }
-    let gap = scn.gap;
-    let mut st = CoreState::new(scn);
-    st.k = k;
-    st.platoon.plant.leader = leader_now;
-    let mut sent = vec![(Vector3::zeros(), 0.0); layout.followers];
-    for slot in &layout.slots {
-        let i = slot.vehicle;
-        match slot.component {
-            Component::TrackingError => {
-                st.platoon.plant.followers[i - 1] = reference(&leader_now, i, gap) + get3(z, slot);
-            }
-            Component::SentEstimate => {
-                sent[i - 1].0 = reference(&leader_prev, i, gap) + get3(z, slot);
-            }
-            Component::LastInput => sent[i - 1].1 = z[slot.offset],
-            Component::NeighbourEstimate { source } | Component::NeighbourInput { source } => {
-                let f = &mut st.platoon.followers[i - 1];
-                if let Some(n) = f.neighbours.iter_mut().find(|n| n.source == source) {
-                    n.estimate_step = k - 1;
-                    n.packet.step = k - 2;
-                    n.packet.sender = source;
-                    n.pending.iter_mut().for_each(|p| *p = None);
-                    if matches!(slot.component, Component::NeighbourInput { .. }) {
-                        n.packet.u = z[slot.offset];
-                    } else {
-                        n.estimate = reference(&leader_prev, source, gap) + get3(z, slot);
-                        n.packet.state = n.estimate;
-                    }
-                }
-            }
-            Component::RadarObserver => {
-                if let Some(obs) = st.platoon.followers[i - 1].radar_observer.as_mut() {
-                    obs.state = reference(&leader_prev, i - 1, gap) + get3(z, slot);
-                }
-            }
-        }
-    }
+/// Follower `f`'s estimate of neighbour `source`, put at the cut before step k: estimate at
+/// step k-1, last packet from step k-2, nothing pending.
+fn neighbour_to_cut(f: &mut Follower, source: usize, k: u64) -> Option<&mut NeighbourEstimate> {
+    let n = f.neighbours.iter_mut().find(|n| n.source == source)?;
+    n.estimate_step = k - 1;
+    n.packet.step = k - 2;
+    n.packet.sender = source;
+    n.pending.iter_mut().for_each(|p| *p = None);
+    Some(n)
+}
+
+/// Puts the packets of step k-1 in flight: every follower's (estimate, command) in `sent`, its
+/// observer's prediction recomputed from them, then the leader's beacon at `leader_prev`.
+fn send_step_packets(st: &mut CoreState, sent: &[(Vector3<f64>, f64)], leader_prev: Vector3<f64>) {
+    let k = st.k;
     st.platoon.in_flight.clear();
     for (i, (x, u)) in sent.iter().enumerate() {
         let f = &mut st.platoon.followers[i];
@@ -576,6 +551,62 @@ pub fn unpack(
         state: leader_prev,
         u: leader_prev[2],
     });
+}
+
+/// Builds a core state at the cut before step `k` from a stacked state, with the leader at
+/// `leader_prev` at step k-1 and `leader_now` at step k.
+pub fn unpack(
+    scn: &Scenario,
+    layout: &StateLayout,
+    z: &DVector<f64>,
+    k: u64,
+    leader_prev: Vector3<f64>,
+    leader_now: Vector3<f64>,
+) -> Result<CoreState, ModesError> {
+    if z.len() != layout.dim {
+        return Err(ModesError::Dimension {
+            got: z.len(),
+            want: layout.dim,
+        });
+    }
+    if k < 2 {
+        return Err(not_at_cut(k, "the two-mode model starts at step 2".into()));
+    }
+    let gap = scn.gap;
+    let mut st = CoreState::new(scn);
+    st.k = k;
+    st.platoon.plant.leader = leader_now;
+    let mut sent = vec![(Vector3::zeros(), 0.0); layout.followers];
+    for slot in &layout.slots {
+        let i = slot.vehicle;
+        let f = &mut st.platoon.followers[i - 1];
+        match slot.component {
+            Component::TrackingError => {
+                st.platoon.plant.followers[i - 1] = reference(&leader_now, i, gap) + get3(z, slot);
+            }
+            Component::SentEstimate => {
+                sent[i - 1].0 = reference(&leader_prev, i, gap) + get3(z, slot);
+            }
+            Component::LastInput => sent[i - 1].1 = z[slot.offset],
+            Component::NeighbourEstimate { source } => {
+                if let Some(n) = neighbour_to_cut(f, source, k) {
+                    n.estimate = reference(&leader_prev, source, gap) + get3(z, slot);
+                    n.packet.state = n.estimate;
+                }
+            }
+            Component::NeighbourInput { source } => {
+                if let Some(n) = neighbour_to_cut(f, source, k) {
+                    n.packet.u = z[slot.offset];
+                }
+            }
+            Component::RadarObserver => {
+                if let Some(obs) = f.radar_observer.as_mut() {
+                    obs.state = reference(&leader_prev, i - 1, gap) + get3(z, slot);
+                }
+            }
+        }
+    }
+    send_step_packets(&mut st, &sent, leader_prev);
     Ok(st)
 }
 

@@ -45,8 +45,11 @@ pub struct Follower {
     pub radar_observer: Option<PredecessorObserver>,
     /// Last command sent.
     pub last_u: f64,
-    k: RowVector3<f64>,
-    g: Matrix3<f64>,
+    /// Control gain `K` of law (3.7).
+    control_gain: RowVector3<f64>,
+    /// Own-observer gain `G`.
+    observer_gain: Matrix3<f64>,
+    /// Measurement matrix `C`.
     c: Matrix3<f64>,
     control_dt: f64,
     fresh_age: u64,
@@ -61,28 +64,7 @@ impl Follower {
     /// Controller of follower `id` at step 0, holding the initial packets of DESIGN section 3.
     pub fn new(scn: &Scenario, id: usize) -> Self {
         let t = scn.timing.control_dt;
-        let neighbours: Vec<NeighbourEstimate> = scn
-            .topology
-            .neighbours(id)
-            .into_iter()
-            .map(|(j, w)| {
-                let (prop, u0) = if j == 0 {
-                    (
-                        Propagation::Leader(constant_acceleration(t)),
-                        scn.leader_profile.accel_at(0.0),
-                    )
-                } else {
-                    (Propagation::Follower(scn.control_discrete(j)), 0.0)
-                };
-                let initial = V2vMessage {
-                    sender: j,
-                    step: 0,
-                    state: scn.initial_state(j),
-                    u: u0,
-                };
-                NeighbourEstimate::new(j, w, prop, initial)
-            })
-            .collect();
+        let neighbours = initial_neighbours(scn, id);
         let predecessor_slot = neighbours.iter().position(|n| n.source == id - 1);
         let radar_observer = (scn.strategy == Strategy::Observer).then(|| {
             let l = scn.radar_gain();
@@ -98,8 +80,8 @@ impl Follower {
             predecessor_slot,
             radar_observer,
             last_u: 0.0,
-            k: scn.k,
-            g: scn.g,
+            control_gain: scn.k,
+            observer_gain: scn.g,
             c: scn.c,
             control_dt: t,
             fresh_age: scn.timing.fresh_age(),
@@ -136,7 +118,7 @@ impl Follower {
     pub fn step(&mut self, k: u64, reading: &SensorReading) -> FollowerOutput {
         let xhat = self
             .observer
-            .correct(&reading.y, &self.c, &self.g, self.control_dt);
+            .correct(&reading.y, &self.c, &self.observer_gain, self.control_dt);
         for n in self.neighbours.iter_mut() {
             n.advance(k);
         }
@@ -197,6 +179,33 @@ impl Follower {
                 sum += (xhat - obs.state - self.offset(pred)) * pred_weight;
             }
         }
-        (self.k * sum)[0]
+        (self.control_gain * sum)[0]
     }
+}
+
+/// One estimate per V2V neighbour of follower `id`, each holding the initial packet (the
+/// leader's true state and profile acceleration, a follower's true state and input 0).
+fn initial_neighbours(scn: &Scenario, id: usize) -> Vec<NeighbourEstimate> {
+    let t = scn.timing.control_dt;
+    scn.topology
+        .neighbours(id)
+        .into_iter()
+        .map(|(j, w)| {
+            let (prop, u0) = if j == 0 {
+                (
+                    Propagation::Leader(constant_acceleration(t)),
+                    scn.leader_profile.accel_at(0.0),
+                )
+            } else {
+                (Propagation::Follower(scn.control_discrete(j)), 0.0)
+            };
+            let initial = V2vMessage {
+                sender: j,
+                step: 0,
+                state: scn.initial_state(j),
+                u: u0,
+            };
+            NeighbourEstimate::new(j, w, prop, initial)
+        })
+        .collect()
 }
