@@ -2,15 +2,16 @@
 //!
 //! With the leader cruising, noise off, no saturation and unlimited radar range, one control
 //! step of the core is an affine map of the stacked state in error coordinates relative to the
-//! leader. The map is read off by running the real [`Plant`] and [`Follower`] code on basis
-//! vectors: no copy of the dynamics lives here.
+//! leader. The map is read off by running the core's own control step and delivery routine
+//! ([`Platoon`], what sim.rs runs) on basis vectors: no copy of the dynamics lives here.
 //!
 //! **The cut.** The stacked state is taken after the plant has integrated step k-1 and before
 //! the network has delivered the packets sent at step k-1. One map `z(k) -> z(k+1)` is then:
 //! deliver those packets (normal mode) or withhold them all (attacked mode), read the sensors,
 //! run every follower's step k, integrate the plant. Freshness at step k depends only on that
 //! one delivery (stale_after = 1), so each step has exactly one mode bit: the mode of map k is
-//! "attacked" iff the DoS is active at t_{k-1}. sim.rs runs the same calls; it delivers before
+//! "attacked" iff the gate withholds every packet of step k-1 ([`mode_of_step`]; a step where
+//! it withholds only some is neither mode). sim.rs runs the same calls; it delivers before
 //! integrating, which is the same thing because delivery only fills receive buffers.
 //!
 //! **The stacked state**, per follower i (block of vehicle i), all relative to the cruising

@@ -278,6 +278,23 @@ fn around(rng: &mut SplitMix64, mean: f64, jitter: f64) -> f64 {
 }
 
 impl RandomSpec {
+    /// Time (s) until the buckets at these levels hold a whole onset token and one step's
+    /// worth of attack time.
+    fn token_wait(&self, onset_level: f64, time_level: f64) -> f64 {
+        let need_onset = if onset_level >= 1.0 {
+            0.0
+        } else {
+            (1.0 - onset_level) / self.frequency
+        };
+        let need_time = (1.0 - self.fraction) * self.grid;
+        let wait_time = if time_level >= need_time {
+            0.0
+        } else {
+            (need_time - time_level) / self.fraction
+        };
+        need_onset.max(wait_time)
+    }
+
     /// The windows of one realisation.
     pub fn windows(&self) -> Vec<DosWindow> {
         let (big_f, f, dt) = (self.frequency, self.fraction, self.grid);
@@ -305,19 +322,7 @@ impl RandomSpec {
                 // At least one step of quiet, so windows never merge into one onset.
                 s_k = s_k.max(cursor_k + 1);
             }
-            // Wait for a whole onset token and for one step's worth of attack time.
-            let need_onset = if onset_level >= 1.0 {
-                0.0
-            } else {
-                (1.0 - onset_level) / big_f
-            };
-            let need_time = (1.0 - f) * dt;
-            let wait_time = if time_level >= need_time {
-                0.0
-            } else {
-                (need_time - time_level) / f
-            };
-            s_k = s_k.max(cursor_k + to_steps_up(need_onset.max(wait_time)));
+            s_k = s_k.max(cursor_k + to_steps_up(self.token_wait(onset_level, time_level)));
             if s_k >= stop_k {
                 break;
             }

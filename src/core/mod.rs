@@ -1,6 +1,7 @@
-//! The math core: model, topology, estimation, control law, strategies, attack schedules and
-//! noise. Pure Rust, no IPC and no clock: the offline simulator, the emulator's processes and
-//! the analysis all run these same functions.
+//! The math core: model, topology, estimation, control law, strategies, attack schedules,
+//! noise, and the platoon's control step with its V2V delivery. Pure Rust, no IPC and no
+//! clock: the offline simulator, the emulator's processes and the analysis all run these same
+//! functions.
 
 pub mod attack;
 pub mod divergence;

@@ -84,7 +84,8 @@ impl Network {
     }
 
     /// The one fan-out: offers the packet `sender` sent at `send_step` to `gate` on each of the
-    /// sender's links, in receiver order, and hands each link with the verdict to `on_link`.
+    /// sender's links, in receiver order, and hands each link with the verdict to `on_link`
+    /// (an id outside the platoon has no links).
     pub fn fan_out<E>(
         &self,
         gate: &mut impl Gate,
@@ -92,7 +93,7 @@ impl Network {
         send_step: u64,
         mut on_link: impl FnMut(Link, bool) -> Result<(), E>,
     ) -> Result<(), E> {
-        for &to in &self.receivers[sender] {
+        for &to in self.receivers.get(sender).into_iter().flatten() {
             let link = Link { from: sender, to };
             on_link(link, gate.passes(link, send_step))?;
         }
@@ -153,11 +154,6 @@ impl Platoon {
             network: Network::new(scn),
             readings: vec![no_reading; n],
         }
-    }
-
-    /// The V2V links the packets travel on.
-    pub fn network(&self) -> &Network {
-        &self.network
     }
 
     /// Hands every packet in flight to `gate`, and each one it passes to its receiver.
