@@ -1,6 +1,7 @@
-//! The math core: model, topology, estimation, control law, strategies, attack schedules and
-//! noise. Pure Rust, no IPC and no clock: the offline simulator, the emulator's processes and
-//! the analysis all run these same functions.
+//! The math core: model, topology, estimation, control law, strategies, attack schedules,
+//! noise, and the platoon's control step with its V2V delivery. Pure Rust, no IPC and no
+//! clock: the offline simulator, the emulator's processes and the analysis all run these same
+//! functions.
 
 pub mod attack;
 pub mod divergence;
@@ -10,7 +11,9 @@ pub mod metrics;
 pub mod model;
 pub mod noise;
 pub mod plant;
+pub mod rng;
 pub mod scenario;
+pub mod step;
 pub mod topology;
 
 pub use attack::{
@@ -23,4 +26,5 @@ pub use follower::{Follower, FollowerOutput, SensorReading};
 pub use metrics::{FollowerRow, RunMetrics, Trajectory};
 pub use plant::Plant;
 pub use scenario::{Scenario, Strategy, Timing};
+pub use step::{DosGate, Gate, Link, Network, Platoon};
 pub use topology::{Topology, TopologyKind};

@@ -1,11 +1,12 @@
 //! The attack-gate process: forwards V2V packets from the senders' channels to the receivers'
-//! channels, withholding those whose link is under DoS at their send time (`core::gate_forwards`).
+//! channels, withholding those whose link is under DoS at their send time (`core::Network::fan_out`
+//! through `core::DosGate`).
 
 use super::error::EmulatorError;
 use super::report::{LatencyRecorder, ProcessReport};
 use super::shell::{ProcessShell, Role};
 use super::{wire, ProcessArgs};
-use crate::core::{gate_forwards, Scenario};
+use crate::core::{DosGate, Network, Scenario};
 use crate::ipc::{
     monotonic_ns, new_waitset, Control, ControlKind, Counterpart, IpcError, Pollable, Receiver,
     RunNode, Sender, TimerFd, V2vPacket, WakeNotifier, WakeTarget, PROCESS_GATE,
@@ -18,7 +19,7 @@ pub fn run(args: &ProcessArgs) -> Result<(), EmulatorError> {
     let n = shell.scn.followers();
     let ports = GatePorts::open(&shell.node, n)?;
     let mut report = shell.handshake(args, &ports.counterparts())?;
-    let mut gate = Gate::new(&shell.scn, args.lockstep);
+    let mut gate = Forwarder::new(&shell.scn, args.lockstep);
     let notify = args.wait_mode().notifies();
     let timer = TimerFd::new()?;
     let waitset = new_waitset()?;
@@ -96,10 +97,11 @@ impl GatePorts {
 }
 
 /// The gate's forwarding state and its accounts.
-struct Gate<'a> {
+struct Forwarder<'a> {
     scn: &'a Scenario,
     lockstep: bool,
-    receivers: Vec<Vec<usize>>,
+    network: Network,
+    dos: DosGate,
     /// Per-link counters indexed [from][to]: no allocation while forwarding.
     forwarded: Vec<Vec<u64>>,
     withheld: Vec<Vec<u64>>,
@@ -119,13 +121,14 @@ struct Gate<'a> {
     alloc_baseline: Option<(u64, u64)>,
 }
 
-impl<'a> Gate<'a> {
+impl<'a> Forwarder<'a> {
     fn new(scn: &'a Scenario, lockstep: bool) -> Self {
         let n = scn.followers();
         Self {
             scn,
             lockstep,
-            receivers: scn.topology.receivers(),
+            network: Network::new(scn),
+            dos: DosGate::new(scn),
             forwarded: vec![vec![0u64; n + 1]; n + 1],
             withheld: vec![vec![0u64; n + 1]; n + 1],
             last_step: vec![None; n + 1],
@@ -182,23 +185,24 @@ impl<'a> Gate<'a> {
             return Ok(());
         }
         self.last_step[j] = Some(p.step);
-        let t = scn.timing.time_of(p.step);
         let Self {
-            receivers,
+            network,
+            dos,
             forwarded,
             withheld,
             ..
         } = self;
         let mut passed = false;
-        for &i in &receivers[j] {
-            if gate_forwards(&scn.attack, j, i, p.step, t) {
-                downlinks[i - 1].send(p)?;
-                forwarded[j][i] += 1;
-                passed = true;
-            } else {
-                withheld[j][i] += 1;
+        network.fan_out(dos, j, p.step, |link, passes| {
+            if !passes {
+                withheld[j][link.to] += 1;
+                return Ok(());
             }
-        }
+            downlinks[link.to - 1].send(p)?;
+            forwarded[j][link.to] += 1;
+            passed = true;
+            Ok::<(), IpcError>(())
+        })?;
         let done = monotonic_ns();
         self.forward_time.record_ns(done.saturating_sub(got));
         if passed {
