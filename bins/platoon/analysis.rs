@@ -8,7 +8,7 @@ use platoon_emu::analysis::certificate::{
 };
 use platoon_emu::analysis::modes::{self, ModesError, Reduced};
 use platoon_emu::analysis::synthesis::{self, SynthesisConfig};
-use platoon_emu::config::{load_scenario_file, validate, ObserverGainEntry, ScenarioFile};
+use platoon_emu::config::{load_scenario_file, overrides, validate, ScenarioFile};
 use platoon_emu::core::{Scenario, Strategy};
 use platoon_emu::output::{self, plot};
 use serde::Serialize;
@@ -89,30 +89,20 @@ pub fn cmd_synth(
         path.display()
     );
     if let Some(target) = write_scenario {
-        set_gains(&mut raw, &gains);
+        set_gains(&mut raw, &gains)?;
         write_scenario_file(&raw, target)?;
     }
     Ok(())
 }
 
 /// Puts synthesised K and G into a scenario file's gains section.
-fn set_gains(raw: &mut ScenarioFile, gains: &synthesis::Gains) {
-    raw.gains.k = Some(gains.k.to_vec());
-    raw.gains.g = Some(if gains.g.len() == 1 {
-        ObserverGainEntry::Column(gains.g[0].to_vec())
-    } else {
-        ObserverGainEntry::Matrix(
-            (0..3)
-                .map(|i| gains.g.iter().map(|col| col[i]).collect())
-                .collect(),
-        )
-    });
+fn set_gains(raw: &mut ScenarioFile, gains: &synthesis::Gains) -> Result<()> {
+    Ok(overrides::set_gains(raw, &gains.k, &gains.g)?)
 }
 
 /// Writes a scenario file that must load again.
 fn write_scenario_file(raw: &ScenarioFile, target: &Path) -> Result<()> {
-    let text = toml::to_string(raw).context("serialising the scenario with the new gains")?;
-    validate(raw, &target.display().to_string())?;
+    let text = overrides::scenario_text(raw, &target.display().to_string())?;
     if let Some(dir) = target.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
@@ -226,7 +216,7 @@ fn co_design(
                         point.alpha = Some(g.alpha);
                         point.observer_alpha = Some(g.observer_alpha);
                         let mut cand = raw.clone();
-                        set_gains(&mut cand, g);
+                        set_gains(&mut cand, g)?;
                         cand.controller.radar_poles = Some(rp.to_vec());
                         let s = validate(&cand, &file)?;
                         let reduced = modes::extract(&s)

@@ -3,6 +3,8 @@
 
 use super::outcome::Criteria;
 use super::CampaignError;
+pub use crate::config::overrides::{get_path, Segment};
+use crate::config::overrides::{merge_table, parse_path, set_path, Override, Overrides};
 use crate::config::{validate, ConfigError, ScenarioFile};
 use crate::core::Scenario;
 use serde::Deserialize;
@@ -140,15 +142,6 @@ pub struct Axis {
     pub values: AxisValues,
 }
 
-/// One step of a dotted key: a table key or an array index.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Segment {
-    /// Table key.
-    Key(String),
-    /// Array index.
-    Index(usize),
-}
-
 /// How points are chosen.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Sampling {
@@ -175,8 +168,8 @@ pub struct Campaign {
     pub repeats: u64,
     /// Campaign seed.
     pub seed: u64,
-    /// Keys that get the per-repeat seed.
-    pub seed_keys: Vec<Vec<Segment>>,
+    /// Keys (as written, and parsed) that get the per-repeat seed.
+    pub seed_keys: Vec<(String, Vec<Segment>)>,
     /// Convergence criterion.
     pub criteria: Criteria,
     /// Map bins (frequency, fraction).
@@ -197,104 +190,12 @@ pub struct RunSpec {
     /// One value per axis.
     pub values: Vec<Value>,
 }
-
 fn invalid(file: &str, key: &str, reason: impl Into<String>) -> CampaignError {
     CampaignError::Config(ConfigError::Invalid {
         file: file.into(),
         key: key.into(),
         reason: reason.into(),
     })
-}
-
-/// Parses a dotted key with optional indices: `attack.windows[1][0]`.
-pub fn parse_path(key: &str) -> Option<Vec<Segment>> {
-    let mut out = Vec::new();
-    for part in key.split('.') {
-        let (name, mut rest) = match part.find('[') {
-            Some(i) => (&part[..i], &part[i..]),
-            None => (part, ""),
-        };
-        if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
-            return None;
-        }
-        out.push(Segment::Key(name.to_string()));
-        while !rest.is_empty() {
-            let close = rest.find(']')?;
-            if !rest.starts_with('[') {
-                return None;
-            }
-            out.push(Segment::Index(rest[1..close].parse().ok()?));
-            rest = &rest[close + 1..];
-        }
-    }
-    (!out.is_empty()).then_some(out)
-}
-
-/// Sets `path` in `root` to `v`, creating missing tables; indices must exist.
-pub fn set_path(root: &mut Value, path: &[Segment], v: Value) -> Result<(), String> {
-    let mut cur = root;
-    for (n, seg) in path.iter().enumerate() {
-        let last = n + 1 == path.len();
-        match seg {
-            Segment::Key(k) => {
-                let Value::Table(t) = cur else {
-                    return Err(format!("`{k}` is inside something that is not a table"));
-                };
-                if last {
-                    t.insert(k.clone(), v);
-                    return Ok(());
-                }
-                cur = t
-                    .entry(k.clone())
-                    .or_insert_with(|| Value::Table(toml::Table::new()));
-            }
-            Segment::Index(i) => {
-                let Value::Array(a) = cur else {
-                    return Err(format!("[{i}] indexes something that is not an array"));
-                };
-                let len = a.len();
-                let Some(slot) = a.get_mut(*i) else {
-                    return Err(format!("index {i} is out of range (the array has {len})"));
-                };
-                if last {
-                    *slot = v;
-                    return Ok(());
-                }
-                cur = slot;
-            }
-        }
-    }
-    Ok(())
-}
-
-/// Reads `path` in `root`, if present.
-pub fn get_path<'a>(root: &'a Value, path: &[Segment]) -> Option<&'a Value> {
-    let mut cur = root;
-    for seg in path {
-        cur = match (seg, cur) {
-            (Segment::Key(k), Value::Table(t)) => t.get(k)?,
-            (Segment::Index(i), Value::Array(a)) => a.get(*i)?,
-            _ => return None,
-        };
-    }
-    Some(cur)
-}
-
-/// Deep merge: tables merge key by key, anything else replaces.
-fn merge(into: &mut Value, from: &Value) {
-    match (into, from) {
-        (Value::Table(a), Value::Table(b)) => {
-            for (k, v) in b {
-                match a.get_mut(k) {
-                    Some(slot) => merge(slot, v),
-                    None => {
-                        a.insert(k.clone(), v.clone());
-                    }
-                }
-            }
-        }
-        (slot, v) => *slot = v.clone(),
-    }
 }
 
 fn as_f64(v: &Value) -> Option<f64> {
@@ -305,6 +206,7 @@ fn as_f64(v: &Value) -> Option<f64> {
     }
 }
 
+/// The values of `[[axis]]` number `n`: a list, or a range (a grid, or bounds to draw from).
 fn axis_values(
     file: &str,
     n: usize,
@@ -326,114 +228,142 @@ fn axis_values(
             }
             Ok(AxisValues::List(vs.clone()))
         }
-        (None, Some(from), Some(to)) => {
-            let ints = matches!((from, to), (Value::Integer(_), Value::Integer(_)))
-                && a.steps.is_none()
-                && a.step
-                    .as_ref()
-                    .is_none_or(|s| matches!(s, Value::Integer(_)));
-            let (lo, hi) = match (as_f64(from), as_f64(to)) {
-                (Some(lo), Some(hi)) if lo.is_finite() && hi.is_finite() => (lo, hi),
-                _ => {
-                    return Err(invalid(
-                        file,
-                        &format!("{key}.from"),
-                        "`from` and `to` must be numbers",
-                    ))
-                }
-            };
-            if hi < lo {
-                return Err(invalid(
-                    file,
-                    &format!("{key}.to"),
-                    format!("must not be below `from` ({lo}), got {hi}"),
-                ));
-            }
-            if let Sampling::Random(_) = sampling {
-                if a.steps.is_some() || a.step.is_some() {
-                    return Err(invalid(
-                        file,
-                        &key,
-                        "random sampling draws from [from, to]: drop `steps`/`step`",
-                    ));
-                }
-                return Ok(if ints {
-                    AxisValues::Integer(lo as i64, hi as i64)
-                } else {
-                    AxisValues::Real(lo, hi)
-                });
-            }
-            if ints {
-                let step = match &a.step {
-                    Some(Value::Integer(s)) if *s > 0 => *s,
-                    Some(_) => {
-                        return Err(invalid(
-                            file,
-                            &format!("{key}.step"),
-                            "must be a positive integer",
-                        ))
-                    }
-                    None => 1,
-                };
-                let (lo, hi) = (lo as i64, hi as i64);
-                return Ok(AxisValues::List(
-                    (lo..=hi)
-                        .step_by(step as usize)
-                        .map(Value::Integer)
-                        .collect(),
-                ));
-            }
-            match (a.steps, &a.step) {
-                (Some(_), Some(_)) => Err(invalid(file, &key, "give `steps` or `step`, not both")),
-                (Some(k), None) => {
-                    if !(1..=1_000_000).contains(&k) {
-                        return Err(invalid(
-                            file,
-                            &format!("{key}.steps"),
-                            format!("must be 1..=1000000, got {k}"),
-                        ));
-                    }
-                    if k == 1 {
-                        return Ok(AxisValues::List(vec![Value::Float(lo)]));
-                    }
-                    let d = (hi - lo) / (k - 1) as f64;
-                    Ok(AxisValues::List(
-                        (0..k)
-                            .map(|i| Value::Float(if i == k - 1 { hi } else { lo + d * i as f64 }))
-                            .collect(),
-                    ))
-                }
-                (None, Some(s)) => {
-                    let s = as_f64(s)
-                        .filter(|s| s.is_finite() && *s > 0.0)
-                        .ok_or_else(|| {
-                            invalid(file, &format!("{key}.step"), "must be a number > 0")
-                        })?;
-                    let count = ((hi - lo) / s + 1e-9).floor() as u64 + 1;
-                    if count > 1_000_000 {
-                        return Err(invalid(
-                            file,
-                            &format!("{key}.step"),
-                            format!("gives {count} values, more than 1000000"),
-                        ));
-                    }
-                    Ok(AxisValues::List(
-                        (0..count)
-                            .map(|i| Value::Float(lo + s * i as f64))
-                            .collect(),
-                    ))
-                }
-                (None, None) => Err(invalid(
-                    file,
-                    &key,
-                    "a float range needs `steps` or `step` on a grid",
-                )),
-            }
-        }
+        (None, Some(from), Some(to)) => range_values(file, &key, a, (from, to), sampling),
         _ => Err(invalid(
             file,
             &key,
             "give either `values` or both `from` and `to`",
+        )),
+    }
+}
+
+/// An axis given by `from` and `to` (`key` is `axis[n]`).
+fn range_values(
+    file: &str,
+    key: &str,
+    a: &AxisEntry,
+    (from, to): (&Value, &Value),
+    sampling: Sampling,
+) -> Result<AxisValues, CampaignError> {
+    let ints = matches!((from, to), (Value::Integer(_), Value::Integer(_)))
+        && a.steps.is_none()
+        && a.step
+            .as_ref()
+            .is_none_or(|s| matches!(s, Value::Integer(_)));
+    let (lo, hi) = match (as_f64(from), as_f64(to)) {
+        (Some(lo), Some(hi)) if lo.is_finite() && hi.is_finite() => (lo, hi),
+        _ => {
+            return Err(invalid(
+                file,
+                &format!("{key}.from"),
+                "`from` and `to` must be numbers",
+            ))
+        }
+    };
+    if hi < lo {
+        return Err(invalid(
+            file,
+            &format!("{key}.to"),
+            format!("must not be below `from` ({lo}), got {hi}"),
+        ));
+    }
+    if let Sampling::Random(_) = sampling {
+        if a.steps.is_some() || a.step.is_some() {
+            return Err(invalid(
+                file,
+                key,
+                "random sampling draws from [from, to]: drop `steps`/`step`",
+            ));
+        }
+        return Ok(if ints {
+            AxisValues::Integer(lo as i64, hi as i64)
+        } else {
+            AxisValues::Real(lo, hi)
+        });
+    }
+    if ints {
+        return integer_grid(file, key, a, lo as i64, hi as i64);
+    }
+    float_grid(file, key, a, lo, hi)
+}
+
+/// Grid of integers from `lo` to `hi` by `step` (default 1).
+fn integer_grid(
+    file: &str,
+    key: &str,
+    a: &AxisEntry,
+    lo: i64,
+    hi: i64,
+) -> Result<AxisValues, CampaignError> {
+    let step = match &a.step {
+        Some(Value::Integer(s)) if *s > 0 => *s,
+        Some(_) => {
+            return Err(invalid(
+                file,
+                &format!("{key}.step"),
+                "must be a positive integer",
+            ))
+        }
+        None => 1,
+    };
+    Ok(AxisValues::List(
+        (lo..=hi)
+            .step_by(step as usize)
+            .map(Value::Integer)
+            .collect(),
+    ))
+}
+
+/// Grid of floats from `lo` to `hi`: `steps` evenly spaced values, or every `step`.
+fn float_grid(
+    file: &str,
+    key: &str,
+    a: &AxisEntry,
+    lo: f64,
+    hi: f64,
+) -> Result<AxisValues, CampaignError> {
+    match (a.steps, &a.step) {
+        (Some(_), Some(_)) => Err(invalid(file, key, "give `steps` or `step`, not both")),
+        (Some(k), None) => {
+            if !(1..=1_000_000).contains(&k) {
+                return Err(invalid(
+                    file,
+                    &format!("{key}.steps"),
+                    format!("must be 1..=1000000, got {k}"),
+                ));
+            }
+            if k == 1 {
+                return Ok(AxisValues::List(vec![Value::Float(lo)]));
+            }
+            let d = (hi - lo) / (k - 1) as f64;
+            Ok(AxisValues::List(
+                (0..k)
+                    .map(|i| Value::Float(if i == k - 1 { hi } else { lo + d * i as f64 }))
+                    .collect(),
+            ))
+        }
+        (None, Some(s)) => {
+            let s = as_f64(s)
+                .filter(|s| s.is_finite() && *s > 0.0)
+                .ok_or_else(|| invalid(file, &format!("{key}.step"), "must be a number > 0"))?;
+            let count = ((hi - lo) / s + 1e-9).floor() as u64 + 1;
+            if count > 1_000_000 {
+                return Err(invalid(
+                    file,
+                    &format!("{key}.step"),
+                    format!("gives {count} values, more than 1000000"),
+                ));
+            }
+            Ok(AxisValues::List(
+                (0..count)
+                    .map(|i| Value::Float(lo + s * i as f64))
+                    .collect(),
+            ))
+        }
+        (None, None) => Err(invalid(
+            file,
+            key,
+            "a float range needs `steps` or `step` on a grid",
         )),
     }
 }
@@ -452,20 +382,19 @@ pub fn load_campaign(path: &Path) -> Result<Campaign, CampaignError> {
     parse_campaign(&text, &file, &dir, stem)
 }
 
-/// Parses campaign text; `dir` resolves a relative base path, `file` names it in messages.
-pub fn parse_campaign(
-    text: &str,
-    file: &str,
-    dir: &Path,
-    default_name: Option<String>,
-) -> Result<Campaign, CampaignError> {
-    let raw: CampaignFile = toml::from_str(text).map_err(|e| {
+/// TOML text as a table, or the parse error naming `file`.
+fn parse_toml<T: serde::de::DeserializeOwned>(text: &str, file: &str) -> Result<T, CampaignError> {
+    toml::from_str(text).map_err(|e| {
         CampaignError::Config(ConfigError::Parse {
             file: file.into(),
             message: e.to_string().trim_end().to_string(),
         })
-    })?;
-    let mut base = match &raw.base {
+    })
+}
+
+/// The base scenario: a file relative to `dir`, or the inline table.
+fn read_base(base: &Value, file: &str, dir: &Path) -> Result<Value, CampaignError> {
+    match base {
         Value::String(p) => {
             let bp: PathBuf = dir.join(p);
             let bfile = bp.display().to_string();
@@ -475,28 +404,20 @@ pub fn parse_campaign(
                     source,
                 })
             })?;
-            let v: toml::Table = toml::from_str(&btext).map_err(|e| {
-                CampaignError::Config(ConfigError::Parse {
-                    file: bfile,
-                    message: e.to_string().trim_end().to_string(),
-                })
-            })?;
-            Value::Table(v)
+            Ok(Value::Table(parse_toml::<toml::Table>(&btext, &bfile)?))
         }
-        Value::Table(t) => Value::Table(t.clone()),
-        _ => {
-            return Err(invalid(
-                file,
-                "base",
-                "must be a scenario path (relative to the campaign file) or an inline table",
-            ))
-        }
-    };
-    if let Some(set) = &raw.set {
-        merge(&mut base, &Value::Table(set.clone()));
+        Value::Table(t) => Ok(Value::Table(t.clone())),
+        _ => Err(invalid(
+            file,
+            "base",
+            "must be a scenario path (relative to the campaign file) or an inline table",
+        )),
     }
-    let c = &raw.campaign;
-    let sampling = match c.sample.as_str() {
+}
+
+/// `[campaign] sample` and `samples`.
+fn sampling(file: &str, c: &CampaignSection) -> Result<Sampling, CampaignError> {
+    match c.sample.as_str() {
         "grid" => {
             if c.samples.is_some() {
                 return Err(invalid(
@@ -505,39 +426,38 @@ pub fn parse_campaign(
                     "only read with sample = \"random\"",
                 ));
             }
-            Sampling::Grid
+            Ok(Sampling::Grid)
         }
         "random" => match c.samples {
-            Some(n) if n > 0 => Sampling::Random(n),
-            _ => {
-                return Err(invalid(
-                    file,
-                    "campaign.samples",
-                    "sample = \"random\" needs samples > 0",
-                ))
-            }
-        },
-        other => {
-            return Err(invalid(
+            Some(n) if n > 0 => Ok(Sampling::Random(n)),
+            _ => Err(invalid(
                 file,
-                "campaign.sample",
-                format!("unknown sampling `{other}`: use \"grid\" or \"random\""),
-            ))
-        }
-    };
-    if c.repeats == 0 || c.repeats > 1_000_000 {
-        return Err(invalid(
+                "campaign.samples",
+                "sample = \"random\" needs samples > 0",
+            )),
+        },
+        other => Err(invalid(
             file,
-            "campaign.repeats",
-            format!("must be 1..=1000000, got {}", c.repeats),
-        ));
+            "campaign.sample",
+            format!("unknown sampling `{other}`: use \"grid\" or \"random\""),
+        )),
     }
-    let mut axes = Vec::with_capacity(raw.axis.len());
-    for (n, a) in raw.axis.iter().enumerate() {
+}
+
+/// Every `[[axis]]`, checked against the schema on `base`.
+fn axes(
+    file: &str,
+    entries: &[AxisEntry],
+    base: &Value,
+    sampling: Sampling,
+) -> Result<Vec<Axis>, CampaignError> {
+    let mut axes = Vec::with_capacity(entries.len());
+    for (n, a) in entries.iter().enumerate() {
+        let key = format!("axis[{n}].key");
         let path = parse_path(&a.key).ok_or_else(|| {
             invalid(
                 file,
-                &format!("axis[{n}].key"),
+                &key,
                 format!(
                     "`{}` is not a dotted key like `attack.fraction` or `attack.windows[1][1]`",
                     a.key
@@ -545,55 +465,68 @@ pub fn parse_campaign(
             )
         })?;
         if axes.iter().any(|x: &Axis| x.key == a.key) {
-            return Err(invalid(
-                file,
-                &format!("axis[{n}].key"),
-                format!("`{}` is swept twice", a.key),
-            ));
+            return Err(invalid(file, &key, format!("`{}` is swept twice", a.key)));
         }
         let values = axis_values(file, n, a, sampling)?;
-        // The key must exist in the schema with that kind of value: try the first value on the
-        // base; a typo would otherwise turn every run into an error row.
-        let probe = match &values {
-            AxisValues::List(v) => v[0].clone(),
-            AxisValues::Real(lo, _) => Value::Float(*lo),
-            AxisValues::Integer(lo, _) => Value::Integer(*lo),
-        };
-        let mut trial = base.clone();
-        set_path(&mut trial, &path, probe)
-            .map_err(|r| invalid(file, &format!("axis[{n}].key"), r))?;
-        if let Err(e) = trial.try_into::<ScenarioFile>() {
-            return Err(invalid(
-                file,
-                &format!("axis[{n}].key"),
-                format!(
-                    "`{}` does not fit the scenario schema: {}",
-                    a.key,
-                    e.to_string().trim_end()
-                ),
-            ));
-        }
-        axes.push(Axis {
+        let axis = Axis {
             key: a.key.clone(),
             path,
             values,
-        });
+        };
+        check_fits(file, &key, &axis, base)?;
+        axes.push(axis);
     }
-    if let Sampling::Grid = sampling {
-        let total = axes.iter().try_fold(c.repeats, |acc, a| match &a.values {
-            AxisValues::List(v) => acc.checked_mul(v.len() as u64),
-            _ => Some(acc),
-        });
-        if total.is_none_or(|t| t > 100_000_000) {
-            return Err(invalid(
-                file,
-                "axis",
-                "the grid has more than 100000000 runs",
-            ));
-        }
+    Ok(axes)
+}
+
+/// The key must exist in the schema with that kind of value: the first value is tried on the
+/// base, since a typo would otherwise turn every run into an error row.
+fn check_fits(file: &str, key: &str, axis: &Axis, base: &Value) -> Result<(), CampaignError> {
+    let probe = match &axis.values {
+        AxisValues::List(v) => v[0].clone(),
+        AxisValues::Real(lo, _) => Value::Float(*lo),
+        AxisValues::Integer(lo, _) => Value::Integer(*lo),
+    };
+    let mut trial = base.clone();
+    set_path(&mut trial, &axis.path, probe).map_err(|r| invalid(file, key, r))?;
+    if let Err(e) = trial.try_into::<ScenarioFile>() {
+        return Err(invalid(
+            file,
+            key,
+            format!(
+                "`{}` does not fit the scenario schema: {}",
+                axis.key,
+                e.to_string().trim_end()
+            ),
+        ));
     }
-    let mut seed_keys = Vec::new();
-    for (n, k) in c.seed_keys.iter().enumerate() {
+    Ok(())
+}
+
+/// Refuses grids of more than 100000000 runs.
+fn check_grid_size(file: &str, axes: &[Axis], repeats: u64) -> Result<(), CampaignError> {
+    let total = axes.iter().try_fold(repeats, |acc, a| match &a.values {
+        AxisValues::List(v) => acc.checked_mul(v.len() as u64),
+        _ => Some(acc),
+    });
+    if total.is_none_or(|t| t > 100_000_000) {
+        return Err(invalid(
+            file,
+            "axis",
+            "the grid has more than 100000000 runs",
+        ));
+    }
+    Ok(())
+}
+
+/// `[campaign] seed_keys`, without the keys an axis sets.
+fn seed_keys(
+    file: &str,
+    keys: &[String],
+    axes: &[Axis],
+) -> Result<Vec<(String, Vec<Segment>)>, CampaignError> {
+    let mut out = Vec::new();
+    for (n, k) in keys.iter().enumerate() {
         let p = parse_path(k).ok_or_else(|| {
             invalid(
                 file,
@@ -602,15 +535,17 @@ pub fn parse_campaign(
             )
         })?;
         if !axes.iter().any(|a| a.key == *k) {
-            seed_keys.push(p);
+            out.push((k.clone(), p));
         }
     }
-    let o = raw.outcome.clone().unwrap_or(OutcomeSection {
-        threshold: None,
-        window: None,
-        frequency_bins: None,
-        fraction_bins: None,
-    });
+    Ok(out)
+}
+
+/// `[outcome]`: the convergence criterion and the map's bins.
+fn outcome(
+    file: &str,
+    o: Option<&OutcomeSection>,
+) -> Result<(Criteria, (usize, usize)), CampaignError> {
     let positive = |key: &str, v: Option<f64>, d: f64| -> Result<f64, CampaignError> {
         match v {
             None => Ok(d),
@@ -626,9 +561,43 @@ pub fn parse_campaign(
         }
     };
     let criteria = Criteria {
-        threshold: positive("outcome.threshold", o.threshold, 0.1)?,
-        window: positive("outcome.window", o.window, 5.0)?,
+        threshold: positive("outcome.threshold", o.and_then(|o| o.threshold), 0.1)?,
+        window: positive("outcome.window", o.and_then(|o| o.window), 5.0)?,
     };
+    let bins = (
+        bins("outcome.frequency_bins", o.and_then(|o| o.frequency_bins))?,
+        bins("outcome.fraction_bins", o.and_then(|o| o.fraction_bins))?,
+    );
+    Ok((criteria, bins))
+}
+
+/// Parses campaign text; `dir` resolves a relative base path, `file` names it in messages.
+pub fn parse_campaign(
+    text: &str,
+    file: &str,
+    dir: &Path,
+    default_name: Option<String>,
+) -> Result<Campaign, CampaignError> {
+    let raw: CampaignFile = parse_toml(text, file)?;
+    let mut base = read_base(&raw.base, file, dir)?;
+    if let Some(set) = &raw.set {
+        merge_table(&mut base, &Value::Table(set.clone()));
+    }
+    let c = &raw.campaign;
+    let sampling = sampling(file, c)?;
+    if c.repeats == 0 || c.repeats > 1_000_000 {
+        return Err(invalid(
+            file,
+            "campaign.repeats",
+            format!("must be 1..=1000000, got {}", c.repeats),
+        ));
+    }
+    let axes = axes(file, &raw.axis, &base, sampling)?;
+    if let Sampling::Grid = sampling {
+        check_grid_size(file, &axes, c.repeats)?;
+    }
+    let seed_keys = seed_keys(file, &c.seed_keys, &axes)?;
+    let (criteria, bins) = outcome(file, raw.outcome.as_ref())?;
     Ok(Campaign {
         name: c
             .name
@@ -643,10 +612,7 @@ pub fn parse_campaign(
         seed: c.seed,
         seed_keys,
         criteria,
-        bins: (
-            bins("outcome.frequency_bins", o.frequency_bins)?,
-            bins("outcome.fraction_bins", o.fraction_bins)?,
-        ),
+        bins,
     })
 }
 
@@ -657,7 +623,6 @@ fn splitmix(z: u64) -> u64 {
     x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     x ^ (x >> 31)
 }
-
 impl Campaign {
     /// Number of points.
     pub fn points(&self) -> u64 {
@@ -685,42 +650,8 @@ impl Campaign {
         let point = id / self.repeats;
         let repeat = id % self.repeats;
         let values = match self.sampling {
-            Sampling::Grid => {
-                // Last axis fastest, like nested loops in file order.
-                let mut rem = point;
-                let mut vals = vec![Value::Boolean(false); self.axes.len()];
-                for (n, a) in self.axes.iter().enumerate().rev() {
-                    if let AxisValues::List(v) = &a.values {
-                        let len = v.len() as u64;
-                        vals[n] = v[(rem % len) as usize].clone();
-                        rem /= len;
-                    }
-                }
-                vals
-            }
-            Sampling::Random(_) => self
-                .axes
-                .iter()
-                .enumerate()
-                .map(|(n, a)| {
-                    let h = splitmix(
-                        splitmix(self.seed ^ 0xA5A5_5A5A_0F0F_F0F0)
-                            ^ point.wrapping_mul(0x100_0000_01B3)
-                            ^ (n as u64) << 48,
-                    );
-                    let u = (h >> 11) as f64 / (1u64 << 53) as f64;
-                    match &a.values {
-                        AxisValues::List(v) => {
-                            v[((u * v.len() as f64) as usize).min(v.len() - 1)].clone()
-                        }
-                        AxisValues::Real(lo, hi) => Value::Float(lo + u * (hi - lo)),
-                        AxisValues::Integer(lo, hi) => {
-                            let span = (hi - lo + 1) as f64;
-                            Value::Integer(lo + ((u * span) as i64).min(hi - lo))
-                        }
-                    }
-                })
-                .collect(),
+            Sampling::Grid => self.grid_values(point),
+            Sampling::Random(_) => self.random_values(point),
         };
         RunSpec {
             id,
@@ -733,15 +664,77 @@ impl Campaign {
         }
     }
 
+    /// The axis values of grid point `point`: last axis fastest, like nested loops in file
+    /// order.
+    fn grid_values(&self, point: u64) -> Vec<Value> {
+        let mut rem = point;
+        let mut vals = vec![Value::Boolean(false); self.axes.len()];
+        for (n, a) in self.axes.iter().enumerate().rev() {
+            if let AxisValues::List(v) = &a.values {
+                let len = v.len() as u64;
+                vals[n] = v[(rem % len) as usize].clone();
+                rem /= len;
+            }
+        }
+        vals
+    }
+
+    /// The axis values of random point `point`, drawn from the campaign seed.
+    fn random_values(&self, point: u64) -> Vec<Value> {
+        self.axes
+            .iter()
+            .enumerate()
+            .map(|(n, a)| {
+                let h = splitmix(
+                    splitmix(self.seed ^ 0xA5A5_5A5A_0F0F_F0F0)
+                        ^ point.wrapping_mul(0x100_0000_01B3)
+                        ^ (n as u64) << 48,
+                );
+                let u = (h >> 11) as f64 / (1u64 << 53) as f64;
+                match &a.values {
+                    AxisValues::List(v) => {
+                        v[((u * v.len() as f64) as usize).min(v.len() - 1)].clone()
+                    }
+                    AxisValues::Real(lo, hi) => Value::Float(lo + u * (hi - lo)),
+                    AxisValues::Integer(lo, hi) => {
+                        let span = (hi - lo + 1) as f64;
+                        Value::Integer(lo + ((u * span) as i64).min(hi - lo))
+                    }
+                }
+            })
+            .collect()
+    }
+
+    /// The run's overrides: the repeat seed on every seed key, then the axis values.
+    fn overrides(&self, spec: &RunSpec) -> (Overrides, Overrides) {
+        let seeds = self
+            .seed_keys
+            .iter()
+            .map(|(key, path)| Override {
+                key: key.clone(),
+                path: path.clone(),
+                value: Value::Integer(spec.seed as i64),
+            })
+            .collect();
+        let axes = self
+            .axes
+            .iter()
+            .zip(&spec.values)
+            .map(|(a, x)| Override {
+                key: a.key.clone(),
+                path: a.path.clone(),
+                value: x.clone(),
+            })
+            .collect();
+        (Overrides(seeds), Overrides(axes))
+    }
+
     /// The run's scenario table: base, axis values, repeat seed.
     pub fn scenario_value(&self, spec: &RunSpec) -> Result<Value, String> {
         let mut v = self.base.clone();
-        for p in &self.seed_keys {
-            set_path(&mut v, p, Value::Integer(spec.seed as i64))?;
-        }
-        for (a, x) in self.axes.iter().zip(&spec.values) {
-            set_path(&mut v, &a.path, x.clone()).map_err(|r| format!("{}: {r}", a.key))?;
-        }
+        let (seeds, axes) = self.overrides(spec);
+        seeds.apply_to_table(&mut v).map_err(|e| e.reason)?;
+        axes.apply_to_table(&mut v).map_err(|e| e.to_string())?;
         if let Some(Value::Table(s)) = v.get_mut("scenario") {
             let name = s
                 .get("name")
@@ -771,35 +764,5 @@ impl Campaign {
             })?;
         let scn = validate(&raw, &file)?;
         Ok((raw, scn))
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn paths_parse_and_set() {
-        let p = parse_path("attack.windows[1][0]").unwrap_or_default();
-        assert_eq!(
-            p,
-            vec![
-                Segment::Key("attack".into()),
-                Segment::Key("windows".into()),
-                Segment::Index(1),
-                Segment::Index(0)
-            ]
-        );
-        assert!(parse_path("a..b").is_none());
-        assert!(parse_path("a[x]").is_none());
-        let mut v: Value = toml::from_str("[attack]\nwindows = [[0.0, 1.0], [2.0, 3.0]]")
-            .unwrap_or(Value::Boolean(false));
-        assert!(set_path(&mut v, &p, Value::Float(2.5)).is_ok());
-        assert_eq!(get_path(&v, &p), Some(&Value::Float(2.5)));
-        let bad = parse_path("attack.windows[5][0]").unwrap_or_default();
-        assert!(set_path(&mut v, &bad, Value::Float(1.0)).is_err());
-        let new = parse_path("noise.seed").unwrap_or_default();
-        assert!(set_path(&mut v, &new, Value::Integer(3)).is_ok());
-        assert_eq!(get_path(&v, &new), Some(&Value::Integer(3)));
     }
 }

@@ -5,7 +5,7 @@
 use super::report::{Fault, LatencyRecorder, ProcessReport};
 use super::stream::{read_stream, STREAM_FILE};
 use super::{ProcessArgs, SCENARIO_FILE};
-use crate::config::{load_scenario_file, validate, ConfigError, ScenarioFile};
+use crate::config::{self, ConfigError, ScenarioFile};
 use crate::core::{RunMetrics, Scenario, Strategy, Trajectory};
 use crate::ipc::{
     clean_stale_runs, cleanup_dead_nodes, monotonic_ns, new_waitset, remove_prefix_files,
@@ -72,24 +72,15 @@ pub struct EmulatorRun {
 
 /// Applies the command-line overrides to the file and validates the result.
 pub fn effective_scenario(opts: &RunOptions) -> Result<(ScenarioFile, Scenario), ConfigError> {
-    let mut raw = load_scenario_file(&opts.scenario)?;
-    let file = opts.scenario.display().to_string();
-    if let Some(s) = opts.strategy {
-        raw.controller.strategy = Some(s);
-    }
-    if let Some(hz) = opts.control_rate {
-        let old = raw.scenario.control_dt;
-        let same_beacon = raw.scenario.v2v_dt.is_none_or(|v| (v - old).abs() < 1e-12);
-        raw.scenario.control_dt = 1.0 / hz;
-        if same_beacon {
-            raw.scenario.v2v_dt = Some(1.0 / hz);
-        }
-    }
-    if let Some(hz) = opts.plant_rate {
-        raw.scenario.plant_dt = 1.0 / hz;
-    }
-    let scn = validate(&raw, &file)?;
-    Ok((raw, scn))
+    let (strategy, control_rate, plant_rate) = (opts.strategy, opts.control_rate, opts.plant_rate);
+    config::effective_scenario(
+        &opts.scenario,
+        &config::RunOverrides {
+            strategy,
+            control_rate,
+            plant_rate,
+        },
+    )
 }
 
 struct Proc {

@@ -1,0 +1,321 @@
+//! The one way to change a scenario file before validation: dotted-key overrides such as
+//! `attack.windows[1][0] = 2.5`, set on the file's TOML table and read back through the schema.
+//! Campaign axes and seed keys, `platoon run --strategy/--control-rate/--plant-rate` and the
+//! gains `platoon synth --write-scenario` writes all go through it.
+
+use super::{load_scenario_file, validate, ConfigError, ScenarioFile};
+use crate::core::scenario::{Scenario, Strategy};
+use std::path::Path;
+use thiserror::Error;
+use toml::Value;
+
+/// One step of a dotted key: a table key or an array index.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Segment {
+    /// Table key.
+    Key(String),
+    /// Array index.
+    Index(usize),
+}
+
+/// Parses a dotted key with optional indices: `attack.windows[1][0]`.
+pub fn parse_path(key: &str) -> Option<Vec<Segment>> {
+    let mut out = Vec::new();
+    for part in key.split('.') {
+        let (name, mut rest) = match part.find('[') {
+            Some(i) => (&part[..i], &part[i..]),
+            None => (part, ""),
+        };
+        if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
+            return None;
+        }
+        out.push(Segment::Key(name.to_string()));
+        while !rest.is_empty() {
+            let close = rest.find(']')?;
+            if !rest.starts_with('[') {
+                return None;
+            }
+            out.push(Segment::Index(rest[1..close].parse().ok()?));
+            rest = &rest[close + 1..];
+        }
+    }
+    (!out.is_empty()).then_some(out)
+}
+
+/// Sets `path` in `root` to `v`, creating missing tables; indices must exist.
+pub fn set_path(root: &mut Value, path: &[Segment], v: Value) -> Result<(), String> {
+    let mut cur = root;
+    for (n, seg) in path.iter().enumerate() {
+        let last = n + 1 == path.len();
+        match seg {
+            Segment::Key(k) => {
+                let Value::Table(t) = cur else {
+                    return Err(format!("`{k}` is inside something that is not a table"));
+                };
+                if last {
+                    t.insert(k.clone(), v);
+                    return Ok(());
+                }
+                cur = t
+                    .entry(k.clone())
+                    .or_insert_with(|| Value::Table(toml::Table::new()));
+            }
+            Segment::Index(i) => {
+                let Value::Array(a) = cur else {
+                    return Err(format!("[{i}] indexes something that is not an array"));
+                };
+                let len = a.len();
+                let Some(slot) = a.get_mut(*i) else {
+                    return Err(format!("index {i} is out of range (the array has {len})"));
+                };
+                if last {
+                    *slot = v;
+                    return Ok(());
+                }
+                cur = slot;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Reads `path` in `root`, if present.
+pub fn get_path<'a>(root: &'a Value, path: &[Segment]) -> Option<&'a Value> {
+    let mut cur = root;
+    for seg in path {
+        cur = match (seg, cur) {
+            (Segment::Key(k), Value::Table(t)) => t.get(k)?,
+            (Segment::Index(i), Value::Array(a)) => a.get(*i)?,
+            _ => return None,
+        };
+    }
+    Some(cur)
+}
+
+/// Deep merge of a partial scenario: tables merge key by key, anything else replaces.
+pub fn merge_table(into: &mut Value, from: &Value) {
+    match (into, from) {
+        (Value::Table(a), Value::Table(b)) => {
+            for (k, v) in b {
+                match a.get_mut(k) {
+                    Some(slot) => merge_table(slot, v),
+                    None => {
+                        a.insert(k.clone(), v.clone());
+                    }
+                }
+            }
+        }
+        (slot, v) => *slot = v.clone(),
+    }
+}
+
+/// An override that cannot be applied: its key and why.
+#[derive(Debug, Clone, PartialEq, Error)]
+#[error("{key}: {reason}")]
+pub struct OverrideError {
+    /// Dotted key.
+    pub key: String,
+    /// What is wrong.
+    pub reason: String,
+}
+
+impl OverrideError {
+    /// The same failure as an invalid key of scenario file `file`.
+    pub fn in_file(self, file: &str) -> ConfigError {
+        ConfigError::Invalid {
+            file: file.into(),
+            key: self.key,
+            reason: self.reason,
+        }
+    }
+}
+
+/// One dotted key and the value it sets.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Override {
+    /// The key as written (messages).
+    pub key: String,
+    /// Its segments.
+    pub path: Vec<Segment>,
+    /// The value it sets.
+    pub value: Value,
+}
+
+/// Overrides in the order they are applied (a later one wins on the same key).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Overrides(pub Vec<Override>);
+
+impl Overrides {
+    /// Adds `key = value`; fails when `key` is not a dotted key.
+    pub fn set(&mut self, key: &str, value: Value) -> Result<(), OverrideError> {
+        let path = parse_path(key).ok_or_else(|| OverrideError {
+            key: key.into(),
+            reason: "not a dotted key like `attack.fraction` or `attack.windows[1][1]`".into(),
+        })?;
+        self.0.push(Override {
+            key: key.into(),
+            path,
+            value,
+        });
+        Ok(())
+    }
+
+    /// Adds `key = value` for a key of plain table names (no indices), known to be well formed.
+    fn set_table_key(&mut self, key: &str, value: Value) {
+        self.0.push(Override {
+            key: key.into(),
+            path: key.split('.').map(|k| Segment::Key(k.into())).collect(),
+            value,
+        });
+    }
+
+    /// Sets every override in the TOML table `root` (the raw scenario, possibly partial).
+    pub fn apply_to_table(&self, root: &mut Value) -> Result<(), OverrideError> {
+        for o in &self.0 {
+            set_path(root, &o.path, o.value.clone()).map_err(|reason| OverrideError {
+                key: o.key.clone(),
+                reason,
+            })?;
+        }
+        Ok(())
+    }
+
+    /// `raw` with every override set, read back through the schema.
+    pub fn apply(&self, raw: &ScenarioFile) -> Result<ScenarioFile, OverrideError> {
+        if self.0.is_empty() {
+            return Ok(raw.clone());
+        }
+        let failed = |reason: String| OverrideError {
+            key: self
+                .0
+                .iter()
+                .map(|o| o.key.as_str())
+                .collect::<Vec<_>>()
+                .join(", "),
+            reason,
+        };
+        let mut table = Value::try_from(raw).map_err(|e| failed(e.to_string()))?;
+        self.apply_to_table(&mut table)?;
+        table
+            .try_into()
+            .map_err(|e: toml::de::Error| failed(e.to_string().trim_end().to_string()))
+    }
+}
+
+/// `platoon run`'s command-line overrides of the scenario file.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RunOverrides {
+    /// `controller.strategy`.
+    pub strategy: Option<Strategy>,
+    /// Control rate (Hz): `scenario.control_dt = 1 / rate`.
+    pub control_rate: Option<f64>,
+    /// Plant rate (Hz): `scenario.plant_dt = 1 / rate`.
+    pub plant_rate: Option<f64>,
+}
+
+impl RunOverrides {
+    /// As dotted-key overrides of `raw`; a new control rate moves the beacon period with it
+    /// when the two were equal.
+    pub fn overrides(&self, raw: &ScenarioFile) -> Overrides {
+        let mut out = Overrides::default();
+        if let Some(s) = self.strategy {
+            out.set_table_key("controller.strategy", Value::String(s.name().into()));
+        }
+        if let Some(hz) = self.control_rate {
+            let old = raw.scenario.control_dt;
+            let same_beacon = raw.scenario.v2v_dt.is_none_or(|v| (v - old).abs() < 1e-12);
+            out.set_table_key("scenario.control_dt", Value::Float(1.0 / hz));
+            if same_beacon {
+                out.set_table_key("scenario.v2v_dt", Value::Float(1.0 / hz));
+            }
+        }
+        if let Some(hz) = self.plant_rate {
+            out.set_table_key("scenario.plant_dt", Value::Float(1.0 / hz));
+        }
+        out
+    }
+}
+
+/// Reads `scenario`, applies `platoon run`'s overrides and validates the result.
+pub fn effective_scenario(
+    scenario: &Path,
+    run: &RunOverrides,
+) -> Result<(ScenarioFile, Scenario), ConfigError> {
+    let file = scenario.display().to_string();
+    let raw = load_scenario_file(scenario)?;
+    let raw = run
+        .overrides(&raw)
+        .apply(&raw)
+        .map_err(|e| e.in_file(&file))?;
+    let scn = validate(&raw, &file)?;
+    Ok((raw, scn))
+}
+
+/// The `gains.K` and `gains.G` overrides of synthesised gains; `g` has one column per measured
+/// output (written as G's flat column for one output, else as its 3 rows).
+pub fn gain_overrides(k: &[f64; 3], g: &[[f64; 3]]) -> Overrides {
+    let floats = |xs: &mut dyn Iterator<Item = f64>| Value::Array(xs.map(Value::Float).collect());
+    let g_value = if g.len() == 1 {
+        floats(&mut g[0].iter().copied())
+    } else {
+        Value::Array(
+            (0..3)
+                .map(|i| floats(&mut g.iter().map(|col| col[i])))
+                .collect(),
+        )
+    };
+    let mut out = Overrides::default();
+    out.set_table_key("gains.K", floats(&mut k.iter().copied()));
+    out.set_table_key("gains.G", g_value);
+    out
+}
+
+/// Puts synthesised gains into `raw` (see [`gain_overrides`]).
+pub fn set_gains(
+    raw: &mut ScenarioFile,
+    k: &[f64; 3],
+    g: &[[f64; 3]],
+) -> Result<(), OverrideError> {
+    *raw = gain_overrides(k, g).apply(raw)?;
+    Ok(())
+}
+
+/// The text of `raw` as a scenario file named `file`, checked to validate so it loads again.
+pub fn scenario_text(raw: &ScenarioFile, file: &str) -> Result<String, ConfigError> {
+    let text = toml::to_string(raw).map_err(|e| ConfigError::Encode {
+        file: file.into(),
+        message: e.to_string(),
+    })?;
+    validate(raw, file)?;
+    Ok(text)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paths_parse_and_set() {
+        let p = parse_path("attack.windows[1][0]").unwrap_or_default();
+        assert_eq!(
+            p,
+            vec![
+                Segment::Key("attack".into()),
+                Segment::Key("windows".into()),
+                Segment::Index(1),
+                Segment::Index(0)
+            ]
+        );
+        assert!(parse_path("a..b").is_none());
+        assert!(parse_path("a[x]").is_none());
+        let mut v: Value = toml::from_str("[attack]\nwindows = [[0.0, 1.0], [2.0, 3.0]]")
+            .unwrap_or(Value::Boolean(false));
+        assert!(set_path(&mut v, &p, Value::Float(2.5)).is_ok());
+        assert_eq!(get_path(&v, &p), Some(&Value::Float(2.5)));
+        let bad = parse_path("attack.windows[5][0]").unwrap_or_default();
+        assert!(set_path(&mut v, &bad, Value::Float(1.0)).is_err());
+        let new = parse_path("noise.seed").unwrap_or_default();
+        assert!(set_path(&mut v, &new, Value::Integer(3)).is_ok());
+        assert_eq!(get_path(&v, &new), Some(&Value::Integer(3)));
+    }
+}
