@@ -1,15 +1,19 @@
 //! DoS attack campaigns: sweeps of scenario keys run in bulk, each run reduced to an outcome
 //! row, and the campaign reduced to a summary and a (frequency, fraction) tolerance map checked
-//! against the certified boundary. The CLI (`platoon campaign`) drives the runs.
+//! against the certified boundary. `runner` runs them; the CLI (`platoon campaign`) drives it.
 
 pub mod outcome;
 pub mod report;
 pub mod results;
+pub mod runner;
 pub mod spec;
 
 pub use outcome::{simulate_outcome, trajectory_outcome, Criteria, Outcome, Tracker};
-pub use report::{load_certificates, render_map, summarise, CampaignSummary, Certificate};
+pub use report::{
+    load_certificates, render_map, summarise, CampaignSummary, CampaignTiming, Certificate,
+};
 pub use results::{read_results, Results, RowWriter, RunResult};
+pub use runner::{Engine, Plan, Progress, Selection};
 pub use spec::{load_campaign, parse_campaign, Campaign, RunSpec};
 
 use crate::config::ConfigError;
@@ -48,6 +52,18 @@ pub enum CampaignError {
         /// OS error.
         source: std::io::Error,
     },
+    /// The output folder cannot be created.
+    #[error("creating {}", path.display())]
+    CreateFolder {
+        /// Folder.
+        path: PathBuf,
+        /// OS error.
+        source: std::io::Error,
+    },
+    /// An output folder that does not fit the request (results without --resume, another
+    /// campaign or engine, nothing to merge).
+    #[error("{0}")]
+    Folder(String),
     /// Writing a report failed.
     #[error(transparent)]
     Output(#[from] OutputError),

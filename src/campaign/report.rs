@@ -180,7 +180,7 @@ pub struct StrategySummary {
 
 /// Wall-clock figures of one invocation.
 #[derive(Debug, Clone, Copy, Serialize, PartialEq)]
-pub struct Timing {
+pub struct CampaignTiming {
     /// Runs done by this invocation.
     pub runs: usize,
     /// Elapsed seconds.
@@ -192,6 +192,23 @@ pub struct Timing {
     pub cpu_s: f64,
     /// Worker threads.
     pub jobs: usize,
+}
+
+impl CampaignTiming {
+    /// Figures of `runs` runs in `wall_s` seconds (`runs_per_s` is 0 when no time passed).
+    pub fn new(runs: usize, wall_s: f64, cpu_s: f64, jobs: usize) -> Self {
+        Self {
+            runs,
+            wall_s,
+            runs_per_s: if wall_s > 0.0 {
+                runs as f64 / wall_s
+            } else {
+                0.0
+            },
+            cpu_s,
+            jobs,
+        }
+    }
 }
 
 /// `summary.json` of a campaign.
@@ -215,7 +232,7 @@ pub struct CampaignSummary {
     /// Per strategy, keyed `strategy` (or `strategy@topology` when several topologies ran).
     pub strategies: BTreeMap<String, StrategySummary>,
     /// This invocation's timing (merge: the inputs' sum).
-    pub timing: Option<Timing>,
+    pub timing: Option<CampaignTiming>,
 }
 
 /// The parsed columns the summary needs, per row.
@@ -325,7 +342,7 @@ pub fn summarise(
     criteria: Criteria,
     bins: (usize, usize),
     certificates: &[Certificate],
-    timing: Option<Timing>,
+    timing: Option<CampaignTiming>,
 ) -> Result<CampaignSummary, CampaignError> {
     let all = rows(res)?;
     let mut counts = Counts {
