@@ -124,16 +124,11 @@ pub fn run(cmd: CampaignCmd) -> Result<()> {
         jobs,
         engine.name()
     );
-    let mut last = Instant::now() - Duration::from_secs(1);
-    let mut on_row = |p: Progress| {
-        if last.elapsed() >= Duration::from_millis(250) || p.done == p.total {
-            last = Instant::now();
-            progress(p.done, p.total, p.not_ok, p.elapsed);
-        }
-    };
+    let mut on_row = progress_printer();
+    let todo = &plan.todo;
     let executed = runner::execute(
         &campaign,
-        &plan.todo,
+        todo,
         jobs,
         engine,
         out,
@@ -151,8 +146,20 @@ pub fn run(cmd: CampaignCmd) -> Result<()> {
     Ok(())
 }
 
-fn progress(done: usize, total: usize, errors: usize, elapsed: Duration) {
-    let secs = elapsed.as_secs_f64();
+/// The progress bar, redrawn at most every 250 ms and at the last run.
+fn progress_printer() -> impl FnMut(Progress) {
+    let mut last = Instant::now() - Duration::from_secs(1);
+    move |p| {
+        if last.elapsed() >= Duration::from_millis(250) || p.done == p.total {
+            last = Instant::now();
+            progress(p);
+        }
+    }
+}
+
+fn progress(p: Progress) {
+    let (done, total, errors) = (p.done, p.total, p.not_ok);
+    let secs = p.elapsed.as_secs_f64();
     let rate = if secs > 0.0 { done as f64 / secs } else { 0.0 };
     let eta = if rate > 0.0 {
         (total - done) as f64 / rate

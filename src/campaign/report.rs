@@ -331,6 +331,87 @@ fn bin_of(edges: &[f64], x: f64) -> Option<usize> {
         .or((x <= edges[n]).then_some(n - 1))
 }
 
+/// Counts over every row.
+fn counts(all: &[Row]) -> Counts {
+    let mut counts = Counts {
+        runs: all.len(),
+        ..Counts::default()
+    };
+    for r in all {
+        match r.status {
+            "ok" => counts.ok += 1,
+            "diverged" => counts.diverged += 1,
+            "invalid" => counts.invalid += 1,
+            _ => counts.failed += 1,
+        }
+        counts.converged += usize::from(r.converged);
+        counts.collisions += usize::from(r.collision);
+    }
+    counts
+}
+
+/// Empirical (and certified) tolerance in every frequency bin of `fedges` that holds runs.
+fn tolerance(mine: &[&Row], fedges: &[f64], cert: Option<&Certificate>) -> Vec<ToleranceBin> {
+    let mut tolerance = Vec::new();
+    for b in 0..fedges.len() - 1 {
+        let inb: Vec<&&Row> = mine
+            .iter()
+            .filter(|r| bin_of(fedges, r.frequency) == Some(b))
+            .collect();
+        if inb.is_empty() {
+            continue;
+        }
+        let first_fail = inb
+            .iter()
+            .filter(|r| !r.converged)
+            .map(|r| r.fraction)
+            .fold(None, |m: Option<f64>, f| Some(m.map_or(f, |m| m.min(f))));
+        let tol = inb
+            .iter()
+            .filter(|r| r.converged && first_fail.is_none_or(|ff| r.fraction < ff))
+            .map(|r| r.fraction)
+            .fold(None, |m: Option<f64>, f| Some(m.map_or(f, |m| m.max(f))));
+        let centre = 0.5 * (fedges[b] + fedges[b + 1]);
+        let certified = cert.and_then(|c| c.f_max(centre));
+        tolerance.push(ToleranceBin {
+            frequency: [fedges[b], fedges[b + 1]],
+            runs: inb.len(),
+            failures: inb.iter().filter(|r| !r.converged).count(),
+            max_tolerated_fraction: tol,
+            first_failure_fraction: first_fail,
+            censored: first_fail.is_none(),
+            certified_fraction: certified,
+            conservatism: match (tol, certified) {
+                (Some(t), Some(c)) if c > 0.0 => Some(t / c),
+                _ => None,
+            },
+        });
+    }
+    tolerance
+}
+
+/// The runs inside `c`'s certified region and those among them that did not converge.
+fn soundness(mine: &[&Row], c: &Certificate) -> Soundness {
+    let inside: Vec<&&Row> = mine
+        .iter()
+        .filter(|r| c.covers(r.frequency, r.fraction))
+        .collect();
+    // The certificate bounds the decay of the tracking error; a collision is a
+    // transient-amplitude event it does not speak about, so it is counted apart.
+    let bad: Vec<u64> = inside
+        .iter()
+        .filter(|r| !r.error_converged)
+        .map(|r| r.id)
+        .collect();
+    Soundness {
+        certificate: c.file.clone(),
+        inside: inside.len(),
+        inside_collisions: inside.iter().filter(|r| r.collision).count(),
+        inside_not_converged: bad.len(),
+        violations: bad.into_iter().take(20).collect(),
+    }
+}
+
 /// Computes the summary of a whole results table.
 #[allow(clippy::too_many_arguments)]
 pub fn summarise(
@@ -345,99 +426,32 @@ pub fn summarise(
     timing: Option<CampaignTiming>,
 ) -> Result<CampaignSummary, CampaignError> {
     let all = rows(res)?;
-    let mut counts = Counts {
-        runs: all.len(),
-        ..Counts::default()
-    };
-    for r in &all {
-        match r.status {
-            "ok" => counts.ok += 1,
-            "diverged" => counts.diverged += 1,
-            "invalid" => counts.invalid += 1,
-            _ => counts.failed += 1,
-        }
-        counts.converged += usize::from(r.converged);
-        counts.collisions += usize::from(r.collision);
-    }
     let ran = ran_rows(&all);
     let fmax = max_finite(ran.iter().map(|r| r.frequency));
     let fedges = edges(fmax, bins.0);
     let mut strategies = BTreeMap::new();
     let mut soundness_total: Option<usize> = None;
     for (name, strategy, topology) in groups(&ran) {
-        let mine: Vec<&&Row> = ran
+        let mine: Vec<&Row> = ran
             .iter()
             .filter(|r| r.strategy == strategy && r.topology == topology)
+            .copied()
             .collect();
         let cert = certificates.iter().find(|c| c.applies(strategy, topology));
-        let mut tolerance = Vec::new();
-        for b in 0..bins.0 {
-            let inb: Vec<&&&Row> = mine
-                .iter()
-                .filter(|r| bin_of(&fedges, r.frequency) == Some(b))
-                .collect();
-            if inb.is_empty() {
-                continue;
-            }
-            let first_fail = inb
-                .iter()
-                .filter(|r| !r.converged)
-                .map(|r| r.fraction)
-                .fold(None, |m: Option<f64>, f| Some(m.map_or(f, |m| m.min(f))));
-            let tol = inb
-                .iter()
-                .filter(|r| r.converged && first_fail.is_none_or(|ff| r.fraction < ff))
-                .map(|r| r.fraction)
-                .fold(None, |m: Option<f64>, f| Some(m.map_or(f, |m| m.max(f))));
-            let centre = 0.5 * (fedges[b] + fedges[b + 1]);
-            let certified = cert.and_then(|c| c.f_max(centre));
-            tolerance.push(ToleranceBin {
-                frequency: [fedges[b], fedges[b + 1]],
-                runs: inb.len(),
-                failures: inb.iter().filter(|r| !r.converged).count(),
-                max_tolerated_fraction: tol,
-                first_failure_fraction: first_fail,
-                censored: first_fail.is_none(),
-                certified_fraction: certified,
-                conservatism: match (tol, certified) {
-                    (Some(t), Some(c)) if c > 0.0 => Some(t / c),
-                    _ => None,
-                },
-            });
+        let soundness = cert.map(|c| soundness(&mine, c));
+        if let Some(s) = &soundness {
+            *soundness_total.get_or_insert(0) += s.inside_not_converged;
         }
-        let soundness = cert.map(|c| {
-            let inside: Vec<&&&Row> = mine
-                .iter()
-                .filter(|r| c.covers(r.frequency, r.fraction))
-                .collect();
-            // The certificate bounds the decay of the tracking error; a collision is a
-            // transient-amplitude event it does not speak about, so it is counted apart.
-            let bad: Vec<u64> = inside
-                .iter()
-                .filter(|r| !r.error_converged)
-                .map(|r| r.id)
-                .collect();
-            *soundness_total.get_or_insert(0) += bad.len();
-            Soundness {
-                certificate: c.file.clone(),
-                inside: inside.len(),
-                inside_collisions: inside.iter().filter(|r| r.collision).count(),
-                inside_not_converged: bad.len(),
-                violations: bad.into_iter().take(20).collect(),
-            }
-        });
-        strategies.insert(
-            name,
-            StrategySummary {
-                strategy: strategy.into(),
-                topology: topology.into(),
-                runs: mine.len(),
-                converged: mine.iter().filter(|r| r.converged).count(),
-                collisions: mine.iter().filter(|r| r.collision).count(),
-                tolerance,
-                soundness,
-            },
-        );
+        let summary = StrategySummary {
+            strategy: strategy.into(),
+            topology: topology.into(),
+            runs: mine.len(),
+            converged: mine.iter().filter(|r| r.converged).count(),
+            collisions: mine.iter().filter(|r| r.collision).count(),
+            tolerance: tolerance(&mine, &fedges, cert),
+            soundness,
+        };
+        strategies.insert(name, summary);
     }
     Ok(CampaignSummary {
         campaign: campaign.into(),
@@ -445,7 +459,7 @@ pub fn summarise(
         engine: engine.into(),
         planned_runs,
         criteria,
-        counts,
+        counts: counts(&all),
         soundness_count: soundness_total,
         strategies,
         timing,
