@@ -3,7 +3,7 @@
 
 use super::outcome::Criteria;
 use super::CampaignError;
-pub use crate::config::overrides::{get_path, Segment};
+pub use crate::config::overrides::Segment;
 use crate::config::overrides::{merge_table, parse_path, set_path, Override, Overrides};
 use crate::config::{validate, ConfigError, ScenarioFile};
 use crate::core::Scenario;

@@ -293,6 +293,7 @@ pub fn scenario_text(raw: &ScenarioFile, file: &str) -> Result<String, ConfigErr
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::ObserverGainEntry;
 
     #[test]
     fn paths_parse_and_set() {
@@ -317,5 +318,62 @@ mod tests {
         let new = parse_path("noise.seed").unwrap_or_default();
         assert!(set_path(&mut v, &new, Value::Integer(3)).is_ok());
         assert_eq!(get_path(&v, &new), Some(&Value::Integer(3)));
+    }
+
+    const THESIS: &str = "[scenario]\nduration = 1.0\ncontrol_dt = 0.02\n[platoon]\nfollowers = 2\ngap = 5.0\n[noise]\nseed = 3\n";
+
+    fn thesis() -> ScenarioFile {
+        super::super::parse_scenario_file(THESIS, "t.toml").unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    #[test]
+    fn overrides_set_keys_and_keep_the_rest() {
+        let raw = thesis();
+        let same = Overrides::default()
+            .apply(&raw)
+            .map(|r| toml::to_string(&r).ok());
+        assert_eq!(same, Ok(toml::to_string(&raw).ok()));
+        let mut o = Overrides::default();
+        assert!(o.set("noise.sensor_std", Value::Float(0.5)).is_ok());
+        assert!(o.set("noise..x", Value::Float(0.5)).is_err());
+        let changed = o.apply(&raw).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(changed.noise.sensor_std, Some(0.5));
+        assert_eq!(changed.noise.seed, Some(3));
+        let mut bad = Overrides::default();
+        assert!(bad.set("platoon.gap[0]", Value::Float(1.0)).is_ok());
+        let e = bad.apply(&raw).err().map(|e| e.key);
+        assert_eq!(e.as_deref(), Some("platoon.gap[0]"));
+    }
+
+    #[test]
+    fn run_overrides_move_the_beacon_with_the_control_rate() {
+        let raw = thesis();
+        let run = RunOverrides {
+            strategy: Some(Strategy::Hold),
+            control_rate: Some(50.0),
+            plant_rate: Some(500.0),
+        };
+        let r = run
+            .overrides(&raw)
+            .apply(&raw)
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(r.controller.strategy, Some(Strategy::Hold));
+        assert_eq!(r.scenario.control_dt, 0.02);
+        assert_eq!(r.scenario.v2v_dt, Some(0.02));
+        assert_eq!(r.scenario.plant_dt, 0.002);
+    }
+
+    #[test]
+    fn gains_are_written_as_a_column_or_as_rows() {
+        let mut raw = thesis();
+        let k = [-1.0, -2.0, -3.0];
+        assert!(set_gains(&mut raw, &k, &[[1.0, 2.0, 3.0]]).is_ok());
+        assert_eq!(raw.gains.k, Some(k.to_vec()));
+        assert!(
+            matches!(&raw.gains.g, Some(ObserverGainEntry::Column(c)) if c == &[1.0, 2.0, 3.0])
+        );
+        assert!(set_gains(&mut raw, &k, &[[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]).is_ok());
+        let rows = vec![vec![1.0, 4.0], vec![2.0, 5.0], vec![3.0, 6.0]];
+        assert!(matches!(&raw.gains.g, Some(ObserverGainEntry::Matrix(m)) if m == &rows));
     }
 }
