@@ -1,5 +1,9 @@
 //! Scenario files (TOML, DESIGN section 7): the one schema, its defaults and its validation.
 //! Every error names the file, the key and what is wrong.
+//!
+//! `schema` is the file as written; `sections`, `topology`, `attack` and `emulator` check it
+//! section by section (with the primitives of `checks`); `overrides` changes it before
+//! validation.
 
 mod attack;
 mod checks;
