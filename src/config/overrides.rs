@@ -214,6 +214,19 @@ pub struct RunOverrides {
 }
 
 impl RunOverrides {
+    /// The overrides of `--strategy`, `--control-rate` and `--plant-rate`.
+    pub fn new(
+        strategy: Option<Strategy>,
+        control_rate: Option<f64>,
+        plant_rate: Option<f64>,
+    ) -> Self {
+        Self {
+            strategy,
+            control_rate,
+            plant_rate,
+        }
+    }
+
     /// As dotted-key overrides of `raw`; a new control rate moves the beacon period with it
     /// when the two were equal.
     pub fn overrides(&self, raw: &ScenarioFile) -> Overrides {

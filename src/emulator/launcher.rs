@@ -72,15 +72,8 @@ pub struct EmulatorRun {
 
 /// Applies the command-line overrides to the file and validates the result.
 pub fn effective_scenario(opts: &RunOptions) -> Result<(ScenarioFile, Scenario), ConfigError> {
-    let (strategy, control_rate, plant_rate) = (opts.strategy, opts.control_rate, opts.plant_rate);
-    config::effective_scenario(
-        &opts.scenario,
-        &config::RunOverrides {
-            strategy,
-            control_rate,
-            plant_rate,
-        },
-    )
+    let overrides = config::RunOverrides::new(opts.strategy, opts.control_rate, opts.plant_rate);
+    config::effective_scenario(&opts.scenario, &overrides)
 }
 
 struct Proc {
