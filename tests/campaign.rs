@@ -520,6 +520,42 @@ values = [0.8]
     }
 }
 
+/// An unstable gain diverges: both engines record the run as `diverged`, in the same words
+/// and with the same outcome figures (the rows up to the divergence).
+#[test]
+fn emulated_and_simulated_divergence_are_recorded_alike() {
+    let dir = TempDir::new("diverge");
+    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_no_attack.toml");
+    let file = dir.path("diverge.toml");
+    std::fs::write(
+        &file,
+        format!(
+            r#"base = "{}"
+[set.scenario]
+duration = 8.0
+[set.gains]
+K = [50.0, 50.0, 50.0]
+[[axis]]
+key = "controller.strategy"
+values = ["observer"]
+"#,
+            base.display()
+        ),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let (sim, emu) = (dir.path("sim"), dir.path("emu"));
+    ok(&platoon(&["campaign", &file, "--out", &sim]));
+    ok(&platoon(&["campaign", &file, "--out", &emu, "--emulate"]));
+    let (a, b) = (
+        rows(&format!("{sim}/results.csv")),
+        rows(&format!("{emu}/results.csv")),
+    );
+    assert_eq!(a.len(), 1);
+    assert!(a[0].contains(",diverged,"), "{}", a[0]);
+    assert!(a[0].contains("the closed loop diverged"), "{}", a[0]);
+    assert_eq!(a, b, "simulator and emulator rows differ");
+}
+
 #[test]
 fn bad_campaigns_exit_with_code_2() {
     let dir = TempDir::new("bad");

@@ -131,7 +131,7 @@ pub struct StrategySummary {
 
 /// Wall-clock figures of one invocation.
 #[derive(Debug, Clone, Copy, Serialize, PartialEq)]
-pub struct Timing {
+pub struct CampaignTiming {
     /// Runs done by this invocation.
     pub runs: usize,
     /// Elapsed seconds.
@@ -143,6 +143,23 @@ pub struct Timing {
     pub cpu_s: f64,
     /// Worker threads.
     pub jobs: usize,
+}
+
+impl CampaignTiming {
+    /// Figures of `runs` runs in `wall_s` seconds (`runs_per_s` is 0 when no time passed).
+    pub fn new(runs: usize, wall_s: f64, cpu_s: f64, jobs: usize) -> Self {
+        Self {
+            runs,
+            wall_s,
+            runs_per_s: if wall_s > 0.0 {
+                runs as f64 / wall_s
+            } else {
+                0.0
+            },
+            cpu_s,
+            jobs,
+        }
+    }
 }
 
 /// `summary.json` of a campaign.
@@ -166,7 +183,7 @@ pub struct CampaignSummary {
     /// Per strategy, keyed `strategy` (or `strategy@topology` when several topologies ran).
     pub strategies: BTreeMap<String, StrategySummary>,
     /// This invocation's timing (merge: the inputs' sum).
-    pub timing: Option<Timing>,
+    pub timing: Option<CampaignTiming>,
 }
 
 /// The parsed columns the summary needs, per row.
@@ -265,6 +282,87 @@ fn bin_of(edges: &[f64], x: f64) -> Option<usize> {
         .or((x <= edges[n]).then_some(n - 1))
 }
 
+/// Counts over every row.
+fn counts(all: &[Row]) -> Counts {
+    let mut counts = Counts {
+        runs: all.len(),
+        ..Counts::default()
+    };
+    for r in all {
+        match r.status {
+            "ok" => counts.ok += 1,
+            "diverged" => counts.diverged += 1,
+            "invalid" => counts.invalid += 1,
+            _ => counts.failed += 1,
+        }
+        counts.converged += usize::from(r.converged);
+        counts.collisions += usize::from(r.collision);
+    }
+    counts
+}
+
+/// Empirical (and certified) tolerance in every frequency bin of `fedges` that holds runs.
+fn tolerance(mine: &[&Row], fedges: &[f64], cert: Option<&CertificateFile>) -> Vec<ToleranceBin> {
+    let mut tolerance = Vec::new();
+    for b in 0..fedges.len() - 1 {
+        let inb: Vec<&&Row> = mine
+            .iter()
+            .filter(|r| bin_of(fedges, r.frequency) == Some(b))
+            .collect();
+        if inb.is_empty() {
+            continue;
+        }
+        let first_fail = inb
+            .iter()
+            .filter(|r| !r.converged)
+            .map(|r| r.fraction)
+            .fold(None, |m: Option<f64>, f| Some(m.map_or(f, |m| m.min(f))));
+        let tol = inb
+            .iter()
+            .filter(|r| r.converged && first_fail.is_none_or(|ff| r.fraction < ff))
+            .map(|r| r.fraction)
+            .fold(None, |m: Option<f64>, f| Some(m.map_or(f, |m| m.max(f))));
+        let centre = 0.5 * (fedges[b] + fedges[b + 1]);
+        let certified = cert.and_then(|c| c.f_max(centre));
+        tolerance.push(ToleranceBin {
+            frequency: [fedges[b], fedges[b + 1]],
+            runs: inb.len(),
+            failures: inb.iter().filter(|r| !r.converged).count(),
+            max_tolerated_fraction: tol,
+            first_failure_fraction: first_fail,
+            censored: first_fail.is_none(),
+            certified_fraction: certified,
+            conservatism: match (tol, certified) {
+                (Some(t), Some(c)) if c > 0.0 => Some(t / c),
+                _ => None,
+            },
+        });
+    }
+    tolerance
+}
+
+/// The runs inside `c`'s certified region and those among them that did not converge.
+fn soundness(mine: &[&Row], c: &CertificateFile) -> Soundness {
+    let inside: Vec<&&Row> = mine
+        .iter()
+        .filter(|r| c.covers(r.frequency, r.fraction))
+        .collect();
+    // The certificate bounds the decay of the tracking error; a collision is a
+    // transient-amplitude event it does not speak about, so it is counted apart.
+    let bad: Vec<u64> = inside
+        .iter()
+        .filter(|r| !r.error_converged)
+        .map(|r| r.id)
+        .collect();
+    Soundness {
+        certificate: c.file.clone(),
+        inside: inside.len(),
+        inside_collisions: inside.iter().filter(|r| r.collision).count(),
+        inside_not_converged: bad.len(),
+        violations: bad.into_iter().take(20).collect(),
+    }
+}
+
 /// Computes the summary of a whole results table.
 #[allow(clippy::too_many_arguments)]
 pub fn summarise(
@@ -276,102 +374,35 @@ pub fn summarise(
     criteria: Criteria,
     bins: (usize, usize),
     certificates: &[CertificateFile],
-    timing: Option<Timing>,
+    timing: Option<CampaignTiming>,
 ) -> Result<CampaignSummary, CampaignError> {
     let all = rows(res)?;
-    let mut counts = Counts {
-        runs: all.len(),
-        ..Counts::default()
-    };
-    for r in &all {
-        match r.status {
-            "ok" => counts.ok += 1,
-            "diverged" => counts.diverged += 1,
-            "invalid" => counts.invalid += 1,
-            _ => counts.failed += 1,
-        }
-        counts.converged += usize::from(r.converged);
-        counts.collisions += usize::from(r.collision);
-    }
     let ran = ran_rows(&all);
     let fmax = max_finite(ran.iter().map(|r| r.frequency));
     let fedges = edges(fmax, bins.0);
     let mut strategies = BTreeMap::new();
     let mut soundness_total: Option<usize> = None;
     for (name, strategy, topology) in groups(&ran) {
-        let mine: Vec<&&Row> = ran
+        let mine: Vec<&Row> = ran
             .iter()
             .filter(|r| r.strategy == strategy && r.topology == topology)
+            .copied()
             .collect();
         let cert = certificates.iter().find(|c| c.applies(strategy, topology));
-        let mut tolerance = Vec::new();
-        for b in 0..bins.0 {
-            let inb: Vec<&&&Row> = mine
-                .iter()
-                .filter(|r| bin_of(&fedges, r.frequency) == Some(b))
-                .collect();
-            if inb.is_empty() {
-                continue;
-            }
-            let first_fail = inb
-                .iter()
-                .filter(|r| !r.converged)
-                .map(|r| r.fraction)
-                .fold(None, |m: Option<f64>, f| Some(m.map_or(f, |m| m.min(f))));
-            let tol = inb
-                .iter()
-                .filter(|r| r.converged && first_fail.is_none_or(|ff| r.fraction < ff))
-                .map(|r| r.fraction)
-                .fold(None, |m: Option<f64>, f| Some(m.map_or(f, |m| m.max(f))));
-            let centre = 0.5 * (fedges[b] + fedges[b + 1]);
-            let certified = cert.and_then(|c| c.f_max(centre));
-            tolerance.push(ToleranceBin {
-                frequency: [fedges[b], fedges[b + 1]],
-                runs: inb.len(),
-                failures: inb.iter().filter(|r| !r.converged).count(),
-                max_tolerated_fraction: tol,
-                first_failure_fraction: first_fail,
-                censored: first_fail.is_none(),
-                certified_fraction: certified,
-                conservatism: match (tol, certified) {
-                    (Some(t), Some(c)) if c > 0.0 => Some(t / c),
-                    _ => None,
-                },
-            });
+        let soundness = cert.map(|c| soundness(&mine, c));
+        if let Some(s) = &soundness {
+            *soundness_total.get_or_insert(0) += s.inside_not_converged;
         }
-        let soundness = cert.map(|c| {
-            let inside: Vec<&&&Row> = mine
-                .iter()
-                .filter(|r| c.covers(r.frequency, r.fraction))
-                .collect();
-            // The certificate bounds the decay of the tracking error; a collision is a
-            // transient-amplitude event it does not speak about, so it is counted apart.
-            let bad: Vec<u64> = inside
-                .iter()
-                .filter(|r| !r.error_converged)
-                .map(|r| r.id)
-                .collect();
-            *soundness_total.get_or_insert(0) += bad.len();
-            Soundness {
-                certificate: c.file.clone(),
-                inside: inside.len(),
-                inside_collisions: inside.iter().filter(|r| r.collision).count(),
-                inside_not_converged: bad.len(),
-                violations: bad.into_iter().take(20).collect(),
-            }
-        });
-        strategies.insert(
-            name,
-            StrategySummary {
-                strategy: strategy.into(),
-                topology: topology.into(),
-                runs: mine.len(),
-                converged: mine.iter().filter(|r| r.converged).count(),
-                collisions: mine.iter().filter(|r| r.collision).count(),
-                tolerance,
-                soundness,
-            },
-        );
+        let summary = StrategySummary {
+            strategy: strategy.into(),
+            topology: topology.into(),
+            runs: mine.len(),
+            converged: mine.iter().filter(|r| r.converged).count(),
+            collisions: mine.iter().filter(|r| r.collision).count(),
+            tolerance: tolerance(&mine, &fedges, cert),
+            soundness,
+        };
+        strategies.insert(name, summary);
     }
     Ok(CampaignSummary {
         campaign: campaign.into(),
@@ -379,7 +410,7 @@ pub fn summarise(
         engine: engine.into(),
         planned_runs,
         criteria,
-        counts,
+        counts: counts(&all),
         soundness_count: soundness_total,
         strategies,
         timing,

@@ -470,9 +470,11 @@ impl<'a> PlantLoop<'a> {
         Ok(())
     }
 
-    /// After step k: whether a state became non-finite (noted in the report for the launcher).
+    /// After step k: whether a state became non-finite, or a follower answered step k with a
+    /// non-finite input (noted in the report for the launcher).
     fn diverged(&mut self, k: u64) -> Result<bool, EmulatorError> {
-        let Some(vehicle) = self.plant.first_non_finite() else {
+        let states = self.plant.first_non_finite();
+        let Some(vehicle) = [states, self.ledger.non_finite].into_iter().flatten().min() else {
             return Ok(false);
         };
         self.flush_stream()?;
@@ -586,6 +588,9 @@ struct CommandLedger {
     stale: u64,
     /// Commands that failed validation.
     invalid: u64,
+    /// Lowest follower id whose answer to the current step was not finite: its controller
+    /// diverged (in the simulator that input makes its state non-finite at the next step).
+    non_finite: Option<usize>,
 }
 
 impl CommandLedger {
@@ -596,6 +601,7 @@ impl CommandLedger {
             control_loop: LatencyRecorder::new(),
             stale: 0,
             invalid: 0,
+            non_finite: None,
         }
     }
 
@@ -616,6 +622,13 @@ impl CommandLedger {
         for (i, rx) in commands.iter().enumerate() {
             while let Some(c) = rx.receive()? {
                 if lost[i] {
+                    continue;
+                }
+                if c.vehicle as usize == i + 1 && c.step == k && !c.u.is_finite() {
+                    // An answer, but the closed loop diverged: the run ends as in the
+                    // simulator, instead of holding the last input and carrying on.
+                    self.non_finite = Some(self.non_finite.map_or(i + 1, |v| v.min(i + 1)));
+                    self.got[i] = true;
                     continue;
                 }
                 if c.vehicle as usize != i + 1 || !c.u.is_finite() {

@@ -187,12 +187,6 @@ impl ProcessReport {
     }
 }
 
-/// CPU time (user + system) of the calling process in microseconds (the campaign's reader
-/// too; it is [`crate::ipc::own_cpu_us`]).
-pub fn process_cpu_us() -> u64 {
-    crate::ipc::own_cpu_us()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
