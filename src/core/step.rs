@@ -93,7 +93,10 @@ impl Network {
         send_step: u64,
         mut on_link: impl FnMut(Link, bool) -> Result<(), E>,
     ) -> Result<(), E> {
-        for &to in self.receivers.get(sender).into_iter().flatten() {
+        let Some(receivers) = self.receivers.get(sender) else {
+            return Ok(());
+        };
+        for &to in receivers {
             let link = Link { from: sender, to };
             on_link(link, gate.passes(link, send_step))?;
         }
