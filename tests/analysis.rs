@@ -116,7 +116,7 @@ fn reduction_changes_no_trajectory() {
         assert!(red.dim() < model.layout.dim, "{s:?}: nothing reduced");
         assert!(red.per_vehicle, "{s:?}: blocks by vehicle");
         let traj = simulate_trajectory(&scn).unwrap_or_else(|e| panic!("{e}"));
-        // From cut 2 on the two-mode model is exact (DESIGN section 3's initial packets).
+        // From cut 2 on the two-mode model is exact (the initial packets of docs/step-order.md).
         let mut st = CoreState::new(&scn);
         for _ in 0..2 {
             st.deliver_scheduled();
@@ -309,7 +309,7 @@ fn single_full_p_holds_on_the_reduced_matrices() {
             // Full P adds nothing for block lower-triangular pairs: restricted, it certifies
             // each diagonal block pair at the same rates (the last block by its principal
             // submatrix, the first through the leading block of P^-1), which is all the
-            // cascade needs (README, "The cascade").
+            // cascade needs (docs/analysis.md, "The cascade").
             let blocks = red.block_ranges();
             assert_eq!(blocks.len(), 2);
             let sub = |m: &DMatrix<f64>, r: &std::ops::Range<usize>| {
@@ -536,7 +536,7 @@ fn certificates_bound_v_along_simulated_runs() {
 /// The thesis platoon (6 followers, leader cruising) under long random DoS inside each
 /// strategy's certified region, 80 s: V stays under the certificate's bound at every step and
 /// ends far below where it started. (Campaign runs judge convergence at a fixed time instead,
-/// which slow decay near the boundary can miss: README, "Attack campaigns".)
+/// which slow decay near the boundary can miss: docs/analysis.md, "What a certificate promises".)
 #[test]
 fn thesis_platoon_v_bound_under_long_random_dos() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");

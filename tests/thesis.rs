@@ -1,4 +1,4 @@
-//! The thesis's Chapter 3 claims and the step order of DESIGN section 3, checked on the
+//! The thesis's Chapter 3 claims and the step order of docs/step-order.md, checked on the
 //! offline simulator.
 
 use nalgebra::{Matrix3, Vector3};

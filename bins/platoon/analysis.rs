@@ -1,5 +1,5 @@
 //! `platoon synth` and `platoon analyze`: gain synthesis and the DoS-tolerance certificate
-//! (DESIGN section 5) as command-line shells over `platoon_emu::analysis`.
+//! (docs/analysis.md) as command-line shells over `platoon_emu::analysis`.
 
 use anyhow::{Context, Result};
 use platoon_emu::analysis::certificate::{
@@ -230,7 +230,7 @@ fn sign_check_json(scn: &Scenario) -> Result<serde_json::Value> {
             positive real part); with B = +1/tau (the physical engine lag) K = [-2.7386, -5.3068, \
             -2.7725] stabilises every block. Its observer gain as printed makes A - G C unstable; \
             the negated G is stable. So the printed B and G both carry a sign slip; this tool uses \
-            B = +1/tau and G = [1.2247, 2.6814, 1.3229] (DESIGN section 3). The readings below give \
+            B = +1/tau and G = [1.2247, 2.6814, 1.3229] (docs/model.md, section 'Where the thesis slips'). The readings below give \
             the eigenvalues under both signs.",
         "thesis_gains": thesis,
         "scenario_gains": own,

@@ -1,4 +1,4 @@
-//! Gain synthesis and DoS-tolerance analysis (DESIGN section 5): the thesis's (3.38) synthesis
+//! Gain synthesis and DoS-tolerance analysis (docs/analysis.md): the thesis's (3.38) synthesis
 //! stated soundly, the mode matrices taken from the simulator, the switched-system certificate
 //! and the co-design of gains by certified tolerance. The numerics underneath are the
 //! domain-free [`crate::lmi`] (LMIs over clarabel) and [`crate::linalg`].

@@ -1,4 +1,4 @@
-//! Mode matrices of the control step, taken from the simulator itself (DESIGN section 5).
+//! Mode matrices of the control step, taken from the simulator itself (docs/analysis.md).
 //!
 //! With the leader cruising, noise off, no saturation and unlimited radar range, one control
 //! step of the core is an affine map of the stacked state in error coordinates relative to the
@@ -332,7 +332,7 @@ impl CoreState {
         self.platoon.deliver(&mut self.gate);
     }
 
-    /// Control step k: sensors, every follower's step, plant integration (DESIGN section 3).
+    /// Control step k: sensors, every follower's step, plant integration (docs/step-order.md).
     pub fn control_step(&mut self, beacon: bool) -> StepOutput {
         let k = self.k;
         let states = self.platoon.plant.followers.clone();
@@ -987,7 +987,7 @@ mod tests {
     #[test]
     fn thesis_platoon_reduces_to_the_expected_sizes() {
         // Zero: tracking error + observer per vehicle; hold adds the held input; observer the
-        // radar observer (the sizes an independent construction found, NOTES-clarabel.md).
+        // radar observer (the sizes an independent construction found, docs/benchmarks.md).
         for (s, dim) in [
             (Strategy::Zero, 36),
             (Strategy::Hold, 42),

@@ -1,4 +1,4 @@
-//! Scenario files (TOML, DESIGN section 7): the one schema, its defaults and its validation.
+//! Scenario files (TOML, docs/formats.md): the one schema, its defaults and its validation.
 //! Every error names the file, the key and what is wrong.
 //!
 //! `schema` is the file as written; `sections`, `topology`, `attack` and `emulator` check it

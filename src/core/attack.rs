@@ -1,4 +1,4 @@
-//! DoS schedules: half-open windows `[start, end)` and the links they hit (DESIGN sections 3, 7).
+//! DoS schedules: half-open windows `[start, end)` and the links they hit (docs/step-order.md, docs/formats.md).
 
 use super::model::TIME_TOLERANCE;
 use super::rng::{mix, unit, SplitMix64};

@@ -1,5 +1,5 @@
 //! Estimators run by a follower: its own-state observer, neighbour estimates from V2V packets,
-//! and the radar-fed predecessor observer (DESIGN sections 3 and 4).
+//! and the radar-fed predecessor observer (docs/model.md).
 
 use super::model::{constant_acceleration, Discrete};
 use nalgebra::{Matrix3, Vector3};

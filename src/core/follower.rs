@@ -1,4 +1,4 @@
-//! The per-follower part of the control step (DESIGN section 3, step 2): what one vehicle
+//! The per-follower part of the control step (docs/step-order.md, step 2): what one vehicle
 //! controller process runs, and what the offline simulator runs for every follower.
 
 use super::estimation::{
@@ -61,7 +61,7 @@ pub struct Follower {
 }
 
 impl Follower {
-    /// Controller of follower `id` at step 0, holding the initial packets of DESIGN section 3.
+    /// Controller of follower `id` at step 0, holding the initial packets of docs/step-order.md.
     pub fn new(scn: &Scenario, id: usize) -> Self {
         let t = scn.timing.control_dt;
         let neighbours = initial_neighbours(scn, id);
@@ -114,7 +114,7 @@ impl Follower {
         n.age(k) <= self.fresh_age
     }
 
-    /// Runs control step `k` with this step's sensor reading (DESIGN section 3, 2a-2f).
+    /// Runs control step `k` with this step's sensor reading (docs/step-order.md, steps 2a-2f).
     pub fn step(&mut self, k: u64, reading: &SensorReading) -> FollowerOutput {
         let xhat = self
             .observer

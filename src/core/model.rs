@@ -1,4 +1,4 @@
-//! Vehicle and leader dynamics (DESIGN section 1) and their exact zero-order-hold discretisation.
+//! Vehicle and leader dynamics (docs/model.md) and their exact zero-order-hold discretisation.
 
 use nalgebra::{Matrix3, Matrix4, Vector3};
 

@@ -1,4 +1,4 @@
-//! The plant part of the control step (DESIGN section 3, steps 1 and 4): true vehicle states,
+//! The plant part of the control step (docs/step-order.md, steps 1 and 4): true vehicle states,
 //! sensors, and exact integration over the control period. What the plant process runs.
 
 use super::estimation::V2vMessage;

@@ -6,7 +6,7 @@ use super::topology::{Topology, TopologyKind};
 use nalgebra::{Matrix3, RowVector3, Vector3};
 use serde::{Deserialize, Serialize};
 
-/// What a follower does while any of its V2V links is stale (DESIGN section 4).
+/// What a follower does while any of its V2V links is stale (docs/model.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Hash)]
 #[serde(rename_all = "lowercase")]
 pub enum Strategy {
@@ -82,7 +82,7 @@ impl Timing {
     }
 }
 
-/// Radar-fed predecessor observer gain `L = [[l1,0],[0,l4],[0,l6]]` (DESIGN section 4).
+/// Radar-fed predecessor observer gain `L = [[l1,0],[0,l4],[0,l6]]` (docs/model.md).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RadarGain {
     /// Position correction from the range.

@@ -1,4 +1,4 @@
-//! Communication topology (DESIGN section 2): who hears whom over V2V, and `H = L + diag(a_i0)`.
+//! Communication topology (docs/model.md): who hears whom over V2V, and `H = L + diag(a_i0)`.
 
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};

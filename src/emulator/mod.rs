@@ -1,4 +1,4 @@
-//! The multi-process real-time emulator (DESIGN section 6): thin process shells around the
+//! The multi-process real-time emulator (docs/protocols.md): thin process shells around the
 //! core's step function, talking over iceoryx2 shared memory.
 //!
 //! - `plant`: true dynamics at the plant rate, sensor samples, commands, the leader's beacon;

@@ -1,4 +1,4 @@
-//! The run folder (DESIGN section 7): `trajectory.csv`, `summary.json`, `spacing.svg`,
+//! The run folder (docs/formats.md): `trajectory.csv`, `summary.json`, `spacing.svg`,
 //! `velocity.svg`. One writer for the offline simulator and the emulator.
 
 pub mod emulated;

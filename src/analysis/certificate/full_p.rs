@@ -43,7 +43,7 @@ pub struct FullPConfig {
 impl Default for FullPConfig {
     fn default() -> Self {
         Self {
-            // The first is the point measured with cvxpy (NOTES-clarabel.md); the others ask less.
+            // The first is the point measured with cvxpy (docs/benchmarks.md, "Cross-check with cvxpy and Clarabel"); the others ask less.
             targets: vec![(0.45, -1.51), (0.45, -1.0), (0.3, 0.0)],
             bisection_steps: 2,
             // Every target in both structures and the bisection: never cut by default.

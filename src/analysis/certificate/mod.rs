@@ -1,4 +1,4 @@
-//! Switched-system DoS-tolerance certificate (DESIGN section 5, the thesis's Theorem II.1 stated
+//! Switched-system DoS-tolerance certificate (docs/analysis.md, the thesis's Theorem II.1 stated
 //! soundly) on the reduced mode matrices of [`crate::analysis::modes`].
 //!
 //! A certificate is `P_s, P_a > 0`, rates `gs`, `ga` (1/s, rates of the quadratic forms) and
@@ -25,7 +25,7 @@
 //! `ln V(t) - ln V(0) <= -gs t + (gs + ga) |attacked| + 2 ln(mu) n_windows` and
 //! `(gs + ga) |attacked| <= (gs + ga) f t + |gs + ga| Delta* n_windows`. Hence exponential
 //! convergence whenever `-gs (1 - f) + ga f + (2 ln mu + |gs + ga| Delta*) F < 0`.
-//! DESIGN writes `(gs + ga) Delta*`; with `gs + ga < 0` that term would reward misalignment,
+//! A signed `(gs + ga) Delta*` would, with `gs + ga < 0`, reward misalignment,
 //! which is not a valid bound (windows can also be shorter on the grid), hence `|gs + ga|`.
 //! The condition is affine in f, so `f_max(F)` (every fraction in [0, f_max) admissible) is
 //! `(gs - cF) / (gs + ga)` clipped to [0, 1] when `gs + ga > 0`, and 1 (if `gs > cF`) or 0
