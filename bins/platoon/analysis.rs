@@ -114,16 +114,7 @@ fn co_design(
         return Err(UserError(format!("--frequency = {frequency} must be positive")).into());
     }
     let file = scenario.display().to_string();
-    // Each candidate is the scenario file with the point's gains and radar poles.
-    let candidate = |g: &synthesis::Gains, rp: [f64; 3]| {
-        let mut point = overrides::gain_overrides(&g.k, &g.g);
-        let poles = toml::Value::Array(rp.iter().map(|&p| toml::Value::Float(p)).collect());
-        point
-            .set("controller.radar_poles", poles)
-            .and_then(|()| point.apply(raw))
-            .map_err(|e| e.in_file(&file))
-            .and_then(|cand| validate(&cand, &file).map(|s| (s, cand)))
-    };
+    let candidate = |g: &synthesis::Gains, rp| codesign::file_candidate(raw, &file, g, rp);
     let progress = |p: &CoDesignPoint| print_point(p, frequency);
     let design = match codesign::co_design(scn, frequency, candidate, progress) {
         Ok(d) => d,

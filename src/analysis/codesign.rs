@@ -12,7 +12,7 @@ use thiserror::Error;
 use super::certificate::{self, CertificateConfig};
 use super::modes::{self, ModesError};
 use super::synthesis::{self, Gains, SynthesisConfig};
-use crate::config::ConfigError;
+use crate::config::{overrides, validate, ConfigError, ScenarioFile};
 use crate::core::{Scenario, Strategy};
 
 /// |K| bounds of the grid.
@@ -178,6 +178,23 @@ fn knobs() -> impl Iterator<Item = (f64, f64, Option<f64>)> {
                 .map(move |&alpha| (kb, gb, alpha))
         })
     })
+}
+
+/// The candidate of a grid point as a scenario file: `raw` (named `file` in errors) with the
+/// point's gains and radar poles set through the one override mechanism, and validated.
+pub fn file_candidate(
+    raw: &ScenarioFile,
+    file: &str,
+    gains: &Gains,
+    radar_poles: [f64; 3],
+) -> Result<(Scenario, ScenarioFile), ConfigError> {
+    let mut point = overrides::gain_overrides(&gains.k, &gains.g);
+    let poles = radar_poles.iter().map(|&p| toml::Value::Float(p)).collect();
+    point
+        .set("controller.radar_poles", toml::Value::Array(poles))
+        .and_then(|()| point.apply(raw))
+        .map_err(|e| e.in_file(file))
+        .and_then(|cand| validate(&cand, file).map(|s| (s, cand)))
 }
 
 /// Runs the co-design grid on `scn` at onset frequency `frequency` (> 0). `candidate` turns a
