@@ -58,6 +58,19 @@ fn kill9(pid: i32) {
     }
 }
 
+/// Stops `pid` for `pause` (SIGSTOP), then lets it go on (SIGCONT): a debugger or a VM stall.
+fn pause(pid: i32, pause: Duration) {
+    // SAFETY: plain kill(2) on a process this test started (through the launcher).
+    unsafe {
+        libc::kill(pid, libc::SIGSTOP);
+    }
+    std::thread::sleep(pause);
+    // SAFETY: as above.
+    unsafe {
+        libc::kill(pid, libc::SIGCONT);
+    }
+}
+
 fn alive(pid: i32) -> bool {
     // A zombie still has /proc/<pid>; its state is Z.
     std::fs::read_to_string(format!("/proc/{pid}/stat"))
@@ -123,6 +136,27 @@ fn killed_vehicle_brakes_and_its_neighbours_degrade() {
     let v3 = at(k + 5, "3");
     assert!(v3[5].parse::<f64>().unwrap_or(0.0) < 0.0, "{v3:?}");
     assert_eq!(at(k + 5, "4")[7], "1");
+    assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
+}
+
+/// A pause is lateness, not a loss: a vehicle, the gate and the plant, each stopped for 50 ms
+/// (SIGSTOP, SIGCONT) in one real-time run, and the run still completes with exit 0, every
+/// row written and no fault declared.
+#[test]
+fn paused_processes_resume_and_the_run_completes() {
+    let g = RunGuard::new("pause");
+    let scn = short_scenario(&g.out, "no_attack", 6.0);
+    let child = launch(&g, &scn, &["--speed", "2"]);
+    let pids = pids_after(&g, 100);
+    for (process, rows) in [("vehicle-3", 200), ("gate", 300), ("plant", 400)] {
+        pids_after(&g, rows);
+        pause(pids[process], Duration::from_millis(50));
+    }
+    let (code, stderr) = finish(child);
+    assert_eq!(code, Some(0), "{stderr}");
+    assert_eq!(rows(&g).len(), 601 * 6, "the run goes on to the end");
+    let s = json(&g.out.join("run/summary.json"));
+    assert_eq!(s["emulator"]["faults"], serde_json::json!([]), "{stderr}");
     assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
 }
 

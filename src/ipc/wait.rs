@@ -331,10 +331,10 @@ fn wait_blocking(
         }
         *deadline_ns = None;
     }
-    wake.terminate = matches!(
-        result,
-        WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-    );
+    // Only SIGINT/SIGTERM end a process. An interrupt (EINTR: SIGCONT after a stop, a
+    // debugger or strace attaching, SIGCHLD) is a wake-up with nothing to do: the caller
+    // waits again, and a pending termination request is reported by that next wait.
+    wake.terminate = matches!(result, WaitSetRunResult::TerminationRequest);
     Ok(wake)
 }
 
