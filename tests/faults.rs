@@ -139,25 +139,38 @@ fn killed_vehicle_brakes_and_its_neighbours_degrade() {
     assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
 }
 
-/// A pause is lateness, not a loss: a vehicle, the gate and the plant, each stopped for 50 ms
-/// (SIGSTOP, SIGCONT) in one real-time run, and the run still completes with exit 0, every
-/// row written and no fault declared.
-#[test]
-fn paused_processes_resume_and_the_run_completes() {
-    let g = RunGuard::new("pause");
+/// A pause is lateness, not a loss: a vehicle, the gate and the plant, each stopped for
+/// `pause_for` (SIGSTOP, SIGCONT) in one real-time run, and the run still completes with exit
+/// 0, every row written and no fault declared; a long pause shows up as deadline misses.
+fn paused_processes_resume(tag: &str, pause_for: Duration, misses: bool) {
+    let g = RunGuard::new(tag);
     let scn = short_scenario(&g.out, "no_attack", 6.0);
     let child = launch(&g, &scn, &["--speed", "2"]);
     let pids = pids_after(&g, 100);
     for (process, rows) in [("vehicle-3", 200), ("gate", 300), ("plant", 400)] {
         pids_after(&g, rows);
-        pause(pids[process], Duration::from_millis(50));
+        pause(pids[process], pause_for);
     }
     let (code, stderr) = finish(child);
     assert_eq!(code, Some(0), "{stderr}");
     assert_eq!(rows(&g).len(), 601 * 6, "the run goes on to the end");
     let s = json(&g.out.join("run/summary.json"));
     assert_eq!(s["emulator"]["faults"], serde_json::json!([]), "{stderr}");
+    if misses {
+        let counted = s["deadline_misses"].as_u64().unwrap_or(0);
+        assert!(counted > 0, "a 1 s pause must miss deadlines: {counted}");
+    }
     assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
+}
+
+#[test]
+fn processes_paused_50ms_resume_and_the_run_completes() {
+    paused_processes_resume("pause50ms", Duration::from_millis(50), false);
+}
+
+#[test]
+fn processes_paused_1s_resume_and_the_run_completes() {
+    paused_processes_resume("pause1s", Duration::from_secs(1), true);
 }
 
 #[test]
