@@ -3,7 +3,7 @@
 
 use anyhow::{Context, Result};
 use platoon_emu::analysis::certificate::{
-    self, Analysis, CertificateConfig, FullPConfig, REPORT_FREQUENCIES,
+    self, Analysis, AnalysisError, CertificateConfig, REPORT_FREQUENCIES,
 };
 use platoon_emu::analysis::codesign::{self, CoDesignError, CoDesignPoint};
 use platoon_emu::analysis::modes::{self, ModesError};
@@ -13,7 +13,6 @@ use platoon_emu::core::{Scenario, Strategy};
 use platoon_emu::output::{self, plot};
 use serde_json::json;
 use std::path::Path;
-use std::time::Instant;
 
 use super::{parse_strategy, UserError};
 
@@ -180,30 +179,16 @@ fn modes_error(e: ModesError, file: &str) -> anyhow::Error {
     }
 }
 
-/// One strategy's mode matrices, certificate search and (when asked for and possible) the
-/// dense single-P attempt.
+/// One strategy's analysis, its errors in the words of the command line.
 fn analyse(scn: &Scenario, file: &str, cfg: &CertificateConfig, full_p: bool) -> Result<Analysis> {
-    let t0 = Instant::now();
-    let model = modes::extract(scn).map_err(|e| modes_error(e, file))?;
-    let reduced = modes::reduce(&model).map_err(|e| modes_error(e, file))?;
-    let extract_ms = t0.elapsed().as_secs_f64() * 1e3;
-    let mut report = certificate::search(&reduced, cfg)
-        .with_context(|| format!("certifying strategy {} of {file}", scn.strategy.name()))?;
-    // One P for both modes needs Ma Schur stable; the dense P costs minutes at n = 54, so it
-    // runs only when asked for.
-    let full_p = if full_p && report.rho_attacked < 1.0 {
-        let f = certificate::single_p_full(&reduced, cfg, &FullPConfig::default())
-            .with_context(|| format!("full-P attempt for {} of {file}", scn.strategy.name()))?;
-        certificate::merge_full_p(&mut report, &f, &cfg.frequencies);
-        Some(f)
-    } else {
-        None
-    };
-    Ok(Analysis {
-        reduced,
-        report,
-        full_p,
-        extract_ms,
+    certificate::analyse(scn, cfg, full_p).map_err(|e| match e {
+        AnalysisError::Modes(e) => modes_error(e, file),
+        AnalysisError::Search { strategy, source } => {
+            anyhow::Error::new(source).context(format!("certifying strategy {strategy} of {file}"))
+        }
+        AnalysisError::FullP { strategy, source } => {
+            anyhow::Error::new(source).context(format!("full-P attempt for {strategy} of {file}"))
+        }
     })
 }
 

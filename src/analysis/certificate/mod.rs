@@ -44,6 +44,7 @@
 //! [`lyapunov`]), [`search`] the grid search, [`full_p`] the single dense-P attempt and
 //! [`file`] the `certificate.json` schema that `platoon analyze` writes and campaigns read.
 
+pub mod analyse;
 pub mod cascade;
 pub mod config;
 mod error;
@@ -56,6 +57,7 @@ pub mod solver;
 pub mod types;
 pub mod verify;
 
+pub use analyse::{analyse, AnalysisError};
 pub use cascade::Cascade;
 pub use config::{default_frequencies, CertificateConfig, Objective};
 pub use error::CertificateError;
