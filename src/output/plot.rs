@@ -135,95 +135,57 @@ fn bounds(p: &Panel) -> (f64, f64, f64, f64) {
     (x0, x1, y0 - pad, y1 + pad)
 }
 
+/// Where data coordinates land in the plot area of the panel at `ox`.
+#[derive(Debug, Clone, Copy)]
+struct Frame {
+    ox: f64,
+    x0: f64,
+    x1: f64,
+    y0: f64,
+    y1: f64,
+}
+
+impl Frame {
+    /// Horizontal position of data x.
+    fn sx(&self, x: f64) -> f64 {
+        self.ox + ML + (x - self.x0) / (self.x1 - self.x0) * PW
+    }
+
+    /// Vertical position of data y (as drawn, i.e. after `ty` on a log axis).
+    fn sy(&self, y: f64) -> f64 {
+        MT + (1.0 - (y - self.y0) / (self.y1 - self.y0)) * PH
+    }
+
+    /// Left edge of the legend column.
+    fn legend_x(&self) -> f64 {
+        self.ox + W - MR + 10.0
+    }
+}
+
+/// Baseline of legend entry `n` (one entry per 18 px from the top of the plot area).
+fn legend_y(n: usize) -> f64 {
+    MT + 10.0 + 18.0 * n as f64
+}
+
+/// One line-chart panel at x offset `ox`: title, shading, axes, series and legend.
 fn panel_svg(out: &mut String, p: &Panel, ox: f64) {
     let (x0, x1, y0, y1) = bounds(p);
-    let (pw, ph) = (PW, PH);
-    let sx = |x: f64| ox + ML + (x - x0) / (x1 - x0) * pw;
-    let sy = |y: f64| MT + (1.0 - (y - y0) / (y1 - y0)) * ph;
+    let f = Frame { ox, x0, x1, y0, y1 };
     title(out, ox, &p.title);
-    for &(a, b) in &p.shaded {
-        let a = a.max(x0);
-        let b = b.min(x1);
-        if b > a {
-            let _ = writeln!(
-                out,
-                r##"<rect x="{:.1}" y="{MT}" width="{:.1}" height="{ph}" fill="#d62728" fill-opacity="0.12"/>"##,
-                sx(a),
-                sx(b) - sx(a)
-            );
-        }
-    }
+    dos_shading(out, p, &f);
     let _ = writeln!(
         out,
-        r##"<rect x="{:.1}" y="{MT}" width="{pw}" height="{ph}" fill="none" stroke="#333"/>"##,
+        r##"<rect x="{:.1}" y="{MT}" width="{PW}" height="{PH}" fill="none" stroke="#333"/>"##,
         ox + ML
     );
-    x_ticks(out, x0, x1, &sx, ph);
-    let ys = if p.log_y { 1.0 } else { tick_step(y1 - y0) };
-    let mut t = (y0 / ys).ceil() * ys;
-    while t <= y1 + 1e-9 * ys {
-        let _ = writeln!(
-            out,
-            r##"<line x1="{0:.1}" y1="{1:.1}" x2="{2:.1}" y2="{1:.1}" stroke="#ddd"/><text x="{3:.1}" y="{4:.1}" font-size="12" text-anchor="end">{5}</text>"##,
-            ox + ML,
-            sy(t),
-            ox + ML + pw,
-            ox + ML - 6.0,
-            sy(t) + 4.0,
-            if p.log_y {
-                fmt_tick(10f64.powf(t), 10f64.powf(t))
-            } else {
-                fmt_tick(t, ys)
-            }
-        );
-        t += ys;
-    }
-    for (y, label) in &p.hlines {
-        let y = ty(p, *y);
-        if y.is_finite() && y >= y0 && y <= y1 {
-            let _ = writeln!(
-                out,
-                r##"<line x1="{0:.1}" y1="{1:.1}" x2="{2:.1}" y2="{1:.1}" stroke="#000" stroke-dasharray="6,4"/><text x="{3:.1}" y="{4:.1}" font-size="11">{5}</text>"##,
-                ox + ML,
-                sy(y),
-                ox + ML + pw,
-                ox + ML + 4.0,
-                sy(y) - 4.0,
-                escape(label)
-            );
-        }
-    }
-    axis_labels(out, ox, pw, ph, &p.x_label, &p.y_label);
+    x_ticks(out, x0, x1, &|x| f.sx(x), PH);
+    panel_y_ticks(out, p, &f);
+    reference_lines(out, p, &f);
+    axis_labels(out, ox, PW, PH, &p.x_label, &p.y_label);
     for (n, s) in p.series.iter().enumerate() {
         let colour = COLOURS[n % COLOURS.len()];
-        let mut d = String::with_capacity(s.points.len() * 14);
-        // Thin dense series to about two points per pixel column: same picture, small file.
-        let stride = (s.points.len() / (2 * pw as usize)).max(1);
-        let mut first = true;
-        for (idx, &(x, y)) in s.points.iter().enumerate() {
-            if idx % stride != 0 && idx + 1 != s.points.len() {
-                continue;
-            }
-            let y = ty(p, y);
-            if !(x.is_finite() && y.is_finite()) {
-                first = true;
-                continue;
-            }
-            let _ = write!(
-                d,
-                "{}{:.1},{:.1} ",
-                if first { "M" } else { "L" },
-                sx(x),
-                sy(y)
-            );
-            first = false;
-        }
-        let _ = writeln!(
-            out,
-            r##"<path d="{d}" fill="none" stroke="{colour}" stroke-width="1.4"/>"##
-        );
-        let ly = MT + 10.0 + 18.0 * n as f64;
-        let lx = ox + W - MR + 10.0;
+        series_path(out, p, s, colour, &f);
+        let (lx, ly) = (f.legend_x(), legend_y(n));
         let _ = writeln!(
             out,
             r##"<line x1="{lx:.1}" y1="{ly:.1}" x2="{:.1}" y2="{ly:.1}" stroke="{colour}" stroke-width="2"/><text x="{:.1}" y="{:.1}" font-size="12">{}</text>"##,
@@ -234,8 +196,7 @@ fn panel_svg(out: &mut String, p: &Panel, ox: f64) {
         );
     }
     if !p.shaded.is_empty() {
-        let ly = MT + 10.0 + 18.0 * p.series.len() as f64;
-        let lx = ox + W - MR + 10.0;
+        let (lx, ly) = (f.legend_x(), legend_y(p.series.len()));
         let _ = writeln!(
             out,
             r##"<rect x="{lx:.1}" y="{:.1}" width="20" height="10" fill="#d62728" fill-opacity="0.2"/><text x="{:.1}" y="{:.1}" font-size="12">{}</text>"##,
@@ -245,6 +206,95 @@ fn panel_svg(out: &mut String, p: &Panel, ox: f64) {
             escape(&p.shaded_label)
         );
     }
+}
+
+/// The shaded x-intervals (DoS windows), clipped to the x range.
+fn dos_shading(out: &mut String, p: &Panel, f: &Frame) {
+    for &(a, b) in &p.shaded {
+        let a = a.max(f.x0);
+        let b = b.min(f.x1);
+        if b > a {
+            let _ = writeln!(
+                out,
+                r##"<rect x="{:.1}" y="{MT}" width="{:.1}" height="{PH}" fill="#d62728" fill-opacity="0.12"/>"##,
+                f.sx(a),
+                f.sx(b) - f.sx(a)
+            );
+        }
+    }
+}
+
+/// Horizontal grid lines with labels at the left (one per decade on a log axis).
+fn panel_y_ticks(out: &mut String, p: &Panel, f: &Frame) {
+    let (ox, y0, y1) = (f.ox, f.y0, f.y1);
+    let ys = if p.log_y { 1.0 } else { tick_step(y1 - y0) };
+    let mut t = (y0 / ys).ceil() * ys;
+    while t <= y1 + 1e-9 * ys {
+        let _ = writeln!(
+            out,
+            r##"<line x1="{0:.1}" y1="{1:.1}" x2="{2:.1}" y2="{1:.1}" stroke="#ddd"/><text x="{3:.1}" y="{4:.1}" font-size="12" text-anchor="end">{5}</text>"##,
+            ox + ML,
+            f.sy(t),
+            ox + ML + PW,
+            ox + ML - 6.0,
+            f.sy(t) + 4.0,
+            if p.log_y {
+                fmt_tick(10f64.powf(t), 10f64.powf(t))
+            } else {
+                fmt_tick(t, ys)
+            }
+        );
+        t += ys;
+    }
+}
+
+/// The dashed horizontal reference lines that fall inside the y range.
+fn reference_lines(out: &mut String, p: &Panel, f: &Frame) {
+    for (y, label) in &p.hlines {
+        let y = ty(p, *y);
+        if y.is_finite() && y >= f.y0 && y <= f.y1 {
+            let _ = writeln!(
+                out,
+                r##"<line x1="{0:.1}" y1="{1:.1}" x2="{2:.1}" y2="{1:.1}" stroke="#000" stroke-dasharray="6,4"/><text x="{3:.1}" y="{4:.1}" font-size="11">{5}</text>"##,
+                f.ox + ML,
+                f.sy(y),
+                f.ox + ML + PW,
+                f.ox + ML + 4.0,
+                f.sy(y) - 4.0,
+                escape(label)
+            );
+        }
+    }
+}
+
+/// One series as a path; a non-finite point breaks the line.
+fn series_path(out: &mut String, p: &Panel, s: &Series, colour: &str, f: &Frame) {
+    let mut d = String::with_capacity(s.points.len() * 14);
+    // Thin dense series to about two points per pixel column: same picture, small file.
+    let stride = (s.points.len() / (2 * PW as usize)).max(1);
+    let mut first = true;
+    for (idx, &(x, y)) in s.points.iter().enumerate() {
+        if idx % stride != 0 && idx + 1 != s.points.len() {
+            continue;
+        }
+        let y = ty(p, y);
+        if !(x.is_finite() && y.is_finite()) {
+            first = true;
+            continue;
+        }
+        let _ = write!(
+            d,
+            "{}{:.1},{:.1} ",
+            if first { "M" } else { "L" },
+            f.sx(x),
+            f.sy(y)
+        );
+        first = false;
+    }
+    let _ = writeln!(
+        out,
+        r##"<path d="{d}" fill="none" stroke="{colour}" stroke-width="1.4"/>"##
+    );
 }
 
 /// The x label under a panel and the rotated y label beside it.
@@ -354,26 +404,43 @@ fn ramp(v: f64) -> String {
     format!("#{:02x}{:02x}{:02x}", r as u8, g as u8, 60)
 }
 
+/// The span of a list of bin edges, (0, 1) when there is none.
+fn edge_span(edges: &[f64]) -> (f64, f64) {
+    match (edges.first(), edges.last()) {
+        (Some(&a), Some(&b)) if b > a => (a, b),
+        _ => (0.0, 1.0),
+    }
+}
+
+/// One heatmap panel at x offset `ox`; `clip` keeps its clip-path id unique in the document.
 fn heatmap_svg(out: &mut String, h: &Heatmap, ox: f64, clip: usize) {
+    let (x0, x1) = edge_span(&h.x_edges);
+    let (y0, y1) = edge_span(&h.y_edges);
+    let f = Frame { ox, x0, x1, y0, y1 };
+    title(out, ox, &h.title);
+    heatmap_cells(out, h, &f);
+    let _ = writeln!(
+        out,
+        r##"<clipPath id="hm{clip}"><rect x="{:.1}" y="{MT}" width="{PW}" height="{PH}"/></clipPath><rect x="{:.1}" y="{MT}" width="{PW}" height="{PH}" fill="none" stroke="#333"/>"##,
+        ox + ML,
+        ox + ML
+    );
+    x_ticks(out, x0, x1, &|x| f.sx(x), PH);
+    heatmap_y_ticks(out, &f);
+    axis_labels(out, ox, PW, PH, &h.x_label, &h.y_label);
+    heatmap_lines(out, h, &f, clip);
+    colour_scale(out, h, &f);
+}
+
+/// One rectangle per non-empty cell, its value as a tooltip.
+fn heatmap_cells(out: &mut String, h: &Heatmap, f: &Frame) {
     let nx = h.x_edges.len().saturating_sub(1);
     let ny = h.y_edges.len().saturating_sub(1);
-    let (x0, x1) = match (h.x_edges.first(), h.x_edges.last()) {
-        (Some(&a), Some(&b)) if b > a => (a, b),
-        _ => (0.0, 1.0),
-    };
-    let (y0, y1) = match (h.y_edges.first(), h.y_edges.last()) {
-        (Some(&a), Some(&b)) if b > a => (a, b),
-        _ => (0.0, 1.0),
-    };
-    let (pw, ph) = (PW, PH);
-    let sx = |x: f64| ox + ML + (x - x0) / (x1 - x0) * pw;
-    let sy = |y: f64| MT + (1.0 - (y - y0) / (y1 - y0)) * ph;
-    title(out, ox, &h.title);
     for yi in 0..ny {
         for xi in 0..nx {
             if let Some(Some(v)) = h.cells.get(yi * nx + xi) {
-                let (a, b) = (sx(h.x_edges[xi]), sx(h.x_edges[xi + 1]));
-                let (c, d) = (sy(h.y_edges[yi + 1]), sy(h.y_edges[yi]));
+                let (a, b) = (f.sx(h.x_edges[xi]), f.sx(h.x_edges[xi + 1]));
+                let (c, d) = (f.sy(h.y_edges[yi + 1]), f.sy(h.y_edges[yi]));
                 let _ = writeln!(
                     out,
                     r##"<rect x="{a:.1}" y="{c:.1}" width="{:.1}" height="{:.1}" fill="{}"><title>{:.2}</title></rect>"##,
@@ -385,13 +452,11 @@ fn heatmap_svg(out: &mut String, h: &Heatmap, ox: f64, clip: usize) {
             }
         }
     }
-    let _ = writeln!(
-        out,
-        r##"<clipPath id="hm{clip}"><rect x="{:.1}" y="{MT}" width="{pw}" height="{ph}"/></clipPath><rect x="{:.1}" y="{MT}" width="{pw}" height="{ph}" fill="none" stroke="#333"/>"##,
-        ox + ML,
-        ox + ML
-    );
-    x_ticks(out, x0, x1, &sx, ph);
+}
+
+/// Tick marks and labels along the left edge (no grid lines over the cells).
+fn heatmap_y_ticks(out: &mut String, f: &Frame) {
+    let (ox, y0, y1) = (f.ox, f.y0, f.y1);
     let ys = tick_step(y1 - y0);
     let mut t = (y0 / ys).ceil() * ys;
     while t <= y1 + 1e-9 * ys {
@@ -399,16 +464,20 @@ fn heatmap_svg(out: &mut String, h: &Heatmap, ox: f64, clip: usize) {
             out,
             r##"<line x1="{0:.1}" y1="{1:.1}" x2="{2:.1}" y2="{1:.1}" stroke="#333"/><text x="{3:.1}" y="{4:.1}" font-size="12" text-anchor="end">{5}</text>"##,
             ox + ML - 5.0,
-            sy(t),
+            f.sy(t),
             ox + ML,
             ox + ML - 7.0,
-            sy(t) + 4.0,
+            f.sy(t) + 4.0,
             fmt_tick(t, ys)
         );
         t += ys;
     }
-    axis_labels(out, ox, pw, ph, &h.x_label, &h.y_label);
-    let lx = ox + W - MR + 10.0;
+}
+
+/// The lines over the cells (first solid, the rest dashed), clipped to the plot area, with
+/// their legend entries.
+fn heatmap_lines(out: &mut String, h: &Heatmap, f: &Frame, clip: usize) {
+    let lx = f.legend_x();
     for (n, s) in h.lines.iter().enumerate() {
         let mut d = String::new();
         for (i, &(x, y)) in s
@@ -421,8 +490,8 @@ fn heatmap_svg(out: &mut String, h: &Heatmap, ox: f64, clip: usize) {
                 d,
                 "{}{:.1},{:.1} ",
                 if i == 0 { "M" } else { "L" },
-                sx(x),
-                sy(y)
+                f.sx(x),
+                f.sy(y)
             );
         }
         let _ = writeln!(
@@ -430,7 +499,7 @@ fn heatmap_svg(out: &mut String, h: &Heatmap, ox: f64, clip: usize) {
             r##"<path d="{d}" fill="none" stroke="#000" stroke-width="2.2" stroke-dasharray="{}" clip-path="url(#hm{clip})"/>"##,
             if n == 0 { "none" } else { "6 3" }
         );
-        let ly = MT + 10.0 + 18.0 * n as f64;
+        let ly = legend_y(n);
         let _ = writeln!(
             out,
             r##"<line x1="{lx:.1}" y1="{ly:.1}" x2="{:.1}" y2="{ly:.1}" stroke="#000" stroke-width="2"/><text x="{:.1}" y="{:.1}" font-size="11">{}</text>"##,
@@ -440,7 +509,11 @@ fn heatmap_svg(out: &mut String, h: &Heatmap, ox: f64, clip: usize) {
             escape(&s.label)
         );
     }
-    // Colour scale.
+}
+
+/// The colour scale under the line legend: five swatches from 1 (top) to 0.
+fn colour_scale(out: &mut String, h: &Heatmap, f: &Frame) {
+    let lx = f.legend_x();
     let top = MT + 18.0 * h.lines.len() as f64 + 20.0;
     let _ = writeln!(
         out,
