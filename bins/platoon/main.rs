@@ -51,43 +51,7 @@ enum Command {
         run_id: Vec<String>,
     },
     /// Multi-process emulation over iceoryx2 shared memory (real time or lockstep).
-    Run {
-        /// Scenario file (TOML).
-        scenario: PathBuf,
-        /// Output folder.
-        #[arg(long, default_value = "out/run")]
-        out: PathBuf,
-        /// Override `[controller] strategy`.
-        #[arg(long)]
-        strategy: Option<String>,
-        /// The plant waits for every command each step: output equals `platoon sim`.
-        #[arg(long)]
-        lockstep: bool,
-        /// Control rate in Hz (default from the scenario's control_dt).
-        #[arg(long)]
-        control_rate: Option<f64>,
-        /// Plant rate in Hz (default from the scenario's plant_dt).
-        #[arg(long)]
-        plant_rate: Option<f64>,
-        /// Real-time speed factor (0.5 = half speed, 2 = twice as fast).
-        #[arg(long, default_value_t = 1.0)]
-        speed: f64,
-        /// Spin instead of blocking waits (burns a core per process).
-        #[arg(long)]
-        busy_poll: bool,
-        /// Pin processes to CPUs (plant 0, gate 1, vehicles round-robin).
-        #[arg(long)]
-        pin: bool,
-        /// SCHED_FIFO priority for every process (plus mlockall).
-        #[arg(long)]
-        fifo: Option<i32>,
-        /// Run id: prefix of every shared-memory service (unique by default).
-        #[arg(long)]
-        run_id: Option<String>,
-        /// Start no process for follower I: an outside controller takes its seat.
-        #[arg(long)]
-        external: Vec<usize>,
-    },
+    Run(RunArgs),
     /// Latency benchmarks: IPC round trips, the 1 kHz emulator cycle, simulator timing.
     Bench(bench::BenchArgs),
     /// DoS attack campaign: sweep scenario keys, tolerance map, certificate check; `merge`.
@@ -131,6 +95,67 @@ enum Command {
         #[arg(long)]
         full_p: bool,
     },
+}
+
+/// The flags of `platoon run`.
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Scenario file (TOML).
+    scenario: PathBuf,
+    /// Output folder.
+    #[arg(long, default_value = "out/run")]
+    out: PathBuf,
+    /// Override `[controller] strategy`.
+    #[arg(long)]
+    strategy: Option<String>,
+    /// The plant waits for every command each step: output equals `platoon sim`.
+    #[arg(long)]
+    lockstep: bool,
+    /// Control rate in Hz (default from the scenario's control_dt).
+    #[arg(long)]
+    control_rate: Option<f64>,
+    /// Plant rate in Hz (default from the scenario's plant_dt).
+    #[arg(long)]
+    plant_rate: Option<f64>,
+    /// Real-time speed factor (0.5 = half speed, 2 = twice as fast).
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
+    /// Spin instead of blocking waits (burns a core per process).
+    #[arg(long)]
+    busy_poll: bool,
+    /// Pin processes to CPUs (plant 0, gate 1, vehicles round-robin).
+    #[arg(long)]
+    pin: bool,
+    /// SCHED_FIFO priority for every process (plus mlockall).
+    #[arg(long)]
+    fifo: Option<i32>,
+    /// Run id: prefix of every shared-memory service (unique by default).
+    #[arg(long)]
+    run_id: Option<String>,
+    /// Start no process for follower I: an outside controller takes its seat.
+    #[arg(long)]
+    external: Vec<usize>,
+}
+
+impl RunArgs {
+    /// The launcher's options (a bad `--strategy` is a `UserError`).
+    fn into_options(self) -> Result<RunOptions> {
+        Ok(RunOptions {
+            scenario: self.scenario,
+            out: self.out,
+            strategy: self.strategy.as_deref().map(parse_strategy).transpose()?,
+            lockstep: self.lockstep,
+            control_rate: self.control_rate,
+            plant_rate: self.plant_rate,
+            speed: self.speed,
+            busy_poll: self.busy_poll,
+            pin: self.pin,
+            fifo: self.fifo,
+            run_id: self.run_id,
+            external: self.external,
+            progress: true,
+        })
+    }
 }
 
 /// Input the user must fix: exit code 2.
@@ -298,8 +323,12 @@ fn cmd_run(opts: &RunOptions) -> Result<()> {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    let result = match cli.command {
+    exit_code(dispatch(Cli::parse().command))
+}
+
+/// Runs one subcommand.
+fn dispatch(command: Command) -> Result<()> {
+    match command {
         Command::Sim {
             scenario,
             out,
@@ -307,37 +336,7 @@ fn main() -> ExitCode {
             compare,
         } => cmd_sim(&scenario, &out, strategy, compare),
         Command::Clean { run_id } => cmd_clean(&run_id),
-        Command::Run {
-            scenario,
-            out,
-            strategy,
-            lockstep,
-            control_rate,
-            plant_rate,
-            speed,
-            busy_poll,
-            pin,
-            fifo,
-            run_id,
-            external,
-        } => (|| {
-            let opts = RunOptions {
-                scenario,
-                out,
-                strategy: strategy.as_deref().map(parse_strategy).transpose()?,
-                lockstep,
-                control_rate,
-                plant_rate,
-                speed,
-                busy_poll,
-                pin,
-                fifo,
-                run_id,
-                external,
-                progress: true,
-            };
-            cmd_run(&opts)
-        })(),
+        Command::Run(args) => cmd_run(&args.into_options()?),
         Command::Bench(args) => bench::run(args),
         Command::Campaign(c) => campaign::run(c),
         Command::Synth {
@@ -363,7 +362,12 @@ fn main() -> ExitCode {
             out,
             full_p,
         } => analysis::cmd_analyze(&scenario, strategy.as_deref(), &out, full_p),
-    };
+    }
+}
+
+/// Prints the error chain; exit code 2 for input the user must fix (flags, scenario, overrides),
+/// 1 for everything else.
+fn exit_code(result: Result<()>) -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
