@@ -180,6 +180,38 @@ fn allowed_cpus() -> Vec<usize> {
 pub fn bench(opts: &IpcOptions, command: &str) -> Result<BenchReport, BenchError> {
     let cpus = allowed_cpus();
     let all = variants(cpus.len());
+    let chosen = chosen_variants(&all, opts)?;
+    let mut env = Environment::begin();
+    let rounds = ROUNDS.min(opts.samples).max(1);
+    let acc = measure_rounds(&chosen, &cpus, rounds, opts)?;
+    let entries: Vec<BenchEntry> = chosen
+        .iter()
+        .zip(acc)
+        .filter_map(|(v, s)| s.map(|s| variant_entry(v, &s)))
+        .collect();
+    env.finish();
+    let ratios = ratios(&entries);
+    let mut warnings = env.warnings();
+    if cpus.len() < 2 {
+        warnings.push("only one CPU usable: other-cpu variants skipped".into());
+    }
+    Ok(BenchReport {
+        bench: "ipc".into(),
+        command: command.into(),
+        environment: env,
+        entries,
+        ratios,
+        targets: Vec::new(),
+        warnings,
+        notes: ipc_notes(rounds, round_warmup(opts, rounds)),
+    })
+}
+
+/// The variants `--only` selects, after checking the selectors and `--samples`.
+fn chosen_variants<'a>(
+    all: &'a [Variant],
+    opts: &IpcOptions,
+) -> Result<Vec<&'a Variant>, BenchError> {
     let mut known: Vec<String> = FAMILIES.iter().map(|f| f.to_string()).collect();
     known.extend(all.iter().map(Variant::id));
     let known_ref: Vec<&str> = known.iter().map(String::as_str).collect();
@@ -187,15 +219,29 @@ pub fn bench(opts: &IpcOptions, command: &str) -> Result<BenchReport, BenchError
     if opts.samples == 0 {
         return Err(BenchError::Usage("--samples must be at least 1".into()));
     }
-    let chosen: Vec<&Variant> = all
+    Ok(all
         .iter()
         .filter(|v| selected(&opts.only, v.family, &v.id()))
-        .collect();
-    let mut env = Environment::begin();
-    // Rounds with a fresh peer each, the variants of one placement interleaved and the order
-    // reversed every other round: load drifts and the scheduler's placement of a new process
-    // then hit every variant alike, which keeps the same-run ratios fair on a busy machine.
-    let rounds = ROUNDS.min(opts.samples).max(1);
+        .collect())
+}
+
+/// Warm-up round trips per round (at least `MIN_WARMUP` unless fewer were asked for).
+fn round_warmup(opts: &IpcOptions, rounds: usize) -> usize {
+    (opts.warmup / rounds).max(MIN_WARMUP.min(opts.warmup))
+}
+
+/// Measures `chosen` in `rounds` rounds per placement; the samples of `chosen[i]` merged into
+/// slot `i` (None: never run).
+///
+/// Rounds with a fresh peer each, the variants of one placement interleaved and the order
+/// reversed every other round: load drifts and the scheduler's placement of a new process
+/// then hit every variant alike, which keeps the same-run ratios fair on a busy machine.
+fn measure_rounds(
+    chosen: &[&Variant],
+    cpus: &[usize],
+    rounds: usize,
+    opts: &IpcOptions,
+) -> Result<Vec<Option<Sampled>>, BenchError> {
     let mut acc: Vec<Option<Sampled>> = vec![None; chosen.len()];
     for placement in [Placement::Unpinned, Placement::SameCpu, Placement::OtherCpu] {
         let group: Vec<usize> = (0..chosen.len())
@@ -214,7 +260,7 @@ pub fn bench(opts: &IpcOptions, command: &str) -> Result<BenchReport, BenchError
                     } else {
                         0
                     },
-                warmup: (opts.warmup / rounds).max(MIN_WARMUP.min(opts.warmup)),
+                warmup: round_warmup(opts, rounds),
                 ..opts.clone()
             };
             let mut order = group.clone();
@@ -222,65 +268,55 @@ pub fn bench(opts: &IpcOptions, command: &str) -> Result<BenchReport, BenchError
                 order.reverse();
             }
             for i in order {
-                let v = chosen[i];
-                let s = on_thread(parent_cpu, || run_variant(v, peer_cpu, &round))?;
+                let s = on_thread(parent_cpu, || run_variant(chosen[i], peer_cpu, &round))?;
                 acc[i] = Some(match acc[i].take() {
                     None => s,
-                    Some(mut a) => {
-                        a.rtts.merge(&s.rtts);
-                        a.own_cpu_ns += s.own_cpu_ns;
-                        a.peer_cpu_ns = a.peer_cpu_ns.zip(s.peer_cpu_ns).map(|(x, y)| x + y);
-                        a
-                    }
+                    Some(a) => merged(a, &s),
                 });
             }
         }
     }
-    let mut entries = Vec::new();
-    for (v, s) in chosen.iter().zip(acc) {
-        let Some(s) = s else { continue };
-        let mut e = BenchEntry::from_recorder(v.family, v.id(), &s.rtts);
-        e.wait = Some(if v.busy { "busy" } else { "blocking" }.into());
-        e.bytes = Some(v.bytes);
-        e.config = Some(v.placement.name().into());
-        let cpu = s.own_cpu_ns + s.peer_cpu_ns.unwrap_or(0);
-        e.cpu_us_per_op = Some(cpu as f64 / 1000.0 / s.rtts.len().max(1) as f64);
-        if s.peer_cpu_ns.is_none() && !v.family.starts_with("crossbeam") {
-            e.note = Some("peer CPU time unreadable: own side only".into());
-        }
-        entries.push(e);
+    Ok(acc)
+}
+
+/// `a` with the samples and CPU times of `s` added (peer CPU only if both have it).
+fn merged(mut a: Sampled, s: &Sampled) -> Sampled {
+    a.rtts.merge(&s.rtts);
+    a.own_cpu_ns += s.own_cpu_ns;
+    a.peer_cpu_ns = a.peer_cpu_ns.zip(s.peer_cpu_ns).map(|(x, y)| x + y);
+    a
+}
+
+/// The report row of one variant.
+fn variant_entry(v: &Variant, s: &Sampled) -> BenchEntry {
+    let mut e = BenchEntry::from_recorder(v.family, v.id(), &s.rtts);
+    e.wait = Some(if v.busy { "busy" } else { "blocking" }.into());
+    e.bytes = Some(v.bytes);
+    e.config = Some(v.placement.name().into());
+    let cpu = s.own_cpu_ns + s.peer_cpu_ns.unwrap_or(0);
+    e.cpu_us_per_op = Some(cpu as f64 / 1000.0 / s.rtts.len().max(1) as f64);
+    if s.peer_cpu_ns.is_none() && !v.family.starts_with("crossbeam") {
+        e.note = Some("peer CPU time unreadable: own side only".into());
     }
-    env.finish();
-    let ratios = ratios(&entries);
-    let mut warnings = env.warnings();
-    if cpus.len() < 2 {
-        warnings.push("only one CPU usable: other-cpu variants skipped".into());
-    }
-    Ok(BenchReport {
-        bench: "ipc".into(),
-        command: command.into(),
-        environment: env,
-        entries,
-        ratios,
-        targets: Vec::new(),
-        warnings,
-        notes: vec![
-            "times are round trips (two hops); a hop is about half".into(),
-            "the emulator sends its own 56-byte V2vPacket through RunNode ports and the \
-             Waiter (blocking: WaitSet + timerfd deadline + wake event; busy: spin on \
-             has_samples); the other variants send 64 B or 4096 B"
-                .into(),
-            "CPU us/op = CPU time of both sides (process CPU clocks) per round trip".into(),
-            format!(
-                "each variant runs in {rounds} rounds with a fresh peer, the variants of one \
-                 placement interleaved (order reversed every other round), warm-up {} round \
-                 trips per round",
-                (opts.warmup / rounds).max(MIN_WARMUP.min(opts.warmup))
-            ),
-            "spinning variants are not run on a single CPU (they would measure the time slice)"
-                .into(),
-        ],
-    })
+    e
+}
+
+/// The notes of the ipc report: what the numbers mean and how they were taken.
+fn ipc_notes(rounds: usize, warmup: usize) -> Vec<String> {
+    vec![
+        "times are round trips (two hops); a hop is about half".into(),
+        "the emulator sends its own 56-byte V2vPacket through RunNode ports and the \
+         Waiter (blocking: WaitSet + timerfd deadline + wake event; busy: spin on \
+         has_samples); the other variants send 64 B or 4096 B"
+            .into(),
+        "CPU us/op = CPU time of both sides (process CPU clocks) per round trip".into(),
+        format!(
+            "each variant runs in {rounds} rounds with a fresh peer, the variants of one \
+             placement interleaved (order reversed every other round), warm-up {warmup} round \
+             trips per round"
+        ),
+        "spinning variants are not run on a single CPU (they would measure the time slice)".into(),
+    ]
 }
 
 /// Runs `f` on a fresh thread pinned to `cpu` (so the caller's affinity is untouched and
@@ -490,19 +526,56 @@ fn service_name(prefix: &str, what: &str) -> Result<ServiceName, BenchError> {
     ServiceName::new(&format!("{prefix}/bench/{what}")).map_err(ix("service name"))
 }
 
+/// A raw publish-subscribe service of `[u64; W]` packets.
+type RawPubSub<const W: usize> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<RawSvc, [u64; W], ()>;
+/// A raw event service.
+type RawEvent = iceoryx2::service::port_factory::event::PortFactory<RawSvc>;
+
 /// The four raw iceoryx2 services of one variant and the ports of one side.
 struct RawPorts<const W: usize> {
     tx: iceoryx2::port::publisher::Publisher<RawSvc, [u64; W], ()>,
     rx: iceoryx2::port::subscriber::Subscriber<RawSvc, [u64; W], ()>,
     notifier: iceoryx2::port::notifier::Notifier<RawSvc>,
     listener: iceoryx2::port::listener::Listener<RawSvc>,
-    tx_service:
-        iceoryx2::service::port_factory::publish_subscribe::PortFactory<RawSvc, [u64; W], ()>,
-    rx_service:
-        iceoryx2::service::port_factory::publish_subscribe::PortFactory<RawSvc, [u64; W], ()>,
-    notify_service: iceoryx2::service::port_factory::event::PortFactory<RawSvc>,
-    listen_service: iceoryx2::service::port_factory::event::PortFactory<RawSvc>,
+    tx_service: RawPubSub<W>,
+    rx_service: RawPubSub<W>,
+    notify_service: RawEvent,
+    listen_service: RawEvent,
     _node: iceoryx2::node::Node<RawSvc>,
+}
+
+/// Opens (or creates) the one-to-one publish-subscribe service `what` of the run.
+fn raw_pubsub<const W: usize>(
+    node: &iceoryx2::node::Node<RawSvc>,
+    prefix: &RunPrefix,
+    what: &str,
+) -> Result<RawPubSub<W>, BenchError> {
+    node.service_builder(&service_name(prefix.as_str(), what)?)
+        .publish_subscribe::<[u64; W]>()
+        .history_size(0)
+        .subscriber_max_buffer_size(4)
+        .enable_safe_overflow(true)
+        .max_publishers(1)
+        .max_subscribers(1)
+        .max_nodes(2)
+        .open_or_create()
+        .map_err(ix("publish-subscribe service"))
+}
+
+/// Opens (or creates) the one-to-one event service `{what}_event` of the run.
+fn raw_event(
+    node: &iceoryx2::node::Node<RawSvc>,
+    prefix: &RunPrefix,
+    what: &str,
+) -> Result<RawEvent, BenchError> {
+    node.service_builder(&service_name(prefix.as_str(), &format!("{what}_event"))?)
+        .event()
+        .max_notifiers(1)
+        .max_listeners(1)
+        .max_nodes(2)
+        .open_or_create()
+        .map_err(ix("event service"))
 }
 
 impl<const W: usize> RawPorts<W> {
@@ -520,31 +593,10 @@ impl<const W: usize> RawPorts<W> {
         } else {
             ("pong", "ping")
         };
-        let pubsub = |what: &str| {
-            node.service_builder(&service_name(prefix.as_str(), what)?)
-                .publish_subscribe::<[u64; W]>()
-                .history_size(0)
-                .subscriber_max_buffer_size(4)
-                .enable_safe_overflow(true)
-                .max_publishers(1)
-                .max_subscribers(1)
-                .max_nodes(2)
-                .open_or_create()
-                .map_err(ix("publish-subscribe service"))
-        };
-        let event = |what: &str| {
-            node.service_builder(&service_name(prefix.as_str(), &format!("{what}_event"))?)
-                .event()
-                .max_notifiers(1)
-                .max_listeners(1)
-                .max_nodes(2)
-                .open_or_create()
-                .map_err(ix("event service"))
-        };
-        let tx_service = pubsub(out)?;
-        let rx_service = pubsub(inp)?;
-        let notify_service = event(out)?;
-        let listen_service = event(inp)?;
+        let tx_service = raw_pubsub::<W>(&node, prefix, out)?;
+        let rx_service = raw_pubsub::<W>(&node, prefix, inp)?;
+        let notify_service = raw_event(&node, prefix, out)?;
+        let listen_service = raw_event(&node, prefix, inp)?;
         let tx = tx_service
             .publisher_builder()
             .create()
@@ -634,6 +686,7 @@ fn raw_next<const W: usize>(
     }
 }
 
+/// One raw iceoryx2 variant against a peer process: handshake, measured loop, stop.
 fn iox_parent<const W: usize>(
     v: &Variant,
     pin: Vec<String>,
@@ -654,14 +707,7 @@ fn iox_parent<const W: usize>(
     ];
     spec.extend(pin);
     let mut peer = PeerProcess::spawn(opts, &spec)?;
-    let t0 = Instant::now();
-    while !ports.connected() {
-        peer.check_alive()?;
-        if t0.elapsed() > HANDSHAKE {
-            return Err(BenchError::Peer("raw iceoryx2 peer did not connect".into()));
-        }
-        std::thread::sleep(Duration::from_millis(1));
-    }
+    await_raw_peer(&ports, &mut peer)?;
     let ws = raw_waitset(waitset)?;
     let _attached = match &ws {
         Some(w) => Some(
@@ -670,6 +716,42 @@ fn iox_parent<const W: usize>(
         ),
         None => None,
     };
+    let sampled = iox_round_trips(&ports, ws.as_ref(), &mut peer, opts)?;
+    let mut payload = [0u64; W];
+    payload[0] = STOP;
+    ports.send(payload)?;
+    if waitset {
+        ports.notifier.notify().map_err(ix("notify"))?;
+    }
+    peer.finish()?;
+    Ok(sampled)
+}
+
+/// The handshake: waits until the peer's ports are attached to all four services.
+fn await_raw_peer<const W: usize>(
+    ports: &RawPorts<W>,
+    peer: &mut PeerProcess,
+) -> Result<(), BenchError> {
+    let t0 = Instant::now();
+    while !ports.connected() {
+        peer.check_alive()?;
+        if t0.elapsed() > HANDSHAKE {
+            return Err(BenchError::Peer("raw iceoryx2 peer did not connect".into()));
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    Ok(())
+}
+
+/// The measured loop of the raw iceoryx2 variants (the peer is notified when it waits in a
+/// WaitSet, i.e. when `ws` is given).
+fn iox_round_trips<const W: usize>(
+    ports: &RawPorts<W>,
+    ws: Option<&iceoryx2::waitset::WaitSet<RawSvc>>,
+    peer: &mut PeerProcess,
+    opts: &IpcOptions,
+) -> Result<Sampled, BenchError> {
+    let waitset = ws.is_some();
     let pid = Some(peer.pid());
     let mut rtts = LatencyRecorder::new();
     let mut cpu0 = cpu_now(pid);
@@ -685,7 +767,7 @@ fn iox_parent<const W: usize>(
             ports.notifier.notify().map_err(ix("notify"))?;
         }
         loop {
-            match raw_next(&ports, ws.as_ref(), REPLY_TIMEOUT)? {
+            match raw_next(ports, ws, REPLY_TIMEOUT)? {
                 Some(p) if p[0] == k => break,
                 Some(_) => continue,
                 None => {
@@ -698,14 +780,7 @@ fn iox_parent<const W: usize>(
             rtts.record_ns(monotonic_ns().saturating_sub(t0));
         }
     }
-    let sampled = cpu_since(cpu0, pid, rtts);
-    payload[0] = STOP;
-    ports.send(payload)?;
-    if waitset {
-        ports.notifier.notify().map_err(ix("notify"))?;
-    }
-    peer.finish()?;
-    Ok(sampled)
+    Ok(cpu_since(cpu0, pid, rtts))
 }
 
 /// A connected datagram socket (Unix or UDP).
@@ -838,80 +913,12 @@ fn crossbeam_run<const W: usize>(
     peer_cpu: Option<usize>,
     opts: &IpcOptions,
 ) -> Result<Sampled, BenchError> {
-    use crossbeam::channel::{bounded, RecvTimeoutError, TryRecvError};
+    use crossbeam::channel::bounded;
     let (ping_tx, ping_rx) = bounded::<[u64; W]>(1);
     let (pong_tx, pong_rx) = bounded::<[u64; W]>(1);
     std::thread::scope(|s| {
-        let echo = s.spawn(move || -> Result<(), BenchError> {
-            if let Some(c) = peer_cpu {
-                pin_thread(c)?;
-            }
-            let idle = Instant::now();
-            loop {
-                let p = if spin {
-                    match ping_rx.try_recv() {
-                        Ok(p) => p,
-                        Err(TryRecvError::Empty) if idle.elapsed() < IDLE_TIMEOUT * 6 => {
-                            std::hint::spin_loop();
-                            continue;
-                        }
-                        Err(_) => return Err(BenchError::Peer("ping channel closed".into())),
-                    }
-                } else {
-                    ping_rx
-                        .recv_timeout(IDLE_TIMEOUT)
-                        .map_err(|e| BenchError::Peer(format!("peer thread: {e}")))?
-                };
-                if p[0] == STOP {
-                    return Ok(());
-                }
-                if pong_tx.send(p).is_err() {
-                    return Err(BenchError::Peer("pong channel closed".into()));
-                }
-            }
-        });
-        let measure = || -> Result<Sampled, BenchError> {
-            let mut rtts = LatencyRecorder::new();
-            let mut cpu0 = cpu_now(None);
-            let mut payload = [0u64; W];
-            for k in 0..(opts.warmup + opts.samples) as u64 {
-                if k as usize == opts.warmup {
-                    cpu0 = cpu_now(None);
-                }
-                payload[0] = k;
-                let t0 = monotonic_ns();
-                ping_tx
-                    .send(payload)
-                    .map_err(|_| BenchError::Peer("peer thread gone".into()))?;
-                let start = Instant::now();
-                let got = loop {
-                    if spin {
-                        match pong_rx.try_recv() {
-                            Ok(p) => break p,
-                            Err(TryRecvError::Empty) if start.elapsed() < REPLY_TIMEOUT => {
-                                std::hint::spin_loop()
-                            }
-                            Err(_) => return Err(BenchError::Peer("no echo".into())),
-                        }
-                    } else {
-                        match pong_rx.recv_timeout(REPLY_TIMEOUT) {
-                            Ok(p) => break p,
-                            Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => {
-                                return Err(BenchError::Peer("no echo".into()))
-                            }
-                        }
-                    }
-                };
-                if got[0] != k {
-                    return Err(BenchError::Peer(format!("echo {} for {k}", got[0])));
-                }
-                if k as usize >= opts.warmup {
-                    rtts.record_ns(monotonic_ns().saturating_sub(t0));
-                }
-            }
-            Ok(cpu_since(cpu0, None, rtts))
-        };
-        let result = measure();
+        let echo = s.spawn(move || crossbeam_echo(&ping_rx, &pong_tx, spin, peer_cpu));
+        let result = crossbeam_round_trips(&ping_tx, &pong_rx, spin, opts);
         let mut stop = [0u64; W];
         stop[0] = STOP;
         let _ = ping_tx.send_timeout(stop, REPLY_TIMEOUT);
@@ -922,6 +929,91 @@ fn crossbeam_run<const W: usize>(
         joined?;
         Ok(sampled)
     })
+}
+
+/// The peer thread: echoes every ping until `STOP` (spinning or blocking on the channel).
+fn crossbeam_echo<const W: usize>(
+    ping_rx: &crossbeam::channel::Receiver<[u64; W]>,
+    pong_tx: &crossbeam::channel::Sender<[u64; W]>,
+    spin: bool,
+    peer_cpu: Option<usize>,
+) -> Result<(), BenchError> {
+    use crossbeam::channel::TryRecvError;
+    if let Some(c) = peer_cpu {
+        pin_thread(c)?;
+    }
+    let idle = Instant::now();
+    loop {
+        let p = if spin {
+            match ping_rx.try_recv() {
+                Ok(p) => p,
+                Err(TryRecvError::Empty) if idle.elapsed() < IDLE_TIMEOUT * 6 => {
+                    std::hint::spin_loop();
+                    continue;
+                }
+                Err(_) => return Err(BenchError::Peer("ping channel closed".into())),
+            }
+        } else {
+            ping_rx
+                .recv_timeout(IDLE_TIMEOUT)
+                .map_err(|e| BenchError::Peer(format!("peer thread: {e}")))?
+        };
+        if p[0] == STOP {
+            return Ok(());
+        }
+        if pong_tx.send(p).is_err() {
+            return Err(BenchError::Peer("pong channel closed".into()));
+        }
+    }
+}
+
+/// The measured loop of the crossbeam variants (own CPU time only: the peer is a thread).
+fn crossbeam_round_trips<const W: usize>(
+    ping_tx: &crossbeam::channel::Sender<[u64; W]>,
+    pong_rx: &crossbeam::channel::Receiver<[u64; W]>,
+    spin: bool,
+    opts: &IpcOptions,
+) -> Result<Sampled, BenchError> {
+    use crossbeam::channel::{RecvTimeoutError, TryRecvError};
+    let mut rtts = LatencyRecorder::new();
+    let mut cpu0 = cpu_now(None);
+    let mut payload = [0u64; W];
+    for k in 0..(opts.warmup + opts.samples) as u64 {
+        if k as usize == opts.warmup {
+            cpu0 = cpu_now(None);
+        }
+        payload[0] = k;
+        let t0 = monotonic_ns();
+        ping_tx
+            .send(payload)
+            .map_err(|_| BenchError::Peer("peer thread gone".into()))?;
+        let start = Instant::now();
+        let got = loop {
+            if spin {
+                match pong_rx.try_recv() {
+                    Ok(p) => break p,
+                    Err(TryRecvError::Empty) if start.elapsed() < REPLY_TIMEOUT => {
+                        std::hint::spin_loop()
+                    }
+                    Err(_) => return Err(BenchError::Peer("no echo".into())),
+                }
+            } else {
+                match pong_rx.recv_timeout(REPLY_TIMEOUT) {
+                    Ok(p) => break p,
+                    Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => {
+                        return Err(BenchError::Peer("no echo".into()))
+                    }
+                }
+            }
+        };
+        if got[0] != k {
+            return Err(BenchError::Peer(format!("echo {} for {k}", got[0])));
+        }
+        if k as usize >= opts.warmup {
+            rtts.record_ns(monotonic_ns().saturating_sub(t0));
+        }
+    }
+    Ok(cpu_since(cpu0, None, rtts))
 }
 
 /// The peer side, as parsed from the hidden `peer` arguments.

@@ -252,6 +252,7 @@ fn await_child_ports(
     Ok(())
 }
 
+/// The parent side: handshake, waiter, the measured round trips, then the stop packet.
 fn parent_loop(
     child: &mut Child,
     down: &Receiver<V2vPacket>,
@@ -260,14 +261,36 @@ fn parent_loop(
     notify: &WakeNotifier,
     opts: &PingPongOptions,
 ) -> Result<PingPongRun, BenchError> {
-    let (mode, iterations, warmup) = (opts.mode, opts.iterations, opts.warmup);
     await_child_ports(child, down, wake, up, notify)?;
     let waitset = new_waitset()?;
     let timer = TimerFd::new()?;
-    let mut waiter = match mode {
+    let mut waiter = match opts.mode {
         WaitMode::Blocking => Waiter::blocking(&waitset, &[wake], Some(&timer))?,
         WaitMode::BusyPoll => Waiter::busy(&[down as &dyn Pollable]),
     };
+    let run = timed_round_trips(child, down, up, notify, &mut waiter, opts)?;
+    up.send(V2vPacket {
+        sender: 1,
+        step: STOP_STEP,
+        ..V2vPacket::default()
+    })?;
+    if opts.mode.notifies() {
+        notify.notify()?;
+    }
+    Ok(run)
+}
+
+/// The measured loop: `warmup` unrecorded round trips, then `iterations` recorded ones, with
+/// both sides' CPU clocks read around the recorded part only.
+fn timed_round_trips(
+    child: &mut Child,
+    down: &Receiver<V2vPacket>,
+    up: &Sender<V2vPacket>,
+    notify: &WakeNotifier,
+    waiter: &mut Waiter<'_>,
+    opts: &PingPongOptions,
+) -> Result<PingPongRun, BenchError> {
+    let (mode, iterations, warmup) = (opts.mode, opts.iterations, opts.warmup);
     let mut rtts = Vec::with_capacity(iterations);
     let peer = child.id();
     let mut cpu0 = (own_cpu_ns(), process_cpu_ns(peer));
@@ -308,14 +331,6 @@ fn parent_loop(
         }
     }
     let cpu1 = (own_cpu_ns(), process_cpu_ns(peer));
-    up.send(V2vPacket {
-        sender: 1,
-        step: STOP_STEP,
-        ..V2vPacket::default()
-    })?;
-    if mode.notifies() {
-        notify.notify()?;
-    }
     Ok(PingPongRun {
         rtts_ns: rtts,
         own_cpu_ns: cpu1.0.saturating_sub(cpu0.0),
