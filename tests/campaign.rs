@@ -471,16 +471,31 @@ fn shards_merge_to_the_unsharded_result() {
     assert!(Path::new(&format!("{merged}/map.svg")).exists());
 }
 
+/// Runs the campaign `body` over `config/<base>` with the simulator and with the lockstep
+/// emulator; returns the results.csv rows of each.
+fn sim_and_emulated_rows(tag: &str, base: &str, body: &str) -> (Vec<String>, Vec<String>) {
+    let dir = TempDir::new(tag);
+    let base = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("config")
+        .join(base);
+    let file = dir.path("campaign.toml");
+    let text = format!("base = \"{}\"\n{body}", base.display());
+    std::fs::write(&file, text).unwrap_or_else(|e| panic!("{e}"));
+    let (sim, emu) = (dir.path("sim"), dir.path("emu"));
+    ok(&platoon(&["campaign", &file, "--out", &sim]));
+    ok(&platoon(&["campaign", &file, "--out", &emu, "--emulate"]));
+    (
+        rows(&format!("{sim}/results.csv")),
+        rows(&format!("{emu}/results.csv")),
+    )
+}
+
 #[test]
 fn emulated_campaign_matches_the_simulator() {
-    let dir = TempDir::new("emulate");
-    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
-    let file = dir.path("emu.toml");
-    std::fs::write(
-        &file,
-        format!(
-            r#"base = "{}"
-[set.scenario]
+    let (a, b) = sim_and_emulated_rows(
+        "emulate",
+        "thesis_case2.toml",
+        r#"[set.scenario]
 duration = 4.0
 [set.attack]
 windows = []
@@ -493,18 +508,8 @@ values = [0.4]
 key = "attack.frequency"
 values = [0.8]
 "#,
-            base.display()
-        ),
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
-    let (sim, emu) = (dir.path("sim"), dir.path("emu"));
-    ok(&platoon(&["campaign", &file, "--out", &sim]));
-    ok(&platoon(&["campaign", &file, "--out", &emu, "--emulate"]));
-    // The Bernoulli loss and the windows are applied by the one gate rule in both engines.
-    let (a, b) = (
-        rows(&format!("{sim}/results.csv")),
-        rows(&format!("{emu}/results.csv")),
     );
+    // The Bernoulli loss and the windows are applied by the one gate rule in both engines.
     assert_eq!(a.len(), 1);
     assert!(a[0].contains(",ok,"), "{}", a[0]);
     let num = |r: &str| -> Vec<f64> { r.split(',').filter_map(|x| x.parse().ok()).collect() };
@@ -524,14 +529,10 @@ values = [0.8]
 /// and with the same outcome figures (the rows up to the divergence).
 #[test]
 fn emulated_and_simulated_divergence_are_recorded_alike() {
-    let dir = TempDir::new("diverge");
-    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_no_attack.toml");
-    let file = dir.path("diverge.toml");
-    std::fs::write(
-        &file,
-        format!(
-            r#"base = "{}"
-[set.scenario]
+    let (a, b) = sim_and_emulated_rows(
+        "diverge",
+        "thesis_no_attack.toml",
+        r#"[set.scenario]
 duration = 8.0
 [set.gains]
 K = [50.0, 50.0, 50.0]
@@ -539,16 +540,6 @@ K = [50.0, 50.0, 50.0]
 key = "controller.strategy"
 values = ["observer"]
 "#,
-            base.display()
-        ),
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
-    let (sim, emu) = (dir.path("sim"), dir.path("emu"));
-    ok(&platoon(&["campaign", &file, "--out", &sim]));
-    ok(&platoon(&["campaign", &file, "--out", &emu, "--emulate"]));
-    let (a, b) = (
-        rows(&format!("{sim}/results.csv")),
-        rows(&format!("{emu}/results.csv")),
     );
     assert_eq!(a.len(), 1);
     assert!(a[0].contains(",diverged,"), "{}", a[0]);
