@@ -55,3 +55,54 @@ fn malformed_scenarios_are_rejected_clearly() {
     assert!(failures.is_empty(), "{}", failures.join("\n"));
     assert!(checked >= 30, "only {checked} malformed files");
 }
+
+/// `platoon run` refuses plant and control rates its real-time clock cannot serve, naming the
+/// flag (or the key when the file sets the rate), within seconds and before starting any
+/// process (no `processes/` folder appears).
+#[test]
+fn run_refuses_rates_the_clock_cannot_serve() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let scenario = root.join("config/thesis_case2.toml");
+    let fast_file = root.join("tests/bad_input/plant_steps_too_many.toml");
+    let out = std::env::temp_dir().join(format!("platoon-bad-rate-{}", std::process::id()));
+    let cases = [
+        (
+            &scenario,
+            vec!["--plant-rate", "1e12"],
+            "key `--plant-rate`: 1e12 Hz",
+        ),
+        (
+            &scenario,
+            vec!["--control-rate", "1e6"],
+            "key `--control-rate`: 1000000 Hz",
+        ),
+        (
+            &fast_file,
+            vec![],
+            "key `scenario.plant_dt`: 1e-7 s (10000000 Hz)",
+        ),
+    ];
+    for (file, flags, expect) in cases {
+        let started = std::time::Instant::now();
+        let o = Command::new(env!("CARGO_BIN_EXE_platoon"))
+            .arg("run")
+            .arg(file)
+            .args(&flags)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap_or_else(|e| panic!("cannot start platoon: {e}"));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{flags:?}: {err}");
+        assert!(
+            err.contains(expect),
+            "{flags:?}: expected `{expect}` in {err}"
+        );
+        assert!(started.elapsed().as_secs() < 10, "{flags:?}");
+        assert!(
+            !out.join("processes").exists(),
+            "{flags:?}: a process was started"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -615,3 +615,44 @@ fn bad_campaigns_exit_with_code_2() {
         );
     }
 }
+
+/// Plans too big to list (a huge integer range, samples, samples x repeats wrapping around)
+/// are refused with exit 2 and the key within seconds, with or without `--runs`.
+#[test]
+fn huge_campaign_plans_are_refused_before_any_run() {
+    let dir = TempDir::new("huge");
+    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
+    let cases = [
+        (
+            "[[axis]]\nkey = \"noise.seed\"\nfrom = 0\nto = 1000000000\n",
+            "axis[0].to`: gives 1000000001 values, more than 1000000",
+        ),
+        (
+            "[campaign]\nsample = \"random\"\nsamples = 1000000000\n",
+            "campaign.samples`: 1000000000 samples x 1 repeats is more than the limit",
+        ),
+        (
+            "[campaign]\nsample = \"random\"\nsamples = 9223372036854775807\nrepeats = 4\n",
+            "campaign.samples`: 9223372036854775807 samples x 4 repeats is more than the limit",
+        ),
+    ];
+    for (n, (body, expect)) in cases.iter().enumerate() {
+        let file = dir.path(&format!("huge{n}.toml"));
+        std::fs::write(&file, format!("base = \"{}\"\n{body}", base.display()))
+            .unwrap_or_else(|e| panic!("{e}"));
+        for runs in [None, Some("3")] {
+            let out = dir.path(&format!("o{n}"));
+            let mut args = vec!["campaign", &file, "--out", &out];
+            args.extend(runs.iter().flat_map(|r| ["--runs", r]));
+            let started = std::time::Instant::now();
+            let o = platoon(&args);
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert_eq!(o.status.code(), Some(2), "case {n} {runs:?}: {err}");
+            assert!(
+                err.contains(expect) && err.contains(&format!("huge{n}.toml")),
+                "case {n} {runs:?}: {err}"
+            );
+            assert!(started.elapsed().as_secs() < 10, "case {n} {runs:?}");
+        }
+    }
+}

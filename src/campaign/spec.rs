@@ -12,6 +12,13 @@ use serde::Deserialize;
 use std::path::{Path, PathBuf};
 use toml::Value;
 
+/// Most runs a campaign may plan (grid points or samples, times repeats): the run list is
+/// built before any run, so a bigger campaign is refused rather than allocated.
+pub const MAX_CAMPAIGN_RUNS: u64 = 100_000_000;
+
+/// Most values one grid axis may have (a `from`/`to` range is expanded into a list).
+pub const MAX_AXIS_VALUES: u64 = 1_000_000;
+
 /// `[campaign]`.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -307,6 +314,16 @@ fn integer_grid(
         }
         None => 1,
     };
+    // Counted before expanding: a huge range is refused, never materialised.
+    let count = (hi as i128 - lo as i128) / step as i128 + 1;
+    if count > MAX_AXIS_VALUES as i128 {
+        let at = if a.step.is_some() { "step" } else { "to" };
+        return Err(invalid(
+            file,
+            &format!("{key}.{at}"),
+            format!("gives {count} values, more than {MAX_AXIS_VALUES}"),
+        ));
+    }
     Ok(AxisValues::List(
         (lo..=hi)
             .step_by(step as usize)
@@ -510,11 +527,29 @@ fn check_grid_size(file: &str, axes: &[Axis], repeats: u64) -> Result<(), Campai
         AxisValues::List(v) => acc.checked_mul(v.len() as u64),
         _ => Some(acc),
     });
-    if total.is_none_or(|t| t > 100_000_000) {
+    if total.is_none_or(|t| t > MAX_CAMPAIGN_RUNS) {
         return Err(invalid(
             file,
             "axis",
             "the grid has more than 100000000 runs",
+        ));
+    }
+    Ok(())
+}
+
+/// Refuses random campaigns of more than [`MAX_CAMPAIGN_RUNS`] runs (samples x repeats).
+fn check_samples(file: &str, samples: u64, repeats: u64) -> Result<(), CampaignError> {
+    if samples
+        .checked_mul(repeats)
+        .is_none_or(|t| t > MAX_CAMPAIGN_RUNS)
+    {
+        return Err(invalid(
+            file,
+            "campaign.samples",
+            format!(
+                "{samples} samples x {repeats} repeats is more than the limit of \
+                 {MAX_CAMPAIGN_RUNS} runs"
+            ),
         ));
     }
     Ok(())
@@ -594,8 +629,9 @@ pub fn parse_campaign(
         ));
     }
     let axes = axes(file, &raw.axis, &base, sampling)?;
-    if let Sampling::Grid = sampling {
-        check_grid_size(file, &axes, c.repeats)?;
+    match sampling {
+        Sampling::Grid => check_grid_size(file, &axes, c.repeats)?,
+        Sampling::Random(n) => check_samples(file, n, c.repeats)?,
     }
     let seed_keys = seed_keys(file, &c.seed_keys, &axes)?;
     let (criteria, bins) = outcome(file, raw.outcome.as_ref())?;
@@ -689,8 +725,10 @@ impl Campaign {
                     }
                     AxisValues::Real(lo, hi) => Value::Float(lo + u * (hi - lo)),
                     AxisValues::Integer(lo, hi) => {
-                        let span = (hi - lo + 1) as f64;
-                        Value::Integer(lo + ((u * span) as i64).min(hi - lo))
+                        // In i128: the span of i64::MIN..=i64::MAX does not fit an i64.
+                        let width = *hi as i128 - *lo as i128;
+                        let span = (width + 1) as f64;
+                        Value::Integer((*lo as i128 + ((u * span) as i128).min(width)) as i64)
                     }
                 }
             })

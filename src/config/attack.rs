@@ -114,9 +114,15 @@ fn generated_windows(
             format!("must not precede attack.start ({start}), got {stop}"),
         ));
     }
+    // Windows starting after the run's end are never active: they are not generated.
+    let horizon = timing.duration;
     Ok(Some(match gen {
-        Generator::Periodic => periodic_spec(ck, a, start, stop)?.windows(),
-        Generator::Random => random_spec(ck, a, timing, start, stop)?.windows(),
+        Generator::Periodic => {
+            let spec = periodic_spec(ck, a, start, stop)?;
+            periodic_count(ck, a, &spec, timing)?;
+            spec.windows_before(horizon)
+        }
+        Generator::Random => random_spec(ck, a, timing, start, stop)?.windows_before(horizon),
     }))
 }
 
@@ -187,6 +193,33 @@ fn periodic_spec(
         start,
         stop,
     })
+}
+
+/// Refuses a periodic pattern with more onsets within the run than it has control steps
+/// (windows shorter than a control step are not seen anyway), before generating any.
+fn periodic_count(
+    ck: &Checker,
+    a: &AttackSection,
+    spec: &PeriodicSpec,
+    timing: &Timing,
+) -> Result<(), ConfigError> {
+    let span = spec.stop.min(timing.duration) - spec.start - spec.phase;
+    let onsets = (span / spec.period - 1e-9).ceil().max(0.0);
+    if onsets > timing.steps as f64 {
+        let key = if a.frequency.is_some() {
+            "attack.frequency"
+        } else {
+            "attack.period"
+        };
+        return Err(ck.err(
+            key,
+            format!(
+                "gives {onsets} DoS windows within the run, more than its {} control steps",
+                timing.steps
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// The random generator's parameters, checked.
@@ -385,4 +418,27 @@ pub(super) fn build_attack(
         targets,
         loss,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::config::parse_scenario;
+
+    /// A generator whose `stop` lies far beyond the run's end yields only the run's windows.
+    #[test]
+    fn generators_stop_at_the_run_end() {
+        for gen in [
+            "generator = \"periodic\"\nperiod = 1.0\nduty = 0.5",
+            "generator = \"random\"\nfrequency = 0.5\nfraction = 0.3",
+        ] {
+            let text = format!(
+                "[scenario]\nduration = 10.0\n[platoon]\nfollowers = 2\ngap = 5.0\n\
+                 [attack]\n{gen}\nstop = 1e308\n"
+            );
+            let scn = parse_scenario(&text, "t.toml").unwrap_or_else(|e| panic!("{e}"));
+            let w = &scn.attack.windows;
+            assert!(!w.is_empty() && w.len() <= 10, "{gen}: {} windows", w.len());
+            assert!(w.iter().all(|w| w.start < 10.0), "{gen}");
+        }
+    }
 }

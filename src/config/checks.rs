@@ -2,6 +2,16 @@
 
 use super::ConfigError;
 
+/// `x` for a message: plain when of everyday size, else in exponent form (`1e-50`, not 52
+/// digits).
+pub(super) fn shown(x: f64) -> String {
+    if x == 0.0 || (1e-4..1e9).contains(&x.abs()) {
+        x.to_string()
+    } else {
+        format!("{x:e}")
+    }
+}
+
 /// Checks values of one file; `file` names it in every message.
 pub(super) struct Checker<'a> {
     /// File path, for messages.
@@ -74,6 +84,16 @@ impl Checker<'_> {
         what: &str,
     ) -> Result<u64, ConfigError> {
         let r = num / den;
+        if !r.is_finite() {
+            return Err(self.err(
+                key,
+                format!(
+                    "{} / {what} ({}) is not a finite number of steps",
+                    shown(num),
+                    shown(den)
+                ),
+            ));
+        }
         let n = r.round();
         if n < 1.0 || (r - n).abs() > 1e-6 * n.max(1.0) {
             return Err(self.err(

@@ -1,8 +1,8 @@
 //! `[emulator]`: settings only `platoon run` reads.
 
-use super::checks::Checker;
+use super::checks::{shown, Checker};
 use super::schema::{ScenarioFile, VehicleLoss};
-use super::ConfigError;
+use super::{ConfigError, MAX_PEER_TIMEOUT};
 
 /// Validated `[emulator]` settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -24,8 +24,18 @@ pub fn emulator_settings(raw: &ScenarioFile, file: &str) -> Result<EmulatorSetti
         brake_decel: e
             .brake_decel
             .map_or(Ok(3.0), |x| ck.positive("emulator.brake_decel", x))?,
-        peer_timeout: e
-            .peer_timeout
-            .map_or(Ok(5.0), |x| ck.positive("emulator.peer_timeout", x))?,
+        peer_timeout: e.peer_timeout.map_or(Ok(5.0), |x| peer_timeout(&ck, x))?,
     })
+}
+
+/// `peer_timeout` in (0, MAX_PEER_TIMEOUT] s, so that it fits the nanosecond clock.
+fn peer_timeout(ck: &Checker, x: f64) -> Result<f64, ConfigError> {
+    let x = ck.positive("emulator.peer_timeout", x)?;
+    if x > MAX_PEER_TIMEOUT {
+        return Err(ck.err(
+            "emulator.peer_timeout",
+            format!("must be at most {MAX_PEER_TIMEOUT} s, got {}", shown(x)),
+        ));
+    }
+    Ok(x)
 }

@@ -33,6 +33,23 @@ pub const MAX_FOLLOWERS: usize = 1000;
 /// all in memory (72 bytes each, about 1.5 GB here), so longer runs are rejected, not crashed.
 pub const MAX_RECORDED_ROWS: u64 = 20_000_000;
 
+/// Most plant steps (plant steps per control period x control steps x followers) a run may
+/// take: with the recorded-rows limit this bounds a run's time as that limit bounds its memory.
+pub const MAX_PLANT_STEPS: u64 = 2_000_000_000;
+
+/// Shortest and longest engine lag tau (s): outside them the plant's matrix exponential is
+/// ill-conditioned (and for tiny taus does not finish).
+pub const TAU_RANGE: (f64, f64) = (1e-3, 1e3);
+
+/// Longest `[emulator] peer_timeout` (s): one hour; longer ones overflow the nanosecond clock.
+pub const MAX_PEER_TIMEOUT: f64 = 3600.0;
+
+/// Fastest plant rate `platoon run` accepts (Hz): beyond it the clock cannot serve the ticks.
+pub const MAX_PLANT_RATE: f64 = 100_000.0;
+
+/// Fastest control rate `platoon run` accepts (Hz).
+pub const MAX_CONTROL_RATE: f64 = 10_000.0;
+
 /// A scenario file that cannot be used.
 #[derive(Debug, Error)]
 pub enum ConfigError {

@@ -3,7 +3,10 @@
 //! Campaign axes and seed keys, `platoon run --strategy/--control-rate/--plant-rate` and the
 //! gains `platoon synth --write-scenario` writes all go through it.
 
-use super::{load_scenario_file, validate, ConfigError, ScenarioFile};
+use super::checks::shown;
+use super::{
+    load_scenario_file, validate, ConfigError, ScenarioFile, MAX_CONTROL_RATE, MAX_PLANT_RATE,
+};
 use crate::core::scenario::{Scenario, Strategy};
 use std::path::Path;
 use thiserror::Error;
@@ -260,8 +263,55 @@ pub fn effective_scenario(
         .overrides(&raw)
         .apply(&raw)
         .map_err(|e| e.in_file(&file))?;
+    run.check_rates(&raw, &file)?;
     let scn = validate(&raw, &file)?;
     Ok((raw, scn))
+}
+
+impl RunOverrides {
+    /// Refuses plant and control rates the real-time clock cannot serve; the error names the
+    /// flag when it set the rate, else the scenario key. Runs before `validate`, whose step
+    /// limits would otherwise name only the key; periods that are not > 0 are left to it.
+    fn check_rates(&self, raw: &ScenarioFile, file: &str) -> Result<(), ConfigError> {
+        let t = &raw.scenario;
+        let rates = [
+            (
+                "--plant-rate",
+                self.plant_rate,
+                "scenario.plant_dt",
+                t.plant_dt,
+                MAX_PLANT_RATE,
+            ),
+            (
+                "--control-rate",
+                self.control_rate,
+                "scenario.control_dt",
+                t.control_dt,
+                MAX_CONTROL_RATE,
+            ),
+        ];
+        for (flag, given, key, dt, max) in rates {
+            if !(dt.is_finite() && dt > 0.0) {
+                continue;
+            }
+            let hz = 1.0 / dt;
+            // A relative margin, so that exactly the limit (1 / (1 / max)) passes.
+            if hz > max * (1.0 + 1e-9) {
+                let (key, what) = match given {
+                    Some(_) => (flag, format!("{} Hz", shown(hz))),
+                    None => (key, format!("{} s ({} Hz)", shown(dt), shown(hz))),
+                };
+                return Err(ConfigError::Invalid {
+                    file: file.into(),
+                    key: key.into(),
+                    reason: format!(
+                        "{what} is faster than platoon run's real-time clock serves (at most {max} Hz)"
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
 }
 
 /// The `gains.K` and `gains.G` overrides of synthesised gains; `g` has one column per measured

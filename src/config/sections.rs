@@ -1,12 +1,12 @@
 //! Checks of the plain sections (`[scenario]`, `[platoon]`, `[vehicle]`, `[leader]`, `[gains]`,
 //! `[controller]`, `[noise]`), in the order `validate` runs them.
 
-use super::checks::Checker;
+use super::checks::{shown, Checker};
 use super::schema::{
     ControllerSection, GainsSection, LeaderSection, NoiseSection, ObserverGainEntry,
     PlatoonSection, ScenarioSection, VehicleSection,
 };
-use super::{ConfigError, MAX_FOLLOWERS, MAX_RECORDED_ROWS};
+use super::{ConfigError, MAX_FOLLOWERS, MAX_PLANT_STEPS, MAX_RECORDED_ROWS, TAU_RANGE};
 use crate::core::model::{LeaderProfile, ProfileBreakpoint};
 use crate::core::scenario::{NoiseSpec, Timing, THESIS_G, THESIS_K};
 use nalgebra::{Matrix3, RowVector3, Vector3};
@@ -16,6 +16,15 @@ pub(super) fn timing(ck: &Checker, s: &ScenarioSection) -> Result<Timing, Config
     let duration = ck.positive("scenario.duration", s.duration)?;
     let plant_dt = ck.positive("scenario.plant_dt", s.plant_dt)?;
     let control_dt = ck.positive("scenario.control_dt", s.control_dt)?;
+    if !(control_dt / plant_dt).is_finite() {
+        return Err(ck.err(
+            "scenario.plant_dt",
+            format!(
+                "{} s is too short: control_dt / plant_dt is not a finite number",
+                shown(plant_dt)
+            ),
+        ));
+    }
     let substeps = ck.ratio("scenario.control_dt", control_dt, plant_dt, "plant_dt")? as usize;
     let v2v_dt = ck.positive("scenario.v2v_dt", s.v2v_dt.unwrap_or(control_dt))?;
     let beacon_steps = ck.ratio("scenario.v2v_dt", v2v_dt, control_dt, "control_dt")?;
@@ -61,7 +70,27 @@ pub(super) fn followers(
             ),
         ));
     }
+    plant_steps(ck, timing, n)?;
     Ok(n)
+}
+
+/// The run's plant steps (substeps x control steps x followers), within [`MAX_PLANT_STEPS`].
+fn plant_steps(ck: &Checker, timing: &Timing, n: usize) -> Result<(), ConfigError> {
+    let (plant_dt, substeps, steps) = (timing.plant_dt, timing.substeps as u64, timing.steps);
+    let total = substeps
+        .checked_mul(steps)
+        .and_then(|x| x.checked_mul(n as u64));
+    match total {
+        Some(t) if t <= MAX_PLANT_STEPS => Ok(()),
+        _ => Err(ck.err(
+            "scenario.plant_dt",
+            format!(
+                "{} s is {substeps} plant steps per control period; over {steps} control \
+                 steps with {n} followers that is more than the limit of {MAX_PLANT_STEPS} plant steps",
+                shown(plant_dt)
+            ),
+        )),
+    }
 }
 
 /// Checked `[vehicle]`.
@@ -130,16 +159,33 @@ pub(super) fn vehicles(
 fn engine_lags(ck: &Checker, v: &VehicleSection, n: usize) -> Result<Vec<f64>, ConfigError> {
     match (v.tau, &v.taus) {
         (Some(_), Some(_)) => Err(ck.err("vehicle.taus", "give either `tau` or `taus`, not both")),
-        (Some(t), None) => Ok(vec![ck.positive("vehicle.tau", t)?; n]),
+        (Some(t), None) => Ok(vec![engine_lag(ck, "vehicle.tau", t)?; n]),
         (None, Some(ts)) => {
             let ts = ck.vector("vehicle.taus", ts, n)?;
             for (i, t) in ts.iter().enumerate() {
-                ck.positive(&format!("vehicle.taus[{i}]"), *t)?;
+                engine_lag(ck, &format!("vehicle.taus[{i}]"), *t)?;
             }
             Ok(ts)
         }
         (None, None) => Ok(vec![0.54; n]),
     }
+}
+
+/// One engine lag: > 0 and within [`TAU_RANGE`].
+fn engine_lag(ck: &Checker, key: &str, tau: f64) -> Result<f64, ConfigError> {
+    let tau = ck.positive(key, tau)?;
+    let (lo, hi) = TAU_RANGE;
+    if !(lo..=hi).contains(&tau) {
+        return Err(ck.err(
+            key,
+            format!(
+                "must lie in [{lo}, {hi}] s (the plant's discretisation is ill-conditioned \
+                 outside), got {}",
+                shown(tau)
+            ),
+        ));
+    }
+    Ok(tau)
 }
 
 /// Initial positions (default `-i * gap`) and speeds of the `n` followers.

@@ -224,12 +224,19 @@ pub struct PeriodicSpec {
 impl PeriodicSpec {
     /// The windows of the pattern.
     pub fn windows(&self) -> Vec<DosWindow> {
+        self.windows_before(f64::INFINITY)
+    }
+
+    /// The windows with an onset before `horizon` (s): generation stops there, so a `stop`
+    /// far beyond a run's end costs nothing.
+    pub fn windows_before(&self, horizon: f64) -> Vec<DosWindow> {
+        let last = self.stop.min(horizon);
         let mut out = Vec::new();
         let mut k = 0u64;
         loop {
             // Multiply rather than accumulate, so onsets stay on the decimal grid.
             let s = self.start + self.phase + k as f64 * self.period;
-            if s >= self.stop - TIME_TOLERANCE {
+            if s >= last - TIME_TOLERANCE {
                 break;
             }
             let e = (s + self.duration).min(self.stop);
@@ -297,6 +304,12 @@ impl RandomSpec {
 
     /// The windows of one realisation.
     pub fn windows(&self) -> Vec<DosWindow> {
+        self.windows_before(f64::INFINITY)
+    }
+
+    /// The windows of one realisation with an onset before `horizon` (s): the draws stop
+    /// there, so a `stop` far beyond a run's end costs nothing (earlier windows are the same).
+    pub fn windows_before(&self, horizon: f64) -> Vec<DosWindow> {
         let (big_f, f, dt) = (self.frequency, self.fraction, self.grid);
         let mut out = Vec::new();
         if !(big_f > 0.0 && f > 0.0 && dt > 0.0 && f < 1.0) {
@@ -309,6 +322,7 @@ impl RandomSpec {
         let mean_off = (1.0 - f) / big_f;
         let to_steps_up = |t: f64| (t / dt - 1e-9).ceil() as i64;
         let stop_k = (self.stop / dt + 1e-9).floor() as i64;
+        let last_k = stop_k.min((horizon / dt + 1e-9).floor() as i64);
         // Bucket levels at the cursor (the end of the last window, or start).
         let mut cursor_k = to_steps_up(self.start.max(0.0));
         let mut onset_level = self.eta;
@@ -323,7 +337,7 @@ impl RandomSpec {
                 s_k = s_k.max(cursor_k + 1);
             }
             s_k = s_k.max(cursor_k + to_steps_up(self.token_wait(onset_level, time_level)));
-            if s_k >= stop_k {
+            if s_k >= last_k {
                 break;
             }
             let elapsed = (s_k - cursor_k) as f64 * dt;
