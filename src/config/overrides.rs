@@ -298,7 +298,7 @@ impl RunOverrides {
             // A relative margin, so that exactly the limit (1 / (1 / max)) passes.
             if hz > max * (1.0 + 1e-9) {
                 let (key, what) = match given {
-                    Some(_) => (flag, format!("{} Hz", shown(hz))),
+                    Some(given) => (flag, format!("{} Hz", shown(given))),
                     None => (key, format!("{} s ({} Hz)", shown(dt), shown(hz))),
                 };
                 return Err(ConfigError::Invalid {
