@@ -60,17 +60,27 @@ pub fn cmd_synth(
     .with_context(|| format!("synthesising gains for {file}"))?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let path = output::write_json(out, "gains.json", &gains)?;
-    println!(
+    outln!(
         "K = [{:.4}, {:.4}, {:.4}] (|K| {:.3} <= {}), decay alpha {:.3} 1/s",
-        gains.k[0], gains.k[1], gains.k[2], gains.k_norm, gains.gain_bound, gains.alpha
+        gains.k[0],
+        gains.k[1],
+        gains.k[2],
+        gains.k_norm,
+        gains.gain_bound,
+        gains.alpha
     );
     for (n, g) in gains.g.iter().enumerate() {
-        println!(
+        outln!(
             "G[:, {n}] = [{:.4}, {:.4}, {:.4}] (|G| {:.3} <= {}), observer alpha {:.3} 1/s",
-            g[0], g[1], g[2], gains.g_norm, gains.observer_gain_bound, gains.observer_alpha
+            g[0],
+            g[1],
+            g[2],
+            gains.g_norm,
+            gains.observer_gain_bound,
+            gains.observer_alpha
         );
     }
-    println!(
+    outln!(
         "{} SDP solves, {} iterations, {:.1} ms; written {}",
         gains.solves,
         gains.iterations,
@@ -96,7 +106,7 @@ fn write_scenario_file(raw: &ScenarioFile, target: &Path) -> Result<()> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     std::fs::write(target, text).with_context(|| format!("writing {}", target.display()))?;
-    println!("scenario with these gains: {}", target.display());
+    outln!("scenario with these gains: {}", target.display());
     Ok(())
 }
 
@@ -125,14 +135,14 @@ fn co_design(
     let total_s = design.search_s;
     let points = &design.points;
     match &design.best {
-        None => println!(
+        None => outln!(
             "no grid point was certified at F = {frequency} ({} points, {total_s:.1} s); written {}",
             points.len(),
             path.display()
         ),
         Some((i, cand)) => {
             let p = &points[*i];
-            println!(
+            outln!(
                 "best: |K| <= {}, |G| <= {}, decay {}, radar poles {:?}: f_max({frequency}) = {:.3}, gs {}; {} points in {total_s:.1} s; written {}",
                 p.gain_bound,
                 p.observer_gain_bound,
@@ -153,7 +163,7 @@ fn co_design(
 
 /// One co-design point's line.
 fn print_point(point: &CoDesignPoint, frequency: f64) {
-    println!(
+    outln!(
         "|K| <= {:4}, |G| <= {:4}, decay {}, radar poles {:?}: f_max({frequency}) = {:.3}, mean f_max {:.3}, gs {} ({}, {:.1} s)",
         point.gain_bound,
         point.observer_gain_bound,
@@ -302,7 +312,7 @@ fn print_analysis(s: Strategy, a: &Analysis, path: &Path) {
                 .join("; ")
         ),
     };
-    println!(
+    outln!(
         "{:8} reduced state {:3} ({} stacked), gs {:.3}, ga {:+.3}, mu {}: {}; mu = 1 {}{}; {} solves in {:.1} s{} -> {}",
         s.name(),
         a.reduced.dim(),
@@ -340,7 +350,7 @@ pub fn cmd_analyze(
             Ok(a) => a,
             // With several strategies, one that cannot be certified does not hide the others.
             Err(e) if strategies.len() > 1 && is_uncertified(&e) => {
-                println!("{:8} not certified: {e:#}", s.name());
+                outln!("{:8} not certified: {e:#}", s.name());
                 uncertified.push(s.name().to_string());
                 continue;
             }
@@ -361,7 +371,7 @@ pub fn cmd_analyze(
         let refs: Vec<(Strategy, &Analysis)> = done.iter().map(|(s, a)| (*s, a)).collect();
         let svg = plot::render(&[tolerance_panel(&refs, &scn, &cfg)]);
         let fig = output::write_text(out, "tolerance.svg", &svg)?;
-        println!("figure {}; sign check {}", fig.display(), signs.display());
+        outln!("figure {}; sign check {}", fig.display(), signs.display());
     }
     if uncertified.is_empty() {
         Ok(())

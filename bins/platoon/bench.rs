@@ -83,8 +83,8 @@ fn user(e: BenchError) -> anyhow::Error {
 
 fn finish(report: &BenchReport, out: &Path) -> Result<()> {
     let md = report.write(out).map_err(user)?;
-    print!("{}\n{}", report.table(), report.conclusions());
-    println!(
+    out!("{}\n{}", report.table(), report.conclusions());
+    outln!(
         "written: {} and {}",
         out.join("bench.json").display(),
         md.display()

@@ -193,12 +193,19 @@ fn fmt_secs(s: f64) -> String {
 /// Prints the campaign's counts, per-strategy figures and timing.
 fn print_summary(out: &Path, summary: &CampaignSummary) {
     let c = &summary.counts;
-    println!(
+    outln!(
         "{}: {} rows ({} ok, {} diverged, {} invalid, {} failed), {} converged, {} with collisions",
-        summary.campaign, c.runs, c.ok, c.diverged, c.invalid, c.failed, c.converged, c.collisions
+        summary.campaign,
+        c.runs,
+        c.ok,
+        c.diverged,
+        c.invalid,
+        c.failed,
+        c.converged,
+        c.collisions
     );
     for (name, s) in &summary.strategies {
-        println!(
+        outln!(
             "  {name}: {} runs, {} converged, {} collisions{}",
             s.runs,
             s.converged,
@@ -216,16 +223,16 @@ fn print_summary(out: &Path, summary: &CampaignSummary) {
         print_timing(t);
     }
     if let Some(n) = summary.soundness_count {
-        println!("  soundness count (certified, tracking error not converged): {n}");
+        outln!("  soundness count (certified, tracking error not converged): {n}");
     }
-    println!(
+    outln!(
         "  outputs in {} (results.csv, summary.json, map.svg)",
         out.display()
     );
 }
 
 fn print_timing(t: &CampaignTiming) {
-    println!(
+    outln!(
         "  {} runs in {:.2} s: {:.0} runs/s on {} thread(s), {:.2} CPU s ({:.2} ms per run)",
         t.runs,
         t.wall_s,

@@ -1,5 +1,9 @@
 //! `platoon`: the command-line front end (sim, run, campaign, synth, analyze, clean).
 
+// First, so that every module below can print with `out!`/`outln!`.
+#[macro_use]
+mod console;
+
 mod campaign;
 
 mod analysis;
@@ -182,7 +186,7 @@ fn load(path: &Path) -> Result<Scenario> {
 }
 
 fn print_summary(s: &Summary, dir: &Path) {
-    println!(
+    outln!(
         "{} [{}] {}: collision {}{}, min gap {:.3} m, attack fraction {:.3} ({} onsets)",
         s.scenario,
         s.strategy,
@@ -196,12 +200,12 @@ fn print_summary(s: &Summary, dir: &Path) {
         s.attack.onsets
     );
     for v in &s.vehicles {
-        println!(
+        outln!(
             "  vehicle {}: max|e| {:8.3} m  rms {:7.3} m  min gap {:8.3} m  final e {:+.4} m  final dv {:+.4} m/s",
             v.id, v.max_abs_spacing_error, v.rms_spacing_error, v.min_gap, v.final_spacing_error, v.final_speed_error
         );
     }
-    println!("  outputs in {}", dir.display());
+    outln!("  outputs in {}", dir.display());
 }
 
 fn cmd_sim(
@@ -236,7 +240,7 @@ fn cmd_sim(
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let path = output::write_text(out, "compare.svg", &plot::render(&panels))?;
-    println!("side-by-side figure: {}", path.display());
+    outln!("side-by-side figure: {}", path.display());
     Ok(())
 }
 
@@ -252,7 +256,7 @@ fn cmd_clean(run_ids: &[String]) -> Result<()> {
             c.removed_runs.push(id.clone());
         }
     }
-    println!(
+    outln!(
         "removed {} files of {} stale run(s){}",
         c.removed_files,
         c.removed_runs.len(),
@@ -263,7 +267,7 @@ fn cmd_clean(run_ids: &[String]) -> Result<()> {
         }
     );
     if !c.live_runs.is_empty() {
-        println!(
+        outln!(
             "left {} live run(s) alone: {}",
             c.live_runs.len(),
             c.live_runs.join(", ")
@@ -296,7 +300,7 @@ fn cmd_run(opts: &RunOptions) -> Result<()> {
     }
     let run = launcher::run(opts).map_err(emulator_error)?;
     print_summary(&run.summary, &opts.out);
-    print!("{}", run.latency_table);
+    out!("{}", run.latency_table);
     let interrupted = run.summary.emulator.as_ref().is_some_and(|e| e.interrupted);
     if interrupted {
         anyhow::bail!(
@@ -323,7 +327,18 @@ fn cmd_run(opts: &RunOptions) -> Result<()> {
 }
 
 fn main() -> ExitCode {
-    exit_code(dispatch(Cli::parse().command))
+    let result = dispatch(Cli::parse().command);
+    // A closed pipe is the reader's choice (quiet); a full or failing stdout is an error,
+    // reported after the command has finished its output files.
+    let result = match (result, console::exit_status()) {
+        (Ok(()), Err(stdout)) => Err(anyhow::anyhow!(stdout)),
+        (Err(e), Err(stdout)) => {
+            eprintln!("error: {stdout}");
+            Err(e)
+        }
+        (result, Ok(())) => result,
+    };
+    exit_code(result)
 }
 
 /// Runs one subcommand.
