@@ -117,31 +117,23 @@ fn check_controller(
         return Ok(Check::reject(norm, why));
     }
     let kk = [k[(0, 0)], k[(0, 1)], k[(0, 2)]];
-    let mut eigs = Vec::new();
-    for m in models {
-        for &l in spec {
-            let e = closed_loop_eigenvalues(m.tau, &kk, l, 1.0)?;
-            let worst = max_re(&e);
-            if worst > -alpha + tol {
-                let why = format!(
-                    "A + lambda B K has an eigenvalue with real part {worst} > -alpha = {} \
-                     (tau = {}, lambda = {l})",
-                    -alpha, m.tau
-                );
-                return Ok(Check {
-                    eigs,
-                    norm,
-                    why: Some(why),
-                });
-            }
-            eigs.extend(e);
-        }
-    }
-    Ok(Check {
-        eigs,
+    let blocks = models
+        .iter()
+        .flat_map(|m| spec.iter().map(move |&l| (m.tau, l)));
+    Check::decay(
         norm,
-        why: None,
-    })
+        alpha,
+        tol,
+        blocks,
+        |&(tau, l)| closed_loop_eigenvalues(tau, &kk, l, 1.0),
+        |&(tau, l), worst| {
+            format!(
+                "A + lambda B K has an eigenvalue with real part {worst} > -alpha = {} \
+                 (tau = {tau}, lambda = {l})",
+                -alpha
+            )
+        },
+    )
 }
 
 /// Synthesise K for topology H and vehicle time constants `taus` (one LMI per pair).

@@ -5,6 +5,7 @@
 use nalgebra::{Complex, DMatrix};
 
 use super::error::SynthesisError;
+use super::spectrum::max_re;
 use super::types::SynthesisConfig;
 use crate::lmi::{LmiError, SolveStats, Status};
 
@@ -242,5 +243,36 @@ impl Check {
             norm,
             why: Some(why),
         }
+    }
+
+    /// The eigenvalues of every block (`spectrum`), rejecting the gain at the first block
+    /// whose slowest mode decays slower than `alpha` (within `tol`); `why` words that
+    /// rejection from the block and its worst real part.
+    pub fn decay<B>(
+        norm: f64,
+        alpha: f64,
+        tol: f64,
+        blocks: impl IntoIterator<Item = B>,
+        mut spectrum: impl FnMut(&B) -> Result<Vec<Complex<f64>>, SynthesisError>,
+        why: impl Fn(&B, f64) -> String,
+    ) -> Result<Self, SynthesisError> {
+        let mut eigs = Vec::new();
+        for block in blocks {
+            let e = spectrum(&block)?;
+            let worst = max_re(&e);
+            if worst > -alpha + tol {
+                return Ok(Check {
+                    eigs,
+                    norm,
+                    why: Some(why(&block, worst)),
+                });
+            }
+            eigs.extend(e);
+        }
+        Ok(Check {
+            eigs,
+            norm,
+            why: None,
+        })
     }
 }

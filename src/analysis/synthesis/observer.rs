@@ -102,28 +102,19 @@ fn check_observer(
         let why = format!("|G| = {norm} exceeds the bound {kappa}");
         return Ok(Check::reject(norm, why));
     }
-    let mut eigs = Vec::new();
-    for m in models {
-        let e = observer_eigenvalues(m.tau, g, c)?;
-        let worst = max_re(&e);
-        if worst > -alpha + tol {
-            let why = format!(
-                "A - G C has an eigenvalue with real part {worst} > -alpha_o = {} (tau = {})",
-                -alpha, m.tau
-            );
-            return Ok(Check {
-                eigs,
-                norm,
-                why: Some(why),
-            });
-        }
-        eigs.extend(e);
-    }
-    Ok(Check {
-        eigs,
+    Check::decay(
         norm,
-        why: None,
-    })
+        alpha,
+        tol,
+        models.iter().map(|m| m.tau),
+        |&tau| observer_eigenvalues(tau, g, c),
+        |&tau, worst| {
+            format!(
+                "A - G C has an eigenvalue with real part {worst} > -alpha_o = {} (tau = {tau})",
+                -alpha
+            )
+        },
+    )
 }
 
 /// Synthesise the observer gain G for output matrix C (m x 3) and time constants `taus`.
