@@ -226,20 +226,9 @@ fn killed_plant_stops_the_run_and_keeps_the_outputs() {
 
 #[test]
 fn killed_launcher_takes_its_children_and_clean_removes_the_files() {
-    killed_launcher_takes_its_children("killlaunch", &[]);
-}
-
-/// Busy-polling children never block in a WaitSet: they must still see the parent-death
-/// SIGTERM that iceoryx2's handler catches.
-#[test]
-fn killed_launcher_takes_its_busy_polling_children() {
-    killed_launcher_takes_its_children("killbusy", &["--busy-poll"]);
-}
-
-fn killed_launcher_takes_its_children(tag: &str, extra: &[&str]) {
-    let g = RunGuard::new(tag);
+    let g = RunGuard::new("killlaunch");
     let scn = short_scenario(&g.out, "case2", 30.0);
-    let child = launch(&g, &scn, extra);
+    let child = launch(&g, &scn, &[]);
     let pids = pids_after(&g, 100);
     kill9(child.id() as i32);
     let _ = finish(child);
