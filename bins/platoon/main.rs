@@ -21,11 +21,22 @@ use std::process::ExitCode;
 
 mod bench;
 
+/// The exit codes, as `--help` shows them (the README has the same table).
+const EXIT_CODES: &str = "\
+Exit codes:
+  0  done as asked (for `sim`, also when the platoon collided: a collision is a result)
+  1  `run` completed with faults (a process lost), or ended early (interrupted, --timeout,
+     plant lost), or the closed loop diverged, or another failure; one line on stderr says why
+  2  bad input or usage: a flag, a scenario or campaign key (named in the message)
+  3  `run` could not start: shared memory, permissions, a process that did not come up,
+     or the run id in use by a live run";
+
 #[derive(Parser)]
 #[command(
     name = "platoon",
     version,
-    about = "Secure platooning under DoS: simulate, emulate, synthesise, certify"
+    about = "Secure platooning under DoS: simulate, emulate, synthesise, certify",
+    after_help = EXIT_CODES
 )]
 struct Cli {
     #[command(subcommand)]
@@ -55,6 +66,7 @@ enum Command {
         run_id: Vec<String>,
     },
     /// Multi-process emulation over iceoryx2 shared memory (real time or lockstep).
+    #[command(after_help = EXIT_CODES)]
     Run(RunArgs),
     /// Latency benchmarks: IPC round trips, the 1 kHz emulator cycle, simulator timing.
     Bench(bench::BenchArgs),
@@ -139,6 +151,10 @@ struct RunArgs {
     /// Start no process for follower I: an outside controller takes its seat.
     #[arg(long)]
     external: Vec<usize>,
+    /// Wall-clock limit of the whole run in seconds, start-up included; when it is reached
+    /// the run is stopped and exits 1.
+    #[arg(long)]
+    timeout: Option<f64>,
 }
 
 impl RunArgs {
@@ -158,7 +174,23 @@ impl RunArgs {
             run_id: self.run_id,
             external: self.external,
             progress: true,
+            timeout: self.timeout.map(run_timeout).transpose()?,
         })
+    }
+}
+
+/// Longest `--timeout` (s): a year; longer is a typo.
+const MAX_RUN_TIMEOUT: f64 = 3.2e7;
+
+/// `--timeout SECONDS` as a duration: finite, > 0 and at most a year.
+fn run_timeout(s: f64) -> Result<std::time::Duration> {
+    if s.is_finite() && s > 0.0 && s <= MAX_RUN_TIMEOUT {
+        Ok(std::time::Duration::from_secs_f64(s))
+    } else {
+        Err(UserError(format!(
+            "--timeout must be in (0, {MAX_RUN_TIMEOUT}] s, got {s}"
+        ))
+        .into())
     }
 }
 
@@ -204,6 +236,9 @@ fn print_summary(s: &Summary, dir: &Path) {
             "  vehicle {}: max|e| {:8.3} m  rms {:7.3} m  min gap {:8.3} m  final e {:+.4} m  final dv {:+.4} m/s",
             v.id, v.max_abs_spacing_error, v.rms_spacing_error, v.min_gap, v.final_spacing_error, v.final_speed_error
         );
+    }
+    if s.collision {
+        outln!("  (a collision is a result of the run, not an error: exit code 0)");
     }
     outln!("  outputs in {}", dir.display());
 }
@@ -301,10 +336,14 @@ fn cmd_run(opts: &RunOptions) -> Result<()> {
     let run = launcher::run(opts).map_err(emulator_error)?;
     print_summary(&run.summary, &opts.out);
     out!("{}", run.latency_table);
-    let interrupted = run.summary.emulator.as_ref().is_some_and(|e| e.interrupted);
-    if interrupted {
+    let ended_early = run
+        .summary
+        .emulator
+        .as_ref()
+        .and_then(|e| e.ended_early.clone());
+    if let Some(reason) = ended_early {
         anyhow::bail!(
-            "interrupted after {} of {} steps; outputs up to then are in {}",
+            "run ended early ({reason}) after {} of {} steps; outputs up to then are in {}",
             run.summary.steps,
             run.scenario.timing.steps + 1,
             opts.out.display()
@@ -380,8 +419,8 @@ fn dispatch(command: Command) -> Result<()> {
     }
 }
 
-/// Prints the error chain; exit code 2 for input the user must fix (flags, scenario, overrides),
-/// 1 for everything else.
+/// Prints the error chain; the exit code of [`EXIT_CODES`]: 2 for input the user must fix
+/// (flags, scenario, overrides), 3 for a run that could not start, 1 for everything else.
 fn exit_code(result: Result<()>) -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -390,6 +429,11 @@ fn exit_code(result: Result<()>) -> ExitCode {
             if e.downcast_ref::<UserError>().is_some() || e.downcast_ref::<ConfigError>().is_some()
             {
                 ExitCode::from(2)
+            } else if matches!(
+                e.downcast_ref::<EmulatorError>(),
+                Some(EmulatorError::NotStarted(_))
+            ) {
+                ExitCode::from(3)
             } else {
                 ExitCode::FAILURE
             }

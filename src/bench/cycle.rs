@@ -197,6 +197,7 @@ fn measure(
         run_id: None,
         external: Vec::new(),
         progress: false,
+        timeout: None,
     };
     let run = launcher::run(&run_opts).map_err(BenchError::Emulator)?;
     found.process_notes(config, &run.summary);

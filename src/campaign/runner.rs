@@ -312,6 +312,7 @@ fn emulate_in(raw: &ScenarioFile, dir: &Path) -> Result<EmulatorRun, EmulatorErr
         run_id: None,
         external: Vec::new(),
         progress: false,
+        timeout: None,
     })
 }
 

@@ -76,7 +76,7 @@ pub enum EmulatorError {
     },
     /// Not every process became ready in time.
     #[error(
-        "start-up handshake timed out after {limit_s} s: {ready} of {expected} processes ready"
+        "start-up handshake timed out after {limit_s} s: {ready} of {expected} processes ready (missing: {missing})"
     )]
     HandshakeTimeout {
         /// The limit (s).
@@ -85,6 +85,18 @@ pub enum EmulatorError {
         ready: usize,
         /// Processes expected.
         expected: usize,
+        /// The seats that never said `Ready`.
+        missing: String,
+    },
+    /// The run could not start: shared memory, permissions, a process or a seat that did
+    /// not come up (`platoon run` exits 3).
+    #[error("could not start the run: {0}")]
+    NotStarted(#[source] Box<EmulatorError>),
+    /// The run was ended on purpose before it could finish (`--timeout` during start-up).
+    #[error("{reason}")]
+    EndedEarly {
+        /// Why, in one line.
+        reason: String,
     },
     /// The launcher was interrupted before the run started.
     #[error("interrupted during start-up")]
@@ -92,6 +104,12 @@ pub enum EmulatorError {
     /// A process was stopped before the start signal.
     #[error("stopped before the start signal")]
     StoppedBeforeStart,
+    /// A ready process never got the start signal (its launcher is gone).
+    #[error("no start signal within {waited_s} s")]
+    NoStartSignal {
+        /// The limit (s).
+        waited_s: u64,
+    },
     /// A vehicle process was given an id outside the scenario's followers.
     #[error("vehicle id {id} is not a follower of this scenario (1..={followers})")]
     NotAFollower {

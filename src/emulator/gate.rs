@@ -26,10 +26,8 @@ pub fn run(args: &ProcessArgs) -> Result<(), EmulatorError> {
     let pollables: Vec<&dyn Pollable> = ports.uplinks.iter().map(|u| u as &dyn Pollable).collect();
     let mut waiter = shell.waiter(args, &pollables, &waitset, &timer)?;
     loop {
-        if args.lockstep && !args.busy_poll {
-            waiter.set_deadline(monotonic_ns() + 2_000_000_000)?;
-        }
-        let wake = waiter.wait()?;
+        let deadline = args.lockstep.then(|| monotonic_ns() + 2_000_000_000);
+        let wake = shell.wait(&mut waiter, deadline, gate.seen_step)?;
         if wake.terminate {
             break;
         }
@@ -107,6 +105,8 @@ struct Forwarder<'a> {
     withheld: Vec<Vec<u64>>,
     last_step: Vec<Option<u64>>,
     invalid: u64,
+    /// Packets refused for a step beyond one period past the leader's (counted in `invalid`).
+    future: u64,
     /// Lockstep: packets per beacon step, every live follower plus the leader.
     expected: u64,
     alive: Vec<bool>,
@@ -133,6 +133,7 @@ impl<'a> Forwarder<'a> {
             withheld: vec![vec![0u64; n + 1]; n + 1],
             last_step: vec![None; n + 1],
             invalid: 0,
+            future: 0,
             expected: n as u64 + 1,
             alive: vec![true; n + 1],
             status_sent: None,
@@ -177,12 +178,28 @@ impl<'a> Forwarder<'a> {
     ) -> Result<(), IpcError> {
         let got = monotonic_ns();
         let scn = self.scn;
-        let valid = wire::from_packet(&p, scn.followers()).is_some()
-            && p.sender as usize == j
-            && self.last_step[j].is_none_or(|l| p.step > l);
-        if !valid {
+        if wire::from_packet(&p, scn.followers()).is_none() || p.sender as usize != j {
             self.invalid += 1;
             return Ok(());
+        }
+        // The leader's beacons come from the plant, the clock of the run: they set the
+        // gate's current step, and the vehicles' packets may not run ahead of it.
+        let current = if j == 0 {
+            p.step
+        } else {
+            self.last_step[0].unwrap_or(0)
+        };
+        match wire::judge_step(p.step, self.last_step[j], current, scn.timing.beacon_steps) {
+            wire::StepVerdict::Fresh => {}
+            wire::StepVerdict::Stale => {
+                self.invalid += 1;
+                return Ok(());
+            }
+            wire::StepVerdict::Future => {
+                self.invalid += 1;
+                self.future += 1;
+                return Ok(());
+            }
         }
         self.last_step[j] = Some(p.step);
         let Self {
@@ -253,5 +270,6 @@ impl<'a> Forwarder<'a> {
         report
             .counters
             .insert("invalid_packets".into(), self.invalid);
+        report.counters.insert("future_packets".into(), self.future);
     }
 }

@@ -13,7 +13,7 @@ use crate::ipc::{
     clean_stale_runs, cleanup_dead_nodes, monotonic_ns, new_waitset, remove_prefix_files,
     restrict_file_modes, unique_run_id, Control, ControlKind, IpcError, Receiver, RunNode,
     RunPrefix, Sender, ServiceNames, TimerFd, Waiter, WakeListener, WakeNotifier, WakeTarget,
-    PROCESS_LAUNCHER, PROCESS_PLANT,
+    PROCESS_LAUNCHER,
 };
 use crate::output::{
     self, plot, EmulatorSummary, LatencyPath, LatencyStats, ProcessSummary, SpawnedProcess, Summary,
@@ -57,6 +57,9 @@ pub struct RunOptions {
     pub external: Vec<usize>,
     /// Print progress.
     pub progress: bool,
+    /// Wall-clock limit of the whole run (start-up included): the run is stopped when it
+    /// is reached and counts as ended early.
+    pub timeout: Option<Duration>,
 }
 
 /// A finished emulator run.
@@ -120,7 +123,9 @@ fn spawn(
 /// A closed loop that diverges is [`EmulatorError::Diverged`] (with the rows up to it), as
 /// the simulator's `SimError::Diverged`; every other error means the run itself failed.
 pub fn run(opts: &RunOptions) -> Result<EmulatorRun, EmulatorError> {
+    let began = Instant::now();
     let (raw, scn) = effective_scenario(opts)?;
+    let settings = config::emulator_settings(&raw, &opts.scenario.display().to_string())?;
     check_external(&opts.external, scn.followers())?;
     let run_dir = opts.out.join("processes");
     prepare_run_dir(&run_dir, &raw)?;
@@ -133,7 +138,11 @@ pub fn run(opts: &RunOptions) -> Result<EmulatorRun, EmulatorError> {
         source,
     })?;
     remove_leftovers(&prefix, opts.progress);
-    let result = run_with_prefix(opts, &scn, &run_dir, &run_id, &prefix);
+    let limits = Limits {
+        silence_ns: (settings.peer_timeout * 1e9) as u64,
+        give_up: opts.timeout.map(|t| began + t),
+    };
+    let result = run_with_prefix(opts, &scn, &run_dir, &run_id, &prefix, limits);
     // Whatever happened, the run's shared memory goes.
     let _ = cleanup_dead_nodes(&prefix);
     let removed = remove_prefix_files(&prefix);
@@ -184,10 +193,11 @@ fn remove_leftovers(prefix: &RunPrefix, progress: bool) {
     }
 }
 
-/// The launcher's ports: control both ways, its own wake-up and every process's.
+/// The launcher's ports: control down to every process, one control channel up from each
+/// (so a message's channel names its sender), its own wake-up and every process's.
 struct LauncherPorts {
     ctrl_down: Sender<Control>,
-    ctrl_up: Receiver<Control>,
+    ctrl_up: Vec<(Role, Receiver<Control>)>,
     my_wake: WakeListener,
     wakes: Vec<WakeNotifier>,
     _node: RunNode,
@@ -203,13 +213,27 @@ impl LauncherPorts {
         for i in 1..=n {
             wakes.push(node.wake_notifier(WakeTarget::Vehicle(i as u32))?);
         }
+        let ctrl_up = seats(n)
+            .map(|role| Ok((role, node.control_up_receiver(role.process_id())?)))
+            .collect::<Result<_, IpcError>>()?;
         Ok(Self {
+            // Created before any process starts: the one publisher of `control_down`.
             ctrl_down: node.control_down_sender()?,
-            ctrl_up: node.control_up_receiver()?,
+            ctrl_up,
             my_wake: node.wake_listener(WakeTarget::Launcher)?,
             wakes,
             _node: node,
         })
+    }
+
+    /// Every message that has come up, with its sender.
+    fn receive(&self, mut on: impl FnMut(Role, Control)) -> Result<(), IpcError> {
+        for (role, rx) in &self.ctrl_up {
+            while let Some(c) = rx.receive()? {
+                on(*role, c);
+            }
+        }
+        Ok(())
     }
 
     /// Sends `kind` about `process` at `step` to every process and wakes them all.
@@ -228,14 +252,43 @@ impl LauncherPorts {
     }
 }
 
+/// The launcher's bounds: the liveness rule and `--timeout`.
+#[derive(Debug, Clone, Copy)]
+struct Limits {
+    /// A seat that has sent nothing for this long is lost (`[emulator] peer_timeout`).
+    silence_ns: u64,
+    /// When `--timeout` stops the run.
+    give_up: Option<Instant>,
+}
+
+impl Limits {
+    /// The `--timeout` reason, once it has passed.
+    fn timed_out(&self, opts: &RunOptions) -> Option<String> {
+        let limit = opts.timeout?;
+        self.give_up
+            .is_some_and(|g| Instant::now() >= g)
+            .then(|| format!("timed out after {} s (--timeout)", limit.as_secs_f64()))
+    }
+}
+
+/// A failure before the start signal: the run could not start (exit code 3).
+fn not_started(e: impl Into<EmulatorError>) -> EmulatorError {
+    match e.into() {
+        // Ending on purpose is not a failure to start.
+        e @ (EmulatorError::InterruptedAtStart | EmulatorError::EndedEarly { .. }) => e,
+        e => EmulatorError::NotStarted(Box::new(e)),
+    }
+}
+
 fn run_with_prefix(
     opts: &RunOptions,
     scn: &Scenario,
     run_dir: &Path,
     run_id: &str,
     prefix: &RunPrefix,
+    limits: Limits,
 ) -> Result<EmulatorRun, EmulatorError> {
-    let ports = LauncherPorts::open(prefix, scn.followers())?;
+    let ports = LauncherPorts::open(prefix, scn.followers()).map_err(not_started)?;
     let args = ProcessArgs {
         run_dir: run_dir.to_path_buf(),
         run_id: run_id.to_string(),
@@ -251,31 +304,35 @@ fn run_with_prefix(
             .map_err(|source| EmulatorError::Io {
                 what: "locating the platoon binary".into(),
                 source,
-            })?
+            })
+            .map_err(not_started)?
             .parent()
             .map(Path::to_path_buf)
             .unwrap_or_default();
-        start_processes(opts, scn.followers(), &args, &exe_dir, &mut procs)?;
-        let waitset = new_waitset()?;
-        let timer = TimerFd::new()?;
-        let mut waiter = Waiter::blocking(&waitset, &[&ports.my_wake], Some(&timer))?;
-        await_ready(
+        start_processes(opts, scn.followers(), &args, &exe_dir, &mut procs)
+            .map_err(not_started)?;
+        let waitset = new_waitset().map_err(not_started)?;
+        let timer = TimerFd::new().map_err(not_started)?;
+        let mut waiter = Waiter::blocking(&waitset, &[&ports.my_wake], Some(&timer))
+            .map_err(not_started)?;
+        let mut run = Supervisor {
             opts,
-            scn.followers(),
-            &mut waiter,
-            &ports,
-            &mut procs,
-            run_dir,
-        )?;
+            scn,
+            ports: &ports,
+            procs: &mut procs,
+            limits,
+        };
+        run.await_ready(&mut waiter, run_dir).map_err(not_started)?;
         let _ = restrict_file_modes(prefix);
         let wall = Instant::now();
         ports.broadcast(ControlKind::Start)?;
-        let seen = supervise(opts, scn, &mut waiter, &ports, &mut procs)?;
+        let seen = run.supervise(&mut waiter)?;
         ports.broadcast(ControlKind::Stop)?;
         stop_all(&mut procs);
         let ending = Ending {
             wall_s: wall.elapsed().as_secs_f64(),
             interrupted: seen.interrupted,
+            ended_early: seen.ended_early,
             lockstep: opts.lockstep,
             plant_lost: seen.plant_lost,
         };
@@ -340,106 +397,156 @@ fn start_processes(
     Ok(())
 }
 
-/// The start-up handshake: waits until every process (n + 2) has sent `Ready`.
-fn await_ready(
-    opts: &RunOptions,
-    n: usize,
-    waiter: &mut Waiter,
-    ports: &LauncherPorts,
-    procs: &mut [Spawned],
-    run_dir: &Path,
-) -> Result<(), EmulatorError> {
-    let expected = n + 2;
-    let mut ready = BTreeSet::new();
-    let limit_s = if opts.external.is_empty() { 40 } else { 300 };
-    let t_start = Instant::now();
-    while ready.len() < expected {
-        waiter.set_deadline(monotonic_ns() + 100_000_000)?;
-        if waiter.wait()?.terminate {
-            return Err(EmulatorError::InterruptedAtStart);
-        }
-        while let Some(c) = ports.ctrl_up.receive()? {
-            if c.kind() == Some(ControlKind::Ready) {
-                ready.insert(c.process);
-            }
-        }
-        check_children(procs, run_dir)?;
-        if t_start.elapsed() > Duration::from_secs(limit_s) {
-            return Err(EmulatorError::HandshakeTimeout {
-                limit_s,
-                ready: ready.len(),
-                expected,
-            });
-        }
-    }
-    Ok(())
+/// The seats of a run with `n` followers: plant, gate, vehicles 1..=n.
+fn seats(n: usize) -> impl Iterator<Item = Role> {
+    [Role::Plant, Role::Gate]
+        .into_iter()
+        .chain((1..=n).map(Role::Vehicle))
+}
+
+/// The launcher between spawning the processes and stopping them.
+struct Supervisor<'a> {
+    opts: &'a RunOptions,
+    scn: &'a Scenario,
+    ports: &'a LauncherPorts,
+    procs: &'a mut Vec<Spawned>,
+    limits: Limits,
 }
 
 /// What the launcher saw while the run went on.
 #[derive(Default)]
 struct Supervision {
     interrupted: bool,
+    ended_early: Option<String>,
     plant_lost: Option<Fault>,
 }
 
-/// From the start signal until the plant is done (or lost, or the launcher interrupted):
-/// shows progress and tells every process about a lost peer.
-fn supervise(
-    opts: &RunOptions,
-    scn: &Scenario,
-    waiter: &mut Waiter,
-    ports: &LauncherPorts,
-    procs: &mut [Spawned],
-) -> Result<Supervision, EmulatorError> {
-    let mut seen = Supervision::default();
-    let mut progress = Progress::new(opts.progress, scn.timing.duration);
-    let mut plant_done = false;
-    let mut lost = BTreeSet::new();
-    while !plant_done {
-        waiter.set_deadline(monotonic_ns() + 200_000_000)?;
-        if waiter.wait()?.terminate {
-            seen.interrupted = true;
-            eprintln!("\ninterrupted: stopping every process");
-            break;
-        }
-        while let Some(c) = ports.ctrl_up.receive()? {
-            match (c.kind(), c.process) {
-                (Some(ControlKind::Done), PROCESS_PLANT) => plant_done = true,
-                (Some(ControlKind::Heartbeat), PROCESS_PLANT) => progress.heartbeat(scn, c.step),
-                _ => {}
+impl Supervisor<'_> {
+    /// The start-up handshake: waits until every seat (n + 2) has sent `Ready`.
+    fn await_ready(&mut self, waiter: &mut Waiter, run_dir: &Path) -> Result<(), EmulatorError> {
+        let expected = self.scn.followers() + 2;
+        let mut ready = BTreeSet::new();
+        let limit_s = if self.opts.external.is_empty() { 40 } else { 300 };
+        let t_start = Instant::now();
+        while ready.len() < expected {
+            waiter.set_deadline(monotonic_ns() + 100_000_000)?;
+            if waiter.wait()?.terminate {
+                return Err(EmulatorError::InterruptedAtStart);
             }
-        }
-        // A process that exits before the plant is done has crashed or been killed.
-        for (role, status) in reap(procs, &mut lost) {
-            let step = progress.last_step;
-            let time = scn.timing.time_of(step);
-            eprintln!(
-                "\n{} exited during the run ({status}) near step {step} (t = {time:.2} s)",
-                role.name()
-            );
-            match role {
-                Role::Plant => {
-                    seen.plant_lost = Some(Fault {
-                        process: role.name(),
-                        step,
-                        time,
-                        action: "run stopped".into(),
-                    });
+            self.ports.receive(|role, c| {
+                if c.kind() == Some(ControlKind::Ready) {
+                    ready.insert(role);
                 }
-                peer => ports.tell_all(ControlKind::Lost, peer.process_id(), step)?,
+            })?;
+            check_children(self.procs, run_dir)?;
+            if let Some(reason) = self.limits.timed_out(self.opts) {
+                return Err(EmulatorError::EndedEarly {
+                    reason: format!("{reason}, during start-up"),
+                });
+            }
+            if t_start.elapsed() > Duration::from_secs(limit_s) {
+                let missing: Vec<String> = seats(self.scn.followers())
+                    .filter(|r| !ready.contains(r))
+                    .map(Role::name)
+                    .collect();
+                return Err(EmulatorError::HandshakeTimeout {
+                    limit_s,
+                    ready: ready.len(),
+                    expected,
+                    missing: missing.join(", "),
+                });
             }
         }
-        if seen.plant_lost.is_some() {
-            break;
-        }
+        Ok(())
     }
-    progress.finish();
-    Ok(seen)
+
+    /// From the start signal until the plant is done (or lost, or the launcher interrupted
+    /// or out of time): shows progress, and applies the liveness rule to every seat: one
+    /// that exits, or sends nothing for `peer_timeout`, is lost, and every process is told.
+    fn supervise(&mut self, waiter: &mut Waiter) -> Result<Supervision, EmulatorError> {
+        let scn = self.scn;
+        let mut seen = Supervision::default();
+        let mut progress = Progress::new(self.opts.progress, scn.timing.duration);
+        let mut plant_done = false;
+        let mut lost = BTreeSet::new();
+        let mut heard: BTreeMap<Role, u64> = seats(scn.followers())
+            .map(|r| (r, monotonic_ns()))
+            .collect();
+        while !plant_done {
+            waiter.set_deadline(monotonic_ns() + 100_000_000)?;
+            if waiter.wait()?.terminate {
+                seen.interrupted = true;
+                seen.ended_early = Some("interrupted by a signal".into());
+                eprintln!("\ninterrupted: stopping every process");
+                break;
+            }
+            // Drained before judging: after a pause of the launcher itself, what the seats
+            // sent meanwhile is waiting here, and nobody is taken for silent.
+            let now = monotonic_ns();
+            self.ports.receive(|role, c| {
+                heard.insert(role, now);
+                if role == Role::Plant {
+                    match c.kind() {
+                        Some(ControlKind::Done) => plant_done = true,
+                        Some(ControlKind::Heartbeat) => progress.heartbeat(scn, c.step),
+                        _ => {}
+                    }
+                }
+            })?;
+            if plant_done {
+                break;
+            }
+            let mut newly_lost: Vec<(Role, String)> = reap(self.procs, &mut lost)
+                .into_iter()
+                .map(|(role, status)| (role, format!("exited during the run ({status})")))
+                .collect();
+            let silence_s = self.limits.silence_ns as f64 / 1e9;
+            for (role, at) in &heard {
+                if !lost.contains(role) && now.saturating_sub(*at) > self.limits.silence_ns {
+                    lost.insert(*role);
+                    let why = format!("sent nothing for {silence_s} s (peer_timeout)");
+                    newly_lost.push((*role, why));
+                }
+            }
+            for (role, why) in newly_lost {
+                let step = progress.last_step;
+                let time = scn.timing.time_of(step);
+                eprintln!(
+                    "\n{} lost near step {step} (t = {time:.2} s): {why}",
+                    role.name()
+                );
+                match role {
+                    Role::Plant => {
+                        seen.plant_lost = Some(Fault {
+                            process: role.name(),
+                            step,
+                            time,
+                            action: "run stopped".into(),
+                        });
+                        seen.ended_early = Some(format!("the plant was lost: {why}"));
+                    }
+                    peer => self.ports.tell_all(ControlKind::Lost, peer.process_id(), step)?,
+                }
+            }
+            if seen.plant_lost.is_some() {
+                break;
+            }
+            if let Some(reason) = self.limits.timed_out(self.opts) {
+                eprintln!("\n{reason}: stopping every process");
+                seen.ended_early = Some(reason);
+                break;
+            }
+        }
+        progress.finish(seen.ended_early.is_none());
+        Ok(seen)
+    }
 }
 
-/// The plant's last heartbeat, shown as a progress line at most twice a second.
+/// The plant's last heartbeat, shown as a progress line: rewritten in place at most twice
+/// a second on a terminal, one line every 5 s when stderr is a file (a log has no `\r`).
 struct Progress {
     enabled: bool,
+    terminal: bool,
     duration: f64,
     last_step: u64,
     last_print: Instant,
@@ -447,8 +554,10 @@ struct Progress {
 
 impl Progress {
     fn new(enabled: bool, duration: f64) -> Self {
+        use std::io::IsTerminal;
         Self {
             enabled,
+            terminal: std::io::stderr().is_terminal(),
             duration,
             last_step: 0,
             last_print: Instant::now(),
@@ -457,18 +566,27 @@ impl Progress {
 
     fn heartbeat(&mut self, scn: &Scenario, step: u64) {
         self.last_step = step;
-        if self.enabled && self.last_print.elapsed() > Duration::from_millis(500) {
+        let every = Duration::from_millis(if self.terminal { 500 } else { 5000 });
+        if self.enabled && self.last_print.elapsed() > every {
             let t = scn.timing.time_of(step);
-            eprint!("\r  t = {t:7.2} / {:.2} s", self.duration);
-            let _ = std::io::stderr().flush();
+            if self.terminal {
+                eprint!("\r  t = {t:7.2} / {:.2} s", self.duration);
+                let _ = std::io::stderr().flush();
+            } else {
+                eprintln!("  t = {t:7.2} / {:.2} s", self.duration);
+            }
             self.last_print = Instant::now();
         }
     }
 
-    fn finish(&self) {
-        if self.enabled {
+    /// The last line: the full duration if the run got there.
+    fn finish(&self, complete: bool) {
+        if self.enabled && complete {
             let d = self.duration;
-            eprintln!("\r  t = {d:7.2} / {d:.2} s");
+            let start = if self.terminal { "\r" } else { "" };
+            eprintln!("{start}  t = {d:7.2} / {d:.2} s");
+        } else if self.enabled && self.terminal {
+            eprintln!();
         }
     }
 }
@@ -534,6 +652,7 @@ fn stop_all(procs: &mut [Spawned]) {
 struct Ending {
     wall_s: f64,
     interrupted: bool,
+    ended_early: Option<String>,
     lockstep: bool,
     plant_lost: Option<Fault>,
 }
@@ -574,6 +693,7 @@ fn collect(
     let complete = trajectory.steps() as u64 == scn.timing.steps + 1;
     let mut emulator = emulator_summary(&reports, &plant, procs, &end, complete);
     emulator.run_id = run_id.to_string();
+    emulator.ended_early = end.ended_early.clone();
     emulator.missing_reports = missing;
     emulator.faults = faults.clone();
     summary.emulator = Some(emulator);
@@ -592,11 +712,9 @@ fn collect(
 /// Every process's report; those missing (a process killed during the run leaves none) by
 /// name, the others still count.
 fn read_reports(run_dir: &Path, n: usize) -> (Vec<ProcessReport>, Vec<String>) {
-    let mut roles = vec![Role::Plant, Role::Gate];
-    roles.extend((1..=n).map(Role::Vehicle));
     let mut reports = Vec::new();
     let mut missing = Vec::new();
-    for role in roles {
+    for role in seats(n) {
         let name = role.name();
         match ProcessReport::read(&super::report_path(run_dir, &name)) {
             Ok(r) => reports.push(r),
@@ -652,6 +770,7 @@ fn emulator_summary(
             0.0
         },
         cpu_us_total: cpu_total,
+        ended_early: None,
         faults: Vec::new(),
         interrupted: end.interrupted,
         invalid_packets: reports

@@ -149,7 +149,8 @@ pub fn apply_realtime(pin: Option<usize>, fifo: Option<i32>) -> Vec<String> {
     notes
 }
 
-/// Exits this child when its launcher dies, so no process runs on as an orphan.
+/// Exits this child when its launcher dies, so no process runs on as an orphan: the death
+/// signal is SIGTERM, which ends the waits of blocking and busy-polling processes alike.
 pub fn die_with_parent() {
     // SAFETY: prctl with integer arguments.
     unsafe {
@@ -164,3 +165,8 @@ pub fn report_path(run_dir: &Path, process: &str) -> PathBuf {
 
 /// How long a process waits for its peers during the start-up handshake.
 pub const HANDSHAKE_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(30);
+
+/// How long a ready process waits for the start signal: longer than the launcher waits for
+/// every seat to be ready (at most 300 s with external seats), so that only a launcher that
+/// is gone lets it expire.
+pub const START_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(360);

@@ -41,7 +41,7 @@ pub fn run(args: &ProcessArgs) -> Result<(), EmulatorError> {
         ports.commands.iter().map(|c| c as &dyn Pollable).collect();
     pollables.push(&ports.gate_status);
     let mut waiter = shell.waiter(args, &pollables, &waitset, &timer)?;
-    wait_for_start(&mut waiter, &shell.ctrl_down)?;
+    shell.wait_for_start(&mut waiter)?;
     let mut plant = PlantLoop::new(args, &shell, &ports, waiter, stream, report);
     plant.run()?;
     let (report, plant_steps) = plant.finish()?;
@@ -92,26 +92,6 @@ impl PlantPorts {
     }
 }
 
-/// Waits for the launcher's start signal.
-fn wait_for_start(waiter: &mut Waiter, ctrl_down: &Receiver<Control>) -> Result<(), EmulatorError> {
-    loop {
-        if waiter.wait()?.terminate {
-            return Err(EmulatorError::StoppedBeforeStart);
-        }
-        let mut start = false;
-        while let Some(c) = ctrl_down.receive()? {
-            match c.kind() {
-                Some(ControlKind::Start) => start = true,
-                Some(ControlKind::Stop) => return Err(EmulatorError::StoppedBeforeStart),
-                _ => {}
-            }
-        }
-        if start {
-            return Ok(());
-        }
-    }
-}
-
 /// Absolute deadlines of real time: tick j of step k is due at `t0 + (k * substeps + j) *
 /// period_ns`.
 #[derive(Debug, Clone, Copy)]
@@ -148,7 +128,6 @@ struct PlantLoop<'a> {
     clock: TickClock,
     /// Lockstep: the gate has forwarded every packet up to this step.
     gate_done: Option<u64>,
-    heartbeat_every: u64,
     notify: bool,
     /// Steady state starts once every buffer has been touched a few times.
     alloc_baseline: Option<(u64, u64)>,
@@ -199,7 +178,6 @@ impl<'a> PlantLoop<'a> {
                 substeps: timing.substeps as u64,
             },
             gate_done: None,
-            heartbeat_every: (1.0 / timing.control_dt).round().max(1.0) as u64,
             notify: args.wait_mode().notifies(),
             alloc_baseline: None,
             miss_steps: [0; 16],
@@ -214,6 +192,8 @@ impl<'a> PlantLoop<'a> {
             if k == 10 {
                 self.alloc_baseline = Some(crate::ipc::alloc::allocations());
             }
+            // Also when no wait comes (lockstep with every answer already in).
+            self.shell.keep_alive(k)?;
             if !self.args.lockstep {
                 self.wait_until_step(k)?;
             }
@@ -250,9 +230,9 @@ impl<'a> PlantLoop<'a> {
     /// Real time: sleeps until t_k. Commands of the previous step arriving meanwhile are too
     /// late for their period.
     fn wait_until_step(&mut self, k: u64) -> Result<(), EmulatorError> {
-        self.waiter.set_deadline(self.clock.deadline(k, 0))?;
+        let deadline = self.clock.deadline(k, 0);
         loop {
-            let w = self.waiter.wait()?;
+            let w = self.shell.wait(&mut self.waiter, Some(deadline), k)?;
             if w.terminate {
                 self.peers.stopped = true;
             }
@@ -329,7 +309,7 @@ impl<'a> PlantLoop<'a> {
         }
     }
 
-    /// Publishes the samples of step k, the leader's beacon and (once a second) a heartbeat.
+    /// Publishes the samples of step k and the leader's beacon.
     fn publish(&mut self, k: u64) -> Result<(), EmulatorError> {
         let scn = &self.shell.scn;
         let timing = scn.timing;
@@ -351,10 +331,6 @@ impl<'a> PlantLoop<'a> {
                 ports.wake_gate.notify()?;
             }
         }
-        if k.is_multiple_of(self.heartbeat_every) {
-            self.shell
-                .tell_launcher(ControlKind::Heartbeat, k, self.notify)?;
-        }
         Ok(())
     }
 
@@ -375,9 +351,11 @@ impl<'a> PlantLoop<'a> {
             if (self.peers.settled(&self.ledger.got) && gate_ok) || self.peers.stopped {
                 return Ok(());
             }
-            // A bounded wait, so that a silent peer is reported instead of hanging.
-            self.waiter.set_deadline(monotonic_ns() + 2_000_000_000)?;
-            let w = self.waiter.wait()?;
+            // A bounded wait: a silent peer is reported here, and declared lost by the
+            // launcher after `peer_timeout`.
+            let w = self
+                .shell
+                .wait(&mut self.waiter, Some(monotonic_ns() + 2_000_000_000), k)?;
             if w.terminate {
                 self.peers.stopped = true;
             }
@@ -410,9 +388,8 @@ impl<'a> PlantLoop<'a> {
     /// first tick count as late.
     fn receive_until_tick(&mut self, k: u64, j: u64) -> Result<(), EmulatorError> {
         let deadline = self.clock.deadline(k, j);
-        self.waiter.set_deadline(deadline)?;
         loop {
-            let w = self.waiter.wait()?;
+            let w = self.shell.wait(&mut self.waiter, Some(deadline), k)?;
             if w.terminate {
                 self.peers.stopped = true;
             }

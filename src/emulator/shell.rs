@@ -5,15 +5,22 @@
 
 use super::error::EmulatorError;
 use super::report::ProcessReport;
-use super::{apply_realtime, die_with_parent, ProcessArgs, HANDSHAKE_TIMEOUT};
+use super::{apply_realtime, die_with_parent, ProcessArgs, HANDSHAKE_TIMEOUT, START_TIMEOUT};
 use crate::config::EmulatorSettings;
 use crate::core::Scenario;
 use crate::ipc::{
     monotonic_ns, own_cpu_us, Control, ControlKind, Counterpart, IpcError, Pollable, Receiver,
-    RunNode, Sender, Svc, TimerFd, Waiter, WakeListener, WakeNotifier, WakeTarget, PROCESS_GATE,
-    PROCESS_PLANT,
+    RunNode, Sender, Svc, TimerFd, Waiter, Wake, WakeListener, WakeNotifier, WakeTarget,
+    PROCESS_GATE, PROCESS_PLANT,
 };
 use iceoryx2::waitset::WaitSet;
+use std::cell::Cell;
+
+/// Heartbeat period of every process: four per `peer_timeout`, at most 250 ms apart, so
+/// that the launcher's liveness rule never mistakes a working process for a silent one.
+pub fn heartbeat_period_ns(peer_timeout_s: f64) -> u64 {
+    ((peer_timeout_s / 4.0).clamp(1e-3, 0.25) * 1e9) as u64
+}
 
 /// Which emulator process this is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -80,6 +87,9 @@ pub struct ProcessShell {
     pub my_wake: WakeListener,
     ctrl_up: Sender<Control>,
     wake_launcher: WakeNotifier,
+    /// Heartbeat period and the next one due (CLOCK_MONOTONIC ns).
+    heartbeat_ns: u64,
+    heartbeat_due: Cell<u64>,
 }
 
 impl ProcessShell {
@@ -100,11 +110,65 @@ impl ProcessShell {
             scn,
             settings,
             ctrl_down: node.control_down_receiver()?,
-            ctrl_up: node.control_up_sender()?,
+            ctrl_up: node.control_up_sender(role.process_id())?,
             wake_launcher: node.wake_notifier(WakeTarget::Launcher)?,
             my_wake: node.wake_listener(role.wake())?,
             node,
+            heartbeat_ns: heartbeat_period_ns(settings.peer_timeout),
+            heartbeat_due: Cell::new(0),
         })
+    }
+
+    /// One bounded wait of the process's loop: until `deadline` (absolute CLOCK_MONOTONIC
+    /// ns), a wake-up or a termination signal, but never past the next heartbeat, which it
+    /// then sends (at `step`). `deadline_reached` of the result refers to `deadline` only.
+    pub fn wait(
+        &self,
+        waiter: &mut Waiter,
+        deadline: Option<u64>,
+        step: u64,
+    ) -> Result<Wake, IpcError> {
+        let due = self.heartbeat_due.get();
+        waiter.set_deadline(deadline.map_or(due, |d| d.min(due)))?;
+        let mut wake = waiter.wait()?;
+        let now = self.keep_alive(step)?;
+        wake.deadline_reached = deadline.is_some_and(|d| now >= d);
+        Ok(wake)
+    }
+
+    /// Sends the heartbeat (at `step`) if one is due; returns the time it looked (ns). Every
+    /// loop that may go on without waiting calls it once per step.
+    pub fn keep_alive(&self, step: u64) -> Result<u64, IpcError> {
+        let now = monotonic_ns();
+        if now >= self.heartbeat_due.get() {
+            self.tell_launcher(ControlKind::Heartbeat, step, false)?;
+            self.heartbeat_due.set(now + self.heartbeat_ns);
+        }
+        Ok(now)
+    }
+
+    /// Before the start signal: waits for `Start` (sending heartbeats), at most
+    /// [`START_TIMEOUT`]; a `Stop`, a signal or the time limit end the process.
+    pub fn wait_for_start(&self, waiter: &mut Waiter) -> Result<(), EmulatorError> {
+        let give_up = monotonic_ns() + START_TIMEOUT.as_nanos() as u64;
+        loop {
+            let wake = self.wait(waiter, Some(give_up), 0)?;
+            if wake.terminate {
+                return Err(EmulatorError::StoppedBeforeStart);
+            }
+            while let Some(c) = self.ctrl_down.receive()? {
+                match c.kind() {
+                    Some(ControlKind::Start) => return Ok(()),
+                    Some(ControlKind::Stop) => return Err(EmulatorError::StoppedBeforeStart),
+                    _ => {}
+                }
+            }
+            if wake.deadline_reached {
+                return Err(EmulatorError::NoStartSignal {
+                    waited_s: START_TIMEOUT.as_secs(),
+                });
+            }
+        }
     }
 
     /// The start-up handshake: applies `--pin`/`--fifo` (refusals become notes of the

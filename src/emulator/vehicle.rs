@@ -6,7 +6,8 @@ use super::shell::{ProcessShell, Role};
 use super::{wire, ProcessArgs};
 use crate::core::Follower;
 use crate::ipc::{
-    monotonic_ns, new_waitset, Command, ControlKind, Counterpart, IpcError, Pollable, Receiver,
+    monotonic_ns, new_waitset, Command, Control, ControlKind, Counterpart, IpcError, Pollable,
+    Receiver,
     RunNode, Sender, SensorSample, TimerFd, V2vPacket, WakeNotifier, WakeTarget,
 };
 use crate::output::LatencyPath;
@@ -22,42 +23,22 @@ pub fn run(args: &ProcessArgs, id: usize) -> Result<(), EmulatorError> {
     let pollables: [&dyn Pollable; 2] = [&ports.sensor, &ports.v2v_in];
     let mut waiter = shell.waiter(args, &pollables, &waitset, &timer)?;
     let timeout_ns = (shell.settings.peer_timeout * 1e9) as u64;
-    let mut started = false;
+    shell.wait_for_start(&mut waiter)?;
     let mut last_sample_ns = monotonic_ns();
     loop {
         // Bounded wait: a plant that has gone silent (crashed) stops this process too.
-        if started && !args.busy_poll {
-            waiter.set_deadline(last_sample_ns + timeout_ns)?;
-        }
-        let wake = waiter.wait()?;
-        if wake.terminate {
+        let silent_at = last_sample_ns + timeout_ns;
+        let wake = shell.wait(&mut waiter, Some(silent_at), vehicle.steps)?;
+        if wake.terminate || vehicle.told_to_stop(&shell.ctrl_down)? {
             break;
         }
-        if started && monotonic_ns() >= last_sample_ns + timeout_ns {
+        // Samples first: after a pause of this process the plant's samples are waiting,
+        // and the pause is lateness, not the plant's silence.
+        if let Some(woke) = vehicle.answer(&ports)? {
+            last_sample_ns = woke;
+        } else if monotonic_ns() >= silent_at {
             vehicle.plant_silent();
             break;
-        }
-        let mut stop = false;
-        while let Some(c) = shell.ctrl_down.receive()? {
-            match c.kind() {
-                Some(ControlKind::Start) => {
-                    started = true;
-                    last_sample_ns = monotonic_ns();
-                }
-                Some(ControlKind::Stop) => {
-                    stop = true;
-                    break;
-                }
-                _ => {}
-            }
-        }
-        if stop {
-            break;
-        }
-        if started {
-            if let Some(woke) = vehicle.answer(&ports)? {
-                last_sample_ns = woke;
-            }
         }
     }
     let steps = vehicle.steps;
@@ -113,6 +94,8 @@ struct Controller<'a> {
     steps: u64,
     skipped: u64,
     invalid: u64,
+    /// Packets refused for a step beyond one period past the current one.
+    future: u64,
     unknown: u64,
     last_step: Option<u64>,
     alloc_baseline: Option<(u64, u64)>,
@@ -138,10 +121,31 @@ impl<'a> Controller<'a> {
             steps: 0,
             skipped: 0,
             invalid: 0,
+            future: 0,
             unknown: 0,
             last_step: None,
             alloc_baseline: None,
         }
+    }
+
+    /// Reads the launcher's messages: whether to stop (`Stop`, or this follower declared
+    /// lost: its commands are ignored from then on).
+    fn told_to_stop(&mut self, ctrl_down: &Receiver<Control>) -> Result<bool, IpcError> {
+        while let Some(c) = ctrl_down.receive()? {
+            match c.kind() {
+                Some(ControlKind::Stop) => return Ok(true),
+                Some(ControlKind::Lost) if c.process as usize == self.id => {
+                    self.report.notes.push(format!(
+                        "declared lost by the launcher at step {}: stopping",
+                        c.step
+                    ));
+                    eprintln!("{}: declared lost, stopping", self.shell.role.name());
+                    return Ok(true);
+                }
+                _ => {}
+            }
+        }
+        Ok(false)
     }
 
     /// Answers the newest sample, if any: takes the packets, steps the follower, sends the
@@ -157,7 +161,11 @@ impl<'a> Controller<'a> {
         }
         // Packets that became visible before the sample are usable at its step (lockstep
         // relies on this order: the gate finishes before the plant publishes).
-        self.take_packets(&ports.v2v_in)?;
+        let current = newest
+            .map(|s| s.step)
+            .or(self.last_step)
+            .unwrap_or(0);
+        self.take_packets(&ports.v2v_in, current)?;
         let Some(sample) = newest else {
             return Ok(None);
         };
@@ -206,11 +214,18 @@ impl<'a> Controller<'a> {
         Ok(Some(woke))
     }
 
-    /// Hands every forwarded packet to the follower.
-    fn take_packets(&mut self, v2v_in: &Receiver<V2vPacket>) -> Result<(), IpcError> {
+    /// Hands every forwarded packet to the follower, except those from beyond one beacon
+    /// period past the `current` step (they would shadow the genuine ones that follow).
+    fn take_packets(&mut self, v2v_in: &Receiver<V2vPacket>, current: u64) -> Result<(), IpcError> {
         let n = self.shell.scn.followers();
+        let period = self.shell.scn.timing.beacon_steps;
         while let Some(p) = v2v_in.receive()? {
             let now = monotonic_ns();
+            if wire::judge_step(p.step, None, current, period) == wire::StepVerdict::Future {
+                self.invalid += 1;
+                self.future += 1;
+                continue;
+            }
             match wire::from_packet(&p, n) {
                 Some(msg) => {
                     self.v2v_pickup.record_ns(now.saturating_sub(p.sent_ns));
@@ -248,6 +263,7 @@ impl<'a> Controller<'a> {
         r.counters.insert("skipped_samples".into(), self.skipped);
         r.counters.insert("invalid_packets".into(), self.invalid);
         r.counters.insert("unknown_senders".into(), self.unknown);
+        r.counters.insert("future_packets".into(), self.future);
         self.report
     }
 }

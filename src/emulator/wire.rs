@@ -58,3 +58,46 @@ pub fn from_sample(s: &SensorSample) -> Option<SensorReading> {
         radar: (s.radar_valid != 0).then_some(s.radar),
     })
 }
+
+/// What a receiver makes of a packet's step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StepVerdict {
+    /// Newer than the sender's last packet and not ahead of the receiver's time: used.
+    Fresh,
+    /// Not newer than the sender's last packet (a duplicate or a reordering): dropped.
+    Stale,
+    /// More than one beacon period past the receiver's current step: refused, so that a
+    /// sender out of step (or a forgery) cannot shadow the genuine packets that follow.
+    Future,
+}
+
+/// Judges a packet of step `step` from a sender whose last used packet had step `last`, at a
+/// receiver whose current step is `current`; `period` is the beacon period in steps.
+pub fn judge_step(step: u64, last: Option<u64>, current: u64, period: u64) -> StepVerdict {
+    if step > current.saturating_add(period) {
+        StepVerdict::Future
+    } else if last.is_some_and(|l| step <= l) {
+        StepVerdict::Stale
+    } else {
+        StepVerdict::Fresh
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_future_step_is_refused_and_later_genuine_ones_are_used() {
+        let period = 2;
+        // current step 10, last used packet of the sender: step 8
+        assert_eq!(judge_step(1 << 62, Some(8), 10, period), StepVerdict::Future);
+        // the refused packet did not move `last`: the genuine next one is used
+        assert_eq!(judge_step(10, Some(8), 10, period), StepVerdict::Fresh);
+        assert_eq!(judge_step(12, Some(10), 10, period), StepVerdict::Fresh);
+        assert_eq!(judge_step(13, Some(10), 10, period), StepVerdict::Future);
+        assert_eq!(judge_step(10, Some(10), 12, period), StepVerdict::Stale);
+        assert_eq!(judge_step(0, None, 0, period), StepVerdict::Fresh);
+        assert_eq!(judge_step(u64::MAX, None, u64::MAX - 1, period), StepVerdict::Fresh);
+    }
+}

@@ -106,6 +106,17 @@ pub enum IpcError {
     #[error("nothing to wait on (no pollable, no deadline)")]
     NothingToWaitOn,
     /// The start-up handshake did not reach the expected count in time.
+    /// A service of the run exists with other limits than this run's ports set: created by
+    /// another program (or a process of another build), so it is refused rather than joined.
+    #[error("service {service} was created by someone else: it has {found}, this run needs {expected}")]
+    ForeignService {
+        /// The service name.
+        service: String,
+        /// Its limits as found.
+        found: String,
+        /// The limits this run sets.
+        expected: String,
+    },
     #[error("handshake timeout: {what} reached {got} of {expected}")]
     HandshakeTimeout {
         /// What was counted.

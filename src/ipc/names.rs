@@ -152,9 +152,17 @@ impl ServiceNames {
         self.name("control_down")
     }
 
-    /// All processes -> launcher control channel ([`Control`](super::Control)).
-    pub fn control_up(&self) -> Result<ServiceName, IpcError> {
-        self.name("control_up")
+    /// Process -> launcher control channel ([`Control`](super::Control)), one per process
+    /// (`process` as in `Control::process`), so that the service names its one publisher.
+    pub fn control_up(&self, process: u32) -> Result<ServiceName, IpcError> {
+        match process {
+            PROCESS_PLANT => self.name("control_up/plant"),
+            PROCESS_GATE => self.name("control_up/gate"),
+            i => {
+                let i = self.follower("control_up", i)?;
+                self.name(&format!("control_up/vehicle/{i}"))
+            }
+        }
     }
 
     /// Gate -> plant: "every packet of step k is through" (lockstep only).

@@ -1,21 +1,26 @@
 //! Node creation and thin port wrappers carrying the QoS of each service.
 //!
 //! QoS (N = followers). Publish-subscribe: history 0, safe overflow on (the oldest sample is
-//! dropped, so the newest is never lost); opening an existing service treats the numbers as
-//! minimum requirements, so every process of a run must use the same N.
+//! dropped, so the newest is never lost). Every publish-subscribe service has exactly one
+//! publisher, its one legitimate sender: a second publisher (another process forging states
+//! or control messages) is refused by iceoryx2. Opening an existing service would treat the
+//! numbers as minimum requirements, so every port checks that the service it opened has
+//! exactly these numbers ([`IpcError::ForeignService`] otherwise): a service created first by
+//! someone else with room for more publishers is refused, not joined.
 //!
 //! | service | publishers | subscribers | nodes | subscriber buffer |
 //! |---|---|---|---|---|
-//! | `sensor/i`, `command/i` | 2 | 2 | 4 | 4 |
-//! | `v2v_up/j` | 2 | 2 | 4 | 8 |
-//! | `v2v_down/i` | 2 | 2 | 4 | max(8, 2(N+1)) |
-//! | `control_down` | 2 | N+4 | N+6 | 16 |
-//! | `gate_status` | 2 | 2 | 4 | 16 |
-//! | `control_up` | N+4 | 2 | N+6 | 4(N+3)+16 |
+//! | `sensor/i`, `command/i` | 1 | 2 | 3 | 4 |
+//! | `v2v_up/j` | 1 | 2 | 3 | 8 |
+//! | `v2v_down/i` | 1 | 2 | 3 | max(8, 2(N+1)) |
+//! | `control_down` | 1 | N+4 | N+5 | 16 |
+//! | `gate_status` | 1 | 2 | 3 | 16 |
+//! | `control_up/<process>` | 1 | 2 | 3 | 16 |
 //!
 //! Events (one listener each, one spare): `wake/vehicle/i` 4 notifiers (plant, gate,
 //! launcher, spare), `wake/plant` N+3, `wake/gate` N+4, `wake/launcher` N+5; nodes =
-//! notifiers + listeners. The spares let a restarted process attach before dead-node clean-up.
+//! notifiers + listeners. A forged wake-up costs a spurious wake, nothing else: receivers
+//! always check what they drain.
 
 use super::alloc::in_ipc;
 use super::error::IpcError;
@@ -159,6 +164,29 @@ impl RunNode {
                 service: name.to_string(),
                 source,
             })
+            .and_then(|service| {
+                let c = service.static_config();
+                let got = [
+                    c.max_publishers(),
+                    c.max_subscribers(),
+                    c.max_nodes(),
+                    c.subscriber_max_buffer_size(),
+                    c.history_size(),
+                ];
+                let want = [q.publishers, q.subscribers, q.nodes, q.buffer, 0];
+                if got == want && c.has_safe_overflow() {
+                    Ok(service)
+                } else {
+                    Err(IpcError::ForeignService {
+                        service: name.to_string(),
+                        found: format!(
+                            "publishers/subscribers/nodes/buffer/history {got:?}, safe overflow {}",
+                            c.has_safe_overflow()
+                        ),
+                        expected: format!("{want:?}, safe overflow true"),
+                    })
+                }
+            })
     }
 
     fn sender<T: Debug + Copy + ZeroCopySend>(
@@ -186,9 +214,9 @@ impl RunNode {
 
     fn point_qos(buffer: usize) -> PubSubQos {
         PubSubQos {
-            publishers: 2,
+            publishers: 1,
             subscribers: 2,
-            nodes: 4,
+            nodes: 3,
             buffer,
         }
     }
@@ -199,19 +227,10 @@ impl RunNode {
 
     fn control_down_qos(&self) -> PubSubQos {
         PubSubQos {
-            publishers: 2,
+            publishers: 1,
             subscribers: self.n() + 4,
-            nodes: self.n() + 6,
+            nodes: self.n() + 5,
             buffer: 16,
-        }
-    }
-
-    fn control_up_qos(&self) -> PubSubQos {
-        PubSubQos {
-            publishers: self.n() + 4,
-            subscribers: 2,
-            nodes: self.n() + 6,
-            buffer: 4 * (self.n() + 3) + 16,
         }
     }
 
@@ -275,14 +294,14 @@ impl RunNode {
         self.receiver(self.names.control_down()?, self.control_down_qos())
     }
 
-    /// Process side of `control_up`.
-    pub fn control_up_sender(&self) -> Result<Sender<Control>, IpcError> {
-        self.sender(self.names.control_up()?, self.control_up_qos())
+    /// Process side of `control_up/<process>` (`process` as in `Control::process`).
+    pub fn control_up_sender(&self, process: u32) -> Result<Sender<Control>, IpcError> {
+        self.sender(self.names.control_up(process)?, Self::point_qos(16))
     }
 
-    /// Launcher side of `control_up`.
-    pub fn control_up_receiver(&self) -> Result<Receiver<Control>, IpcError> {
-        self.receiver(self.names.control_up()?, self.control_up_qos())
+    /// Launcher side of `control_up/<process>`.
+    pub fn control_up_receiver(&self, process: u32) -> Result<Receiver<Control>, IpcError> {
+        self.receiver(self.names.control_up(process)?, Self::point_qos(16))
     }
 
     fn event_qos(&self, target: WakeTarget) -> EventQos {

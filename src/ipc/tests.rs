@@ -147,8 +147,8 @@ fn round_trip_every_packet_type() -> R {
     let got = round_trip(
         &names,
         k,
-        |n| n.control_up_sender(),
-        |n| n.control_up_receiver(),
+        |n| n.control_up_sender(PROCESS_GATE),
+        |n| n.control_up_receiver(PROCESS_GATE),
     )?;
     assert_eq!(got, k);
     assert_eq!(got.kind(), Some(ControlKind::Ready));
@@ -161,6 +161,46 @@ fn round_trip_every_packet_type() -> R {
     )?;
     assert_eq!(got.kind(), Some(ControlKind::Start));
     assert_eq!(ControlKind::from_u32(99), None);
+    Ok(())
+}
+
+#[test]
+fn every_channel_has_one_publisher() -> R {
+    let (_g, names) = fresh(2);
+    let a = RunNode::new(names.clone(), "a")?;
+    let forger = RunNode::new(names.clone(), "forger")?;
+    let _s = a.sensor_sender(1)?;
+    let _d = a.control_down_sender()?;
+    let _u = a.control_up_sender(PROCESS_PLANT)?;
+    assert!(forger.sensor_sender(1).is_err(), "second sensor publisher");
+    assert!(forger.control_down_sender().is_err(), "forged Stop publisher");
+    assert!(
+        forger.control_up_sender(PROCESS_PLANT).is_err(),
+        "forged Done publisher"
+    );
+    // another process's own channel is a different service
+    assert!(forger.control_up_sender(PROCESS_GATE).is_ok());
+    Ok(())
+}
+
+#[test]
+fn a_service_made_by_someone_else_is_refused() -> R {
+    let (_g, names) = fresh(1);
+    let other = RunNode::new(names.clone(), "other")?;
+    let name = names.command(1)?;
+    // created first with room for two publishers: joining it would let a forger in
+    let _service = other
+        .node()
+        .service_builder(&name)
+        .publish_subscribe::<Command>()
+        .max_publishers(2)
+        .create();
+    assert!(_service.is_ok(), "creating the foreign service");
+    let ours = RunNode::new(names, "ours")?;
+    match ours.command_receiver(1) {
+        Err(IpcError::ForeignService { found, .. }) => assert!(found.contains('2'), "{found}"),
+        other => panic!("expected ForeignService, got {other:?}"),
+    }
     Ok(())
 }
 
@@ -222,7 +262,7 @@ fn cleanup_leaves_nothing() -> R {
         let _r = n.sensor_receiver(1)?;
         let _l = n.wake_listener(WakeTarget::Vehicle(2))?;
         let _t = n.wake_notifier(WakeTarget::Vehicle(2))?;
-        let _u = n.control_up_sender()?;
+        let _u = n.control_up_sender(PROCESS_PLANT)?;
         assert!(scan(g.prefix()).len() > 5, "the run created files");
         assert_eq!(list_prefix_files(g.prefix())?.len(), scan(g.prefix()).len());
     }
@@ -393,9 +433,9 @@ fn ports_for_100_followers() -> R {
     // every follower's notifiers fit on the shared wake events
     let mut many = Vec::new();
     let mut many_up = Vec::new();
-    for _ in 1..=100 {
+    for i in 1..=100 {
         many.push(gate.wake_notifier(WakeTarget::Plant)?);
-        many_up.push(gate.control_up_sender()?);
+        many_up.push(gate.control_up_sender(i)?);
     }
     assert_eq!(keep_s.len(), 100);
     Ok(())

@@ -16,6 +16,7 @@ use iceoryx2::prelude::{
     WaitSetAttachmentId, WaitSetBuilder, WaitSetGuard,
 };
 use iceoryx2::waitset::WaitSetRunResult;
+use iceoryx2_bb_posix::signal::SignalHandler;
 
 /// How a process waits for input.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -345,10 +346,19 @@ fn wait_busy(pollables: &[&dyn Pollable], deadline_ns: &mut Option<u64>) -> Resu
     if pollables.is_empty() && deadline_ns.is_none() {
         return Err(IpcError::NothingToWaitOn);
     }
+    let mut spins: u32 = 0;
     loop {
         wake.notified = pollables.iter().any(|p| p.has_pending());
         wake.deadline_reached = deadline_ns.is_some_and(|d| monotonic_ns() >= d);
         if wake.notified || wake.deadline_reached {
+            break;
+        }
+        // iceoryx2's handler turns SIGINT/SIGTERM (also the launcher's death signal) into a
+        // flag that only a WaitSet reads: a spinning process must look at it itself, or it
+        // would run on as an orphan.
+        spins = spins.wrapping_add(1);
+        if spins.is_multiple_of(4096) && SignalHandler::termination_requested() {
+            wake.terminate = true;
             break;
         }
         std::hint::spin_loop();

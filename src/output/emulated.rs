@@ -108,6 +108,9 @@ pub struct EmulatorSummary {
     pub cpu_percent_of_one_core: f64,
     /// CPU time of every process, microseconds.
     pub cpu_us_total: u64,
+    /// Why the run ended before its last step (`null` when it did not): interrupted, timed
+    /// out, or its plant lost.
+    pub ended_early: Option<String>,
     /// Processes lost during the run.
     #[serde(serialize_with = "faults_in_key_order")]
     pub faults: Vec<Fault>,
@@ -169,6 +172,7 @@ mod tests {
             complete: true,
             cpu_percent_of_one_core: 12.5,
             cpu_us_total: 7,
+            ended_early: Some("timed out".into()),
             faults: vec![Fault {
                 process: "vehicle-2".into(),
                 step: 3,
