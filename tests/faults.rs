@@ -287,3 +287,110 @@ fn divergence_stops_the_emulator_with_vehicle_and_step() {
     );
     assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
 }
+
+/// A scenario like `short_scenario`, with `[emulator] peer_timeout` set.
+fn with_peer_timeout(g: &RunGuard, case: &str, duration: f64, timeout: f64) -> std::path::PathBuf {
+    let path = short_scenario(&g.out, case, duration);
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{e}"));
+    let text = format!("{text}\n[emulator]\npeer_timeout = {timeout:?}\n");
+    std::fs::write(&path, text).unwrap_or_else(|e| panic!("{e}"));
+    path
+}
+
+/// The liveness rule: a vehicle stopped (SIGSTOP) for longer than `peer_timeout` has sent
+/// nothing for that long and is lost; the brake fail-safe, a fault, exit 1; the run goes on
+/// to its end, and the vehicle, once it is let go on, stops itself.
+#[test]
+fn a_vehicle_silent_for_peer_timeout_is_lost() {
+    let g = RunGuard::new("silentveh");
+    let scn = with_peer_timeout(&g, "no_attack", 6.0, 0.5);
+    let child = launch(&g, &scn, &["--speed", "2"]);
+    let pids = pids_after(&g, 150);
+    pause(pids["vehicle-2"], Duration::from_secs(2));
+    let (code, stderr) = finish(child);
+    assert_eq!(code, Some(1), "{stderr}");
+    assert!(
+        stderr.contains("vehicle-2 lost") && stderr.contains("sent nothing for 0.5 s"),
+        "{stderr}"
+    );
+    let k = fault_step(&g, "vehicle-2");
+    assert!(k >= 150, "lost after the pause began, at step {k}");
+    let s = json(&g.out.join("run/summary.json"));
+    assert_eq!(s["emulator"]["faults"][0]["action"], "brake");
+    assert_eq!(s["emulator"]["faults"].as_array().map(Vec::len), Some(1));
+    assert_eq!(rows(&g).len(), 601 * 6, "the run goes on to the end");
+    assert!(!alive(pids["vehicle-2"]), "the lost vehicle stopped");
+    assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
+}
+
+/// The plant silent for longer than `peer_timeout`: the run ends early, exit 1, with the
+/// reason on stderr and in summary.json.
+#[test]
+fn a_plant_silent_for_peer_timeout_ends_the_run() {
+    let g = RunGuard::new("silentplant");
+    let scn = with_peer_timeout(&g, "no_attack", 20.0, 0.5);
+    let child = launch(&g, &scn, &["--speed", "2"]);
+    let pids = pids_after(&g, 150);
+    pause(pids["plant"], Duration::from_secs(2));
+    let (code, stderr) = finish(child);
+    assert_eq!(code, Some(1), "{stderr}");
+    assert!(stderr.contains("run ended early (the plant was lost"), "{stderr}");
+    let s = json(&g.out.join("run/summary.json"));
+    assert_eq!(s["emulator"]["complete"], false);
+    assert!(
+        s["emulator"]["ended_early"]
+            .as_str()
+            .is_some_and(|r| r.contains("plant")),
+        "{s}"
+    );
+    for (name, pid) in &pids {
+        assert!(!alive(*pid), "{name} still running");
+    }
+    assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
+}
+
+/// Forged control messages: another process of the same user joins the run's services and
+/// tries to publish a `Done` as the plant and a `Stop` as the launcher. Each channel has
+/// exactly one publisher, taken by its legitimate sender, so both attempts are refused and
+/// the run completes as configured.
+#[test]
+fn forged_done_and_stop_are_refused() {
+    use platoon_emu::ipc::{RunNode, RunPrefix, ServiceNames, PROCESS_PLANT};
+    let g = RunGuard::new("forge");
+    let scn = short_scenario(&g.out, "no_attack", 4.0);
+    let child = launch(&g, &scn, &["--speed", "2"]);
+    let _ = pids_after(&g, 50);
+    let prefix = RunPrefix::new(&g.run_id).unwrap_or_else(|e| panic!("{e}"));
+    let forger = RunNode::new(ServiceNames::new(prefix, 6), "forger")
+        .unwrap_or_else(|e| panic!("forger node: {e}"));
+    assert!(
+        forger.control_up_sender(PROCESS_PLANT).is_err(),
+        "a second publisher of the plant's Done channel"
+    );
+    assert!(
+        forger.control_down_sender().is_err(),
+        "a second publisher of the launcher's Stop channel"
+    );
+    assert!(forger.sensor_sender(1).is_err(), "a forged sensor publisher");
+    assert!(forger.v2v_down_sender(1).is_err(), "a forged V2V publisher");
+    drop(forger);
+    let (code, stderr) = finish(child);
+    assert_eq!(code, Some(0), "{stderr}");
+    let s = json(&g.out.join("run/summary.json"));
+    assert_eq!(s["emulator"]["complete"], true);
+    assert_eq!(rows(&g).len(), 401 * 6);
+    assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
+}
+
+/// `--timeout`: the wall-clock limit stops the run, exit 1 with the reason, in bounded time.
+#[test]
+fn timeout_stops_the_run() {
+    let g = RunGuard::new("timeout");
+    let scn = short_scenario(&g.out, "no_attack", 30.0);
+    let started = Instant::now();
+    let (code, stderr) = finish(launch(&g, &scn, &["--timeout", "2"]));
+    assert_eq!(code, Some(1), "{stderr}");
+    assert!(stderr.contains("timed out after 2 s (--timeout)"), "{stderr}");
+    assert!(started.elapsed() < Duration::from_secs(15), "{:?}", started.elapsed());
+    assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
+}

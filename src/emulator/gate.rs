@@ -153,7 +153,13 @@ impl<'a> Forwarder<'a> {
         let mut lost_now = false;
         while let Some(c) = ctrl_down.receive()? {
             match c.kind() {
+                // Stop, or this gate declared lost (the plant treats every link as stale
+                // from then on, so forwarding more would be out of step with it).
                 Some(ControlKind::Stop) => return Ok(None),
+                Some(ControlKind::Lost) if c.process == PROCESS_GATE => {
+                    eprintln!("gate: declared lost, stopping");
+                    return Ok(None);
+                }
                 Some(ControlKind::Lost)
                     if (1..=n).contains(&(c.process as usize))
                         && self.alive[c.process as usize] =>

@@ -297,6 +297,7 @@ fn run_with_prefix(
         pin: None,
         fifo: opts.fifo,
         speed: opts.speed,
+        launcher_pid: Some(std::process::id()),
     };
     let mut procs = Vec::new();
     let outcome = (|| -> Result<EmulatorRun, EmulatorError> {
@@ -477,18 +478,20 @@ impl Supervisor<'_> {
             if waiter.wait()?.terminate {
                 seen.interrupted = true;
                 seen.ended_early = Some("interrupted by a signal".into());
-                eprintln!("\ninterrupted: stopping every process");
+                eprintln!("{}interrupted: stopping every process", progress.fresh_line());
                 break;
             }
             // Drained before judging: after a pause of the launcher itself, what the seats
             // sent meanwhile is waiting here, and nobody is taken for silent.
             let now = monotonic_ns();
+            let mut unanswered = Vec::new();
             self.ports.receive(|role, c| {
                 heard.insert(role, now);
                 if role == Role::Plant {
                     match c.kind() {
                         Some(ControlKind::Done) => plant_done = true,
                         Some(ControlKind::Heartbeat) => progress.heartbeat(scn, c.step),
+                        Some(ControlKind::Lost) => unanswered.push((c.process, c.step)),
                         _ => {}
                     }
                 }
@@ -500,6 +503,14 @@ impl Supervisor<'_> {
                 .into_iter()
                 .map(|(role, status)| (role, format!("exited during the run ({status})")))
                 .collect();
+            let timeout_s = self.limits.silence_ns as f64 / 1e9;
+            for (process, step) in unanswered {
+                let seat = seats(scn.followers()).find(|r| r.process_id() == process);
+                if let Some(role) = seat.filter(|r| *r != Role::Plant && lost.insert(*r)) {
+                    let why = format!("did not answer step {step} within {timeout_s} s");
+                    newly_lost.push((role, why));
+                }
+            }
             let silence_s = self.limits.silence_ns as f64 / 1e9;
             for (role, at) in &heard {
                 if !lost.contains(role) && now.saturating_sub(*at) > self.limits.silence_ns {
@@ -512,7 +523,8 @@ impl Supervisor<'_> {
                 let step = progress.last_step;
                 let time = scn.timing.time_of(step);
                 eprintln!(
-                    "\n{} lost near step {step} (t = {time:.2} s): {why}",
+                    "{}{} lost near step {step} (t = {time:.2} s): {why}",
+                    progress.fresh_line(),
                     role.name()
                 );
                 match role {
@@ -532,7 +544,7 @@ impl Supervisor<'_> {
                 break;
             }
             if let Some(reason) = self.limits.timed_out(self.opts) {
-                eprintln!("\n{reason}: stopping every process");
+                eprintln!("{}{reason}: stopping every process", progress.fresh_line());
                 seen.ended_early = Some(reason);
                 break;
             }
@@ -576,6 +588,15 @@ impl Progress {
                 eprintln!("  t = {t:7.2} / {:.2} s", self.duration);
             }
             self.last_print = Instant::now();
+        }
+    }
+
+    /// What starts a message on stderr: a line break after a progress line on a terminal.
+    fn fresh_line(&self) -> &'static str {
+        if self.enabled && self.terminal {
+            "\n"
+        } else {
+            ""
         }
     }
 

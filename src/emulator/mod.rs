@@ -57,6 +57,10 @@ pub struct ProcessArgs {
     /// Real-time speed factor (2 = twice as fast as real time).
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
+    /// PID of the launcher: when it no longer exists, this process stops (an external
+    /// seat is not its child, so no death signal reaches it).
+    #[arg(long)]
+    pub launcher_pid: Option<u32>,
 }
 
 impl ProcessArgs {
@@ -95,6 +99,10 @@ impl ProcessArgs {
             "--speed".to_string(),
             self.speed.to_string(),
         ];
+        if let Some(pid) = self.launcher_pid {
+            a.push("--launcher-pid".into());
+            a.push(pid.to_string());
+        }
         if self.lockstep {
             a.push("--lockstep".into());
         }

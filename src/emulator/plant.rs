@@ -338,6 +338,10 @@ impl<'a> PlantLoop<'a> {
     /// to be through step k.
     fn receive_lockstep(&mut self, k: u64) -> Result<(), EmulatorError> {
         let timing = self.shell.scn.timing;
+        let silence_ns = (self.shell.settings.peer_timeout * 1e9) as u64;
+        let started = monotonic_ns();
+        let mut note_at = started + 2_000_000_000;
+        let mut give_up = started + silence_ns;
         loop {
             let need_gate = k < timing.steps && timing.is_beacon(k) && !self.peers.gate_lost;
             let commands = &self.ports.commands;
@@ -351,21 +355,47 @@ impl<'a> PlantLoop<'a> {
             if (self.peers.settled(&self.ledger.got) && gate_ok) || self.peers.stopped {
                 return Ok(());
             }
-            // A bounded wait: a silent peer is reported here, and declared lost by the
-            // launcher after `peer_timeout`.
+            // Bounded: a silent seat is declared lost by the launcher; a live one that does
+            // not answer this step within `peer_timeout` is reported to it here, so lockstep
+            // never waits for ever.
+            let now = monotonic_ns();
+            if now >= give_up {
+                self.report_unanswered(k, need_gate && !gate_ok)?;
+                give_up = now + silence_ns;
+            } else if now >= note_at {
+                eprintln!(
+                    "plant: step {k} still waiting after {:.0} s: commands {:?}, gate through step {:?}",
+                    (now - started) as f64 / 1e9,
+                    self.ledger.got,
+                    self.gate_done
+                );
+                note_at = now + 2_000_000_000;
+            }
             let w = self
                 .shell
-                .wait(&mut self.waiter, Some(monotonic_ns() + 2_000_000_000), k)?;
+                .wait(&mut self.waiter, Some(note_at.min(give_up)), k)?;
             if w.terminate {
                 self.peers.stopped = true;
             }
-            if w.deadline_reached && !w.notified {
-                eprintln!(
-                    "plant: step {k} still waiting after 2 s: commands {:?}, gate through step {:?}",
-                    self.ledger.got, self.gate_done
-                );
+        }
+    }
+
+    /// Lockstep: the seats that have not answered step k within `peer_timeout` (live
+    /// followers without a command; the gate, if `gate` and it is not through) are reported
+    /// lost to the launcher, which tells every process.
+    fn report_unanswered(&mut self, k: u64, gate: bool) -> Result<(), EmulatorError> {
+        let timeout = self.shell.settings.peer_timeout;
+        for i in 0..self.ledger.got.len() {
+            if !self.ledger.got[i] && !self.peers.lost[i] {
+                eprintln!("plant: vehicle-{} did not answer step {k} within {timeout} s", i + 1);
+                self.shell.report_lost(i as u32 + 1, k)?;
             }
         }
+        if gate {
+            eprintln!("plant: the gate did not pass step {k} within {timeout} s");
+            self.shell.report_lost(PROCESS_GATE, k)?;
+        }
+        Ok(())
     }
 
     /// Real time: integrates this control period tick by tick; a command that arrives before

@@ -22,6 +22,16 @@ pub fn heartbeat_period_ns(peer_timeout_s: f64) -> u64 {
     ((peer_timeout_s / 4.0).clamp(1e-3, 0.25) * 1e9) as u64
 }
 
+/// Whether process `pid` exists (a stopped or paused one does: it is late, not gone).
+fn process_exists(pid: u32) -> bool {
+    let Ok(pid) = i32::try_from(pid) else {
+        return false;
+    };
+    // SAFETY: kill with signal 0 only checks for the process.
+    let rc = unsafe { libc::kill(pid, 0) };
+    rc == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
+}
+
 /// Which emulator process this is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Role {
@@ -90,6 +100,9 @@ pub struct ProcessShell {
     /// Heartbeat period and the next one due (CLOCK_MONOTONIC ns).
     heartbeat_ns: u64,
     heartbeat_due: Cell<u64>,
+    /// The launcher, looked at with every heartbeat; set once it is gone.
+    launcher_pid: Option<u32>,
+    launcher_gone: Cell<bool>,
 }
 
 impl ProcessShell {
@@ -116,12 +129,15 @@ impl ProcessShell {
             node,
             heartbeat_ns: heartbeat_period_ns(settings.peer_timeout),
             heartbeat_due: Cell::new(0),
+            launcher_pid: args.launcher_pid,
+            launcher_gone: Cell::new(false),
         })
     }
 
     /// One bounded wait of the process's loop: until `deadline` (absolute CLOCK_MONOTONIC
     /// ns), a wake-up or a termination signal, but never past the next heartbeat, which it
-    /// then sends (at `step`). `deadline_reached` of the result refers to `deadline` only.
+    /// then sends (at `step`). `deadline_reached` of the result refers to `deadline` only;
+    /// `terminate` is also set once the launcher is gone.
     pub fn wait(
         &self,
         waiter: &mut Waiter,
@@ -133,6 +149,7 @@ impl ProcessShell {
         let mut wake = waiter.wait()?;
         let now = self.keep_alive(step)?;
         wake.deadline_reached = deadline.is_some_and(|d| now >= d);
+        wake.terminate |= self.launcher_gone.get();
         Ok(wake)
     }
 
@@ -143,6 +160,10 @@ impl ProcessShell {
         if now >= self.heartbeat_due.get() {
             self.tell_launcher(ControlKind::Heartbeat, step, false)?;
             self.heartbeat_due.set(now + self.heartbeat_ns);
+            if !self.launcher_gone.get() && self.launcher_pid.is_some_and(|p| !process_exists(p)) {
+                eprintln!("{}: the launcher is gone, stopping", self.role.name());
+                self.launcher_gone.set(true);
+            }
         }
         Ok(now)
     }
@@ -217,6 +238,15 @@ impl ProcessShell {
         if wake {
             self.wake_launcher.notify()?;
         }
+        Ok(())
+    }
+
+    /// Plant only: reports seat `process` lost at `step` (it did not answer in lockstep);
+    /// the launcher decides and tells everyone.
+    pub fn report_lost(&self, process: u32, step: u64) -> Result<(), IpcError> {
+        self.ctrl_up
+            .send(Control::new(ControlKind::Lost, process, step, monotonic_ns()))?;
+        self.wake_launcher.notify()?;
         Ok(())
     }
 

@@ -22,24 +22,15 @@ pub fn run(args: &ProcessArgs, id: usize) -> Result<(), EmulatorError> {
     let waitset = new_waitset()?;
     let pollables: [&dyn Pollable; 2] = [&ports.sensor, &ports.v2v_in];
     let mut waiter = shell.waiter(args, &pollables, &waitset, &timer)?;
-    let timeout_ns = (shell.settings.peer_timeout * 1e9) as u64;
     shell.wait_for_start(&mut waiter)?;
-    let mut last_sample_ns = monotonic_ns();
+    // The plant may be silent for long in lockstep (waiting for another seat): judging it
+    // is the launcher's part, which says `Stop` when the plant is lost.
     loop {
-        // Bounded wait: a plant that has gone silent (crashed) stops this process too.
-        let silent_at = last_sample_ns + timeout_ns;
-        let wake = shell.wait(&mut waiter, Some(silent_at), vehicle.steps)?;
+        let wake = shell.wait(&mut waiter, None, vehicle.steps)?;
         if wake.terminate || vehicle.told_to_stop(&shell.ctrl_down)? {
             break;
         }
-        // Samples first: after a pause of this process the plant's samples are waiting,
-        // and the pause is lateness, not the plant's silence.
-        if let Some(woke) = vehicle.answer(&ports)? {
-            last_sample_ns = woke;
-        } else if monotonic_ns() >= silent_at {
-            vehicle.plant_silent();
-            break;
-        }
+        vehicle.answer(&ports)?;
     }
     let steps = vehicle.steps;
     shell.finish(args, vehicle.into_report(), steps)
@@ -149,8 +140,8 @@ impl<'a> Controller<'a> {
     }
 
     /// Answers the newest sample, if any: takes the packets, steps the follower, sends the
-    /// command and (at beacon steps) the V2V packet. Returns when it woke for the sample.
-    fn answer(&mut self, ports: &VehiclePorts) -> Result<Option<u64>, IpcError> {
+    /// command and (at beacon steps) the V2V packet.
+    fn answer(&mut self, ports: &VehiclePorts) -> Result<(), IpcError> {
         // Take only the newest sample: a controller that fell behind answers the present.
         let mut newest = None;
         while let Some(s) = ports.sensor.receive()? {
@@ -167,23 +158,16 @@ impl<'a> Controller<'a> {
             .unwrap_or(0);
         self.take_packets(&ports.v2v_in, current)?;
         let Some(sample) = newest else {
-            return Ok(None);
+            return Ok(());
         };
         let woke = monotonic_ns();
         self.wake_latency
             .record_ns(woke.saturating_sub(sample.sent_ns));
-        let reading = match wire::from_sample(&sample) {
-            Some(r)
-                if sample.vehicle as usize == self.id
-                    && self.last_step.is_none_or(|l| sample.step > l) =>
-            {
-                r
-            }
-            _ => {
-                self.invalid += 1;
-                return Ok(Some(woke));
-            }
-        };
+        if sample.vehicle as usize != self.id || self.last_step.is_some_and(|l| sample.step <= l) {
+            self.invalid += 1;
+            return Ok(());
+        }
+        let reading = wire::from_sample(&sample);
         self.last_step = Some(sample.step);
         let out = self.follower.step(sample.step, &reading);
         let sent = monotonic_ns();
@@ -211,7 +195,7 @@ impl<'a> Controller<'a> {
         if self.steps == 10 {
             self.alloc_baseline = Some(crate::ipc::alloc::allocations());
         }
-        Ok(Some(woke))
+        Ok(())
     }
 
     /// Hands every forwarded packet to the follower, except those from beyond one beacon
@@ -237,19 +221,6 @@ impl<'a> Controller<'a> {
             }
         }
         Ok(())
-    }
-
-    /// The plant has been silent for `peer_timeout`: noted, and the process stops.
-    fn plant_silent(&mut self) {
-        let timeout = self.shell.settings.peer_timeout;
-        self.report.notes.push(format!(
-            "no sample from the plant for {timeout:.1} s after step {:?}: stopping",
-            self.last_step
-        ));
-        eprintln!(
-            "{}: plant silent for {timeout:.1} s, stopping",
-            self.shell.role.name()
-        );
     }
 
     /// The report with histograms and counters.

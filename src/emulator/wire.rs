@@ -1,5 +1,10 @@
 //! Conversions between the core's messages and the shared-memory packets, with the checks a
-//! receiver applies before trusting a packet (sender in range, finite values).
+//! receiver applies before using a packet (sender in range, step in its window).
+//!
+//! Values are not checked for finiteness: each channel has one publisher, its legitimate
+//! sender, so a NaN or infinite value is that sender's truth (a closed loop diverging), and
+//! it is passed on exactly as the simulator passes it on, until the plant reports the
+//! divergence. Refusing it would leave a lockstep run waiting for an answer that never comes.
 
 use crate::core::{SensorReading, V2vMessage};
 use crate::ipc::{SensorSample, V2vPacket};
@@ -17,10 +22,9 @@ pub fn to_packet(msg: &V2vMessage, sent_ns: u64) -> V2vPacket {
     }
 }
 
-/// Core form of a received V2V packet, or `None` if it cannot be trusted.
+/// Core form of a received V2V packet, or `None` if its sender is not a vehicle of the run.
 pub fn from_packet(p: &V2vPacket, followers: usize) -> Option<V2vMessage> {
-    let finite = p.state.iter().all(|x| x.is_finite()) && p.u.is_finite();
-    ((p.sender as usize) <= followers && finite).then(|| V2vMessage {
+    ((p.sender as usize) <= followers).then(|| V2vMessage {
         sender: p.sender as usize,
         step: p.step,
         state: Vector3::new(p.state[0], p.state[1], p.state[2]),
@@ -50,13 +54,12 @@ pub fn to_sample(
     }
 }
 
-/// Core form of a received sample, or `None` if it cannot be trusted.
-pub fn from_sample(s: &SensorSample) -> Option<SensorReading> {
-    let finite = s.y.iter().all(|x| x.is_finite()) && s.radar.iter().all(|x| x.is_finite());
-    finite.then(|| SensorReading {
+/// Core form of a received sample.
+pub fn from_sample(s: &SensorSample) -> SensorReading {
+    SensorReading {
         y: Vector3::new(s.y[0], s.y[1], s.y[2]),
         radar: (s.radar_valid != 0).then_some(s.radar),
-    })
+    }
 }
 
 /// What a receiver makes of a packet's step.
