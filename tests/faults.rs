@@ -334,7 +334,10 @@ fn a_plant_silent_for_peer_timeout_ends_the_run() {
     pause(pids["plant"], Duration::from_secs(2));
     let (code, stderr) = finish(child);
     assert_eq!(code, Some(1), "{stderr}");
-    assert!(stderr.contains("run ended early (the plant was lost"), "{stderr}");
+    assert!(
+        stderr.contains("run ended early (the plant was lost"),
+        "{stderr}"
+    );
     let s = json(&g.out.join("run/summary.json"));
     assert_eq!(s["emulator"]["complete"], false);
     assert!(
@@ -371,7 +374,10 @@ fn forged_done_and_stop_are_refused() {
         forger.control_down_sender().is_err(),
         "a second publisher of the launcher's Stop channel"
     );
-    assert!(forger.sensor_sender(1).is_err(), "a forged sensor publisher");
+    assert!(
+        forger.sensor_sender(1).is_err(),
+        "a forged sensor publisher"
+    );
     assert!(forger.v2v_down_sender(1).is_err(), "a forged V2V publisher");
     drop(forger);
     let (code, stderr) = finish(child);
@@ -390,7 +396,14 @@ fn timeout_stops_the_run() {
     let started = Instant::now();
     let (code, stderr) = finish(launch(&g, &scn, &["--timeout", "2"]));
     assert_eq!(code, Some(1), "{stderr}");
-    assert!(stderr.contains("timed out after 2 s (--timeout)"), "{stderr}");
-    assert!(started.elapsed() < Duration::from_secs(15), "{:?}", started.elapsed());
+    assert!(
+        stderr.contains("timed out after 2 s (--timeout)"),
+        "{stderr}"
+    );
+    assert!(
+        started.elapsed() < Duration::from_secs(15),
+        "{:?}",
+        started.elapsed()
+    );
     assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
 }

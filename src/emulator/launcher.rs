@@ -310,12 +310,11 @@ fn run_with_prefix(
             .parent()
             .map(Path::to_path_buf)
             .unwrap_or_default();
-        start_processes(opts, scn.followers(), &args, &exe_dir, &mut procs)
-            .map_err(not_started)?;
+        start_processes(opts, scn.followers(), &args, &exe_dir, &mut procs).map_err(not_started)?;
         let waitset = new_waitset().map_err(not_started)?;
         let timer = TimerFd::new().map_err(not_started)?;
-        let mut waiter = Waiter::blocking(&waitset, &[&ports.my_wake], Some(&timer))
-            .map_err(not_started)?;
+        let mut waiter =
+            Waiter::blocking(&waitset, &[&ports.my_wake], Some(&timer)).map_err(not_started)?;
         let mut run = Supervisor {
             opts,
             scn,
@@ -427,7 +426,11 @@ impl Supervisor<'_> {
     fn await_ready(&mut self, waiter: &mut Waiter, run_dir: &Path) -> Result<(), EmulatorError> {
         let expected = self.scn.followers() + 2;
         let mut ready = BTreeSet::new();
-        let limit_s = if self.opts.external.is_empty() { 40 } else { 300 };
+        let limit_s = if self.opts.external.is_empty() {
+            40
+        } else {
+            300
+        };
         let t_start = Instant::now();
         while ready.len() < expected {
             waiter.set_deadline(monotonic_ns() + 100_000_000)?;
@@ -478,7 +481,10 @@ impl Supervisor<'_> {
             if waiter.wait()?.terminate {
                 seen.interrupted = true;
                 seen.ended_early = Some("interrupted by a signal".into());
-                eprintln!("{}interrupted: stopping every process", progress.fresh_line());
+                eprintln!(
+                    "{}interrupted: stopping every process",
+                    progress.fresh_line()
+                );
                 break;
             }
             // Drained before judging: after a pause of the launcher itself, what the seats
@@ -537,7 +543,9 @@ impl Supervisor<'_> {
                         });
                         seen.ended_early = Some(format!("the plant was lost: {why}"));
                     }
-                    peer => self.ports.tell_all(ControlKind::Lost, peer.process_id(), step)?,
+                    peer => self
+                        .ports
+                        .tell_all(ControlKind::Lost, peer.process_id(), step)?,
                 }
             }
             if seen.plant_lost.is_some() {
@@ -549,7 +557,8 @@ impl Supervisor<'_> {
                 break;
             }
         }
-        progress.finish(seen.ended_early.is_none());
+        // The plant's last heartbeat came just before its `Done`, on the same channel.
+        progress.finish();
         Ok(seen)
     }
 }
@@ -561,6 +570,7 @@ struct Progress {
     terminal: bool,
     duration: f64,
     last_step: u64,
+    last_t: f64,
     last_print: Instant,
 }
 
@@ -572,12 +582,14 @@ impl Progress {
             terminal: std::io::stderr().is_terminal(),
             duration,
             last_step: 0,
+            last_t: 0.0,
             last_print: Instant::now(),
         }
     }
 
     fn heartbeat(&mut self, scn: &Scenario, step: u64) {
         self.last_step = step;
+        self.last_t = scn.timing.time_of(step);
         let every = Duration::from_millis(if self.terminal { 500 } else { 5000 });
         if self.enabled && self.last_print.elapsed() > every {
             let t = scn.timing.time_of(step);
@@ -600,14 +612,11 @@ impl Progress {
         }
     }
 
-    /// The last line: the full duration if the run got there.
-    fn finish(&self, complete: bool) {
-        if self.enabled && complete {
-            let d = self.duration;
+    /// The last line: the last step the plant reached.
+    fn finish(&self) {
+        if self.enabled {
             let start = if self.terminal { "\r" } else { "" };
-            eprintln!("{start}  t = {d:7.2} / {d:.2} s");
-        } else if self.enabled && self.terminal {
-            eprintln!();
+            eprintln!("{start}  t = {:7.2} / {:.2} s", self.last_t, self.duration);
         }
     }
 }

@@ -43,7 +43,9 @@ pub fn run(args: &ProcessArgs) -> Result<(), EmulatorError> {
     let mut waiter = shell.waiter(args, &pollables, &waitset, &timer)?;
     shell.wait_for_start(&mut waiter)?;
     let mut plant = PlantLoop::new(args, &shell, &ports, waiter, stream, report);
-    plant.run()?;
+    let last_step = plant.run()?;
+    // The last step reached, for the launcher's last progress line.
+    shell.tell_launcher(ControlKind::Heartbeat, last_step, false)?;
     let (report, plant_steps) = plant.finish()?;
     shell.finish(args, report, plant_steps)
 }
@@ -186,9 +188,12 @@ impl<'a> PlantLoop<'a> {
     }
 
     /// Control steps 0..=K, until the end, a stop, or a divergence.
-    fn run(&mut self) -> Result<(), EmulatorError> {
+    /// Returns the last step reached.
+    fn run(&mut self) -> Result<u64, EmulatorError> {
         let steps = self.shell.scn.timing.steps;
+        let mut reached = 0;
         for k in 0..=steps {
+            reached = k;
             if k == 10 {
                 self.alloc_baseline = Some(crate::ipc::alloc::allocations());
             }
@@ -224,7 +229,7 @@ impl<'a> PlantLoop<'a> {
                 break;
             }
         }
-        Ok(())
+        Ok(reached)
     }
 
     /// Real time: sleeps until t_k. Commands of the previous step arriving meanwhile are too
@@ -387,7 +392,10 @@ impl<'a> PlantLoop<'a> {
         let timeout = self.shell.settings.peer_timeout;
         for i in 0..self.ledger.got.len() {
             if !self.ledger.got[i] && !self.peers.lost[i] {
-                eprintln!("plant: vehicle-{} did not answer step {k} within {timeout} s", i + 1);
+                eprintln!(
+                    "plant: vehicle-{} did not answer step {k} within {timeout} s",
+                    i + 1
+                );
                 self.shell.report_lost(i as u32 + 1, k)?;
             }
         }

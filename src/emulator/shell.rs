@@ -244,8 +244,12 @@ impl ProcessShell {
     /// Plant only: reports seat `process` lost at `step` (it did not answer in lockstep);
     /// the launcher decides and tells everyone.
     pub fn report_lost(&self, process: u32, step: u64) -> Result<(), IpcError> {
-        self.ctrl_up
-            .send(Control::new(ControlKind::Lost, process, step, monotonic_ns()))?;
+        self.ctrl_up.send(Control::new(
+            ControlKind::Lost,
+            process,
+            step,
+            monotonic_ns(),
+        ))?;
         self.wake_launcher.notify()?;
         Ok(())
     }

@@ -7,8 +7,7 @@ use super::{wire, ProcessArgs};
 use crate::core::Follower;
 use crate::ipc::{
     monotonic_ns, new_waitset, Command, Control, ControlKind, Counterpart, IpcError, Pollable,
-    Receiver,
-    RunNode, Sender, SensorSample, TimerFd, V2vPacket, WakeNotifier, WakeTarget,
+    Receiver, RunNode, Sender, SensorSample, TimerFd, V2vPacket, WakeNotifier, WakeTarget,
 };
 use crate::output::LatencyPath;
 
@@ -152,10 +151,7 @@ impl<'a> Controller<'a> {
         }
         // Packets that became visible before the sample are usable at its step (lockstep
         // relies on this order: the gate finishes before the plant publishes).
-        let current = newest
-            .map(|s| s.step)
-            .or(self.last_step)
-            .unwrap_or(0);
+        let current = newest.map(|s| s.step).or(self.last_step).unwrap_or(0);
         self.take_packets(&ports.v2v_in, current)?;
         let Some(sample) = newest else {
             return Ok(());

@@ -94,13 +94,19 @@ mod tests {
     fn a_future_step_is_refused_and_later_genuine_ones_are_used() {
         let period = 2;
         // current step 10, last used packet of the sender: step 8
-        assert_eq!(judge_step(1 << 62, Some(8), 10, period), StepVerdict::Future);
+        assert_eq!(
+            judge_step(1 << 62, Some(8), 10, period),
+            StepVerdict::Future
+        );
         // the refused packet did not move `last`: the genuine next one is used
         assert_eq!(judge_step(10, Some(8), 10, period), StepVerdict::Fresh);
         assert_eq!(judge_step(12, Some(10), 10, period), StepVerdict::Fresh);
         assert_eq!(judge_step(13, Some(10), 10, period), StepVerdict::Future);
         assert_eq!(judge_step(10, Some(10), 12, period), StepVerdict::Stale);
         assert_eq!(judge_step(0, None, 0, period), StepVerdict::Fresh);
-        assert_eq!(judge_step(u64::MAX, None, u64::MAX - 1, period), StepVerdict::Fresh);
+        assert_eq!(
+            judge_step(u64::MAX, None, u64::MAX - 1, period),
+            StepVerdict::Fresh
+        );
     }
 }

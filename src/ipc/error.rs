@@ -108,7 +108,9 @@ pub enum IpcError {
     /// The start-up handshake did not reach the expected count in time.
     /// A service of the run exists with other limits than this run's ports set: created by
     /// another program (or a process of another build), so it is refused rather than joined.
-    #[error("service {service} was created by someone else: it has {found}, this run needs {expected}")]
+    #[error(
+        "service {service} was created by someone else: it has {found}, this run needs {expected}"
+    )]
     ForeignService {
         /// The service name.
         service: String,

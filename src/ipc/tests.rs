@@ -173,7 +173,10 @@ fn every_channel_has_one_publisher() -> R {
     let _d = a.control_down_sender()?;
     let _u = a.control_up_sender(PROCESS_PLANT)?;
     assert!(forger.sensor_sender(1).is_err(), "second sensor publisher");
-    assert!(forger.control_down_sender().is_err(), "forged Stop publisher");
+    assert!(
+        forger.control_down_sender().is_err(),
+        "forged Stop publisher"
+    );
     assert!(
         forger.control_up_sender(PROCESS_PLANT).is_err(),
         "forged Done publisher"
