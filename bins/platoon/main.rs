@@ -50,7 +50,8 @@ enum Command {
     },
     /// Remove the shared-memory files of crashed or killed runs (live runs are left alone).
     Clean {
-        /// Also clean this run id (ids given with `--run-id`).
+        /// Also clean this run id (ids given with `--run-id`); exactly this id, never ids that
+        /// merely start with it.
         #[arg(long)]
         run_id: Vec<String>,
     },
@@ -133,7 +134,8 @@ struct RunArgs {
     /// SCHED_FIFO priority for every process (plus mlockall).
     #[arg(long)]
     fifo: Option<i32>,
-    /// Run id: prefix of every shared-memory service (unique by default).
+    /// Run id (1..=47 chars of [A-Za-z0-9_-]): names every shared-memory file and service of
+    /// the run (unique by default); a second run with a live run's id exits with code 3.
     #[arg(long)]
     run_id: Option<String>,
     /// Start no process for follower I: an outside controller takes its seat.
@@ -245,17 +247,12 @@ fn cmd_sim(
 }
 
 fn cmd_clean(run_ids: &[String]) -> Result<()> {
-    use platoon_emu::ipc::{clean_stale_runs, cleanup_dead_nodes, remove_prefix_files, RunPrefix};
-    let mut c = clean_stale_runs(&[launcher::DEFAULT_RUN_TAG, "pet"])?;
+    use platoon_emu::ipc::{clean_stale_runs, RunPrefix};
+    let mut prefixes = Vec::new();
     for id in run_ids {
-        let prefix = RunPrefix::new(id).map_err(|e| UserError(format!("--run-id {id:?}: {e}")))?;
-        if cleanup_dead_nodes(&prefix)?.alive > 0 {
-            c.live_runs.push(id.clone());
-        } else {
-            c.removed_files += remove_prefix_files(&prefix)?;
-            c.removed_runs.push(id.clone());
-        }
+        prefixes.push(RunPrefix::new(id).map_err(|e| UserError(format!("--run-id {id:?}: {e}")))?);
     }
+    let mut c = clean_stale_runs(&[launcher::DEFAULT_RUN_TAG, "pet"], &prefixes)?;
     outln!(
         "removed {} files of {} stale run(s){}",
         c.removed_files,
@@ -267,10 +264,21 @@ fn cmd_clean(run_ids: &[String]) -> Result<()> {
         }
     );
     if !c.live_runs.is_empty() {
+        let live: Vec<String> = c.live_runs.iter().map(ToString::to_string).collect();
         outln!(
             "left {} live run(s) alone: {}",
             c.live_runs.len(),
-            c.live_runs.join(", ")
+            live.join(", ")
+        );
+    }
+    c.skipped.sort();
+    c.skipped.dedup();
+    if !c.skipped.is_empty() {
+        let skipped: Vec<String> = c.skipped.iter().map(|p| p.display().to_string()).collect();
+        outln!(
+            "skipped {} file(s) named like a run's but not iceoryx2's: {}",
+            skipped.len(),
+            skipped.join(", ")
         );
     }
     Ok(())
@@ -381,15 +389,23 @@ fn dispatch(command: Command) -> Result<()> {
 }
 
 /// Prints the error chain; exit code 2 for input the user must fix (flags, scenario, overrides),
-/// 1 for everything else.
+/// 3 for a run that could not start (its run id is in use), 1 for everything else.
 fn exit_code(result: Result<()>) -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            if e.downcast_ref::<UserError>().is_some() || e.downcast_ref::<ConfigError>().is_some()
+            let emulator = e.downcast_ref::<EmulatorError>();
+            if e.downcast_ref::<UserError>().is_some()
+                || e.downcast_ref::<ConfigError>().is_some()
+                || matches!(emulator, Some(EmulatorError::RunId { .. }))
             {
                 ExitCode::from(2)
+            } else if matches!(
+                emulator,
+                Some(EmulatorError::RunIdInUse { .. } | EmulatorError::RunIdNodesAlive { .. })
+            ) {
+                ExitCode::from(3)
             } else {
                 ExitCode::FAILURE
             }

@@ -39,6 +39,27 @@ pub enum EmulatorError {
         /// Why it was refused.
         source: IpcError,
     },
+    /// A live run with the same id holds its lock: this run could not start.
+    #[error(
+        "run id {run_id:?} is in use by a live run (pid {}); wait for it to end or choose another --run-id",
+        .pid.map_or_else(|| "unknown".to_string(), |p| p.to_string())
+    )]
+    RunIdInUse {
+        /// The id given.
+        run_id: String,
+        /// The lock holder's PID, as written in its lock file.
+        pid: Option<u32>,
+    },
+    /// Processes of an earlier run with the same id are still alive: this run could not start.
+    #[error(
+        "run id {run_id:?} has {alive} live iceoryx2 node(s) of an earlier run; stop them or choose another --run-id"
+    )]
+    RunIdNodesAlive {
+        /// The id given.
+        run_id: String,
+        /// Live nodes found.
+        alive: usize,
+    },
     /// Shared memory, a port or a wait failed.
     #[error(transparent)]
     Ipc(#[from] IpcError),

@@ -11,9 +11,9 @@ use crate::config::{self, ConfigError, ScenarioFile};
 use crate::core::{Divergence, RunMetrics, Scenario, Strategy, Trajectory};
 use crate::ipc::{
     clean_stale_runs, cleanup_dead_nodes, monotonic_ns, new_waitset, remove_prefix_files,
-    restrict_file_modes, unique_run_id, Control, ControlKind, IpcError, Receiver, RunNode,
-    RunPrefix, Sender, ServiceNames, TimerFd, Waiter, WakeListener, WakeNotifier, WakeTarget,
-    PROCESS_LAUNCHER, PROCESS_PLANT,
+    restrict_file_modes, unique_run_id, Control, ControlKind, IpcError, Receiver, RunLock, RunNode,
+    RunPrefix, Sender, ServiceNames, TimerFd, TryLock, Waiter, WakeListener, WakeNotifier,
+    WakeTarget, PROCESS_LAUNCHER, PROCESS_PLANT,
 };
 use crate::output::{
     self, plot, EmulatorSummary, LatencyPath, LatencyStats, ProcessSummary, SpawnedProcess, Summary,
@@ -25,7 +25,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-/// Tag of default run ids (`pe_<unique id>_`), so stale runs can be found and removed.
+/// Tag of default run ids (`pe_<unique id>`), so stale runs can be found and removed.
 pub const DEFAULT_RUN_TAG: &str = "pe";
 
 /// What `platoon run` was asked to do.
@@ -122,21 +122,25 @@ fn spawn(
 pub fn run(opts: &RunOptions) -> Result<EmulatorRun, EmulatorError> {
     let (raw, scn) = effective_scenario(opts)?;
     check_external(&opts.external, scn.followers())?;
-    let run_dir = opts.out.join("processes");
-    prepare_run_dir(&run_dir, &raw)?;
     let run_id = opts
         .run_id
         .clone()
-        .unwrap_or_else(|| format!("{DEFAULT_RUN_TAG}_{}_", unique_run_id()));
+        .unwrap_or_else(|| format!("{DEFAULT_RUN_TAG}_{}", unique_run_id()));
     let prefix = RunPrefix::new(&run_id).map_err(|source| EmulatorError::RunId {
         run_id: run_id.clone(),
         source,
     })?;
-    remove_leftovers(&prefix, opts.progress);
+    // First the lock: nothing of a live run with this id (not even its run folder) is touched.
+    let lock = lock_run(&prefix)?;
+    // Before the run folder: an external controller can join only once its scenario is there.
+    remove_leftovers(&prefix, opts.progress)?;
+    let run_dir = opts.out.join("processes");
+    prepare_run_dir(&run_dir, &raw)?;
     let result = run_with_prefix(opts, &scn, &run_dir, &run_id, &prefix);
-    // Whatever happened, the run's shared memory goes.
+    // Whatever happened, the run's shared memory goes; the lock file last.
     let _ = cleanup_dead_nodes(&prefix);
     let removed = remove_prefix_files(&prefix);
+    drop(lock);
     let mut run = result?;
     removed.map_err(EmulatorError::Cleanup)?;
     output::write_run(&opts.out, &scn, &run.trajectory, &run.summary)?;
@@ -168,11 +172,38 @@ fn prepare_run_dir(run_dir: &Path, raw: &ScenarioFile) -> Result<(), EmulatorErr
     std::fs::write(&path, toml_text).map_err(|e| EmulatorError::io("writing", &path, e))
 }
 
-/// Leftovers of crashed runs: this id, and every default-id run whose processes are dead.
-fn remove_leftovers(prefix: &RunPrefix, progress: bool) {
-    let _ = cleanup_dead_nodes(prefix);
+/// Takes the run's lock, or fails with [`EmulatorError::RunIdInUse`] naming the live holder.
+fn lock_run(prefix: &RunPrefix) -> Result<RunLock, EmulatorError> {
+    match RunLock::try_acquire(prefix)? {
+        TryLock::Acquired(lock) => Ok(lock),
+        TryLock::Held { pid } => Err(EmulatorError::RunIdInUse {
+            run_id: prefix.as_str().to_string(),
+            pid,
+        }),
+    }
+}
+
+/// Leftovers of crashed runs, with the lock held: this id's files (not the lock file), and
+/// those of every default-id run that is dead. Live nodes of this id (an earlier run's
+/// processes still exiting, or an external controller) would join this run's services: after
+/// a second of grace they stop the start.
+fn remove_leftovers(prefix: &RunPrefix, progress: bool) -> Result<(), EmulatorError> {
+    let until = Instant::now() + Duration::from_secs(1);
+    loop {
+        let alive = cleanup_dead_nodes(prefix).map_or(0, |r| r.alive);
+        if alive == 0 {
+            break;
+        }
+        if Instant::now() > until {
+            return Err(EmulatorError::RunIdNodesAlive {
+                run_id: prefix.as_str().to_string(),
+                alive,
+            });
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
     let _ = remove_prefix_files(prefix);
-    if let Ok(c) = clean_stale_runs(&[DEFAULT_RUN_TAG]) {
+    if let Ok(c) = clean_stale_runs(&[DEFAULT_RUN_TAG], &[]) {
         if !c.removed_runs.is_empty() && progress {
             eprintln!(
                 "removed {} files of {} stale run(s): {}",
@@ -182,6 +213,7 @@ fn remove_leftovers(prefix: &RunPrefix, progress: bool) {
             );
         }
     }
+    Ok(())
 }
 
 /// The launcher's ports: control both ways, its own wake-up and every process's.

@@ -1,20 +1,20 @@
-//! Removal and listing of a run's iceoryx2 files, dead-node clean-up, owner-only file modes.
+//! Removal and listing of a run's files, dead-node clean-up, owner-only file modes.
 //!
-//! iceoryx2 puts a run's files (names start with `config.global.prefix`) in `/dev/shm` and
-//! under its root path `/tmp/iceoryx2/` (services, nodes, event sockets). A clean shutdown
-//! removes all but one 16-byte `<prefix>…global_mgmt` file in `/dev/shm`, hence
-//! [`remove_prefix_files`] after every run.
+//! iceoryx2 puts a run's files (names start with `config.global.prefix` = `<id>.`) in
+//! `/dev/shm` and under its root path `/tmp/iceoryx2/` (services, nodes, event sockets); the
+//! launcher adds its lock file `/dev/shm/<id>.run.lock` ([`RunLock`]). A clean shutdown removes
+//! all but one 16-byte `<id>.…global_mgmt` file in `/dev/shm`, hence [`remove_prefix_files`]
+//! after every run. Only names `<id>.<rest>` whose rest is iceoryx2's naming or the lock are
+//! ever removed ([`RunFile`]): other files with a similar name are left alone.
 
 use super::error::IpcError;
-use super::names::RunPrefix;
+use super::lock::{RunLock, TryLock};
+use super::names::{RunFile, RunPrefix, SHM_DIR};
 use super::service::{run_config, Svc};
 use iceoryx2::node::{Node, NodeState};
 use iceoryx2::prelude::CallbackProgression;
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
-
-/// Directory of POSIX shared memory objects on Linux.
-pub const SHM_DIR: &str = "/dev/shm";
 
 fn root_dir(prefix: &RunPrefix) -> Result<PathBuf, IpcError> {
     let config = run_config(prefix)?;
@@ -28,20 +28,9 @@ fn io_err(path: &Path, source: std::io::Error) -> IpcError {
     }
 }
 
-fn starts_with_prefix(path: &Path, prefix: &str) -> bool {
-    path.file_name()
-        .and_then(|n| n.to_str())
-        .is_some_and(|n| n.starts_with(prefix))
-}
-
-/// Collects entries of `dir` (recursively, without following symlinks) whose name starts
-/// with `prefix`; a matching directory is listed itself, not its contents.
-fn collect(
-    dir: &Path,
-    prefix: &str,
-    recurse: bool,
-    out: &mut Vec<PathBuf>,
-) -> Result<(), IpcError> {
+/// Calls `visit(path, name, is_dir)` for every entry of `dir` (recursively into directories
+/// for which `visit` returns true, never following symlinks).
+fn walk(dir: &Path, visit: &mut dyn FnMut(&Path, &str, bool) -> bool) -> Result<(), IpcError> {
     let entries = match std::fs::read_dir(dir) {
         Ok(e) => e,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
@@ -54,13 +43,53 @@ fn collect(
             Err(e) => return Err(io_err(dir, e)),
         };
         let path = entry.path();
-        if starts_with_prefix(&path, prefix) {
-            out.push(path);
-        } else if recurse && entry.file_type().map(|t| t.is_dir()).unwrap_or(false) {
-            collect(&path, prefix, true, out)?;
+        let is_dir = entry.file_type().map(|t| t.is_dir()).unwrap_or(false);
+        let name = entry.file_name();
+        let descend = visit(&path, &name.to_string_lossy(), is_dir);
+        if descend && is_dir {
+            walk(&path, visit)?;
         }
     }
     Ok(())
+}
+
+/// The files of one run on disk.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct RunFiles {
+    /// iceoryx2's files of the run.
+    pub iceoryx2: Vec<PathBuf>,
+    /// The run's lock file, if present.
+    pub lock: Option<PathBuf>,
+    /// Entries named `<id>.…` that are neither (directories, other programs' files): kept.
+    pub skipped: Vec<PathBuf>,
+}
+
+impl RunFiles {
+    /// True if nothing of the run is on disk.
+    pub fn is_empty(&self) -> bool {
+        self.iceoryx2.is_empty() && self.lock.is_none()
+    }
+}
+
+/// Finds the files of run `prefix` in `/dev/shm` and the iceoryx2 root path.
+pub fn run_files(prefix: &RunPrefix) -> Result<RunFiles, IpcError> {
+    let mut out = RunFiles::default();
+    for (dir, recurse) in [(PathBuf::from(SHM_DIR), false), (root_dir(prefix)?, true)] {
+        let in_shm = !recurse;
+        walk(&dir, &mut |path, name, is_dir| {
+            match prefix.classify(name) {
+                Some(_) if is_dir => out.skipped.push(path.to_path_buf()),
+                Some(RunFile::Iceoryx2) => out.iceoryx2.push(path.to_path_buf()),
+                Some(RunFile::Lock) if in_shm => out.lock = Some(path.to_path_buf()),
+                Some(_) => out.skipped.push(path.to_path_buf()),
+                None => return recurse,
+            }
+            false
+        })?;
+    }
+    out.iceoryx2.sort();
+    out.skipped.sort();
+    Ok(out)
 }
 
 /// Per-node directories (`<root>/nodes/<node id>/`, named without the prefix) that hold
@@ -78,31 +107,26 @@ fn node_dirs(prefix: &RunPrefix, files: &[PathBuf]) -> Result<Vec<PathBuf>, IpcE
     Ok(dirs)
 }
 
-/// Every file or directory of the run `prefix` in `/dev/shm` and the iceoryx2 root path.
+/// Every file of the run `prefix`: iceoryx2's in `/dev/shm` and the iceoryx2 root path, and
+/// the lock file.
 pub fn list_prefix_files(prefix: &RunPrefix) -> Result<Vec<PathBuf>, IpcError> {
-    let mut out = Vec::new();
-    collect(Path::new(SHM_DIR), prefix.as_str(), false, &mut out)?;
-    collect(&root_dir(prefix)?, prefix.as_str(), true, &mut out)?;
+    let files = run_files(prefix)?;
+    let mut out = files.iceoryx2;
+    out.extend(files.lock);
     out.sort();
     Ok(out)
 }
 
-/// Removes every file of the run `prefix` (including the never-deleted `global_mgmt` file);
-/// returns how many entries were removed. Call it only when no process of the run is alive.
+/// Removes iceoryx2's files of the run `prefix` (including the never-deleted `global_mgmt`
+/// file) and the node directories they leave empty; returns how many entries were removed.
+/// The lock file stays: its holder removes it last ([`RunLock`]). Call it only when no process
+/// of the run is alive.
 pub fn remove_prefix_files(prefix: &RunPrefix) -> Result<usize, IpcError> {
     let mut removed = 0;
-    let files = list_prefix_files(prefix)?;
+    let files = run_files(prefix)?.iceoryx2;
     let dirs = node_dirs(prefix, &files)?;
     for path in files {
-        let is_dir = std::fs::symlink_metadata(&path)
-            .map(|m| m.is_dir())
-            .unwrap_or(false);
-        let res = if is_dir {
-            std::fs::remove_dir_all(&path)
-        } else {
-            std::fs::remove_file(&path)
-        };
-        match res {
+        match std::fs::remove_file(&path) {
             Ok(()) => removed += 1,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
             Err(e) => return Err(io_err(&path, e)),
@@ -117,54 +141,144 @@ pub fn remove_prefix_files(prefix: &RunPrefix) -> Result<usize, IpcError> {
     Ok(removed)
 }
 
-/// What `clean_stale_runs` found and did.
+/// Why a run was left alone.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Liveness {
+    /// A process holds the run's lock (its launcher, or a clean-up in progress).
+    Locked {
+        /// The holder's PID, as written in the lock file.
+        pid: Option<u32>,
+    },
+    /// No lock is held but some of the run's iceoryx2 nodes are alive (children of a killed
+    /// launcher still exiting, an external controller).
+    Nodes {
+        /// Live nodes.
+        alive: usize,
+    },
+}
+
+/// A run left alone by a clean-up.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LiveRun {
+    /// The run id.
+    pub run_id: String,
+    /// How it was found live.
+    pub why: Liveness,
+}
+
+impl std::fmt::Display for LiveRun {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.why {
+            Liveness::Locked { pid: Some(pid) } => {
+                write!(f, "{} (locked by pid {pid})", self.run_id)
+            }
+            Liveness::Locked { pid: None } => write!(f, "{} (locked)", self.run_id),
+            Liveness::Nodes { alive } => write!(f, "{} ({alive} live nodes)", self.run_id),
+        }
+    }
+}
+
+/// What a clean-up found and did.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct StaleCleanup {
-    /// Prefixes whose nodes were all dead: their files were removed.
+    /// Runs found dead: their files were removed.
     pub removed_runs: Vec<String>,
     /// Files and directories removed.
     pub removed_files: usize,
-    /// Prefixes with a live node, left alone.
-    pub live_runs: Vec<String>,
+    /// Live runs, left alone.
+    pub live_runs: Vec<LiveRun>,
+    /// Files named like a cleaned run's but not iceoryx2's or its lock: left alone.
+    pub skipped: Vec<PathBuf>,
 }
 
-/// Run prefixes (`<tag>_<id>_`) that own files in `/dev/shm` or the iceoryx2 root path, for
-/// every `tag` in `tags` (the launcher's default ids are `pe_<id>_`).
-pub fn prefixes_on_disk(tags: &[&str]) -> Result<Vec<RunPrefix>, IpcError> {
-    let root = root_dir(&RunPrefix::new("probe_")?)?;
-    let mut names = Vec::new();
-    for tag in tags {
-        let start = format!("{tag}_");
-        let mut found = Vec::new();
-        collect(Path::new(SHM_DIR), &start, false, &mut found)?;
-        collect(&root, &start, true, &mut found)?;
-        for f in found {
-            let Some(name) = f.file_name().and_then(|n| n.to_str()) else {
-                continue;
-            };
-            // The prefix ends at the underscore after the id.
-            if let Some(end) = name[start.len()..].find('_') {
-                names.push(name[..start.len() + end + 1].to_string());
+impl StaleCleanup {
+    /// Removes the files of run `prefix` if it is dead: its lock is free (taken while
+    /// cleaning, so no launcher can start with the id meanwhile) and none of its nodes is
+    /// alive. A live run is left alone and recorded; the lock file goes last.
+    pub fn clean_run(&mut self, prefix: &RunPrefix) -> Result<(), IpcError> {
+        let found = run_files(prefix)?;
+        self.skipped.extend(found.skipped.iter().cloned());
+        if found.is_empty() {
+            return Ok(());
+        }
+        let lock = match RunLock::try_acquire(prefix)? {
+            TryLock::Acquired(lock) => lock,
+            TryLock::Held { pid } => {
+                self.live_runs.push(LiveRun {
+                    run_id: prefix.as_str().to_string(),
+                    why: Liveness::Locked { pid },
+                });
+                return Ok(());
             }
+        };
+        let report = cleanup_dead_nodes(prefix)?;
+        if report.alive > 0 {
+            self.live_runs.push(LiveRun {
+                run_id: prefix.as_str().to_string(),
+                why: Liveness::Nodes {
+                    alive: report.alive,
+                },
+            });
+            // A lock file of the run stays with its other files; one made just now goes.
+            if found.lock.is_some() {
+                lock.release_keeping_file();
+            }
+            return Ok(());
         }
+        remove_prefix_files(prefix)?;
+        drop(lock);
+        // Counted as found before and gone now: iceoryx2's dead-node clean-up above removes
+        // most of them itself.
+        self.removed_files += found
+            .iceoryx2
+            .iter()
+            .chain(&found.lock)
+            .filter(|p| std::fs::symlink_metadata(p).is_err())
+            .count();
+        self.removed_runs.push(prefix.as_str().to_string());
+        Ok(())
     }
-    names.sort();
-    names.dedup();
-    names.iter().map(|n| RunPrefix::new(n)).collect()
 }
 
-/// Removes the files of every run with one of `tags` whose processes are all dead (a
-/// crashed or killed run); runs with a live node are left alone.
-pub fn clean_stale_runs(tags: &[&str]) -> Result<StaleCleanup, IpcError> {
+/// Run ids with one of `tags` (ids `<tag>_…`; the launcher's default ids are `pe_<id>`) that
+/// own files in `/dev/shm` or the iceoryx2 root path: iceoryx2's files or a lock file.
+pub fn prefixes_on_disk(tags: &[&str]) -> Result<Vec<RunPrefix>, IpcError> {
+    let probe = RunPrefix::new("probe")?;
+    let mut ids = Vec::new();
+    for (dir, recurse) in [(PathBuf::from(SHM_DIR), false), (root_dir(&probe)?, true)] {
+        walk(
+            &dir,
+            &mut |_, name, is_dir| match RunPrefix::of_file_name(name) {
+                Some((prefix, RunFile::Iceoryx2 | RunFile::Lock)) if !is_dir => {
+                    let id = prefix.as_str();
+                    if tags
+                        .iter()
+                        .any(|t| id.strip_prefix(t).is_some_and(|r| r.starts_with('_')))
+                    {
+                        ids.push(prefix);
+                    }
+                    false
+                }
+                Some(_) => false,
+                None => recurse,
+            },
+        )?;
+    }
+    ids.sort_by(|a, b| a.as_str().cmp(b.as_str()));
+    ids.dedup();
+    Ok(ids)
+}
+
+/// Removes the files of every run with one of `tags`, and of each run in `also`, that is dead
+/// (a crashed or killed run); live runs (lock held, or a live node) are left alone.
+pub fn clean_stale_runs(tags: &[&str], also: &[RunPrefix]) -> Result<StaleCleanup, IpcError> {
+    let mut prefixes = prefixes_on_disk(tags)?;
+    prefixes.extend(also.iter().cloned());
+    prefixes.sort_by(|a, b| a.as_str().cmp(b.as_str()));
+    prefixes.dedup();
     let mut out = StaleCleanup::default();
-    for prefix in prefixes_on_disk(tags)? {
-        let report = cleanup_dead_nodes(&prefix)?;
-        if report.alive > 0 {
-            out.live_runs.push(prefix.as_str().to_string());
-            continue;
-        }
-        out.removed_files += remove_prefix_files(&prefix)?;
-        out.removed_runs.push(prefix.as_str().to_string());
+    for prefix in prefixes {
+        out.clean_run(&prefix)?;
     }
     Ok(out)
 }
@@ -253,7 +367,7 @@ pub fn cleanup_dead_nodes(prefix: &RunPrefix) -> Result<DeadNodeReport, IpcError
     Ok(report)
 }
 
-/// Removes every file of its prefix when dropped (also on panic): hold one per run/test,
+/// Removes every file of its run, the lock file last, when dropped (also on panic): hold one per run/test,
 /// declared before the nodes so that it is dropped after them.
 #[derive(Debug)]
 pub struct CleanupGuard {
@@ -277,6 +391,17 @@ impl Drop for CleanupGuard {
         let _ = cleanup_dead_nodes(&self.prefix);
         if let Err(e) = remove_prefix_files(&self.prefix) {
             eprintln!("ipc: cleanup of {} failed: {e}", self.prefix);
+        }
+        // The lock file last, unless a live launcher still holds it (it removes it itself).
+        if self.prefix.lock_path().exists() {
+            match RunLock::try_acquire(&self.prefix) {
+                Ok(TryLock::Acquired(lock)) => drop(lock),
+                Ok(TryLock::Held { pid }) => eprintln!(
+                    "ipc: {} is still locked by pid {pid:?}",
+                    self.prefix.lock_path().display()
+                ),
+                Err(e) => eprintln!("ipc: cleanup of {} failed: {e}", self.prefix),
+            }
         }
     }
 }

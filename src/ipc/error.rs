@@ -15,8 +15,8 @@ use iceoryx2::waitset::{WaitSetAttachmentError, WaitSetCreateError, WaitSetRunEr
 /// Every failure of this module.
 #[derive(Debug, thiserror::Error)]
 pub enum IpcError {
-    /// A run prefix was empty, too long or contained characters other than `[A-Za-z0-9_-]`.
-    #[error("invalid run prefix {0:?} (1..=64 chars of [A-Za-z0-9_-])")]
+    /// A run id was empty, too long or contained characters other than `[A-Za-z0-9_-]`.
+    #[error("invalid run id {0:?} (1..=47 characters of [A-Za-z0-9_-])")]
     InvalidPrefix(String),
     /// A service, node or file name was rejected by iceoryx2.
     #[error("invalid iceoryx2 name {name:?}: {source:?}")]

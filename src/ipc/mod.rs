@@ -2,7 +2,8 @@
 //!
 //! Self-contained (std, iceoryx2, libc, thiserror only):
 //! - [`packets`]: the fixed-size `#[repr(C)]` packets exchanged in shared memory;
-//! - [`names`]: per-run prefixes and the service names of one run;
+//! - [`names`]: run ids, the file names of a run (`<id>.<rest>`) and its service names;
+//! - [`lock`]: the lock a live run's launcher holds (`/dev/shm/<id>.run.lock`);
 //! - [`ports`]: node creation (per-run iceoryx2 config, quiet logging, umask 077) and thin
 //!   publisher/subscriber/notifier/listener wrappers with the QoS of each service;
 //! - [`wait`]: the wait strategy (iceoryx2 `WaitSet` plus an absolute-deadline `timerfd`,
@@ -13,7 +14,7 @@
 //!   config, quiet logging, umask, the busy-poll trait);
 //! - [`error`]: every failure of the module, one enum ([`IpcError`]).
 //!
-//! Imports run one way: `names`, `packets`, `clock`, `alloc`, `error` <- `service` <-
+//! Imports run one way: `names`, `packets`, `clock`, `alloc`, `error` <- `lock`, `service` <-
 //! `cleanup`, `ports` <- `wait`.
 //!
 //! Topology of one run with N followers (vehicle 0 is the leader, simulated by the plant):
@@ -28,6 +29,7 @@ pub mod alloc;
 pub mod cleanup;
 pub mod clock;
 pub mod error;
+pub mod lock;
 pub mod names;
 pub mod packets;
 pub mod ports;
@@ -39,13 +41,15 @@ mod tests;
 
 pub use cleanup::{
     clean_stale_runs, cleanup_dead_nodes, list_prefix_files, prefixes_on_disk, remove_prefix_files,
-    restrict_file_modes, CleanupGuard, DeadNodeReport, StaleCleanup, SHM_DIR,
+    restrict_file_modes, run_files, CleanupGuard, DeadNodeReport, LiveRun, Liveness, RunFiles,
+    StaleCleanup,
 };
 pub use clock::{children_cpu_ns, monotonic_ns, own_cpu_ns, own_cpu_us, process_cpu_ns};
 pub use error::IpcError;
+pub use lock::{lock_holder_pid, RunLock, TryLock};
 pub use names::{
-    unique_run_id, RunPrefix, ServiceNames, WakeTarget, PROCESS_GATE, PROCESS_LAUNCHER,
-    PROCESS_PLANT,
+    unique_run_id, RunFile, RunPrefix, ServiceNames, WakeTarget, PROCESS_GATE, PROCESS_LAUNCHER,
+    PROCESS_PLANT, SHM_DIR,
 };
 pub use packets::{Command, Control, ControlKind, SensorSample, V2vPacket};
 pub use ports::{

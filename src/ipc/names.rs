@@ -22,37 +22,133 @@ pub fn unique_run_id() -> String {
     format!("{:x}x{:x}x{:x}", std::process::id(), t, n)
 }
 
-/// The per-run prefix, used both as iceoryx2 `config.global.prefix` (file names) and as the
-/// first component of every service name, so that concurrent runs never see each other.
+/// Directory of POSIX shared memory objects on Linux: iceoryx2's segments and the run lock.
+pub const SHM_DIR: &str = "/dev/shm";
+
+/// The suffixes (after the last `.`) of iceoryx2 0.10's files of a run, as named in its
+/// `Config` defaults (`.event_mgmt` and the monitor's `_context`/`_owner_lock` are derived).
+const ICEORYX2_SUFFIXES: &[&str] = &[
+    "data",
+    "dynamic",
+    "connection",
+    "event_mgmt",
+    "service",
+    "event",
+    "port_tag",
+    "service_tag",
+    "node_monitor",
+    "node_monitor_context",
+    "node_monitor_owner_lock",
+    "blackboard_mgmt",
+    "blackboard_data",
+    "type_definition",
+];
+
+/// What a file named `<id>.<rest>` is to the run `<id>`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RunFile {
+    /// One of iceoryx2's files (a segment, a service, a node's record, an event socket).
+    Iceoryx2,
+    /// The run's lock file (`<id>.run.lock` in `/dev/shm`).
+    Lock,
+    /// A similar name that neither iceoryx2 nor the project gives: never removed.
+    Other,
+}
+
+/// A hash, a number or a type hash of iceoryx2: `[A-Za-z0-9_-]+`.
+fn is_token(s: &str) -> bool {
+    !s.is_empty()
+        && s.bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+}
+
+/// True if `rest` (what follows `<id>.`) is how iceoryx2 names a file: `<token>.<suffix>`,
+/// `node.details`, or the global management segment `<token>_node.<version>.global_mgmt`.
+fn is_iceoryx2_rest(rest: &str) -> bool {
+    if rest == "node.details" {
+        return true;
+    }
+    if let Some(body) = rest.strip_suffix(".global_mgmt") {
+        return body.rsplit_once('.').is_some_and(|(head, version)| {
+            is_token(head)
+                && head.ends_with("_node")
+                && !version.is_empty()
+                && version.bytes().all(|b| b.is_ascii_digit() || b == b'_')
+        });
+    }
+    rest.rsplit_once('.')
+        .is_some_and(|(body, suffix)| is_token(body) && ICEORYX2_SUFFIXES.contains(&suffix))
+}
+
+fn kind_of(rest: &str) -> RunFile {
+    if rest == RunPrefix::LOCK_NAME {
+        RunFile::Lock
+    } else if is_iceoryx2_rest(rest) {
+        RunFile::Iceoryx2
+    } else {
+        RunFile::Other
+    }
+}
+
+/// A run id (1..=47 characters of `[A-Za-z0-9_-]`): the first component of every service name
+/// of the run, and, with [`RunPrefix::SEPARATOR`], the start of every file name of the run
+/// (iceoryx2's `config.global.prefix`), so that concurrent runs never see each other.
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
 pub struct RunPrefix(String);
 
 impl RunPrefix {
-    /// Maximum prefix length in bytes.
-    pub const MAX_LEN: usize = 64;
+    /// Maximum id length in bytes: iceoryx2 names a listener's socket
+    /// `/tmp/iceoryx2/<id>.<u128>.event` and a socket path holds at most 107 bytes
+    /// (14 + 47 + 1 + 39 + 6); a longer id fails when the first listener is created.
+    pub const MAX_LEN: usize = 47;
+    /// Ends the id in every file name of the run; it cannot occur in an id, so one id names
+    /// exactly one set of files (`X.` is never a prefix of `X1.`).
+    pub const SEPARATOR: char = '.';
+    /// File name of the run's lock after `<id>.`.
+    pub const LOCK_NAME: &'static str = "run.lock";
 
-    /// Validates a prefix: 1..=64 characters of `[A-Za-z0-9_-]` (e.g. `pe_<runid>_`).
-    pub fn new(prefix: &str) -> Result<Self, IpcError> {
-        let ok = !prefix.is_empty()
-            && prefix.len() <= Self::MAX_LEN
-            && prefix
-                .bytes()
-                .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
-        if ok {
-            Ok(Self(prefix.to_owned()))
+    /// Validates an id: 1..=47 characters of `[A-Za-z0-9_-]` (e.g. `pe_<unique run id>`).
+    pub fn new(id: &str) -> Result<Self, IpcError> {
+        if is_token(id) && id.len() <= Self::MAX_LEN {
+            Ok(Self(id.to_owned()))
         } else {
-            Err(IpcError::InvalidPrefix(prefix.to_owned()))
+            Err(IpcError::InvalidPrefix(id.to_owned()))
         }
     }
 
-    /// A fresh prefix `pe_<unique_run_id>_`.
+    /// A fresh id `pe_<unique_run_id>`.
     pub fn unique() -> Self {
-        Self(format!("pe_{}_", unique_run_id()))
+        Self(format!("pe_{}", unique_run_id()))
     }
 
-    /// The prefix text.
+    /// The id.
     pub fn as_str(&self) -> &str {
         &self.0
+    }
+
+    /// `<id>.`: iceoryx2's `config.global.prefix`, the start of every file name of the run.
+    pub fn file_prefix(&self) -> String {
+        format!("{}{}", self.0, Self::SEPARATOR)
+    }
+
+    /// `/dev/shm/<id>.run.lock`: the file a live run's launcher holds locked.
+    pub fn lock_path(&self) -> std::path::PathBuf {
+        std::path::Path::new(SHM_DIR).join(format!("{}{}", self.file_prefix(), Self::LOCK_NAME))
+    }
+
+    /// What the file `name` is to this run; `None` if it does not start with `<id>.`.
+    pub fn classify(&self, name: &str) -> Option<RunFile> {
+        let rest = name
+            .strip_prefix(self.0.as_str())?
+            .strip_prefix(Self::SEPARATOR)?;
+        Some(kind_of(rest))
+    }
+
+    /// The run a file `name` belongs to and what it is: the id ends at the first separator.
+    pub fn of_file_name(name: &str) -> Option<(Self, RunFile)> {
+        let (id, rest) = name.split_once(Self::SEPARATOR)?;
+        let prefix = Self::new(id).ok()?;
+        Some((prefix, kind_of(rest)))
     }
 }
 

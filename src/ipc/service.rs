@@ -17,12 +17,14 @@ pub fn quiet_logging() {
     set_log_level_from_env_or(LogLevel::Error);
 }
 
-/// The iceoryx2 config of a run: defaults with `global.prefix` = the run prefix.
+/// The iceoryx2 config of a run: defaults with `global.prefix` = `<id>.`, so that every file
+/// of the run is named `<id>.<rest>`.
 pub fn run_config(prefix: &RunPrefix) -> Result<Config, IpcError> {
     let mut config = Config::default();
+    let file_prefix = prefix.file_prefix();
     config.global.prefix =
-        FileName::new(prefix.as_str().as_bytes()).map_err(|source| IpcError::InvalidName {
-            name: prefix.as_str().to_owned(),
+        FileName::new(file_prefix.as_bytes()).map_err(|source| IpcError::InvalidName {
+            name: file_prefix.clone(),
             source,
         })?;
     Ok(config)

@@ -21,7 +21,7 @@ fn fresh(followers: u32) -> (CleanupGuard, ServiceNames) {
 }
 
 /// Independent scan (not via `list_prefix_files`): every path under /dev/shm and
-/// /tmp/iceoryx2 whose path contains the prefix.
+/// /tmp/iceoryx2 whose path contains the run's file prefix `<id>.`.
 fn scan(prefix: &RunPrefix) -> Vec<PathBuf> {
     fn walk(dir: &Path, needle: &str, out: &mut Vec<PathBuf>) {
         let Ok(entries) = std::fs::read_dir(dir) else {
@@ -38,8 +38,8 @@ fn scan(prefix: &RunPrefix) -> Vec<PathBuf> {
         }
     }
     let mut out = Vec::new();
-    walk(Path::new(SHM_DIR), prefix.as_str(), &mut out);
-    walk(Path::new("/tmp/iceoryx2"), prefix.as_str(), &mut out);
+    walk(Path::new(SHM_DIR), &prefix.file_prefix(), &mut out);
+    walk(Path::new("/tmp/iceoryx2"), &prefix.file_prefix(), &mut out);
     out
 }
 
@@ -176,6 +176,75 @@ fn indices_are_checked() {
     assert!(RunPrefix::new("").is_err());
     assert!(RunPrefix::new("a/b").is_err());
     assert!(RunPrefix::new("pe_ok-1_").is_ok());
+    assert!(
+        RunPrefix::new("a.b").is_err(),
+        "the separator cannot occur in an id"
+    );
+    assert!(RunPrefix::new(&"x".repeat(RunPrefix::MAX_LEN)).is_ok());
+    assert!(RunPrefix::new(&"x".repeat(RunPrefix::MAX_LEN + 1)).is_err());
+}
+
+/// Names as iceoryx2 0.10 gives them (taken from a run of `platoon run --run-id X`).
+const ICEORYX2_NAMES: &[&str] = &[
+    "X.0354a209029e7d094a819e2d4030ea331e6caaf0_1188422858377062944615434297541.data",
+    "X.0354a209029e7d094a819e2d4030ea331e6caaf0_1188422858377062944615434297541.dynamic",
+    "X.33c1ac61b54bf6edd0a0a8390f0c2fd7cf74d745_316913073244064034845982990543.event_mgmt",
+    "X.0354a209029e7d094a819e2d4030ea331e6caaf0_1188422858377062944615434297541_316913073244064034845982990543.connection",
+    "X.33c1ac61b54bf6edd0a0a8390f0c2fd7cf74d745_node.0_10_0.global_mgmt",
+    "X.316913070756788117274231840965.event",
+    "X.316913070756788117274231840965.port_tag",
+    "X.7ba0ccba9537a51e0365b029f06b633f1dd29d87.service_tag",
+    "X.7ba0ccba9537a51e0365b029f06b633f1dd29d87.service",
+    "X.node.details",
+    "X.316913070756788117274231840965.node_monitor",
+    "X.316913070756788117274231840965.node_monitor_context",
+    "X.316913070756788117274231840965.node_monitor_owner_lock",
+];
+
+#[test]
+fn file_names_belong_to_exactly_one_run() -> R {
+    let x = RunPrefix::new("X")?;
+    let x1 = RunPrefix::new("X1")?;
+    for name in ICEORYX2_NAMES {
+        assert_eq!(x.classify(name), Some(RunFile::Iceoryx2), "{name}");
+        assert_eq!(x1.classify(name), None, "{name}");
+        assert_eq!(
+            RunPrefix::of_file_name(name),
+            Some((x.clone(), RunFile::Iceoryx2))
+        );
+        let of_x1 = name.replacen("X.", "X1.", 1);
+        assert_eq!(x.classify(&of_x1), None, "{of_x1} is X1's, not X's");
+    }
+    assert_eq!(x.classify("X.run.lock"), Some(RunFile::Lock));
+    assert_eq!(x.lock_path(), Path::new("/dev/shm/X.run.lock"));
+    // similar names that neither iceoryx2 nor the project gives
+    for other in [
+        "X.notes.txt",
+        "X.data",
+        "X..data",
+        "X.a b.data",
+        "X.run.lock.bak",
+        "X.0_node.global_mgmt",
+        "X.abc.global_mgmt",
+    ] {
+        assert_eq!(x.classify(other), Some(RunFile::Other), "{other}");
+    }
+    for foreign in ["X_not_ours", "X", "X1.node.details", "Xnode.details"] {
+        assert_eq!(x.classify(foreign), None, "{foreign}");
+    }
+    // iceoryx2's default prefix `iox2_` never yields a run of ours
+    for name in [
+        "iox2_0354a209029e7d094a819e2d4030ea331e6caaf0_1188422858377062944615434297541.data",
+        "iox2_33c1ac61b54bf6edd0a0a8390f0c2fd7cf74d745_node.0_10_0.global_mgmt",
+        "iox2_node.details",
+    ] {
+        let kind = RunPrefix::of_file_name(name).map(|(_, k)| k);
+        assert!(
+            matches!(kind, None | Some(RunFile::Other)),
+            "{name}: {kind:?}"
+        );
+    }
+    Ok(())
 }
 
 #[test]
@@ -201,7 +270,7 @@ fn prefixes_are_isolated() -> R {
     assert!(!fa.is_empty() && !fb.is_empty());
     assert!(fa
         .iter()
-        .all(|p| !p.to_string_lossy().contains(gb.prefix().as_str())));
+        .all(|p| !p.to_string_lossy().contains(&gb.prefix().file_prefix())));
     // B's node list does not contain A's node
     let mut alive = 0;
     iceoryx2::node::Node::<Svc>::list(&run_config(gb.prefix())?, |_| {
@@ -445,5 +514,58 @@ fn dead_node_is_cleaned_up() -> R {
     assert_eq!(report.cleaned, 1, "{report:?}");
     assert_eq!(report.alive, 1, "{report:?}");
     assert_eq!(rx.publishers(), 0, "slot released");
+    Ok(())
+}
+
+#[test]
+fn run_lock_is_exclusive_and_removes_its_file() -> R {
+    let (g, _) = fresh(1);
+    let path = g.prefix().lock_path();
+    let TryLock::Acquired(lock) = RunLock::try_acquire(g.prefix())? else {
+        return Err("a fresh lock is free".into());
+    };
+    assert_eq!(lock.path(), path);
+    assert_eq!(lock_holder_pid(&path), Some(std::process::id()));
+    let mode = std::fs::metadata(&path)?.permissions().mode() & 0o777;
+    assert_eq!(mode, 0o600);
+    // a second open file description conflicts, also in the same process
+    match RunLock::try_acquire(g.prefix())? {
+        TryLock::Held { pid } => assert_eq!(pid, Some(std::process::id())),
+        TryLock::Acquired(_) => return Err("the lock was taken twice".into()),
+    }
+    assert!(list_prefix_files(g.prefix())?.contains(&path));
+    assert!(
+        prefixes_on_disk(&["pe"])?.contains(g.prefix()),
+        "a run is found by its lock file alone"
+    );
+    let mut tally = StaleCleanup::default();
+    tally.clean_run(g.prefix())?;
+    assert_eq!(tally.removed_files, 0);
+    assert_eq!(
+        tally.live_runs,
+        vec![LiveRun {
+            run_id: g.prefix().as_str().to_string(),
+            why: Liveness::Locked {
+                pid: Some(std::process::id())
+            },
+        }]
+    );
+    assert!(path.exists(), "a clean-up leaves a held lock alone");
+    assert_eq!(
+        remove_prefix_files(g.prefix())?,
+        0,
+        "the lock file is its holder's"
+    );
+    assert!(path.exists());
+    drop(lock);
+    assert!(!path.exists(), "released with its file");
+    // a lock file left by a dead holder is free: taken, rewritten with our PID
+    std::fs::write(&path, "999999999\n")?;
+    let TryLock::Acquired(lock) = RunLock::try_acquire(g.prefix())? else {
+        return Err("a dead holder's lock is free".into());
+    };
+    assert_eq!(lock_holder_pid(&path), Some(std::process::id()));
+    drop(lock);
+    assert!(!path.exists());
     Ok(())
 }

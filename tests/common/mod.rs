@@ -5,8 +5,8 @@ use platoon_emu::ipc::{list_prefix_files, CleanupGuard, RunPrefix};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-/// A unique run id and output folder per test; removes the run's iceoryx2 files and the
-/// folder when dropped, also when the test fails.
+/// A unique run id and output folder per test; removes the run's files (iceoryx2's and the
+/// lock file) and the folder when dropped, also when the test fails.
 pub struct RunGuard {
     /// Run id passed to `--run-id`.
     pub run_id: String,
@@ -16,9 +16,9 @@ pub struct RunGuard {
 }
 
 impl RunGuard {
-    /// Guard for a test named `name`.
+    /// Guard for a test named `name`: run id `pet_<name>_<pid>`.
     pub fn new(name: &str) -> Self {
-        let run_id = format!("pet_{}_{}_", name, std::process::id());
+        let run_id = format!("pet_{}_{}", name, std::process::id());
         let prefix = RunPrefix::new(&run_id).unwrap_or_else(|e| panic!("{e}"));
         let out = std::env::temp_dir().join(format!("platoon-test-{run_id}"));
         let _ = std::fs::remove_dir_all(&out);
@@ -29,7 +29,7 @@ impl RunGuard {
         }
     }
 
-    /// Files of this run still in /dev/shm or /tmp/iceoryx2.
+    /// Files of this run still in /dev/shm or /tmp/iceoryx2 (the lock file included).
     pub fn leftovers(&self) -> Vec<PathBuf> {
         RunPrefix::new(&self.run_id)
             .ok()
