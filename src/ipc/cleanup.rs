@@ -211,7 +211,20 @@ impl StaleCleanup {
                 return Ok(());
             }
         };
-        let report = cleanup_dead_nodes(prefix)?;
+        // A lock file of the run stays with its other files unless they all went; one made
+        // just now goes in any case.
+        let keep = |lock: RunLock| {
+            if found.lock.is_some() {
+                lock.release_keeping_file();
+            }
+        };
+        let report = match cleanup_dead_nodes(prefix) {
+            Ok(r) => r,
+            Err(e) => {
+                keep(lock);
+                return Err(e);
+            }
+        };
         if report.alive > 0 {
             self.live_runs.push(LiveRun {
                 run_id: prefix.as_str().to_string(),
@@ -219,13 +232,13 @@ impl StaleCleanup {
                     alive: report.alive,
                 },
             });
-            // A lock file of the run stays with its other files; one made just now goes.
-            if found.lock.is_some() {
-                lock.release_keeping_file();
-            }
+            keep(lock);
             return Ok(());
         }
-        remove_prefix_files(prefix)?;
+        if let Err(e) = remove_prefix_files(prefix) {
+            keep(lock);
+            return Err(e);
+        }
         drop(lock);
         // Counted as found before and gone now: iceoryx2's dead-node clean-up above removes
         // most of them itself.
