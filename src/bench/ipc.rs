@@ -14,8 +14,8 @@ use super::{
 };
 use crate::emulator::report::LatencyRecorder;
 use crate::ipc::{
-    monotonic_ns, own_cpu_ns, process_cpu_ns, restrict_umask, run_config, unique_run_id,
-    CleanupGuard, RunPrefix, WaitMode,
+    monotonic_ns, own_cpu_ns, process_cpu_ns, run_config, unique_run_id, CleanupGuard, RunPrefix,
+    WaitMode,
 };
 use iceoryx2::prelude::{
     CallbackProgression, NodeBuilder, PortFactory as _, ServiceName, WaitSetBuilder,
@@ -582,7 +582,8 @@ impl<const W: usize> RawPorts<W> {
     /// The parent sends on `ping` and listens on `pong`; the peer the other way round.
     fn open(prefix: &RunPrefix, parent: bool) -> Result<Self, BenchError> {
         crate::ipc::quiet_logging();
-        restrict_umask();
+        // Owner-only iceoryx2 files, as the emulator's (held until the ports exist).
+        let _umask = crate::ipc::UmaskGuard::owner_only();
         let config = run_config(prefix)?;
         let node = NodeBuilder::new()
             .config(&config)

@@ -3,14 +3,15 @@
 //! Self-contained (std, iceoryx2, libc, thiserror only):
 //! - [`packets`]: the fixed-size `#[repr(C)]` packets exchanged in shared memory;
 //! - [`names`]: per-run prefixes and the service names of one run;
-//! - [`ports`]: node creation (per-run iceoryx2 config, quiet logging, umask 077) and thin
+//! - [`ports`]: node creation (per-run iceoryx2 config, quiet logging, umask 077 while
+//!   iceoryx2 creates files) and thin
 //!   publisher/subscriber/notifier/listener wrappers with the QoS of each service;
 //! - [`wait`]: the wait strategy (iceoryx2 `WaitSet` plus an absolute-deadline `timerfd`,
 //!   or busy polling);
 //! - [`cleanup`]: removal and listing of a run's files, dead-node clean-up, file modes;
 //! - [`clock`]: `CLOCK_MONOTONIC` in nanoseconds and the one CPU-time reader;
 //! - [`service`]: the base every port and clean-up stands on (iceoryx2 flavour, a run's
-//!   config, quiet logging, umask, the busy-poll trait);
+//!   config, quiet logging, the owner-only [`UmaskGuard`], the busy-poll trait);
 //! - [`error`]: every failure of the module, one enum ([`IpcError`]).
 //!
 //! Imports run one way: `names`, `packets`, `clock`, `alloc`, `error` <- `service` <-
@@ -51,5 +52,5 @@ pub use packets::{Command, Control, ControlKind, SensorSample, V2vPacket};
 pub use ports::{
     wait_until_count, Counterpart, Receiver, RunNode, Sender, WakeListener, WakeNotifier,
 };
-pub use service::{quiet_logging, restrict_umask, run_config, Pollable, Svc};
+pub use service::{quiet_logging, run_config, Pollable, Svc, UmaskGuard};
 pub use wait::{new_waitset, TimerFd, WaitMode, Waiter, Wake};

@@ -16,12 +16,17 @@
 //! Events (one listener each, one spare): `wake/vehicle/i` 4 notifiers (plant, gate,
 //! launcher, spare), `wake/plant` N+3, `wake/gate` N+4, `wake/launcher` N+5; nodes =
 //! notifiers + listeners. The spares let a restarted process attach before dead-node clean-up.
+//!
+//! Files: the node and every service and port are created under a [`UmaskGuard`] (owner-only,
+//! the process's umask restored afterwards, so the run folder follows the user's umask). The
+//! publisher-subscriber connections iceoryx2 opens later, in `send`/`receive`, get mode 0600
+//! from iceoryx2 itself; the WaitSet is an epoll instance and creates no file.
 
 use super::alloc::in_ipc;
 use super::error::IpcError;
 use super::names::{ServiceNames, WakeTarget};
 use super::packets::{Command, Control, SensorSample, V2vPacket};
-use super::service::{quiet_logging, restrict_umask, run_config, Pollable, Svc};
+use super::service::{quiet_logging, run_config, Pollable, Svc, UmaskGuard};
 use iceoryx2::node::Node;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -109,11 +114,11 @@ pub struct RunNode {
 }
 
 impl RunNode {
-    /// Creates a node named `name` for the run: quiet logging, umask 077 (so iceoryx2's
-    /// files are owner-only), per-run config prefix.
+    /// Creates a node named `name` for the run: quiet logging, umask 077 while it is created
+    /// (so iceoryx2's files are owner-only), per-run config prefix.
     pub fn new(names: ServiceNames, name: &str) -> Result<Self, IpcError> {
         quiet_logging();
-        restrict_umask();
+        let _umask = UmaskGuard::owner_only();
         let config = run_config(names.prefix())?;
         let node_name = NodeName::new(name).map_err(|source| IpcError::InvalidName {
             name: name.to_owned(),
@@ -166,6 +171,7 @@ impl RunNode {
         name: ServiceName,
         q: PubSubQos,
     ) -> Result<Sender<T>, IpcError> {
+        let _umask = UmaskGuard::owner_only();
         let service = self.pubsub::<T>(&name, q)?;
         let port = service.publisher_builder().create()?;
         Ok(Sender { service, port })
@@ -176,6 +182,7 @@ impl RunNode {
         name: ServiceName,
         q: PubSubQos,
     ) -> Result<Receiver<T>, IpcError> {
+        let _umask = UmaskGuard::owner_only();
         let service = self.pubsub::<T>(&name, q)?;
         let port = service
             .subscriber_builder()
@@ -317,6 +324,7 @@ impl RunNode {
 
     /// A notifier on `target`'s wake event.
     pub fn wake_notifier(&self, target: WakeTarget) -> Result<WakeNotifier, IpcError> {
+        let _umask = UmaskGuard::owner_only();
         let service = self.event(target)?;
         let port = service.notifier_builder().create()?;
         Ok(WakeNotifier { service, port })
@@ -324,6 +332,7 @@ impl RunNode {
 
     /// The listener of `target`'s wake event (the process `target` itself).
     pub fn wake_listener(&self, target: WakeTarget) -> Result<WakeListener, IpcError> {
+        let _umask = UmaskGuard::owner_only();
         let service = self.event(target)?;
         let port = service.listener_builder().create()?;
         Ok(WakeListener { service, port })
