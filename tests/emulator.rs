@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{assert_same_lines, json, platoon, repo, short_scenario, RunGuard};
+use common::{assert_same_lines, json, partial, platoon, repo, short_scenario, RunGuard};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -173,8 +173,9 @@ fn external_controller_takes_a_seat() {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap_or_else(|e| panic!("{e}"));
-    // The launcher writes the run's scenario before it waits for the outside seat.
-    let run_dir = out.join("processes");
+    // The launcher writes the run's scenario (in its staging folder) before it waits for the
+    // outside seat.
+    let run_dir = partial(&out, launcher.id()).join("processes");
     let until = Instant::now() + Duration::from_secs(30);
     while !run_dir.join("scenario.toml").exists() && Instant::now() < until {
         std::thread::sleep(Duration::from_millis(20));

@@ -1,10 +1,11 @@
 //! Process faults during `platoon run`, with real SIGKILLs: a lost vehicle gets its fail-safe,
-//! a lost gate leaves every link stale, a lost plant stops the run with its outputs kept, a
+//! a lost gate leaves every link stale, a lost plant stops the run with its outputs kept (in
+//! the partial folder), a
 //! killed launcher takes its children with it, and no shared-memory file outlives any of it.
 
 mod common;
 
-use common::{json, short_scenario, RunGuard};
+use common::{json, partials, short_scenario, RunGuard};
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -29,9 +30,14 @@ fn launch(g: &RunGuard, scenario: &Path, extra: &[&str]) -> Child {
 
 /// Waits until the run has streamed `rows` control steps, then returns the pids of its processes.
 fn pids_after(g: &RunGuard, rows: usize) -> BTreeMap<String, i32> {
-    let dir = g.out.join("run/processes");
     let until = Instant::now() + Duration::from_secs(60);
+    let mut dir;
     loop {
+        // A running launcher works in its staging folder beside `--out`.
+        dir = partials(&g.out.join("run"))
+            .pop()
+            .unwrap_or_default()
+            .join("processes");
         let lines = std::fs::read_to_string(dir.join("plant_trajectory.csv"))
             .map(|t| t.lines().count())
             .unwrap_or(0);
@@ -87,7 +93,11 @@ fn finish(child: Child) -> (Option<i32>, String) {
 }
 
 fn rows(g: &RunGuard) -> Vec<Vec<String>> {
-    std::fs::read_to_string(g.out.join("run/trajectory.csv"))
+    rows_in(&g.out.join("run"))
+}
+
+fn rows_in(dir: &Path) -> Vec<Vec<String>> {
+    std::fs::read_to_string(dir.join("trajectory.csv"))
         .unwrap_or_default()
         .lines()
         .skip(1)
@@ -212,7 +222,12 @@ fn killed_plant_stops_the_run_and_keeps_the_outputs() {
         "stopped in bounded time"
     );
     assert!(stderr.contains("plant"), "{stderr}");
-    let all = rows(&g);
+    // An early-ended run is not committed: `--out` stays absent, the partial folder is named.
+    assert!(!g.out.join("run").exists());
+    let kept = partials(&g.out.join("run"));
+    assert_eq!(kept.len(), 1, "{kept:?}");
+    assert!(stderr.contains(&kept[0].display().to_string()), "{stderr}");
+    let all = rows_in(&kept[0]);
     assert!(
         all.len() >= 150 * 6 && all.len() < 2001 * 6,
         "{} rows",

@@ -14,7 +14,7 @@ use platoon_emu::config::{load_scenario, ConfigError};
 use platoon_emu::core::{Scenario, Strategy};
 use platoon_emu::emulator::launcher::{self, RunOptions};
 use platoon_emu::emulator::EmulatorError;
-use platoon_emu::output::{self, plot, Summary};
+use platoon_emu::output::{self, plot, OutputError, Staging, Summary};
 use platoon_emu::sim;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -214,34 +214,76 @@ fn cmd_sim(
     strategy: Option<String>,
     compare: Vec<String>,
 ) -> Result<()> {
+    // Every input is checked before `--out` is looked at.
     let mut scn = load(scenario)?;
     if let Some(s) = strategy {
         scn.strategy = parse_strategy(&s)?;
     }
-    if compare.is_empty() {
-        let run =
-            sim::simulate(&scn).with_context(|| format!("simulating {}", scenario.display()))?;
-        let summary = Summary::new(&scn, &run.metrics, &run.trajectory, "sim");
-        output::write_run(out, &scn, &run.trajectory, &summary)?;
+    let strategies = compare
+        .iter()
+        .map(|name| Ok((name, parse_strategy(name)?)))
+        .collect::<Result<Vec<_>>>()?;
+    let staging = Staging::begin(out).map_err(output_error)?;
+    let dir = staging.path();
+    if strategies.is_empty() {
+        let written = (|| {
+            let run = sim::simulate(&scn)
+                .with_context(|| format!("simulating {}", scenario.display()))?;
+            let summary = Summary::new(&scn, &run.metrics, &run.trajectory, "sim");
+            output::write_run(dir, &scn, &run.trajectory, &summary)?;
+            Ok(summary)
+        })();
+        let summary = settle(staging, out, written)?;
         print_summary(&summary, out);
         return Ok(());
     }
-    let mut panels = Vec::new();
-    for name in &compare {
-        let s = scn.with_strategy(parse_strategy(name)?);
-        let run = sim::simulate(&s)
-            .with_context(|| format!("simulating {} with {name}", scenario.display()))?;
-        let dir = out.join(name);
-        let summary = Summary::new(&s, &run.metrics, &run.trajectory, "sim");
-        output::write_run(&dir, &s, &run.trajectory, &summary)?;
-        print_summary(&summary, &dir);
-        let (spacing, _) = output::trajectory_panels(&s, &run.trajectory, name);
-        panels.push(spacing);
+    let written = (|| {
+        let mut panels = Vec::new();
+        let mut summaries = Vec::new();
+        for (name, strategy) in &strategies {
+            let s = scn.with_strategy(*strategy);
+            let run = sim::simulate(&s)
+                .with_context(|| format!("simulating {} with {name}", scenario.display()))?;
+            let summary = Summary::new(&s, &run.metrics, &run.trajectory, "sim");
+            output::write_run(&dir.join(name), &s, &run.trajectory, &summary)?;
+            let (spacing, _) = output::trajectory_panels(&s, &run.trajectory, name);
+            panels.push(spacing);
+            summaries.push((name, summary));
+        }
+        output::write_text(dir, "compare.svg", &plot::render(&panels))?;
+        Ok(summaries)
+    })();
+    for (name, summary) in settle(staging, out, written)? {
+        print_summary(&summary, &out.join(name));
     }
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let path = output::write_text(out, "compare.svg", &plot::render(&panels))?;
-    outln!("side-by-side figure: {}", path.display());
+    outln!("side-by-side figure: {}", out.join("compare.svg").display());
     Ok(())
+}
+
+/// A refused `--out` is the user's to fix (exit code 2).
+fn output_error(e: OutputError) -> anyhow::Error {
+    match e {
+        OutputError::NotReplaceable { .. } => UserError(e.to_string()).into(),
+        other => other.into(),
+    }
+}
+
+/// Puts finished outputs in place; after an error keeps the partial folder and says where.
+fn settle<T>(staging: Staging, out: &Path, written: Result<T>) -> Result<T> {
+    match written {
+        Ok(v) => {
+            staging.commit().map_err(output_error)?;
+            Ok(v)
+        }
+        Err(e) => Err(match staging.keep() {
+            Some(partial) => e.context(format!(
+                "{} left as it was; the partial output is in {}",
+                out.display(),
+                partial.display()
+            )),
+            None => e,
+        }),
+    }
 }
 
 fn cmd_clean(run_ids: &[String]) -> Result<()> {
@@ -276,10 +318,15 @@ fn cmd_clean(run_ids: &[String]) -> Result<()> {
     Ok(())
 }
 
-/// A scenario or override error stays a `ConfigError` (exit code 2), as for `platoon sim`.
+/// A scenario or override error stays a `ConfigError` (exit code 2), as for `platoon sim`;
+/// a bad `--run-id` or `--out` is a `UserError` (exit code 2).
 fn emulator_error(e: EmulatorError) -> anyhow::Error {
     match e {
         EmulatorError::Config(c) => c.into(),
+        EmulatorError::Output(o) => output_error(o),
+        e @ EmulatorError::RunId { .. } => {
+            UserError(format!("{:#}", anyhow::Error::from(e))).into()
+        }
         other => other.into(),
     }
 }
@@ -299,28 +346,34 @@ fn cmd_run(opts: &RunOptions) -> Result<()> {
         }
     }
     let run = launcher::run(opts).map_err(emulator_error)?;
-    print_summary(&run.summary, &opts.out);
+    print_summary(&run.summary, &run.out);
     out!("{}", run.latency_table);
-    let interrupted = run.summary.emulator.as_ref().is_some_and(|e| e.interrupted);
-    if interrupted {
+    for f in &run.faults {
+        eprintln!(
+            "fault: {} lost at step {} (t = {:.3} s): {}",
+            f.process, f.step, f.time, f.action
+        );
+    }
+    if !run.committed {
+        let interrupted = run.summary.emulator.as_ref().is_some_and(|e| e.interrupted);
         anyhow::bail!(
-            "interrupted after {} of {} steps; outputs up to then are in {}",
+            "{} after {} of {} steps: {} left as it was; the partial output is in {}",
+            if interrupted {
+                "interrupted"
+            } else {
+                "the run ended early"
+            },
             run.summary.steps,
             run.scenario.timing.steps + 1,
-            opts.out.display()
+            opts.out.display(),
+            run.out.display()
         );
     }
     if !run.faults.is_empty() {
-        for f in &run.faults {
-            eprintln!(
-                "fault: {} lost at step {} (t = {:.3} s): {}",
-                f.process, f.step, f.time, f.action
-            );
-        }
         anyhow::bail!(
             "{} process(es) lost during the run; outputs up to the end are in {}",
             run.faults.len(),
-            opts.out.display()
+            run.out.display()
         );
     }
     Ok(())

@@ -291,15 +291,19 @@ pub fn run_one(campaign: &Campaign, spec: &RunSpec, engine: Engine, out: &Path) 
     }
 }
 
-/// Writes the run's scenario into `dir` and runs it there through the lockstep emulator.
+/// Writes the run's scenario next to `dir` and runs it into `dir` through the lockstep
+/// emulator (which keeps the effective scenario in `dir/processes/scenario.toml`; the file
+/// stays outside `dir`, which the launcher replaces as a whole).
 fn emulate_in(raw: &ScenarioFile, dir: &Path) -> Result<EmulatorRun, EmulatorError> {
     let io = |what: String| move |source| EmulatorError::Io { what, source };
-    std::fs::create_dir_all(dir).map_err(io(format!("creating {}", dir.display())))?;
-    let file = dir.join("scenario.toml");
+    let file = dir.with_extension("toml");
+    if let Some(parent) = file.parent() {
+        std::fs::create_dir_all(parent).map_err(io(format!("creating {}", parent.display())))?;
+    }
     let text = toml::to_string(raw).map_err(EmulatorError::EncodeScenario)?;
     std::fs::write(&file, text).map_err(io(format!("writing {}", file.display())))?;
-    launcher::run(&RunOptions {
-        scenario: file,
+    let run = launcher::run(&RunOptions {
+        scenario: file.clone(),
         out: dir.to_path_buf(),
         strategy: None,
         lockstep: true,
@@ -312,7 +316,9 @@ fn emulate_in(raw: &ScenarioFile, dir: &Path) -> Result<EmulatorRun, EmulatorErr
         run_id: None,
         external: Vec::new(),
         progress: false,
-    })
+    });
+    let _ = std::fs::remove_file(&file);
+    run
 }
 
 /// An error and its causes, outermost first, joined by ": " (as a `Failed` row records it).

@@ -72,6 +72,10 @@ pub struct EmulatorRun {
     pub latency_table: String,
     /// Processes lost during the run (the launcher exits non-zero when there are any).
     pub faults: Vec<Fault>,
+    /// Where the outputs are: `--out` when committed, else the kept partial folder.
+    pub out: PathBuf,
+    /// The run finished (every step, not interrupted) and its outputs replaced `--out`.
+    pub committed: bool,
 }
 
 /// Applies the command-line overrides to the file and validates the result.
@@ -117,13 +121,18 @@ fn spawn(
 
 /// Runs the scenario as a multi-process emulation and writes the run folder.
 ///
+/// Everything (scenario, flags, run id, `--out`) is checked before a file is written; the
+/// processes and the outputs work in a staging folder next to `--out` ([`output::Staging`]).
+/// A run that recorded every step is committed into `--out`, faults or not; an interrupted
+/// or early-ended run, and every error, leave `--out` as it was and keep the staging folder
+/// as the partial output ([`EmulatorRun::out`] says where; on an error a line on stderr when
+/// `progress` is set).
+///
 /// A closed loop that diverges is [`EmulatorError::Diverged`] (with the rows up to it), as
 /// the simulator's `SimError::Diverged`; every other error means the run itself failed.
 pub fn run(opts: &RunOptions) -> Result<EmulatorRun, EmulatorError> {
     let (raw, scn) = effective_scenario(opts)?;
     check_external(&opts.external, scn.followers())?;
-    let run_dir = opts.out.join("processes");
-    prepare_run_dir(&run_dir, &raw)?;
     let run_id = opts
         .run_id
         .clone()
@@ -132,17 +141,49 @@ pub fn run(opts: &RunOptions) -> Result<EmulatorRun, EmulatorError> {
         run_id: run_id.clone(),
         source,
     })?;
-    remove_leftovers(&prefix, opts.progress);
-    let result = run_with_prefix(opts, &scn, &run_dir, &run_id, &prefix);
-    // Whatever happened, the run's shared memory goes.
-    let _ = cleanup_dead_nodes(&prefix);
-    let removed = remove_prefix_files(&prefix);
-    let mut run = result?;
-    removed.map_err(EmulatorError::Cleanup)?;
-    output::write_run(&opts.out, &scn, &run.trajectory, &run.summary)?;
-    write_latency(&opts.out, run.summary.latency.as_ref())?;
-    run.scenario = scn;
-    Ok(run)
+    let staging = output::Staging::begin(&opts.out)?;
+    let run_dir = staging.path().join("processes");
+    let outcome = (|| {
+        prepare_run_dir(&run_dir, &raw)?;
+        remove_leftovers(&prefix, opts.progress);
+        let result = run_with_prefix(opts, &scn, &run_dir, &run_id, &prefix);
+        // Whatever happened, the run's shared memory goes.
+        let _ = cleanup_dead_nodes(&prefix);
+        let removed = remove_prefix_files(&prefix);
+        let mut run = result?;
+        removed.map_err(EmulatorError::Cleanup)?;
+        output::write_run(staging.path(), &scn, &run.trajectory, &run.summary)?;
+        write_latency(staging.path(), run.summary.latency.as_ref())?;
+        run.scenario = scn.clone();
+        Ok(run)
+    })();
+    match outcome {
+        Ok(mut run) => {
+            let finished = run
+                .summary
+                .emulator
+                .as_ref()
+                .is_some_and(|e| e.complete && !e.interrupted);
+            if finished {
+                staging.commit()?;
+                run.out = opts.out.clone();
+                run.committed = true;
+            } else {
+                run.out = staging.keep().unwrap_or_default();
+            }
+            Ok(run)
+        }
+        Err(e) => {
+            if let (Some(partial), true) = (staging.keep(), opts.progress) {
+                eprintln!(
+                    "{} left as it was; the partial output is in {}",
+                    opts.out.display(),
+                    partial.display()
+                );
+            }
+            Err(e)
+        }
+    }
 }
 
 /// Every `--external` follower exists.
@@ -157,12 +198,9 @@ fn check_external(external: &[usize], n: usize) -> Result<(), ConfigError> {
     }
 }
 
-/// A fresh `processes/` folder holding the effective scenario.
+/// The `processes/` folder (inside the fresh staging folder) holding the effective scenario.
 fn prepare_run_dir(run_dir: &Path, raw: &ScenarioFile) -> Result<(), EmulatorError> {
-    if run_dir.exists() {
-        std::fs::remove_dir_all(run_dir).map_err(|e| EmulatorError::io("clearing", run_dir, e))?;
-    }
-    std::fs::create_dir_all(run_dir).map_err(|e| EmulatorError::io("creating", run_dir, e))?;
+    std::fs::create_dir(run_dir).map_err(|e| EmulatorError::io("creating", run_dir, e))?;
     let toml_text = toml::to_string(raw).map_err(EmulatorError::EncodeScenario)?;
     let path = run_dir.join(SCENARIO_FILE);
     std::fs::write(&path, toml_text).map_err(|e| EmulatorError::io("writing", &path, e))
@@ -586,6 +624,8 @@ fn collect(
         summary,
         latency_table,
         faults,
+        out: PathBuf::new(),
+        committed: false,
     })
 }
 

@@ -1,14 +1,17 @@
 //! The run folder (docs/formats.md): `trajectory.csv`, `summary.json`, `spacing.svg`,
-//! `velocity.svg`. One writer for the offline simulator and the emulator.
+//! `velocity.svg`. One writer for the offline simulator and the emulator, and one way to put
+//! a folder in place ([`Staging`]).
 
 pub mod emulated;
 pub mod plot;
+pub mod staging;
 
 use crate::core::metrics::{Collision, RunMetrics, Trajectory, VehicleMetrics};
 use crate::core::{AttackStats, Scenario};
 pub use emulated::{EmulatorSummary, Fault, LatencyPath, ProcessSummary, SpawnedProcess};
 use plot::{Panel, Series};
 use serde::{Deserialize, Serialize};
+pub use staging::{Staging, OUTPUT_MARKERS};
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -32,6 +35,38 @@ pub enum OutputError {
         path: PathBuf,
         /// Encoder error.
         source: serde_json::Error,
+    },
+    /// `--out` names something the outputs must not replace (a user mistake).
+    #[error("--out {}: {reason}", path.display())]
+    NotReplaceable {
+        /// The `--out` given.
+        path: PathBuf,
+        /// Why not.
+        reason: String,
+    },
+    /// The finished outputs could not be moved into place.
+    #[error("cannot move {} into place as {}: {source}", partial.display(), target.display())]
+    Commit {
+        /// The staging folder, kept.
+        partial: PathBuf,
+        /// `--out`.
+        target: PathBuf,
+        /// OS error.
+        source: std::io::Error,
+    },
+    /// The new outputs are in place but the previous folder could not be removed.
+    #[error(
+        "the outputs are in {}, but the previous ones could not be removed from {}: {source}",
+        target.display(),
+        old.display()
+    )]
+    OldNotRemoved {
+        /// `--out`.
+        target: PathBuf,
+        /// Where the previous outputs are now.
+        old: PathBuf,
+        /// OS error.
+        source: std::io::Error,
     },
 }
 
@@ -207,7 +242,8 @@ pub fn trajectory_panels(scn: &Scenario, traj: &Trajectory, title: &str) -> (Pan
     )
 }
 
-/// Writes the whole run folder and returns the summary path.
+/// Writes the run folder's files into `dir` (a [`Staging`] folder, or a folder inside one)
+/// and returns the summary path.
 pub fn write_run(
     dir: &Path,
     scn: &Scenario,

@@ -41,7 +41,38 @@ impl RunGuard {
 impl Drop for RunGuard {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.out);
+        // A failed run keeps its staging folder beside `out`.
+        for p in partials(&self.out) {
+            let _ = std::fs::remove_dir_all(p);
+        }
     }
+}
+
+/// The staging folder a `platoon` process with `pid` writes `out` into while it runs.
+pub fn partial(out: &Path, pid: u32) -> PathBuf {
+    let name = out
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    out.with_file_name(format!("{name}.partial-{pid}"))
+}
+
+/// Every staging folder (`<out>.partial-*`) beside `out`.
+pub fn partials(out: &Path) -> Vec<PathBuf> {
+    let (Some(parent), Some(name)) = (out.parent(), out.file_name()) else {
+        return Vec::new();
+    };
+    let start = format!("{}.partial-", name.to_string_lossy());
+    let mut found: Vec<PathBuf> = std::fs::read_dir(parent)
+        .map(|r| {
+            r.flatten()
+                .filter(|e| e.file_name().to_string_lossy().starts_with(&start))
+                .map(|e| e.path())
+                .collect()
+        })
+        .unwrap_or_default();
+    found.sort();
+    found
 }
 
 /// Path of a file in the repository.
