@@ -353,7 +353,11 @@ fn a_plant_silent_for_peer_timeout_ends_the_run() {
         stderr.contains("run ended early (the plant was lost"),
         "{stderr}"
     );
-    let s = json(&g.out.join("run/summary.json"));
+    // Not committed: the summary is in the partial folder the message names.
+    let kept = partials(&g.out.join("run"));
+    assert_eq!(kept.len(), 1, "{kept:?}");
+    assert!(stderr.contains(&kept[0].display().to_string()), "{stderr}");
+    let s = json(&kept[0].join("summary.json"));
     assert_eq!(s["emulator"]["complete"], false);
     assert!(
         s["emulator"]["ended_early"]

@@ -78,18 +78,25 @@ fn wait_for(what: &str, limit: Duration, mut done: impl FnMut() -> bool) {
 
 /// Waits until the run in `out` has streamed `rows` steps; returns its processes' PIDs.
 fn running(out: &Path, rows: usize) -> Vec<i32> {
-    let dir = out.join("processes");
+    // A running launcher works in its staging folder beside `out`.
+    let dir = || {
+        common::partials(out)
+            .pop()
+            .unwrap_or_default()
+            .join("processes")
+    };
     wait_for(
         &format!("{} to reach {rows} steps", out.display()),
         Duration::from_secs(30),
         || {
+            let dir = dir();
             let lines = std::fs::read_to_string(dir.join("plant_trajectory.csv"))
                 .map(|t| t.lines().count())
                 .unwrap_or(0);
             lines >= rows && dir.join("pids.json").exists()
         },
     );
-    json(&dir.join("pids.json"))
+    json(&dir().join("pids.json"))
         .as_object()
         .map(|o| {
             o.values()
@@ -180,7 +187,7 @@ fn a_second_run_with_a_live_runs_id_exits_3_naming_its_pid() {
         assert!(stderr.contains(&format!("pid {pid}")), "{stderr}");
         assert!(stderr.contains(&g.run_id), "{stderr}");
         assert!(
-            !g.out.join("second/processes").exists(),
+            !g.out.join("second").exists() && common::partials(&g.out.join("second")).is_empty(),
             "the refused run wrote nothing"
         );
         (took, stderr)

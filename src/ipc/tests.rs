@@ -196,7 +196,12 @@ fn a_service_made_by_someone_else_is_refused() -> R {
         .node()
         .service_builder(&name)
         .publish_subscribe::<Command>()
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .subscriber_max_buffer_size(4)
         .max_publishers(2)
+        .max_subscribers(2)
+        .max_nodes(4)
         .create();
     assert!(_service.is_ok(), "creating the foreign service");
     let ours = RunNode::new(names, "ours")?;
