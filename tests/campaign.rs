@@ -647,3 +647,166 @@ fn huge_campaign_plans_are_refused_before_any_run() {
         }
     }
 }
+
+// ---------------------------------------------------------------------------------------
+// Input hashes: resume and merge refuse edited campaign or base files.
+
+/// 64-bit FNV-1a, written out again here so that the stored hashes are checked against an
+/// independent copy of the documented function.
+fn fnv1a64_hex(path: &str) -> String {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let h = bytes.iter().fold(0xcbf29ce484222325u64, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x100000001b3)
+    });
+    format!("fnv1a64:{h:016x}")
+}
+
+/// The small campaign in `sub/` of `dir`, with its own copy of the base scenario beside it
+/// (`base = "base.toml"`, relative): returns (campaign file, base file).
+fn small_campaign_local_base(dir: &TempDir, sub: &str) -> (String, String) {
+    let folder = dir.0.join(sub);
+    std::fs::create_dir_all(&folder).unwrap_or_else(|e| panic!("{e}"));
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
+    let base = folder.join("base.toml").display().to_string();
+    std::fs::copy(&config, &base).unwrap_or_else(|e| panic!("{e}"));
+    let text = std::fs::read_to_string(small_campaign(dir)).unwrap_or_default();
+    let head = text.lines().next().unwrap_or("").to_string();
+    let text = text.replacen(&head, "base = \"base.toml\"", 1);
+    let file = folder.join("small.toml").display().to_string();
+    std::fs::write(&file, text).unwrap_or_else(|e| panic!("{e}"));
+    (file, base)
+}
+
+fn json(path: &str) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_default())
+        .unwrap_or_else(|e| panic!("{path}: {e}"))
+}
+
+/// Replaces `from` by `to` in `path` (which must contain it); returns the old text.
+fn edit(path: &str, from: &str, to: &str) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    assert!(text.contains(from), "{path} has no `{from}`");
+    std::fs::write(path, text.replacen(from, to, 1)).unwrap_or_else(|e| panic!("{e}"));
+    text
+}
+
+fn refused(o: &Output, expect: &[&str]) {
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    for e in expect {
+        assert!(err.contains(e), "no `{e}` in: {err}");
+    }
+}
+
+#[test]
+fn resume_refuses_an_edited_campaign_or_base_file() {
+    let dir = TempDir::new("hash-resume");
+    let (file, base) = small_campaign_local_base(&dir, "c");
+    let out = dir.path("out");
+    ok(&platoon(&["campaign", &file, "--out", &out, "--runs", "6"]));
+    let (h_file, h_base) = (fnv1a64_hex(&file), fnv1a64_hex(&base));
+    let meta = json(&format!("{out}/campaign.json"));
+    assert_eq!(meta["inputs"]["campaign"]["hash"], h_file.as_str());
+    assert_eq!(meta["inputs"]["base"]["hash"], h_base.as_str());
+    assert!(meta["inputs"]["base"]["file"]
+        .as_str()
+        .is_some_and(|f| f.ends_with("base.toml")));
+    let csv = format!("{out}/results.csv");
+    let before = std::fs::read_to_string(&csv).unwrap_or_default();
+
+    // Another threshold: the rows so far were judged under 0.1.
+    let original = edit(&file, "[outcome]\n", "[outcome]\nthreshold = 0.5\n");
+    let h_edited = fnv1a64_hex(&file);
+    assert_ne!(h_edited, h_file);
+    let o = platoon(&["campaign", &file, "--out", &out, "--resume"]);
+    refused(&o, &["campaign file changed", &file, &h_file, &h_edited]);
+    assert_eq!(std::fs::read_to_string(&csv).unwrap_or_default(), before);
+    assert_eq!(json(&format!("{out}/campaign.json")), meta);
+
+    // The same campaign file over an edited base scenario.
+    std::fs::write(&file, original).unwrap_or_else(|e| panic!("{e}"));
+    let base_text = edit(&base, "gap = ", "gap = 1");
+    let h_base_edited = fnv1a64_hex(&base);
+    let o = platoon(&["campaign", &file, "--out", &out, "--resume"]);
+    refused(
+        &o,
+        &["base scenario changed", &base, &h_base, &h_base_edited],
+    );
+    assert_eq!(std::fs::read_to_string(&csv).unwrap_or_default(), before);
+
+    // Both restored: the resume goes through to the full campaign.
+    std::fs::write(&base, base_text).unwrap_or_else(|e| panic!("{e}"));
+    ok(&platoon(&["campaign", &file, "--out", &out, "--resume"]));
+    assert_eq!(ids(&rows(&csv)), (0..36).collect::<Vec<u64>>());
+
+    // A folder of an older platoon (no hashes in campaign.json) is refused, not trusted.
+    let mut old = json(&format!("{out}/campaign.json"));
+    if let Some(m) = old.as_object_mut() {
+        m.remove("inputs");
+    }
+    std::fs::write(format!("{out}/campaign.json"), old.to_string())
+        .unwrap_or_else(|e| panic!("{e}"));
+    let o = platoon(&["campaign", &file, "--out", &out, "--resume"]);
+    refused(&o, &["no input hashes", "new --out"]);
+    let o = platoon(&["campaign", "merge", &out, "--out", &dir.path("m")]);
+    refused(&o, &["no input hashes", &out]);
+}
+
+#[test]
+fn merge_refuses_shards_of_different_campaign_or_base_files() {
+    let dir = TempDir::new("hash-merge");
+    let (file, _) = small_campaign_local_base(&dir, "a");
+    let (s1, s2) = (dir.path("s1"), dir.path("s2"));
+    ok(&platoon(&[
+        "campaign", &file, "--out", &s1, "--shard", "1/2",
+    ]));
+    let h1 = fnv1a64_hex(&file);
+    // Shard 2 from the campaign file with another threshold.
+    let original = edit(&file, "[outcome]\n", "[outcome]\nthreshold = 0.5\n");
+    ok(&platoon(&[
+        "campaign", &file, "--out", &s2, "--shard", "2/2",
+    ]));
+    let h2 = fnv1a64_hex(&file);
+    let o = platoon(&["campaign", "merge", &s1, &s2, "--out", &dir.path("m12")]);
+    refused(&o, &["the campaign file is", &h1, &h2, &s1, &s2]);
+    assert!(!Path::new(&dir.path("m12")).join("results.csv").exists());
+
+    // The same campaign text (another path) over an edited base: the base is named.
+    std::fs::write(&file, &original).unwrap_or_else(|e| panic!("{e}"));
+    let (file_b, base_b) = small_campaign_local_base(&dir, "b");
+    let base_a = dir.path("a/base.toml");
+    let h_base_a = fnv1a64_hex(&base_a);
+    edit(&base_b, "gap = ", "gap = 1");
+    let s3 = dir.path("s3");
+    ok(&platoon(&[
+        "campaign", &file_b, "--out", &s3, "--shard", "2/2",
+    ]));
+    let o = platoon(&["campaign", "merge", &s1, &s3, "--out", &dir.path("m13")]);
+    refused(
+        &o,
+        &[
+            "the base scenario is",
+            &base_a,
+            &h_base_a,
+            &fnv1a64_hex(&base_b),
+        ],
+    );
+
+    // Identical copies of both files at other paths (another machine, say) merge.
+    let (file_c, _) = small_campaign_local_base(&dir, "c");
+    let s4 = dir.path("s4");
+    ok(&platoon(&[
+        "campaign", &file_c, "--out", &s4, "--shard", "2/2",
+    ]));
+    let merged = dir.path("m14");
+    ok(&platoon(&["campaign", "merge", &s1, &s4, "--out", &merged]));
+    assert_eq!(
+        ids(&rows(&format!("{merged}/results.csv"))),
+        (0..36).collect::<Vec<u64>>()
+    );
+    assert_eq!(
+        json(&format!("{merged}/campaign.json"))["inputs"]["campaign"]["hash"],
+        h1.as_str()
+    );
+}

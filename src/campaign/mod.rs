@@ -2,12 +2,14 @@
 //! row, and the campaign reduced to a summary and a (frequency, fraction) tolerance map checked
 //! against the certified boundary. `runner` runs them; the CLI (`platoon campaign`) drives it.
 
+pub mod inputs;
 pub mod outcome;
 pub mod report;
 pub mod results;
 pub mod runner;
 pub mod spec;
 
+pub use inputs::{FileHash, InputHashes};
 pub use outcome::{simulate_outcome, trajectory_outcome, Criteria, Outcome, Tracker};
 pub use report::{load_certificates, render_map, summarise, CampaignSummary, CampaignTiming};
 pub use results::{read_results, Results, RowWriter, RunResult};
@@ -90,4 +92,8 @@ pub struct CampaignMeta {
     pub wall_s: f64,
     /// Runs done in this folder by the invocations counted in `wall_s`.
     pub timed_runs: usize,
+    /// Hashes of the input files the rows come from; absent in folders written before they
+    /// were kept (resume and merge refuse those).
+    #[serde(default)]
+    pub inputs: Option<InputHashes>,
 }

@@ -2,6 +2,7 @@
 //! run on a pool of threads through the simulator or the lockstep emulator with one row
 //! appended per finished run, the reports, and `merge` of several folders into one.
 
+use super::inputs::{check_merge, check_resume, require_hashes};
 use super::outcome::{simulate_outcome, trajectory_outcome};
 use super::report::{render_map, summarise, write_reports, CampaignSummary, CampaignTiming};
 use super::results::{self, read_results, Results, RowWriter, RunResult};
@@ -82,7 +83,7 @@ pub struct Progress {
 }
 
 /// Prepares `out` for the selected runs of `campaign`: creates it, checks a results.csv left
-/// there (resume only, same campaign and engine) and writes campaign.json.
+/// there (resume only: same input files, engine and columns) and writes campaign.json.
 pub fn plan(
     campaign: &Campaign,
     out: &Path,
@@ -112,6 +113,7 @@ pub fn plan(
         shard,
         wall_s: 0.0,
         timed_runs: 0,
+        inputs: Some(campaign.inputs.clone()),
     };
     let (done, keep) = if path.exists() {
         if !selection.resume {
@@ -126,8 +128,9 @@ pub fn plan(
         (HashSet::new(), None)
     };
     let todo: Vec<u64> = ids.into_iter().filter(|id| !done.contains(id)).collect();
-    let writer = RowWriter::open(&path, &header, keep)?;
+    // campaign.json first: a results.csv never exists without the hashes of its inputs.
     crate::output::write_json(out, "campaign.json", &meta)?;
+    let writer = RowWriter::open(&path, &header, keep)?;
     Ok(Plan {
         todo,
         done: done.len(),
@@ -137,13 +140,32 @@ pub fn plan(
 }
 
 /// The run ids and byte length of the complete rows in `out`'s results.csv, after checking
-/// they come from this campaign and engine; carries the earlier timing into `meta`.
+/// they come from the same input files (by hash), engine and columns; carries the earlier
+/// timing into `meta`.
 fn resumed_rows(
     out: &Path,
     header: &[String],
     meta: &mut CampaignMeta,
 ) -> Result<(HashSet<u64>, u64), CampaignError> {
     let path = out.join("results.csv");
+    let old = read_meta(&out.join("campaign.json")).map_err(|e| {
+        CampaignError::Folder(format!(
+            "{e}: cannot check that the rows of {} come from this campaign; run it into a \
+             new --out",
+            path.display()
+        ))
+    })?;
+    if let Some(now) = &meta.inputs {
+        check_resume(out, old.inputs.as_ref(), now)?;
+    }
+    if old.engine != meta.engine {
+        return Err(CampaignError::Folder(format!(
+            "{}: was run with engine {}, not {}",
+            out.display(),
+            old.engine,
+            meta.engine
+        )));
+    }
     let (res, keep) = read_results(&path)?;
     if res.header != header {
         return Err(CampaignError::Folder(format!(
@@ -151,18 +173,8 @@ fn resumed_rows(
             path.display()
         )));
     }
-    if let Ok(old) = read_meta(&out.join("campaign.json")) {
-        if old.engine != meta.engine {
-            return Err(CampaignError::Folder(format!(
-                "{}: was run with engine {}, not {}",
-                out.display(),
-                old.engine,
-                meta.engine
-            )));
-        }
-        meta.wall_s = old.wall_s;
-        meta.timed_runs = old.timed_runs;
-    }
+    meta.wall_s = old.wall_s;
+    meta.timed_runs = old.timed_runs;
     Ok((res.rows.iter().map(|r| res.id(r)).collect(), keep))
 }
 
@@ -397,6 +409,12 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Merged, CampaignError> {
         let (res, _) = read_results(&path)?;
         let m = read_meta(&d.join("campaign.json"))
             .map_err(|e| CampaignError::Folder(format!("{}: {e}", d.display())))?;
+        require_hashes(d, m.inputs.as_ref())?;
+        // The inputs first: their message says which file differs, the columns' does not.
+        match &mut meta {
+            None => meta = Some(m),
+            Some(acc) => add_meta(acc, m, &dirs[0], d)?,
+        }
         if merged.header.is_empty() {
             merged.header = res.header.clone();
         } else if merged.header != res.header {
@@ -405,10 +423,6 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Merged, CampaignError> {
                 path.display(),
                 dirs[0].display()
             )));
-        }
-        match &mut meta {
-            None => meta = Some(m),
-            Some(acc) => add_meta(acc, m, d)?,
         }
         merged.rows.extend(res.rows);
     }
@@ -431,16 +445,27 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Merged, CampaignError> {
     })
 }
 
-/// Adds folder `d`'s campaign.json `m` to `acc`, refusing another campaign or engine.
-fn add_meta(acc: &mut CampaignMeta, m: CampaignMeta, d: &Path) -> Result<(), CampaignError> {
-    if acc.file != m.file || acc.engine != m.engine || acc.planned_runs != m.planned_runs {
+/// Adds folder `d`'s campaign.json `m` to `acc` (from folder `first`), refusing other input
+/// files or another engine. The inputs are compared by content, not by path: shards run on
+/// other machines name the same campaign file by other paths.
+fn add_meta(
+    acc: &mut CampaignMeta,
+    m: CampaignMeta,
+    first: &Path,
+    d: &Path,
+) -> Result<(), CampaignError> {
+    let (a, b) = (acc.inputs.as_ref(), m.inputs.as_ref());
+    check_merge(first, require_hashes(first, a)?, d, require_hashes(d, b)?)?;
+    if acc.engine != m.engine || acc.planned_runs != m.planned_runs {
         return Err(CampaignError::Folder(format!(
-            "{}: from campaign {} ({}), not {} ({})",
+            "{}: from campaign {} ({}, {} runs), not {} ({}, {} runs)",
             d.display(),
             m.file,
             m.engine,
+            m.planned_runs,
             acc.file,
-            acc.engine
+            acc.engine,
+            acc.planned_runs
         )));
     }
     acc.wall_s += m.wall_s;

@@ -1,6 +1,7 @@
 //! Campaign files: a base scenario, fixed overrides and sweep axes over dotted scenario keys,
 //! expanded into a list of runs (grid or seeded random samples, repeats per point).
 
+use super::inputs::{FileHash, InputHashes};
 use super::outcome::Criteria;
 use super::CampaignError;
 pub use crate::config::overrides::Segment;
@@ -182,6 +183,8 @@ pub struct Campaign {
     pub criteria: Criteria,
     /// Map bins (frequency, fraction).
     pub bins: (usize, usize),
+    /// Hashes of the campaign file and the base scenario file as read.
+    pub inputs: InputHashes,
 }
 
 /// One run of a campaign: where it sits and the values it sets.
@@ -410,8 +413,13 @@ fn parse_toml<T: serde::de::DeserializeOwned>(text: &str, file: &str) -> Result<
     })
 }
 
-/// The base scenario: a file relative to `dir`, or the inline table.
-fn read_base(base: &Value, file: &str, dir: &Path) -> Result<Value, CampaignError> {
+/// The base scenario: a file relative to `dir` (with the hash of its bytes), or the inline
+/// table.
+fn read_base(
+    base: &Value,
+    file: &str,
+    dir: &Path,
+) -> Result<(Value, Option<FileHash>), CampaignError> {
     match base {
         Value::String(p) => {
             let bp: PathBuf = dir.join(p);
@@ -422,9 +430,13 @@ fn read_base(base: &Value, file: &str, dir: &Path) -> Result<Value, CampaignErro
                     source,
                 })
             })?;
-            Ok(Value::Table(parse_toml::<toml::Table>(&btext, &bfile)?))
+            let table = parse_toml::<toml::Table>(&btext, &bfile)?;
+            Ok((
+                Value::Table(table),
+                Some(FileHash::of(&bfile, btext.as_bytes())),
+            ))
         }
-        Value::Table(t) => Ok(Value::Table(t.clone())),
+        Value::Table(t) => Ok((Value::Table(t.clone()), None)),
         _ => Err(invalid(
             file,
             "base",
@@ -615,7 +627,7 @@ pub fn parse_campaign(
     default_name: Option<String>,
 ) -> Result<Campaign, CampaignError> {
     let raw: CampaignFile = parse_toml(text, file)?;
-    let mut base = read_base(&raw.base, file, dir)?;
+    let (mut base, base_hash) = read_base(&raw.base, file, dir)?;
     if let Some(set) = &raw.set {
         merge_table(&mut base, &Value::Table(set.clone()));
     }
@@ -650,6 +662,10 @@ pub fn parse_campaign(
         seed_keys,
         criteria,
         bins,
+        inputs: InputHashes {
+            campaign: FileHash::of(file, text.as_bytes()),
+            base: base_hash,
+        },
     })
 }
 
