@@ -810,3 +810,41 @@ fn merge_refuses_shards_of_different_campaign_or_base_files() {
         h1.as_str()
     );
 }
+
+/// Every campaign file in `tests/bad_input/campaign/` (regressions, e.g. from fuzzing) is
+/// refused with exit 2, naming the file, with the message of its `# expect:` line, within 10 s
+/// and under a 1 GB address-space limit: one that allocated gigabytes before refusing would
+/// abort here instead.
+#[test]
+fn malformed_campaigns_are_refused_in_bounded_memory() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/bad_input/campaign");
+    let tmp = TempDir::new("bad-input");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .map(|d| d.filter_map(|e| e.ok()).map(|e| e.path()).collect())
+        .unwrap_or_default();
+    files.retain(|p| p.extension().is_some_and(|e| e == "toml"));
+    files.sort();
+    assert!(!files.is_empty(), "no campaign files in {}", dir.display());
+    for path in &files {
+        let text = std::fs::read_to_string(path).unwrap_or_default();
+        let first = text.lines().next().unwrap_or("");
+        let expect = first.trim_start_matches("# expect:").trim();
+        assert!(
+            !expect.is_empty(),
+            "{} has no `# expect:` line",
+            path.display()
+        );
+        let started = std::time::Instant::now();
+        let o = Command::new("sh")
+            .arg("-c")
+            .arg("ulimit -v 1000000 && exec \"$0\" campaign \"$1\" --out \"$2\"")
+            .arg(env!("CARGO_BIN_EXE_platoon"))
+            .arg(path)
+            .arg(tmp.path("out"))
+            .output()
+            .unwrap_or_else(|e| panic!("cannot start sh: {e}"));
+        let name = path.display().to_string();
+        refused(&o, &[&name, expect]);
+        assert!(started.elapsed().as_secs() < 10, "{name}: too slow");
+    }
+}

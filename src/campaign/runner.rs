@@ -91,11 +91,8 @@ pub fn plan(
     selection: &Selection,
 ) -> Result<Plan, CampaignError> {
     let total = campaign.total_runs();
-    let cap = selection.runs.map_or(total, |r| r.min(total));
     let shard = selection.shard;
-    let ids: Vec<u64> = (0..cap)
-        .filter(|id| shard.is_none_or(|(k, n)| id % n == k - 1))
-        .collect();
+    let ids = selected_ids(campaign, selection);
     std::fs::create_dir_all(out).map_err(|source| CampaignError::CreateFolder {
         path: out.to_path_buf(),
         source,
@@ -137,6 +134,17 @@ pub fn plan(
         meta,
         writer,
     })
+}
+
+/// The run ids a selection asks for, ascending: the first `runs` of the campaign (all by
+/// default), of shard `k/n` only. What [`plan`] lists before it looks at the output folder;
+/// at most [`super::spec::MAX_CAMPAIGN_RUNS`] ids, since a loaded campaign has no more runs.
+pub fn selected_ids(campaign: &Campaign, selection: &Selection) -> Vec<u64> {
+    let total = campaign.total_runs();
+    let cap = selection.runs.map_or(total, |r| r.min(total));
+    (0..cap)
+        .filter(|id| selection.shard.is_none_or(|(k, n)| id % n == k - 1))
+        .collect()
 }
 
 /// The run ids and byte length of the complete rows in `out`'s results.csv, after checking

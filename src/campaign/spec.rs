@@ -474,14 +474,19 @@ fn sampling(file: &str, c: &CampaignSection) -> Result<Sampling, CampaignError> 
     }
 }
 
-/// Every `[[axis]]`, checked against the schema on `base`.
+/// Every `[[axis]]`, checked against the schema on `base`. On a grid the runs so far
+/// (`repeats` x the values of the axes up to this one) are counted after each axis, so that
+/// many wide axes are refused one axis past the limit instead of all being expanded first
+/// (60 axes of 1 000 000 values are 60 million values, gigabytes, in a few kB of text).
 fn axes(
     file: &str,
     entries: &[AxisEntry],
     base: &Value,
     sampling: Sampling,
+    repeats: u64,
 ) -> Result<Vec<Axis>, CampaignError> {
-    let mut axes = Vec::with_capacity(entries.len());
+    let mut axes = Vec::with_capacity(entries.len().min(1024));
+    let mut runs = Some(repeats);
     for (n, a) in entries.iter().enumerate() {
         let key = format!("axis[{n}].key");
         let path = parse_path(&a.key).ok_or_else(|| {
@@ -503,6 +508,19 @@ fn axes(
             path,
             values,
         };
+        if let (Sampling::Grid, AxisValues::List(v)) = (sampling, &axis.values) {
+            runs = runs.and_then(|r| r.checked_mul(v.len() as u64));
+            if runs.is_none_or(|r| r > MAX_CAMPAIGN_RUNS) {
+                return Err(invalid(
+                    file,
+                    &format!("axis[{n}]"),
+                    format!(
+                        "the grid has more than {MAX_CAMPAIGN_RUNS} runs (repeats x the \
+                         values of the axes up to this one)"
+                    ),
+                ));
+            }
+        }
         check_fits(file, &key, &axis, base)?;
         axes.push(axis);
     }
@@ -528,22 +546,6 @@ fn check_fits(file: &str, key: &str, axis: &Axis, base: &Value) -> Result<(), Ca
                 axis.key,
                 e.to_string().trim_end()
             ),
-        ));
-    }
-    Ok(())
-}
-
-/// Refuses grids of more than 100000000 runs.
-fn check_grid_size(file: &str, axes: &[Axis], repeats: u64) -> Result<(), CampaignError> {
-    let total = axes.iter().try_fold(repeats, |acc, a| match &a.values {
-        AxisValues::List(v) => acc.checked_mul(v.len() as u64),
-        _ => Some(acc),
-    });
-    if total.is_none_or(|t| t > MAX_CAMPAIGN_RUNS) {
-        return Err(invalid(
-            file,
-            "axis",
-            "the grid has more than 100000000 runs",
         ));
     }
     Ok(())
@@ -640,10 +642,9 @@ pub fn parse_campaign(
             format!("must be 1..=1000000, got {}", c.repeats),
         ));
     }
-    let axes = axes(file, &raw.axis, &base, sampling)?;
-    match sampling {
-        Sampling::Grid => check_grid_size(file, &axes, c.repeats)?,
-        Sampling::Random(n) => check_samples(file, n, c.repeats)?,
+    let axes = axes(file, &raw.axis, &base, sampling, c.repeats)?;
+    if let Sampling::Random(n) = sampling {
+        check_samples(file, n, c.repeats)?;
     }
     let seed_keys = seed_keys(file, &c.seed_keys, &axes)?;
     let (criteria, bins) = outcome(file, raw.outcome.as_ref())?;

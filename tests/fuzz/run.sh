@@ -1,16 +1,27 @@
 #!/usr/bin/env bash
-# Fuzzes the scenario parser (target `scenario`) for SECONDS seconds (default 60), one process.
-# Installs cargo-fuzz if missing and writes the seed corpus at run time (corpus/ is not
-# committed): config/*.toml as they are, small variants of them that the target also
-# simulates, and the malformed files of tests/bad_input/.
-# Usage: tests/fuzz/run.sh [SECONDS] [extra libFuzzer flags...]
+# Fuzzes the scenario parser and simulator (target `scenario`) and the campaign parser and run
+# planner (target `campaign`) for SECONDS seconds each (default 60), one process at a time.
+# Installs cargo-fuzz if missing and writes the seed corpora at run time (corpus/ is not
+# committed): for `scenario` config/*.toml as they are, small variants of them that the
+# target also simulates, and the malformed files of tests/bad_input/; for `campaign` the
+# campaign files of config/, small campaigns over config/'s scenarios and
+# tests/bad_input/campaign/.
+# Usage: tests/fuzz/run.sh [scenario|campaign|all] [SECONDS] [extra libFuzzer flags...]
+#        tests/fuzz/run.sh SECONDS [extra flags...]      (both targets)
 set -euo pipefail
 
+targets="all"
+case "${1:-}" in
+scenario | campaign | all)
+    targets="$1"
+    shift
+    ;;
+esac
 seconds="${1:-60}"
 shift || true
+[ "$targets" = all ] && targets="scenario campaign"
 fuzz_dir="$(cd "$(dirname "$0")" && pwd)"
 repo="$(cd "$fuzz_dir/../.." && pwd)"
-corpus="$fuzz_dir/corpus/scenario"
 
 if ! cargo fuzz --version >/dev/null 2>&1; then
     cargo install cargo-fuzz
@@ -21,18 +32,20 @@ if [ ! -f "$fuzz_dir/Cargo.lock" ]; then
     cp "$repo/Cargo.lock" "$fuzz_dir/Cargo.lock"
 fi
 
-mkdir -p "$corpus"
-for f in "$repo"/config/*.toml; do
-    name="$(basename "$f" .toml)"
-    cp "$f" "$corpus/seed_$name.toml"
-    # Small enough for the target to simulate: 3 followers, 0.5 s, default positions.
-    sed -e 's/^duration = .*/duration = 0.5/' \
-        -e 's/^followers = .*/followers = 3/' \
-        -e '/^initial_positions = /d' \
-        -e 's/^windows = .*/windows = [[0.1, 0.3]]/' \
-        "$f" >"$corpus/seed_small_$name.toml"
-done
-cat >"$corpus/seed_small_custom.toml" <<'TOML'
+seed_scenario() {
+    local corpus="$fuzz_dir/corpus/scenario"
+    mkdir -p "$corpus"
+    for f in "$repo"/config/*.toml; do
+        name="$(basename "$f" .toml)"
+        cp "$f" "$corpus/seed_$name.toml"
+        # Small enough for the target to simulate: 3 followers, 0.5 s, default positions.
+        sed -e 's/^duration = .*/duration = 0.5/' \
+            -e 's/^followers = .*/followers = 3/' \
+            -e '/^initial_positions = /d' \
+            -e 's/^windows = .*/windows = [[0.1, 0.3]]/' \
+            "$f" >"$corpus/seed_small_$name.toml"
+    done
+    cat >"$corpus/seed_small_custom.toml" <<'TOML'
 [scenario]
 duration = 0.2
 control_dt = 0.01
@@ -75,12 +88,100 @@ on_vehicle_loss = "hold"
 brake_decel = 2.0
 peer_timeout = 1.0
 TOML
-for f in "$repo"/tests/bad_input/*.toml; do
-    cp "$f" "$corpus/bad_$(basename "$f")"
-done
+    cat >"$corpus/seed_small_random.toml" <<'TOML'
+[scenario]
+duration = 2.0
+[platoon]
+followers = 4
+gap = 10.0
+topology = "tplf"
+[attack]
+generator = "random"
+frequency = 2.0
+fraction = 0.5
+bernoulli = 0.1
+TOML
+    for f in "$repo"/tests/bad_input/*.toml; do
+        cp "$f" "$corpus/bad_$(basename "$f")"
+    done
+}
+
+seed_campaign() {
+    local corpus="$fuzz_dir/corpus/campaign"
+    mkdir -p "$corpus"
+    for f in "$repo"/config/campaign_*.toml; do
+        cp "$f" "$corpus/seed_$(basename "$f")"
+    done
+    cat >"$corpus/seed_small_grid.toml" <<'TOML'
+base = "thesis_case2.toml"
+[campaign]
+name = "small"
+repeats = 2
+seed = 5
+[outcome]
+window = 2.0
+frequency_bins = 4
+fraction_bins = 4
+[set.scenario]
+duration = 20.0
+[set.attack]
+windows = []
+generator = "random"
+[[axis]]
+key = "controller.strategy"
+values = ["zero", "observer"]
+[[axis]]
+key = "attack.fraction"
+values = [0.2, 0.6, 1.5]
+[[axis]]
+key = "attack.frequency"
+from = 0.1
+to = 0.5
+steps = 3
+[[axis]]
+key = "noise.seed"
+from = 0
+to = 10
+step = 2
+TOML
+    cat >"$corpus/seed_small_window.toml" <<'TOML'
+base = "thesis_case1.toml"
+[campaign]
+seed_keys = ["attack.seed"]
+[[axis]]
+key = "attack.windows[1][1]"
+from = 20.0
+to = 60.0
+step = 0.5
+TOML
+    cat >"$corpus/seed_small_random.toml" <<'TOML'
+base = "thesis_no_attack.toml"
+[campaign]
+sample = "random"
+samples = 50
+repeats = 3
+[[axis]]
+key = "platoon.gap"
+from = 1.0
+to = 20.0
+[[axis]]
+key = "noise.seed"
+from = -5
+to = 9223372036854775807
+TOML
+    for f in "$repo"/tests/bad_input/campaign/*.toml; do
+        cp "$f" "$corpus/bad_$(basename "$f")"
+    done
+}
 
 cd "$repo"
-# -a: overflow checks and debug assertions, so arithmetic overflow on odd values is a crash.
-RUSTC_BOOTSTRAP=1 cargo fuzz run scenario --fuzz-dir tests/fuzz -a "$corpus" -- \
-    -max_total_time="$seconds" -dict="$fuzz_dir/scenario.dict" \
-    -max_len=4096 -timeout=10 "$@"
+for target in $targets; do
+    "seed_$target"
+    # -a: overflow checks and debug assertions, so arithmetic overflow on odd values is a
+    # crash. -timeout: an input (parse, plan or simulation) taking over 10 s is a finding.
+    # stdin from /dev/null: nothing a fuzzed input names can wait on the terminal.
+    RUSTC_BOOTSTRAP=1 cargo fuzz run "$target" --fuzz-dir tests/fuzz -a \
+        "$fuzz_dir/corpus/$target" -- \
+        -max_total_time="$seconds" -dict="$fuzz_dir/$target.dict" \
+        -max_len=4096 -timeout=10 -rss_limit_mb=2048 "$@" </dev/null
+done
