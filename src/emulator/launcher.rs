@@ -360,6 +360,10 @@ fn run_with_prefix(
     limits: Limits,
 ) -> Result<EmulatorRun, EmulatorError> {
     let ports = LauncherPorts::open(prefix, scn.followers()).map_err(not_started)?;
+    // The launcher's node is the run's first: iceoryx2 made `global_mgmt` world-writable
+    // just now; close that before any other process starts (and again after the handshake,
+    // for the node folders of the others).
+    let _ = restrict_file_modes(prefix);
     let args = ProcessArgs {
         run_dir: run_dir.to_path_buf(),
         run_id: run_id.to_string(),
