@@ -1,6 +1,8 @@
 //! Every file in `tests/bad_input/` is malformed: `platoon sim` must exit with code 2 and a
 //! message naming the file and the key (the file's first line says what to expect), no panic.
 
+mod common;
+
 use std::path::Path;
 use std::process::Command;
 
@@ -81,6 +83,13 @@ fn run_refuses_rates_the_clock_cannot_serve() {
             vec![],
             "key `scenario.plant_dt`: 1e-7 s (10000000 Hz)",
         ),
+        // 1 kHz plant, fine at real time, but not a hundred and fifty times faster
+        (
+            &scenario,
+            vec!["--speed", "150"],
+            "key `--speed`: 150 (the 1000 Hz of scenario.plant_dt run at 150000 Hz)",
+        ),
+        (&scenario, vec!["--timeout", "0"], "--timeout must be in (0"),
     ];
     for (file, flags, expect) in cases {
         let started = std::time::Instant::now();
@@ -100,7 +109,7 @@ fn run_refuses_rates_the_clock_cannot_serve() {
         );
         assert!(started.elapsed().as_secs() < 10, "{flags:?}");
         assert!(
-            !out.join("processes").exists(),
+            !out.join("processes").exists() && common::partials(&out).is_empty(),
             "{flags:?}: a process was started"
         );
     }

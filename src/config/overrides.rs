@@ -214,6 +214,8 @@ pub struct RunOverrides {
     pub control_rate: Option<f64>,
     /// Plant rate (Hz): `scenario.plant_dt = 1 / rate`.
     pub plant_rate: Option<f64>,
+    /// Real-time speed factor (`--speed`): the wall-clock rates are the scenario's times it.
+    pub speed: f64,
 }
 
 impl RunOverrides {
@@ -227,7 +229,13 @@ impl RunOverrides {
             strategy,
             control_rate,
             plant_rate,
+            speed: 1.0,
         }
+    }
+
+    /// The same, run `speed` times faster than real time (`--speed`).
+    pub fn at_speed(self, speed: f64) -> Self {
+        Self { speed, ..self }
     }
 
     /// As dotted-key overrides of `raw`; a new control rate moves the beacon period with it
@@ -269,9 +277,10 @@ pub fn effective_scenario(
 }
 
 impl RunOverrides {
-    /// Refuses plant and control rates the real-time clock cannot serve; the error names the
-    /// flag when it set the rate, else the scenario key. Runs before `validate`, whose step
-    /// limits would otherwise name only the key; periods that are not > 0 are left to it.
+    /// Refuses plant and control rates the real-time clock cannot serve, at the run's speed;
+    /// the error names `--speed` when only the speed makes the rate too fast, else the flag
+    /// when it set the rate, else the scenario key. Runs before `validate`, whose step limits
+    /// would otherwise name only the key; periods that are not > 0 are left to it.
     fn check_rates(&self, raw: &ScenarioFile, file: &str) -> Result<(), ConfigError> {
         let t = &raw.scenario;
         let rates = [
@@ -296,8 +305,18 @@ impl RunOverrides {
             }
             let hz = 1.0 / dt;
             // A relative margin, so that exactly the limit (1 / (1 / max)) passes.
-            if hz > max * (1.0 + 1e-9) {
+            let too_fast = |hz: f64| hz > max * (1.0 + 1e-9);
+            if too_fast(hz * self.speed) {
                 let (key, what) = match given {
+                    _ if !too_fast(hz) => (
+                        "--speed",
+                        format!(
+                            "{} (the {} Hz of {key} run at {} Hz)",
+                            shown(self.speed),
+                            shown(hz),
+                            shown(hz * self.speed)
+                        ),
+                    ),
                     Some(given) => (flag, format!("{} Hz", shown(given))),
                     None => (key, format!("{} s ({} Hz)", shown(dt), shown(hz))),
                 };

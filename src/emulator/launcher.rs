@@ -83,7 +83,8 @@ pub struct EmulatorRun {
 
 /// Applies the command-line overrides to the file and validates the result.
 pub fn effective_scenario(opts: &RunOptions) -> Result<(ScenarioFile, Scenario), ConfigError> {
-    let overrides = config::RunOverrides::new(opts.strategy, opts.control_rate, opts.plant_rate);
+    let overrides = config::RunOverrides::new(opts.strategy, opts.control_rate, opts.plant_rate)
+        .at_speed(opts.speed);
     config::effective_scenario(&opts.scenario, &overrides)
 }
 
