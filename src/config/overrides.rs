@@ -430,11 +430,7 @@ mod tests {
     #[test]
     fn run_overrides_move_the_beacon_with_the_control_rate() {
         let raw = thesis();
-        let run = RunOverrides {
-            strategy: Some(Strategy::Hold),
-            control_rate: Some(50.0),
-            plant_rate: Some(500.0),
-        };
+        let run = RunOverrides::new(Some(Strategy::Hold), Some(50.0), Some(500.0));
         let r = run
             .overrides(&raw)
             .apply(&raw)

@@ -3,9 +3,10 @@
 //! through `core::DosGate`).
 
 use super::error::EmulatorError;
+use super::report::invalid_packets_fault;
 use super::report::{LatencyRecorder, ProcessReport};
 use super::shell::{ProcessShell, Role};
-use super::{wire, ProcessArgs};
+use super::{wire, ProcessArgs, INVALID_PACKETS_FAULT};
 use crate::core::{DosGate, Network, Scenario};
 use crate::ipc::{
     monotonic_ns, new_waitset, Control, ControlKind, Counterpart, IpcError, Pollable, Receiver,
@@ -104,7 +105,8 @@ struct Forwarder<'a> {
     forwarded: Vec<Vec<u64>>,
     withheld: Vec<Vec<u64>>,
     last_step: Vec<Option<u64>>,
-    invalid: u64,
+    /// Packets that failed validation, per sender.
+    invalid: Vec<u64>,
     /// Packets refused for a step beyond one period past the leader's (counted in `invalid`).
     future: u64,
     /// Lockstep: packets per beacon step, every live follower plus the leader.
@@ -132,7 +134,7 @@ impl<'a> Forwarder<'a> {
             forwarded: vec![vec![0u64; n + 1]; n + 1],
             withheld: vec![vec![0u64; n + 1]; n + 1],
             last_step: vec![None; n + 1],
-            invalid: 0,
+            invalid: vec![0; n + 1],
             future: 0,
             expected: n as u64 + 1,
             alive: vec![true; n + 1],
@@ -185,7 +187,7 @@ impl<'a> Forwarder<'a> {
         let got = monotonic_ns();
         let scn = self.scn;
         if wire::from_packet(&p, scn.followers()).is_none() || p.sender as usize != j {
-            self.invalid += 1;
+            self.invalid[j] += 1;
             return Ok(());
         }
         // The leader's beacons come from the plant, the clock of the run: they set the
@@ -198,11 +200,11 @@ impl<'a> Forwarder<'a> {
         match wire::judge_step(p.step, self.last_step[j], current, scn.timing.beacon_steps) {
             wire::StepVerdict::Fresh => {}
             wire::StepVerdict::Stale => {
-                self.invalid += 1;
+                self.invalid[j] += 1;
                 return Ok(());
             }
             wire::StepVerdict::Future => {
-                self.invalid += 1;
+                self.invalid[j] += 1;
                 self.future += 1;
                 return Ok(());
             }
@@ -275,7 +277,20 @@ impl<'a> Forwarder<'a> {
         }
         report
             .counters
-            .insert("invalid_packets".into(), self.invalid);
+            .insert("invalid_packets".into(), self.invalid.iter().sum());
         report.counters.insert("future_packets".into(), self.future);
+        // The leader's packets come from the plant; the vehicles' from their seats.
+        let step = self.last_step[0].unwrap_or(0);
+        for (j, &count) in self.invalid.iter().enumerate().skip(1) {
+            if count >= INVALID_PACKETS_FAULT {
+                report.faults.push(invalid_packets_fault(
+                    &Role::Vehicle(j).name(),
+                    count,
+                    "V2V packets",
+                    step,
+                    self.scn.timing.time_of(step),
+                ));
+            }
+        }
     }
 }

@@ -508,6 +508,7 @@ impl Supervisor<'_> {
             300
         };
         let t_start = Instant::now();
+        let mut last_note = t_start;
         while ready.len() < expected {
             waiter.set_deadline(monotonic_ns() + 100_000_000)?;
             if waiter.wait()?.terminate {
@@ -524,11 +525,28 @@ impl Supervisor<'_> {
                     reason: format!("{reason}, during start-up"),
                 });
             }
-            if t_start.elapsed() > Duration::from_secs(limit_s) {
-                let missing: Vec<String> = seats(self.scn.followers())
+            let missing = || -> Vec<String> {
+                seats(self.scn.followers())
                     .filter(|r| !ready.contains(r))
-                    .map(Role::name)
-                    .collect();
+                    .map(|r| match r {
+                        Role::Vehicle(i) if self.opts.external.contains(&i) => {
+                            format!("{} (external)", r.name())
+                        }
+                        _ => r.name(),
+                    })
+                    .collect()
+            };
+            // Say who is awaited every few seconds: an outside seat may take its time.
+            if self.opts.progress && last_note.elapsed() > Duration::from_secs(5) {
+                eprintln!(
+                    "waiting for {} ({:.0} of {limit_s} s)",
+                    missing().join(", "),
+                    t_start.elapsed().as_secs_f64()
+                );
+                last_note = Instant::now();
+            }
+            if t_start.elapsed() > Duration::from_secs(limit_s) {
+                let missing = missing();
                 return Err(EmulatorError::HandshakeTimeout {
                     limit_s,
                     ready: ready.len(),
@@ -778,7 +796,12 @@ fn collect(
         .find(|r| r.process == Role::Plant.name())
         .cloned()
         .unwrap_or_default();
+    // The plant's faults (losses, its fail-safes), then every other report's (invalid
+    // packets), then the launcher's own.
     let mut faults = plant.faults.clone();
+    for r in reports.iter().filter(|r| r.process != plant.process) {
+        faults.extend(r.faults.iter().cloned());
+    }
     faults.extend(end.plant_lost.clone());
     let stream = run_dir.join(STREAM_FILE);
     let trajectory = read_stream(&stream, scn.followers(), scn.gap)

@@ -171,8 +171,14 @@ pub fn report_path(run_dir: &Path, process: &str) -> PathBuf {
     run_dir.join(format!("{process}.json"))
 }
 
-/// How long a process waits for its peers during the start-up handshake.
-pub const HANDSHAKE_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(30);
+/// How long a process waits for its peers during the start-up handshake: longer than the
+/// launcher waits for its seats (40 s, 300 s with `--external`), which decides and reports.
+pub const HANDSHAKE_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(310);
+
+/// Invalid packets from one seat (commands at the plant, V2V packets at the gate) from which
+/// on they are reported as a fault of that seat (`platoon run` then exits 1): a few can be a
+/// glitch, this many are a broken controller.
+pub const INVALID_PACKETS_FAULT: u64 = 10;
 
 /// How long a ready process waits for the start signal: longer than the launcher waits for
 /// every seat to be ready (at most 300 s with external seats), so that only a launcher that

@@ -7,10 +7,11 @@
 //! integrate the period tick by tick in real time), record the row, check for divergence.
 
 use super::error::EmulatorError;
+use super::report::invalid_packets_fault;
 use super::report::{LatencyRecorder, ProcessReport};
 use super::shell::{ProcessShell, Role};
 use super::stream::{TrajectoryStream, STREAM_FILE};
-use super::{wire, ProcessArgs};
+use super::{wire, ProcessArgs, INVALID_PACKETS_FAULT};
 use crate::config::VehicleLoss;
 use crate::core::{Divergence, Plant, SensorReading};
 use crate::ipc::{
@@ -133,6 +134,8 @@ struct PlantLoop<'a> {
     notify: bool,
     /// Steady state starts once every buffer has been touched a few times.
     alloc_baseline: Option<(u64, u64)>,
+    /// The last control step reached.
+    reached: u64,
     /// The first steps with a miss, kept without allocating.
     miss_steps: [u64; 16],
     miss_steps_len: usize,
@@ -182,6 +185,7 @@ impl<'a> PlantLoop<'a> {
             gate_done: None,
             notify: args.wait_mode().notifies(),
             alloc_baseline: None,
+            reached: 0,
             miss_steps: [0; 16],
             miss_steps_len: 0,
         }
@@ -191,9 +195,8 @@ impl<'a> PlantLoop<'a> {
     /// Returns the last step reached.
     fn run(&mut self) -> Result<u64, EmulatorError> {
         let steps = self.shell.scn.timing.steps;
-        let mut reached = 0;
         for k in 0..=steps {
-            reached = k;
+            self.reached = k;
             if k == 10 {
                 self.alloc_baseline = Some(crate::ipc::alloc::allocations());
             }
@@ -229,7 +232,7 @@ impl<'a> PlantLoop<'a> {
                 break;
             }
         }
-        Ok(reached)
+        Ok(self.reached)
     }
 
     /// Real time: sleeps until t_k. Commands of the previous step arriving meanwhile are too
@@ -529,10 +532,22 @@ impl<'a> PlantLoop<'a> {
         r.counters.insert("late_commands".into(), self.late);
         r.counters
             .insert("stale_commands".into(), self.ledger.stale);
-        r.counters
-            .insert("invalid_packets".into(), self.ledger.invalid);
+        let invalid: u64 = self.ledger.invalid.iter().sum();
+        r.counters.insert("invalid_packets".into(), invalid);
         r.counters
             .insert("stopped_early".into(), u64::from(self.peers.stopped));
+        let timing = self.shell.scn.timing;
+        for (i, &n) in self.ledger.invalid.iter().enumerate() {
+            if n >= INVALID_PACKETS_FAULT {
+                r.faults.push(invalid_packets_fault(
+                    &Role::Vehicle(i + 1).name(),
+                    n,
+                    "commands",
+                    self.reached,
+                    timing.time_of(self.reached),
+                ));
+            }
+        }
         Ok((self.report, self.plant.plant_steps()))
     }
 }
@@ -601,8 +616,8 @@ struct CommandLedger {
     control_loop: LatencyRecorder,
     /// Commands for an older step (they missed their period).
     stale: u64,
-    /// Commands that failed validation.
-    invalid: u64,
+    /// Commands that failed validation, per follower (0-based).
+    invalid: Vec<u64>,
     /// Lowest follower id whose answer to the current step was not finite: its controller
     /// diverged (in the simulator that input makes its state non-finite at the next step).
     non_finite: Option<usize>,
@@ -615,7 +630,7 @@ impl CommandLedger {
             degraded: vec![false; n],
             control_loop: LatencyRecorder::new(),
             stale: 0,
-            invalid: 0,
+            invalid: vec![0; n],
             non_finite: None,
         }
     }
@@ -647,7 +662,7 @@ impl CommandLedger {
                     continue;
                 }
                 if c.vehicle as usize != i + 1 || !c.u.is_finite() {
-                    self.invalid += 1;
+                    self.invalid[i] += 1;
                     continue;
                 }
                 if c.step != k {

@@ -208,3 +208,13 @@ mod tests {
         assert!(LatencyRecorder::from_hex("zz").is_none());
     }
 }
+
+/// The fault of a seat that sent `count` invalid `what` (commands, V2V packets) by `step`.
+pub fn invalid_packets_fault(seat: &str, count: u64, what: &str, step: u64, time: f64) -> Fault {
+    Fault {
+        process: seat.to_string(),
+        step,
+        time,
+        action: format!("{count} invalid {what} dropped"),
+    }
+}
