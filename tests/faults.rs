@@ -149,15 +149,25 @@ fn killed_vehicle_brakes_and_its_neighbours_degrade() {
     assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
 }
 
-/// A pause is lateness, not a loss: a vehicle, the gate and the plant, each stopped for
-/// `pause_for` (SIGSTOP, SIGCONT) in one real-time run, and the run still completes with exit
-/// 0, every row written and no fault declared; a long pause shows up as deadline misses.
+/// A pause is lateness, not a loss: a vehicle, the gate, the plant and the launcher, each
+/// stopped for `pause_for` (SIGSTOP, SIGCONT) in one real-time run, and the run still
+/// completes with exit 0, every row written and no fault declared; a long pause shows up as
+/// deadline misses.
 fn paused_processes_resume(tag: &str, pause_for: Duration, misses: bool) {
     let g = RunGuard::new(tag);
     let scn = short_scenario(&g.out, "no_attack", 6.0);
     let child = launch(&g, &scn, &["--speed", "2"]);
     let pids = pids_after(&g, 100);
-    for (process, rows) in [("vehicle-3", 200), ("gate", 300), ("plant", 400)] {
+    let mut pids = pids;
+    // The launcher too (Ctrl-Z, then `fg`): the judge itself paused judges nobody.
+    pids.insert("launcher".into(), child.id() as i32);
+    let order = [
+        ("vehicle-3", 200),
+        ("launcher", 250),
+        ("gate", 300),
+        ("plant", 400),
+    ];
+    for (process, rows) in order {
         pids_after(&g, rows);
         pause(pids[process], pause_for);
     }
