@@ -8,7 +8,7 @@ use platoon_emu::analysis::certificate::{
 use platoon_emu::analysis::codesign::{self, CoDesignError, CoDesignPoint};
 use platoon_emu::analysis::modes::{self, ModesError};
 use platoon_emu::analysis::synthesis::{self, SynthesisConfig};
-use platoon_emu::config::{load_scenario_file, overrides, validate, ScenarioFile};
+use platoon_emu::config::{effective_scenario, overrides, Overrides, RunOverrides, ScenarioFile};
 use platoon_emu::core::{Scenario, Strategy};
 use platoon_emu::output::{self, plot};
 use serde_json::json;
@@ -25,10 +25,10 @@ pub fn cmd_synth(
     write_scenario: Option<&Path>,
     maximize_tolerance: bool,
     frequency: Option<f64>,
+    set: &Overrides,
 ) -> Result<()> {
     let file = scenario.display().to_string();
-    let mut raw = load_scenario_file(scenario)?;
-    let scn = validate(&raw, &file)?;
+    let (mut raw, scn) = effective_scenario(scenario, &RunOverrides::with_set(set.clone()))?;
     if maximize_tolerance {
         return co_design(
             scenario,
@@ -336,9 +336,10 @@ pub fn cmd_analyze(
     strategy: Option<&str>,
     out: &Path,
     full_p: bool,
+    set: &Overrides,
 ) -> Result<()> {
     let file = scenario.display().to_string();
-    let scn = validate(&load_scenario_file(scenario)?, &file)?;
+    let (_, scn) = effective_scenario(scenario, &RunOverrides::with_set(set.clone()))?;
     let strategies = strategies_of(strategy, &scn)?;
     modes::check_supported(&scn.with_strategy(strategies[0])).map_err(|e| modes_error(e, &file))?;
     let cfg = CertificateConfig::default();

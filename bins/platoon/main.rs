@@ -10,8 +10,10 @@ mod analysis;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use platoon_emu::config::{load_scenario, ConfigError};
-use platoon_emu::core::{Scenario, Strategy};
+use platoon_emu::config::{
+    effective_scenario, parse_assignment, ConfigError, Overrides, RunOverrides,
+};
+use platoon_emu::core::Strategy;
 use platoon_emu::emulator::launcher::{self, RunOptions};
 use platoon_emu::emulator::EmulatorError;
 use platoon_emu::output::{self, plot, OutputError, Staging, Summary};
@@ -49,6 +51,8 @@ enum Command {
     Sim {
         /// Scenario file (TOML).
         scenario: PathBuf,
+        #[command(flatten)]
+        set: ScenarioSet,
         /// Output folder.
         #[arg(long, default_value = "out/sim")]
         out: PathBuf,
@@ -77,6 +81,8 @@ enum Command {
     Synth {
         /// Scenario file (TOML).
         scenario: PathBuf,
+        #[command(flatten)]
+        set: ScenarioSet,
         /// Output folder.
         #[arg(long, default_value = "out/synth")]
         out: PathBuf,
@@ -101,6 +107,8 @@ enum Command {
     Analyze {
         /// Scenario file (TOML).
         scenario: PathBuf,
+        #[command(flatten)]
+        set: ScenarioSet,
         /// Strategy, comma list or `all` (default: the scenario's).
         #[arg(long)]
         strategy: Option<String>,
@@ -114,11 +122,56 @@ enum Command {
     },
 }
 
+/// Overrides of the scenario file, the same for every subcommand that reads one.
+#[derive(clap::Args)]
+struct ScenarioSet {
+    /// Set a scenario key before validation, in the campaigns' dotted-key syntax, the value in
+    /// TOML (a bare word is a string); repeatable, applied in order. Example:
+    /// `--set attack.windows=[[10.0,12.5]] --set controller.strategy=hold`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Seed of the attack generator and of the noise (`attack.seed`, `noise.seed`).
+    #[arg(long, value_name = "SEED")]
+    seed: Option<u64>,
+    /// Run length (`scenario.duration`).
+    #[arg(long, value_name = "SECONDS")]
+    duration: Option<f64>,
+}
+
+impl ScenarioSet {
+    /// The overrides, in order: every `--set`, then `--seed`, then `--duration`.
+    fn overrides(&self) -> Result<Overrides> {
+        let mut out = Overrides::default();
+        let bad = |e: platoon_emu::config::overrides::OverrideError| {
+            UserError(format!("--set {}: {}", e.key, e.reason))
+        };
+        for text in &self.set {
+            let (key, value) = parse_assignment(text).map_err(bad)?;
+            out.set(&key, value).map_err(bad)?;
+        }
+        if let Some(seed) = self.seed {
+            let seed = i64::try_from(seed).map_err(|_| {
+                UserError(format!("--seed must be at most {}, got {seed}", i64::MAX))
+            })?;
+            for key in ["attack.seed", "noise.seed"] {
+                out.set(key, toml::Value::Integer(seed)).map_err(bad)?;
+            }
+        }
+        if let Some(d) = self.duration {
+            out.set("scenario.duration", toml::Value::Float(d))
+                .map_err(bad)?;
+        }
+        Ok(out)
+    }
+}
+
 /// The flags of `platoon run`.
 #[derive(clap::Args)]
 struct RunArgs {
     /// Scenario file (TOML).
     scenario: PathBuf,
+    #[command(flatten)]
+    set: ScenarioSet,
     /// Output folder.
     #[arg(long, default_value = "out/run")]
     out: PathBuf,
@@ -163,6 +216,7 @@ impl RunArgs {
     /// The launcher's options (a bad `--strategy` is a `UserError`).
     fn into_options(self) -> Result<RunOptions> {
         Ok(RunOptions {
+            set: self.set.overrides()?,
             scenario: self.scenario,
             out: self.out,
             strategy: self.strategy.as_deref().map(parse_strategy).transpose()?,
@@ -215,10 +269,6 @@ pub(crate) fn parse_strategy(s: &str) -> Result<Strategy> {
     })
 }
 
-fn load(path: &Path) -> Result<Scenario> {
-    Ok(load_scenario(path)?)
-}
-
 fn print_summary(s: &Summary, dir: &Path) {
     outln!(
         "{} [{}] {}: collision {}{}, min gap {:.3} m, attack fraction {:.3} ({} onsets)",
@@ -247,12 +297,13 @@ fn print_summary(s: &Summary, dir: &Path) {
 
 fn cmd_sim(
     scenario: &Path,
+    set: &Overrides,
     out: &Path,
     strategy: Option<String>,
     compare: Vec<String>,
 ) -> Result<()> {
     // Every input is checked before `--out` is looked at.
-    let mut scn = load(scenario)?;
+    let (_, mut scn) = effective_scenario(scenario, &RunOverrides::with_set(set.clone()))?;
     if let Some(s) = strategy {
         scn.strategy = parse_strategy(&s)?;
     }
@@ -442,16 +493,18 @@ fn dispatch(command: Command) -> Result<()> {
     match command {
         Command::Sim {
             scenario,
+            set,
             out,
             strategy,
             compare,
-        } => cmd_sim(&scenario, &out, strategy, compare),
+        } => cmd_sim(&scenario, &set.overrides()?, &out, strategy, compare),
         Command::Clean { run_id } => cmd_clean(&run_id),
         Command::Run(args) => cmd_run(&args.into_options()?),
         Command::Bench(args) => bench::run(args),
         Command::Campaign(c) => campaign::run(c),
         Command::Synth {
             scenario,
+            set,
             out,
             gain_bound,
             observer_gain_bound,
@@ -466,13 +519,21 @@ fn dispatch(command: Command) -> Result<()> {
             write_scenario.as_deref(),
             maximize_tolerance,
             frequency,
+            &set.overrides()?,
         ),
         Command::Analyze {
             scenario,
+            set,
             strategy,
             out,
             full_p,
-        } => analysis::cmd_analyze(&scenario, strategy.as_deref(), &out, full_p),
+        } => analysis::cmd_analyze(
+            &scenario,
+            strategy.as_deref(),
+            &out,
+            full_p,
+            &set.overrides()?,
+        ),
     }
 }
 

@@ -186,6 +186,7 @@ fn measure(
     let run_opts = RunOptions {
         scenario: scenario.to_path_buf(),
         out: opts.out.join(config),
+        set: Default::default(),
         strategy: None,
         lockstep: false,
         control_rate: None,

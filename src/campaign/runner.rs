@@ -325,6 +325,7 @@ fn emulate_in(raw: &ScenarioFile, dir: &Path) -> Result<EmulatorRun, EmulatorErr
     let run = launcher::run(&RunOptions {
         scenario: file.clone(),
         out: dir.to_path_buf(),
+        set: Default::default(),
         strategy: None,
         lockstep: true,
         control_rate: None,

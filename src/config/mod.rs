@@ -14,7 +14,7 @@ mod sections;
 mod topology;
 
 pub use emulator::{emulator_settings, EmulatorSettings};
-pub use overrides::{effective_scenario, RunOverrides};
+pub use overrides::{effective_scenario, parse_assignment, Overrides, RunOverrides};
 pub use schema::{
     AttackSection, BreakpointEntry, ControllerSection, EmulatorSection, GainsSection,
     LeaderSection, NoiseSection, ObserverGainEntry, PlatoonSection, ScenarioFile, ScenarioSection,

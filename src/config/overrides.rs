@@ -205,9 +205,39 @@ impl Overrides {
     }
 }
 
-/// `platoon run`'s command-line overrides of the scenario file.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+/// One `--set KEY=VALUE`: the campaign's dotted key, and a TOML value (`2.5`, `[1, 2]`,
+/// `"text"`, `true`); a bare word such as `hold` is taken as a string.
+pub fn parse_assignment(text: &str) -> Result<(String, Value), OverrideError> {
+    let Some((key, value)) = text.split_once('=') else {
+        return Err(OverrideError {
+            key: text.into(),
+            reason: "expected KEY=VALUE, e.g. `attack.windows=[[10.0, 12.0]]`".into(),
+        });
+    };
+    let (key, value) = (key.trim(), value.trim());
+    let parsed = toml::from_str::<toml::Table>(&format!("v = {value}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"));
+    let bare_word = !value.is_empty()
+        && value
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c));
+    match parsed {
+        Some(v) => Ok((key.to_string(), v)),
+        None if bare_word => Ok((key.to_string(), Value::String(value.into()))),
+        None => Err(OverrideError {
+            key: key.into(),
+            reason: format!("`{value}` is not a TOML value"),
+        }),
+    }
+}
+
+/// The command-line overrides of the scenario file: `--set`, `--seed`, `--duration` of every
+/// subcommand that reads a scenario, and `platoon run`'s strategy and rates.
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct RunOverrides {
+    /// `--set KEY=VALUE` (and `--seed`, `--duration`), applied first, in order.
+    pub set: Overrides,
     /// `controller.strategy`.
     pub strategy: Option<Strategy>,
     /// Control rate (Hz): `scenario.control_dt = 1 / rate`.
@@ -226,10 +256,19 @@ impl RunOverrides {
         plant_rate: Option<f64>,
     ) -> Self {
         Self {
+            set: Overrides::default(),
             strategy,
             control_rate,
             plant_rate,
             speed: 1.0,
+        }
+    }
+
+    /// Only `--set`-style overrides (`sim`, `analyze`, `synth`).
+    pub fn with_set(set: Overrides) -> Self {
+        Self {
+            set,
+            ..Self::new(None, None, None)
         }
     }
 
@@ -241,7 +280,7 @@ impl RunOverrides {
     /// As dotted-key overrides of `raw`; a new control rate moves the beacon period with it
     /// when the two were equal.
     pub fn overrides(&self, raw: &ScenarioFile) -> Overrides {
-        let mut out = Overrides::default();
+        let mut out = self.set.clone();
         if let Some(s) = self.strategy {
             out.set_table_key("controller.strategy", Value::String(s.name().into()));
         }

@@ -35,6 +35,8 @@ pub struct RunOptions {
     pub scenario: PathBuf,
     /// Output folder.
     pub out: PathBuf,
+    /// `--set KEY=VALUE` (with `--seed`, `--duration`), applied before the flags below.
+    pub set: config::Overrides,
     /// Override `[controller] strategy`.
     pub strategy: Option<Strategy>,
     /// Plant waits for every command each step.
@@ -83,8 +85,11 @@ pub struct EmulatorRun {
 
 /// Applies the command-line overrides to the file and validates the result.
 pub fn effective_scenario(opts: &RunOptions) -> Result<(ScenarioFile, Scenario), ConfigError> {
-    let overrides = config::RunOverrides::new(opts.strategy, opts.control_rate, opts.plant_rate)
-        .at_speed(opts.speed);
+    let overrides = config::RunOverrides {
+        set: opts.set.clone(),
+        ..config::RunOverrides::new(opts.strategy, opts.control_rate, opts.plant_rate)
+    }
+    .at_speed(opts.speed);
     config::effective_scenario(&opts.scenario, &overrides)
 }
 
