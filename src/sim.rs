@@ -47,7 +47,16 @@ pub fn simulate_trajectory(scn: &Scenario) -> Result<Trajectory, SimError> {
     traj.rows.reserve((scn.timing.steps as usize + 1) * n);
     traj.leader.reserve(scn.timing.steps as usize + 1);
     simulate_with(scn, |v| {
-        traj.record(v.k, v.t, *v.leader, v.followers, v.u, v.degraded, scn.gap)
+        traj.record(
+            v.k,
+            v.t,
+            *v.leader,
+            v.followers,
+            v.u,
+            v.degraded,
+            v.attacked,
+            scn.gap,
+        )
     })?;
     Ok(traj)
 }
@@ -68,6 +77,8 @@ pub struct StepView<'a> {
     pub u: &'a [f64],
     /// Whether follower i's strategy was active.
     pub degraded: &'a [bool],
+    /// Whether the attack withheld one of follower i's incoming links at k.
+    pub attacked: &'a [bool],
 }
 
 /// Runs the scenario, handing every control step to `on_step` instead of storing it (the
@@ -85,6 +96,7 @@ pub fn simulate_with(scn: &Scenario, mut on_step: impl FnMut(&StepView)) -> Resu
             followers: &platoon.plant.followers,
             u: &platoon.u,
             degraded: &platoon.degraded,
+            attacked: &platoon.attacked,
         });
         if k == timing.steps {
             break;

@@ -5,6 +5,7 @@
 use platoon_emu::config::parse_scenario;
 use platoon_emu::core::{
     gate_forwards, DosSchedule, DosTargets, DosWindow, PacketLoss, PeriodicSpec, RandomSpec,
+    WindowOrigin,
 };
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
@@ -90,6 +91,7 @@ fn random_schedules_meet_assumptions_1_and_2() {
                 windows: w.clone(),
                 targets: DosTargets::All,
                 loss: None,
+                origin: WindowOrigin::Explicit,
             };
             let h = spec.stop;
             assert!((sched.duration_offset(h, frac) - d).abs() < 1e-6);
@@ -109,6 +111,7 @@ fn random_schedules_meet_assumptions_1_and_2() {
         windows: random_spec(0.2, 0.4, 2.0, 4.0, 3).windows(),
         targets: DosTargets::All,
         loss: None,
+        origin: WindowOrigin::Explicit,
     }
     .stats(400.0);
     assert!((st.frequency - 0.2).abs() < 0.04, "F = {}", st.frequency);
@@ -138,6 +141,7 @@ fn periodic_schedules_are_exact() {
         windows: w,
         targets: DosTargets::All,
         loss: None,
+        origin: WindowOrigin::Explicit,
     }
     .stats(40.0);
     assert_eq!(st.onsets, 10);
@@ -202,6 +206,7 @@ fn bernoulli_loss_is_deterministic_with_the_right_rate() {
             probability: 1.0,
             seed: 0,
         }),
+        origin: WindowOrigin::Explicit,
     };
     assert!(!gate_forwards(&sched, 0, 2, 5, 0.05));
     assert!(gate_forwards(&sched, 1, 2, 5, 0.05));

@@ -8,9 +8,9 @@ use platoon_emu::analysis::certificate::{
 use platoon_emu::analysis::codesign::{self, CoDesignError, CoDesignPoint};
 use platoon_emu::analysis::modes::{self, ModesError};
 use platoon_emu::analysis::synthesis::{self, SynthesisConfig};
-use platoon_emu::config::{load_scenario_file, overrides, validate, ScenarioFile};
+use platoon_emu::config::{effective_text, load_scenario_file, overrides, validate, ScenarioFile};
 use platoon_emu::core::{Scenario, Strategy};
-use platoon_emu::output::{self, plot};
+use platoon_emu::output::{self, plot, Provenance, RunOrigin, Stamped};
 use serde_json::json;
 use std::path::Path;
 
@@ -29,6 +29,7 @@ pub fn cmd_synth(
     let file = scenario.display().to_string();
     let mut raw = load_scenario_file(scenario)?;
     let scn = validate(&raw, &file)?;
+    let origin = origin_of(&raw, scenario)?;
     if maximize_tolerance {
         return co_design(
             scenario,
@@ -37,6 +38,7 @@ pub fn cmd_synth(
             out,
             frequency.unwrap_or(0.2),
             write_scenario,
+            &origin,
         );
     }
     if frequency.is_some() {
@@ -58,8 +60,7 @@ pub fn cmd_synth(
         &cfg,
     )
     .with_context(|| format!("synthesising gains for {file}"))?;
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let path = output::write_json(out, "gains.json", &gains)?;
+    let path = write_stamped(out, "gains.json", &gains, &origin)?;
     outln!(
         "K = [{:.4}, {:.4}, {:.4}] (|K| {:.3} <= {}), decay alpha {:.3} 1/s",
         gains.k[0],
@@ -94,6 +95,31 @@ pub fn cmd_synth(
     Ok(())
 }
 
+/// The effective scenario of `raw` (read from `scenario`) and the command's provenance.
+fn origin_of(raw: &ScenarioFile, scenario: &Path) -> Result<RunOrigin> {
+    Ok(RunOrigin {
+        scenario_toml: effective_text(raw, &scenario.display().to_string())?,
+        provenance: Provenance::capture(Some(scenario))?,
+    })
+}
+
+/// Creates `out` with its `scenario.toml`, and writes `body` followed by the provenance keys
+/// to `out/name`.
+fn write_stamped<T: serde::Serialize>(
+    out: &Path,
+    name: &str,
+    body: &T,
+    origin: &RunOrigin,
+) -> Result<std::path::PathBuf> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    output::write_scenario(out, &origin.scenario_toml)?;
+    let stamped = Stamped {
+        body,
+        provenance: &origin.provenance,
+    };
+    Ok(output::write_json(out, name, &stamped)?)
+}
+
 /// Puts synthesised K and G into a scenario file's gains section.
 fn set_gains(raw: &mut ScenarioFile, gains: &synthesis::Gains) -> Result<()> {
     Ok(overrides::set_gains(raw, &gains.k, &gains.g)?)
@@ -118,6 +144,7 @@ fn co_design(
     out: &Path,
     frequency: f64,
     write_scenario: Option<&Path>,
+    origin: &RunOrigin,
 ) -> Result<()> {
     if !(frequency.is_finite() && frequency > 0.0) {
         return Err(UserError(format!("--frequency = {frequency} must be positive")).into());
@@ -130,8 +157,8 @@ fn co_design(
         Err(CoDesignError::Modes(e)) => return Err(modes_error(e, &file)),
         Err(e) => return Err(e.into()),
     };
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let path = output::write_json(out, "gains.json", &design.record(scn.strategy, frequency))?;
+    let record = design.record(scn.strategy, frequency);
+    let path = write_stamped(out, "gains.json", &record, origin)?;
     let total_s = design.search_s;
     let points = &design.points;
     match &design.best {
@@ -338,11 +365,14 @@ pub fn cmd_analyze(
     full_p: bool,
 ) -> Result<()> {
     let file = scenario.display().to_string();
-    let scn = validate(&load_scenario_file(scenario)?, &file)?;
+    let raw = load_scenario_file(scenario)?;
+    let scn = validate(&raw, &file)?;
     let strategies = strategies_of(strategy, &scn)?;
     modes::check_supported(&scn.with_strategy(strategies[0])).map_err(|e| modes_error(e, &file))?;
+    let origin = origin_of(&raw, scenario)?;
     let cfg = CertificateConfig::default();
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    output::write_scenario(out, &origin.scenario_toml)?;
     let mut done: Vec<(Strategy, Analysis)> = Vec::new();
     let mut uncertified: Vec<String> = Vec::new();
     for &s in &strategies {
@@ -362,7 +392,12 @@ pub fn cmd_analyze(
             format!("certificate_{}.json", s.name())
         };
         let stats = scn.attack.stats(scn.timing.duration);
-        let path = output::write_json(out, &name, &a.file(stats, &cfg)?.to_value()?)?;
+        // The certificate's keys are sorted; the provenance keys join them in that order.
+        let mut value = a.file(stats, &cfg)?.to_value()?;
+        if let Some(map) = value.as_object_mut() {
+            map.extend(origin.provenance.fields());
+        }
+        let path = output::write_json(out, &name, &value)?;
         print_analysis(s, &a, &path);
         done.push((s, a));
     }

@@ -4,6 +4,7 @@ use super::UserError;
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use platoon_emu::bench::{cycle, ipc, sim, BenchError, BenchReport};
+use platoon_emu::output::Provenance;
 use std::path::{Path, PathBuf};
 
 /// Latency benchmarks of the emulator against its alternatives.
@@ -81,8 +82,8 @@ fn user(e: BenchError) -> anyhow::Error {
     }
 }
 
-fn finish(report: &BenchReport, out: &Path) -> Result<()> {
-    let md = report.write(out).map_err(user)?;
+fn finish(report: &BenchReport, out: &Path, provenance: &Provenance) -> Result<()> {
+    let md = report.write(out, provenance).map_err(user)?;
     out!("{}\n{}", report.table(), report.conclusions());
     outln!(
         "written: {} and {}",
@@ -94,7 +95,9 @@ fn finish(report: &BenchReport, out: &Path) -> Result<()> {
 
 /// Runs `platoon bench …`.
 pub fn run(args: BenchArgs) -> Result<()> {
-    let command = std::env::args().collect::<Vec<_>>().join(" ");
+    // No scenario file is given to a bench: the scenario it ran is in its scenario.toml.
+    let provenance = Provenance::capture(None)?;
+    let command = provenance.command.join(" ");
     match args.kind {
         Kind::Ipc {
             out,
@@ -111,7 +114,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 only,
             };
             let report = ipc::bench(&opts, &command).map_err(user)?;
-            finish(&report, &out)
+            finish(&report, &out, &provenance)
         }
         Kind::Loop {
             out,
@@ -129,11 +132,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 only,
             };
             let report = cycle::bench(&opts, &command).map_err(user)?;
-            finish(&report, &out)
+            finish(&report, &out, &provenance)
         }
         Kind::Sim { out, samples, only } => {
             let report = sim::bench(&sim::SimOptions { samples, only }, &command).map_err(user)?;
-            finish(&report, &out)
+            finish(&report, &out, &provenance)
         }
         Kind::Peer { args } => Ok(ipc::peer_main(&args).map_err(user)?),
     }

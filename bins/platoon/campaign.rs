@@ -8,6 +8,7 @@ use platoon_emu::campaign::runner::{self, Engine, Progress, Selection};
 use platoon_emu::campaign::{
     load_campaign, load_certificates, CampaignError, CampaignSummary, CampaignTiming,
 };
+use platoon_emu::output::Provenance;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -97,6 +98,13 @@ pub fn run(cmd: CampaignCmd) -> Result<()> {
         UserError("missing the campaign file: platoon campaign FILE --out DIR".into())
     })?;
     let campaign = load_campaign(&file).map_err(user)?;
+    // The scenario of the runs: the base file, or the campaign file holding an inline base.
+    let scenario = campaign
+        .inputs
+        .base
+        .as_ref()
+        .map_or_else(|| file.clone(), |b| PathBuf::from(&b.file));
+    let provenance = Provenance::capture(Some(&scenario))?;
     let shard = cmd.shard.as_deref().map(parse_shard).transpose()?;
     if cmd.jobs == Some(0) {
         return Err(UserError("--jobs must be at least 1".into()).into());
@@ -140,8 +148,15 @@ pub fn run(cmd: CampaignCmd) -> Result<()> {
     }
     let timing = executed.map_err(user)?;
     let all = runner::record(out, &mut plan.meta, &timing).map_err(user)?;
-    let summary =
-        runner::report(out, &all, &plan.meta, &certificates, Some(timing)).map_err(user)?;
+    let summary = runner::report(
+        out,
+        &all,
+        &plan.meta,
+        &certificates,
+        Some(timing),
+        &provenance,
+    )
+    .map_err(user)?;
     print_summary(out, &summary);
     Ok(())
 }
@@ -250,14 +265,32 @@ fn print_timing(t: &CampaignTiming) {
 fn merge(dirs: &[PathBuf], out: &Path, certificate: &[PathBuf]) -> Result<()> {
     let certificates = load_certificates(certificate).map_err(user)?;
     let merged = runner::merge(dirs, out).map_err(user)?;
+    let provenance = merged_provenance(dirs)?;
     let summary = runner::report(
         out,
         &merged.results,
         &merged.meta,
         &certificates,
         Some(merged.timing),
+        &provenance,
     )
     .map_err(user)?;
     print_summary(out, &summary);
     Ok(())
+}
+
+/// The provenance of `merge`: this command's, with the scenario file and hash the first
+/// folder's summary.json names (the files need not exist here; every folder's inputs agree).
+fn merged_provenance(dirs: &[PathBuf]) -> Result<Provenance> {
+    let mut p = Provenance::capture(None)?;
+    let first = dirs
+        .first()
+        .and_then(|d| std::fs::read_to_string(d.join("summary.json")).ok())
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+    if let Some(s) = first {
+        let text = |k: &str| s[k].as_str().map(str::to_string);
+        p.scenario_file = text("scenario_file");
+        p.scenario_sha256 = text("scenario_sha256");
+    }
+    Ok(p)
 }

@@ -10,11 +10,11 @@ mod analysis;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use platoon_emu::config::{load_scenario, ConfigError};
-use platoon_emu::core::{Scenario, Strategy};
+use platoon_emu::config::{effective_text, load_scenario_file, validate, ConfigError};
+use platoon_emu::core::Strategy;
 use platoon_emu::emulator::launcher::{self, RunOptions};
 use platoon_emu::emulator::EmulatorError;
-use platoon_emu::output::{self, plot, OutputError, Staging, Summary};
+use platoon_emu::output::{self, plot, OutputError, Provenance, RunOrigin, Staging, Summary};
 use platoon_emu::sim;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -215,10 +215,6 @@ pub(crate) fn parse_strategy(s: &str) -> Result<Strategy> {
     })
 }
 
-fn load(path: &Path) -> Result<Scenario> {
-    Ok(load_scenario(path)?)
-}
-
 fn print_summary(s: &Summary, dir: &Path) {
     outln!(
         "{} [{}] {}: collision {}{}, min gap {:.3} m, attack fraction {:.3} ({} onsets)",
@@ -252,14 +248,27 @@ fn cmd_sim(
     compare: Vec<String>,
 ) -> Result<()> {
     // Every input is checked before `--out` is looked at.
-    let mut scn = load(scenario)?;
+    let file = scenario.display().to_string();
+    let mut raw = load_scenario_file(scenario)?;
+    let mut scn = validate(&raw, &file)?;
     if let Some(s) = strategy {
         scn.strategy = parse_strategy(&s)?;
+        raw.controller.strategy = Some(scn.strategy);
     }
     let strategies = compare
         .iter()
         .map(|name| Ok((name, parse_strategy(name)?)))
         .collect::<Result<Vec<_>>>()?;
+    // What makes each folder replayable: its effective scenario and where it came from.
+    let provenance = Provenance::capture(Some(scenario))?;
+    let origin = |strategy: Strategy| -> Result<RunOrigin> {
+        let mut raw = raw.clone();
+        raw.controller.strategy = Some(strategy);
+        Ok(RunOrigin {
+            scenario_toml: effective_text(&raw, &file)?,
+            provenance: provenance.clone(),
+        })
+    };
     let staging = Staging::begin(out).map_err(output_error)?;
     let dir = staging.path();
     if strategies.is_empty() {
@@ -267,7 +276,7 @@ fn cmd_sim(
             let run = sim::simulate(&scn)
                 .with_context(|| format!("simulating {}", scenario.display()))?;
             let summary = Summary::new(&scn, &run.metrics, &run.trajectory, "sim");
-            output::write_run(dir, &scn, &run.trajectory, &summary)?;
+            output::write_run(dir, &scn, &run.trajectory, &summary, &origin(scn.strategy)?)?;
             Ok(summary)
         })();
         let summary = settle(staging, out, written)?;
@@ -282,7 +291,8 @@ fn cmd_sim(
             let run = sim::simulate(&s)
                 .with_context(|| format!("simulating {} with {name}", scenario.display()))?;
             let summary = Summary::new(&s, &run.metrics, &run.trajectory, "sim");
-            output::write_run(&dir.join(name), &s, &run.trajectory, &summary)?;
+            let sub = dir.join(name);
+            output::write_run(&sub, &s, &run.trajectory, &summary, &origin(*strategy)?)?;
             let (spacing, _) = output::trajectory_panels(&s, &run.trajectory, name);
             panels.push(spacing);
             summaries.push((name, summary));

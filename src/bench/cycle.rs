@@ -5,7 +5,7 @@
 use super::{
     check_selectors, selected, BenchEntry, BenchError, BenchReport, Environment, Ratio, Target,
 };
-use crate::config::parse_scenario_file;
+use crate::config::{effective_text, parse_scenario_file};
 use crate::emulator::launcher::{self, EmulatorRun, RunOptions};
 use crate::emulator::report::LatencyRecorder;
 use crate::ipc::monotonic_ns;
@@ -105,6 +105,8 @@ pub fn bench(opts: &LoopOptions, command: &str) -> Result<BenchReport, BenchErro
     check_options(opts)?;
     let scenario = write_scenario(opts)?;
     let n = opts.followers;
+    let text = scenario_text(n, opts.duration_s)?;
+    let scenario_toml = effective_text(&parse_scenario_file(&text, BASE_FILE)?, BASE_FILE)?;
     let mut env = Environment::begin();
     let mut found = Findings {
         notes: vec![format!(
@@ -132,6 +134,7 @@ pub fn bench(opts: &LoopOptions, command: &str) -> Result<BenchReport, BenchErro
         targets: found.targets,
         warnings,
         notes: found.notes,
+        scenario: Some(scenario_toml),
     })
 }
 

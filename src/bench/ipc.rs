@@ -204,6 +204,7 @@ pub fn bench(opts: &IpcOptions, command: &str) -> Result<BenchReport, BenchError
         targets: Vec::new(),
         warnings,
         notes: ipc_notes(rounds, round_warmup(opts, rounds)),
+        scenario: None,
     })
 }
 

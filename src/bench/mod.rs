@@ -18,6 +18,7 @@ pub mod pingpong;
 pub mod sim;
 
 use crate::emulator::report::LatencyRecorder;
+use crate::output::Provenance;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -282,27 +283,6 @@ fn iceoryx2_version() -> &'static str {
         .unwrap_or("?")
 }
 
-/// ISO 8601 UTC time of `secs` since the epoch (civil-from-days, proleptic Gregorian).
-fn iso_utc(secs: u64) -> String {
-    let days = (secs / 86_400) as i64;
-    let rem = secs % 86_400;
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(m <= 2);
-    format!(
-        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z",
-        rem / 3600,
-        rem / 60 % 60,
-        rem % 60
-    )
-}
-
 impl Environment {
     /// Records the machine and its load at the start of a bench.
     pub fn begin() -> Self {
@@ -330,7 +310,7 @@ impl Environment {
             machine,
             cpus: std::thread::available_parallelism().map_or(1, |c| c.get()),
             kernel,
-            date: iso_utc(now),
+            date: crate::output::provenance::utc_from_secs(now),
             versions,
             load_before: LoadAvg::read(),
             // SAFETY: geteuid cannot fail.
@@ -399,6 +379,9 @@ pub struct BenchReport {
     pub warnings: Vec<String>,
     /// Explanations shown under the table.
     pub notes: Vec<String>,
+    /// The effective scenario the bench ran (`scenario.toml`; none for `ipc`).
+    #[serde(skip)]
+    pub scenario: Option<String>,
 }
 
 fn opt(v: Option<f64>) -> String {
@@ -497,9 +480,10 @@ impl BenchReport {
         )
     }
 
-    /// Writes `dir/bench.json` (the entries), `dir/bench-meta.json` (everything else) and
-    /// `dir/bench.md`; returns the markdown path.
-    pub fn write(&self, dir: &Path) -> Result<PathBuf, BenchError> {
+    /// Writes `dir/bench.json` (the entries), `dir/bench-meta.json` (everything else, with
+    /// the provenance keys; `command` is the argument vector there), `dir/scenario.toml`
+    /// when the bench ran a scenario, and `dir/bench.md`; returns the markdown path.
+    pub fn write(&self, dir: &Path, provenance: &Provenance) -> Result<PathBuf, BenchError> {
         let werr = |path: &Path, reason: String| BenchError::Write {
             path: path.display().to_string(),
             reason,
@@ -513,11 +497,19 @@ impl BenchReport {
         let json = serde_json::to_string_pretty(&self.entries)
             .map_err(|e| werr(&dir.join("bench.json"), e.to_string()))?;
         put("bench.json", json)?;
-        let meta = serde_json::json!({
-            "bench": self.bench, "command": self.command, "environment": self.environment,
+        if let Some(text) = &self.scenario {
+            crate::output::write_scenario(dir, text)
+                .map_err(|e| werr(&dir.join(crate::output::SCENARIO_FILE), e.to_string()))?;
+        }
+        let mut meta = serde_json::json!({
+            "bench": self.bench, "environment": self.environment,
             "ratios": self.ratios, "targets": self.targets, "warnings": self.warnings,
             "notes": self.notes,
         });
+        // Sorted keys, as before; `command` comes with the provenance.
+        if let Some(m) = meta.as_object_mut() {
+            m.extend(provenance.fields());
+        }
         let meta = serde_json::to_string_pretty(&meta)
             .map_err(|e| werr(&dir.join("bench-meta.json"), e.to_string()))?;
         put("bench-meta.json", meta)?;
@@ -579,13 +571,6 @@ pub fn selected(only: &[String], name: &str, id: &str) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn iso_dates() {
-        assert_eq!(iso_utc(0), "1970-01-01T00:00:00Z");
-        assert_eq!(iso_utc(951_782_400), "2000-02-29T00:00:00Z");
-        assert_eq!(iso_utc(1_767_225_599), "2025-12-31T23:59:59Z");
-    }
 
     #[test]
     fn selectors() {

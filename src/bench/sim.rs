@@ -3,7 +3,7 @@
 //! scenarios feed the criterion bench `benches/sim.rs`.
 
 use super::{check_selectors, selected, BenchEntry, BenchError, BenchReport, Environment};
-use crate::config::{parse_scenario, ConfigError};
+use crate::config::{effective_text, parse_scenario, parse_scenario_file, ConfigError};
 use crate::core::{Scenario, Topology, TopologyKind};
 use crate::emulator::report::LatencyRecorder;
 use crate::ipc::own_cpu_ns;
@@ -57,6 +57,8 @@ pub fn bench(opts: &SimOptions, command: &str) -> Result<BenchReport, BenchError
         return Err(BenchError::Usage("--samples must be at least 1".into()));
     }
     let base = thesis_scenario()?;
+    // The thesis run the scaled cases start from.
+    let scenario = effective_text(&parse_scenario_file(THESIS, THESIS_FILE)?, THESIS_FILE)?;
     let mut env = Environment::begin();
     let mut entries = Vec::new();
     for name in &names {
@@ -97,5 +99,6 @@ pub fn bench(opts: &SimOptions, command: &str) -> Result<BenchReport, BenchError
         targets: Vec::new(),
         warnings,
         notes: vec!["times are wall time per simulated run (one op = one whole run)".into()],
+        scenario: Some(scenario),
     })
 }

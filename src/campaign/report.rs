@@ -482,8 +482,13 @@ pub fn write_reports(
     dir: &Path,
     summary: &CampaignSummary,
     map: &str,
+    provenance: &crate::output::Provenance,
 ) -> Result<(), CampaignError> {
-    crate::output::write_json(dir, "summary.json", summary)?;
+    let stamped = crate::output::Stamped {
+        body: summary,
+        provenance,
+    };
+    crate::output::write_json(dir, "summary.json", &stamped)?;
     crate::output::write_text(dir, "map.svg", map)?;
     Ok(())
 }

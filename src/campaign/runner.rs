@@ -9,10 +9,11 @@ use super::results::{self, read_results, Results, RowWriter, RunResult};
 use super::spec::{Campaign, RunSpec};
 use super::{CampaignError, CampaignMeta, Criteria};
 use crate::analysis::certificate::CertificateFile;
-use crate::config::ScenarioFile;
+use crate::config::{ConfigError, ScenarioFile};
 use crate::emulator::launcher::{self, EmulatorRun, RunOptions};
 use crate::emulator::EmulatorError;
 use crate::ipc::own_cpu_us;
+use crate::output::Provenance;
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -127,6 +128,13 @@ pub fn plan(
     let todo: Vec<u64> = ids.into_iter().filter(|id| !done.contains(id)).collect();
     // campaign.json first: a results.csv never exists without the hashes of its inputs.
     crate::output::write_json(out, "campaign.json", &meta)?;
+    // The base with `[set]` merged, before the axes: defaults are not filled in, since a
+    // run's (the random generator's T0, say) may depend on its axis values.
+    let base = toml::to_string(&campaign.base).map_err(|e| ConfigError::Encode {
+        file: campaign.file.clone(),
+        message: e.to_string(),
+    })?;
+    crate::output::write_scenario(out, &base)?;
     let writer = RowWriter::open(&path, &header, keep)?;
     Ok(Plan {
         todo,
@@ -371,13 +379,15 @@ pub fn record(
     Ok(all)
 }
 
-/// Writes summary.json and map.svg of `all` into `out`; returns the summary.
+/// Writes summary.json (ending with `provenance`) and map.svg of `all` into `out`; returns
+/// the summary.
 pub fn report(
     out: &Path,
     all: &Results,
     meta: &CampaignMeta,
     certificates: &[CertificateFile],
     timing: Option<CampaignTiming>,
+    provenance: &Provenance,
 ) -> Result<CampaignSummary, CampaignError> {
     let criteria = Criteria {
         threshold: meta.threshold,
@@ -395,7 +405,7 @@ pub fn report(
         timing,
     )?;
     let map = render_map(all, meta.bins, certificates)?;
-    write_reports(out, &summary, &map)?;
+    write_reports(out, &summary, &map, provenance)?;
     Ok(summary)
 }
 
@@ -452,6 +462,15 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Merged, CampaignError> {
     })?;
     results::write_results(&out.join("results.csv"), &merged)?;
     crate::output::write_json(out, "campaign.json", &meta)?;
+    // Every folder comes from the same inputs (their hashes agree): the first one's base.
+    let base = dirs[0].join(crate::output::SCENARIO_FILE);
+    if base.is_file() {
+        let text = std::fs::read_to_string(&base).map_err(|source| CampaignError::Io {
+            path: base.clone(),
+            source,
+        })?;
+        crate::output::write_scenario(out, &text)?;
+    }
     let timing = CampaignTiming::new(meta.timed_runs, meta.wall_s, 0.0, 0);
     Ok(Merged {
         results: merged,

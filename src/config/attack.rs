@@ -4,7 +4,7 @@ use super::checks::Checker;
 use super::schema::{AttackSection, TargetsEntry};
 use super::ConfigError;
 use crate::core::attack::{
-    DosSchedule, DosTargets, DosWindow, PacketLoss, PeriodicSpec, RandomSpec,
+    DosSchedule, DosTargets, DosWindow, PacketLoss, PeriodicSpec, RandomSpec, WindowOrigin,
 };
 use crate::core::model::TIME_TOLERANCE;
 use crate::core::scenario::Timing;
@@ -402,6 +402,38 @@ fn targets(
     Ok(DosTargets::Links(out))
 }
 
+/// `a` with the defaults validation applied written out: targets `all`, seed 0, and the
+/// generator's `start`, `stop` and `phase` (periodic) or `start`, `stop`, `eta`, `T0` and
+/// `jitter` (random), each the value the generator used (the keys a generator does not read,
+/// and its alternatives such as `period` or `frequency`, stay as written).
+pub(super) fn attack_with_defaults(
+    ck: &Checker,
+    a: &AttackSection,
+    timing: &Timing,
+) -> Result<AttackSection, ConfigError> {
+    let mut out = a.clone();
+    out.targets
+        .get_or_insert_with(|| TargetsEntry::Name("all".into()));
+    out.seed.get_or_insert(0);
+    let Some(gen) = generator(ck, a)? else {
+        return Ok(out);
+    };
+    let start = a.start.unwrap_or(0.0);
+    let stop = a.stop.unwrap_or(timing.duration);
+    out.start = Some(start);
+    out.stop = Some(stop);
+    match gen {
+        Generator::Periodic => out.phase = Some(periodic_spec(ck, a, start, stop)?.phase),
+        Generator::Random => {
+            let spec = random_spec(ck, a, timing, start, stop)?;
+            out.eta = Some(spec.eta);
+            out.t0 = Some(spec.t0);
+            out.jitter = Some(spec.jitter);
+        }
+    }
+    Ok(out)
+}
+
 /// The DoS schedule `[attack]` describes, on `topology` over `timing`.
 pub(super) fn build_attack(
     ck: &Checker,
@@ -413,10 +445,16 @@ pub(super) fn build_attack(
     let loss = bernoulli_loss(ck, a)?;
     let windows = explicit_windows(ck, a)?;
     let targets = targets(ck, a, topology)?;
+    let origin = match generator(ck, a)? {
+        None => WindowOrigin::Explicit,
+        Some(Generator::Periodic) => WindowOrigin::Periodic,
+        Some(Generator::Random) => WindowOrigin::Random,
+    };
     Ok(DosSchedule {
         windows: generated.unwrap_or(windows),
         targets,
         loss,
+        origin,
     })
 }
 

@@ -7,12 +7,14 @@
 
 mod attack;
 mod checks;
+mod effective;
 mod emulator;
 pub mod overrides;
 mod schema;
 mod sections;
 mod topology;
 
+pub use effective::{effective_text, with_defaults};
 pub use emulator::{emulator_settings, EmulatorSettings};
 pub use overrides::{effective_scenario, RunOverrides};
 pub use schema::{

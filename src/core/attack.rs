@@ -25,6 +25,20 @@ pub enum DosTargets {
 }
 
 impl DosTargets {
+    /// The targets as `attacks.csv` writes them: `all`, `leader`, or `from>to` links joined
+    /// by `;` (no comma, so the field needs no quoting).
+    pub fn label(&self) -> String {
+        match self {
+            DosTargets::All => "all".into(),
+            DosTargets::Leader => "leader".into(),
+            DosTargets::Links(l) => l
+                .iter()
+                .map(|(f, t)| format!("{f}>{t}"))
+                .collect::<Vec<_>>()
+                .join(";"),
+        }
+    }
+
     /// Whether the link `from -> to` is targeted.
     pub fn covers(&self, from: usize, to: usize) -> bool {
         match self {
@@ -44,6 +58,31 @@ pub struct DosSchedule {
     pub targets: DosTargets,
     /// Bernoulli loss on the targeted links outside (and inside) the windows.
     pub loss: Option<PacketLoss>,
+    /// Where the windows come from (what `attacks.csv` names as their kind).
+    pub origin: WindowOrigin,
+}
+
+/// The rule that produced a schedule's windows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum WindowOrigin {
+    /// Explicit `windows`.
+    #[default]
+    Explicit,
+    /// `generator = "periodic"`.
+    Periodic,
+    /// `generator = "random"`.
+    Random,
+}
+
+impl WindowOrigin {
+    /// The name in `attacks.csv`: `window`, `periodic` or `random`.
+    pub fn name(self) -> &'static str {
+        match self {
+            WindowOrigin::Explicit => "window",
+            WindowOrigin::Periodic => "periodic",
+            WindowOrigin::Random => "random",
+        }
+    }
 }
 
 /// Bernoulli packet loss: each packet on a targeted link is lost with `probability`, decided by
@@ -99,6 +138,7 @@ impl DosSchedule {
             windows: Vec::new(),
             targets: DosTargets::All,
             loss: None,
+            origin: WindowOrigin::Explicit,
         }
     }
 
@@ -380,6 +420,7 @@ mod tests {
             ],
             targets: DosTargets::All,
             loss: None,
+            origin: WindowOrigin::Explicit,
         }
     }
 
@@ -401,6 +442,7 @@ mod tests {
         assert!(!gate_forwards(&s, 0, 3, 0, 1.0));
         assert!(gate_forwards(&s, 2, 3, 0, 1.0));
         s.targets = DosTargets::Links(vec![(2, 3)]);
+        assert_eq!(s.targets.label(), "2>3");
         assert!(gate_forwards(&s, 0, 3, 0, 1.0));
         assert!(!gate_forwards(&s, 2, 3, 0, 1.0));
     }

@@ -24,6 +24,9 @@ pub struct FollowerRow {
     pub spacing_error: f64,
     /// 0 normal, 1 degraded (some link stale).
     pub mode: u8,
+    /// 1 when the attack withheld one of its incoming links at this step, else 0
+    /// ([`crate::core::step::AttackExposure`]).
+    pub attacked: u8,
 }
 
 /// A whole run: leader states and follower rows, step-major.
@@ -58,7 +61,7 @@ impl Trajectory {
     }
 
     /// Appends one control step. `states` are the followers' true states, `u` and `degraded`
-    /// their commands and modes.
+    /// their commands and modes, `attacked` whether the attack cut one of their links.
     #[allow(clippy::too_many_arguments)]
     pub fn record(
         &mut self,
@@ -68,6 +71,7 @@ impl Trajectory {
         states: &[Vector3<f64>],
         u: &[f64],
         degraded: &[bool],
+        attacked: &[bool],
         gap: f64,
     ) {
         self.leader.push(leader);
@@ -83,6 +87,7 @@ impl Trajectory {
                 u: u[i],
                 spacing_error: ahead - x[0] - gap,
                 mode: u8::from(degraded[i]),
+                attacked: u8::from(attacked[i]),
             });
         }
     }

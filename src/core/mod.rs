@@ -18,7 +18,7 @@ pub mod topology;
 
 pub use attack::{
     gate_forwards, AttackStats, DosSchedule, DosTargets, DosWindow, PacketLoss, PeriodicSpec,
-    RandomSpec,
+    RandomSpec, WindowOrigin,
 };
 pub use divergence::Divergence;
 pub use estimation::V2vMessage;
@@ -26,5 +26,5 @@ pub use follower::{Follower, FollowerOutput, SensorReading};
 pub use metrics::{FollowerRow, RunMetrics, Trajectory};
 pub use plant::Plant;
 pub use scenario::{Scenario, Strategy, Timing};
-pub use step::{DosGate, Gate, Link, Network, Platoon};
+pub use step::{AttackExposure, DosGate, Gate, Link, Network, Platoon};
 pub use topology::{Topology, TopologyKind};

@@ -56,10 +56,67 @@ impl DosGate {
     }
 }
 
+impl DosGate {
+    /// Whether the packet sent on `link` at `send_step` is withheld (the gate is a pure
+    /// function of link and send step, so it needs no `&mut`).
+    pub fn withholds(&self, link: Link, send_step: u64) -> bool {
+        let send_time = self.timing.time_of(send_step);
+        !gate_forwards(&self.schedule, link.from, link.to, send_step, send_time)
+    }
+}
+
 impl Gate for DosGate {
     fn passes(&mut self, link: Link, send_step: u64) -> bool {
-        let send_time = self.timing.time_of(send_step);
-        gate_forwards(&self.schedule, link.from, link.to, send_step, send_time)
+        !self.withholds(link, send_step)
+    }
+}
+
+/// Which followers the attack cuts off at a step: follower `i` is attacked at step `k` when
+/// the [`DosGate`] withholds a packet sent at `k` on one of its incoming V2V links (a DoS
+/// window or the Bernoulli loss). A pure function of the scenario, step and link, so the
+/// simulator and the emulator's plant mark the same rows (`trajectory.csv`'s `attacked`);
+/// on steps without a beacon it is the verdict a packet sent then would get.
+#[derive(Debug, Clone)]
+pub struct AttackExposure {
+    /// Senders each follower hears (index i-1).
+    incoming: Vec<Vec<usize>>,
+    gate: DosGate,
+}
+
+impl AttackExposure {
+    /// The exposure of the scenario's followers to its attack.
+    pub fn new(scn: &Scenario) -> Self {
+        let receivers = scn.topology.receivers();
+        let mut incoming = vec![Vec::new(); scn.followers()];
+        for (from, tos) in receivers.iter().enumerate() {
+            for &to in tos {
+                if let Some(senders) = incoming.get_mut(to - 1) {
+                    senders.push(from);
+                }
+            }
+        }
+        Self {
+            incoming,
+            gate: DosGate::new(scn),
+        }
+    }
+
+    /// Whether follower `to` (1..N) has an incoming link withheld at `step`.
+    pub fn attacked(&self, to: usize, step: u64) -> bool {
+        self.incoming
+            .get(to.wrapping_sub(1))
+            .is_some_and(|senders| {
+                senders
+                    .iter()
+                    .any(|&from| self.gate.withholds(Link { from, to }, step))
+            })
+    }
+
+    /// Writes [`Self::attacked`] of followers 1..=`out.len()` at `step` into `out`.
+    pub fn mark(&self, step: u64, out: &mut [bool]) {
+        for (i, a) in out.iter_mut().enumerate() {
+            *a = self.attacked(i + 1, step);
+        }
     }
 }
 
@@ -136,7 +193,11 @@ pub struct Platoon {
     pub u: Vec<f64>,
     /// Whether follower i's strategy was active at the last control step (index i-1).
     pub degraded: Vec<bool>,
+    /// Whether follower i had an incoming link withheld at the last control step (index
+    /// i-1, [`AttackExposure`]).
+    pub attacked: Vec<bool>,
     network: Network,
+    exposure: AttackExposure,
     readings: Vec<SensorReading>,
 }
 
@@ -154,7 +215,9 @@ impl Platoon {
             in_flight: Vec::with_capacity(n + 1),
             u: vec![0.0; n],
             degraded: vec![false; n],
+            attacked: vec![false; n],
             network: Network::new(scn),
+            exposure: AttackExposure::new(scn),
             readings: vec![no_reading; n],
         }
     }
@@ -167,8 +230,10 @@ impl Platoon {
     }
 
     /// The one control step `k` over all followers: sensors read, every controller's step run,
-    /// commands and flags kept; with `beacon`, their packets and the leader's go in flight.
+    /// commands and flags kept (and which followers the attack cuts off at `k`); with
+    /// `beacon`, their packets and the leader's go in flight.
     pub fn control_step(&mut self, k: u64, beacon: bool) {
+        self.exposure.mark(k, &mut self.attacked);
         self.plant.read_sensors(&mut self.readings);
         self.in_flight.clear();
         let steps = self.followers.iter_mut().zip(&self.readings);
@@ -197,7 +262,7 @@ impl Platoon {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::core::attack::{DosTargets, DosWindow};
+    use crate::core::attack::{DosTargets, DosWindow, WindowOrigin};
     use crate::core::topology::{Topology, TopologyKind};
 
     fn scenario() -> Scenario {
@@ -237,11 +302,41 @@ mod tests {
             }],
             targets: DosTargets::Leader,
             loss: None,
+            origin: WindowOrigin::Explicit,
         };
         let mut gate = DosGate::new(&scn);
         let k = (0.5 / scn.timing.control_dt).round() as u64;
         assert!(gate.passes(Link { from: 0, to: 1 }, k - 1));
         assert!(!gate.passes(Link { from: 0, to: 1 }, k));
         assert!(gate.passes(Link { from: 1, to: 2 }, k));
+    }
+
+    #[test]
+    fn exposure_marks_only_receivers_of_withheld_links_inside_windows() {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case1.toml");
+        let mut scn = crate::config::load_scenario(&path).unwrap_or_else(|e| panic!("{e}"));
+        scn.attack = DosSchedule {
+            windows: vec![DosWindow {
+                start: 0.5,
+                end: 1.0,
+            }],
+            // plf: follower 3 hears 2 and the leader; only 2 -> 3 is cut.
+            targets: DosTargets::Links(vec![(2, 3)]),
+            loss: None,
+            origin: WindowOrigin::Explicit,
+        };
+        let e = AttackExposure::new(&scn);
+        let mut marks = vec![false; scn.followers()];
+        e.mark(50, &mut marks);
+        assert_eq!(marks, [false, false, true, false, false, false]);
+        e.mark(49, &mut marks);
+        assert!(marks.iter().all(|m| !m));
+        e.mark(100, &mut marks);
+        assert!(marks.iter().all(|m| !m), "the window is half-open");
+        assert!(
+            !e.attacked(0, 50) && !e.attacked(99, 50),
+            "no such follower"
+        );
     }
 }

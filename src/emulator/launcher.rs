@@ -6,7 +6,7 @@ use super::error::EmulatorError;
 use super::report::{Fault, LatencyRecorder, ProcessReport};
 use super::shell::Role;
 use super::stream::{read_stream, STREAM_FILE};
-use super::{ProcessArgs, SCENARIO_FILE};
+use super::ProcessArgs;
 use crate::config::{self, ConfigError, ScenarioFile};
 use crate::core::{Divergence, RunMetrics, Scenario, Strategy, Trajectory};
 use crate::ipc::{
@@ -137,7 +137,13 @@ fn spawn(
 pub fn run(opts: &RunOptions) -> Result<EmulatorRun, EmulatorError> {
     let began = Instant::now();
     let (raw, scn) = effective_scenario(opts)?;
-    let settings = config::emulator_settings(&raw, &opts.scenario.display().to_string())?;
+    let file = opts.scenario.display().to_string();
+    let settings = config::emulator_settings(&raw, &file)?;
+    // The folder's own description: what every process reads, and where it came from.
+    let origin = output::RunOrigin {
+        scenario_toml: config::effective_text(&raw, &file)?,
+        provenance: output::Provenance::capture(Some(&opts.scenario))?,
+    };
     check_external(&opts.external, scn.followers())?;
     let run_id = opts
         .run_id
@@ -159,14 +165,14 @@ pub fn run(opts: &RunOptions) -> Result<EmulatorRun, EmulatorError> {
         // Before the run folder: an external controller can join only once its scenario
         // is there.
         remove_leftovers(&prefix, opts.progress)?;
-        prepare_run_dir(&run_dir, &raw)?;
+        prepare_run_dir(&run_dir, &origin.scenario_toml)?;
         let result = run_with_prefix(opts, &scn, &run_dir, &run_id, &prefix, limits);
         // Whatever happened, the run's shared memory goes (the lock file with the lock).
         let _ = cleanup_dead_nodes(&prefix);
         let removed = remove_prefix_files(&prefix);
         let mut run = result?;
         removed.map_err(EmulatorError::Cleanup)?;
-        output::write_run(staging.path(), &scn, &run.trajectory, &run.summary)?;
+        output::write_run(staging.path(), &scn, &run.trajectory, &run.summary, &origin)?;
         write_latency(staging.path(), run.summary.latency.as_ref())?;
         run.scenario = scn.clone();
         Ok(run)
@@ -213,12 +219,12 @@ fn check_external(external: &[usize], n: usize) -> Result<(), ConfigError> {
     }
 }
 
-/// The `processes/` folder (inside the fresh staging folder) holding the effective scenario.
-fn prepare_run_dir(run_dir: &Path, raw: &ScenarioFile) -> Result<(), EmulatorError> {
+/// The `processes/` folder (inside the fresh staging folder) holding the effective scenario
+/// (the same text as the run folder's `scenario.toml`).
+fn prepare_run_dir(run_dir: &Path, scenario_toml: &str) -> Result<(), EmulatorError> {
     std::fs::create_dir(run_dir).map_err(|e| EmulatorError::io("creating", run_dir, e))?;
-    let toml_text = toml::to_string(raw).map_err(EmulatorError::EncodeScenario)?;
-    let path = run_dir.join(SCENARIO_FILE);
-    std::fs::write(&path, toml_text).map_err(|e| EmulatorError::io("writing", &path, e))
+    output::write_scenario(run_dir, scenario_toml)?;
+    Ok(())
 }
 
 /// Takes the run's lock, or fails with [`EmulatorError::RunIdInUse`] naming the live holder.

@@ -29,8 +29,9 @@ use crate::ipc::{RunPrefix, ServiceNames, WaitMode};
 use clap::Args;
 use std::path::{Path, PathBuf};
 
-/// File name of the effective scenario inside `<run dir>/processes/`.
-pub const SCENARIO_FILE: &str = "scenario.toml";
+/// File name of the effective scenario inside `<run dir>/processes/` (the run folder's own
+/// name for it: one writer, [`crate::output::write_scenario`]).
+pub use crate::output::SCENARIO_FILE;
 
 /// Arguments every emulator process takes (the launcher passes them; an external controller
 /// started by hand passes the same).

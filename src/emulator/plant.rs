@@ -12,7 +12,7 @@ use super::shell::{ProcessShell, Role};
 use super::stream::{TrajectoryStream, STREAM_FILE};
 use super::{wire, ProcessArgs};
 use crate::config::VehicleLoss;
-use crate::core::{Divergence, Plant, SensorReading};
+use crate::core::{AttackExposure, Divergence, Plant, SensorReading};
 use crate::ipc::{
     monotonic_ns, new_waitset, Command, Control, ControlKind, Counterpart, IpcError, Pollable,
     Receiver, RunNode, Sender, SensorSample, TimerFd, V2vPacket, Waiter, WakeNotifier, WakeTarget,
@@ -123,6 +123,9 @@ struct PlantLoop<'a> {
     /// The row of step k, taken before the plant moves on.
     row_leader: Vector3<f64>,
     row_states: Vec<Vector3<f64>>,
+    /// Which followers the attack cuts off at the row's step (the simulator's marks).
+    exposure: AttackExposure,
+    row_attacked: Vec<bool>,
     lateness: LatencyRecorder,
     misses: u64,
     late: u64,
@@ -170,6 +173,8 @@ impl<'a> PlantLoop<'a> {
             ledger,
             row_leader: Vector3::zeros(),
             row_states: vec![Vector3::zeros(); n],
+            exposure: AttackExposure::new(scn),
+            row_attacked: vec![false; n],
             lateness: LatencyRecorder::new(),
             misses: 0,
             late: 0,
@@ -468,6 +473,7 @@ impl<'a> PlantLoop<'a> {
     fn record(&mut self, k: u64) -> Result<(), EmulatorError> {
         let run_dir = &self.args.run_dir;
         let stream_err = |e| EmulatorError::io("writing", &run_dir.join(STREAM_FILE), e);
+        self.exposure.mark(k, &mut self.row_attacked);
         self.stream
             .write_step(
                 k,
@@ -476,6 +482,7 @@ impl<'a> PlantLoop<'a> {
                 &self.row_states,
                 &self.plant.inputs,
                 &self.ledger.degraded,
+                &self.row_attacked,
             )
             .map_err(stream_err)?;
         // Flushed often, so that a crash keeps the trajectory up to the fault.

@@ -10,7 +10,11 @@ use std::path::Path;
 /// File name inside the run's `processes/` folder.
 pub const STREAM_FILE: &str = "plant_trajectory.csv";
 
-/// Appends one line per control step: `k,t,leader p,v,a` then `p,v,a,u,mode` per follower.
+/// Fields per follower on a line: `p,v,a,u,mode,attacked`.
+const FOLLOWER_FIELDS: usize = 6;
+
+/// Appends one line per control step: `k,t,leader p,v,a` then `p,v,a,u,mode,attacked` per
+/// follower.
 pub struct TrajectoryStream<W: Write> {
     out: W,
 }
@@ -22,6 +26,7 @@ impl<W: Write> TrajectoryStream<W> {
     }
 
     /// Writes step `k` (floats in shortest round-trip form, so the reader gets the same bits).
+    #[allow(clippy::too_many_arguments)]
     pub fn write_step(
         &mut self,
         k: u64,
@@ -30,21 +35,23 @@ impl<W: Write> TrajectoryStream<W> {
         followers: &[Vector3<f64>],
         u: &[f64],
         degraded: &[bool],
+        attacked: &[bool],
     ) -> std::io::Result<()> {
         write!(
             self.out,
             "{k},{t},{},{},{}",
             leader[0], leader[1], leader[2]
         )?;
-        for ((x, ui), d) in followers.iter().zip(u).zip(degraded) {
+        for (((x, ui), d), a) in followers.iter().zip(u).zip(degraded).zip(attacked) {
             write!(
                 self.out,
-                ",{},{},{},{},{}",
+                ",{},{},{},{},{},{}",
                 x[0],
                 x[1],
                 x[2],
                 ui,
-                u8::from(*d)
+                u8::from(*d),
+                u8::from(*a)
             )?;
         }
         writeln!(self.out)
@@ -64,10 +71,11 @@ pub fn read_stream(path: &Path, followers: usize, gap: f64) -> std::io::Result<T
     let mut states = vec![Vector3::zeros(); followers];
     let mut u = vec![0.0; followers];
     let mut degraded = vec![false; followers];
+    let mut attacked = vec![false; followers];
     for line in std::io::BufReader::new(f).lines() {
         let line = line?;
         let fields: Vec<&str> = line.split(',').collect();
-        if fields.len() != 5 + 5 * followers {
+        if fields.len() != 2 + 3 + FOLLOWER_FIELDS * followers {
             break;
         }
         let num = |s: &str| s.parse::<f64>().ok();
@@ -80,7 +88,7 @@ pub fn read_stream(path: &Path, followers: usize, gap: f64) -> std::io::Result<T
         };
         let mut ok = true;
         for i in 0..followers {
-            let b = 5 + 5 * i;
+            let b = 5 + FOLLOWER_FIELDS * i;
             match (
                 num(fields[b]),
                 num(fields[b + 1]),
@@ -91,6 +99,7 @@ pub fn read_stream(path: &Path, followers: usize, gap: f64) -> std::io::Result<T
                     states[i] = Vector3::new(p, v, a);
                     u[i] = ui;
                     degraded[i] = fields[b + 4] == "1";
+                    attacked[i] = fields[b + 5] == "1";
                 }
                 _ => ok = false,
             }
@@ -98,7 +107,8 @@ pub fn read_stream(path: &Path, followers: usize, gap: f64) -> std::io::Result<T
         if !ok {
             break;
         }
-        traj.record(k, t, Vector3::new(lp, lv, la), &states, &u, &degraded, gap);
+        let leader = Vector3::new(lp, lv, la);
+        traj.record(k, t, leader, &states, &u, &degraded, &attacked, gap);
     }
     Ok(traj)
 }

@@ -1,15 +1,18 @@
-//! The run folder (docs/formats.md): `trajectory.csv`, `summary.json`, `spacing.svg`,
-//! `velocity.svg`. One writer for the offline simulator and the emulator, and one way to put
-//! a folder in place ([`Staging`]).
+//! The run folder (docs/formats.md): `trajectory.csv`, `summary.json`, `scenario.toml`,
+//! `attacks.csv`, `spacing.svg`, `velocity.svg`. One writer for the offline simulator and the
+//! emulator, and one way to put a folder in place ([`Staging`]).
 
 pub mod emulated;
 pub mod plot;
+pub mod provenance;
+pub mod sha256;
 pub mod staging;
 
 use crate::core::metrics::{Collision, RunMetrics, Trajectory, VehicleMetrics};
 use crate::core::{AttackStats, Scenario};
 pub use emulated::{EmulatorSummary, Fault, LatencyPath, ProcessSummary, SpawnedProcess};
 use plot::{Panel, Series};
+pub use provenance::{Provenance, Stamped, Tool};
 use serde::{Deserialize, Serialize};
 pub use staging::{Staging, OUTPUT_MARKERS};
 use std::collections::BTreeMap;
@@ -168,27 +171,61 @@ pub fn write_json<T: Serialize>(dir: &Path, name: &str, v: &T) -> Result<PathBuf
 }
 
 /// Header of `trajectory.csv`.
-pub const TRAJECTORY_HEADER: &str = "t,vehicle,p,v,a,u,spacing_error,mode";
+pub const TRAJECTORY_HEADER: &str = "t,vehicle,p,v,a,u,spacing_error,mode,attacked";
 
-/// Writes `trajectory.csv`: one row per control step and follower. Floats are printed with
-/// Rust's shortest round-trip form, so reading them back gives the same bits.
+/// Writes `trajectory.csv`: per control step the leader's row (vehicle 0, `u` its
+/// acceleration, spacing error, mode and attacked 0), then one row per follower. Floats are
+/// printed with Rust's shortest round-trip form, so reading them back gives the same bits.
 pub fn write_trajectory(dir: &Path, traj: &Trajectory) -> Result<PathBuf, OutputError> {
     let path = dir.join("trajectory.csv");
     let f = std::fs::File::create(&path).map_err(io_err(&path))?;
     let mut w = std::io::BufWriter::new(f);
     let mut body = || -> std::io::Result<()> {
         writeln!(w, "{TRAJECTORY_HEADER}")?;
-        for r in &traj.rows {
-            writeln!(
-                w,
-                "{},{},{},{},{},{},{},{}",
-                r.t, r.vehicle, r.p, r.v, r.a, r.u, r.spacing_error, r.mode
-            )?;
+        for (s, leader) in traj.leader.iter().enumerate() {
+            let rows = traj.step_rows(s);
+            if let Some(first) = rows.first() {
+                // The leader follows its profile: its command is its acceleration.
+                let (p, v, a) = (leader[0], leader[1], leader[2]);
+                writeln!(w, "{},0,{p},{v},{a},{a},0,0,0", first.t)?;
+            }
+            for r in rows {
+                writeln!(
+                    w,
+                    "{},{},{},{},{},{},{},{},{}",
+                    r.t, r.vehicle, r.p, r.v, r.a, r.u, r.spacing_error, r.mode, r.attacked
+                )?;
+            }
         }
         w.flush()
     };
     body().map_err(io_err(&path))?;
     Ok(path)
+}
+
+/// The effective scenario's file name in a run folder (and in the emulator's `processes/`).
+pub const SCENARIO_FILE: &str = "scenario.toml";
+
+/// Writes `dir/scenario.toml`: the effective scenario's text (`config::effective_text`),
+/// the one writer of that file for every command.
+pub fn write_scenario(dir: &Path, text: &str) -> Result<PathBuf, OutputError> {
+    write_text(dir, SCENARIO_FILE, text)
+}
+
+/// Header of `attacks.csv`.
+pub const ATTACKS_HEADER: &str = "rule,kind,start,end,targets";
+
+/// Writes `attacks.csv`: every window of the scenario's attack, one row each, with the rule
+/// it comes from (index 0: a scenario has one `[attack]` rule), its kind (`window`,
+/// `periodic`, `random`), `[start, end)` in seconds and the targeted links.
+pub fn write_attacks(dir: &Path, scn: &Scenario) -> Result<PathBuf, OutputError> {
+    let a = &scn.attack;
+    let (kind, targets) = (a.origin.name(), a.targets.label());
+    let mut text = format!("{ATTACKS_HEADER}\n");
+    for w in &a.windows {
+        text.push_str(&format!("0,{kind},{},{},{targets}\n", w.start, w.end));
+    }
+    write_text(dir, "attacks.csv", &text)
 }
 
 /// Spacing-error and velocity figures with the DoS windows shaded.
@@ -242,6 +279,16 @@ pub fn trajectory_panels(scn: &Scenario, traj: &Trajectory, title: &str) -> (Pan
     )
 }
 
+/// What makes a run folder self-describing and replayable: the effective scenario's text
+/// (`scenario.toml`) and the provenance `summary.json` ends with.
+#[derive(Debug, Clone)]
+pub struct RunOrigin {
+    /// `config::effective_text` of the scenario the run used.
+    pub scenario_toml: String,
+    /// Tool, scenario file and hash, command, time.
+    pub provenance: Provenance,
+}
+
 /// Writes the run folder's files into `dir` (a [`Staging`] folder, or a folder inside one)
 /// and returns the summary path.
 pub fn write_run(
@@ -249,12 +296,19 @@ pub fn write_run(
     scn: &Scenario,
     traj: &Trajectory,
     summary: &Summary,
+    origin: &RunOrigin,
 ) -> Result<PathBuf, OutputError> {
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     write_trajectory(dir, traj)?;
+    write_scenario(dir, &origin.scenario_toml)?;
+    write_attacks(dir, scn)?;
     let title = format!("{} ({})", scn.name, scn.strategy.name());
     let (spacing, velocity) = trajectory_panels(scn, traj, &title);
     write_text(dir, "spacing.svg", &plot::render(&[spacing]))?;
     write_text(dir, "velocity.svg", &plot::render(&[velocity]))?;
-    write_json(dir, "summary.json", summary)
+    let stamped = Stamped {
+        body: summary,
+        provenance: &origin.provenance,
+    };
+    write_json(dir, "summary.json", &stamped)
 }
