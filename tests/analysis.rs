@@ -660,6 +660,14 @@ fn exported_certificate_rechecks_from_the_json_alone() {
         ] {
             assert!(!v[key].is_null(), "{s}: key {key} missing");
         }
+        // Provenance: the scenario as given, its hash, the command, this build.
+        assert_eq!(v["scenario_file"], cfg.display().to_string());
+        assert_eq!(v["scenario_sha256"].as_str().map(str::len), Some(64), "{s}");
+        assert_eq!(v["tool"]["name"], "platoon-emu");
+        assert!(
+            v["command"][1] == "analyze" && v["created"].is_string(),
+            "{s}"
+        );
         let num = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
         let (t, gs, ga, mu) = (num("control_dt"), num("gamma_s"), num("gamma_a"), num("mu"));
         let (ms, ma, ps, pa) = (
@@ -685,8 +693,13 @@ fn exported_certificate_rechecks_from_the_json_alone() {
         results.push((s, margins, fs, v["gamma_a"].as_f64(), v["mu"].as_f64()));
     }
     let svg = dir.join("tolerance.svg").exists();
+    let scenario = std::fs::read_to_string(dir.join("scenario.toml")).unwrap_or_default();
     cleanup();
     assert!(svg, "tolerance.svg not written");
+    assert!(
+        scenario.contains("name = \"thesis-case2\""),
+        "scenario.toml: {scenario}"
+    );
     for (s, margins, fs, ga, mu) in results {
         // The coupling gaps are 0 for a single P (mu = 1): allow round-off there only.
         assert!(

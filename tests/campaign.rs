@@ -474,6 +474,38 @@ fn shards_merge_to_the_unsharded_result() {
     };
     assert_eq!(counts(&merged), counts(&whole));
     assert!(Path::new(&format!("{merged}/map.svg")).exists());
+    // Both folders name the base scenario and its hash; the merge names its own command.
+    let (w, m) = (
+        json(&format!("{whole}/summary.json")),
+        json(&format!("{merged}/summary.json")),
+    );
+    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
+    assert_eq!(w["scenario_file"], base.display().to_string());
+    assert_eq!(w["tool"]["name"], "platoon-emu");
+    let hash = w["scenario_sha256"]
+        .as_str()
+        .unwrap_or_default()
+        .to_string();
+    assert_eq!(hash.len(), 64, "{w}");
+    if let Ok(o) = Command::new("sha256sum").arg(&base).output() {
+        let printed = String::from_utf8_lossy(&o.stdout).to_string();
+        assert!(printed.starts_with(&hash), "{printed} vs {hash}");
+    }
+    assert_eq!(
+        (&m["scenario_file"], &m["scenario_sha256"]),
+        (&w["scenario_file"], &w["scenario_sha256"])
+    );
+    let merge_cmd = m["command"].as_array().cloned().unwrap_or_default();
+    assert!(merge_cmd.iter().any(|a| a == "merge"), "{merge_cmd:?}");
+    // scenario.toml: the base with `[set]` merged, the same in the merged folder.
+    let scenario =
+        |d: &str| std::fs::read_to_string(format!("{d}/scenario.toml")).unwrap_or_default();
+    assert!(
+        scenario(&whole).contains("generator = \"random\""),
+        "{}",
+        scenario(&whole)
+    );
+    assert_eq!(scenario(&merged), scenario(&whole));
 }
 
 /// Runs the campaign `body` over `config/<base>` with the simulator and with the lockstep

@@ -49,9 +49,26 @@ fn lockstep_equals_offline_simulator_and_runs_separate_processes() {
             "--out",
             &sim.to_string_lossy(),
         ]));
-        assert_same_lines(&emu.join("trajectory.csv"), &sim.join("trajectory.csv"));
+        // The same files as `sim`: the rows byte for byte (leader and `attacked` included),
+        // the effective scenario (the one the processes read) and the attack's windows.
+        for f in ["trajectory.csv", "scenario.toml", "attacks.csv"] {
+            assert_same_lines(&emu.join(f), &sim.join(f));
+            let same = std::fs::read(emu.join(f)).ok() == std::fs::read(sim.join(f)).ok();
+            assert!(same, "{f} ({strategy}): not the same bytes");
+        }
+        assert_same_lines(
+            &emu.join("scenario.toml"),
+            &emu.join("processes/scenario.toml"),
+        );
         let summary = json(&emu.join("summary.json"));
         assert_eq!(summary["engine"], "emulator-lockstep");
+        assert_eq!(summary["scenario_file"], scn.as_ref());
+        assert_eq!(
+            summary["scenario_sha256"],
+            json(&sim.join("summary.json"))["scenario_sha256"]
+        );
+        assert!(summary["command"].as_array().is_some_and(|c| c.len() > 3));
+        assert!(summary["tool"]["version"].is_string() && summary["created"].is_string());
         assert_eq!(summary["deadline_misses"], 0);
         // plant, gate and 6 vehicles, each its own process.
         let pids: Vec<u64> = summary["emulator"]["processes"]

@@ -133,7 +133,7 @@ fn killed_vehicle_brakes_and_its_neighbours_degrade() {
     let s = json(&g.out.join("run/summary.json"));
     assert_eq!(s["emulator"]["faults"][0]["action"], "brake");
     let all = rows(&g);
-    assert_eq!(all.len(), 601 * 6, "the run goes on to the end");
+    assert_eq!(all.len(), 601 * 7, "the run goes on to the end");
     let at = |step: u64, v: &str| {
         all.iter()
             .find(|r| {
@@ -163,7 +163,7 @@ fn paused_processes_resume(tag: &str, pause_for: Duration, misses: bool) {
     }
     let (code, stderr) = finish(child);
     assert_eq!(code, Some(0), "{stderr}");
-    assert_eq!(rows(&g).len(), 601 * 6, "the run goes on to the end");
+    assert_eq!(rows(&g).len(), 601 * 7, "the run goes on to the end");
     let s = json(&g.out.join("run/summary.json"));
     assert_eq!(s["emulator"]["faults"], serde_json::json!([]), "{stderr}");
     if misses {
@@ -194,9 +194,11 @@ fn killed_gate_leaves_every_link_stale() {
     assert_ne!(code, Some(0), "{stderr}");
     let k = fault_step(&g, "gate");
     let all = rows(&g);
-    assert_eq!(all.len(), 501 * 6);
+    assert_eq!(all.len(), 501 * 7);
+    // Follower rows only: the leader's (vehicle 0) has no mode.
     let late: Vec<&Vec<String>> = all
         .iter()
+        .filter(|r| r[1] != "0")
         .filter(|r| (r[0].parse::<f64>().unwrap_or(0.0) * 100.0).round() as u64 > k + 5)
         .collect();
     assert!(!late.is_empty());
@@ -229,7 +231,7 @@ fn killed_plant_stops_the_run_and_keeps_the_outputs() {
     assert!(stderr.contains(&kept[0].display().to_string()), "{stderr}");
     let all = rows_in(&kept[0]);
     assert!(
-        all.len() >= 150 * 6 && all.len() < 2001 * 6,
+        all.len() >= 150 * 7 && all.len() < 2001 * 7,
         "{} rows",
         all.len()
     );
@@ -333,7 +335,7 @@ fn a_vehicle_silent_for_peer_timeout_is_lost() {
     let s = json(&g.out.join("run/summary.json"));
     assert_eq!(s["emulator"]["faults"][0]["action"], "brake");
     assert_eq!(s["emulator"]["faults"].as_array().map(Vec::len), Some(1));
-    assert_eq!(rows(&g).len(), 601 * 6, "the run goes on to the end");
+    assert_eq!(rows(&g).len(), 601 * 7, "the run goes on to the end");
     assert!(!alive(pids["vehicle-2"]), "the lost vehicle stopped");
     assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
 }
@@ -403,7 +405,7 @@ fn forged_done_and_stop_are_refused() {
     assert_eq!(code, Some(0), "{stderr}");
     let s = json(&g.out.join("run/summary.json"));
     assert_eq!(s["emulator"]["complete"], true);
-    assert_eq!(rows(&g).len(), 401 * 6);
+    assert_eq!(rows(&g).len(), 401 * 7);
     assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
 }
 
