@@ -379,7 +379,7 @@ pub fn record(
     Ok(all)
 }
 
-/// Writes summary.json (ending with `provenance`) and map.svg of `all` into `out`; returns
+/// Writes summary.json (ending with the provenance keys) and map.svg of `all` into `out`; returns
 /// the summary.
 pub fn report(
     out: &Path,
