@@ -5,6 +5,7 @@
 use platoon_emu::config::parse_scenario;
 use platoon_emu::core::{
     gate_forwards, DosSchedule, DosTargets, DosWindow, PacketLoss, PeriodicSpec, RandomSpec,
+    WindowOrigin,
 };
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
@@ -90,6 +91,7 @@ fn random_schedules_meet_assumptions_1_and_2() {
                 windows: w.clone(),
                 targets: DosTargets::All,
                 loss: None,
+                origin: WindowOrigin::Explicit,
             };
             let h = spec.stop;
             assert!((sched.duration_offset(h, frac) - d).abs() < 1e-6);
@@ -109,6 +111,7 @@ fn random_schedules_meet_assumptions_1_and_2() {
         windows: random_spec(0.2, 0.4, 2.0, 4.0, 3).windows(),
         targets: DosTargets::All,
         loss: None,
+        origin: WindowOrigin::Explicit,
     }
     .stats(400.0);
     assert!((st.frequency - 0.2).abs() < 0.04, "F = {}", st.frequency);
@@ -138,6 +141,7 @@ fn periodic_schedules_are_exact() {
         windows: w,
         targets: DosTargets::All,
         loss: None,
+        origin: WindowOrigin::Explicit,
     }
     .stats(40.0);
     assert_eq!(st.onsets, 10);
@@ -202,6 +206,7 @@ fn bernoulli_loss_is_deterministic_with_the_right_rate() {
             probability: 1.0,
             seed: 0,
         }),
+        origin: WindowOrigin::Explicit,
     };
     assert!(!gate_forwards(&sched, 0, 2, 5, 0.05));
     assert!(gate_forwards(&sched, 1, 2, 5, 0.05));
@@ -469,6 +474,38 @@ fn shards_merge_to_the_unsharded_result() {
     };
     assert_eq!(counts(&merged), counts(&whole));
     assert!(Path::new(&format!("{merged}/map.svg")).exists());
+    // Both folders name the base scenario and its hash; the merge names its own command.
+    let (w, m) = (
+        json(&format!("{whole}/summary.json")),
+        json(&format!("{merged}/summary.json")),
+    );
+    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
+    assert_eq!(w["scenario_file"], base.display().to_string());
+    assert_eq!(w["tool"]["name"], "platoon-emu");
+    let hash = w["scenario_sha256"]
+        .as_str()
+        .unwrap_or_default()
+        .to_string();
+    assert_eq!(hash.len(), 64, "{w}");
+    if let Ok(o) = Command::new("sha256sum").arg(&base).output() {
+        let printed = String::from_utf8_lossy(&o.stdout).to_string();
+        assert!(printed.starts_with(&hash), "{printed} vs {hash}");
+    }
+    assert_eq!(
+        (&m["scenario_file"], &m["scenario_sha256"]),
+        (&w["scenario_file"], &w["scenario_sha256"])
+    );
+    let merge_cmd = m["command"].as_array().cloned().unwrap_or_default();
+    assert!(merge_cmd.iter().any(|a| a == "merge"), "{merge_cmd:?}");
+    // scenario.toml: the base with `[set]` merged, the same in the merged folder.
+    let scenario =
+        |d: &str| std::fs::read_to_string(format!("{d}/scenario.toml")).unwrap_or_default();
+    assert!(
+        scenario(&whole).contains("generator = \"random\""),
+        "{}",
+        scenario(&whole)
+    );
+    assert_eq!(scenario(&merged), scenario(&whole));
 }
 
 /// Runs the campaign `body` over `config/<base>` with the simulator and with the lockstep

@@ -11,12 +11,12 @@ mod analysis;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use platoon_emu::config::{
-    effective_scenario, parse_assignment, ConfigError, Overrides, RunOverrides,
+    effective_scenario, effective_text, parse_assignment, ConfigError, Overrides, RunOverrides,
 };
 use platoon_emu::core::Strategy;
 use platoon_emu::emulator::launcher::{self, RunOptions};
 use platoon_emu::emulator::EmulatorError;
-use platoon_emu::output::{self, plot, OutputError, Staging, Summary};
+use platoon_emu::output::{self, plot, OutputError, Provenance, RunOrigin, Staging, Summary};
 use platoon_emu::sim;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -303,14 +303,26 @@ fn cmd_sim(
     compare: Vec<String>,
 ) -> Result<()> {
     // Every input is checked before `--out` is looked at.
-    let (_, mut scn) = effective_scenario(scenario, &RunOverrides::with_set(set.clone()))?;
+    let file = scenario.display().to_string();
+    let (mut raw, mut scn) = effective_scenario(scenario, &RunOverrides::with_set(set.clone()))?;
     if let Some(s) = strategy {
         scn.strategy = parse_strategy(&s)?;
+        raw.controller.strategy = Some(scn.strategy);
     }
     let strategies = compare
         .iter()
         .map(|name| Ok((name, parse_strategy(name)?)))
         .collect::<Result<Vec<_>>>()?;
+    // What makes each folder replayable: its effective scenario and where it came from.
+    let provenance = Provenance::capture(Some(scenario))?;
+    let origin = |strategy: Strategy| -> Result<RunOrigin> {
+        let mut raw = raw.clone();
+        raw.controller.strategy = Some(strategy);
+        Ok(RunOrigin {
+            scenario_toml: effective_text(&raw, &file)?,
+            provenance: provenance.clone(),
+        })
+    };
     let staging = Staging::begin(out).map_err(output_error)?;
     let dir = staging.path();
     if strategies.is_empty() {
@@ -318,7 +330,7 @@ fn cmd_sim(
             let run = sim::simulate(&scn)
                 .with_context(|| format!("simulating {}", scenario.display()))?;
             let summary = Summary::new(&scn, &run.metrics, &run.trajectory, "sim");
-            output::write_run(dir, &scn, &run.trajectory, &summary)?;
+            output::write_run(dir, &scn, &run.trajectory, &summary, &origin(scn.strategy)?)?;
             Ok(summary)
         })();
         let summary = settle(staging, out, written)?;
@@ -333,7 +345,8 @@ fn cmd_sim(
             let run = sim::simulate(&s)
                 .with_context(|| format!("simulating {} with {name}", scenario.display()))?;
             let summary = Summary::new(&s, &run.metrics, &run.trajectory, "sim");
-            output::write_run(&dir.join(name), &s, &run.trajectory, &summary)?;
+            let sub = dir.join(name);
+            output::write_run(&sub, &s, &run.trajectory, &summary, &origin(*strategy)?)?;
             let (spacing, _) = output::trajectory_panels(&s, &run.trajectory, name);
             panels.push(spacing);
             summaries.push((name, summary));
