@@ -434,6 +434,7 @@ mod tests {
             strategy: Some(Strategy::Hold),
             control_rate: Some(50.0),
             plant_rate: Some(500.0),
+            speed: 1.0,
         };
         let r = run
             .overrides(&raw)

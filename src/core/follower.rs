@@ -7,6 +7,7 @@ use super::estimation::{
 use super::model::{constant_acceleration, Discrete};
 use super::scenario::{Scenario, Strategy};
 use nalgebra::{Matrix3, RowVector3, Vector3};
+use serde::Serialize;
 
 /// What the plant gives follower i at step k.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -180,6 +181,168 @@ impl Follower {
             }
         }
         (self.control_gain * sum)[0]
+    }
+}
+
+/// A 3x3 matrix as three rows (the JSON form of the seat model).
+pub type Rows3 = [[f64; 3]; 3];
+
+fn rows(m: &Matrix3<f64>) -> Rows3 {
+    [0, 1, 2].map(|r| [m[(r, 0)], m[(r, 1)], m[(r, 2)]])
+}
+
+fn arr(v: &Vector3<f64>) -> [f64; 3] {
+    [v[0], v[1], v[2]]
+}
+
+/// A bound of the saturation as JSON can hold it: `None` for an infinite one.
+fn bound(x: f64) -> Option<f64> {
+    x.is_finite().then_some(x)
+}
+
+/// Everything [`Follower::new`] computed for one follower, at step 0, in plain numbers: what
+/// an outside controller needs to run the same step without re-deriving the discretisation
+/// (the `model` of the seat file, docs/formats.md#seat-file).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SeatModel {
+    /// Follower id i (1..=N).
+    pub id: usize,
+    /// Control period T (s).
+    pub control_dt: f64,
+    /// Largest packet age (control steps) that still counts as fresh.
+    pub fresh_age: u64,
+    /// Desired gap d (m): `D_ij = [-(i-j) d, 0, 0]`.
+    pub gap: f64,
+    /// DoS strategy while a link is stale.
+    pub strategy: Strategy,
+    /// Observer strategy: dropped weights move to the predecessor link.
+    pub reweight: bool,
+    /// Lower saturation, `None` when unbounded.
+    pub u_min: Option<f64>,
+    /// Upper saturation, `None` when unbounded.
+    pub u_max: Option<f64>,
+    /// Control gain K of law (3.7).
+    pub k: [f64; 3],
+    /// Own-observer gain G (rows).
+    pub g: Rows3,
+    /// Measurement matrix C (rows; unused rows zero).
+    pub c: Rows3,
+    /// Own model over the control period: `x+ = phi x + gamma u`.
+    pub own: SeatDiscrete,
+    /// The own observer's first prediction `xhat(0|-1)` (true initial state plus the
+    /// scenario's initial estimation error).
+    pub initial_prediction: [f64; 3],
+    /// One entry per V2V neighbour, leader first (the order the law sums in).
+    pub neighbours: Vec<SeatNeighbour>,
+    /// Index in `neighbours` of the predecessor (i-1), if it is a V2V neighbour.
+    pub predecessor_slot: Option<usize>,
+    /// The radar-fed predecessor observer (observer strategy only).
+    pub radar_observer: Option<SeatRadarObserver>,
+}
+
+/// A discrete step map `x+ = phi x + gamma u`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SeatDiscrete {
+    /// State transition (rows).
+    pub phi: Rows3,
+    /// Input map.
+    pub gamma: [f64; 3],
+}
+
+/// One V2V neighbour as follower i sees it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SeatNeighbour {
+    /// Neighbour id j (0 = leader).
+    pub source: usize,
+    /// Weight `a_ij` (the leader: `a_i0`).
+    pub weight: f64,
+    /// `follower`: dead-reckoned with `phi x + gamma u` (the packet's u held); `leader`:
+    /// with `phi x` (constant acceleration, `gamma` zero).
+    pub propagation: &'static str,
+    /// Dead-reckoning map over one control period.
+    pub phi: Rows3,
+    /// Input map (zero for the leader).
+    pub gamma: [f64; 3],
+    /// The packet held before step 0 (stamped step 0).
+    pub initial_packet: SeatPacket,
+}
+
+/// A V2V packet's content.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SeatPacket {
+    /// Step at which `state` was valid.
+    pub step: u64,
+    /// State `[p, v, a]`.
+    pub state: [f64; 3],
+    /// Input.
+    pub u: f64,
+}
+
+/// The radar observer's matrices and start.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SeatRadarObserver {
+    /// Constant-acceleration prediction (rows).
+    pub phi: Rows3,
+    /// Gain entries `[l1, l4, l6]` of `L = [[l1, 0], [0, l4], [0, l6]]`.
+    pub gain: [f64; 3],
+    /// The predecessor's true initial state (no prediction at step 0).
+    pub initial_state: [f64; 3],
+}
+
+impl Follower {
+    /// This follower's model in plain numbers; call it on a fresh [`Follower::new`] for the
+    /// state at step 0. Pure: reads the fields, changes nothing.
+    pub fn seat_model(&self) -> SeatModel {
+        SeatModel {
+            id: self.id,
+            control_dt: self.control_dt,
+            fresh_age: self.fresh_age,
+            gap: self.gap,
+            strategy: self.strategy,
+            reweight: self.reweight,
+            u_min: bound(self.u_min),
+            u_max: bound(self.u_max),
+            k: [
+                self.control_gain[0],
+                self.control_gain[1],
+                self.control_gain[2],
+            ],
+            g: rows(&self.observer_gain),
+            c: rows(&self.c),
+            own: SeatDiscrete {
+                phi: rows(&self.own.phi),
+                gamma: arr(&self.own.gamma),
+            },
+            initial_prediction: arr(&self.observer.predicted),
+            neighbours: self
+                .neighbours
+                .iter()
+                .map(|n| {
+                    let (propagation, phi, gamma) = match &n.propagation {
+                        Propagation::Follower(d) => ("follower", rows(&d.phi), arr(&d.gamma)),
+                        Propagation::Leader(m) => ("leader", rows(m), [0.0; 3]),
+                    };
+                    SeatNeighbour {
+                        source: n.source,
+                        weight: n.weight,
+                        propagation,
+                        phi,
+                        gamma,
+                        initial_packet: SeatPacket {
+                            step: n.packet.step,
+                            state: arr(&n.packet.state),
+                            u: n.packet.u,
+                        },
+                    }
+                })
+                .collect(),
+            predecessor_slot: self.predecessor_slot,
+            radar_observer: self.radar_observer.as_ref().map(|o| SeatRadarObserver {
+                phi: rows(&o.phi),
+                gain: o.gain,
+                initial_state: arr(&o.state),
+            }),
+        }
     }
 }
 

@@ -421,8 +421,8 @@ fn run_with_prefix(
     outcome
 }
 
-/// Starts plant, gate and every follower not `--external`; writes `pids.json` and tells the
-/// user how to start the external controllers.
+/// Starts plant, gate and every follower not `--external`; writes `pids.json`, a seat file
+/// per external follower, and tells the user how to start the external controllers.
 fn start_processes(
     opts: &RunOptions,
     n: usize,
@@ -464,8 +464,11 @@ fn start_processes(
         .collect();
     output::write_json(&args.run_dir, "pids.json", &pids)?;
     for &i in &opts.external {
+        // Written before the message: a controller may start as soon as it reads it.
+        let seat = super::seat::SeatFile::for_seat(args, i)?.write(&args.run_dir)?;
         eprintln!(
-            "waiting for the external controller of follower {i}; start it with:\n  {} {}",
+            "waiting for the external controller of follower {i} (seat file {}); start it with:\n  {} {}",
+            seat.display(),
             exe_dir.join(Role::Vehicle(i).binary()).display(),
             role_args(Role::Vehicle(i)).join(" ")
         );

@@ -5,6 +5,7 @@
 //! - `gate`: forwards V2V packets, withholding those the DoS schedule hits;
 //! - `vehicle`: one follower's controller (`core::Follower`, unchanged);
 //! - `launcher`: `platoon run`, which starts the others and collects their reports;
+//! - `seat`: the seat file an `--external` controller reads (docs/formats.md#seat-file);
 //! - `shell`: what every process does around its loop (scenario, node, handshake, report);
 //! - `error`: [`EmulatorError`], with the divergence of the closed loop told apart.
 
@@ -13,6 +14,7 @@ pub mod gate;
 pub mod launcher;
 pub mod plant;
 pub mod report;
+pub mod seat;
 pub mod shell;
 pub mod stream;
 pub mod vehicle;

@@ -54,7 +54,8 @@ pub use names::{
 };
 pub use packets::{Command, Control, ControlKind, SensorSample, V2vPacket};
 pub use ports::{
-    wait_until_count, Counterpart, Receiver, RunNode, Sender, WakeListener, WakeNotifier,
+    wait_until_count, Channel, Counterpart, EventLimits, PubSubLimits, Receiver, RunNode, Sender,
+    WakeListener, WakeNotifier,
 };
 pub use service::{quiet_logging, run_config, Pollable, Svc, UmaskGuard};
 pub use wait::{new_waitset, TimerFd, WaitMode, Waiter, Wake};

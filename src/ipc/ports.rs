@@ -97,18 +97,94 @@ impl Counterpart for WakeListener {
     }
 }
 
-#[derive(Debug, Clone, Copy)]
-struct PubSubQos {
-    publishers: usize,
-    subscribers: usize,
-    nodes: usize,
-    buffer: usize,
+/// The limits of a publish-subscribe service (every one: history 0, safe overflow).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PubSubLimits {
+    /// Publishers: always 1, the channel's one legitimate sender.
+    pub publishers: usize,
+    /// Subscribers.
+    pub subscribers: usize,
+    /// Nodes.
+    pub nodes: usize,
+    /// Subscriber buffer (samples).
+    pub buffer: usize,
 }
 
-#[derive(Debug, Clone, Copy)]
-struct EventQos {
-    notifiers: usize,
-    listeners: usize,
+/// The limits of a wake-up event service (one listener plus a spare; nodes = notifiers +
+/// listeners).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EventLimits {
+    /// Notifiers.
+    pub notifiers: usize,
+    /// Listeners.
+    pub listeners: usize,
+}
+
+impl EventLimits {
+    /// Nodes the service admits.
+    pub fn nodes(&self) -> usize {
+        self.notifiers + self.listeners
+    }
+}
+
+/// The publish-subscribe channels of a run, by kind (the index, if any, is the service name's).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Channel {
+    /// `sensor/i`.
+    Sensor,
+    /// `command/i`.
+    Command,
+    /// `v2v_up/j`.
+    V2vUp,
+    /// `v2v_down/i`.
+    V2vDown,
+    /// `control_down`.
+    ControlDown,
+    /// `control_up/<process>`.
+    ControlUp,
+    /// `gate_status`.
+    GateStatus,
+}
+
+impl Channel {
+    /// The exact limits of this channel in a run with `followers` followers: the one
+    /// definition both the ports and the seat file (docs/formats.md) use.
+    pub fn limits(self, followers: usize) -> PubSubLimits {
+        let point = |buffer| PubSubLimits {
+            publishers: 1,
+            subscribers: 2,
+            nodes: 3,
+            buffer,
+        };
+        match self {
+            Channel::Sensor | Channel::Command => point(4),
+            Channel::V2vUp => point(8),
+            Channel::V2vDown => point(8.max(2 * (followers + 1))),
+            Channel::ControlUp | Channel::GateStatus => point(16),
+            Channel::ControlDown => PubSubLimits {
+                publishers: 1,
+                subscribers: followers + 4,
+                nodes: followers + 5,
+                buffer: 16,
+            },
+        }
+    }
+}
+
+impl WakeTarget {
+    /// The limits of this wake-up event in a run with `followers` followers.
+    pub fn limits(self, followers: usize) -> EventLimits {
+        let notifiers = match self {
+            WakeTarget::Vehicle(_) => 4,
+            WakeTarget::Plant => followers + 3,
+            WakeTarget::Gate => followers + 4,
+            WakeTarget::Launcher => followers + 5,
+        };
+        EventLimits {
+            notifiers,
+            listeners: 2,
+        }
+    }
 }
 
 /// An iceoryx2 node of one run plus the run's service names; creates every port.
@@ -153,7 +229,7 @@ impl RunNode {
     fn pubsub<T: Debug + Copy + ZeroCopySend>(
         &self,
         name: &ServiceName,
-        q: PubSubQos,
+        q: PubSubLimits,
     ) -> Result<publish_subscribe::PortFactory<Svc, T, ()>, IpcError> {
         self.node
             .service_builder(name)
@@ -197,7 +273,7 @@ impl RunNode {
     fn sender<T: Debug + Copy + ZeroCopySend>(
         &self,
         name: ServiceName,
-        q: PubSubQos,
+        q: PubSubLimits,
     ) -> Result<Sender<T>, IpcError> {
         let _umask = UmaskGuard::owner_only();
         let service = self.pubsub::<T>(&name, q)?;
@@ -208,7 +284,7 @@ impl RunNode {
     fn receiver<T: Debug + Copy + ZeroCopySend>(
         &self,
         name: ServiceName,
-        q: PubSubQos,
+        q: PubSubLimits,
     ) -> Result<Receiver<T>, IpcError> {
         let _umask = UmaskGuard::owner_only();
         let service = self.pubsub::<T>(&name, q)?;
@@ -219,121 +295,101 @@ impl RunNode {
         Ok(Receiver { service, port })
     }
 
-    fn point_qos(buffer: usize) -> PubSubQos {
-        PubSubQos {
-            publishers: 1,
-            subscribers: 2,
-            nodes: 3,
-            buffer,
-        }
-    }
-
-    fn down_qos(&self) -> PubSubQos {
-        Self::point_qos(8.max(2 * (self.n() + 1)))
-    }
-
-    fn control_down_qos(&self) -> PubSubQos {
-        PubSubQos {
-            publishers: 1,
-            subscribers: self.n() + 4,
-            nodes: self.n() + 5,
-            buffer: 16,
-        }
+    fn limits(&self, channel: Channel) -> PubSubLimits {
+        channel.limits(self.n())
     }
 
     /// Gate side of `gate_status`.
     pub fn gate_status_sender(&self) -> Result<Sender<Control>, IpcError> {
-        self.sender(self.names.gate_status()?, Self::point_qos(16))
+        self.sender(self.names.gate_status()?, self.limits(Channel::GateStatus))
     }
 
     /// Plant side of `gate_status`.
     pub fn gate_status_receiver(&self) -> Result<Receiver<Control>, IpcError> {
-        self.receiver(self.names.gate_status()?, Self::point_qos(16))
+        self.receiver(self.names.gate_status()?, self.limits(Channel::GateStatus))
     }
 
     /// Plant side of `sensor/i`.
     pub fn sensor_sender(&self, i: u32) -> Result<Sender<SensorSample>, IpcError> {
-        self.sender(self.names.sensor(i)?, Self::point_qos(4))
+        self.sender(self.names.sensor(i)?, self.limits(Channel::Sensor))
     }
 
     /// Vehicle side of `sensor/i`.
     pub fn sensor_receiver(&self, i: u32) -> Result<Receiver<SensorSample>, IpcError> {
-        self.receiver(self.names.sensor(i)?, Self::point_qos(4))
+        self.receiver(self.names.sensor(i)?, self.limits(Channel::Sensor))
     }
 
     /// Vehicle side of `command/i`.
     pub fn command_sender(&self, i: u32) -> Result<Sender<Command>, IpcError> {
-        self.sender(self.names.command(i)?, Self::point_qos(4))
+        self.sender(self.names.command(i)?, self.limits(Channel::Command))
     }
 
     /// Plant side of `command/i`.
     pub fn command_receiver(&self, i: u32) -> Result<Receiver<Command>, IpcError> {
-        self.receiver(self.names.command(i)?, Self::point_qos(4))
+        self.receiver(self.names.command(i)?, self.limits(Channel::Command))
     }
 
     /// Sender j's side of `v2v_up/j` (the plant for j = 0).
     pub fn v2v_up_sender(&self, j: u32) -> Result<Sender<V2vPacket>, IpcError> {
-        self.sender(self.names.v2v_up(j)?, Self::point_qos(8))
+        self.sender(self.names.v2v_up(j)?, self.limits(Channel::V2vUp))
     }
 
     /// Gate side of `v2v_up/j`.
     pub fn v2v_up_receiver(&self, j: u32) -> Result<Receiver<V2vPacket>, IpcError> {
-        self.receiver(self.names.v2v_up(j)?, Self::point_qos(8))
+        self.receiver(self.names.v2v_up(j)?, self.limits(Channel::V2vUp))
     }
 
     /// Gate side of `v2v_down/i`.
     pub fn v2v_down_sender(&self, i: u32) -> Result<Sender<V2vPacket>, IpcError> {
-        self.sender(self.names.v2v_down(i)?, self.down_qos())
+        self.sender(self.names.v2v_down(i)?, self.limits(Channel::V2vDown))
     }
 
     /// Receiver i's side of `v2v_down/i`.
     pub fn v2v_down_receiver(&self, i: u32) -> Result<Receiver<V2vPacket>, IpcError> {
-        self.receiver(self.names.v2v_down(i)?, self.down_qos())
+        self.receiver(self.names.v2v_down(i)?, self.limits(Channel::V2vDown))
     }
 
     /// Launcher side of `control_down`.
     pub fn control_down_sender(&self) -> Result<Sender<Control>, IpcError> {
-        self.sender(self.names.control_down()?, self.control_down_qos())
+        self.sender(
+            self.names.control_down()?,
+            self.limits(Channel::ControlDown),
+        )
     }
 
     /// Process side of `control_down`.
     pub fn control_down_receiver(&self) -> Result<Receiver<Control>, IpcError> {
-        self.receiver(self.names.control_down()?, self.control_down_qos())
+        self.receiver(
+            self.names.control_down()?,
+            self.limits(Channel::ControlDown),
+        )
     }
 
     /// Process side of `control_up/<process>` (`process` as in `Control::process`).
     pub fn control_up_sender(&self, process: u32) -> Result<Sender<Control>, IpcError> {
-        self.sender(self.names.control_up(process)?, Self::point_qos(16))
+        self.sender(
+            self.names.control_up(process)?,
+            self.limits(Channel::ControlUp),
+        )
     }
 
     /// Launcher side of `control_up/<process>`.
     pub fn control_up_receiver(&self, process: u32) -> Result<Receiver<Control>, IpcError> {
-        self.receiver(self.names.control_up(process)?, Self::point_qos(16))
-    }
-
-    fn event_qos(&self, target: WakeTarget) -> EventQos {
-        let n = self.n();
-        let notifiers = match target {
-            WakeTarget::Vehicle(_) => 4,
-            WakeTarget::Plant => n + 3,
-            WakeTarget::Gate => n + 4,
-            WakeTarget::Launcher => n + 5,
-        };
-        EventQos {
-            notifiers,
-            listeners: 2,
-        }
+        self.receiver(
+            self.names.control_up(process)?,
+            self.limits(Channel::ControlUp),
+        )
     }
 
     fn event(&self, target: WakeTarget) -> Result<event::PortFactory<Svc>, IpcError> {
         let name = self.names.wake(target)?;
-        let q = self.event_qos(target);
+        let q = target.limits(self.n());
         self.node
             .service_builder(&name)
             .event()
             .max_notifiers(q.notifiers)
             .max_listeners(q.listeners)
-            .max_nodes(q.notifiers + q.listeners)
+            .max_nodes(q.nodes())
             .open_or_create()
             .map_err(|source| IpcError::EventService {
                 service: name.to_string(),
