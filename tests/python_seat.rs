@@ -4,7 +4,8 @@
 //!
 //! Needs a Python with `iceoryx2` and `platoon_seat` (`.ci/setup` installs them): the
 //! interpreter is `$PLATOON_SEAT_PYTHON`, else `/tmp/platoon-seat-venv/bin/python` (the venv
-//! `.ci/setup` makes) when it exists, else `python3`. Without them each test says
+//! `.ci/setup` makes) when it exists, else `python3`; the library is this work tree's
+//! (`PYTHONPATH=python`). Without them each test says
 //! `SKIPPED` on stderr and returns, except under CI (`CI` set), where that is a failure.
 
 mod common;
@@ -34,6 +35,7 @@ fn seat_python(test: &str) -> Option<PathBuf> {
         .unwrap_or_else(|| PathBuf::from("python3"));
     let ok = Command::new(&python)
         .args(["-c", "import iceoryx2, platoon_seat"])
+        .env("PYTHONPATH", python_path())
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .status()
@@ -50,6 +52,16 @@ fn seat_python(test: &str) -> Option<PathBuf> {
     // Straight to the stream, past the test harness's capture: a skip must be seen.
     let _ = writeln!(std::io::stderr(), "SKIPPED python_seat::{test}: {why}");
     None
+}
+
+/// `PYTHONPATH` with the repository's `python/` first: the tests run the library of this
+/// work tree, not a copy installed earlier.
+fn python_path() -> std::ffi::OsString {
+    let mut paths = vec![repo("python")];
+    if let Some(old) = std::env::var_os("PYTHONPATH") {
+        paths.extend(std::env::split_paths(&old));
+    }
+    std::env::join_paths(paths).unwrap_or_default()
 }
 
 /// A child killed (and reaped) when the test ends, also when it fails.
@@ -103,6 +115,7 @@ fn start_seat(g: &RunGuard, python: &Path, example: &str, seat: &Path) -> Proc {
     let err = log.try_clone().unwrap_or_else(|e| panic!("{e}"));
     let child = Command::new(python)
         .arg(repo(&format!("python/examples/{example}")))
+        .env("PYTHONPATH", python_path())
         .args(["--seat", &seat.to_string_lossy()])
         .stdin(Stdio::null())
         .stdout(log)
@@ -337,5 +350,53 @@ fn a_stopped_python_seat_is_lost_in_lockstep() {
     let summary = json(&out(&g).join("summary.json"));
     assert_eq!(fault(&summary, "vehicle-2")["action"], "brake");
     assert_eq!(summary["collision"], false, "{summary}");
+    assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
+}
+
+#[test]
+fn a_paused_python_seat_catches_up_with_the_newest_sample() {
+    let Some(python) = seat_python("a_paused_python_seat_catches_up_with_the_newest_sample") else {
+        return;
+    };
+    let _serial = serial();
+    let g = RunGuard::new("pyseat_pause");
+    let scn = pf_scenario(&g, 6.0, 3.0);
+    let mut launcher = launch(&g, &scn, &["--speed", "2"]);
+    let seat_path = seat_file(&g, &launcher);
+    let mut seat = start_seat(&g, &python, "reference_seat.py", &seat_path);
+    wait_rows(&g, &launcher, 150);
+    // 0.4 s at speed 2: 80 samples, of which the channel keeps the newest 4.
+    signal(&seat.0, libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(400));
+    signal(&seat.0, libc::SIGCONT);
+    let seat_code = exit_within(&mut seat, Duration::from_secs(60), "the seat");
+    let code = exit_within(&mut launcher, Duration::from_secs(60), "the launcher");
+    assert_eq!(seat_code, Some(0), "seat log:\n{}", seat_log(&g));
+    assert_eq!(
+        code,
+        Some(0),
+        "a pause shorter than peer_timeout is no loss"
+    );
+    let summary = json(&out(&g).join("summary.json"));
+    let emu = &summary["emulator"];
+    assert_eq!(emu["faults"], serde_json::json!([]), "{emu}");
+    assert_eq!(emu["missing_reports"], serde_json::json!([]), "{emu}");
+    let report = emu["processes"]
+        .as_array()
+        .and_then(|p| p.iter().find(|p| p["process"] == "vehicle-2"))
+        .unwrap_or_else(|| panic!("no vehicle-2 report: {emu}"));
+    let skipped = report["counters"]["skipped_samples"].as_u64().unwrap_or(0);
+    eprintln!(
+        "paused seat: {skipped} samples skipped, {} deadline misses",
+        summary["deadline_misses"]
+    );
+    assert!(
+        skipped >= 1,
+        "the seat answered the newest sample only: {report}"
+    );
+    assert!(
+        summary["deadline_misses"].as_u64().unwrap_or(0) >= 10,
+        "{summary}"
+    );
     assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
 }

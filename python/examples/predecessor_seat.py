@@ -14,7 +14,8 @@ its packets. No DoS strategy: it needs no V2V link as long as the radar sees.
 from __future__ import annotations
 
 import sys
-from typing import Optional, Sequence
+from collections.abc import Sequence
+from typing import Optional
 
 import platoon_seat as ps
 
@@ -54,8 +55,8 @@ class PredecessorFollower:
             gap, rate = sample.radar
         elif self.last_pred is not None:
             age = (sample.step - self.last_pred.step) * self.t
-            p, v = self.last_pred.state[0], self.last_pred.state[1]
-            gap, rate = p + v * age - xhat[0], v - xhat[1]
+            pos, v = self.last_pred.state[0], self.last_pred.state[1]
+            gap, rate = pos + v * age - xhat[0], v - xhat[1]
             degraded = True
         else:
             gap, rate, degraded = self.gap, 0.0, True

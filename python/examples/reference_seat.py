@@ -13,9 +13,11 @@ predict the own observer. In `platoon run --lockstep` its `trajectory.csv` equal
 
 from __future__ import annotations
 
+import math
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Optional, Sequence
+from typing import Any, Optional
 
 import platoon_seat as ps
 
@@ -106,8 +108,9 @@ class RadarObserver:
         self.l1, self.l4, self.l6 = d["gain"]
         self.state: Vec = list(d["initial_state"])
 
-    def update(self, k: int, fresh: Optional[Vec], radar: Optional[tuple[float, float]],
-               own: Vec) -> None:
+    def update(
+        self, k: int, fresh: Optional[Vec], radar: Optional[tuple[float, float]], own: Vec
+    ) -> None:
         """Predict (not at step 0), then adopt the fresh packet or correct with the radar."""
         if k > 0:
             self.state = matvec(self.phi, self.state)
@@ -206,7 +209,8 @@ class ReferenceFollower:
             raw = self.last_u
         else:
             raw = self.consensus(xhat, k, True)
-        u = min(max(raw, self.u_min), self.u_max) if raw == raw else raw
+        # f64::clamp: NaN stays NaN (the plant then reports the divergence).
+        u = raw if math.isnan(raw) else min(max(raw, self.u_min), self.u_max)
         self.last_u = u
         # 2e: predictor
         px = matvec(self.phi, xhat)

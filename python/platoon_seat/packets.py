@@ -93,10 +93,23 @@ class Control(ctypes.Structure):
 #: compile time): a wrong layout here would be accepted by iceoryx2 only if the size
 #: matched, and then read garbage.
 _LAYOUT: dict[type[ctypes.Structure], tuple[int, dict[str, int]]] = {
-    SensorSample: (80, {"step": 0, "sim_time": 8, "sent_ns": 16, "vehicle": 24,
-                        "radar_valid": 28, "y": 32, "y_len": 56, "radar": 64}),
-    Command: (40, {"vehicle": 0, "degraded": 4, "step": 8, "u": 16,
-                   "sample_sent_ns": 24, "sent_ns": 32}),
+    SensorSample: (
+        80,
+        {
+            "step": 0,
+            "sim_time": 8,
+            "sent_ns": 16,
+            "vehicle": 24,
+            "radar_valid": 28,
+            "y": 32,
+            "y_len": 56,
+            "radar": 64,
+        },
+    ),
+    Command: (
+        40,
+        {"vehicle": 0, "degraded": 4, "step": 8, "u": 16, "sample_sent_ns": 24, "sent_ns": 32},
+    ),
     V2vPacket: (56, {"sender": 0, "step": 8, "state": 16, "u": 40, "sent_ns": 48}),
     Control: (24, {"kind": 0, "process": 4, "step": 8, "sent_ns": 16}),
 }

@@ -84,10 +84,12 @@ class SeatPorts:
             self.wake_gate = self._notifier(s.wake_gate)
 
     def _pubsub(self, spec: PubSub, payload: type[ctypes.Structure]) -> Any:
-        if ctypes.sizeof(payload) != spec.payload_size or payload.type_name() != spec.payload:  # type: ignore[attr-defined]
+        # The binding reads the same static method (iceoryx2/type_name.py).
+        name = str(getattr(payload, "type_name")())
+        if ctypes.sizeof(payload) != spec.payload_size or name != spec.payload:
             raise SeatPortError(
                 f"{spec.name}: the seat file wants {spec.payload} of {spec.payload_size} bytes, "
-                f"this library has {payload.type_name()} of {ctypes.sizeof(payload)}"  # type: ignore[attr-defined]
+                f"this library has {name} of {ctypes.sizeof(payload)}"
             )
         try:
             service = (
@@ -104,8 +106,14 @@ class SeatPorts:
         except Exception as e:  # the binding's errors share no base class
             raise SeatPortError(f"{spec.name}: {type(e).__name__} {e}") from e
         c = service.static_config
-        got = (c.max_publishers, c.max_subscribers, c.max_nodes,
-               c.subscriber_max_buffer_size, c.history_size, c.has_safe_overflow)
+        got = (
+            c.max_publishers,
+            c.max_subscribers,
+            c.max_nodes,
+            c.subscriber_max_buffer_size,
+            c.history_size,
+            c.has_safe_overflow,
+        )
         want = (spec.publishers, spec.subscribers, spec.nodes, spec.buffer, 0, True)
         if got != want:
             raise SeatPortError(
@@ -115,7 +123,7 @@ class SeatPorts:
         self._services.append(service)
         return service
 
-    def _publisher(self, spec: PubSub, payload: type[ctypes.Structure]) -> "Sender":
+    def _publisher(self, spec: PubSub, payload: type[ctypes.Structure]) -> Sender:
         service = self._pubsub(spec, payload)
         try:
             port = service.publisher_builder().create()
@@ -123,7 +131,7 @@ class SeatPorts:
             raise SeatPortError(f"{spec.name}: {type(e).__name__} {e}") from e
         return Sender(spec.name, service, port)
 
-    def _subscriber(self, spec: PubSub, payload: type[S]) -> "Receiver[S]":
+    def _subscriber(self, spec: PubSub, payload: type[S]) -> Receiver[S]:
         service = self._pubsub(spec, payload)
         try:
             port = service.subscriber_builder().buffer_size(spec.buffer).create()
@@ -146,14 +154,14 @@ class SeatPorts:
         self._services.append(service)
         return service
 
-    def _notifier(self, spec: Event) -> "Notifier":
+    def _notifier(self, spec: Event) -> Notifier:
         service = self._event(spec)
         try:
             return Notifier(spec.name, service, service.notifier_builder().create())
         except Exception as e:
             raise SeatPortError(f"{spec.name}: {type(e).__name__} {e}") from e
 
-    def _listener(self, spec: Event) -> "Listener":
+    def _listener(self, spec: Event) -> Listener:
         service = self._event(spec)
         try:
             return Listener(spec.name, service, service.listener_builder().create())
@@ -164,17 +172,43 @@ class SeatPorts:
         """Handshake step 1, as the Rust vehicle does it: the plant's sensor publisher, the
         gate's downlink publisher, the plant's and gate's subscribers and listeners."""
         t = self.seat.liveness.handshake_timeout
-        _wait_until(self.sensor.name, t, lambda: self.sensor.service.dynamic_config.number_of_publishers)
-        _wait_until(self.v2v_in.name, t, lambda: self.v2v_in.service.dynamic_config.number_of_publishers)
-        _wait_until(self.command.name, t, lambda: self.command.service.dynamic_config.number_of_subscribers)
-        _wait_until(self.v2v_out.name, t, lambda: self.v2v_out.service.dynamic_config.number_of_subscribers)
-        _wait_until(self.wake_plant.name, t, lambda: self.wake_plant.service.dynamic_config.number_of_listeners)
-        _wait_until(self.wake_gate.name, t, lambda: self.wake_gate.service.dynamic_config.number_of_listeners)
+        _wait_until(
+            self.sensor.name, t, lambda: self.sensor.service.dynamic_config.number_of_publishers
+        )
+        _wait_until(
+            self.v2v_in.name, t, lambda: self.v2v_in.service.dynamic_config.number_of_publishers
+        )
+        _wait_until(
+            self.command.name, t, lambda: self.command.service.dynamic_config.number_of_subscribers
+        )
+        _wait_until(
+            self.v2v_out.name, t, lambda: self.v2v_out.service.dynamic_config.number_of_subscribers
+        )
+        _wait_until(
+            self.wake_plant.name,
+            t,
+            lambda: self.wake_plant.service.dynamic_config.number_of_listeners,
+        )
+        _wait_until(
+            self.wake_gate.name,
+            t,
+            lambda: self.wake_gate.service.dynamic_config.number_of_listeners,
+        )
 
     def close(self) -> None:
         """Releases every port, then the services and the node (removing the node's files)."""
-        for p in (self.ctrl_down, self.ctrl_up, self.wake_launcher, self.wake, self.sensor,
-                  self.v2v_in, self.command, self.v2v_out, self.wake_plant, self.wake_gate):
+        for p in (
+            self.ctrl_down,
+            self.ctrl_up,
+            self.wake_launcher,
+            self.wake,
+            self.sensor,
+            self.v2v_in,
+            self.command,
+            self.v2v_out,
+            self.wake_plant,
+            self.wake_gate,
+        ):
             p.delete()
         self._services.clear()
         del self.node

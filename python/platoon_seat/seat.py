@@ -14,9 +14,10 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from types import FrameType
-from typing import Any, Optional, Protocol, Sequence
+from typing import Any, Optional, Protocol
 
 from .packets import Command, Control, SensorSample, V2vPacket
 from .ports import SeatPortError, SeatPorts, monotonic_ns
@@ -131,16 +132,20 @@ class _Seat:
         self.neighbours = {int(n["source"]) for n in seat.model.get("neighbours", [])}
         self.last_step: Optional[int] = None
         self.pending: list[Packet] = []
-        self.counters = {"steps": 0, "skipped_samples": 0, "invalid_packets": 0,
-                         "unknown_senders": 0, "future_packets": 0}
+        self.counters = {
+            "steps": 0,
+            "skipped_samples": 0,
+            "invalid_packets": 0,
+            "unknown_senders": 0,
+            "future_packets": 0,
+        }
         self.notes = [f"python seat (platoon_seat {VERSION})"]
 
     # --- talking to the launcher -------------------------------------------------------
 
     def tell_launcher(self, kind: str, step: int, wake: bool) -> None:
         """Sends `kind` (a key of `control_kinds`) on `control_up/vehicle/I`."""
-        self.ports.ctrl_up.send(
-            Control(self.kinds[kind], self.seat.follower, step, monotonic_ns()))
+        self.ports.ctrl_up.send(Control(self.kinds[kind], self.seat.follower, step, monotonic_ns()))
         if wake:
             self.ports.wake_launcher.notify()
 
@@ -167,8 +172,10 @@ class _Seat:
             # --busy-poll: nobody notifies; poll every 100 µs, bounded by the same deadline.
             until = time.monotonic() + timeout_s
             p = self.ports
-            while not (p.sensor.has_samples() or p.ctrl_down.has_samples()
-                       or self.flags.terminate) and time.monotonic() < until:
+            while (
+                not (p.sensor.has_samples() or p.ctrl_down.has_samples() or self.flags.terminate)
+                and time.monotonic() < until
+            ):
                 time.sleep(0.0001)
         self.keep_alive()
 
@@ -217,8 +224,9 @@ class _Seat:
             elif p.sender not in self.neighbours:
                 self.counters["unknown_senders"] += 1
             else:
-                self.pending.append(Packet(p.sender, p.step, (p.state[0], p.state[1], p.state[2]),
-                                           p.u, p.sent_ns))
+                self.pending.append(
+                    Packet(p.sender, p.step, (p.state[0], p.state[1], p.state[2]), p.u, p.sent_ns)
+                )
 
     def answer(self, controller: Controller) -> None:
         """Answers the newest sample, if any (a seat that fell behind answers the present)."""
@@ -233,14 +241,19 @@ class _Seat:
         if newest is None:
             return
         if newest.vehicle != self.seat.follower or (
-                self.last_step is not None and newest.step <= self.last_step):
+            self.last_step is not None and newest.step <= self.last_step
+        ):
             self.counters["invalid_packets"] += 1
             return
         self.last_step = newest.step
         sample = Sample(
-            step=newest.step, sim_time=newest.sim_time, sent_ns=newest.sent_ns,
-            y=(newest.y[0], newest.y[1], newest.y[2]), y_len=newest.y_len,
-            radar=(newest.radar[0], newest.radar[1]) if newest.radar_valid else None)
+            step=newest.step,
+            sim_time=newest.sim_time,
+            sent_ns=newest.sent_ns,
+            y=(newest.y[0], newest.y[1], newest.y[2]),
+            y_len=newest.y_len,
+            radar=(newest.radar[0], newest.radar[1]) if newest.radar_valid else None,
+        )
         packets, self.pending = self.pending, []
         action = controller.control(sample, packets)
         u = float(action.u)
@@ -253,8 +266,11 @@ class _Seat:
             # launcher, which does not wait for outside seats, finds it.
             self.write_report()
         sent = monotonic_ns()
-        self.ports.command.send(Command(self.seat.follower, int(bool(action.degraded)),
-                                        sample.step, u, sample.sent_ns, sent))
+        self.ports.command.send(
+            Command(
+                self.seat.follower, int(bool(action.degraded)), sample.step, u, sample.sent_ns, sent
+            )
+        )
         if self.notify and self.seat.lockstep:
             self.ports.wake_plant.notify()
         if self.seat.is_beacon(sample.step):
@@ -315,9 +331,13 @@ def run(seat: SeatFile, controller: Controller) -> Ending:
         if ending is None:
             ending = s.loop(controller)
         s.write_report()
-        s.tell_launcher("done", s.counters["steps"], True)
+        try:
+            s.tell_launcher("done", s.counters["steps"], True)
+        except Exception:  # noqa: BLE001 - the binding's errors share no base class
+            # The launcher may have finished and removed the run's services meanwhile: it
+            # does not wait for an outside seat's Done.
+            pass
         return ending
     finally:
         ports.close()
         flags.restore()
-
