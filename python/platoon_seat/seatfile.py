@@ -146,7 +146,8 @@ def load(path: os.PathLike[str] | str) -> SeatFile:
             follower=int(raw["follower"]),
             followers=int(raw["followers"]),
             node_name=raw["node_name"],
-            run_dir=Path(raw["run_dir"]),
+            # The seat file lies in the run folder: a relative `run_dir` is taken from there.
+            run_dir=p.parent if not Path(raw["run_dir"]).is_absolute() else Path(raw["run_dir"]),
             report=raw["report"],
             lockstep=bool(raw["lockstep"]),
             busy_poll=bool(raw["busy_poll"]),

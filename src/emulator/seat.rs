@@ -43,7 +43,7 @@ pub struct SeatFile {
     pub followers: usize,
     /// iceoryx2 node name of the seat (`vehicle-<i>`; also the report's `process`).
     pub node_name: String,
-    /// The run's `processes/` folder: where `report` goes.
+    /// The run's `processes/` folder, absolute: where `report` goes.
     pub run_dir: PathBuf,
     /// File name of the seat's report in `run_dir` (`vehicle-<i>.json`).
     pub report: String,
@@ -277,7 +277,9 @@ impl SeatFile {
             follower: id,
             followers: n,
             node_name: role.name(),
-            run_dir: args.run_dir.clone(),
+            // Absolute: the seat may run from another folder than the launcher.
+            run_dir: std::path::absolute(&args.run_dir)
+                .map_err(|e| EmulatorError::io("resolving", &args.run_dir, e))?,
             report: format!("{}.json", role.name()),
             lockstep: args.lockstep,
             busy_poll: args.busy_poll,
