@@ -132,6 +132,7 @@ class _Seat:
         self.neighbours = {int(n["source"]) for n in seat.model.get("neighbours", [])}
         self.last_step: Optional[int] = None
         self.pending: list[Packet] = []
+        self.max_pending = 4 * max(1, len(self.neighbours))
         self.counters = {
             "steps": 0,
             "skipped_samples": 0,
@@ -227,6 +228,9 @@ class _Seat:
                 self.pending.append(
                     Packet(p.sender, p.step, (p.state[0], p.state[1], p.state[2]), p.u, p.sent_ns)
                 )
+                # Bounded while no sample comes (the core keeps 4 per neighbour): oldest go.
+                if len(self.pending) > self.max_pending:
+                    del self.pending[0]
 
     def answer(self, controller: Controller) -> None:
         """Answers the newest sample, if any (a seat that fell behind answers the present)."""
@@ -333,10 +337,10 @@ def run(seat: SeatFile, controller: Controller) -> Ending:
         s.write_report()
         try:
             s.tell_launcher("done", s.counters["steps"], True)
-        except Exception:  # noqa: BLE001 - the binding's errors share no base class
+        except Exception as e:  # noqa: BLE001 - the binding's errors share no base class
             # The launcher may have finished and removed the run's services meanwhile: it
             # does not wait for an outside seat's Done.
-            pass
+            print(f"{seat.node_name}: Done not delivered ({e!r})", file=sys.stderr)
         return ending
     finally:
         ports.close()
