@@ -238,7 +238,7 @@ fn reference_python_seat_in_lockstep_equals_the_simulator() {
         csv_rows(&out(&g).join("trajectory.csv")),
         csv_rows(&sim.join("trajectory.csv")),
     );
-    assert_eq!(a.len(), 2001 * 6 + 1);
+    assert_eq!(a.len(), 2001 * 7 + 1, "six followers and the leader");
     assert_eq!(a.len(), b.len());
     assert_eq!(a[0], b[0]);
     let mut worst = 0.0f64;
@@ -303,7 +303,7 @@ fn a_killed_python_seat_gets_the_brake_fail_safe() {
     assert_eq!(summary["collision"], false, "{summary}");
     assert_eq!(
         csv_rows(&out(&g).join("trajectory.csv")).len(),
-        1201 * 6 + 1,
+        1201 * 7 + 1,
         "the run goes on to the end"
     );
     assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
