@@ -225,3 +225,44 @@ fn external_controller_takes_a_seat() {
     assert_same_lines(&out.join("trajectory.csv"), &sim.join("trajectory.csv"));
     assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
 }
+
+/// An outside seat that never comes: the start ends after `--seat-wait` with exit 3 and one
+/// line naming the seat, and nothing of the run is left in shared memory.
+#[test]
+fn a_seat_that_never_comes_ends_the_start_with_exit_3() {
+    let g = RunGuard::new("noseat");
+    let scn = short_scenario(&g.out, "no_attack", 3.0);
+    let out = g.out.join("run");
+    let started = Instant::now();
+    let o = platoon(&[
+        "run",
+        &scn.to_string_lossy(),
+        "--external",
+        "2",
+        "--seat-wait",
+        "2",
+        "--run-id",
+        &g.run_id,
+        "--out",
+        &out.to_string_lossy(),
+    ]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(3), "{stderr}");
+    assert!(
+        started.elapsed() < Duration::from_secs(20),
+        "{:?}",
+        started.elapsed()
+    );
+    let errors: Vec<&str> = stderr.lines().filter(|l| l.starts_with("error:")).collect();
+    assert_eq!(errors.len(), 1, "{stderr}");
+    assert!(
+        errors[0].contains("could not start the run") && errors[0].contains("vehicle-2 (external)"),
+        "{stderr}"
+    );
+    assert!(
+        !stderr.contains("panicked") && !stderr.contains("stack backtrace"),
+        "{stderr}"
+    );
+    assert!(!out.exists(), "nothing committed");
+    assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
+}

@@ -204,8 +204,12 @@ struct RunArgs {
     #[arg(long)]
     run_id: Option<String>,
     /// Start no process for follower I: an outside controller takes its seat.
-    #[arg(long)]
+    #[arg(long, value_name = "I")]
     external: Vec<usize>,
+    /// How long to wait for the `--external` seats to be ready, in whole seconds (default
+    /// 300); a seat that has not come by then ends the start with exit 3.
+    #[arg(long, value_name = "SECONDS")]
+    seat_wait: Option<u64>,
     /// Wall-clock limit of the whole run in seconds, start-up included; when it is reached
     /// the run is stopped and exits 1.
     #[arg(long)]
@@ -231,6 +235,15 @@ impl RunArgs {
             external: self.external,
             progress: true,
             timeout: self.timeout.map(run_timeout).transpose()?,
+            seat_wait: match self.seat_wait {
+                Some(s) if (1..=300).contains(&s) => Some(std::time::Duration::from_secs(s)),
+                Some(s) => {
+                    return Err(
+                        UserError(format!("--seat-wait must be in 1..=300 s, got {s}")).into(),
+                    )
+                }
+                None => None,
+            },
         })
     }
 }

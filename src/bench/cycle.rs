@@ -200,6 +200,7 @@ fn measure(
         fifo,
         run_id: None,
         external: Vec::new(),
+        seat_wait: None,
         progress: false,
         timeout: None,
     };

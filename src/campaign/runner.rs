@@ -344,6 +344,7 @@ fn emulate_in(raw: &ScenarioFile, dir: &Path) -> Result<EmulatorRun, EmulatorErr
         fifo: None,
         run_id: None,
         external: Vec::new(),
+        seat_wait: None,
         progress: false,
         timeout: None,
     });

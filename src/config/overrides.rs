@@ -244,8 +244,10 @@ pub struct RunOverrides {
     pub control_rate: Option<f64>,
     /// Plant rate (Hz): `scenario.plant_dt = 1 / rate`.
     pub plant_rate: Option<f64>,
-    /// Real-time speed factor (`--speed`): the wall-clock rates are the scenario's times it.
-    pub speed: f64,
+    /// Real-time speed factor of `platoon run` (`--speed`): the wall-clock rates are the
+    /// scenario's times it, and they are checked against the clock; `None` offline (`sim`,
+    /// `analyze`, `synth`), where no clock serves them.
+    pub speed: Option<f64>,
 }
 
 impl RunOverrides {
@@ -260,21 +262,25 @@ impl RunOverrides {
             strategy,
             control_rate,
             plant_rate,
-            speed: 1.0,
+            speed: Some(1.0),
         }
     }
 
-    /// Only `--set`-style overrides (`sim`, `analyze`, `synth`).
+    /// Only `--set`-style overrides, offline (`sim`, `analyze`, `synth`).
     pub fn with_set(set: Overrides) -> Self {
         Self {
             set,
+            speed: None,
             ..Self::new(None, None, None)
         }
     }
 
     /// The same, run `speed` times faster than real time (`--speed`).
     pub fn at_speed(self, speed: f64) -> Self {
-        Self { speed, ..self }
+        Self {
+            speed: Some(speed),
+            ..self
+        }
     }
 
     /// As dotted-key overrides of `raw`; a new control rate moves the beacon period with it
@@ -321,6 +327,9 @@ impl RunOverrides {
     /// when it set the rate, else the scenario key. Runs before `validate`, whose step limits
     /// would otherwise name only the key; periods that are not > 0 are left to it.
     fn check_rates(&self, raw: &ScenarioFile, file: &str) -> Result<(), ConfigError> {
+        let Some(speed) = self.speed else {
+            return Ok(());
+        };
         let t = &raw.scenario;
         let rates = [
             (
@@ -345,15 +354,15 @@ impl RunOverrides {
             let hz = 1.0 / dt;
             // A relative margin, so that exactly the limit (1 / (1 / max)) passes.
             let too_fast = |hz: f64| hz > max * (1.0 + 1e-9);
-            if too_fast(hz * self.speed) {
+            if too_fast(hz * speed) {
                 let (key, what) = match given {
                     _ if !too_fast(hz) => (
                         "--speed",
                         format!(
                             "{} (the {} Hz of {key} run at {} Hz)",
-                            shown(self.speed),
+                            shown(speed),
                             shown(hz),
-                            shown(hz * self.speed)
+                            shown(hz * speed)
                         ),
                     ),
                     Some(given) => (flag, format!("{} Hz", shown(given))),

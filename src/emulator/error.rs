@@ -111,7 +111,7 @@ pub enum EmulatorError {
     },
     /// The run could not start: shared memory, permissions, a process or a seat that did
     /// not come up (`platoon run` exits 3).
-    #[error("could not start the run: {0}")]
+    #[error("could not start the run")]
     NotStarted(#[source] Box<EmulatorError>),
     /// The run was ended on purpose before it could finish (`--timeout` during start-up).
     #[error("{reason}")]

@@ -57,6 +57,8 @@ pub struct RunOptions {
     pub run_id: Option<String>,
     /// Followers whose controller is started from outside.
     pub external: Vec<usize>,
+    /// How long to wait for the `--external` seats to be ready (default 300 s).
+    pub seat_wait: Option<Duration>,
     /// Print progress.
     pub progress: bool,
     /// Wall-clock limit of the whole run (start-up included): the run is stopped when it
@@ -519,7 +521,7 @@ impl Supervisor<'_> {
         let limit_s = if self.opts.external.is_empty() {
             40
         } else {
-            300
+            self.opts.seat_wait.map_or(300, |w| w.as_secs().max(1))
         };
         let t_start = Instant::now();
         let mut last_note = t_start;
