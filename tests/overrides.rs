@@ -126,3 +126,53 @@ fn a_bad_set_exits_2_naming_the_key_before_writing() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `sim --compare`: `all` is every strategy; an unknown or repeated name, or `--strategy`
+/// beside it, exits 2 before any folder is made.
+#[test]
+fn compare_is_checked_before_anything_runs() {
+    let dir = std::env::temp_dir().join(format!("platoon-compare-{}", std::process::id()));
+    let base = repo("config/thesis_case1.toml");
+    let out = dir.join("all");
+    ok(&platoon(&[
+        "sim",
+        &base.to_string_lossy(),
+        "--compare",
+        "all",
+        "--duration",
+        "5",
+        "--out",
+        &out.to_string_lossy(),
+    ]));
+    for s in ["zero", "hold", "predict", "observer"] {
+        assert_eq!(json(&out.join(s).join("summary.json"))["strategy"], s);
+    }
+    assert!(out.join("compare.svg").exists());
+    let cases: [(&[&str], &str); 3] = [
+        (&["--compare", "zero,nope"], "unknown strategy `nope`"),
+        (
+            &["--compare", "zero,hold,zero"],
+            "--compare names zero twice",
+        ),
+        (
+            &["--compare", "zero", "--strategy", "hold"],
+            "--strategy and --compare exclude each other",
+        ),
+    ];
+    for (flags, expect) in cases {
+        let bad = dir.join("bad");
+        let mut args = vec!["sim", base.to_str().unwrap_or_default(), "--out"];
+        let bad_text = bad.to_string_lossy().to_string();
+        args.push(&bad_text);
+        args.extend_from_slice(flags);
+        let o = platoon(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{flags:?}: {err}");
+        assert!(
+            err.contains(expect),
+            "{flags:?}: expected `{expect}` in {err}"
+        );
+        assert!(!bad.exists(), "{flags:?} made {}", bad.display());
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -59,7 +59,7 @@ enum Command {
         /// Override `[controller] strategy`.
         #[arg(long)]
         strategy: Option<String>,
-        /// Run several strategies side by side, e.g. `zero,observer`.
+        /// Run several strategies side by side, e.g. `zero,observer`, or `all`.
         #[arg(long, value_delimiter = ',')]
         compare: Vec<String>,
     },
@@ -318,14 +318,18 @@ fn cmd_sim(
     // Every input is checked before `--out` is looked at.
     let file = scenario.display().to_string();
     let (mut raw, mut scn) = effective_scenario(scenario, &RunOverrides::with_set(set.clone()))?;
+    if strategy.is_some() && !compare.is_empty() {
+        return Err(UserError(
+            "--strategy and --compare exclude each other: --compare runs every strategy it names"
+                .into(),
+        )
+        .into());
+    }
     if let Some(s) = strategy {
         scn.strategy = parse_strategy(&s)?;
         raw.controller.strategy = Some(scn.strategy);
     }
-    let strategies = compare
-        .iter()
-        .map(|name| Ok((name, parse_strategy(name)?)))
-        .collect::<Result<Vec<_>>>()?;
+    let strategies = compare_list(&compare)?;
     // What makes each folder replayable: its effective scenario and where it came from.
     let provenance = Provenance::capture(Some(scenario))?;
     let origin = |strategy: Strategy| -> Result<RunOrigin> {
@@ -372,6 +376,26 @@ fn cmd_sim(
     }
     outln!("side-by-side figure: {}", out.join("compare.svg").display());
     Ok(())
+}
+
+/// The strategies of `--compare` with their folder names, in order: `all` is every strategy;
+/// an unknown or repeated name is refused before anything runs.
+fn compare_list(names: &[String]) -> Result<Vec<(String, Strategy)>> {
+    let mut out: Vec<(String, Strategy)> = Vec::new();
+    for name in names.iter().map(|n| n.trim()) {
+        let expanded = if name == "all" {
+            Strategy::ALL.to_vec()
+        } else {
+            vec![parse_strategy(name)?]
+        };
+        for s in expanded {
+            if out.iter().any(|(_, t)| *t == s) {
+                return Err(UserError(format!("--compare names {} twice", s.name())).into());
+            }
+            out.push((s.name().to_string(), s));
+        }
+    }
+    Ok(out)
 }
 
 /// A refused `--out` is the user's to fix (exit code 2).
