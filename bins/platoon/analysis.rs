@@ -18,17 +18,38 @@ use std::path::Path;
 
 use super::{parse_strategy, UserError};
 
+/// What `platoon synth` was asked to do.
+pub struct SynthRequest<'a> {
+    /// Scenario file.
+    pub scenario: &'a Path,
+    /// `--set`, `--seed`, `--duration`.
+    pub set: &'a Overrides,
+    /// Output folder.
+    pub out: &'a Path,
+    /// Bound on |K|.
+    pub gain_bound: Option<f64>,
+    /// Bound on |G|.
+    pub observer_gain_bound: Option<f64>,
+    /// Also write the scenario with the gains here.
+    pub write_scenario: Option<&'a Path>,
+    /// Co-design for DoS tolerance instead.
+    pub maximize_tolerance: bool,
+    /// Onset frequency of the co-design objective.
+    pub frequency: Option<f64>,
+}
+
 /// `platoon synth`.
-pub fn cmd_synth(
-    scenario: &Path,
-    out: &Path,
-    gain_bound: Option<f64>,
-    observer_gain_bound: Option<f64>,
-    write_scenario: Option<&Path>,
-    maximize_tolerance: bool,
-    frequency: Option<f64>,
-    set: &Overrides,
-) -> Result<()> {
+pub fn cmd_synth(req: &SynthRequest) -> Result<()> {
+    let &SynthRequest {
+        scenario,
+        set,
+        out,
+        gain_bound,
+        observer_gain_bound,
+        write_scenario,
+        maximize_tolerance,
+        frequency,
+    } = req;
     let file = scenario.display().to_string();
     let (mut raw, scn) = effective_scenario(scenario, &RunOverrides::with_set(set.clone()))?;
     let origin = origin_of(&raw, scenario)?;

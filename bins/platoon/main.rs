@@ -561,16 +561,16 @@ fn dispatch(command: Command) -> Result<()> {
             write_scenario,
             maximize_tolerance,
             frequency,
-        } => analysis::cmd_synth(
-            &scenario,
-            &out,
+        } => analysis::cmd_synth(&analysis::SynthRequest {
+            scenario: &scenario,
+            set: &set.overrides()?,
+            out: &out,
             gain_bound,
             observer_gain_bound,
-            write_scenario.as_deref(),
+            write_scenario: write_scenario.as_deref(),
             maximize_tolerance,
             frequency,
-            &set.overrides()?,
-        ),
+        }),
         Command::Analyze {
             scenario,
             set,

@@ -187,6 +187,16 @@ impl ProcessReport {
     }
 }
 
+/// The fault of a seat that sent `count` invalid `what` (commands, V2V packets) by `step`.
+pub fn invalid_packets_fault(seat: &str, count: u64, what: &str, step: u64, time: f64) -> Fault {
+    Fault {
+        process: seat.to_string(),
+        step,
+        time,
+        action: format!("{count} invalid {what} dropped"),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -206,15 +216,5 @@ mod tests {
         assert!((s.p50 - 500.0).abs() < 2.0, "{s:?}");
         assert!((s.max - 1000.0).abs() < 2.0, "{s:?}");
         assert!(LatencyRecorder::from_hex("zz").is_none());
-    }
-}
-
-/// The fault of a seat that sent `count` invalid `what` (commands, V2V packets) by `step`.
-pub fn invalid_packets_fault(seat: &str, count: u64, what: &str, step: u64, time: f64) -> Fault {
-    Fault {
-        process: seat.to_string(),
-        step,
-        time,
-        action: format!("{count} invalid {what} dropped"),
     }
 }
