@@ -4,19 +4,11 @@
 
 mod common;
 
-use common::{assert_same_lines, json, partial, platoon, repo, short_scenario, RunGuard};
+use common::{
+    assert_same_lines, json, launch_external_lockstep, ok, platoon, repo, short_scenario, RunGuard,
+};
 use std::process::Command;
 use std::time::{Duration, Instant};
-
-fn ok(out: &std::process::Output) {
-    assert!(
-        out.status.success(),
-        "exit {:?}\nstdout:\n{}\nstderr:\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
 
 #[test]
 fn lockstep_equals_offline_simulator_and_runs_separate_processes() {
@@ -174,29 +166,9 @@ fn external_controller_takes_a_seat() {
     let g = RunGuard::new("external");
     let scn = short_scenario(&g.out, "case2", 5.0);
     let out = g.out.join("ext");
-    let launcher = Command::new(env!("CARGO_BIN_EXE_platoon"))
-        .args([
-            "run",
-            &scn.to_string_lossy(),
-            "--lockstep",
-            "--external",
-            "2",
-            "--run-id",
-            &g.run_id,
-            "--out",
-            &out.to_string_lossy(),
-        ])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap_or_else(|e| panic!("{e}"));
     // The launcher writes the run's scenario (in its staging folder) before it waits for the
     // outside seat.
-    let run_dir = partial(&out, launcher.id()).join("processes");
-    let until = Instant::now() + Duration::from_secs(30);
-    while !run_dir.join("scenario.toml").exists() && Instant::now() < until {
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let (launcher, run_dir) = launch_external_lockstep(&g, &scn, &out, 2);
     let vehicle_bin = std::path::Path::new(env!("CARGO_BIN_EXE_platoon")).with_file_name("vehicle");
     let vehicle = Command::new(vehicle_bin)
         .args([

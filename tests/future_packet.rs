@@ -6,7 +6,9 @@
 
 mod common;
 
-use common::{assert_same_lines, json, partial, platoon, short_scenario, RunGuard};
+use common::{
+    assert_same_lines, json, launch_external_lockstep, ok, platoon, short_scenario, RunGuard,
+};
 use platoon_emu::core::Follower;
 use platoon_emu::emulator::shell::ProcessShell;
 use platoon_emu::emulator::{wire, ProcessArgs, Role};
@@ -14,8 +16,6 @@ use platoon_emu::ipc::{
     monotonic_ns, new_waitset, Command, ControlKind, Counterpart, Pollable, TimerFd, WakeTarget,
 };
 use std::path::Path;
-use std::process::{Command as Process, Output, Stdio};
-use std::time::{Duration, Instant};
 
 /// The beacon step at which the seat forges its packet.
 const FORGED_AT: u64 = 100;
@@ -102,38 +102,12 @@ fn seat(run_dir: &Path, run_id: &str) -> Result<u64, Box<dyn std::error::Error>>
     Ok(forged)
 }
 
-fn ok(o: &Output) {
-    assert!(
-        o.status.success(),
-        "exit {:?}\n{}",
-        o.status.code(),
-        String::from_utf8_lossy(&o.stderr)
-    );
-}
-
 #[test]
 fn a_packet_from_the_future_is_refused_and_later_genuine_ones_are_used() {
     let g = RunGuard::new("future");
     let scn = short_scenario(&g.out, "case1", 3.0);
     let out = g.out.join("run");
-    let launcher = Process::new(env!("CARGO_BIN_EXE_platoon"))
-        .args([
-            "run",
-            &scn.to_string_lossy(),
-            "--lockstep",
-            "--external",
-            "2",
-        ])
-        .args(["--run-id", &g.run_id, "--out", &out.to_string_lossy()])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap_or_else(|e| panic!("{e}"));
-    let run_dir = partial(&out, launcher.id()).join("processes");
-    let until = Instant::now() + Duration::from_secs(30);
-    while !run_dir.join("scenario.toml").exists() && Instant::now() < until {
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let (launcher, run_dir) = launch_external_lockstep(&g, &scn, &out, 2);
     let forged = seat(&run_dir, &g.run_id);
     let launched = launcher
         .wait_with_output()

@@ -4,16 +4,7 @@
 
 mod common;
 
-use common::{assert_same_lines, json, platoon, repo};
-
-fn ok(o: &std::process::Output) {
-    assert!(
-        o.status.success(),
-        "exit {:?}: {}",
-        o.status.code(),
-        String::from_utf8_lossy(&o.stderr)
-    );
-}
+use common::{assert_same_lines, json, ok, platoon, repo};
 
 #[test]
 fn set_equals_the_file_edited_by_hand() {

@@ -4,19 +4,8 @@
 
 mod common;
 
-use common::{json, platoon, repo};
+use common::{json, ok, platoon, repo};
 use std::path::{Path, PathBuf};
-use std::process::Output;
-
-fn ok(out: &Output) {
-    assert!(
-        out.status.success(),
-        "exit {:?}\nstdout:\n{}\nstderr:\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
 
 /// A fresh folder under the temp dir, removed when dropped.
 struct Dir(PathBuf);

@@ -123,3 +123,39 @@ pub fn assert_same_lines(a: &Path, b: &Path) {
         );
     }
 }
+
+/// Asserts a command succeeded, showing its output when it did not.
+pub fn ok(out: &Output) {
+    assert!(
+        out.status.success(),
+        "exit {:?}\nstdout:\n{}\nstderr:\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Starts `platoon run SCENARIO --lockstep --external SEAT` into `out` and waits (up to
+/// 30 s) until the launcher has written the run's scenario in its staging folder; returns
+/// the launcher and that `processes/` folder, where the outside seat is to be started.
+pub fn launch_external_lockstep(
+    g: &RunGuard,
+    scenario: &Path,
+    out: &Path,
+    seat: usize,
+) -> (std::process::Child, PathBuf) {
+    let launcher = Command::new(env!("CARGO_BIN_EXE_platoon"))
+        .args(["run", &scenario.to_string_lossy(), "--lockstep"])
+        .args(["--external", &seat.to_string()])
+        .args(["--run-id", &g.run_id, "--out", &out.to_string_lossy()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("cannot start platoon: {e}"));
+    let run_dir = partial(out, launcher.id()).join("processes");
+    let until = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    while !run_dir.join("scenario.toml").exists() && std::time::Instant::now() < until {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    (launcher, run_dir)
+}
