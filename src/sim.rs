@@ -2,7 +2,7 @@
 //! delivery routine and DoS gate, the same ones the gate process applies.
 
 use crate::core::step::{DosGate, Platoon};
-use crate::core::{Divergence, RunMetrics, Scenario, Trajectory};
+use crate::core::{Controller, Divergence, RunMetrics, Scenario, Trajectory};
 use nalgebra::Vector3;
 use thiserror::Error;
 
@@ -32,7 +32,24 @@ pub struct SimRun {
 
 /// Runs the scenario from t = 0 to its duration (steps 0..=K).
 pub fn simulate(scn: &Scenario) -> Result<SimRun, SimError> {
-    let trajectory = simulate_trajectory(scn)?;
+    simulate_platoon(scn, Platoon::new(scn))
+}
+
+/// Runs the scenario with follower i's controller `controller(i)` instead of the built-in
+/// one (a user's own law; [`crate::core::Follower`] for the others): the same loop, gate and
+/// plant as [`simulate`].
+pub fn simulate_controllers<C: Controller>(
+    scn: &Scenario,
+    controller: impl FnMut(usize) -> C,
+) -> Result<SimRun, SimError> {
+    simulate_platoon(scn, Platoon::with_controllers(scn, controller))
+}
+
+fn simulate_platoon<C: Controller>(
+    scn: &Scenario,
+    platoon: Platoon<C>,
+) -> Result<SimRun, SimError> {
+    let trajectory = record_platoon(scn, platoon)?;
     let metrics = RunMetrics::from_trajectory(&trajectory, scn.gap, scn.vehicle_length);
     Ok(SimRun {
         trajectory,
@@ -42,11 +59,18 @@ pub fn simulate(scn: &Scenario) -> Result<SimRun, SimError> {
 
 /// Runs the scenario and returns only the recorded rows.
 pub fn simulate_trajectory(scn: &Scenario) -> Result<Trajectory, SimError> {
+    record_platoon(scn, Platoon::new(scn))
+}
+
+fn record_platoon<C: Controller>(
+    scn: &Scenario,
+    platoon: Platoon<C>,
+) -> Result<Trajectory, SimError> {
     let n = scn.followers();
     let mut traj = Trajectory::new(n);
     traj.rows.reserve((scn.timing.steps as usize + 1) * n);
     traj.leader.reserve(scn.timing.steps as usize + 1);
-    simulate_with(scn, |v| {
+    run_platoon(scn, platoon, |v| {
         traj.record(
             v.k,
             v.t,
@@ -83,9 +107,17 @@ pub struct StepView<'a> {
 
 /// Runs the scenario, handing every control step to `on_step` instead of storing it (the
 /// campaign runner computes its figures on the fly, without a trajectory in memory).
-pub fn simulate_with(scn: &Scenario, mut on_step: impl FnMut(&StepView)) -> Result<(), SimError> {
+pub fn simulate_with(scn: &Scenario, on_step: impl FnMut(&StepView)) -> Result<(), SimError> {
+    run_platoon(scn, Platoon::new(scn), on_step)
+}
+
+/// The loop of every offline run: control step, observer, delivery, integration.
+fn run_platoon<C: Controller>(
+    scn: &Scenario,
+    mut platoon: Platoon<C>,
+    mut on_step: impl FnMut(&StepView),
+) -> Result<(), SimError> {
     let timing = scn.timing;
-    let mut platoon = Platoon::new(scn);
     let mut gate = DosGate::new(scn);
     for k in 0..=timing.steps {
         platoon.control_step(k, timing.is_beacon(k));

@@ -4,6 +4,7 @@
 //! functions.
 
 pub mod attack;
+pub mod controller;
 pub mod divergence;
 pub mod estimation;
 pub mod follower;
@@ -20,6 +21,7 @@ pub use attack::{
     gate_forwards, AttackStats, DosSchedule, DosTargets, DosWindow, PacketLoss, PeriodicSpec,
     RandomSpec, WindowOrigin,
 };
+pub use controller::Controller;
 pub use divergence::Divergence;
 pub use estimation::V2vMessage;
 pub use follower::{Follower, FollowerOutput, SensorReading};

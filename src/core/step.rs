@@ -8,6 +8,7 @@
 //! network model (per-link state, packets delivered later than the next step) is a new `Gate`.
 
 use super::attack::{gate_forwards, DosSchedule};
+use super::controller::Controller;
 use super::estimation::V2vMessage;
 use super::follower::{Follower, SensorReading};
 use super::plant::Plant;
@@ -165,7 +166,7 @@ impl Network {
         &self,
         gate: &mut impl Gate,
         packets: &[V2vMessage],
-        followers: &mut [Follower],
+        followers: &mut [impl Controller],
     ) {
         for msg in packets {
             let delivered = self.fan_out(gate, msg.sender, msg.step, |link, passes| {
@@ -180,13 +181,14 @@ impl Network {
 }
 
 /// The platoon between two control steps: true states, controllers, the packets of the last
-/// beacon step not yet delivered, and what the followers produced at the last step.
+/// beacon step not yet delivered, and what the followers produced at the last step. The
+/// controllers are the built-in [`Follower`] unless a user's own law is given.
 #[derive(Debug, Clone)]
-pub struct Platoon {
+pub struct Platoon<C = Follower> {
     /// True states of the leader and the followers.
     pub plant: Plant,
     /// Controllers of followers 1..N.
-    pub followers: Vec<Follower>,
+    pub followers: Vec<C>,
     /// Packets sent at the last beacon step (followers, then the leader), not yet delivered.
     pub in_flight: Vec<V2vMessage>,
     /// Commands `u_i(k)` of the last control step (index i-1).
@@ -202,8 +204,15 @@ pub struct Platoon {
 }
 
 impl Platoon {
-    /// The scenario at t = 0, nothing in flight.
+    /// The scenario at t = 0 with the built-in controllers, nothing in flight.
     pub fn new(scn: &Scenario) -> Self {
+        Self::with_controllers(scn, |id| Follower::new(scn, id))
+    }
+}
+
+impl<C: Controller> Platoon<C> {
+    /// The scenario at t = 0 with follower i's controller `controller(i)`, nothing in flight.
+    pub fn with_controllers(scn: &Scenario, controller: impl FnMut(usize) -> C) -> Self {
         let n = scn.followers();
         let no_reading = SensorReading {
             y: Vector3::zeros(),
@@ -211,7 +220,7 @@ impl Platoon {
         };
         Self {
             plant: Plant::new(scn),
-            followers: (1..=n).map(|i| Follower::new(scn, i)).collect(),
+            followers: (1..=n).map(controller).collect(),
             in_flight: Vec::with_capacity(n + 1),
             u: vec![0.0; n],
             degraded: vec![false; n],

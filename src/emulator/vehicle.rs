@@ -1,22 +1,35 @@
-//! The vehicle-controller process: one follower's `core::Follower` behind iceoryx2 ports.
+//! The vehicle-controller process: one follower's controller (the built-in `core::Follower`,
+//! or any [`Controller`] a user brings) behind iceoryx2 ports.
 
 use super::error::EmulatorError;
 use super::report::{LatencyRecorder, ProcessReport};
 use super::shell::{ProcessShell, Role};
 use super::{wire, ProcessArgs};
-use crate::core::Follower;
+use crate::core::{Controller, Follower, Scenario};
 use crate::ipc::{
     monotonic_ns, new_waitset, Command, Control, ControlKind, Counterpart, IpcError, Pollable,
     Receiver, RunNode, Sender, SensorSample, TimerFd, V2vPacket, WakeNotifier, WakeTarget,
 };
 use crate::output::LatencyPath;
 
-/// Runs follower `id` until the launcher says stop.
+/// Runs follower `id` with the built-in controller until the launcher says stop.
 pub fn run(args: &ProcessArgs, id: usize) -> Result<(), EmulatorError> {
+    run_seat(args, id, |scn| Follower::new(scn, id))
+}
+
+/// Runs follower `id` with the controller `law(scenario)` (built from the run's own
+/// scenario) until the launcher says stop: the same ports, handshake, timing, liveness and
+/// report as the built-in vehicle process. This is the seat API for a controller in Rust.
+pub fn run_seat<C: Controller>(
+    args: &ProcessArgs,
+    id: usize,
+    law: impl FnOnce(&Scenario) -> C,
+) -> Result<(), EmulatorError> {
     let shell = ProcessShell::open(args, Role::Vehicle(id))?;
     let ports = VehiclePorts::open(&shell.node, id as u32)?;
     let report = shell.handshake(args, &ports.counterparts())?;
-    let mut vehicle = Controller::new(&shell, args, id, report);
+    let law = law(&shell.scn);
+    let mut vehicle = Seat::new(&shell, args, id, law, report);
     let timer = TimerFd::new()?;
     let waitset = new_waitset()?;
     let pollables: [&dyn Pollable; 2] = [&ports.sensor, &ports.v2v_in];
@@ -71,11 +84,11 @@ impl VehiclePorts {
 }
 
 /// One follower's controller and its accounts.
-struct Controller<'a> {
+struct Seat<'a, C> {
     args: &'a ProcessArgs,
     shell: &'a ProcessShell,
     id: usize,
-    follower: Follower,
+    law: C,
     report: ProcessReport,
     notify: bool,
     v2v_pickup: LatencyRecorder,
@@ -91,18 +104,19 @@ struct Controller<'a> {
     alloc_baseline: Option<(u64, u64)>,
 }
 
-impl<'a> Controller<'a> {
+impl<'a, C: Controller> Seat<'a, C> {
     fn new(
         shell: &'a ProcessShell,
         args: &'a ProcessArgs,
         id: usize,
+        law: C,
         report: ProcessReport,
     ) -> Self {
         Self {
             args,
             shell,
             id,
-            follower: Follower::new(&shell.scn, id),
+            law,
             report,
             notify: args.wait_mode().notifies(),
             v2v_pickup: LatencyRecorder::new(),
@@ -165,7 +179,7 @@ impl<'a> Controller<'a> {
         }
         let reading = wire::from_sample(&sample);
         self.last_step = Some(sample.step);
-        let out = self.follower.step(sample.step, &reading);
+        let out = self.law.step(sample.step, &reading);
         let sent = monotonic_ns();
         ports.command.send(Command {
             vehicle: self.id as u32,
@@ -209,7 +223,7 @@ impl<'a> Controller<'a> {
             match wire::from_packet(&p, n) {
                 Some(msg) => {
                     self.v2v_pickup.record_ns(now.saturating_sub(p.sent_ns));
-                    if !self.follower.receive(msg) {
+                    if !self.law.receive(msg) {
                         self.unknown += 1;
                     }
                 }
