@@ -267,6 +267,21 @@ fn reference_python_seat_in_lockstep_equals_the_simulator() {
         .unwrap_or_else(|| panic!("no vehicle-2 report: {emu}"));
     assert_eq!(report["counters"]["steps"], 2001, "{report}");
     assert_eq!(report["counters"]["invalid_packets"], 0, "{report}");
+    // The seat's own latency, labelled as outside, beside the five built-in vehicles'.
+    let latency = &summary["latency"];
+    assert_eq!(
+        latency["outside_vehicle_compute"]["samples"], 2001,
+        "{latency}"
+    );
+    assert_eq!(
+        latency["outside_vehicle_wakeup"]["samples"], 2001,
+        "{latency}"
+    );
+    assert_eq!(latency["vehicle_compute"]["samples"], 5 * 2001, "{latency}");
+    assert!(
+        latency["outside_v2v_pickup"]["samples"].as_u64() > Some(0),
+        "{latency}"
+    );
     assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
 }
 
@@ -310,8 +325,10 @@ fn a_killed_python_seat_gets_the_brake_fail_safe() {
 }
 
 #[test]
-fn a_stopped_python_seat_is_lost_in_lockstep() {
-    let Some(python) = seat_python("a_stopped_python_seat_is_lost_in_lockstep") else {
+fn a_stopped_python_seat_ends_the_lockstep_run_naming_seat_and_step() {
+    let Some(python) =
+        seat_python("a_stopped_python_seat_ends_the_lockstep_run_naming_seat_and_step")
+    else {
         return;
     };
     let _serial = serial();
@@ -341,15 +358,34 @@ fn a_stopped_python_seat_is_lost_in_lockstep() {
         "lost after {after} s, before peer_timeout"
     );
     assert!(after <= timeout + 3.0, "lost only after {after} s");
-    let code = exit_within(&mut launcher, Duration::from_secs(60), "the launcher");
+    let code = exit_within(&mut launcher, Duration::from_secs(10), "the launcher");
+    let ended = stopped.elapsed().as_secs_f64();
     assert_eq!(code, Some(1));
-    // Let go on, the seat reads its Lost (or finds the launcher gone) and stops by itself.
+    assert!(
+        ended <= timeout + 5.0,
+        "the run ended {ended} s after the stop"
+    );
+    // Let go on, the seat finds the launcher gone (or reads its Stop) and stops by itself.
     signal(&seat.0, libc::SIGCONT);
     let seat_code = exit_within(&mut seat, Duration::from_secs(10), "the resumed seat");
-    assert_eq!(seat_code, Some(1), "seat log:\n{}", seat_log(&g));
-    let summary = json(&out(&g).join("summary.json"));
-    assert_eq!(fault(&summary, "vehicle-2")["action"], "brake");
-    assert_eq!(summary["collision"], false, "{summary}");
+    assert!(
+        matches!(seat_code, Some(0 | 1)),
+        "seat log:\n{}",
+        seat_log(&g)
+    );
+    // An ended run is not committed: its outputs stay in the staging folder.
+    assert!(!out(&g).exists());
+    let summary = json(&partial(&out(&g), launcher.0.id()).join("summary.json"));
+    let f = fault(&summary, "vehicle-2");
+    assert_eq!(f["action"], "lockstep run stopped", "{f}");
+    let step = f["step"].as_u64().unwrap_or(0);
+    assert!(step >= 99, "{f}");
+    let why = summary["emulator"]["ended_early"].as_str().unwrap_or("");
+    assert!(
+        why.contains("vehicle-2") && why.contains(&format!("step {step}")),
+        "{why}"
+    );
+    assert_eq!(summary["emulator"]["complete"], false);
     assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
 }
 
@@ -399,4 +435,49 @@ fn a_paused_python_seat_catches_up_with_the_newest_sample() {
         "{summary}"
     );
     assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
+}
+
+/// The seat library's histograms are the built-in ones: the same samples give the same V2
+/// encoding byte for byte, so the launcher merges an outside seat's latency exactly.
+#[test]
+fn python_latency_histograms_encode_like_the_built_in_ones() {
+    let Some(python) = seat_python("python_latency_histograms_encode_like_the_built_in_ones")
+    else {
+        return;
+    };
+    // Both sides of bucket edges, a repeat, the clamps at 1 ns and 60 s.
+    let samples: [u64; 11] = [
+        0,
+        1,
+        1500,
+        2047,
+        2048,
+        4097,
+        123_456,
+        123_456,
+        9_999_999,
+        60_000_000_000,
+        70_000_000_000,
+    ];
+    let list = samples.map(|s| s.to_string()).join(",");
+    let script = format!(
+        "from platoon_seat.latency import LatencyHistogram\n\
+         h = LatencyHistogram()\n\
+         for v in [{list}]: h.record_ns(v)\n\
+         print(h.to_hex())\n"
+    );
+    let out = Command::new(&python)
+        .args(["-c", &script])
+        .env("PYTHONPATH", python_path())
+        .output()
+        .unwrap_or_else(|e| panic!("{}: {e}", python.display()));
+    assert!(out.status.success(), "{out:?}");
+    let mut built_in = platoon_emu::emulator::report::LatencyRecorder::new();
+    for s in samples {
+        built_in.record_ns(s);
+    }
+    assert_eq!(
+        String::from_utf8_lossy(&out.stdout).trim(),
+        built_in.to_hex()
+    );
 }

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from types import FrameType
 from typing import Any, Optional, Protocol
 
+from .latency import LatencyHistogram
 from .packets import Command, Control, SensorSample, V2vPacket
 from .ports import SeatPortError, SeatPorts, monotonic_ns
 from .seatfile import SeatFile, process_exists
@@ -141,6 +142,13 @@ class _Seat:
             "future_packets": 0,
         }
         self.notes = [f"python seat (platoon_seat {VERSION})"]
+        # The built-in vehicle's paths, measured the same way (the launcher labels them
+        # as an outside seat's).
+        self.latency = {
+            "v2v_pickup": LatencyHistogram(),
+            "vehicle_compute": LatencyHistogram(),
+            "vehicle_wakeup": LatencyHistogram(),
+        }
 
     # --- talking to the launcher -------------------------------------------------------
 
@@ -225,6 +233,7 @@ class _Seat:
             elif p.sender not in self.neighbours:
                 self.counters["unknown_senders"] += 1
             else:
+                self.latency["v2v_pickup"].record_ns(monotonic_ns() - p.sent_ns)
                 self.pending.append(
                     Packet(p.sender, p.step, (p.state[0], p.state[1], p.state[2]), p.u, p.sent_ns)
                 )
@@ -244,6 +253,8 @@ class _Seat:
         self.take_packets(current)
         if newest is None:
             return
+        woke = monotonic_ns()
+        self.latency["vehicle_wakeup"].record_ns(woke - newest.sent_ns)
         if newest.vehicle != self.seat.follower or (
             self.last_step is not None and newest.step <= self.last_step
         ):
@@ -284,6 +295,7 @@ class _Seat:
             self.ports.v2v_out.send(pkt)
             if self.notify:
                 self.ports.wake_gate.notify()
+        self.latency["vehicle_compute"].record_ns(monotonic_ns() - woke)
 
     def loop(self, controller: Controller) -> Ending:
         """From Start until Stop, a Lost naming this seat, a signal or the launcher's end."""
@@ -301,12 +313,12 @@ class _Seat:
     # --- the end -----------------------------------------------------------------------
 
     def write_report(self) -> None:
-        """`vehicle-I.json` in the launcher's `ProcessReport` format (no histograms),
-        written whole (renamed into place); skipped when the run folder is gone."""
+        """`vehicle-I.json` in the launcher's `ProcessReport` format, written whole
+        (renamed into place); skipped when the run folder is gone."""
         report = {
             "process": self.seat.node_name,
             "pid": os.getpid(),
-            "histograms": {},
+            "histograms": {p: h.to_hex() for p, h in self.latency.items() if h.samples},
             "counters": dict(self.counters),
             "notes": list(self.notes),
             "cpu_us": time.process_time_ns() // 1000,

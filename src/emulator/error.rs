@@ -95,6 +95,12 @@ pub enum EmulatorError {
         /// The last lines of its log.
         log_tail: String,
     },
+    /// An outside seat attached to the run and left again before it said `Ready`.
+    #[error("{seat} (external) left before it was ready: its control_up publisher is gone")]
+    SeatLeft {
+        /// The seat, e.g. `vehicle-2`.
+        seat: String,
+    },
     /// Not every process became ready in time.
     #[error(
         "start-up handshake timed out after {limit_s} s: {ready} of {expected} processes ready (missing: {missing})"

@@ -407,6 +407,7 @@ fn run_with_prefix(
         let mut run = Supervisor {
             opts,
             scn,
+            prefix,
             ports: &ports,
             procs: &mut procs,
             limits,
@@ -423,7 +424,8 @@ fn run_with_prefix(
             interrupted: seen.interrupted,
             ended_early: seen.ended_early,
             lockstep: opts.lockstep,
-            plant_lost: seen.plant_lost,
+            run_stopping: seen.run_stopping,
+            external: opts.external.clone(),
         };
         collect(scn, run_dir, run_id, &procs, ending)
     })();
@@ -480,10 +482,13 @@ fn start_processes(
         // Written before the message: a controller may start as soon as it reads it.
         let seat = super::seat::SeatFile::for_seat(args, i)?.write(&args.run_dir)?;
         eprintln!(
-            "waiting for the external controller of follower {i} (seat file {}); start it with:\n  {} {}",
+            "waiting for the external controller of follower {i} (seat file {}); start it with:\n  {} {}\n\
+             or a seat of your own: a Python seat with --seat {}, a Rust run_seat binary with \
+             the arguments above (docs/seat-protocol.md)",
             seat.display(),
             exe_dir.join(Role::Vehicle(i).binary()).display(),
-            role_args(Role::Vehicle(i)).join(" ")
+            role_args(Role::Vehicle(i)).join(" "),
+            seat.display()
         );
     }
     Ok(())
@@ -500,6 +505,7 @@ fn seats(n: usize) -> impl Iterator<Item = Role> {
 struct Supervisor<'a> {
     opts: &'a RunOptions,
     scn: &'a Scenario,
+    prefix: &'a RunPrefix,
     ports: &'a LauncherPorts,
     procs: &'a mut Vec<Spawned>,
     limits: Limits,
@@ -510,7 +516,8 @@ struct Supervisor<'a> {
 struct Supervision {
     interrupted: bool,
     ended_early: Option<String>,
-    plant_lost: Option<Fault>,
+    /// Losses that ended the run (the plant's; any seat's in lockstep).
+    run_stopping: Vec<Fault>,
 }
 
 impl Supervisor<'_> {
@@ -525,6 +532,7 @@ impl Supervisor<'_> {
         };
         let t_start = Instant::now();
         let mut last_note = t_start;
+        let mut outside = OutsideSeats::default();
         while ready.len() < expected {
             waiter.set_deadline(monotonic_ns() + 100_000_000)?;
             if waiter.wait()?.terminate {
@@ -536,6 +544,7 @@ impl Supervisor<'_> {
                 }
             })?;
             check_children(self.procs, run_dir)?;
+            outside.check(self, &ready)?;
             if let Some(reason) = self.limits.timed_out(self.opts) {
                 return Err(EmulatorError::EndedEarly {
                     reason: format!("{reason}, during start-up"),
@@ -615,50 +624,32 @@ impl Supervisor<'_> {
             if plant_done {
                 break;
             }
-            let mut newly_lost: Vec<(Role, String)> = reap(self.procs, &mut lost)
+            // Each loss with the step it is known at: the unanswered step itself, else the
+            // plant's last heartbeat.
+            let near = progress.last_step;
+            let mut newly_lost: Vec<(Role, u64, String)> = reap(self.procs, &mut lost)
                 .into_iter()
-                .map(|(role, status)| (role, format!("exited during the run ({status})")))
+                .map(|(role, status)| (role, near, format!("exited during the run ({status})")))
                 .collect();
             let timeout_s = self.limits.silence_ns as f64 / 1e9;
             for (process, step) in unanswered {
                 let seat = seats(scn.followers()).find(|r| r.process_id() == process);
                 if let Some(role) = seat.filter(|r| *r != Role::Plant && lost.insert(*r)) {
                     let why = format!("did not answer step {step} within {timeout_s} s");
-                    newly_lost.push((role, why));
+                    newly_lost.push((role, step, why));
                 }
             }
-            let silence_s = self.limits.silence_ns as f64 / 1e9;
             for (role, at) in &heard {
                 if !lost.contains(role) && now.saturating_sub(*at) > self.limits.silence_ns {
                     lost.insert(*role);
-                    let why = format!("sent nothing for {silence_s} s (peer_timeout)");
-                    newly_lost.push((*role, why));
+                    let why = format!("sent nothing for {timeout_s} s (peer_timeout)");
+                    newly_lost.push((*role, near, why));
                 }
             }
-            for (role, why) in newly_lost {
-                let step = progress.last_step;
-                let time = scn.timing.time_of(step);
-                eprintln!(
-                    "{}{} lost near step {step} (t = {time:.2} s): {why}",
-                    progress.fresh_line(),
-                    role.name()
-                );
-                match role {
-                    Role::Plant => {
-                        seen.plant_lost = Some(Fault {
-                            process: role.name(),
-                            step,
-                            time,
-                            action: "run stopped".into(),
-                        });
-                        seen.ended_early = Some(format!("the plant was lost: {why}"));
-                    }
-                    peer => self
-                        .ports
-                        .tell_all(ControlKind::Lost, peer.process_id(), step)?,
-                }
+            for (role, step, why) in newly_lost {
+                self.on_loss(&mut seen, &progress, role, step, &why)?;
             }
-            if seen.plant_lost.is_some() {
+            if !seen.run_stopping.is_empty() {
                 break;
             }
             if let Some(reason) = self.limits.timed_out(self.opts) {
@@ -670,6 +661,85 @@ impl Supervisor<'_> {
         // The plant's last heartbeat came just before its `Done`, on the same channel.
         progress.finish();
         Ok(seen)
+    }
+
+    /// A seat is lost at `step`: the plant's loss ends the run; so does any seat's in
+    /// lockstep, whose promise (the run `platoon sim` computes) no longer holds without it,
+    /// at a step that depends on the wall clock. In real time every process is told, and
+    /// the plant applies the fail-safe.
+    fn on_loss(
+        &self,
+        seen: &mut Supervision,
+        progress: &Progress,
+        role: Role,
+        step: u64,
+        why: &str,
+    ) -> Result<(), EmulatorError> {
+        let time = self.scn.timing.time_of(step);
+        let name = role.name();
+        eprintln!(
+            "{}{name} lost near step {step} (t = {time:.2} s): {why}",
+            progress.fresh_line()
+        );
+        if role != Role::Plant && !self.opts.lockstep {
+            return Ok(self
+                .ports
+                .tell_all(ControlKind::Lost, role.process_id(), step)?);
+        }
+        let action = if role == Role::Plant {
+            "run stopped"
+        } else {
+            "lockstep run stopped"
+        };
+        seen.run_stopping.push(Fault {
+            process: name.clone(),
+            step,
+            time,
+            action: action.into(),
+        });
+        if seen.ended_early.is_none() {
+            seen.ended_early = Some(if role == Role::Plant {
+                format!("the plant was lost: {why}")
+            } else {
+                format!("{name} was lost at step {step} (lockstep stops): {why}")
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The outside seats during start-up: one that has attached (its `control_up` publisher
+/// appeared) and left again before `Ready` will not come back, so the wait ends there
+/// instead of at `--seat-wait`.
+#[derive(Default)]
+struct OutsideSeats {
+    attached: BTreeSet<Role>,
+    last_check: Option<Instant>,
+}
+
+impl OutsideSeats {
+    fn check(&mut self, run: &Supervisor, ready: &BTreeSet<Role>) -> Result<(), EmulatorError> {
+        let due = self
+            .last_check
+            .is_none_or(|t| t.elapsed() > Duration::from_millis(500));
+        if run.opts.external.is_empty() || !due {
+            return Ok(());
+        }
+        self.last_check = Some(Instant::now());
+        // A killed seat's ports stay listed until its dead node is cleaned up.
+        let _ = cleanup_dead_nodes(run.prefix);
+        let waiting = run.ports.ctrl_up.iter().filter(|(role, _)| {
+            matches!(role, Role::Vehicle(i) if run.opts.external.contains(i))
+                && !ready.contains(role)
+        });
+        for (role, rx) in waiting {
+            if rx.publishers() > 0 {
+                self.attached.insert(*role);
+            } else if self.attached.contains(role) {
+                return Err(EmulatorError::SeatLeft { seat: role.name() });
+            }
+        }
+        Ok(())
     }
 }
 
@@ -794,7 +864,9 @@ struct Ending {
     interrupted: bool,
     ended_early: Option<String>,
     lockstep: bool,
-    plant_lost: Option<Fault>,
+    run_stopping: Vec<Fault>,
+    /// Followers whose controller came from outside (their latency is labelled so).
+    external: Vec<usize>,
 }
 
 /// Reads every report and the plant's stream and builds the run's summary; a diverged
@@ -818,7 +890,7 @@ fn collect(
     for r in reports.iter().filter(|r| r.process != plant.process) {
         faults.extend(r.faults.iter().cloned());
     }
-    faults.extend(end.plant_lost.clone());
+    faults.extend(end.run_stopping.iter().cloned());
     let stream = run_dir.join(STREAM_FILE);
     let trajectory = read_stream(&stream, scn.followers(), scn.gap)
         .map_err(|e| EmulatorError::io("reading", &stream, e))?;
@@ -843,7 +915,7 @@ fn collect(
     emulator.faults = faults.clone();
     summary.emulator = Some(emulator);
     summary.deadline_misses = Some(plant.counters.get("deadline_misses").copied().unwrap_or(0));
-    summary.latency = Some(merge_latency(&reports));
+    summary.latency = Some(merge_latency(&reports, &end.external));
     let latency_table = latency_table(&summary);
     Ok(EmulatorRun {
         scenario: scn.clone(),
@@ -882,13 +954,20 @@ fn divergence(plant: &ProcessReport, scn: &Scenario) -> Option<Divergence> {
     })
 }
 
-/// Every path's histograms merged over the processes that measured it.
-fn merge_latency(reports: &[ProcessReport]) -> BTreeMap<LatencyPath, LatencyStats> {
+/// Every path's histograms merged over the processes that measured it; an outside seat's
+/// vehicle paths under their own names ([`LatencyPath::outside`]).
+fn merge_latency(
+    reports: &[ProcessReport],
+    external: &[usize],
+) -> BTreeMap<LatencyPath, LatencyStats> {
+    let outside: BTreeSet<String> = external.iter().map(|&i| Role::Vehicle(i).name()).collect();
     let mut merged: BTreeMap<LatencyPath, LatencyRecorder> = BTreeMap::new();
     for r in reports {
+        let is_outside = outside.contains(&r.process);
         for (path, hex) in &r.histograms {
             if let Some(h) = LatencyRecorder::from_hex(hex) {
-                merged.entry(*path).or_default().merge(&h);
+                let path = if is_outside { path.outside() } else { *path };
+                merged.entry(path).or_default().merge(&h);
             }
         }
     }

@@ -16,6 +16,12 @@ pub enum LatencyPath {
     ControlLoop,
     /// Gate: packet received -> forwarded to every receiver.
     GateForwarding,
+    /// An outside seat (`--external`): packet sent by its sender -> picked up by the seat.
+    OutsideV2vPickup,
+    /// An outside seat: sample picked up -> command and packet sent.
+    OutsideVehicleCompute,
+    /// An outside seat: sample published -> seat awake with it.
+    OutsideVehicleWakeup,
     /// Plant: lateness of each plant tick after its absolute deadline.
     PlantTickLateness,
     /// Gate: packet sent by its sender -> in every receiver's channel.
@@ -30,9 +36,12 @@ pub enum LatencyPath {
 
 impl LatencyPath {
     /// Every path, in name order.
-    pub const ALL: [LatencyPath; 7] = [
+    pub const ALL: [LatencyPath; 10] = [
         LatencyPath::ControlLoop,
         LatencyPath::GateForwarding,
+        LatencyPath::OutsideV2vPickup,
+        LatencyPath::OutsideVehicleCompute,
+        LatencyPath::OutsideVehicleWakeup,
         LatencyPath::PlantTickLateness,
         LatencyPath::V2v,
         LatencyPath::V2vPickup,
@@ -50,6 +59,20 @@ impl LatencyPath {
             LatencyPath::V2vPickup => "v2v_pickup",
             LatencyPath::VehicleCompute => "vehicle_compute",
             LatencyPath::VehicleWakeup => "vehicle_wakeup",
+            LatencyPath::OutsideV2vPickup => "outside_v2v_pickup",
+            LatencyPath::OutsideVehicleCompute => "outside_vehicle_compute",
+            LatencyPath::OutsideVehicleWakeup => "outside_vehicle_wakeup",
+        }
+    }
+
+    /// The path as measured by an outside seat: a vehicle's paths get their own rows, so an
+    /// outside controller's latency is not mixed with the built-in ones'.
+    pub fn outside(self) -> Self {
+        match self {
+            LatencyPath::V2vPickup => LatencyPath::OutsideV2vPickup,
+            LatencyPath::VehicleCompute => LatencyPath::OutsideVehicleCompute,
+            LatencyPath::VehicleWakeup => LatencyPath::OutsideVehicleWakeup,
+            other => other,
         }
     }
 }
