@@ -72,18 +72,18 @@ fn lockstep_equals_offline_simulator_and_runs_separate_processes() {
         unique.dedup();
         assert_eq!(unique.len(), 8, "{pids:?}");
         assert!(!pids.contains(&(std::process::id() as u64)));
-        // The counting allocator in each process: our steady-state loops allocate nothing
-        // (iceoryx2's own allocations inside its calls are counted apart).
+        // The counting allocator in each process: our steady-state loops allocate nothing,
+        // and nothing, iceoryx2's calls included, reaches the system allocator (iceoryx2's
+        // one block per loan is a recycled one).
         for p in summary["emulator"]["processes"]
             .as_array()
             .into_iter()
             .flatten()
         {
-            assert_eq!(
-                p["counters"]["steady_state_allocations"], 0,
-                "{}",
-                p["process"]
-            );
+            let c = &p["counters"];
+            assert_eq!(c["steady_state_allocations"], 0, "{}", p["process"]);
+            assert_eq!(c["steady_state_system_allocations"], 0, "{}", p["process"]);
+            assert!(c["steady_state_iceoryx2_allocations"].is_u64(), "{p}");
         }
         for path in ["control_loop", "v2v", "gate_forwarding", "vehicle_wakeup"] {
             assert!(

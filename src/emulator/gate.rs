@@ -120,7 +120,7 @@ struct Forwarder<'a> {
     forward_time: LatencyRecorder,
     v2v_latency: LatencyRecorder,
     handled: u64,
-    alloc_baseline: Option<(u64, u64)>,
+    alloc_baseline: Option<crate::ipc::alloc::AllocationCount>,
 }
 
 impl<'a> Forwarder<'a> {

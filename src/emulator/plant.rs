@@ -136,7 +136,7 @@ struct PlantLoop<'a> {
     gate_done: Option<u64>,
     notify: bool,
     /// Steady state starts once every buffer has been touched a few times.
-    alloc_baseline: Option<(u64, u64)>,
+    alloc_baseline: Option<crate::ipc::alloc::AllocationCount>,
     /// The last control step reached.
     reached: u64,
     /// The first steps with a miss, kept without allocating.

@@ -149,15 +149,22 @@ impl ProcessReport {
         self.histograms.insert(path, rec.to_hex());
     }
 
-    /// Records the allocations made since `baseline` (from `ipc::alloc::allocations`), split
-    /// into the process's own and those inside iceoryx2 calls.
-    pub fn add_allocations(&mut self, baseline: Option<(u64, u64)>) {
-        if let Some((own0, ipc0)) = baseline {
-            let (own, ipc) = crate::ipc::alloc::allocations();
-            self.counters
-                .insert("steady_state_allocations".into(), own - own0);
-            self.counters
-                .insert("steady_state_iceoryx2_allocations".into(), ipc - ipc0);
+    /// Records the allocations made since `baseline` (from `ipc::alloc::allocations`): the
+    /// process's own requests, those inside iceoryx2 calls, and how many of all reached the
+    /// system allocator.
+    pub fn add_allocations(&mut self, baseline: Option<crate::ipc::alloc::AllocationCount>) {
+        if let Some(then) = baseline {
+            let now = crate::ipc::alloc::allocations();
+            let c = &mut self.counters;
+            c.insert("steady_state_allocations".into(), now.own - then.own);
+            c.insert(
+                "steady_state_iceoryx2_allocations".into(),
+                now.iceoryx2 - then.iceoryx2,
+            );
+            c.insert(
+                "steady_state_system_allocations".into(),
+                now.system - then.system,
+            );
         }
     }
 

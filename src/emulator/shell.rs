@@ -10,10 +10,9 @@ use crate::config::EmulatorSettings;
 use crate::core::Scenario;
 use crate::ipc::{
     monotonic_ns, own_cpu_us, Control, ControlKind, Counterpart, IpcError, Pollable, Receiver,
-    RunNode, Sender, Svc, TimerFd, Waiter, Wake, WakeListener, WakeNotifier, WakeTarget,
-    PROCESS_GATE, PROCESS_PLANT,
+    RunNode, Sender, TimerFd, Waiter, Wake, WakeListener, WakeNotifier, WakeTarget, PROCESS_GATE,
+    PROCESS_PLANT,
 };
-use iceoryx2::waitset::WaitSet;
 use std::cell::Cell;
 
 /// Heartbeat period of every process: four per `peer_timeout`, at most 250 ms apart, so
@@ -215,7 +214,7 @@ impl ProcessShell {
         &'a self,
         args: &ProcessArgs,
         pollables: &[&'a dyn Pollable],
-        waitset: &'a WaitSet<Svc>,
+        waitset: &'a crate::ipc::EpollSet,
         timer: &'a TimerFd,
     ) -> Result<Waiter<'a>, EmulatorError> {
         if args.busy_poll {

@@ -101,7 +101,7 @@ struct Seat<'a, C> {
     future: u64,
     unknown: u64,
     last_step: Option<u64>,
-    alloc_baseline: Option<(u64, u64)>,
+    alloc_baseline: Option<crate::ipc::alloc::AllocationCount>,
 }
 
 impl<'a, C: Controller> Seat<'a, C> {

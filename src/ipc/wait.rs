@@ -1,21 +1,20 @@
-//! Wait strategy: an iceoryx2 [`WaitSet`] (epoll) over wake listeners plus an optional Linux
-//! `timerfd` with absolute CLOCK_MONOTONIC deadlines (attached through iceoryx2's
-//! `FileDescriptorBased` + `SynchronousMultiplexing` traits, since WaitSet timeouts are whole
-//! milliseconds), or a busy-poll mode that spins on the subscribers without system calls.
+//! Wait strategy: an epoll set of the process's own over the wake listeners' file
+//! descriptors plus an optional Linux `timerfd` with absolute CLOCK_MONOTONIC deadlines, or a
+//! busy-poll mode that spins on the subscribers without system calls.
 //!
-//! Use: create the `WaitSet` ([`new_waitset`]), the [`TimerFd`] and the listeners first, then
-//! a [`Waiter`] borrowing them; per cycle `set_deadline` (absolute ns), `wait`, then receive
+//! The epoll set replaces iceoryx2's `WaitSet`, which allocates on every wait (0.10 builds its
+//! list of ready attachments per call); this one is created once and waits into a fixed
+//! array on the stack, so a steady-state wait allocates nothing.
+//!
+//! Use: create the set ([`new_waitset`]), the [`TimerFd`] and the listeners first, then a
+//! [`Waiter`] borrowing them; per cycle `set_deadline` (absolute ns), `wait`, then receive
 //! every subscriber until `None` (the waiter already drained the listeners).
 
 use super::clock::monotonic_ns;
 use super::error::IpcError;
 use super::ports::WakeListener;
-use super::service::{Pollable, Svc};
-use iceoryx2::prelude::{
-    CallbackProgression, FileDescriptor, FileDescriptorBased, SynchronousMultiplexing, WaitSet,
-    WaitSetAttachmentId, WaitSetBuilder, WaitSetGuard,
-};
-use iceoryx2::waitset::WaitSetRunResult;
+use super::service::Pollable;
+use iceoryx2::prelude::FileDescriptorBased;
 use iceoryx2_bb_posix::signal::SignalHandler;
 
 /// How a process waits for input.
@@ -36,16 +35,81 @@ impl WaitMode {
     }
 }
 
-/// Creates the iceoryx2 WaitSet of a process (SIGINT/SIGTERM are caught and reported as
-/// [`Wake::terminate`]).
-pub fn new_waitset() -> Result<WaitSet<Svc>, IpcError> {
-    Ok(WaitSetBuilder::new().create::<Svc>()?)
+/// Creates the epoll set a process waits in (SIGINT/SIGTERM, caught by iceoryx2's signal
+/// handler, are reported as [`Wake::terminate`]).
+pub fn new_waitset() -> Result<EpollSet, IpcError> {
+    EpollSet::new()
+}
+
+/// Most descriptors one wait reports (a process waits on its wake listener and its timer).
+const MAX_EVENTS: usize = 8;
+
+/// An epoll instance, created once per process; descriptors are added by [`Waiter::blocking`]
+/// and removed when the waiter is dropped.
+#[derive(Debug)]
+pub struct EpollSet {
+    raw: i32,
+}
+
+impl EpollSet {
+    /// `epoll_create1(EPOLL_CLOEXEC)`.
+    pub fn new() -> Result<Self, IpcError> {
+        // SAFETY: plain system call without pointers.
+        let raw = unsafe { libc::epoll_create1(libc::EPOLL_CLOEXEC) };
+        if raw < 0 {
+            return Err(IpcError::last_os("epoll_create1"));
+        }
+        Ok(Self { raw })
+    }
+
+    fn ctl(&self, op: i32, fd: i32, token: u64) -> Result<(), IpcError> {
+        let mut event = libc::epoll_event {
+            events: libc::EPOLLIN as u32,
+            u64: token,
+        };
+        // SAFETY: `event` is a valid epoll_event for the duration of the call.
+        if unsafe { libc::epoll_ctl(self.raw, op, fd, &mut event) } < 0 {
+            return Err(IpcError::last_os("epoll_ctl"));
+        }
+        Ok(())
+    }
+
+    /// Waits up to `timeout_ms` (-1: until something fires) and writes the tokens of the
+    /// ready descriptors into `ready`; an interrupted wait (EINTR) reports none.
+    fn wait(&self, ready: &mut [u64; MAX_EVENTS], timeout_ms: i32) -> Result<usize, IpcError> {
+        let mut events = [libc::epoll_event { events: 0, u64: 0 }; MAX_EVENTS];
+        // SAFETY: `events` has room for MAX_EVENTS entries.
+        let n = unsafe {
+            libc::epoll_wait(self.raw, events.as_mut_ptr(), MAX_EVENTS as i32, timeout_ms)
+        };
+        if n < 0 {
+            let e = std::io::Error::last_os_error();
+            if e.kind() == std::io::ErrorKind::Interrupted {
+                return Ok(0);
+            }
+            return Err(IpcError::Sys {
+                call: "epoll_wait",
+                source: e,
+            });
+        }
+        let n = n as usize;
+        for (slot, e) in ready.iter_mut().zip(&events[..n]) {
+            *slot = e.u64;
+        }
+        Ok(n)
+    }
+}
+
+impl Drop for EpollSet {
+    fn drop(&mut self) {
+        // SAFETY: `raw` is a descriptor this set owns.
+        unsafe { libc::close(self.raw) };
+    }
 }
 
 /// A non-blocking Linux timerfd on CLOCK_MONOTONIC, armed with absolute one-shot deadlines.
 #[derive(Debug)]
 pub struct TimerFd {
-    fd: FileDescriptor,
     raw: i32,
 }
 
@@ -62,17 +126,7 @@ impl TimerFd {
         if raw < 0 {
             return Err(IpcError::last_os("timerfd_create"));
         }
-        match FileDescriptor::new(raw) {
-            Some(fd) => Ok(Self { fd, raw }),
-            None => {
-                // SAFETY: `raw` is a descriptor we own and nobody else refers to.
-                unsafe { libc::close(raw) };
-                Err(IpcError::Sys {
-                    call: "FileDescriptor::new(timerfd)",
-                    source: std::io::Error::from(std::io::ErrorKind::InvalidInput),
-                })
-            }
-        }
+        Ok(Self { raw })
     }
 
     fn settime(&self, flags: i32, ns: u64) -> Result<(), IpcError> {
@@ -131,13 +185,12 @@ impl TimerFd {
     }
 }
 
-impl FileDescriptorBased for TimerFd {
-    fn file_descriptor(&self) -> &FileDescriptor {
-        &self.fd
+impl Drop for TimerFd {
+    fn drop(&mut self) {
+        // SAFETY: `raw` is a descriptor this timer owns.
+        unsafe { libc::close(self.raw) };
     }
 }
-
-impl SynchronousMultiplexing for TimerFd {}
 
 /// What ended a [`Waiter::wait`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -150,13 +203,14 @@ pub struct Wake {
     pub terminate: bool,
 }
 
-type Attachment<'a> = (WaitSetAttachmentId<Svc>, WaitSetGuard<'a, 'a, Svc>);
+/// Token of the timer in the epoll set (listeners are 0..).
+const TIMER_TOKEN: u64 = u64::MAX;
 
 enum Mode<'a> {
     Blocking {
-        waitset: &'a WaitSet<Svc>,
-        listeners: Vec<(&'a WakeListener, Attachment<'a>)>,
-        timer: Option<(&'a TimerFd, Attachment<'a>)>,
+        epoll: &'a EpollSet,
+        listeners: Vec<&'a WakeListener>,
+        timer: Option<&'a TimerFd>,
     },
     Busy {
         pollables: Vec<&'a dyn Pollable>,
@@ -182,40 +236,51 @@ impl std::fmt::Debug for Waiter<'_> {
     }
 }
 
-fn attach<'a, T: SynchronousMultiplexing + std::fmt::Debug>(
-    waitset: &'a WaitSet<Svc>,
-    what: &'a T,
-) -> Result<Attachment<'a>, IpcError> {
-    let guard = waitset.attach_notification(what)?;
-    Ok((WaitSetAttachmentId::from_guard(&guard), guard))
+/// The descriptor of a wake listener's socket.
+fn listener_fd(l: &WakeListener) -> i32 {
+    // SAFETY: the descriptor is only registered in (and removed from) the epoll set while
+    // the listener, which owns it, is borrowed by the waiter.
+    unsafe { l.port().file_descriptor().native_handle() }
 }
 
 impl<'a> Waiter<'a> {
-    /// Blocking waiter: attaches `listeners` and (for deadlines) `timer` to `waitset`.
+    /// Blocking waiter: adds `listeners` and (for deadlines) `timer` to `epoll`.
     pub fn blocking(
-        waitset: &'a WaitSet<Svc>,
+        epoll: &'a EpollSet,
         listeners: &[&'a WakeListener],
         timer: Option<&'a TimerFd>,
     ) -> Result<Self, IpcError> {
-        let mut attached = Vec::with_capacity(listeners.len());
-        for l in listeners {
-            attached.push((*l, attach(waitset, l.port())?));
-        }
-        let timer = match timer {
-            Some(t) => Some((t, attach(waitset, t)?)),
-            None => None,
-        };
-        if attached.is_empty() && timer.is_none() {
+        if listeners.is_empty() && timer.is_none() {
             return Err(IpcError::NothingToWaitOn);
         }
-        Ok(Self {
+        if listeners.len() >= MAX_EVENTS {
+            return Err(IpcError::NothingToWaitOn);
+        }
+        // Built first, so that a failed add below still removes what was added.
+        let mut waiter = Self {
             mode: Mode::Blocking {
-                waitset,
-                listeners: attached,
-                timer,
+                epoll,
+                listeners: Vec::with_capacity(listeners.len()),
+                timer: None,
             },
             deadline_ns: None,
-        })
+        };
+        if let Mode::Blocking {
+            listeners: added,
+            timer: added_timer,
+            ..
+        } = &mut waiter.mode
+        {
+            for (k, l) in listeners.iter().enumerate() {
+                epoll.ctl(libc::EPOLL_CTL_ADD, listener_fd(l), k as u64)?;
+                added.push(*l);
+            }
+            if let Some(t) = timer {
+                epoll.ctl(libc::EPOLL_CTL_ADD, t.raw, TIMER_TOKEN)?;
+                *added_timer = Some(t);
+            }
+        }
+        Ok(waiter)
     }
 
     /// Busy-poll waiter spinning on `pollables` (typically the process's receivers).
@@ -232,7 +297,7 @@ impl<'a> Waiter<'a> {
     pub fn set_deadline(&mut self, deadline_ns: u64) -> Result<(), IpcError> {
         if let Mode::Blocking { timer, .. } = &self.mode {
             match timer {
-                Some((t, _)) => t.arm_at(deadline_ns)?,
+                Some(t) => t.arm_at(deadline_ns)?,
                 None => return Err(IpcError::NothingToWaitOn),
             }
         }
@@ -242,11 +307,7 @@ impl<'a> Waiter<'a> {
 
     /// Removes the deadline.
     pub fn clear_deadline(&mut self) -> Result<(), IpcError> {
-        if let Mode::Blocking {
-            timer: Some((t, _)),
-            ..
-        } = &self.mode
-        {
+        if let Mode::Blocking { timer: Some(t), .. } = &self.mode {
             t.disarm()?;
             t.consume()?;
         }
@@ -264,22 +325,41 @@ impl<'a> Waiter<'a> {
     pub fn wait(&mut self) -> Result<Wake, IpcError> {
         match &self.mode {
             Mode::Blocking {
-                waitset,
+                epoll,
                 listeners,
                 timer,
-            } => wait_blocking(waitset, listeners, timer.as_ref(), &mut self.deadline_ns),
+            } => wait_blocking(epoll, listeners, *timer, &mut self.deadline_ns),
             Mode::Busy { pollables } => wait_busy(pollables, &mut self.deadline_ns),
         }
     }
 }
 
-/// The blocking wait: drain, then block in the WaitSet until a listener, the timer or a
+impl Drop for Waiter<'_> {
+    fn drop(&mut self) {
+        // The set outlives the waiter: take its descriptors out again (errors are moot).
+        if let Mode::Blocking {
+            epoll,
+            listeners,
+            timer,
+        } = &self.mode
+        {
+            for l in listeners {
+                let _ = epoll.ctl(libc::EPOLL_CTL_DEL, listener_fd(l), 0);
+            }
+            if let Some(t) = timer {
+                let _ = epoll.ctl(libc::EPOLL_CTL_DEL, t.raw, 0);
+            }
+        }
+    }
+}
+
+/// The blocking wait: drain, then block in the epoll set until a listener, the timer or a
 /// signal fires.
 #[inline]
 fn wait_blocking(
-    waitset: &WaitSet<Svc>,
-    listeners: &[(&WakeListener, Attachment<'_>)],
-    timer: Option<&(&TimerFd, Attachment<'_>)>,
+    epoll: &EpollSet,
+    listeners: &[&WakeListener],
+    timer: Option<&TimerFd>,
     deadline_ns: &mut Option<u64>,
 ) -> Result<Wake, IpcError> {
     let mut wake = Wake::default();
@@ -289,13 +369,13 @@ fn wait_blocking(
     // every block resets that state; if it found events, the caller has work and
     // must not block.
     let mut pending = 0;
-    for (l, _) in listeners.iter() {
+    for l in listeners {
         pending += l.drain()?;
     }
     if pending > 0 {
         wake.notified = true;
         if deadline_ns.is_some_and(|d| monotonic_ns() >= d) {
-            if let Some((t, _)) = timer {
+            if let Some(t) = timer {
                 t.consume()?;
             }
             wake.deadline_reached = true;
@@ -303,28 +383,31 @@ fn wait_blocking(
         }
         return Ok(wake);
     }
-    let mut fired: u64 = 0;
+    if SignalHandler::termination_requested() {
+        wake.terminate = true;
+        return Ok(wake);
+    }
+    // With a deadline the timer ends the wait; without one, a second bounds it (the caller
+    // sees a wake-up with nothing to do and waits again).
+    let timeout_ms = if deadline_ns.is_some() && timer.is_some() {
+        -1
+    } else {
+        1000
+    };
+    let mut ready = [0u64; MAX_EVENTS];
+    let n = epoll.wait(&mut ready, timeout_ms)?;
     let mut timer_fired = false;
-    let timer_id = timer.map(|(_, (id, _))| id);
-    let result = super::alloc::in_ipc(|| {
-        waitset.wait_and_process_once(|id| {
-            if timer_id == Some(&id) {
-                timer_fired = true;
-            } else if let Some(k) = listeners.iter().position(|(_, (lid, _))| lid == &id) {
-                fired |= 1u64 << k.min(63);
-            }
-            CallbackProgression::Continue
-        })
-    })?;
-    for (k, (l, _)) in listeners.iter().enumerate() {
-        if fired & (1u64 << k.min(63)) != 0 {
+    for &token in &ready[..n] {
+        if token == TIMER_TOKEN {
+            timer_fired = true;
+        } else if let Some(l) = listeners.get(token as usize) {
             l.drain()?;
             wake.notified = true;
         }
     }
     let passed = deadline_ns.is_some_and(|d| monotonic_ns() >= d);
     if timer_fired || passed {
-        if let Some((t, _)) = timer {
+        if let Some(t) = timer {
             t.consume()?;
         }
         if deadline_ns.is_some() {
@@ -335,7 +418,7 @@ fn wait_blocking(
     // Only SIGINT/SIGTERM end a process. An interrupt (EINTR: SIGCONT after a stop, a
     // debugger or strace attaching, SIGCHLD) is a wake-up with nothing to do: the caller
     // waits again, and a pending termination request is reported by that next wait.
-    wake.terminate = matches!(result, WaitSetRunResult::TerminationRequest);
+    wake.terminate = SignalHandler::termination_requested();
     Ok(wake)
 }
 
