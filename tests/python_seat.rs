@@ -269,10 +269,10 @@ fn reference_python_seat_in_lockstep_equals_the_simulator() {
     assert_eq!(report["counters"]["invalid_packets"], 0, "{report}");
     // The seat's own latency, labelled as outside, beside the five built-in vehicles'.
     let latency = &summary["latency"];
-    assert_eq!(
-        latency["outside_vehicle_compute"]["samples"], 2001,
-        "{latency}"
-    );
+    // The report is in place before the last command goes out (the launcher does not wait
+    // for an outside seat), so the last step's compute time may miss it.
+    let compute = latency["outside_vehicle_compute"]["samples"].as_u64();
+    assert!(matches!(compute, Some(2000 | 2001)), "{latency}");
     assert_eq!(
         latency["outside_vehicle_wakeup"]["samples"], 2001,
         "{latency}"
