@@ -12,7 +12,8 @@ use platoon_emu::config::{
     effective_scenario, effective_text, overrides, Overrides, RunOverrides, ScenarioFile,
 };
 use platoon_emu::core::{Scenario, Strategy};
-use platoon_emu::output::{self, plot, Provenance, RunOrigin, Stamped};
+use platoon_emu::output::tolerance_figure::{self, ToleranceFigure};
+use platoon_emu::output::{self, Provenance, RunOrigin, Stamped};
 use serde_json::json;
 use std::path::Path;
 
@@ -273,46 +274,32 @@ fn sign_check_json(scn: &Scenario) -> Result<serde_json::Value> {
     }))
 }
 
-fn tolerance_panel(
+/// What `tolerance.svg` shows: each certified strategy's best certificate region, the
+/// uncertified ones by name, the scenario's attack.
+fn tolerance_figure(
     results: &[(Strategy, &Analysis)],
+    uncertified: &[String],
     scn: &Scenario,
     cfg: &CertificateConfig,
-) -> plot::Panel {
-    let mut series: Vec<plot::Series> = results
-        .iter()
+) -> ToleranceFigure {
+    let stats = scn.attack.stats(scn.timing.duration);
+    ToleranceFigure {
+        scenario: scn.name.clone(),
         // The best certificate's region (the `boundary` campaigns check). The union of all
         // verified regions (`envelope`) is valid too, but its low-F gains come from mu >> 1
         // certificates whose decay there is so slow that finite runs do not show it.
-        .map(|(s, a)| plot::Series {
-            label: format!("{} (mu {})", s.name(), a.report.best().mu),
-            points: a
-                .report
-                .boundary(&cfg.frequencies)
-                .iter()
-                .map(|p| (p[0], p[1]))
-                .collect(),
-        })
-        .collect();
-    let stats = scn.attack.stats(scn.timing.duration);
-    let (x, y) = (stats.frequency, stats.fraction);
-    let (dx, dy) = (0.02, 0.03);
-    series.push(plot::Series {
-        label: format!("scenario ({x:.2}, {y:.2})"),
-        points: vec![
-            (x - dx, y),
-            (x + dx, y),
-            (f64::NAN, f64::NAN),
-            (x, y - dy),
-            (x, y + dy),
-        ],
-    });
-    plot::Panel {
-        title: format!("{}: certified DoS tolerance", scn.name),
-        x_label: "onset frequency F (1/s)".into(),
-        y_label: "attack fraction f (admissible below the line)".into(),
-        series,
-        y_range: Some((0.0, 1.0)),
-        ..plot::Panel::default()
+        boundaries: results
+            .iter()
+            .map(|(s, a)| {
+                let points = a.report.boundary(&cfg.frequencies);
+                (
+                    format!("{} (mu {})", s.name(), a.report.best().mu),
+                    points.iter().map(|p| (p[0], p[1])).collect(),
+                )
+            })
+            .collect(),
+        uncertified: uncertified.to_vec(),
+        attack: (stats.frequency, stats.fraction),
     }
 }
 
@@ -425,12 +412,11 @@ pub fn cmd_analyze(
         done.push((s, a));
     }
     let signs = output::write_json(out, "sign_check.json", &sign_check_json(&scn)?)?;
-    if !done.is_empty() {
-        let refs: Vec<(Strategy, &Analysis)> = done.iter().map(|(s, a)| (*s, a)).collect();
-        let svg = plot::render(&[tolerance_panel(&refs, &scn, &cfg)]);
-        let fig = output::write_text(out, "tolerance.svg", &svg)?;
-        outln!("figure {}; sign check {}", fig.display(), signs.display());
-    }
+    // Also when nothing was certified: the figure then says so in its legend.
+    let refs: Vec<(Strategy, &Analysis)> = done.iter().map(|(s, a)| (*s, a)).collect();
+    let svg = tolerance_figure::render(&tolerance_figure(&refs, &uncertified, &scn, &cfg));
+    let fig = output::write_text(out, "tolerance.svg", &svg)?;
+    outln!("figure {}; sign check {}", fig.display(), signs.display());
     if uncertified.is_empty() {
         Ok(())
     } else {

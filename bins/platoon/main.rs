@@ -16,7 +16,8 @@ use platoon_emu::config::{
 use platoon_emu::core::Strategy;
 use platoon_emu::emulator::launcher::{self, RunOptions};
 use platoon_emu::emulator::EmulatorError;
-use platoon_emu::output::{self, plot, OutputError, Provenance, RunOrigin, Staging, Summary};
+use platoon_emu::output::compare_figure::{self, CompareColumn};
+use platoon_emu::output::{self, OutputError, Provenance, RunOrigin, Staging, Summary};
 use platoon_emu::sim;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -355,7 +356,7 @@ fn cmd_sim(
         return Ok(());
     }
     let written = (|| {
-        let mut panels = Vec::new();
+        let mut columns = Vec::new();
         let mut summaries = Vec::new();
         for (name, strategy) in &strategies {
             let s = scn.with_strategy(*strategy);
@@ -364,17 +365,17 @@ fn cmd_sim(
             let summary = Summary::new(&s, &run.metrics, &run.trajectory, "sim");
             let sub = dir.join(name);
             output::write_run(&sub, &s, &run.trajectory, &summary, &origin(*strategy)?)?;
-            let (spacing, _) = output::trajectory_panels(&s, &run.trajectory, name);
-            panels.push(spacing);
+            let (spacing, velocity) = output::trajectory_panels(&s, &run.trajectory, name);
+            columns.push(CompareColumn { spacing, velocity });
             summaries.push((name, summary));
         }
-        output::write_text(dir, "compare.svg", &plot::render(&panels))?;
+        output::write_text(dir, "compare.svg", &compare_figure::render(&columns))?;
         Ok(summaries)
     })();
     for (name, summary) in settle(staging, out, written)? {
         print_summary(&summary, &out.join(name));
     }
-    outln!("side-by-side figure: {}", out.join("compare.svg").display());
+    outln!("comparison figure: {}", out.join("compare.svg").display());
     Ok(())
 }
 

@@ -6,7 +6,7 @@ use super::outcome::Criteria;
 use super::results::Results;
 use super::CampaignError;
 use crate::analysis::certificate::CertificateFile;
-use crate::output::plot::{self, Heatmap, Series};
+use crate::output::plot::{self, Category, Heatmap, Series};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -417,8 +417,38 @@ pub fn summarise(
     })
 }
 
-/// `map.svg`: per strategy, the converged share of the runs in each (frequency, fraction)
-/// cell, with the certified boundary drawn on top.
+/// The outcomes `map.svg` tells apart, in the order a cell shows them (left to right).
+fn map_categories() -> Vec<Category> {
+    [
+        ("converged", "#2ca02c"),
+        ("not converged", "#f2b134"),
+        ("collision", "#d62728"),
+        ("diverged", "#5e3c99"),
+    ]
+    .into_iter()
+    .map(|(label, colour)| Category {
+        label: label.into(),
+        colour: colour.into(),
+    })
+    .collect()
+}
+
+/// The index of a run's outcome in [`map_categories`]: a divergence before a collision
+/// before a tracking error that did not decay.
+fn map_category(r: &Row) -> usize {
+    if r.status == "diverged" {
+        3
+    } else if r.collision {
+        2
+    } else if !r.converged {
+        1
+    } else {
+        0
+    }
+}
+
+/// `map.svg`: per strategy, the runs in each (frequency, fraction) cell split by outcome
+/// (converged, not converged, collision, diverged), with the certified boundary on top.
 pub fn render_map(
     res: &Results,
     bins: (usize, usize),
@@ -430,51 +460,51 @@ pub fn render_map(
     let amax = max_finite(ran.iter().map(|r| r.fraction));
     let xe = edges(fmax, bins.0);
     let ye = edges(amax, bins.1);
+    let categories = map_categories();
     let mut maps = Vec::new();
     for (name, strategy, topology) in groups(&ran) {
-        let mut conv = vec![0usize; bins.0 * bins.1];
-        let mut tot = vec![0usize; bins.0 * bins.1];
+        let mut cells = vec![vec![0usize; categories.len()]; bins.0 * bins.1];
         for r in ran
             .iter()
             .filter(|r| r.strategy == strategy && r.topology == topology)
         {
             if let (Some(x), Some(y)) = (bin_of(&xe, r.frequency), bin_of(&ye, r.fraction)) {
-                tot[y * bins.0 + x] += 1;
-                conv[y * bins.0 + x] += usize::from(r.converged);
+                cells[y * bins.0 + x][map_category(r)] += 1;
             }
-        }
-        let mut lines = Vec::new();
-        for c in certificates
-            .iter()
-            .filter(|c| c.applies(strategy, topology))
-        {
-            let mut pts: Vec<(f64, f64)> = c.boundary.iter().map(|p| (p[0], p[1])).collect();
-            if let Some(&(f0, m0)) = pts.first() {
-                if f0 > 0.0 {
-                    pts.insert(0, (0.0, m0));
-                }
-            }
-            lines.push(Series {
-                label: "certified f_max".into(),
-                points: pts,
-            });
         }
         maps.push(Heatmap {
-            title: format!("{name}: converged share"),
+            title: format!("{name}: outcome of the runs"),
             x_label: "realised onset frequency F (1/s)".into(),
             y_label: "realised attack fraction f".into(),
             x_edges: xe.clone(),
             y_edges: ye.clone(),
-            cells: conv
-                .iter()
-                .zip(&tot)
-                .map(|(&c, &t)| (t > 0).then(|| c as f64 / t as f64))
-                .collect(),
-            value_label: "converged share".into(),
-            lines,
+            cells,
+            categories: categories.clone(),
+            lines: certified_lines(certificates, strategy, topology),
         });
     }
     Ok(plot::render_heatmaps(&maps))
+}
+
+/// The certified boundaries that apply to a strategy (and topology), from F = 0.
+fn certified_lines(certificates: &[CertificateFile], strategy: &str, topology: &str) -> Vec<Series> {
+    let mut lines = Vec::new();
+    for c in certificates
+        .iter()
+        .filter(|c| c.applies(strategy, topology))
+    {
+        let mut pts: Vec<(f64, f64)> = c.boundary.iter().map(|p| (p[0], p[1])).collect();
+        if let Some(&(f0, m0)) = pts.first() {
+            if f0 > 0.0 {
+                pts.insert(0, (0.0, m0));
+            }
+        }
+        lines.push(Series {
+            label: "certified f_max".into(),
+            points: pts,
+        });
+    }
+    lines
 }
 
 /// Writes summary.json and map.svg into `dir`.

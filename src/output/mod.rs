@@ -2,11 +2,14 @@
 //! `attacks.csv`, `spacing.svg`, `velocity.svg`. One writer for the offline simulator and the
 //! emulator, and one way to put a folder in place ([`Staging`]).
 
+pub mod compare_figure;
 pub mod emulated;
+pub mod latency_figure;
 pub mod plot;
 pub mod provenance;
 pub mod sha256;
 pub mod staging;
+pub mod tolerance_figure;
 
 use crate::core::metrics::{Collision, RunMetrics, Trajectory, VehicleMetrics};
 use crate::core::{AttackStats, Scenario};

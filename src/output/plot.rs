@@ -1,6 +1,7 @@
-//! Minimal SVG line charts: one panel per figure or side-by-side panels, DoS windows shaded,
-//! labelled axes and a legend (the thesis's Figs 3.5-3.12 as a reader expects them).
-//! Heatmap panels (campaign tolerance maps) share the same frame.
+//! Minimal SVG line charts: one panel per figure, panels side by side or in a grid (rows
+//! sharing their y axis), DoS windows shaded, labelled axes (linear, logarithmic or with
+//! named ticks) and a legend (the thesis's Figs 3.5-3.12 as a reader expects them).
+//! Heatmap panels (campaign outcome maps) share the same frame. The one writer of SVG.
 
 use std::fmt::Write;
 
@@ -32,8 +33,20 @@ pub struct Panel {
     pub log_y: bool,
     /// Dashed horizontal reference lines `(y, label)`, e.g. the collision threshold.
     pub hlines: Vec<(f64, String)>,
-    /// Fixed y range (e.g. [0, 1] for fractions); None: fitted to the data.
+    /// Fixed y range (e.g. [0, 1] for fractions, or a row's shared range); None: fitted to
+    /// the data.
     pub y_range: Option<(f64, f64)>,
+    /// Logarithmic x axis (positive values only; onset frequencies).
+    pub log_x: bool,
+    /// Fixed x range; None: fitted to the data.
+    pub x_range: Option<(f64, f64)>,
+    /// Named x ticks `(x, label)` replacing the automatic ones (e.g. percentiles).
+    pub x_ticks: Vec<(f64, String)>,
+    /// Markers on the lines, a distinct shape and dash pattern per series, so that lines
+    /// lying on each other stay visible.
+    pub markers: bool,
+    /// Legend lines without a symbol (e.g. "observer: no certificate").
+    pub notes: Vec<String>,
 }
 
 const COLOURS: [&str; 10] = [
@@ -50,12 +63,13 @@ const MB: f64 = 52.0;
 const PW: f64 = W - ML - MR;
 const PH: f64 = H - MT - MB;
 
-/// The bold title centred over the plot area of the panel at `ox`.
-fn title(out: &mut String, ox: f64, text: &str) {
+/// The bold title centred over the plot area of the panel at (`ox`, `oy`).
+fn title(out: &mut String, ox: f64, oy: f64, text: &str) {
     let _ = writeln!(
         out,
-        r##"<text x="{:.1}" y="22" font-size="15" text-anchor="middle" font-weight="bold">{}</text>"##,
+        r##"<text x="{:.1}" y="{:.1}" font-size="15" text-anchor="middle" font-weight="bold">{}</text>"##,
         ox + ML + PW / 2.0,
+        oy + 22.0,
         escape(text)
     );
 }
@@ -80,19 +94,31 @@ fn tick_step(span: f64) -> f64 {
     nice * mag
 }
 
-/// The y value as drawn (log10 on a logarithmic axis; non-positive values are not drawn).
-fn ty(p: &Panel, y: f64) -> f64 {
-    if !p.log_y {
-        y
-    } else if y > 0.0 {
-        y.log10()
+/// A value as drawn on an axis (log10 on a logarithmic one; non-positive values are not
+/// drawn there).
+fn axis_value(log: bool, v: f64) -> f64 {
+    if !log {
+        v
+    } else if v > 0.0 {
+        v.log10()
     } else {
         f64::NAN
     }
 }
 
-fn bounds(p: &Panel) -> (f64, f64, f64, f64) {
-    let (mut x0, mut x1, mut y0, mut y1) = (
+/// The y value as drawn.
+fn ty(p: &Panel, y: f64) -> f64 {
+    axis_value(p.log_y, y)
+}
+
+/// The x value as drawn.
+fn tx(p: &Panel, x: f64) -> f64 {
+    axis_value(p.log_x, x)
+}
+
+/// The data's extent as drawn: (x0, x1, y0, y1), None without a finite point.
+fn data_extent(p: &Panel) -> Option<(f64, f64, f64, f64)> {
+    let mut e = (
         f64::INFINITY,
         f64::NEG_INFINITY,
         f64::INFINITY,
@@ -100,18 +126,24 @@ fn bounds(p: &Panel) -> (f64, f64, f64, f64) {
     );
     for s in &p.series {
         for &(x, y) in &s.points {
-            let y = ty(p, y);
+            let (x, y) = (tx(p, x), ty(p, y));
             if x.is_finite() && y.is_finite() {
-                x0 = x0.min(x);
-                x1 = x1.max(x);
-                y0 = y0.min(y);
-                y1 = y1.max(y);
+                e = (e.0.min(x), e.1.max(x), e.2.min(y), e.3.max(y));
             }
         }
     }
-    if !x0.is_finite() {
-        return (0.0, 1.0, 0.0, 1.0);
-    }
+    e.0.is_finite().then_some(e)
+}
+
+/// A fixed range as drawn, when it is usable.
+fn fixed_range(log: bool, r: Option<(f64, f64)>) -> Option<(f64, f64)> {
+    let (lo, hi) = r?;
+    let (lo, hi) = (axis_value(log, lo), axis_value(log, hi));
+    (lo.is_finite() && hi.is_finite() && hi > lo).then_some((lo, hi))
+}
+
+fn bounds(p: &Panel) -> (f64, f64, f64, f64) {
+    let (mut x0, mut x1, mut y0, mut y1) = data_extent(p).unwrap_or((0.0, 1.0, 0.0, 1.0));
     // Reference lines are shown only when the data come near them.
     for (y, _) in &p.hlines {
         let y = ty(p, *y);
@@ -120,10 +152,13 @@ fn bounds(p: &Panel) -> (f64, f64, f64, f64) {
             y1 = y1.max(y);
         }
     }
+    if let Some((lo, hi)) = fixed_range(p.log_x, p.x_range) {
+        (x0, x1) = (lo, hi);
+    }
     if x1 <= x0 {
         x1 = x0 + 1.0;
     }
-    if let Some((lo, hi)) = p.y_range.filter(|(lo, hi)| hi > lo && !p.log_y) {
+    if let Some((lo, hi)) = fixed_range(p.log_y, p.y_range) {
         let pad = 0.03 * (hi - lo);
         return (x0, x1, lo - pad, hi + pad);
     }
@@ -135,10 +170,55 @@ fn bounds(p: &Panel) -> (f64, f64, f64, f64) {
     (x0, x1, y0 - pad, y1 + pad)
 }
 
-/// Where data coordinates land in the plot area of the panel at `ox`.
+/// Panels whose own y span exceeds this many times the median span are clipped to the
+/// others' shared range (one run that blows up must not flatten every other panel).
+const OFF_SCALE: f64 = 10.0;
+
+/// Gives every panel of `panels` one y range, that of them all together (data and reference
+/// lines), so that a row of a grid compares at a glance. A panel whose data span more than
+/// `OFF_SCALE` times the median span is drawn clipped to the others' range, with a legend
+/// note giving its own.
+pub fn share_y(panels: &mut [Panel]) {
+    // `bounds` pads by 5 % each side: take the padding back off.
+    let extents: Vec<(f64, f64)> = panels
+        .iter()
+        .map(|p| {
+            let (_, _, y0, y1) = bounds(p);
+            let pad = (y1 - y0) / 1.1 * 0.05;
+            (y0 + pad, y1 - pad)
+        })
+        .collect();
+    let mut spans: Vec<f64> = extents.iter().map(|(lo, hi)| hi - lo).collect();
+    spans.sort_by(f64::total_cmp);
+    let Some(&median) = spans.get(spans.len().saturating_sub(1) / 2) else {
+        return;
+    };
+    let off_scale = |(lo, hi): (f64, f64)| hi - lo > OFF_SCALE * median;
+    let (lo, hi) = extents
+        .iter()
+        .filter(|e| !off_scale(**e))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), e| {
+            (a.min(e.0), b.max(e.1))
+        });
+    if !(lo.is_finite() && hi > lo) {
+        return;
+    }
+    for (p, e) in panels.iter_mut().zip(&extents) {
+        let back = |v: f64| if p.log_y { 10f64.powf(v) } else { v };
+        if off_scale(*e) {
+            let (a, b) = (back(e.0), back(e.1));
+            let digits = if b - a >= 10.0 { 0 } else { 2 };
+            p.notes.push(format!("off scale: y in [{a:.digits$}, {b:.digits$}]"));
+        }
+        p.y_range = Some((back(lo), back(hi)));
+    }
+}
+
+/// Where data coordinates (as drawn) land in the plot area of the panel at (`ox`, `oy`).
 #[derive(Debug, Clone, Copy)]
 struct Frame {
     ox: f64,
+    oy: f64,
     x0: f64,
     x1: f64,
     y0: f64,
@@ -146,57 +226,87 @@ struct Frame {
 }
 
 impl Frame {
-    /// Horizontal position of data x.
+    /// Horizontal position of data x (as drawn).
     fn sx(&self, x: f64) -> f64 {
         self.ox + ML + (x - self.x0) / (self.x1 - self.x0) * PW
     }
 
     /// Vertical position of data y (as drawn, i.e. after `ty` on a log axis).
     fn sy(&self, y: f64) -> f64 {
-        MT + (1.0 - (y - self.y0) / (self.y1 - self.y0)) * PH
+        self.oy + MT + (1.0 - (y - self.y0) / (self.y1 - self.y0)) * PH
+    }
+
+    /// Top of the plot area.
+    fn top(&self) -> f64 {
+        self.oy + MT
     }
 
     /// Left edge of the legend column.
     fn legend_x(&self) -> f64 {
         self.ox + W - MR + 10.0
     }
+
+    /// Baseline of legend entry `n` (one entry per 18 px from the top of the plot area).
+    fn legend_y(&self, n: usize) -> f64 {
+        self.oy + MT + 10.0 + 18.0 * n as f64
+    }
 }
 
-/// Baseline of legend entry `n` (one entry per 18 px from the top of the plot area).
-fn legend_y(n: usize) -> f64 {
-    MT + 10.0 + 18.0 * n as f64
-}
-
-/// One line-chart panel at x offset `ox`: title, shading, axes, series and legend.
-fn panel_svg(out: &mut String, p: &Panel, ox: f64) {
+/// One line-chart panel at (`ox`, `oy`): title, shading, axes, series and legend.
+fn panel_svg(out: &mut String, p: &Panel, ox: f64, oy: f64, clip: usize) {
     let (x0, x1, y0, y1) = bounds(p);
-    let f = Frame { ox, x0, x1, y0, y1 };
-    title(out, ox, &p.title);
+    let f = Frame {
+        ox,
+        oy,
+        x0,
+        x1,
+        y0,
+        y1,
+    };
+    title(out, ox, oy, &p.title);
     dos_shading(out, p, &f);
     let _ = writeln!(
         out,
-        r##"<rect x="{:.1}" y="{MT}" width="{PW}" height="{PH}" fill="none" stroke="#333"/>"##,
-        ox + ML
+        r##"<clipPath id="pl{clip}"><rect x="{0:.1}" y="{1:.1}" width="{PW}" height="{PH}"/></clipPath><rect x="{0:.1}" y="{1:.1}" width="{PW}" height="{PH}" fill="none" stroke="#333"/>"##,
+        ox + ML,
+        f.top()
     );
-    x_ticks(out, x0, x1, &|x| f.sx(x), PH);
+    panel_x_ticks(out, p, &f);
     panel_y_ticks(out, p, &f);
     reference_lines(out, p, &f);
-    axis_labels(out, ox, PW, PH, &p.x_label, &p.y_label);
+    axis_labels(out, ox, oy, &p.x_label, &p.y_label);
+    let _ = writeln!(out, r#"<g clip-path="url(#pl{clip})">"#);
+    for (n, s) in p.series.iter().enumerate() {
+        series_path(out, p, s, n, &f);
+    }
+    out.push_str("</g>\n");
+    legend(out, p, &f);
+}
+
+/// The legend column: one entry per series (line, and marker when drawn), the shading,
+/// then the notes.
+fn legend(out: &mut String, p: &Panel, f: &Frame) {
+    let lx = f.legend_x();
+    let mut row = 0;
     for (n, s) in p.series.iter().enumerate() {
         let colour = COLOURS[n % COLOURS.len()];
-        series_path(out, p, s, colour, &f);
-        let (lx, ly) = (f.legend_x(), legend_y(n));
+        let ly = f.legend_y(row);
         let _ = writeln!(
             out,
-            r##"<line x1="{lx:.1}" y1="{ly:.1}" x2="{:.1}" y2="{ly:.1}" stroke="{colour}" stroke-width="2"/><text x="{:.1}" y="{:.1}" font-size="12">{}</text>"##,
+            r##"<line x1="{lx:.1}" y1="{ly:.1}" x2="{:.1}" y2="{ly:.1}" stroke="{colour}" stroke-width="2"{}/><text x="{:.1}" y="{:.1}" font-size="12">{}</text>"##,
             lx + 20.0,
+            dash_attr(p, n),
             lx + 25.0,
             ly + 4.0,
             escape(&s.label)
         );
+        if p.markers {
+            marker(out, n, lx + 10.0, ly, colour);
+        }
+        row += 1;
     }
     if !p.shaded.is_empty() {
-        let (lx, ly) = (f.legend_x(), legend_y(p.series.len()));
+        let ly = f.legend_y(row);
         let _ = writeln!(
             out,
             r##"<rect x="{lx:.1}" y="{:.1}" width="20" height="10" fill="#d62728" fill-opacity="0.2"/><text x="{:.1}" y="{:.1}" font-size="12">{}</text>"##,
@@ -205,47 +315,121 @@ fn panel_svg(out: &mut String, p: &Panel, ox: f64) {
             ly + 4.0,
             escape(&p.shaded_label)
         );
+        row += 1;
+    }
+    for note in &p.notes {
+        let _ = writeln!(
+            out,
+            r##"<text x="{lx:.1}" y="{:.1}" font-size="12" font-style="italic">{}</text>"##,
+            f.legend_y(row) + 4.0,
+            escape(note)
+        );
+        row += 1;
     }
 }
 
 /// The shaded x-intervals (DoS windows), clipped to the x range.
 fn dos_shading(out: &mut String, p: &Panel, f: &Frame) {
     for &(a, b) in &p.shaded {
-        let a = a.max(f.x0);
-        let b = b.min(f.x1);
+        let a = tx(p, a).max(f.x0);
+        let b = tx(p, b).min(f.x1);
         if b > a {
             let _ = writeln!(
                 out,
-                r##"<rect x="{:.1}" y="{MT}" width="{:.1}" height="{PH}" fill="#d62728" fill-opacity="0.12"/>"##,
+                r##"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{PH}" fill="#d62728" fill-opacity="0.12"/>"##,
                 f.sx(a),
+                f.top(),
                 f.sx(b) - f.sx(a)
             );
         }
     }
 }
 
-/// Horizontal grid lines with labels at the left (one per decade on a log axis).
+/// Ticks of an axis spanning `[v0, v1]` as drawn: `(position, label)`. On a log axis one
+/// per decade, with 2 and 5 between when the axis spans few decades.
+fn ticks(log: bool, v0: f64, v1: f64) -> Vec<(f64, String)> {
+    let mut out = Vec::new();
+    if log {
+        let few = v1 - v0 < 2.5;
+        let mut d = v0.floor();
+        while d <= v1 + 1e-9 {
+            for m in [1.0, 2.0, 5.0] {
+                let t = d + f64::log10(m);
+                if (m == 1.0 || few) && t >= v0 - 1e-9 && t <= v1 + 1e-9 {
+                    let v = 10f64.powf(t);
+                    out.push((t, fmt_tick(v, v)));
+                }
+            }
+            d += 1.0;
+        }
+        return out;
+    }
+    let step = tick_step(v1 - v0);
+    let mut t = (v0 / step).ceil() * step;
+    while t <= v1 + 1e-9 * step {
+        out.push((t, fmt_tick(t, step)));
+        t += step;
+    }
+    out
+}
+
+/// Horizontal grid lines with labels at the left.
 fn panel_y_ticks(out: &mut String, p: &Panel, f: &Frame) {
-    let (ox, y0, y1) = (f.ox, f.y0, f.y1);
-    let ys = if p.log_y { 1.0 } else { tick_step(y1 - y0) };
-    let mut t = (y0 / ys).ceil() * ys;
-    while t <= y1 + 1e-9 * ys {
+    for (t, label) in ticks(p.log_y, f.y0, f.y1) {
         let _ = writeln!(
             out,
             r##"<line x1="{0:.1}" y1="{1:.1}" x2="{2:.1}" y2="{1:.1}" stroke="#ddd"/><text x="{3:.1}" y="{4:.1}" font-size="12" text-anchor="end">{5}</text>"##,
-            ox + ML,
+            f.ox + ML,
             f.sy(t),
-            ox + ML + PW,
-            ox + ML - 6.0,
+            f.ox + ML + PW,
+            f.ox + ML - 6.0,
             f.sy(t) + 4.0,
-            if p.log_y {
-                fmt_tick(10f64.powf(t), 10f64.powf(t))
-            } else {
-                fmt_tick(t, ys)
-            }
+            label
         );
-        t += ys;
     }
+}
+
+/// Tick marks and labels along the bottom: the named ticks when given, else automatic ones
+/// (with vertical grid lines on a log axis, where the spacing varies).
+fn panel_x_ticks(out: &mut String, p: &Panel, f: &Frame) {
+    let named: Vec<(f64, String)> = p
+        .x_ticks
+        .iter()
+        .map(|(x, l)| (tx(p, *x), escape(l)))
+        .filter(|(x, _)| x.is_finite() && *x >= f.x0 - 1e-9 && *x <= f.x1 + 1e-9)
+        .collect();
+    let grid = p.log_x || !named.is_empty();
+    let list = if p.x_ticks.is_empty() {
+        ticks(p.log_x, f.x0, f.x1)
+    } else {
+        named
+    };
+    let bottom = f.top() + PH;
+    for (t, label) in list {
+        if grid {
+            let _ = writeln!(
+                out,
+                r##"<line x1="{0:.1}" y1="{1:.1}" x2="{0:.1}" y2="{2:.1}" stroke="#ddd"/>"##,
+                f.sx(t),
+                f.top(),
+                bottom
+            );
+        }
+        x_tick(out, f.sx(t), bottom, &label);
+    }
+}
+
+/// One tick mark and its label under the plot area's bottom edge `bottom`.
+fn x_tick(out: &mut String, x: f64, bottom: f64, label: &str) {
+    let _ = writeln!(
+        out,
+        r##"<line x1="{0:.1}" y1="{1:.1}" x2="{0:.1}" y2="{2:.1}" stroke="#333"/><text x="{0:.1}" y="{3:.1}" font-size="12" text-anchor="middle">{4}</text>"##,
+        x,
+        bottom,
+        bottom + 5.0,
+        bottom + 19.0,
+        label
+    );
 }
 
 /// The dashed horizontal reference lines that fall inside the y range.
@@ -267,70 +451,137 @@ fn reference_lines(out: &mut String, p: &Panel, f: &Frame) {
     }
 }
 
-/// One series as a path; a non-finite point breaks the line.
-fn series_path(out: &mut String, p: &Panel, s: &Series, colour: &str, f: &Frame) {
+/// Dash patterns of series with markers (solid first).
+const DASHES: [&str; 4] = ["", "7,3", "2,2", "9,3,2,3"];
+
+/// The stroke-dasharray attribute of series `n`, empty for a solid line.
+fn dash_attr(p: &Panel, n: usize) -> String {
+    let d = if p.markers {
+        DASHES[n % DASHES.len()]
+    } else {
+        ""
+    };
+    if d.is_empty() {
+        String::new()
+    } else {
+        format!(r#" stroke-dasharray="{d}""#)
+    }
+}
+
+/// Marker shape `n` (circle, square, triangle, diamond, cross, plus, repeating) at (x, y).
+fn marker(out: &mut String, n: usize, x: f64, y: f64, colour: &str) {
+    let r = 3.5;
+    let _ = match n % 6 {
+        0 => writeln!(
+            out,
+            r##"<circle cx="{x:.1}" cy="{y:.1}" r="{r}" fill="{colour}"/>"##
+        ),
+        1 => writeln!(
+            out,
+            r##"<rect x="{:.1}" y="{:.1}" width="{}" height="{}" fill="{colour}"/>"##,
+            x - r,
+            y - r,
+            2.0 * r,
+            2.0 * r
+        ),
+        2 => writeln!(
+            out,
+            r##"<path d="M{x:.1},{:.1} L{:.1},{:.1} L{:.1},{:.1} Z" fill="{colour}"/>"##,
+            y - r - 1.0,
+            x - r - 0.5,
+            y + r,
+            x + r + 0.5,
+            y + r
+        ),
+        3 => writeln!(
+            out,
+            r##"<path d="M{x:.1},{:.1} L{:.1},{y:.1} L{x:.1},{:.1} L{:.1},{y:.1} Z" fill="none" stroke="{colour}" stroke-width="1.5"/>"##,
+            y - r - 1.0,
+            x + r + 1.0,
+            y + r + 1.0,
+            x - r - 1.0
+        ),
+        4 => writeln!(
+            out,
+            r##"<path d="M{:.1},{:.1} L{:.1},{:.1} M{:.1},{:.1} L{:.1},{:.1}" stroke="{colour}" stroke-width="1.8"/>"##,
+            x - r,
+            y - r,
+            x + r,
+            y + r,
+            x - r,
+            y + r,
+            x + r,
+            y - r
+        ),
+        _ => writeln!(
+            out,
+            r##"<path d="M{:.1},{y:.1} L{:.1},{y:.1} M{x:.1},{:.1} L{x:.1},{:.1}" stroke="{colour}" stroke-width="1.8"/>"##,
+            x - r - 1.0,
+            x + r + 1.0,
+            y - r - 1.0,
+            y + r + 1.0
+        ),
+    };
+}
+
+/// Markers per series across the plot width.
+const MARKERS_PER_SERIES: usize = 24;
+
+/// Series `n` as a path; a non-finite point breaks the line. With markers, about
+/// `MARKERS_PER_SERIES` of them evenly spaced along x, staggered per series so that
+/// coinciding lines show every series' shape.
+fn series_path(out: &mut String, p: &Panel, s: &Series, n: usize, f: &Frame) {
+    let colour = COLOURS[n % COLOURS.len()];
     let mut d = String::with_capacity(s.points.len() * 14);
     // Thin dense series to about two points per pixel column: same picture, small file.
     let stride = (s.points.len() / (2 * PW as usize)).max(1);
     let mut first = true;
+    let spacing = PW / MARKERS_PER_SERIES as f64;
+    let mut next_marker = f.sx(f.x0) + spacing * ((n % 4) as f64 + 0.5) / 4.0;
+    let mut marks = Vec::new();
     for (idx, &(x, y)) in s.points.iter().enumerate() {
-        if idx % stride != 0 && idx + 1 != s.points.len() {
-            continue;
-        }
-        let y = ty(p, y);
-        if !(x.is_finite() && y.is_finite()) {
+        let (x, y) = (tx(p, x), ty(p, y));
+        if !(x.is_finite() && y.is_finite() && x >= f.x0 - 1e-9 && x <= f.x1 + 1e-9) {
             first = true;
             continue;
         }
-        let _ = write!(
-            d,
-            "{}{:.1},{:.1} ",
-            if first { "M" } else { "L" },
-            f.sx(x),
-            f.sy(y)
-        );
+        let (px, py) = (f.sx(x), f.sy(y));
+        if p.markers && px >= next_marker {
+            marks.push((px, py));
+            next_marker = px + spacing;
+        }
+        if idx % stride != 0 && idx + 1 != s.points.len() {
+            continue;
+        }
+        let _ = write!(d, "{}{px:.1},{py:.1} ", if first { "M" } else { "L" });
         first = false;
     }
     let _ = writeln!(
         out,
-        r##"<path d="{d}" fill="none" stroke="{colour}" stroke-width="1.4"/>"##
+        r##"<path d="{d}" fill="none" stroke="{colour}" stroke-width="1.6"{}/>"##,
+        dash_attr(p, n)
     );
+    for (x, y) in marks {
+        marker(out, n, x, y, colour);
+    }
 }
 
-/// The x label under a panel and the rotated y label beside it.
-fn axis_labels(out: &mut String, ox: f64, pw: f64, ph: f64, x_label: &str, y_label: &str) {
+/// The x label under a panel at (`ox`, `oy`) and the rotated y label beside it.
+fn axis_labels(out: &mut String, ox: f64, oy: f64, x_label: &str, y_label: &str) {
     let _ = writeln!(
         out,
         r##"<text x="{:.1}" y="{:.1}" font-size="13" text-anchor="middle">{}</text>"##,
-        ox + ML + pw / 2.0,
-        H - 12.0,
+        ox + ML + PW / 2.0,
+        oy + H - 12.0,
         escape(x_label)
     );
     let _ = writeln!(
         out,
         r##"<text x="{0:.1}" y="{1:.1}" font-size="13" text-anchor="middle" transform="rotate(-90 {0:.1} {1:.1})">{2}</text>"##,
         ox + 18.0,
-        MT + ph / 2.0,
+        oy + MT + PH / 2.0,
         escape(y_label)
     );
-}
-
-/// Tick marks and labels along the bottom of a panel of plot height `ph`.
-fn x_ticks(out: &mut String, x0: f64, x1: f64, sx: &dyn Fn(f64) -> f64, ph: f64) {
-    let xs = tick_step(x1 - x0);
-    let mut t = (x0 / xs).ceil() * xs;
-    while t <= x1 + 1e-9 * xs {
-        let _ = writeln!(
-            out,
-            r##"<line x1="{0:.1}" y1="{1:.1}" x2="{0:.1}" y2="{2:.1}" stroke="#333"/><text x="{0:.1}" y="{3:.1}" font-size="12" text-anchor="middle">{4}</text>"##,
-            sx(t),
-            MT + ph,
-            MT + ph + 5.0,
-            MT + ph + 19.0,
-            fmt_tick(t, xs)
-        );
-        t += xs;
-    }
 }
 
 fn fmt_tick(v: f64, step: f64) -> String {
@@ -350,23 +601,45 @@ fn escape(s: &str) -> String {
         .replace('>', "&gt;")
 }
 
-/// Renders panels side by side as one SVG document.
-pub fn render(panels: &[Panel]) -> String {
-    let mut out = String::new();
-    let total = W * panels.len().max(1) as f64;
+/// The opening `<svg>` element of a `w` x `h` document on a white background.
+fn svg_open(out: &mut String, w: f64, h: f64) {
     let _ = writeln!(
         out,
-        r##"<svg xmlns="http://www.w3.org/2000/svg" width="{total}" height="{H}" viewBox="0 0 {total} {H}" font-family="sans-serif"><rect width="100%" height="100%" fill="white"/>"##
+        r##"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif"><rect width="100%" height="100%" fill="white"/>"##
     );
+}
+
+/// Renders panels side by side as one SVG document.
+pub fn render(panels: &[Panel]) -> String {
+    render_grid(panels, panels.len().max(1))
+}
+
+/// Renders panels as one SVG document, `columns` per row, row by row (give a row a shared
+/// y axis with [`share_y`]).
+pub fn render_grid(panels: &[Panel], columns: usize) -> String {
+    let cols = columns.clamp(1, panels.len().max(1));
+    let rows = panels.len().div_ceil(cols).max(1);
+    let mut out = String::new();
+    svg_open(&mut out, W * cols as f64, H * rows as f64);
     for (n, p) in panels.iter().enumerate() {
-        panel_svg(&mut out, p, W * n as f64);
+        panel_svg(&mut out, p, W * (n % cols) as f64, H * (n / cols) as f64, n);
     }
     out.push_str("</svg>\n");
     out
 }
 
-/// A heatmap panel: cells over x and y bins coloured by a value in [0, 1] (red 0, green 1,
-/// empty cells left white), with lines drawn on top (e.g. a certified boundary).
+/// An outcome that heatmap cells count, with its colour in the cells and the legend.
+#[derive(Debug, Clone, Default)]
+pub struct Category {
+    /// Legend label.
+    pub label: String,
+    /// Fill colour (`#rrggbb`).
+    pub colour: String,
+}
+
+/// A heatmap panel: cells over x and y bins, each split left to right into the shares of
+/// the runs it holds per category (empty cells left white), with lines drawn on top (e.g. a
+/// certified boundary).
 #[derive(Debug, Clone, Default)]
 pub struct Heatmap {
     /// Title above the panel.
@@ -379,29 +652,12 @@ pub struct Heatmap {
     pub x_edges: Vec<f64>,
     /// Bin edges along y (ascending, at least 2).
     pub y_edges: Vec<f64>,
-    /// `cells[yi * nx + xi]`, `None` for an empty cell.
-    pub cells: Vec<Option<f64>>,
-    /// What the colour means (legend).
-    pub value_label: String,
+    /// `cells[yi * nx + xi]`: runs per category, in the order of `categories`.
+    pub cells: Vec<Vec<usize>>,
+    /// What the cells count (legend).
+    pub categories: Vec<Category>,
     /// Lines over the cells.
     pub lines: Vec<Series>,
-}
-
-/// Heatmap panels per row in `render_heatmaps`.
-pub const HEATMAP_COLUMNS: usize = 4;
-
-/// Red (0) through yellow (0.5) to green (1).
-fn ramp(v: f64) -> String {
-    let v = v.clamp(0.0, 1.0);
-    let (r, g) = if v < 0.5 {
-        (215.0, 48.0 + (200.0 - 48.0) * v * 2.0)
-    } else {
-        (
-            215.0 - (215.0 - 44.0) * (v - 0.5) * 2.0,
-            200.0 - (200.0 - 160.0) * (v - 0.5) * 2.0,
-        )
-    };
-    format!("#{:02x}{:02x}{:02x}", r as u8, g as u8, 60)
 }
 
 /// The span of a list of bin edges, (0, 1) when there is none.
@@ -412,43 +668,71 @@ fn edge_span(edges: &[f64]) -> (f64, f64) {
     }
 }
 
-/// One heatmap panel at x offset `ox`; `clip` keeps its clip-path id unique in the document.
-fn heatmap_svg(out: &mut String, h: &Heatmap, ox: f64, clip: usize) {
+/// One heatmap panel at (`ox`, `oy`); `clip` keeps its clip-path id unique in the document.
+fn heatmap_svg(out: &mut String, h: &Heatmap, ox: f64, oy: f64, clip: usize) {
     let (x0, x1) = edge_span(&h.x_edges);
     let (y0, y1) = edge_span(&h.y_edges);
-    let f = Frame { ox, x0, x1, y0, y1 };
-    title(out, ox, &h.title);
+    let f = Frame {
+        ox,
+        oy,
+        x0,
+        x1,
+        y0,
+        y1,
+    };
+    title(out, ox, oy, &h.title);
     heatmap_cells(out, h, &f);
     let _ = writeln!(
         out,
-        r##"<clipPath id="hm{clip}"><rect x="{:.1}" y="{MT}" width="{PW}" height="{PH}"/></clipPath><rect x="{:.1}" y="{MT}" width="{PW}" height="{PH}" fill="none" stroke="#333"/>"##,
+        r##"<clipPath id="hm{clip}"><rect x="{0:.1}" y="{1:.1}" width="{PW}" height="{PH}"/></clipPath><rect x="{0:.1}" y="{1:.1}" width="{PW}" height="{PH}" fill="none" stroke="#333"/>"##,
         ox + ML,
-        ox + ML
+        f.top()
     );
-    x_ticks(out, x0, x1, &|x| f.sx(x), PH);
+    for (t, label) in ticks(false, x0, x1) {
+        x_tick(out, f.sx(t), f.top() + PH, &label);
+    }
     heatmap_y_ticks(out, &f);
-    axis_labels(out, ox, PW, PH, &h.x_label, &h.y_label);
+    axis_labels(out, ox, oy, &h.x_label, &h.y_label);
     heatmap_lines(out, h, &f, clip);
-    colour_scale(out, h, &f);
+    category_legend(out, h, &f);
 }
 
-/// One rectangle per non-empty cell, its value as a tooltip.
+/// Per non-empty cell one rectangle per category present, widths in proportion to its
+/// runs, the counts as a tooltip.
 fn heatmap_cells(out: &mut String, h: &Heatmap, f: &Frame) {
     let nx = h.x_edges.len().saturating_sub(1);
     let ny = h.y_edges.len().saturating_sub(1);
     for yi in 0..ny {
         for xi in 0..nx {
-            if let Some(Some(v)) = h.cells.get(yi * nx + xi) {
-                let (a, b) = (f.sx(h.x_edges[xi]), f.sx(h.x_edges[xi + 1]));
-                let (c, d) = (f.sy(h.y_edges[yi + 1]), f.sy(h.y_edges[yi]));
-                let _ = writeln!(
-                    out,
-                    r##"<rect x="{a:.1}" y="{c:.1}" width="{:.1}" height="{:.1}" fill="{}"><title>{:.2}</title></rect>"##,
-                    (b - a).max(0.5),
-                    (d - c).max(0.5),
-                    ramp(*v),
-                    v
-                );
+            let Some(counts) = h.cells.get(yi * nx + xi) else {
+                continue;
+            };
+            let total: usize = counts.iter().sum();
+            if total == 0 {
+                continue;
+            }
+            let (a, b) = (f.sx(h.x_edges[xi]), f.sx(h.x_edges[xi + 1]));
+            let (c, d) = (f.sy(h.y_edges[yi + 1]), f.sy(h.y_edges[yi]));
+            let tip: Vec<String> = counts
+                .iter()
+                .zip(&h.categories)
+                .filter(|(&k, _)| k > 0)
+                .map(|(k, cat)| format!("{k} {}", cat.label))
+                .collect();
+            let mut x = a;
+            for (&k, cat) in counts.iter().zip(&h.categories) {
+                let w = (b - a) * k as f64 / total as f64;
+                if k > 0 {
+                    let _ = writeln!(
+                        out,
+                        r##"<rect x="{x:.1}" y="{c:.1}" width="{:.1}" height="{:.1}" fill="{}"><title>{}</title></rect>"##,
+                        w.max(0.5),
+                        (d - c).max(0.5),
+                        cat.colour,
+                        escape(&tip.join(", "))
+                    );
+                }
+                x += w;
             }
         }
     }
@@ -456,21 +740,17 @@ fn heatmap_cells(out: &mut String, h: &Heatmap, f: &Frame) {
 
 /// Tick marks and labels along the left edge (no grid lines over the cells).
 fn heatmap_y_ticks(out: &mut String, f: &Frame) {
-    let (ox, y0, y1) = (f.ox, f.y0, f.y1);
-    let ys = tick_step(y1 - y0);
-    let mut t = (y0 / ys).ceil() * ys;
-    while t <= y1 + 1e-9 * ys {
+    for (t, label) in ticks(false, f.y0, f.y1) {
         let _ = writeln!(
             out,
             r##"<line x1="{0:.1}" y1="{1:.1}" x2="{2:.1}" y2="{1:.1}" stroke="#333"/><text x="{3:.1}" y="{4:.1}" font-size="12" text-anchor="end">{5}</text>"##,
-            ox + ML - 5.0,
+            f.ox + ML - 5.0,
             f.sy(t),
-            ox + ML,
-            ox + ML - 7.0,
+            f.ox + ML,
+            f.ox + ML - 7.0,
             f.sy(t) + 4.0,
-            fmt_tick(t, ys)
+            label
         );
-        t += ys;
     }
 }
 
@@ -499,7 +779,7 @@ fn heatmap_lines(out: &mut String, h: &Heatmap, f: &Frame, clip: usize) {
             r##"<path d="{d}" fill="none" stroke="#000" stroke-width="2.2" stroke-dasharray="{}" clip-path="url(#hm{clip})"/>"##,
             if n == 0 { "none" } else { "6 3" }
         );
-        let ly = legend_y(n);
+        let ly = f.legend_y(n);
         let _ = writeln!(
             out,
             r##"<line x1="{lx:.1}" y1="{ly:.1}" x2="{:.1}" y2="{ly:.1}" stroke="#000" stroke-width="2"/><text x="{:.1}" y="{:.1}" font-size="11">{}</text>"##,
@@ -511,46 +791,37 @@ fn heatmap_lines(out: &mut String, h: &Heatmap, f: &Frame, clip: usize) {
     }
 }
 
-/// The colour scale under the line legend: five swatches from 1 (top) to 0.
-fn colour_scale(out: &mut String, h: &Heatmap, f: &Frame) {
+/// The categories' swatches under the line legend.
+fn category_legend(out: &mut String, h: &Heatmap, f: &Frame) {
     let lx = f.legend_x();
-    let top = MT + 18.0 * h.lines.len() as f64 + 20.0;
-    let _ = writeln!(
-        out,
-        r##"<text x="{lx:.1}" y="{top:.1}" font-size="11">{}</text>"##,
-        escape(&h.value_label)
-    );
-    for k in 0..=4 {
-        let v = k as f64 / 4.0;
-        let y = top + 8.0 + 16.0 * (4 - k) as f64;
+    for (n, cat) in h.categories.iter().enumerate() {
+        let ly = f.legend_y(h.lines.len() + n) + 6.0;
         let _ = writeln!(
             out,
-            r##"<rect x="{lx:.1}" y="{y:.1}" width="16" height="16" fill="{}"/><text x="{:.1}" y="{:.1}" font-size="11">{v:.2}</text>"##,
-            ramp(v),
+            r##"<rect x="{lx:.1}" y="{:.1}" width="16" height="12" fill="{}"/><text x="{:.1}" y="{:.1}" font-size="12">{}</text>"##,
+            ly - 6.0,
+            cat.colour,
             lx + 22.0,
-            y + 12.0
+            ly + 4.0,
+            escape(&cat.label)
         );
     }
 }
 
-/// Renders heatmap panels as one SVG document, up to `HEATMAP_COLUMNS` per row.
+/// Renders heatmap panels as one SVG document in a near-square grid (4 panels: 2 x 2).
 pub fn render_heatmaps(maps: &[Heatmap]) -> String {
-    let mut out = String::new();
-    let cols = maps.len().clamp(1, HEATMAP_COLUMNS);
+    let cols = (maps.len() as f64).sqrt().ceil().max(1.0) as usize;
     let rows = maps.len().div_ceil(cols).max(1);
-    let (total_w, total_h) = (W * cols as f64, H * rows as f64);
-    let _ = writeln!(
-        out,
-        r##"<svg xmlns="http://www.w3.org/2000/svg" width="{total_w}" height="{total_h}" viewBox="0 0 {total_w} {total_h}" font-family="sans-serif"><rect width="100%" height="100%" fill="white"/>"##
-    );
+    let mut out = String::new();
+    svg_open(&mut out, W * cols as f64, H * rows as f64);
     for (n, m) in maps.iter().enumerate() {
-        let _ = writeln!(
-            out,
-            r#"<g transform="translate(0 {})">"#,
-            H * (n / cols) as f64
+        heatmap_svg(
+            &mut out,
+            m,
+            W * (n % cols) as f64,
+            H * (n / cols) as f64,
+            n,
         );
-        heatmap_svg(&mut out, m, W * (n % cols) as f64, n);
-        out.push_str("</g>\n");
     }
     out.push_str("</svg>\n");
     out

@@ -1,0 +1,81 @@
+//! `tolerance.svg` of `platoon analyze`: each certified strategy's boundary f_max(F) over a
+//! logarithmic onset-frequency axis (the attacks of interest sit at F << 1/s, where a
+//! linear axis squeezes them against its edge), the scenario's own attack marked, and the
+//! strategies without a certificate named in the legend.
+
+use super::plot::{self, Panel, Series};
+
+/// What the figure shows.
+#[derive(Debug, Clone, Default)]
+pub struct ToleranceFigure {
+    /// Scenario name (title).
+    pub scenario: String,
+    /// Per certified strategy: legend label and its boundary `(F, f_max)`.
+    pub boundaries: Vec<(String, Vec<(f64, f64)>)>,
+    /// Strategies the analysis could not certify.
+    pub uncertified: Vec<String>,
+    /// The scenario's realised attack `(F, f)`.
+    pub attack: (f64, f64),
+}
+
+/// Half the width of the scenario's cross, as a factor on F (log axis) and in f.
+const CROSS: (f64, f64) = (1.25, 0.03);
+
+/// The figure as one panel.
+pub fn panel(fig: &ToleranceFigure) -> Panel {
+    let mut series: Vec<Series> = fig
+        .boundaries
+        .iter()
+        .map(|(label, points)| Series {
+            label: label.clone(),
+            points: points.clone(),
+        })
+        .collect();
+    let (x, y) = fig.attack;
+    let mut notes: Vec<String> = fig
+        .uncertified
+        .iter()
+        .map(|s| format!("{s}: no certificate"))
+        .collect();
+    if x > 0.0 {
+        series.push(Series {
+            label: format!("scenario ({x:.3}, {y:.2})"),
+            points: vec![
+                (x / CROSS.0, y),
+                (x * CROSS.0, y),
+                (f64::NAN, f64::NAN),
+                (x, y - CROSS.1),
+                (x, y + CROSS.1),
+            ],
+        });
+    } else {
+        // No onset: F = 0 has no place on a log axis.
+        notes.push(format!("scenario: F = 0, f = {y:.2}"));
+    }
+    // The axis spans the boundaries' frequencies and the scenario's.
+    let xs = fig
+        .boundaries
+        .iter()
+        .flat_map(|(_, p)| p.iter().map(|q| q.0))
+        .chain([x / CROSS.0, x * CROSS.0])
+        .filter(|v| *v > 0.0 && v.is_finite());
+    let x_range = xs.fold(None, |r: Option<(f64, f64)>, v| {
+        Some(r.map_or((v, v), |(lo, hi)| (lo.min(v), hi.max(v))))
+    });
+    Panel {
+        title: format!("{}: certified DoS tolerance", fig.scenario),
+        x_label: "onset frequency F (1/s, log scale)".into(),
+        y_label: "attack fraction f (admissible below the line)".into(),
+        series,
+        y_range: Some((0.0, 1.0)),
+        log_x: true,
+        x_range,
+        notes,
+        ..Panel::default()
+    }
+}
+
+/// The figure as one SVG document.
+pub fn render(fig: &ToleranceFigure) -> String {
+    plot::render(&[panel(fig)])
+}
