@@ -8,6 +8,7 @@
 //! leader's last acceleration change (the leader cruising, no attack): the decay is then the
 //! closed loop's own.
 
+use crate::core::metrics::StringAmplification;
 use crate::core::{AttackStats, Scenario, Trajectory};
 use crate::sim::{simulate_with, SimError};
 use serde::Serialize;
@@ -44,8 +45,11 @@ pub struct Outcome {
     /// Time from the end of the last DoS window until every |e_i| stays below the threshold
     /// (s); none without an attack or when the errors never settle.
     pub recovery_time: Option<f64>,
-    /// max over i >= 2 of max|e_i| / max|e_{i-1}|.
+    /// max over i >= 2 of max|e_i| / max|e_{i-1}| after the initial transient
+    /// ([`crate::core::metrics::StringAmplification`]).
     pub string_amplification: Option<f64>,
+    /// The same over the whole run, initial conditions included.
+    pub string_amplification_total: Option<f64>,
     /// The final window is after the last DoS window and the leader's last change.
     pub quiet_end: bool,
     /// Realised attack statistics over the run.
@@ -70,6 +74,9 @@ pub struct Tracker {
     prev_max: f64,
     settled_since: Option<f64>,
     attack: AttackStats,
+    amplification: StringAmplification,
+    /// This step's errors (one buffer for the run).
+    errors: Vec<f64>,
 }
 
 impl Tracker {
@@ -104,6 +111,8 @@ impl Tracker {
             prev_max: 0.0,
             settled_since: None,
             attack: scn.attack.stats(horizon),
+            amplification: StringAmplification::new(scn.followers()),
+            errors: vec![0.0; scn.followers()],
         }
     }
 
@@ -111,6 +120,7 @@ impl Tracker {
     pub fn observe(&mut self, t: f64, errors: impl Iterator<Item = f64>) {
         let mut worst = 0.0f64;
         for (i, e) in errors.enumerate() {
+            self.errors[i] = e;
             let a = e.abs();
             worst = worst.max(a);
             self.max_abs[i] = self.max_abs[i].max(a);
@@ -122,6 +132,7 @@ impl Tracker {
                 self.collision_time = Some(t);
             }
         }
+        self.amplification.observe(t, &self.errors);
         // NaN never compares below the threshold, so a diverging run never settles.
         if worst.is_nan() || worst > self.criteria.threshold {
             self.settled_since = None;
@@ -142,12 +153,7 @@ impl Tracker {
         let decreasing = self.final_max <= self.prev_max || self.final_max <= th / 10.0;
         let error_converged = !diverged && self.final_max <= th && decreasing;
         let converged = error_converged && !collision;
-        let string_amplification = self
-            .max_abs
-            .windows(2)
-            .filter(|w| w[0] > 0.0)
-            .map(|w| w[1] / w[0])
-            .fold(None, |m: Option<f64>, r| Some(m.map_or(r, |m| m.max(r))));
+        let (string_amplification, string_amplification_total) = self.amplification.worst();
         let recovery_time = match (self.attack_end, self.settled_since) {
             (Some(end), Some(s)) if !diverged => Some((s - end).max(0.0)),
             _ => None,
@@ -163,6 +169,7 @@ impl Tracker {
             final_max_error: self.final_max,
             recovery_time,
             string_amplification,
+            string_amplification_total,
             quiet_end: self.quiet_end,
             attack: self.attack,
         }

@@ -487,7 +487,11 @@ pub fn render_map(
 }
 
 /// The certified boundaries that apply to a strategy (and topology), from F = 0.
-fn certified_lines(certificates: &[CertificateFile], strategy: &str, topology: &str) -> Vec<Series> {
+fn certified_lines(
+    certificates: &[CertificateFile],
+    strategy: &str,
+    topology: &str,
+) -> Vec<Series> {
     let mut lines = Vec::new();
     for c in certificates
         .iter()

@@ -11,7 +11,7 @@ use toml::Value;
 /// Columns before the swept keys.
 pub const LEADING: [&str; 4] = ["run_id", "point", "repeat", "seed"];
 /// Columns after the swept keys.
-pub const TRAILING: [&str; 23] = [
+pub const TRAILING: [&str; 24] = [
     "strategy",
     "topology",
     "followers",
@@ -26,6 +26,7 @@ pub const TRAILING: [&str; 23] = [
     "final_max_error",
     "recovery_time",
     "string_amplification",
+    "string_amplification_total",
     "quiet_end",
     "attack_fraction",
     "attack_onsets",
@@ -160,6 +161,7 @@ pub fn format_row(spec: &RunSpec, result: &RunResult) -> String {
                 format!("{}", o.final_max_error),
                 opt(o.recovery_time),
                 opt(o.string_amplification),
+                opt(o.string_amplification_total),
                 o.quiet_end.to_string(),
                 format!("{}", a.fraction),
                 a.onsets.to_string(),

@@ -108,8 +108,95 @@ pub struct VehicleMetrics {
     pub final_spacing_error: f64,
     /// v_i - v_0 at the last step.
     pub final_speed_error: f64,
-    /// max|e_i| / max|e_{i-1}| (null for follower 1).
+    /// max|e_i| / max|e_{i-1}| over the response after the initial transient, from
+    /// `string_amplification_from` on ([`StringAmplification`]); null for follower 1, when
+    /// the transient never ends, or when follower i-1's error stays 0.
     pub string_amplification: Option<f64>,
+    /// The same ratio over the whole run, initial conditions included (null for follower 1).
+    pub string_amplification_total: Option<f64>,
+    /// Where the post-transient window starts (s): the first step at which every |e_j| is
+    /// within the settling band; null when it never is.
+    pub string_amplification_from: Option<f64>,
+}
+
+/// The settling band of the initial transient, as a share of the largest initial |e_i|.
+pub const SETTLING_FRACTION: f64 = 0.01;
+/// The settling band's floor (m), so that a platoon starting at (or within centimetres of)
+/// its equilibrium counts as settled from the start.
+pub const SETTLING_FLOOR: f64 = 0.01;
+
+/// String amplification measured after the initial transient, streamed one step at a time.
+///
+/// String stability is about how a disturbance entering at the leader grows down the
+/// string; the errors of the initial positions are not such a disturbance, and a follower
+/// starting 10 m off next to one starting 2 m off shows a ratio of 5 that says nothing about
+/// the controller. So the ratio is taken over the window that begins at the first control
+/// step at which every follower's |e_i| is within `max(SETTLING_FRACTION * max_j |e_j(0)|,
+/// SETTLING_FLOOR)`, the end of the initial transient (a 1 % band: a wider one leaves the
+/// residue of the initial errors, up to the band, in the window's maxima); the whole-run
+/// ratio is kept as the `_total` figure.
+#[derive(Debug, Clone, Default)]
+pub struct StringAmplification {
+    band: Option<f64>,
+    from: Option<f64>,
+    total: Vec<f64>,
+    after: Vec<f64>,
+}
+
+impl StringAmplification {
+    /// An accumulator for `followers` followers.
+    pub fn new(followers: usize) -> Self {
+        Self {
+            band: None,
+            from: None,
+            total: vec![0.0; followers],
+            after: vec![0.0; followers],
+        }
+    }
+
+    /// One control step at time `t`: the followers' spacing errors in order.
+    pub fn observe(&mut self, t: f64, errors: &[f64]) {
+        let worst = errors.iter().fold(0.0f64, |m, e| m.max(e.abs()));
+        let band = *self
+            .band
+            .get_or_insert((SETTLING_FRACTION * worst).max(SETTLING_FLOOR));
+        // NaN never compares within the band: a diverged run never settles.
+        if self.from.is_none() && worst <= band {
+            self.from = Some(t);
+        }
+        let settled = self.from.is_some();
+        for ((tot, after), e) in self.total.iter_mut().zip(&mut self.after).zip(errors) {
+            *tot = tot.max(e.abs());
+            if settled {
+                *after = after.max(e.abs());
+            }
+        }
+    }
+
+    /// Where the post-transient window starts, if it does.
+    pub fn from(&self) -> Option<f64> {
+        self.from
+    }
+
+    /// Follower i's (0-based) post-transient and whole-run ratios.
+    pub fn ratios(&self, i: usize) -> (Option<f64>, Option<f64>) {
+        let ratio = |m: &[f64]| (i > 0 && i < m.len() && m[i - 1] > 0.0).then(|| m[i] / m[i - 1]);
+        let after = self.from.and(ratio(&self.after));
+        (after, ratio(&self.total))
+    }
+
+    /// The largest ratio over the followers i >= 2: (post-transient, whole run).
+    pub fn worst(&self) -> (Option<f64>, Option<f64>) {
+        let max = |a: Option<f64>, b: Option<f64>| match (a, b) {
+            (Some(x), Some(y)) => Some(x.max(y)),
+            (x, None) => x,
+            (None, y) => y,
+        };
+        (1..self.total.len()).fold((None, None), |(a, t), i| {
+            let (ai, ti) = self.ratios(i);
+            (max(a, ai), max(t, ti))
+        })
+    }
 }
 
 /// First collision: time and the pair `(i-1, i)`.
@@ -145,8 +232,16 @@ impl RunMetrics {
         let mut sq = vec![0.0f64; n];
         let mut min_gap = vec![f64::INFINITY; n];
         let mut first: Option<Collision> = None;
+        let mut amplification = StringAmplification::new(n);
+        let mut errors = vec![0.0; n];
         for s in 0..steps {
-            for r in traj.step_rows(s) {
+            let rows = traj.step_rows(s);
+            errors
+                .iter_mut()
+                .zip(rows)
+                .for_each(|(e, r)| *e = r.spacing_error);
+            amplification.observe(rows[0].t, &errors);
+            for r in rows {
                 let i = r.vehicle - 1;
                 let e = r.spacing_error;
                 max_abs[i] = max_abs[i].max(e.abs());
@@ -176,8 +271,9 @@ impl RunMetrics {
                     min_gap: min_gap[i],
                     final_spacing_error: fe,
                     final_speed_error: fv,
-                    string_amplification: (i > 0 && max_abs[i - 1] > 0.0)
-                        .then(|| max_abs[i] / max_abs[i - 1]),
+                    string_amplification: amplification.ratios(i).0,
+                    string_amplification_total: amplification.ratios(i).1,
+                    string_amplification_from: amplification.from(),
                 }
             })
             .collect();
@@ -187,5 +283,57 @@ impl RunMetrics {
             min_gap: min_gap.iter().copied().fold(f64::INFINITY, f64::min),
             vehicles,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Errors of three followers: follower 3 starts 10 m off, follower 2 at 2 m (the
+    /// transient), then a leader disturbance that follower 3 attenuates.
+    fn observe_transient_then_disturbance() -> StringAmplification {
+        let mut a = StringAmplification::new(3);
+        let decay = |t: f64| (-t).exp();
+        for k in 0..=200 {
+            let t = k as f64 * 0.1;
+            let bump = if (10.0..12.0).contains(&t) { 1.0 } else { 0.0 };
+            a.observe(
+                t,
+                &[
+                    0.5 * decay(t) + bump,
+                    2.0 * decay(t) + 0.8 * bump,
+                    10.0 * decay(t) + 0.4 * bump,
+                ],
+            );
+        }
+        a
+    }
+
+    #[test]
+    fn amplification_after_the_transient_ignores_initial_conditions() {
+        let a = observe_transient_then_disturbance();
+        // Settled when 10 e^-t <= 0.1 (band 1 % of 10 m): t = ln 100 ~ 4.6 s.
+        let from = a.from().unwrap_or(f64::NAN);
+        assert!((from - 4.7).abs() < 1e-9, "{from}");
+        let (after, total) = a.ratios(2);
+        assert!((total.unwrap_or(0.0) - 5.0).abs() < 1e-9, "{total:?}");
+        assert!((after.unwrap_or(0.0) - 0.5).abs() < 0.05, "{after:?}");
+        assert_eq!(a.ratios(0), (None, None));
+        let (worst_after, worst_total) = a.worst();
+        assert!(worst_after.unwrap_or(9.0) < 1.0 && worst_total == Some(5.0));
+    }
+
+    #[test]
+    fn equilibrium_start_settles_at_once_and_divergence_never() {
+        let mut a = StringAmplification::new(2);
+        a.observe(0.0, &[0.0, 0.0]);
+        a.observe(0.1, &[0.4, 0.2]);
+        assert_eq!(a.from(), Some(0.0));
+        assert!((a.ratios(1).0.unwrap_or(0.0) - 0.5).abs() < 1e-12);
+        let mut d = StringAmplification::new(2);
+        d.observe(0.0, &[5.0, 1.0]);
+        d.observe(0.1, &[f64::NAN, 1.0]);
+        assert_eq!((d.from(), d.ratios(1).0), (None, None));
     }
 }

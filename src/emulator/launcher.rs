@@ -3,7 +3,7 @@
 //! `platoon sim` plus the latency report, and removes every shared-memory file of the run.
 
 use super::error::EmulatorError;
-use super::report::{Fault, LatencyRecorder, ProcessReport};
+use super::report::{Fault, ProcessReport};
 use super::shell::Role;
 use super::stream::{read_stream, STREAM_FILE};
 use super::ProcessArgs;
@@ -16,7 +16,7 @@ use crate::ipc::{
     WakeTarget, PROCESS_LAUNCHER,
 };
 use crate::output::{
-    self, plot, EmulatorSummary, LatencyPath, LatencyStats, ProcessSummary, SpawnedProcess, Summary,
+    self, EmulatorSummary, LatencyPath, LatencyStats, ProcessSummary, SpawnedProcess, Summary,
 };
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::Write;
@@ -180,7 +180,13 @@ pub fn run(opts: &RunOptions) -> Result<EmulatorRun, EmulatorError> {
         let mut run = result?;
         removed.map_err(EmulatorError::Cleanup)?;
         output::write_run(staging.path(), &scn, &run.trajectory, &run.summary, &origin)?;
-        write_latency(staging.path(), run.summary.latency.as_ref())?;
+        super::report::write_latency_files(
+            staging.path(),
+            &run_dir,
+            &scn,
+            opts.speed,
+            &run.summary,
+        )?;
         run.scenario = scn.clone();
         Ok(run)
     })();
@@ -884,17 +890,8 @@ fn divergence(plant: &ProcessReport, scn: &Scenario) -> Option<Divergence> {
 
 /// Every path's histograms merged over the processes that measured it.
 fn merge_latency(reports: &[ProcessReport]) -> BTreeMap<LatencyPath, LatencyStats> {
-    let mut merged: BTreeMap<LatencyPath, LatencyRecorder> = BTreeMap::new();
-    for r in reports {
-        for (path, hex) in &r.histograms {
-            if let Some(h) = LatencyRecorder::from_hex(hex) {
-                merged.entry(*path).or_default().merge(&h);
-            }
-        }
-    }
-    merged
+    super::report::merge_histograms(reports)
         .into_iter()
-        .filter(|(_, h)| !h.is_empty())
         .map(|(p, h)| (p, h.stats()))
         .collect()
 }
@@ -966,35 +963,4 @@ pub fn latency_table(s: &Summary) -> String {
         s.deadline_misses.unwrap_or(0)
     ));
     t
-}
-
-fn write_latency(
-    dir: &Path,
-    lat: Option<&BTreeMap<LatencyPath, LatencyStats>>,
-) -> Result<(), EmulatorError> {
-    let Some(lat) = lat else { return Ok(()) };
-    let mut csv = String::from("path,p50_us,p90_us,p99_us,p999_us,max_us,samples\n");
-    let mut series = Vec::new();
-    for (name, l) in lat {
-        csv.push_str(&format!(
-            "{name},{},{},{},{},{},{}\n",
-            l.p50, l.p90, l.p99, l.p999, l.max, l.samples
-        ));
-        // HDR percentile plot: x = number of nines (1 = p90, 2 = p99, 3 = p99.9).
-        series.push(plot::Series {
-            label: name.to_string(),
-            points: vec![(0.301, l.p50), (1.0, l.p90), (2.0, l.p99), (3.0, l.p999)],
-        });
-    }
-    output::write_text(dir, "latency.csv", &csv)?;
-    let panel = plot::Panel {
-        title: "Latency percentiles per path".into(),
-        x_label: "percentile in nines (0.3 = p50, 1 = p90, 2 = p99, 3 = p99.9)".into(),
-        y_label: "latency (us, log scale)".into(),
-        series,
-        log_y: true,
-        ..plot::Panel::default()
-    };
-    output::write_text(dir, "latency.svg", &plot::render(&[panel]))?;
-    Ok(())
 }

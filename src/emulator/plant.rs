@@ -8,7 +8,7 @@
 
 use super::error::EmulatorError;
 use super::report::invalid_packets_fault;
-use super::report::{LatencyRecorder, ProcessReport};
+use super::report::{LatencyRecorder, LatencyTimeline, ProcessReport};
 use super::shell::{ProcessShell, Role};
 use super::stream::{TrajectoryStream, STREAM_FILE};
 use super::{wire, ProcessArgs, INVALID_PACKETS_FAULT};
@@ -162,7 +162,9 @@ impl<'a> PlantLoop<'a> {
         };
         let plant = Plant::new(scn);
         let readings = vec![reading; n];
-        let ledger = CommandLedger::new(n);
+        // Real time only: the per-second record, allocated here for the whole run.
+        let timeline = LatencyTimeline::new(!args.lockstep, timing.duration, timing.control_dt);
+        let ledger = CommandLedger::new(n, timeline);
         let period_ns = (timing.plant_dt * 1e9 / args.speed.max(1e-6)) as u64;
         Self {
             args,
@@ -470,6 +472,7 @@ impl<'a> PlantLoop<'a> {
             self.miss_steps_len += 1;
         }
         self.misses += missed;
+        self.ledger.timeline.miss(k, missed);
     }
 
     /// Streams the row of step k.
@@ -529,6 +532,7 @@ impl<'a> PlantLoop<'a> {
         let r = &mut self.report;
         r.add_histogram(LatencyPath::ControlLoop, &self.ledger.control_loop);
         r.add_histogram(LatencyPath::PlantTickLateness, &self.lateness);
+        r.timeline = self.ledger.timeline.seconds();
         r.counters.insert("deadline_misses".into(), self.misses);
         if self.miss_steps_len > 0 {
             r.notes.push(format!(
@@ -621,6 +625,8 @@ struct CommandLedger {
     degraded: Vec<bool>,
     /// Sample published -> command published.
     control_loop: LatencyRecorder,
+    /// The same per second of the run, with the deadline misses (real time).
+    timeline: LatencyTimeline,
     /// Commands for an older step (they missed their period).
     stale: u64,
     /// Commands that failed validation, per follower (0-based).
@@ -631,11 +637,12 @@ struct CommandLedger {
 }
 
 impl CommandLedger {
-    fn new(n: usize) -> Self {
+    fn new(n: usize, timeline: LatencyTimeline) -> Self {
         Self {
             got: vec![false; n],
             degraded: vec![false; n],
             control_loop: LatencyRecorder::new(),
+            timeline,
             stale: 0,
             invalid: vec![0; n],
             non_finite: None,
@@ -678,8 +685,9 @@ impl CommandLedger {
                 }
                 // Sample published -> command published: from then on it sits in the plant's
                 // shared-memory channel, whether or not the plant is awake.
-                self.control_loop
-                    .record_ns(c.sent_ns.saturating_sub(c.sample_sent_ns));
+                let ns = c.sent_ns.saturating_sub(c.sample_sent_ns);
+                self.control_loop.record_ns(ns);
+                self.timeline.record(k, ns);
                 plant.apply(i + 1, c.u);
                 self.got[i] = true;
                 self.degraded[i] = c.degraded != 0;

@@ -1,8 +1,12 @@
 //! What each emulator process measures and hands back to the launcher: HDR latency
-//! histograms per path and counters, written as one JSON report per process.
+//! histograms per path, the plant's per-second control-loop timeline and counters, written
+//! as one JSON report per process; and the latency figures' inputs read back from them.
 
+use super::shell::Role;
+use crate::core::Scenario;
+use crate::output::latency_figure::{self, LatencyRecord, TimelineSecond};
 pub use crate::output::Fault;
-use crate::output::{LatencyPath, LatencyStats};
+use crate::output::{LatencyPath, LatencyStats, OutputError, Summary};
 use hdrhistogram::serialization::{Deserializer, Serializer, V2Serializer};
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
@@ -85,6 +89,27 @@ impl LatencyRecorder {
         }
     }
 
+    /// The percentile curve `(quantile, latency in µs)` of the HDR plot: `per_decade` points
+    /// per decade of 1 / (1 - quantile), from quantile 0 up to 1 - 1/n for n samples (beyond
+    /// it the histogram holds no information), then the largest sample at 1 - 1/n.
+    pub fn quantile_curve(&self, per_decade: usize) -> Vec<(f64, f64)> {
+        let n = self.hist.len();
+        if n == 0 {
+            return Vec::new();
+        }
+        let us = |ns: u64| ns as f64 / 1000.0;
+        let top = (n as f64).log10();
+        let steps = (top * per_decade.max(1) as f64).floor() as usize;
+        let mut curve: Vec<(f64, f64)> = (0..=steps)
+            .map(|i| {
+                let q = 1.0 - 10f64.powf(-(i as f64) / per_decade.max(1) as f64);
+                (q, us(self.hist.value_at_quantile(q)))
+            })
+            .collect();
+        curve.push((1.0 - 1.0 / n as f64, us(self.hist.max())));
+        curve
+    }
+
     /// Histogram as hex of its V2 serialisation (so reports can be merged exactly).
     pub fn to_hex(&self) -> String {
         let mut bytes = Vec::new();
@@ -132,6 +157,9 @@ pub struct ProcessReport {
     /// Peers lost during the run (the plant records them).
     #[serde(default)]
     pub faults: Vec<Fault>,
+    /// Plant, real time only: the control loop per second of the run.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub timeline: Vec<TimelineSecond>,
 }
 
 impl ProcessReport {
@@ -187,6 +215,183 @@ impl ProcessReport {
     }
 }
 
+/// Every path's histograms merged over the processes that measured it (a histogram that
+/// does not parse is skipped).
+pub fn merge_histograms(reports: &[ProcessReport]) -> BTreeMap<LatencyPath, LatencyRecorder> {
+    let mut merged: BTreeMap<LatencyPath, LatencyRecorder> = BTreeMap::new();
+    for r in reports {
+        for (path, hex) in &r.histograms {
+            if let Some(h) = LatencyRecorder::from_hex(hex) {
+                merged.entry(*path).or_default().merge(&h);
+            }
+        }
+    }
+    merged.retain(|_, h| !h.is_empty());
+    merged
+}
+
+/// Points per decade of the HDR percentile curves.
+const CURVE_POINTS_PER_DECADE: usize = 20;
+
+/// The latency figures' inputs from the reports of `run_dir` (plant, gate and `followers`
+/// vehicles; a missing report is skipped): each path's percentile curve and the plant's
+/// timeline.
+pub fn latency_record(run_dir: &Path, followers: usize) -> LatencyRecord {
+    let names = [Role::Plant, Role::Gate]
+        .into_iter()
+        .chain((1..=followers).map(Role::Vehicle))
+        .map(Role::name);
+    let reports: Vec<ProcessReport> = names
+        .filter_map(|n| ProcessReport::read(&super::report_path(run_dir, &n)).ok())
+        .collect();
+    LatencyRecord {
+        curves: merge_histograms(&reports)
+            .into_iter()
+            .map(|(p, h)| (p, h.quantile_curve(CURVE_POINTS_PER_DECADE)))
+            .collect(),
+        timeline: reports
+            .iter()
+            .find(|r| r.process == Role::Plant.name())
+            .map(|r| r.timeline.clone())
+            .unwrap_or_default(),
+    }
+}
+
+/// Writes the latency files of a run (`output::latency_figure`) into `dir` from the reports
+/// in `run_dir`; the deadline is the control period in wall time (`speed` paces the clock).
+pub fn write_latency_files(
+    dir: &Path,
+    run_dir: &Path,
+    scn: &Scenario,
+    speed: f64,
+    summary: &Summary,
+) -> Result<(), OutputError> {
+    let record = latency_record(run_dir, scn.followers());
+    let deadline_us = scn.timing.control_dt / speed * 1e6;
+    latency_figure::write_latency(dir, summary.latency.as_ref(), &record, deadline_us)
+}
+
+/// Octaves of [`SecondLatency`]'s bins: 2^10 ns (about 1 µs) to 2^30 ns (about 1 s).
+const TIMELINE_OCTAVES: (u32, u32) = (10, 30);
+/// Bins per octave (9 % wide).
+const TIMELINE_BINS_PER_OCTAVE: usize = 8;
+const TIMELINE_BINS: usize =
+    (TIMELINE_OCTAVES.1 - TIMELINE_OCTAVES.0) as usize * TIMELINE_BINS_PER_OCTAVE;
+
+/// One second of control-loop latencies: a fixed log histogram (8 bins per octave, so its
+/// p99 is within 9 % of the true one), the largest sample and the deadline misses.
+#[derive(Debug, Clone, Copy)]
+struct SecondLatency {
+    counts: [u32; TIMELINE_BINS],
+    samples: u64,
+    max_ns: u64,
+    misses: u64,
+}
+
+impl SecondLatency {
+    const EMPTY: Self = Self {
+        counts: [0; TIMELINE_BINS],
+        samples: 0,
+        max_ns: 0,
+        misses: 0,
+    };
+
+    /// The bin of a latency (clamped into the bins' range).
+    fn bin(ns: u64) -> usize {
+        let lo = 1u64 << TIMELINE_OCTAVES.0;
+        let v = ns.clamp(lo, (1u64 << TIMELINE_OCTAVES.1) - 1);
+        let e = 63 - v.leading_zeros();
+        let m = ((v >> (e - 3)) & 7) as usize;
+        (e - TIMELINE_OCTAVES.0) as usize * TIMELINE_BINS_PER_OCTAVE + m
+    }
+
+    /// Upper edge of bin `b` (ns).
+    fn upper_edge(b: usize) -> u64 {
+        let (e, m) = (b / TIMELINE_BINS_PER_OCTAVE, b % TIMELINE_BINS_PER_OCTAVE);
+        (9 + m as u64) << (e as u32 + TIMELINE_OCTAVES.0 - 3)
+    }
+
+    /// The 99th percentile (ns): the upper edge of the bin holding it, at most the largest
+    /// sample; None without samples.
+    fn p99_ns(&self) -> Option<u64> {
+        let rank = (self.samples as f64 * 0.99).ceil() as u64;
+        let mut seen = 0u64;
+        for (b, &c) in self.counts.iter().enumerate() {
+            seen += u64::from(c);
+            if c > 0 && seen >= rank {
+                return Some(Self::upper_edge(b).min(self.max_ns));
+            }
+        }
+        None
+    }
+}
+
+/// The plant's per-second record of the control loop in real time: allocated once for the
+/// whole run, so recording never allocates.
+#[derive(Debug, Clone)]
+pub struct LatencyTimeline {
+    seconds: Vec<SecondLatency>,
+    control_dt: f64,
+}
+
+impl LatencyTimeline {
+    /// A timeline of `duration` seconds of steps `control_dt` apart (empty when `enabled`
+    /// is false: lockstep runs have no real-time second to speak of).
+    pub fn new(enabled: bool, duration: f64, control_dt: f64) -> Self {
+        // The last step, at t = duration, joins the last whole second.
+        let len = if enabled && duration.is_finite() && duration >= 0.0 {
+            (duration.ceil() as usize).max(1)
+        } else {
+            0
+        };
+        Self {
+            seconds: vec![SecondLatency::EMPTY; len],
+            control_dt,
+        }
+    }
+
+    /// The second of step k (the last one for steps beyond the duration).
+    fn second_mut(&mut self, k: u64) -> Option<&mut SecondLatency> {
+        let s = (k as f64 * self.control_dt + 1e-9).floor() as usize;
+        let last = self.seconds.len().checked_sub(1)?;
+        self.seconds.get_mut(s.min(last))
+    }
+
+    /// Records the control-loop latency of a command answering step k.
+    #[inline]
+    pub fn record(&mut self, k: u64, ns: u64) {
+        if let Some(s) = self.second_mut(k) {
+            s.counts[SecondLatency::bin(ns)] += 1;
+            s.samples += 1;
+            s.max_ns = s.max_ns.max(ns);
+        }
+    }
+
+    /// Records `count` deadline misses at step k.
+    #[inline]
+    pub fn miss(&mut self, k: u64, count: u64) {
+        if let Some(s) = self.second_mut(k) {
+            s.misses += count;
+        }
+    }
+
+    /// The timeline as the report carries it, one entry per second.
+    pub fn seconds(&self) -> Vec<TimelineSecond> {
+        let us = |ns: u64| ns as f64 / 1000.0;
+        self.seconds
+            .iter()
+            .enumerate()
+            .map(|(i, s)| TimelineSecond {
+                second: i as u64,
+                samples: s.samples,
+                p99_us: s.p99_ns().map(us),
+                max_us: (s.samples > 0).then(|| us(s.max_ns)),
+                deadline_misses: s.misses,
+            })
+            .collect()
+    }
+}
+
 /// The fault of a seat that sent `count` invalid `what` (commands, V2V packets) by `step`.
 pub fn invalid_packets_fault(seat: &str, count: u64, what: &str, step: u64, time: f64) -> Fault {
     Fault {
@@ -216,5 +421,45 @@ mod tests {
         assert!((s.p50 - 500.0).abs() < 2.0, "{s:?}");
         assert!((s.max - 1000.0).abs() < 2.0, "{s:?}");
         assert!(LatencyRecorder::from_hex("zz").is_none());
+    }
+
+    #[test]
+    fn quantile_curve_climbs_to_the_largest_sample() {
+        let mut h = LatencyRecorder::new();
+        for v in 1..=10_000u64 {
+            h.record_ns(v * 1000);
+        }
+        let c = h.quantile_curve(20);
+        // 4 decades of 1 / (1 - q) at 20 points each, q = 0 and the max.
+        assert_eq!(c.len(), 82, "{c:?}");
+        assert!(c.windows(2).all(|w| w[1].0 >= w[0].0 && w[1].1 >= w[0].1));
+        assert!((c[20].0 - 0.9).abs() < 1e-12 && (c[20].1 - 9000.0).abs() < 10.0);
+        assert!((c[81].1 - 10_000.0).abs() < 10.0);
+        assert!(LatencyRecorder::new().quantile_curve(20).is_empty());
+    }
+
+    #[test]
+    fn timeline_p99_per_second_and_misses() {
+        let mut t = LatencyTimeline::new(true, 2.0, 0.01);
+        // Second 0: 99 fast samples and one slow; second 1: 100 at 50 µs, 2 misses.
+        for k in 0..99 {
+            t.record(k, 20_000);
+        }
+        t.record(99, 5_000_000);
+        for k in 100..200 {
+            t.record(k, 50_000);
+        }
+        t.miss(150, 2);
+        t.record(500, 30_000);
+        let s = t.seconds();
+        assert_eq!(s.len(), 2);
+        let p99 = |i: usize| s[i].p99_us.unwrap_or(f64::NAN);
+        assert!(p99(0) >= 20.0 && p99(0) < 20.0 * 1.1, "{s:?}");
+        assert_eq!(s[0].max_us, Some(5000.0));
+        assert!(p99(1) >= 50.0 && p99(1) < 55.0, "{s:?}");
+        assert_eq!((s[1].deadline_misses, s[0].deadline_misses), (2, 0));
+        // Beyond the duration: the last second.
+        assert_eq!(s[1].samples, 101);
+        assert!(LatencyTimeline::new(false, 2.0, 0.01).seconds().is_empty());
     }
 }

@@ -208,7 +208,8 @@ pub fn share_y(panels: &mut [Panel]) {
         if off_scale(*e) {
             let (a, b) = (back(e.0), back(e.1));
             let digits = if b - a >= 10.0 { 0 } else { 2 };
-            p.notes.push(format!("off scale: y in [{a:.digits$}, {b:.digits$}]"));
+            p.notes
+                .push(format!("off scale: y in [{a:.digits$}, {b:.digits$}]"));
         }
         p.y_range = Some((back(lo), back(hi)));
     }
@@ -791,9 +792,16 @@ fn heatmap_lines(out: &mut String, h: &Heatmap, f: &Frame, clip: usize) {
     }
 }
 
-/// The categories' swatches under the line legend.
+/// The categories' swatches under the line legend, and what a white cell means.
 fn category_legend(out: &mut String, h: &Heatmap, f: &Frame) {
     let lx = f.legend_x();
+    let below = f.legend_y(h.lines.len() + h.categories.len()) + 10.0;
+    let _ = writeln!(
+        out,
+        r##"<rect x="{lx:.1}" y="{:.1}" width="16" height="12" fill="white" stroke="#999"/><text x="{:.1}" y="{below:.1}" font-size="12">no runs</text>"##,
+        below - 10.0,
+        lx + 22.0
+    );
     for (n, cat) in h.categories.iter().enumerate() {
         let ly = f.legend_y(h.lines.len() + n) + 6.0;
         let _ = writeln!(
@@ -815,13 +823,7 @@ pub fn render_heatmaps(maps: &[Heatmap]) -> String {
     let mut out = String::new();
     svg_open(&mut out, W * cols as f64, H * rows as f64);
     for (n, m) in maps.iter().enumerate() {
-        heatmap_svg(
-            &mut out,
-            m,
-            W * (n % cols) as f64,
-            H * (n / cols) as f64,
-            n,
-        );
+        heatmap_svg(&mut out, m, W * (n % cols) as f64, H * (n / cols) as f64, n);
     }
     out.push_str("</svg>\n");
     out
