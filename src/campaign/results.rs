@@ -49,8 +49,8 @@ pub enum RunResult {
         topology: String,
         /// Number of followers.
         followers: usize,
-        /// Figures.
-        outcome: Outcome,
+        /// Figures (boxed: they outweigh the error variants many times over).
+        outcome: Box<Outcome>,
         /// Divergence message, if any.
         diverged: Option<String>,
     },

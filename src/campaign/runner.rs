@@ -314,7 +314,7 @@ pub fn run_one(campaign: &Campaign, spec: &RunSpec, engine: Engine, out: &Path) 
         strategy,
         topology,
         followers,
-        outcome,
+        outcome: Box::new(outcome),
         diverged,
     }
 }

@@ -79,3 +79,29 @@ pub fn panel(fig: &ToleranceFigure) -> Panel {
 pub fn render(fig: &ToleranceFigure) -> String {
     plot::render(&[panel(fig)])
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn uncertified_strategies_are_named_and_the_axis_is_logarithmic() {
+        let fig = ToleranceFigure {
+            scenario: "case".into(),
+            boundaries: vec![("observer (mu 1)".into(), vec![(0.01, 0.9), (1.0, 0.8)])],
+            uncertified: vec!["hold".into()],
+            attack: (0.03, 0.6),
+        };
+        let p = panel(&fig);
+        assert!(p.log_x);
+        assert_eq!(p.notes, vec!["hold: no certificate".to_string()]);
+        let svg = render(&fig);
+        assert!(svg.contains(">hold: no certificate<") && svg.contains(">0.01<"));
+        // No attack onset: said in the legend instead of a cross at F = 0.
+        let still = panel(&ToleranceFigure {
+            attack: (0.0, 0.0),
+            ..fig
+        });
+        assert!(still.notes.iter().any(|n| n.starts_with("scenario: F = 0")));
+    }
+}
