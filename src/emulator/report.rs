@@ -216,13 +216,20 @@ impl ProcessReport {
 }
 
 /// Every path's histograms merged over the processes that measured it (a histogram that
-/// does not parse is skipped).
-pub fn merge_histograms(reports: &[ProcessReport]) -> BTreeMap<LatencyPath, LatencyRecorder> {
+/// does not parse is skipped); the vehicle paths of the `external` seats under their own
+/// names ([`LatencyPath::outside`]).
+pub fn merge_histograms(
+    reports: &[ProcessReport],
+    external: &[usize],
+) -> BTreeMap<LatencyPath, LatencyRecorder> {
+    let outside: Vec<String> = external.iter().map(|&i| Role::Vehicle(i).name()).collect();
     let mut merged: BTreeMap<LatencyPath, LatencyRecorder> = BTreeMap::new();
     for r in reports {
+        let is_outside = outside.contains(&r.process);
         for (path, hex) in &r.histograms {
             if let Some(h) = LatencyRecorder::from_hex(hex) {
-                merged.entry(*path).or_default().merge(&h);
+                let path = if is_outside { path.outside() } else { *path };
+                merged.entry(path).or_default().merge(&h);
             }
         }
     }
@@ -234,9 +241,9 @@ pub fn merge_histograms(reports: &[ProcessReport]) -> BTreeMap<LatencyPath, Late
 const CURVE_POINTS_PER_DECADE: usize = 20;
 
 /// The latency figures' inputs from the reports of `run_dir` (plant, gate and `followers`
-/// vehicles; a missing report is skipped): each path's percentile curve and the plant's
-/// timeline.
-pub fn latency_record(run_dir: &Path, followers: usize) -> LatencyRecord {
+/// vehicles, the `external` ones outside seats; a missing report is skipped): each path's
+/// percentile curve and the plant's timeline.
+pub fn latency_record(run_dir: &Path, followers: usize, external: &[usize]) -> LatencyRecord {
     let names = [Role::Plant, Role::Gate]
         .into_iter()
         .chain((1..=followers).map(Role::Vehicle))
@@ -245,7 +252,7 @@ pub fn latency_record(run_dir: &Path, followers: usize) -> LatencyRecord {
         .filter_map(|n| ProcessReport::read(&super::report_path(run_dir, &n)).ok())
         .collect();
     LatencyRecord {
-        curves: merge_histograms(&reports)
+        curves: merge_histograms(&reports, external)
             .into_iter()
             .map(|(p, h)| (p, h.quantile_curve(CURVE_POINTS_PER_DECADE)))
             .collect(),
@@ -258,15 +265,17 @@ pub fn latency_record(run_dir: &Path, followers: usize) -> LatencyRecord {
 }
 
 /// Writes the latency files of a run (`output::latency_figure`) into `dir` from the reports
-/// in `run_dir`; the deadline is the control period in wall time (`speed` paces the clock).
+/// in `run_dir` (`external`: the outside seats); the deadline is the control period in wall
+/// time (`speed` paces the clock).
 pub fn write_latency_files(
     dir: &Path,
     run_dir: &Path,
     scn: &Scenario,
     speed: f64,
+    external: &[usize],
     summary: &Summary,
 ) -> Result<(), OutputError> {
-    let record = latency_record(run_dir, scn.followers());
+    let record = latency_record(run_dir, scn.followers(), external);
     let deadline_us = scn.timing.control_dt / speed * 1e6;
     latency_figure::write_latency(dir, summary.latency.as_ref(), &record, deadline_us)
 }

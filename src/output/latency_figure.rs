@@ -151,16 +151,13 @@ fn fmt_us(us: f64) -> String {
 
 /// `latency.svg`: two panels, the processing paths and the V2V pickup.
 pub fn render_percentiles(record: &LatencyRecord, deadline_us: f64) -> String {
+    let pickup = [LatencyPath::V2vPickup, LatencyPath::OutsideV2vPickup];
     let processing: Vec<LatencyPath> = LatencyPath::ALL
         .into_iter()
-        .filter(|p| *p != LatencyPath::V2vPickup)
+        .filter(|p| !pickup.contains(p))
         .collect();
     let left = percentile_panel(record, &processing, "Latency per path (HDR percentiles)");
-    let right = percentile_panel(
-        record,
-        &[LatencyPath::V2vPickup],
-        "V2V pickup (waits for the next sample)",
-    );
+    let right = percentile_panel(record, &pickup, "V2V pickup (waits for the next sample)");
     plot::render(&[
         with_deadline(left, deadline_us),
         with_deadline(right, deadline_us),
