@@ -109,6 +109,7 @@ impl ProcessShell {
     /// node and the control ports.
     pub fn open(args: &ProcessArgs, role: Role) -> Result<Self, EmulatorError> {
         die_with_parent();
+        crate::ipc::alloc::reserve_recycled_blocks();
         let (scn, settings) = args.load().map_err(EmulatorError::RunScenario)?;
         let n = scn.followers();
         if let Role::Vehicle(id) = role {

@@ -7,6 +7,8 @@
 //! shared state, freed when the sample is sent): no public API avoids it. The allocator keeps
 //! a few freed small blocks per size class and hands them out again, so that block is the
 //! same memory every cycle and never reaches `malloc` (no lock, no page fault) once warm.
+//! Rarer paths (the gate under load makes 132- and 182-byte blocks inside iceoryx2 calls)
+//! take blocks the process put in reserve before its loop ([`reserve_recycled_blocks`]).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicPtr, AtomicU64, Ordering};
@@ -16,8 +18,8 @@ static IPC: AtomicU64 = AtomicU64::new(0);
 static SYSTEM: AtomicU64 = AtomicU64::new(0);
 static IN_IPC: AtomicBool = AtomicBool::new(false);
 
-/// Size classes of the recycled blocks: 16, 32, .. 128 bytes, alignment up to 16.
-const CLASSES: usize = 8;
+/// Size classes of the recycled blocks: 16, 32, .. 256 bytes, alignment up to 16.
+const CLASSES: usize = 16;
 const CLASS_BYTES: usize = 16;
 /// Freed blocks kept per class.
 const SLOTS: usize = 8;
@@ -166,6 +168,23 @@ pub fn in_ipc<R>(f: impl FnOnce() -> R) -> R {
     let r = f();
     IN_IPC.store(outer, Ordering::Relaxed);
     r
+}
+
+/// Fills every size class's reserve with fresh blocks, so that a path first taken in the
+/// steady state also finds a recycled block (call once, before the loop).
+pub fn reserve_recycled_blocks() {
+    for c in 0..CLASSES {
+        let layout = class_layout(c);
+        let mut blocks = [std::ptr::null_mut::<u8>(); SLOTS];
+        for b in blocks.iter_mut() {
+            // SAFETY: a valid non-zero layout; freed below with the same one.
+            *b = unsafe { CountingAllocator.alloc(layout) };
+        }
+        for b in blocks.into_iter().filter(|b| !b.is_null()) {
+            // SAFETY: allocated above with `layout`.
+            unsafe { CountingAllocator.dealloc(b, layout) };
+        }
+    }
 }
 
 /// Allocation counts at one moment (differences of two are the allocations in between).
