@@ -915,7 +915,8 @@ fn collect(
     };
     let mut summary = Summary::new(scn, &metrics, &trajectory, engine);
     let complete = trajectory.steps() as u64 == scn.timing.steps + 1;
-    let mut emulator = emulator_summary(&reports, &plant, procs, &end, complete);
+    let periods = trajectory.steps() as u64;
+    let mut emulator = emulator_summary(&reports, &plant, procs, &end, complete, periods);
     emulator.run_id = run_id.to_string();
     emulator.ended_early = end.ended_early.clone();
     emulator.missing_reports = missing;
@@ -980,6 +981,7 @@ fn emulator_summary(
     procs: &[Spawned],
     end: &Ending,
     complete: bool,
+    periods: u64,
 ) -> EmulatorSummary {
     let cpu_total: u64 = reports.iter().map(|r| r.cpu_us).sum();
     let wall_s = end.wall_s;
@@ -1008,6 +1010,11 @@ fn emulator_summary(
                 notes: r.notes.clone(),
                 pid: r.pid,
                 process: r.process.clone(),
+                wakeups_per_period: r
+                    .counters
+                    .get("wakeups")
+                    .filter(|_| periods > 0)
+                    .map(|&w| w as f64 / periods as f64),
             })
             .collect(),
         run_id: String::new(),

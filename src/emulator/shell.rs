@@ -263,6 +263,9 @@ impl ProcessShell {
         step: u64,
     ) -> Result<(), EmulatorError> {
         report.cpu_us = own_cpu_us();
+        report
+            .counters
+            .insert("wakeups".into(), crate::ipc::wakeups());
         report.write(&args.run_dir)?;
         self.tell_launcher(ControlKind::Done, step, true)?;
         Ok(())

@@ -16,6 +16,17 @@ use super::ports::WakeListener;
 use super::service::Pollable;
 use iceoryx2::prelude::FileDescriptorBased;
 use iceoryx2_bb_posix::signal::SignalHandler;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Wake-ups of this process so far: returns of a blocking wait from the kernel, or of a busy
+/// wait with something to do (the processes wait in one loop each).
+static WAKEUPS: AtomicU64 = AtomicU64::new(0);
+
+/// Wake-ups of this process so far ([`Waiter::wait`] calls that slept and woke, or that
+/// found work while spinning).
+pub fn wakeups() -> u64 {
+    WAKEUPS.load(Ordering::Relaxed)
+}
 
 /// How a process waits for input.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -396,6 +407,7 @@ fn wait_blocking(
     };
     let mut ready = [0u64; MAX_EVENTS];
     let n = epoll.wait(&mut ready, timeout_ms)?;
+    WAKEUPS.fetch_add(1, Ordering::Relaxed);
     let mut timer_fired = false;
     for &token in &ready[..n] {
         if token == TIMER_TOKEN {
@@ -449,5 +461,6 @@ fn wait_busy(pollables: &[&dyn Pollable], deadline_ns: &mut Option<u64>) -> Resu
     if wake.deadline_reached {
         *deadline_ns = None;
     }
+    WAKEUPS.fetch_add(1, Ordering::Relaxed);
     Ok(wake)
 }

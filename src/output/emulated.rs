@@ -110,6 +110,9 @@ pub struct ProcessSummary {
     pub pid: u32,
     /// `plant`, `gate` or `vehicle-<i>`.
     pub process: String,
+    /// Its wake-ups (`counters.wakeups`) per control period of the run (None: not reported,
+    /// e.g. an outside seat).
+    pub wakeups_per_period: Option<f64>,
 }
 
 /// A process the launcher started (fields in key order).
@@ -212,6 +215,7 @@ mod tests {
                 notes: vec!["n".into()],
                 pid: 9,
                 process: "plant".into(),
+                wakeups_per_period: Some(1.5),
             }],
             run_id: "pe_x_".into(),
             spawned: vec![SpawnedProcess {
