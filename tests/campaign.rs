@@ -259,7 +259,7 @@ impl Drop for TempDir {
 }
 
 /// A small campaign: the thesis platoon for 20 s, 2 strategies x 2 fractions x 3 frequencies
-/// x 2 repeats = 24 runs, plus one axis value that fails validation (another 12 error rows).
+/// x 2 repeats = 24 runs, plus a third fraction (another 12 runs): 36 runs.
 fn small_campaign(dir: &TempDir) -> String {
     let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
     let text = format!(
@@ -282,7 +282,7 @@ key = "controller.strategy"
 values = ["zero", "observer"]
 [[axis]]
 key = "attack.fraction"
-values = [0.2, 0.6, 1.5]
+values = [0.2, 0.6, 0.9]
 [[axis]]
 key = "attack.frequency"
 from = 0.1
@@ -368,22 +368,19 @@ fn small_campaign_end_to_end() {
             "no column {col}: {header}"
         );
     }
-    let invalid = results.iter().filter(|r| r.contains(",invalid,")).count();
-    assert_eq!(invalid, 12, "fraction 1.5 must give error rows");
-    assert!(results
-        .iter()
-        .filter(|r| r.contains(",invalid,"))
-        .all(|r| r.contains("attack.fraction")));
+    // A bad axis value is refused before the first run (tests/campaign_replay.rs), so no
+    // row of a campaign that ran is an error row.
+    assert!(!results.iter().any(|r| r.contains(",invalid,")));
     let summary: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(format!("{out}/summary.json")).unwrap_or_default(),
     )
     .unwrap_or_else(|e| panic!("summary.json: {e}"));
     assert_eq!(summary["counts"]["runs"], 36);
-    assert_eq!(summary["counts"]["invalid"], 12);
-    assert_eq!(summary["counts"]["ok"], 24);
+    assert_eq!(summary["counts"]["invalid"], 0);
+    assert_eq!(summary["counts"]["ok"], 36);
     assert!(summary["soundness_count"].is_u64());
     let obs = &summary["strategies"]["observer"];
-    assert_eq!(obs["runs"], 12);
+    assert_eq!(obs["runs"], 18);
     assert!(obs["soundness"]["inside"].as_u64().is_some_and(|n| n > 0));
     assert!(summary["timing"]["runs_per_s"]
         .as_f64()
@@ -391,9 +388,12 @@ fn small_campaign_end_to_end() {
     let map = std::fs::read_to_string(format!("{out}/map.svg")).unwrap_or_default();
     assert!(map.starts_with("<svg") && map.contains("observer") && map.contains("zero"));
     assert!(map.contains("certified f_max"));
-    // Without --resume an existing folder is refused (exit 2).
-    let again = platoon(&["campaign", &file, "--out", &out]);
-    assert_eq!(again.status.code(), Some(2));
+    // Without --resume an existing campaign folder is replaced once the new one is done.
+    let before = std::fs::read_to_string(format!("{out}/results.csv")).unwrap_or_default();
+    ok(&platoon(&["campaign", &file, "--out", &out, "--runs", "4"]));
+    assert_eq!(rows(&format!("{out}/results.csv")).len(), 4);
+    assert!(before
+        .starts_with(&std::fs::read_to_string(format!("{out}/results.csv")).unwrap_or_default()));
 }
 
 #[test]

@@ -138,17 +138,26 @@ struct ScenarioSet {
     duration: Option<f64>,
 }
 
+/// A refused `--set`: the user's to fix (exit code 2).
+fn bad_set(e: platoon_emu::config::overrides::OverrideError) -> UserError {
+    UserError(format!("--set {}: {}", e.key, e.reason))
+}
+
+/// Every `--set KEY=VALUE`, in order (one parser for every subcommand that takes them).
+pub(crate) fn set_overrides(texts: &[String]) -> Result<Overrides> {
+    let mut out = Overrides::default();
+    for text in texts {
+        let (key, value) = parse_assignment(text).map_err(bad_set)?;
+        out.set(&key, value).map_err(bad_set)?;
+    }
+    Ok(out)
+}
+
 impl ScenarioSet {
     /// The overrides, in order: every `--set`, then `--seed`, then `--duration`.
     fn overrides(&self) -> Result<Overrides> {
-        let mut out = Overrides::default();
-        let bad = |e: platoon_emu::config::overrides::OverrideError| {
-            UserError(format!("--set {}: {}", e.key, e.reason))
-        };
-        for text in &self.set {
-            let (key, value) = parse_assignment(text).map_err(bad)?;
-            out.set(&key, value).map_err(bad)?;
-        }
+        let mut out = set_overrides(&self.set)?;
+        let bad = bad_set;
         if let Some(seed) = self.seed {
             let seed = i64::try_from(seed).map_err(|_| {
                 UserError(format!("--seed must be at most {}, got {seed}", i64::MAX))

@@ -50,14 +50,19 @@ pub struct InputHashes {
     /// The base scenario file, or `None` when the base is inline (the campaign file's hash
     /// covers it then).
     pub base: Option<FileHash>,
+    /// The command line's `--set` overrides of the base, or `None` without any (and in
+    /// folders written before `campaign --set` existed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub set: Option<FileHash>,
 }
 
 impl InputHashes {
     /// Each input with a role word for messages: ("campaign file", ..), ("base scenario", ..).
-    fn roles(&self) -> [(&'static str, Option<&FileHash>); 2] {
+    fn roles(&self) -> [(&'static str, Option<&FileHash>); 3] {
         [
             ("campaign file", Some(&self.campaign)),
             ("base scenario", self.base.as_ref()),
+            ("--set overrides", self.set.as_ref()),
         ]
     }
 }
@@ -75,12 +80,15 @@ fn first_difference<'a>(
         .map(|((role, x), (_, y))| (role, x, y))
 }
 
-/// A side of a comparison in a message: `FILE (HASH)`, or that the base was inline.
-fn side(f: Option<&FileHash>) -> String {
-    f.map_or_else(
-        || "an inline base (no file)".to_string(),
-        |f| format!("{} ({})", f.file, f.hash),
-    )
+/// A side of a comparison in a message: `FILE (HASH)`, or that the base was inline or no
+/// `--set` was given.
+fn side(role: &str, f: Option<&FileHash>) -> String {
+    let none = if role == "base scenario" {
+        "an inline base (no file)"
+    } else {
+        "none"
+    };
+    f.map_or_else(|| none.to_string(), |f| format!("{} ({})", f.file, f.hash))
 }
 
 /// `--resume`: the inputs read now must be those `out` was made from. A folder written
@@ -107,8 +115,8 @@ pub fn check_resume(
              judged under different settings would mix: restore the file or run the edited \
              campaign into a new --out",
             out.display(),
-            side(was),
-            side(is)
+            side(role, was),
+            side(role, is)
         ))),
     }
 }
@@ -143,9 +151,9 @@ pub fn check_merge(
              {}; not the same campaign",
             da.display(),
             db.display(),
-            side(x),
+            side(role, x),
             da.display(),
-            side(y),
+            side(role, y),
             db.display()
         ))),
     }
@@ -168,6 +176,7 @@ mod tests {
         InputHashes {
             campaign: FileHash::of("c.toml", c),
             base: base.map(|b| FileHash::of("base.toml", b)),
+            set: None,
         }
     }
 

@@ -4,6 +4,7 @@
 
 pub mod inputs;
 pub mod outcome;
+pub mod replay;
 pub mod report;
 pub mod results;
 pub mod runner;
@@ -14,7 +15,9 @@ pub use outcome::{simulate_outcome, trajectory_outcome, Criteria, Outcome, Track
 pub use report::{load_certificates, render_map, summarise, CampaignSummary, CampaignTiming};
 pub use results::{read_results, Results, RowWriter, RunResult};
 pub use runner::{Engine, Plan, Progress, Selection};
-pub use spec::{load_campaign, parse_campaign, Campaign, RunSpec};
+pub use spec::{
+    load_campaign, load_campaign_with, parse_campaign, parse_campaign_with, Campaign, RunSpec,
+};
 
 use crate::config::ConfigError;
 use crate::output::OutputError;

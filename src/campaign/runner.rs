@@ -37,6 +37,13 @@ impl Engine {
         }
     }
 
+    /// The engine of a name in campaign.json.
+    pub fn from_name(name: &str) -> Option<Self> {
+        [Engine::Simulator, Engine::EmulatorLockstep]
+            .into_iter()
+            .find(|e| e.name() == name)
+    }
+
     /// Worker threads by default: every core for the simulator, one for the emulator (each
     /// emulated run is already one process per vehicle).
     pub fn default_jobs(self) -> usize {
@@ -135,6 +142,7 @@ pub fn plan(
         message: e.to_string(),
     })?;
     crate::output::write_scenario(out, &base)?;
+    write_definition(out, campaign)?;
     let writer = RowWriter::open(&path, &header, keep)?;
     Ok(Plan {
         todo,
@@ -142,6 +150,19 @@ pub fn plan(
         meta,
         writer,
     })
+}
+
+/// The file in an output folder that defines its runs by itself (see [`Campaign::definition`]).
+pub const DEFINITION_FILE: &str = "campaign.toml";
+
+/// Writes `campaign.toml`: the campaign with its base inline, what `replay` reads.
+fn write_definition(out: &Path, campaign: &Campaign) -> Result<(), CampaignError> {
+    let text = toml::to_string(&campaign.definition).map_err(|e| ConfigError::Encode {
+        file: campaign.file.clone(),
+        message: e.to_string(),
+    })?;
+    crate::output::write_text(out, DEFINITION_FILE, &text)?;
+    Ok(())
 }
 
 /// The run ids a selection asks for, ascending: the first `runs` of the campaign (all by
@@ -195,7 +216,7 @@ fn resumed_rows(
 }
 
 /// Reads campaign.json; the message says which file and what failed.
-fn read_meta(path: &Path) -> Result<CampaignMeta, String> {
+pub fn read_meta(path: &Path) -> Result<CampaignMeta, String> {
     let text =
         std::fs::read_to_string(path).map_err(|e| format!("reading {}: {e}", path.display()))?;
     serde_json::from_str(&text).map_err(|e| format!("parsing {}: {e}", path.display()))
@@ -256,8 +277,20 @@ pub fn execute(
     Ok(CampaignTiming::new(written, wall, cpu, jobs))
 }
 
-/// One run of the campaign, reduced to its row.
+/// One run of the campaign, reduced to its row (an emulated run's folder is
+/// `out/runs/<id>`).
 pub fn run_one(campaign: &Campaign, spec: &RunSpec, engine: Engine, out: &Path) -> RunResult {
+    run_in(
+        campaign,
+        spec,
+        engine,
+        &out.join("runs").join(spec.id.to_string()),
+    )
+}
+
+/// One run of the campaign, reduced to its row; the emulator writes its run folder in `dir`
+/// (the simulator writes nothing).
+pub fn run_in(campaign: &Campaign, spec: &RunSpec, engine: Engine, dir: &Path) -> RunResult {
     let (raw, scn) = match campaign.scenario(spec) {
         Ok(x) => x,
         Err(e) => {
@@ -286,7 +319,7 @@ pub fn run_one(campaign: &Campaign, spec: &RunSpec, engine: Engine, out: &Path) 
             (outcome, err.map(|e| e.to_string()))
         }
         Engine::EmulatorLockstep => {
-            match emulate_in(&raw, &out.join("runs").join(spec.id.to_string())) {
+            match emulate_in(&raw, dir) {
                 Ok(run) => {
                     let complete = run.trajectory.steps() as u64 == scn.timing.steps + 1;
                     let outcome = trajectory_outcome(&scn, &run.trajectory, criteria, complete);
@@ -464,14 +497,17 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Merged, CampaignError> {
     })?;
     results::write_results(&out.join("results.csv"), &merged)?;
     crate::output::write_json(out, "campaign.json", &meta)?;
-    // Every folder comes from the same inputs (their hashes agree): the first one's base.
-    let base = dirs[0].join(crate::output::SCENARIO_FILE);
-    if base.is_file() {
-        let text = std::fs::read_to_string(&base).map_err(|source| CampaignError::Io {
-            path: base.clone(),
-            source,
-        })?;
-        crate::output::write_scenario(out, &text)?;
+    // Every folder comes from the same inputs (their hashes agree): the first one's base
+    // and definition.
+    for name in [crate::output::SCENARIO_FILE, DEFINITION_FILE] {
+        let from = dirs[0].join(name);
+        if from.is_file() {
+            let text = std::fs::read_to_string(&from).map_err(|source| CampaignError::Io {
+                path: from.clone(),
+                source,
+            })?;
+            crate::output::write_text(out, name, &text)?;
+        }
     }
     let timing = CampaignTiming::new(meta.timed_runs, meta.wall_s, 0.0, 0);
     Ok(Merged {

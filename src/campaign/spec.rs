@@ -185,6 +185,10 @@ pub struct Campaign {
     pub bins: (usize, usize),
     /// Hashes of the campaign file and the base scenario file as read.
     pub inputs: InputHashes,
+    /// The campaign as one self-contained file: the base (with `[set]` and `--set`) inline,
+    /// the name resolved; written to an output folder as `campaign.toml` so that a row can be
+    /// replayed from the folder alone.
+    pub definition: toml::Table,
 }
 
 /// One run of a campaign: where it sits and the values it sets.
@@ -391,6 +395,12 @@ fn float_grid(
 
 /// Reads a campaign file, loads its base and checks every axis.
 pub fn load_campaign(path: &Path) -> Result<Campaign, CampaignError> {
+    load_campaign_with(path, &Overrides::default())
+}
+
+/// [`load_campaign`] with `set` (the command line's `--set`) applied to the base after the
+/// file's `[set]` and before the axes.
+pub fn load_campaign_with(path: &Path, set: &Overrides) -> Result<Campaign, CampaignError> {
     let file = path.display().to_string();
     let text = std::fs::read_to_string(path).map_err(|source| {
         CampaignError::Config(ConfigError::Io {
@@ -400,7 +410,7 @@ pub fn load_campaign(path: &Path) -> Result<Campaign, CampaignError> {
     })?;
     let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
     let stem = path.file_stem().map(|s| s.to_string_lossy().to_string());
-    parse_campaign(&text, &file, &dir, stem)
+    parse_campaign_with(&text, &file, &dir, stem, set)
 }
 
 /// TOML text as a table, or the parse error naming `file`.
@@ -628,11 +638,49 @@ pub fn parse_campaign(
     dir: &Path,
     default_name: Option<String>,
 ) -> Result<Campaign, CampaignError> {
+    parse_campaign_with(text, file, dir, default_name, &Overrides::default())
+}
+
+/// The base with `--set` applied; a key or value the schema refuses is named as `--set`'s.
+fn apply_set(base: &mut Value, set: &Overrides) -> Result<(), CampaignError> {
+    let named = |key: &str, reason: String| {
+        CampaignError::Config(ConfigError::Invalid {
+            file: "--set".into(),
+            key: key.into(),
+            reason,
+        })
+    };
+    set.apply_to_table(base)
+        .map_err(|e| named(&e.key, e.reason))?;
+    if set.0.is_empty() {
+        return Ok(());
+    }
+    match base.clone().try_into::<ScenarioFile>() {
+        Ok(_) => Ok(()),
+        Err(e) => {
+            let keys: Vec<&str> = set.0.iter().map(|o| o.key.as_str()).collect();
+            Err(named(
+                &keys.join(", "),
+                e.to_string().trim_end().to_string(),
+            ))
+        }
+    }
+}
+
+/// [`parse_campaign`] with `set` applied to the base after `[set]`, before the axes.
+pub fn parse_campaign_with(
+    text: &str,
+    file: &str,
+    dir: &Path,
+    default_name: Option<String>,
+    set: &Overrides,
+) -> Result<Campaign, CampaignError> {
     let raw: CampaignFile = parse_toml(text, file)?;
     let (mut base, base_hash) = read_base(&raw.base, file, dir)?;
     if let Some(set) = &raw.set {
         merge_table(&mut base, &Value::Table(set.clone()));
     }
+    apply_set(&mut base, set)?;
     let c = &raw.campaign;
     let sampling = sampling(file, c)?;
     if c.repeats == 0 || c.repeats > 1_000_000 {
@@ -648,12 +696,14 @@ pub fn parse_campaign(
     }
     let seed_keys = seed_keys(file, &c.seed_keys, &axes)?;
     let (criteria, bins) = outcome(file, raw.outcome.as_ref())?;
+    let name = c
+        .name
+        .clone()
+        .or(default_name)
+        .unwrap_or_else(|| "campaign".into());
+    let definition = self_contained(text, file, &name, &base)?;
     Ok(Campaign {
-        name: c
-            .name
-            .clone()
-            .or(default_name)
-            .unwrap_or_else(|| "campaign".into()),
+        name,
         file: file.into(),
         base,
         axes,
@@ -666,8 +716,44 @@ pub fn parse_campaign(
         inputs: InputHashes {
             campaign: FileHash::of(file, text.as_bytes()),
             base: base_hash,
+            set: set_hash(set),
         },
+        definition,
     })
+}
+
+/// The hash of the `--set` overrides (keys and values in order), none without any.
+fn set_hash(set: &Overrides) -> Option<FileHash> {
+    if set.0.is_empty() {
+        return None;
+    }
+    let text: Vec<String> = set
+        .0
+        .iter()
+        .map(|o| format!("{}={}", o.key, o.value))
+        .collect();
+    let text = text.join(" ");
+    Some(FileHash::of(&format!("--set {text}"), text.as_bytes()))
+}
+
+/// The campaign file `text` with the base inline (`base`: `[set]` and `--set` merged),
+/// no `[set]` and the name written out: the same runs from one file.
+fn self_contained(
+    text: &str,
+    file: &str,
+    name: &str,
+    base: &Value,
+) -> Result<toml::Table, CampaignError> {
+    let mut t: toml::Table = parse_toml(text, file)?;
+    t.remove("set");
+    t.insert("base".into(), base.clone());
+    let section = t
+        .entry("campaign")
+        .or_insert_with(|| Value::Table(toml::Table::new()));
+    if let Value::Table(c) = section {
+        c.insert("name".into(), Value::String(name.into()));
+    }
+    Ok(t)
 }
 
 impl Campaign {
@@ -791,6 +877,67 @@ impl Campaign {
             s.insert("name".into(), Value::String(format!("{name}#{}", spec.id)));
         }
         Ok(v)
+    }
+
+    /// Builds and validates the scenario of every point among `ids` (ascending run ids; the
+    /// repeats of a point differ only in their seeds, so the first is checked): a bad axis
+    /// value is reported before the first run, not as error rows after it.
+    /// The ids are split among the cores; the error reported is the one of the lowest id.
+    pub fn check_runs(&self, ids: &[u64]) -> Result<(), ConfigError> {
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let chunk = ids.len().div_ceil(threads).max(1024);
+        let errors: Vec<ConfigError> = std::thread::scope(|s| {
+            let workers: Vec<_> = ids
+                .chunks(chunk)
+                .map(|part| s.spawn(move || self.check_in_order(part)))
+                .collect();
+            workers
+                .into_iter()
+                .filter_map(|w| w.join().ok().and_then(Result::err))
+                .collect()
+        });
+        errors.into_iter().next().map_or(Ok(()), Err)
+    }
+
+    /// [`Campaign::check_runs`] on one thread, stopping at the first bad point.
+    fn check_in_order(&self, ids: &[u64]) -> Result<(), ConfigError> {
+        let mut last_point = None;
+        for &id in ids {
+            let spec = self.run(id);
+            if last_point == Some(spec.point) {
+                continue;
+            }
+            last_point = Some(spec.point);
+            self.scenario(&spec)
+                .map_err(|e| self.name_values(&spec, e))?;
+        }
+        Ok(())
+    }
+
+    /// `e` with the run's axis values appended, so the message says which value is wrong.
+    fn name_values(&self, spec: &RunSpec, e: ConfigError) -> ConfigError {
+        let values: Vec<String> = self
+            .axes
+            .iter()
+            .zip(&spec.values)
+            .map(|(a, v)| format!("{} = {v}", a.key))
+            .collect();
+        if values.is_empty() {
+            return e;
+        }
+        let at = format!("at the point {}", values.join(", "));
+        match e {
+            ConfigError::Invalid { file, key, reason } => ConfigError::Invalid {
+                file,
+                key,
+                reason: format!("{reason} ({at})"),
+            },
+            ConfigError::Parse { file, message } => ConfigError::Parse {
+                file,
+                message: format!("{message} ({at})"),
+            },
+            other => other,
+        }
     }
 
     /// Builds and validates the run's scenario; the error names the campaign file and run.

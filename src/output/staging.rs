@@ -15,8 +15,8 @@ use std::os::unix::ffi::OsStrExt;
 use std::path::{Path, PathBuf};
 
 /// Files that mark a folder as a platoon output folder that `--out` may replace: a run
-/// folder's `summary.json`, a comparison's `compare.svg`.
-pub const OUTPUT_MARKERS: [&str; 2] = ["summary.json", "compare.svg"];
+/// folder's `summary.json`, a comparison's `compare.svg`, a campaign's `campaign.json`.
+pub const OUTPUT_MARKERS: [&str; 3] = ["summary.json", "compare.svg", "campaign.json"];
 
 /// Outputs being written into a staging folder next to `--out` (see the module docs).
 #[derive(Debug)]
