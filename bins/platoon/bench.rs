@@ -9,6 +9,11 @@ use std::path::{Path, PathBuf};
 
 /// Latency benchmarks of the emulator against its alternatives.
 #[derive(Debug, Args)]
+#[command(after_help = "Examples:
+  platoon bench ipc --out out/bench/ipc
+  platoon bench ipc --only emulator,iceoryx2-waitset --samples 50000
+  platoon bench loop --out out/bench/loop --duration 5
+  platoon bench sim --only sim-thesis")]
 pub struct BenchArgs {
     #[command(subcommand)]
     kind: Kind,
@@ -19,50 +24,50 @@ enum Kind {
     /// Round-trip ping-pong: emulator path, raw iceoryx2, Unix/UDP sockets, crossbeam.
     Ipc {
         /// Output folder (bench.json, bench-meta.json, bench.md).
-        #[arg(long, default_value = "out/bench/ipc")]
+        #[arg(long, value_name = "DIR", default_value = "out/bench/ipc")]
         out: PathBuf,
         /// Measured round trips per variant (>= 10000 for a meaningful p99.9).
-        #[arg(long, default_value_t = 20_000)]
+        #[arg(long, value_name = "N", default_value_t = 20_000)]
         samples: usize,
         /// Unmeasured round trips before each variant.
-        #[arg(long, default_value_t = 1_000)]
+        #[arg(long, value_name = "N", default_value_t = 1_000)]
         warmup: usize,
         /// Only these variants: families (emulator, iceoryx2-busy, iceoryx2-waitset,
         /// unix-dgram, udp, crossbeam, crossbeam-spin) or id prefixes (udp/blocking/64B).
-        #[arg(long, value_delimiter = ',')]
+        #[arg(long, value_name = "VARIANT,...", value_delimiter = ',')]
         only: Vec<String>,
     },
     /// The full emulator cycle at 1 kHz, plain and with SCHED_FIFO + pinning, and a bare tick.
     Loop {
         /// Output folder.
-        #[arg(long, default_value = "out/bench/loop")]
+        #[arg(long, value_name = "DIR", default_value = "out/bench/loop")]
         out: PathBuf,
         /// Number of followers.
-        #[arg(long, default_value_t = 6)]
+        #[arg(long, value_name = "N", default_value_t = 6)]
         followers: usize,
         /// Emulated seconds per configuration.
-        #[arg(long, default_value_t = 10.0)]
+        #[arg(long, value_name = "SECONDS", default_value_t = 10.0)]
         duration: f64,
         /// Cycles per configuration (overrides --duration; 1 cycle = 1 ms).
-        #[arg(long)]
+        #[arg(long, value_name = "N")]
         samples: Option<u64>,
         /// SCHED_FIFO priority of the fifo-pin configuration.
-        #[arg(long, default_value_t = 50)]
+        #[arg(long, value_name = "PRIORITY", default_value_t = 50)]
         fifo: i32,
         /// Only these configurations: default, fifo-pin.
-        #[arg(long, value_delimiter = ',')]
+        #[arg(long, value_name = "CONFIG,...", value_delimiter = ',')]
         only: Vec<String>,
     },
     /// Offline simulator timing: thesis run and N = 10, 100, 1000.
     Sim {
         /// Output folder.
-        #[arg(long, default_value = "out/bench/sim")]
+        #[arg(long, value_name = "DIR", default_value = "out/bench/sim")]
         out: PathBuf,
         /// Measured runs per case.
-        #[arg(long, default_value_t = 10)]
+        #[arg(long, value_name = "N", default_value_t = 10)]
         samples: usize,
         /// Only these cases: sim-thesis, sim-n10, sim-n100, sim-n1000.
-        #[arg(long, value_delimiter = ',')]
+        #[arg(long, value_name = "CASE,...", value_delimiter = ',')]
         only: Vec<String>,
     },
     /// The peer side of `bench ipc` (started by it).

@@ -1,4 +1,4 @@
-//! `platoon`: the command-line front end (sim, run, campaign, synth, analyze, clean).
+//! `platoon`: the command-line front end (sim, run, synth, analyze, campaign, bench, clean).
 
 // First, so that every module below can print with `out!`/`outln!`.
 #[macro_use]
@@ -33,11 +33,59 @@ Exit codes:
   3  `run` could not start: shared memory, permissions, a process that did not come up,
      or the run id in use by a live run";
 
+/// Examples of `platoon sim --help`.
+const SIM_EXAMPLES: &str = "\
+Examples:
+  platoon sim config/thesis_case2.toml --out out/sim
+  platoon sim config/thesis_case2.toml --compare zero,observer --out out/cmp
+  platoon sim config/thesis_case1.toml --set attack.windows=[[5.0,9.0]] --duration 20";
+
+/// Examples and exit codes of `platoon run --help`.
+const RUN_HELP: &str = "\
+Examples:
+  platoon run config/thesis_case2.toml --out out/rt
+  platoon run config/thesis_case2.toml --lockstep --out out/lock    # equals `platoon sim`
+  platoon run config/thesis_case2.toml --control-rate 1000 --fifo 50 --pin --out out/1k
+  platoon run config/thesis_case1.toml --lockstep --external 2 --out out/seat
+
+Exit codes:
+  0  done as asked
+  1  completed with faults (a process lost), or ended early (interrupted, --timeout, plant
+     lost), or the closed loop diverged; one line on stderr says why
+  2  bad input or usage: a flag, a scenario key (named in the message)
+  3  could not start: shared memory, permissions, a process that did not come up, or the
+     run id in use by a live run";
+
+/// Examples of `platoon synth --help`.
+const SYNTH_EXAMPLES: &str = "\
+Examples:
+  platoon synth config/thesis_case2.toml --out out/synth --write-scenario out/synth/scenario.toml
+  platoon synth config/thesis_case1.toml --maximize-tolerance --frequency 0.2 --out out/codesign";
+
+/// Examples of `platoon analyze --help`.
+const ANALYZE_EXAMPLES: &str = "\
+Examples:
+  platoon analyze config/thesis_case2.toml --out out/cert
+  platoon analyze config/thesis_case1.toml --strategy zero,observer --out out/cert
+  platoon analyze config/thesis_case1.toml --strategy all --set platoon.topology=pf";
+
+/// The workflow, on `platoon --help`.
+const OVERVIEW: &str = "\
+Secure platooning under DoS: simulate, emulate, synthesise, certify.
+
+A study in the order of the subcommands: sim (offline, milliseconds), run (the multi-process
+emulator), synth (gains), analyze (certified DoS tolerance), campaign (sweeps), bench, clean.
+Every subcommand's --help has examples; docs/ in the repository has the rest.
+
+Example:
+  platoon sim config/thesis_case2.toml --compare zero,observer --out out/cmp";
+
 #[derive(Parser)]
 #[command(
     name = "platoon",
     version,
     about = "Secure platooning under DoS: simulate, emulate, synthesise, certify",
+    long_about = OVERVIEW,
     after_help = EXIT_CODES
 )]
 struct Cli {
@@ -48,77 +96,85 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Offline simulation of a scenario (milliseconds per run).
+    #[command(after_help = SIM_EXAMPLES)]
     Sim {
         /// Scenario file (TOML).
+        #[arg(value_name = "SCENARIO")]
         scenario: PathBuf,
         #[command(flatten)]
         set: ScenarioSet,
-        /// Output folder.
-        #[arg(long, default_value = "out/sim")]
+        /// Output folder (replaced as a whole when the run has finished).
+        #[arg(long, value_name = "DIR", default_value = "out/sim")]
         out: PathBuf,
-        /// Override `[controller] strategy`.
-        #[arg(long)]
+        /// Override `[controller] strategy`: zero, hold, predict or observer.
+        #[arg(long, value_name = "STRATEGY")]
         strategy: Option<String>,
         /// Run several strategies side by side, e.g. `zero,observer`, or `all`.
-        #[arg(long, value_delimiter = ',')]
+        #[arg(long, value_name = "STRATEGY,...", value_delimiter = ',')]
         compare: Vec<String>,
     },
-    /// Remove the shared-memory files of crashed or killed runs (live runs are left alone).
-    Clean {
-        /// Also clean this run id (ids given with `--run-id`); exactly this id, never ids that
-        /// merely start with it.
-        #[arg(long)]
-        run_id: Vec<String>,
-    },
     /// Multi-process emulation over iceoryx2 shared memory (real time or lockstep).
-    #[command(after_help = EXIT_CODES)]
+    #[command(after_help = RUN_HELP)]
     Run(RunArgs),
-    /// Latency benchmarks: IPC round trips, the 1 kHz emulator cycle, simulator timing.
-    Bench(bench::BenchArgs),
-    /// DoS attack campaign: sweep scenario keys, tolerance map, certificate check; `merge`.
-    Campaign(campaign::CampaignCmd),
     /// Synthesise K and G by SDPs (gains.json; optionally a scenario with them).
+    #[command(after_help = SYNTH_EXAMPLES)]
     Synth {
         /// Scenario file (TOML).
+        #[arg(value_name = "SCENARIO")]
         scenario: PathBuf,
         #[command(flatten)]
         set: ScenarioSet,
         /// Output folder.
-        #[arg(long, default_value = "out/synth")]
+        #[arg(long, value_name = "DIR", default_value = "out/synth")]
         out: PathBuf,
         /// Bound on |K| (default 6, the thesis's order of magnitude).
-        #[arg(long)]
+        #[arg(long, value_name = "BOUND")]
         gain_bound: Option<f64>,
         /// Bound on |G| (default 6).
-        #[arg(long)]
+        #[arg(long, value_name = "BOUND")]
         observer_gain_bound: Option<f64>,
         /// Also write the scenario with the synthesised gains to this file.
-        #[arg(long)]
+        #[arg(long, value_name = "FILE")]
         write_scenario: Option<PathBuf>,
         /// Co-design: pick |K|, |G| bounds and radar poles from a small grid by the certified
         /// f_max at --frequency (the scenario's strategy).
         #[arg(long)]
         maximize_tolerance: bool,
         /// Onset frequency (1/s) of the co-design objective (default 0.2).
-        #[arg(long)]
+        #[arg(long, value_name = "ONSETS_PER_S")]
         frequency: Option<f64>,
     },
     /// Certify DoS tolerance per strategy (certificate.json, tolerance.svg, sign_check.json).
+    #[command(after_help = ANALYZE_EXAMPLES)]
     Analyze {
         /// Scenario file (TOML).
+        #[arg(value_name = "SCENARIO")]
         scenario: PathBuf,
         #[command(flatten)]
         set: ScenarioSet,
         /// Strategy, comma list or `all` (default: the scenario's).
-        #[arg(long)]
+        #[arg(long, value_name = "STRATEGY,...")]
         strategy: Option<String>,
         /// Output folder.
-        #[arg(long, default_value = "out/analyze")]
+        #[arg(long, value_name = "DIR", default_value = "out/analyze")]
         out: PathBuf,
         /// Also try one dense P for both modes (strategies with a Schur-stable attacked mode;
         /// about a minute per try at n = 54).
         #[arg(long)]
         full_p: bool,
+    },
+    /// DoS attack campaign: sweep scenario keys, tolerance map, certificate check; `merge`,
+    /// `replay`.
+    Campaign(campaign::CampaignCmd),
+    /// Latency benchmarks: IPC round trips, the 1 kHz emulator cycle, simulator timing.
+    Bench(bench::BenchArgs),
+    /// Remove the shared-memory files of crashed or killed runs (live runs are left alone).
+    #[command(after_help = "Examples:\n  platoon clean\n  platoon clean --run-id lab3")]
+    Clean {
+        /// Also clean this run id (ids given with `--run-id`); exactly this id, never ids that
+        /// merely start with it.
+        #[arg(long, value_name = "RUN_ID")]
+        run_id: Vec<String>,
     },
 }
 
@@ -178,26 +234,27 @@ impl ScenarioSet {
 #[derive(clap::Args)]
 struct RunArgs {
     /// Scenario file (TOML).
+    #[arg(value_name = "SCENARIO")]
     scenario: PathBuf,
     #[command(flatten)]
     set: ScenarioSet,
-    /// Output folder.
-    #[arg(long, default_value = "out/run")]
+    /// Output folder (replaced as a whole when the run has finished).
+    #[arg(long, value_name = "DIR", default_value = "out/run")]
     out: PathBuf,
-    /// Override `[controller] strategy`.
-    #[arg(long)]
+    /// Override `[controller] strategy`: zero, hold, predict or observer.
+    #[arg(long, value_name = "STRATEGY")]
     strategy: Option<String>,
     /// The plant waits for every command each step: output equals `platoon sim`.
     #[arg(long)]
     lockstep: bool,
     /// Control rate in Hz (default from the scenario's control_dt).
-    #[arg(long)]
+    #[arg(long, value_name = "HZ")]
     control_rate: Option<f64>,
     /// Plant rate in Hz (default from the scenario's plant_dt).
-    #[arg(long)]
+    #[arg(long, value_name = "HZ")]
     plant_rate: Option<f64>,
     /// Real-time speed factor (0.5 = half speed, 2 = twice as fast).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, value_name = "FACTOR", default_value_t = 1.0)]
     speed: f64,
     /// Spin instead of blocking waits (burns a core per process).
     #[arg(long)]
@@ -206,11 +263,11 @@ struct RunArgs {
     #[arg(long)]
     pin: bool,
     /// SCHED_FIFO priority for every process (plus mlockall).
-    #[arg(long)]
+    #[arg(long, value_name = "PRIORITY")]
     fifo: Option<i32>,
     /// Run id (1..=47 chars of [A-Za-z0-9_-]): names every shared-memory file and service of
     /// the run (unique by default); a second run with a live run's id exits with code 3.
-    #[arg(long)]
+    #[arg(long, value_name = "RUN_ID")]
     run_id: Option<String>,
     /// Start no process for follower I: an outside controller takes its seat.
     #[arg(long, value_name = "I")]
@@ -221,7 +278,7 @@ struct RunArgs {
     seat_wait: Option<u64>,
     /// Wall-clock limit of the whole run in seconds, start-up included; when it is reached
     /// the run is stopped and exits 1.
-    #[arg(long)]
+    #[arg(long, value_name = "SECONDS")]
     timeout: Option<f64>,
 }
 
