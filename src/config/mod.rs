@@ -9,6 +9,7 @@ mod attack;
 mod checks;
 mod effective;
 mod emulator;
+mod keys;
 pub mod overrides;
 mod schema;
 mod sections;
@@ -16,6 +17,7 @@ mod topology;
 
 pub use effective::{effective_text, with_defaults};
 pub use emulator::{emulator_settings, EmulatorSettings};
+pub use keys::known_keys;
 pub use overrides::{effective_scenario, parse_assignment, Overrides, RunOverrides};
 pub use schema::{
     AttackSection, BreakpointEntry, ControllerSection, EmulatorSection, GainsSection,
