@@ -23,12 +23,13 @@ use std::process::ExitCode;
 
 mod bench;
 
-/// The exit codes, as `--help` shows them (the README has the same table).
+/// The exit codes, as `--help` shows them (docs/cli.md has the same table).
 const EXIT_CODES: &str = "\
 Exit codes:
   0  done as asked (for `sim`, also when the platoon collided: a collision is a result)
   1  `run` completed with faults (a process lost), or ended early (interrupted, --timeout,
-     plant lost), or the closed loop diverged, or another failure; one line on stderr says why
+     plant lost), or the closed loop diverged; `campaign replay` found a row that differs;
+     or another failure; one line on stderr says why
   2  bad input or usage: a flag, a scenario or campaign key (named in the message)
   3  `run` could not start: shared memory, permissions, a process that did not come up,
      or the run id in use by a live run";
