@@ -81,7 +81,16 @@ fn every_accepted_key_is_documented_and_every_documented_key_accepted() {
         undocumented.is_empty(),
         "accepted by the parser but not in docs/scenario-keys.md: {undocumented:?}"
     );
-    let extra: Vec<&String> = doc.difference(&schema).collect();
+    // A documented key is the schema's, or a field of the tables under one the schema can
+    // only show whole (a table read through `#[serde(flatten)]` lists no fields of its own).
+    let extra: Vec<&String> = doc
+        .difference(&schema)
+        .filter(|k| {
+            !schema
+                .iter()
+                .any(|s| k.starts_with(&format!("{s}[].")) || k.starts_with(&format!("{s}.")))
+        })
+        .collect();
     assert!(
         extra.is_empty(),
         "in docs/scenario-keys.md but not in the schema: {extra:?}"
