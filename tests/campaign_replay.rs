@@ -289,6 +289,7 @@ fn out_is_replaced_as_a_whole_and_foreign_folders_are_refused() {
     for args in [
         vec!["campaign", file.as_str(), "--out", foreign.as_str()],
         vec!["sim", scenario.as_str(), "--out", foreign.as_str()],
+        vec!["synth", scenario.as_str(), "--out", foreign.as_str()],
         vec!["campaign", "merge", out.as_str(), "--out", foreign.as_str()],
         vec![
             "campaign",
@@ -308,4 +309,11 @@ fn out_is_replaced_as_a_whole_and_foreign_folders_are_refused() {
         );
         assert_eq!(text(&format!("{foreign}/notes.txt")), "mine");
     }
+    // synth replaces its own folder as a whole.
+    let synth = dir.path("synth");
+    ok(&platoon(&["synth", &scenario, "--out", &synth]));
+    std::fs::write(format!("{synth}/stale.txt"), "old").unwrap_or_else(|e| panic!("{e}"));
+    ok(&platoon(&["synth", &scenario, "--out", &synth]));
+    assert!(Path::new(&format!("{synth}/gains.json")).is_file());
+    assert!(!Path::new(&format!("{synth}/stale.txt")).exists());
 }

@@ -126,21 +126,26 @@ fn origin_of(raw: &ScenarioFile, scenario: &Path) -> Result<RunOrigin> {
     })
 }
 
-/// Creates `out` with its `scenario.toml`, and writes `body` followed by the provenance keys
-/// to `out/name`.
+/// Replaces `out` as a whole (staged next to it) with its `scenario.toml` and `name`: `body`
+/// followed by the provenance keys; returns the final path of `name`.
 fn write_stamped<T: serde::Serialize>(
     out: &Path,
     name: &str,
     body: &T,
     origin: &RunOrigin,
 ) -> Result<std::path::PathBuf> {
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    output::write_scenario(out, &origin.scenario_toml)?;
-    let stamped = Stamped {
-        body,
-        provenance: &origin.provenance,
-    };
-    Ok(output::write_json(out, name, &stamped)?)
+    let staging = output::Staging::begin(out).map_err(crate::output_error)?;
+    let written = (|| -> Result<()> {
+        output::write_scenario(staging.path(), &origin.scenario_toml)?;
+        let stamped = Stamped {
+            body,
+            provenance: &origin.provenance,
+        };
+        output::write_json(staging.path(), name, &stamped)?;
+        Ok(())
+    })();
+    crate::settle(staging, out, written)?;
+    Ok(out.join(name))
 }
 
 /// Puts synthesised K and G into a scenario file's gains section.

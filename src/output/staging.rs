@@ -15,8 +15,10 @@ use std::os::unix::ffi::OsStrExt;
 use std::path::{Path, PathBuf};
 
 /// Files that mark a folder as a platoon output folder that `--out` may replace: a run
-/// folder's `summary.json`, a comparison's `compare.svg`, a campaign's `campaign.json`.
-pub const OUTPUT_MARKERS: [&str; 3] = ["summary.json", "compare.svg", "campaign.json"];
+/// folder's `summary.json`, a comparison's `compare.svg`, a campaign's `campaign.json`,
+/// `platoon synth`'s `gains.json`.
+pub const OUTPUT_MARKERS: [&str; 4] =
+    ["summary.json", "compare.svg", "campaign.json", "gains.json"];
 
 /// Outputs being written into a staging folder next to `--out` (see the module docs).
 #[derive(Debug)]
