@@ -347,7 +347,7 @@ pub fn run_in(campaign: &Campaign, spec: &RunSpec, engine: Engine, dir: &Path) -
         strategy,
         topology,
         followers,
-        outcome,
+        outcome: Box::new(outcome),
         diverged,
     }
 }
