@@ -290,6 +290,7 @@ fn out_is_replaced_as_a_whole_and_foreign_folders_are_refused() {
         vec!["campaign", file.as_str(), "--out", foreign.as_str()],
         vec!["sim", scenario.as_str(), "--out", foreign.as_str()],
         vec!["synth", scenario.as_str(), "--out", foreign.as_str()],
+        vec!["analyze", scenario.as_str(), "--out", foreign.as_str()],
         vec!["campaign", "merge", out.as_str(), "--out", foreign.as_str()],
         vec![
             "campaign",
@@ -316,4 +317,21 @@ fn out_is_replaced_as_a_whole_and_foreign_folders_are_refused() {
     ok(&platoon(&["synth", &scenario, "--out", &synth]));
     assert!(Path::new(&format!("{synth}/gains.json")).is_file());
     assert!(!Path::new(&format!("{synth}/stale.txt")).exists());
+    // analyze too: a second strategy list leaves no certificate of the first.
+    let cert = dir.path("cert");
+    let args = |s: &'static str| {
+        vec![
+            "analyze",
+            scenario.as_str(),
+            "--strategy",
+            s,
+            "--out",
+            cert.as_str(),
+        ]
+    };
+    ok(&platoon(&args("zero,observer")));
+    assert!(Path::new(&format!("{cert}/certificate_zero.json")).is_file());
+    ok(&platoon(&args("observer")));
+    assert!(Path::new(&format!("{cert}/certificate.json")).is_file());
+    assert!(!Path::new(&format!("{cert}/certificate_zero.json")).exists());
 }

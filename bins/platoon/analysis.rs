@@ -385,13 +385,46 @@ pub fn cmd_analyze(
     let strategies = strategies_of(strategy, &scn)?;
     modes::check_supported(&scn.with_strategy(strategies[0])).map_err(|e| modes_error(e, &file))?;
     let origin = origin_of(&raw, scenario)?;
+    // Written next to `out` and moved in place when every strategy is done (or refused).
+    let staging = output::Staging::begin(out).map_err(crate::output_error)?;
+    let written = certify_into(
+        staging.path(),
+        out,
+        &file,
+        &scn,
+        &strategies,
+        full_p,
+        &origin,
+    );
+    let uncertified = crate::settle(staging, out, written)?;
+    if uncertified.is_empty() {
+        Ok(())
+    } else {
+        anyhow::bail!(
+            "no certificate for {} of {file} (the others are written)",
+            uncertified.join(", ")
+        )
+    }
+}
+
+/// Writes the certificates of `strategies`, sign_check.json and tolerance.svg into `dir`
+/// (the staging folder of `out`, which the messages name); returns the strategies that could
+/// not be certified.
+fn certify_into(
+    dir: &Path,
+    out: &Path,
+    file: &str,
+    scn: &Scenario,
+    strategies: &[Strategy],
+    full_p: bool,
+    origin: &RunOrigin,
+) -> Result<Vec<String>> {
     let cfg = CertificateConfig::default();
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    output::write_scenario(out, &origin.scenario_toml)?;
+    output::write_scenario(dir, &origin.scenario_toml)?;
     let mut done: Vec<(Strategy, Analysis)> = Vec::new();
     let mut uncertified: Vec<String> = Vec::new();
-    for &s in &strategies {
-        let a = match analyse(&scn.with_strategy(s), &file, &cfg, full_p) {
+    for &s in strategies {
+        let a = match analyse(&scn.with_strategy(s), file, &cfg, full_p) {
             Ok(a) => a,
             // With several strategies, one that cannot be certified does not hide the others.
             Err(e) if strategies.len() > 1 && is_uncertified(&e) => {
@@ -412,22 +445,19 @@ pub fn cmd_analyze(
         if let Some(map) = value.as_object_mut() {
             map.extend(origin.provenance.fields());
         }
-        let path = output::write_json(out, &name, &value)?;
-        print_analysis(s, &a, &path);
+        output::write_json(dir, &name, &value)?;
+        print_analysis(s, &a, &out.join(&name));
         done.push((s, a));
     }
-    let signs = output::write_json(out, "sign_check.json", &sign_check_json(&scn)?)?;
+    output::write_json(dir, "sign_check.json", &sign_check_json(scn)?)?;
     // Also when nothing was certified: the figure then says so in its legend.
     let refs: Vec<(Strategy, &Analysis)> = done.iter().map(|(s, a)| (*s, a)).collect();
-    let svg = tolerance_figure::render(&tolerance_figure(&refs, &uncertified, &scn, &cfg));
-    let fig = output::write_text(out, "tolerance.svg", &svg)?;
-    outln!("figure {}; sign check {}", fig.display(), signs.display());
-    if uncertified.is_empty() {
-        Ok(())
-    } else {
-        anyhow::bail!(
-            "no certificate for {} of {file} (the others are written)",
-            uncertified.join(", ")
-        )
-    }
+    let svg = tolerance_figure::render(&tolerance_figure(&refs, &uncertified, scn, &cfg));
+    output::write_text(dir, "tolerance.svg", &svg)?;
+    outln!(
+        "figure {}; sign check {}",
+        out.join("tolerance.svg").display(),
+        out.join("sign_check.json").display()
+    );
+    Ok(uncertified)
 }

@@ -16,9 +16,14 @@ use std::path::{Path, PathBuf};
 
 /// Files that mark a folder as a platoon output folder that `--out` may replace: a run
 /// folder's `summary.json`, a comparison's `compare.svg`, a campaign's `campaign.json`,
-/// `platoon synth`'s `gains.json`.
-pub const OUTPUT_MARKERS: [&str; 4] =
-    ["summary.json", "compare.svg", "campaign.json", "gains.json"];
+/// `platoon synth`'s `gains.json`, `platoon analyze`'s `sign_check.json`.
+pub const OUTPUT_MARKERS: [&str; 5] = [
+    "summary.json",
+    "compare.svg",
+    "campaign.json",
+    "gains.json",
+    "sign_check.json",
+];
 
 /// Outputs being written into a staging folder next to `--out` (see the module docs).
 #[derive(Debug)]
