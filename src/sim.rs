@@ -1,7 +1,8 @@
 //! The offline simulator: a loop over the core's control step ([`Platoon`]) with the core's
 //! delivery routine and DoS gate, the same ones the gate process applies.
 
-use crate::core::step::{DosGate, Platoon};
+use crate::core::network::AttackGate;
+use crate::core::step::Platoon;
 use crate::core::{Divergence, RunMetrics, Scenario, Trajectory};
 use nalgebra::Vector3;
 use thiserror::Error;
@@ -86,7 +87,7 @@ pub struct StepView<'a> {
 pub fn simulate_with(scn: &Scenario, mut on_step: impl FnMut(&StepView)) -> Result<(), SimError> {
     let timing = scn.timing;
     let mut platoon = Platoon::new(scn);
-    let mut gate = DosGate::new(scn);
+    let mut gate = AttackGate::new(scn);
     for k in 0..=timing.steps {
         platoon.control_step(k, timing.is_beacon(k));
         on_step(&StepView {
@@ -101,7 +102,7 @@ pub fn simulate_with(scn: &Scenario, mut on_step: impl FnMut(&StepView)) -> Resu
         if k == timing.steps {
             break;
         }
-        platoon.deliver(&mut gate);
+        platoon.deliver(&mut gate, k + 1);
         platoon.integrate();
         if let Some(vehicle) = platoon.plant.first_non_finite() {
             return Err(SimError::Diverged {

@@ -48,8 +48,9 @@ use crate::core::estimation::NeighbourEstimate;
 use crate::core::model::LeaderProfile;
 use crate::core::noise::GaussianNoise;
 use crate::core::scenario::NoiseSpec;
-use crate::core::step::{DosGate, Link, Network, Platoon};
-use crate::core::{DosSchedule, Follower, Plant, Scenario, Strategy, V2vMessage};
+use crate::core::network::{AttackGate, RuleKind};
+use crate::core::step::{Link, Network, Platoon};
+use crate::core::{AttackRule, DosSchedule, Follower, Plant, Scenario, Strategy, V2vMessage};
 #[cfg(test)]
 use crate::linalg::upper_block_residual;
 use crate::linalg::{null_space, range_space, unobservable_subspace};
@@ -129,6 +130,16 @@ pub enum ModesError {
         withheld: usize,
         /// V2V links in all.
         links: usize,
+    },
+    /// An attack rule the two modes do not describe.
+    #[error("attack.rule[{rule}] (kind = \"{kind}\"): the two-mode certificate does not cover it: {reason}")]
+    Rule {
+        /// Index in `[[attack.rule]]`.
+        rule: usize,
+        /// Its kind.
+        kind: &'static str,
+        /// Why not.
+        reason: String,
     },
     /// An SVD did not converge.
     #[error("SVD did not converge while reducing the stacked state")]
@@ -292,8 +303,8 @@ pub struct CoreState {
     /// Plant, controllers of followers 1..N, and the packets sent at step k-1 (followers,
     /// then the leader) in flight.
     pub platoon: Platoon,
-    /// The scenario's DoS gate.
-    gate: DosGate,
+    /// The scenario's attack gate.
+    gate: AttackGate,
 }
 
 /// What a control step produced.
@@ -317,19 +328,19 @@ impl CoreState {
         Self {
             k: 0,
             platoon: Platoon::new(scn),
-            gate: DosGate::new(scn),
+            gate: AttackGate::new(scn),
         }
     }
 
     /// Hands each packet in flight to the receivers `forward(from, to)` lets through.
     pub fn deliver(&mut self, forward: impl Fn(usize, usize) -> bool) {
         self.platoon
-            .deliver(&mut |link: Link, _| forward(link.from, link.to));
+            .deliver(&mut |link: Link, _| forward(link.from, link.to), self.k);
     }
 
-    /// Delivers the packets in flight through the scenario's DoS gate, as sim.rs does.
+    /// Delivers the packets in flight through the scenario's attack gate, as sim.rs does.
     pub fn deliver_scheduled(&mut self) {
-        self.platoon.deliver(&mut self.gate);
+        self.platoon.deliver(&mut self.gate, self.k);
     }
 
     /// Control step k: sensors, every follower's step, plant integration (docs/step-order.md).
@@ -379,7 +390,35 @@ pub fn check_supported(scn: &Scenario) -> Result<(), ModesError> {
     if scn.strategy == Strategy::Observer && scn.radar_range.is_finite() {
         return Err(ModesError::RadarRange(scn.radar_range));
     }
+    for (i, r) in scn.rules.iter().enumerate() {
+        check_rule(scn, i, r)?;
+    }
     Ok(())
+}
+
+/// Whether the two-mode model covers rule `i`: only a `delay` or `latency` that never makes a
+/// packet later than the next step (it changes nothing). DoS windows are read from
+/// `[attack]` (the dwell-time figures come from there), so a `dos` rule is refused too.
+fn check_rule(scn: &Scenario, i: usize, r: &AttackRule) -> Result<(), ModesError> {
+    let kind = r.action.kind();
+    let reason = match kind {
+        RuleKind::Dos => "the certificate reads DoS windows (and their dwell-time figures) from the [attack] section; give this rule's windows there".to_string(),
+        RuleKind::Delay | RuleKind::Latency if r.max_delay_steps(&scn.timing) == 0 => return Ok(()),
+        RuleKind::Delay | RuleKind::Latency => format!(
+            "it makes packets up to {} control steps late, so links go stale or run on aged data; the certificate covers only delays (with jitter) of at most one control period ({} s), which change nothing",
+            r.max_delay_steps(&scn.timing),
+            scn.timing.control_dt * scn.timing.stale_after as f64
+        ),
+        RuleKind::Queue => "a queue releases held packets after its windows, which the two modes (all delivered now, or none) do not describe".into(),
+        RuleKind::Replay => "replayed packets look fresh but carry old data, a mode the certificate does not describe".into(),
+        RuleKind::Fdi => "false data is an input to the loop, not one of its two modes".into(),
+        RuleKind::BurstLoss => "random loss splits steps into partial modes".into(),
+    };
+    Err(ModesError::Rule {
+        rule: i,
+        kind: kind.name(),
+        reason,
+    })
 }
 
 /// The scenario the maps are taken on: same vehicles, gains, topology and strategy, with the
@@ -396,6 +435,7 @@ pub fn linearisation_scenario(scn: &Scenario) -> Scenario {
         radar_std: 0.0,
     };
     s.attack = DosSchedule::none();
+    s.rules = Vec::new();
     s
 }
 
@@ -740,12 +780,18 @@ pub fn mode_of_step(scn: &Scenario, k: u64) -> Result<Mode, ModesError> {
         return Ok(Mode::Normal);
     };
     let network = Network::new(scn);
-    let mut gate = DosGate::new(scn);
+    let mut gate = AttackGate::new(scn);
     let (mut links, mut withheld) = (0, 0);
     for sender in 0..network.senders() {
-        let counted = network.fan_out(&mut gate, sender, send_step, |_, passes| {
+        let msg = V2vMessage {
+            sender,
+            step: send_step,
+            state: Vector3::zeros(),
+            u: 0.0,
+        };
+        let counted = network.fan_out(&mut gate, &msg, |_, out| {
             links += 1;
-            withheld += usize::from(!passes);
+            withheld += usize::from(out.is_none());
             Ok::<(), Infallible>(())
         });
         let Ok(()) = counted;

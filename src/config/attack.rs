@@ -1,12 +1,14 @@
 //! `[attack]`: explicit windows or a generator, Bernoulli loss and the targeted links.
 
 use super::checks::Checker;
-use super::schema::{AttackSection, TargetsEntry};
+use super::schema::{AttackSection, RuleSection, TargetsEntry};
 use super::ConfigError;
 use crate::core::attack::{
     DosSchedule, DosTargets, DosWindow, PacketLoss, PeriodicSpec, RandomSpec, WindowOrigin,
 };
 use crate::core::model::TIME_TOLERANCE;
+use crate::core::network::{AttackRule, GilbertElliott, RuleAction, RuleKind};
+use nalgebra::Vector3;
 use crate::core::scenario::Timing;
 use crate::core::topology::Topology;
 
@@ -55,12 +57,12 @@ fn given_attack_keys(a: &AttackSection) -> Vec<(&'static str, bool)> {
 }
 
 /// The generator named in `[attack]`, after checking that only its keys are given.
-fn generator(ck: &Checker, a: &AttackSection) -> Result<Option<Generator>, ConfigError> {
+fn generator(ck: &Checker, a: &AttackSection, at: &str) -> Result<Option<Generator>, ConfigError> {
     let given = given_attack_keys(a);
     let Some(name) = a.generator.as_deref() else {
         if let Some((k, _)) = given.iter().find(|(_, g)| *g) {
             return Err(ck.err(
-                &format!("attack.{k}"),
+                &format!("{at}.{k}"),
                 "only read with a generator: set `generator = \"periodic\"` or \"random\"",
             ));
         }
@@ -71,7 +73,7 @@ fn generator(ck: &Checker, a: &AttackSection) -> Result<Option<Generator>, Confi
         "random" => (Generator::Random, &RANDOM_KEYS),
         other => {
             return Err(ck.err(
-                "attack.generator",
+                &format!("{at}.generator"),
                 format!("unknown generator `{other}`: use \"periodic\" or \"random\""),
             ))
         }
@@ -79,14 +81,14 @@ fn generator(ck: &Checker, a: &AttackSection) -> Result<Option<Generator>, Confi
     for (k, g) in &given {
         if *g && !allowed.contains(k) {
             return Err(ck.err(
-                &format!("attack.{k}"),
+                &format!("{at}.{k}"),
                 format!("not read by generator = \"{name}\""),
             ));
         }
     }
     if !a.windows.is_empty() {
         return Err(ck.err(
-            "attack.windows",
+            &format!("{at}.windows"),
             format!("give either explicit windows or generator = \"{name}\", not both"),
         ));
     }
@@ -97,20 +99,21 @@ fn generator(ck: &Checker, a: &AttackSection) -> Result<Option<Generator>, Confi
 fn generated_windows(
     ck: &Checker,
     a: &AttackSection,
+    at: &str,
     timing: &Timing,
 ) -> Result<Option<Vec<DosWindow>>, ConfigError> {
-    let Some(gen) = generator(ck, a)? else {
+    let Some(gen) = generator(ck, a, at)? else {
         return Ok(None);
     };
     let start = a
         .start
-        .map_or(Ok(0.0), |x| ck.non_negative("attack.start", x))?;
+        .map_or(Ok(0.0), |x| ck.non_negative(&format!("{at}.start"), x))?;
     let stop = a
         .stop
-        .map_or(Ok(timing.duration), |x| ck.non_negative("attack.stop", x))?;
+        .map_or(Ok(timing.duration), |x| ck.non_negative(&format!("{at}.stop"), x))?;
     if stop < start {
         return Err(ck.err(
-            "attack.stop",
+            &format!("{at}.stop"),
             format!("must not precede attack.start ({start}), got {stop}"),
         ));
     }
@@ -118,51 +121,51 @@ fn generated_windows(
     let horizon = timing.duration;
     Ok(Some(match gen {
         Generator::Periodic => {
-            let spec = periodic_spec(ck, a, start, stop)?;
-            periodic_count(ck, a, &spec, timing)?;
+            let spec = periodic_spec(ck, a, at, start, stop)?;
+            periodic_count(ck, a, at, &spec, timing)?;
             spec.windows_before(horizon)
         }
-        Generator::Random => random_spec(ck, a, timing, start, stop)?.windows_before(horizon),
+        Generator::Random => random_spec(ck, a, at, timing, start, stop)?.windows_before(horizon),
     }))
 }
 
 /// `period` or `frequency` of the periodic generator.
-fn periodic_period(ck: &Checker, a: &AttackSection) -> Result<f64, ConfigError> {
+fn periodic_period(ck: &Checker, a: &AttackSection, at: &str) -> Result<f64, ConfigError> {
     match (a.period, a.frequency) {
         (Some(_), Some(_)) => Err(ck.err(
-            "attack.frequency",
+            &format!("{at}.frequency"),
             "give either `period` or `frequency`, not both",
         )),
-        (Some(p), None) => ck.positive("attack.period", p),
-        (None, Some(f)) => Ok(1.0 / ck.positive("attack.frequency", f)?),
+        (Some(p), None) => ck.positive(&format!("{at}.period"), p),
+        (None, Some(f)) => Ok(1.0 / ck.positive(&format!("{at}.frequency"), f)?),
         (None, None) => Err(ck.err(
-            "attack.period",
+            &format!("{at}.period"),
             "generator = \"periodic\" needs `period` or `frequency`",
         )),
     }
 }
 
 /// Window length of the periodic generator: from `duty`, `fraction` or `duration`.
-fn periodic_duration(ck: &Checker, a: &AttackSection, period: f64) -> Result<f64, ConfigError> {
+fn periodic_duration(ck: &Checker, a: &AttackSection, at: &str, period: f64) -> Result<f64, ConfigError> {
     match (a.duty, a.fraction, a.duration) {
-        (Some(d), None, None) => Ok(period * ck.fraction_open("attack.duty", d)?),
-        (None, Some(d), None) => Ok(period * ck.fraction_open("attack.fraction", d)?),
+        (Some(d), None, None) => Ok(period * ck.fraction_open(&format!("{at}.duty"), d)?),
+        (None, Some(d), None) => Ok(period * ck.fraction_open(&format!("{at}.fraction"), d)?),
         (None, None, Some(d)) => {
-            let d = ck.positive("attack.duration", d)?;
+            let d = ck.positive(&format!("{at}.duration"), d)?;
             if d >= period - TIME_TOLERANCE {
                 return Err(ck.err(
-                    "attack.duration",
+                    &format!("{at}.duration"),
                     format!("must be shorter than the period ({period} s), got {d}"),
                 ));
             }
             Ok(d)
         }
         (None, None, None) => Err(ck.err(
-            "attack.duty",
+            &format!("{at}.duty"),
             "generator = \"periodic\" needs one of `duty`, `fraction` or `duration`",
         )),
         _ => Err(ck.err(
-            "attack.duty",
+            &format!("{at}.duty"),
             "give only one of `duty`, `fraction` or `duration`",
         )),
     }
@@ -172,17 +175,18 @@ fn periodic_duration(ck: &Checker, a: &AttackSection, period: f64) -> Result<f64
 fn periodic_spec(
     ck: &Checker,
     a: &AttackSection,
+    at: &str,
     start: f64,
     stop: f64,
 ) -> Result<PeriodicSpec, ConfigError> {
-    let period = periodic_period(ck, a)?;
-    let duration = periodic_duration(ck, a, period)?;
+    let period = periodic_period(ck, a, at)?;
+    let duration = periodic_duration(ck, a, at, period)?;
     let phase = a
         .phase
-        .map_or(Ok(0.0), |x| ck.non_negative("attack.phase", x))?;
+        .map_or(Ok(0.0), |x| ck.non_negative(&format!("{at}.phase"), x))?;
     if phase >= period - TIME_TOLERANCE {
         return Err(ck.err(
-            "attack.phase",
+            &format!("{at}.phase"),
             format!("must be below the period ({period} s), got {phase}"),
         ));
     }
@@ -200,6 +204,7 @@ fn periodic_spec(
 fn periodic_count(
     ck: &Checker,
     a: &AttackSection,
+    at: &str,
     spec: &PeriodicSpec,
     timing: &Timing,
 ) -> Result<(), ConfigError> {
@@ -207,9 +212,9 @@ fn periodic_count(
     let onsets = (span / spec.period - 1e-9).ceil().max(0.0);
     if onsets > timing.steps as f64 {
         let key = if a.frequency.is_some() {
-            "attack.frequency"
+            &format!("{at}.frequency")
         } else {
-            "attack.period"
+            &format!("{at}.period")
         };
         return Err(ck.err(
             key,
@@ -226,28 +231,29 @@ fn periodic_count(
 fn random_spec(
     ck: &Checker,
     a: &AttackSection,
+    at: &str,
     timing: &Timing,
     start: f64,
     stop: f64,
 ) -> Result<RandomSpec, ConfigError> {
     let frequency = a
         .frequency
-        .ok_or_else(|| ck.err("attack.frequency", "generator = \"random\" needs it"))?;
-    let frequency = ck.non_negative("attack.frequency", frequency)?;
+        .ok_or_else(|| ck.err(&format!("{at}.frequency"), "generator = \"random\" needs it"))?;
+    let frequency = ck.non_negative(&format!("{at}.frequency"), frequency)?;
     let fraction = a
         .fraction
-        .ok_or_else(|| ck.err("attack.fraction", "generator = \"random\" needs it"))?;
-    let fraction = ck.non_negative("attack.fraction", fraction)?;
+        .ok_or_else(|| ck.err(&format!("{at}.fraction"), "generator = \"random\" needs it"))?;
+    let fraction = ck.non_negative(&format!("{at}.fraction"), fraction)?;
     if fraction >= 1.0 {
         return Err(ck.err(
-            "attack.fraction",
+            &format!("{at}.fraction"),
             format!("must be below 1 (1 = attacked all the time), got {fraction}"),
         ));
     }
-    let eta = a.eta.map_or(Ok(2.0), |x| ck.finite("attack.eta", x))?;
+    let eta = a.eta.map_or(Ok(2.0), |x| ck.finite(&format!("{at}.eta"), x))?;
     if eta < 1.0 {
         return Err(ck.err(
-            "attack.eta",
+            &format!("{at}.eta"),
             format!("must be >= 1 (every onset uses one), got {eta}"),
         ));
     }
@@ -256,13 +262,13 @@ fn random_spec(
     } else {
         0.0
     };
-    let t0 = random_t0(ck, a.t0, mean_window, timing.control_dt)?;
+    let t0 = random_t0(ck, at, a.t0, mean_window, timing.control_dt)?;
     let jitter = a
         .jitter
-        .map_or(Ok(0.5), |x| ck.non_negative("attack.jitter", x))?;
+        .map_or(Ok(0.5), |x| ck.non_negative(&format!("{at}.jitter"), x))?;
     if jitter > 1.0 {
         return Err(ck.err(
-            "attack.jitter",
+            &format!("{at}.jitter"),
             format!("is a relative spread in [0, 1], got {jitter}"),
         ));
     }
@@ -282,6 +288,7 @@ fn random_spec(
 /// `T0` of the random generator: at least one control period, default twice the mean window.
 fn random_t0(
     ck: &Checker,
+    at: &str,
     t0: Option<f64>,
     mean_window: f64,
     control_dt: f64,
@@ -289,10 +296,10 @@ fn random_t0(
     let Some(x) = t0 else {
         return Ok((2.0 * mean_window).max(control_dt));
     };
-    let x = ck.finite("attack.T0", x)?;
+    let x = ck.finite(&format!("{at}.T0"), x)?;
     if x < control_dt {
         return Err(ck.err(
-            "attack.T0",
+            &format!("{at}.T0"),
             format!(
                 "must be at least one control period ({control_dt} s) for any window to fit, got {x}"
             ),
@@ -302,14 +309,14 @@ fn random_t0(
 }
 
 /// Bernoulli packet loss on the targeted links, if asked for.
-fn bernoulli_loss(ck: &Checker, a: &AttackSection) -> Result<Option<PacketLoss>, ConfigError> {
+fn bernoulli_loss(ck: &Checker, a: &AttackSection, at: &str) -> Result<Option<PacketLoss>, ConfigError> {
     let Some(p) = a.bernoulli else {
         return Ok(None);
     };
-    let p = ck.non_negative("attack.bernoulli", p)?;
+    let p = ck.non_negative(&format!("{at}.bernoulli"), p)?;
     if p > 1.0 {
         return Err(ck.err(
-            "attack.bernoulli",
+            &format!("{at}.bernoulli"),
             format!("is a probability in [0, 1], got {p}"),
         ));
     }
@@ -320,10 +327,10 @@ fn bernoulli_loss(ck: &Checker, a: &AttackSection) -> Result<Option<PacketLoss>,
 }
 
 /// The explicit windows, checked and sorted by start (none may overlap another).
-fn explicit_windows(ck: &Checker, a: &AttackSection) -> Result<Vec<DosWindow>, ConfigError> {
+fn explicit_windows(ck: &Checker, a: &AttackSection, at: &str) -> Result<Vec<DosWindow>, ConfigError> {
     let mut windows = Vec::with_capacity(a.windows.len());
     for (i, w) in a.windows.iter().enumerate() {
-        let key = format!("attack.windows[{i}]");
+        let key = format!("{at}.windows[{i}]");
         let w = ck.vector(&key, w, 2)?;
         if w[0] < 0.0 {
             return Err(ck.err(&key, format!("starts before t = 0 ({})", w[0])));
@@ -343,7 +350,7 @@ fn explicit_windows(ck: &Checker, a: &AttackSection) -> Result<Vec<DosWindow>, C
     for pair in windows.windows(2) {
         if pair[1].1.start < pair[0].1.end - TIME_TOLERANCE {
             return Err(ck.err(
-                &format!("attack.windows[{}]", pair[1].0),
+                &format!("{at}.windows[{}]", pair[1].0),
                 format!(
                     "[{}, {}) overlaps [{}, {})",
                     pair[1].1.start, pair[1].1.end, pair[0].1.start, pair[0].1.end
@@ -358,6 +365,7 @@ fn explicit_windows(ck: &Checker, a: &AttackSection) -> Result<Vec<DosWindow>, C
 fn targets(
     ck: &Checker,
     a: &AttackSection,
+    at: &str,
     topology: &Topology,
 ) -> Result<DosTargets, ConfigError> {
     let links = match &a.targets {
@@ -366,7 +374,7 @@ fn targets(
         Some(TargetsEntry::Name(s)) if s == "leader" => return Ok(DosTargets::Leader),
         Some(TargetsEntry::Name(s)) => {
             return Err(ck.err(
-                "attack.targets",
+                &format!("{at}.targets"),
                 format!(
                     "unknown target `{s}`: use \"all\", \"leader\" or a list of [from, to] links"
                 ),
@@ -377,7 +385,7 @@ fn targets(
     let n = topology.followers();
     let mut out = Vec::with_capacity(links.len());
     for (i, l) in links.iter().enumerate() {
-        let key = format!("attack.targets[{i}]");
+        let key = format!("{at}.targets[{i}]");
         if l.len() != 2 {
             return Err(ck.err(
                 &key,
@@ -411,11 +419,12 @@ pub(super) fn attack_with_defaults(
     a: &AttackSection,
     timing: &Timing,
 ) -> Result<AttackSection, ConfigError> {
+    let at = "attack";
     let mut out = a.clone();
     out.targets
         .get_or_insert_with(|| TargetsEntry::Name("all".into()));
     out.seed.get_or_insert(0);
-    let Some(gen) = generator(ck, a)? else {
+    let Some(gen) = generator(ck, a, at)? else {
         return Ok(out);
     };
     let start = a.start.unwrap_or(0.0);
@@ -423,9 +432,9 @@ pub(super) fn attack_with_defaults(
     out.start = Some(start);
     out.stop = Some(stop);
     match gen {
-        Generator::Periodic => out.phase = Some(periodic_spec(ck, a, start, stop)?.phase),
+        Generator::Periodic => out.phase = Some(periodic_spec(ck, a, at, start, stop)?.phase),
         Generator::Random => {
-            let spec = random_spec(ck, a, timing, start, stop)?;
+            let spec = random_spec(ck, a, at, timing, start, stop)?;
             out.eta = Some(spec.eta);
             out.t0 = Some(spec.t0);
             out.jitter = Some(spec.jitter);
@@ -441,11 +450,22 @@ pub(super) fn build_attack(
     topology: &Topology,
     timing: &Timing,
 ) -> Result<DosSchedule, ConfigError> {
-    let generated = generated_windows(ck, a, timing)?;
-    let loss = bernoulli_loss(ck, a)?;
-    let windows = explicit_windows(ck, a)?;
-    let targets = targets(ck, a, topology)?;
-    let origin = match generator(ck, a)? {
+    schedule(ck, a, "attack", topology, timing)
+}
+
+/// The windows, targets and loss of the table `a` at key `at` (`attack` or `attack.rule[i]`).
+fn schedule(
+    ck: &Checker,
+    a: &AttackSection,
+    at: &str,
+    topology: &Topology,
+    timing: &Timing,
+) -> Result<DosSchedule, ConfigError> {
+    let generated = generated_windows(ck, a, at, timing)?;
+    let loss = bernoulli_loss(ck, a, at)?;
+    let windows = explicit_windows(ck, a, at)?;
+    let targets = targets(ck, a, at, topology)?;
+    let origin = match generator(ck, a, at)? {
         None => WindowOrigin::Explicit,
         Some(Generator::Periodic) => WindowOrigin::Periodic,
         Some(Generator::Random) => WindowOrigin::Random,
@@ -455,6 +475,211 @@ pub(super) fn build_attack(
         targets,
         loss,
         origin,
+    })
+}
+
+/// The `[[attack.rule]]` rules, checked, in file order.
+pub(super) fn build_rules(
+    ck: &Checker,
+    a: &AttackSection,
+    topology: &Topology,
+    timing: &Timing,
+) -> Result<Vec<AttackRule>, ConfigError> {
+    a.rule
+        .iter()
+        .enumerate()
+        .map(|(i, r)| build_rule(ck, r, &format!("attack.rule[{i}]"), topology, timing))
+        .collect()
+}
+
+/// The kind named by `kind`.
+fn rule_kind(ck: &Checker, r: &RuleSection, at: &str) -> Result<RuleKind, ConfigError> {
+    let key = format!("{at}.kind");
+    let Some(name) = r.kind.as_deref() else {
+        return Err(ck.err(&key, format!("missing: one of {}", KIND_NAMES.join(", "))));
+    };
+    KINDS
+        .iter()
+        .copied()
+        .find(|k| k.name() == name)
+        .ok_or_else(|| {
+            ck.err(
+                &key,
+                format!("unknown kind `{name}`: use one of {}", KIND_NAMES.join(", ")),
+            )
+        })
+}
+
+/// Every rule kind, in the order the docs list them.
+const KINDS: [RuleKind; 7] = [
+    RuleKind::Dos,
+    RuleKind::Delay,
+    RuleKind::Queue,
+    RuleKind::Replay,
+    RuleKind::Fdi,
+    RuleKind::BurstLoss,
+    RuleKind::Latency,
+];
+const KIND_NAMES: [&str; 7] = [
+    "dos",
+    "delay",
+    "queue",
+    "replay",
+    "fdi",
+    "burst_loss",
+    "latency",
+];
+
+/// The kind keys given in `r`, for the "not read by this kind" errors.
+fn given_kind_keys(r: &RuleSection) -> [(&'static str, bool); 11] {
+    [
+        ("delay", r.delay.is_some()),
+        ("lag", r.lag.is_some()),
+        ("bias", r.bias.is_some()),
+        ("u_bias", r.u_bias.is_some()),
+        ("ramp", r.ramp.is_some()),
+        ("p_good_bad", r.p_good_bad.is_some()),
+        ("p_bad_good", r.p_bad_good.is_some()),
+        ("loss_good", r.loss_good.is_some()),
+        ("loss_bad", r.loss_bad.is_some()),
+        ("base", r.base.is_some()),
+        ("bernoulli", r.window.bernoulli.is_some()),
+    ]
+}
+
+/// The keys each kind reads besides the window keys.
+fn kind_keys(kind: RuleKind) -> &'static [&'static str] {
+    match kind {
+        RuleKind::Dos => &["bernoulli"],
+        RuleKind::Delay => &["delay"],
+        RuleKind::Queue => &[],
+        RuleKind::Replay => &["lag"],
+        RuleKind::Fdi => &["bias", "u_bias", "ramp"],
+        RuleKind::BurstLoss => &["p_good_bad", "p_bad_good", "loss_good", "loss_bad"],
+        RuleKind::Latency => &["base"],
+    }
+}
+
+/// `v` if it is a probability.
+fn probability(ck: &Checker, key: &str, v: f64) -> Result<f64, ConfigError> {
+    let v = ck.non_negative(key, v)?;
+    if v > 1.0 {
+        return Err(ck.err(key, format!("is a probability in [0, 1], got {v}")));
+    }
+    Ok(v)
+}
+
+/// A required non-negative number of seconds.
+fn seconds(ck: &Checker, at: &str, name: &str, v: Option<f64>) -> Result<f64, ConfigError> {
+    let key = format!("{at}.{name}");
+    let v = v.ok_or_else(|| ck.err(&key, "missing: this kind needs it (seconds, >= 0)"))?;
+    ck.non_negative(&key, v)
+}
+
+/// A `[dp, dv, da]` vector, zero when not given.
+fn state_offset(ck: &Checker, key: &str, v: &Option<Vec<f64>>) -> Result<Vector3<f64>, ConfigError> {
+    match v {
+        None => Ok(Vector3::zeros()),
+        Some(v) => Ok(Vector3::from_column_slice(&ck.vector(key, v, 3)?)),
+    }
+}
+
+/// The kind's action from its keys.
+fn rule_action(
+    ck: &Checker,
+    r: &RuleSection,
+    at: &str,
+    kind: RuleKind,
+) -> Result<RuleAction, ConfigError> {
+    let jitter = |ck: &Checker| {
+        r.window
+            .jitter
+            .map_or(Ok(0.0), |x| ck.non_negative(&format!("{at}.jitter"), x))
+    };
+    Ok(match kind {
+        RuleKind::Dos => RuleAction::Dos,
+        RuleKind::Queue => RuleAction::Queue,
+        RuleKind::Delay => RuleAction::Delay {
+            delay: seconds(ck, at, "delay", r.delay)?,
+            jitter: jitter(ck)?,
+        },
+        RuleKind::Latency => RuleAction::Latency {
+            base: seconds(ck, at, "base", r.base)?,
+            jitter: jitter(ck)?,
+        },
+        RuleKind::Replay => RuleAction::Replay {
+            lag: seconds(ck, at, "lag", r.lag)?,
+        },
+        RuleKind::Fdi => RuleAction::Fdi {
+            bias: state_offset(ck, &format!("{at}.bias"), &r.bias)?,
+            u_bias: r
+                .u_bias
+                .map_or(Ok(0.0), |x| ck.finite(&format!("{at}.u_bias"), x))?,
+            ramp: state_offset(ck, &format!("{at}.ramp"), &r.ramp)?,
+        },
+        RuleKind::BurstLoss => {
+            let need = |name: &str, v: Option<f64>| {
+                let key = format!("{at}.{name}");
+                let v = v.ok_or_else(|| ck.err(&key, "missing: burst_loss needs it (a probability in [0, 1])"))?;
+                probability(ck, &key, v)
+            };
+            let or = |name: &str, v: Option<f64>, d: f64| {
+                v.map_or(Ok(d), |x| probability(ck, &format!("{at}.{name}"), x))
+            };
+            RuleAction::BurstLoss(GilbertElliott {
+                p_good_bad: need("p_good_bad", r.p_good_bad)?,
+                p_bad_good: need("p_bad_good", r.p_bad_good)?,
+                loss_good: or("loss_good", r.loss_good, 0.0)?,
+                loss_bad: or("loss_bad", r.loss_bad, 1.0)?,
+            })
+        }
+    })
+}
+
+/// One rule at key `at`, checked.
+fn build_rule(
+    ck: &Checker,
+    r: &RuleSection,
+    at: &str,
+    topology: &Topology,
+    timing: &Timing,
+) -> Result<AttackRule, ConfigError> {
+    let kind = rule_kind(ck, r, at)?;
+    for (k, given) in given_kind_keys(r) {
+        if given && !kind_keys(kind).contains(&k) {
+            return Err(ck.err(&format!("{at}.{k}"), format!("not read by kind = \"{}\"", kind.name())));
+        }
+    }
+    if !r.window.rule.is_empty() {
+        return Err(ck.err(&format!("{at}.rule"), "rules do not nest"));
+    }
+    let action = rule_action(ck, r, at, kind)?;
+    // In delay and latency rules `jitter` is the kind's, not the random generator's spread.
+    let mut window = r.window.clone();
+    if matches!(kind, RuleKind::Delay | RuleKind::Latency) {
+        window.jitter = None;
+    }
+    let schedule = schedule(ck, &window, at, topology, timing)?;
+    let has_windows = !window.windows.is_empty() || window.generator.is_some();
+    let always = match kind {
+        RuleKind::Latency if has_windows => {
+            return Err(ck.err(&format!("{at}.windows"), "latency is always on: it takes no windows or generator"))
+        }
+        RuleKind::Latency => true,
+        RuleKind::BurstLoss => !has_windows,
+        _ if !has_windows => {
+            return Err(ck.err(
+                &format!("{at}.windows"),
+                format!("kind = \"{}\" needs windows or a generator", kind.name()),
+            ))
+        }
+        _ => false,
+    };
+    Ok(AttackRule {
+        action,
+        schedule,
+        always,
+        seed: window.seed.unwrap_or(0),
     })
 }
 

@@ -19,7 +19,8 @@ pub use emulator::{emulator_settings, EmulatorSettings};
 pub use overrides::{effective_scenario, parse_assignment, Overrides, RunOverrides};
 pub use schema::{
     AttackSection, BreakpointEntry, ControllerSection, EmulatorSection, GainsSection,
-    LeaderSection, NoiseSection, ObserverGainEntry, PlatoonSection, ScenarioFile, ScenarioSection,
+    LeaderSection, NoiseSection, ObserverGainEntry, PlatoonSection, RuleSection, ScenarioFile,
+    ScenarioSection,
     TargetsEntry, VehicleLoss, VehicleSection,
 };
 
@@ -137,6 +138,7 @@ pub fn validate(raw: &ScenarioFile, file: &str) -> Result<Scenario, ConfigError>
     let radar = sections::radar(&ck, &raw.controller)?;
     let noise = sections::noise(&ck, &raw.noise)?;
     let attack = attack::build_attack(&ck, &raw.attack, &topology, &timing)?;
+    let rules = attack::build_rules(&ck, &raw.attack, &topology, &timing)?;
     let cs = &raw.controller;
     Ok(Scenario {
         name: raw.scenario.name.clone(),
@@ -164,5 +166,6 @@ pub fn validate(raw: &ScenarioFile, file: &str) -> Result<Scenario, ConfigError>
         initial_estimation_error: radar.initial_estimation_error,
         noise,
         attack,
+        rules,
     })
 }

@@ -228,6 +228,53 @@ pub struct AttackSection {
     /// Bernoulli loss probability on the targeted links, in [0, 1].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub bernoulli: Option<f64>,
+    /// `[[attack.rule]]`: further rules, applied in file order after this section's DoS.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub rule: Vec<RuleSection>,
+}
+
+/// One `[[attack.rule]]` (docs/attacks.md): its `kind`, the kind's keys, and the window keys
+/// of `[attack]` (`windows` or a `generator` with its keys, `targets`, `seed`). In `delay` and
+/// `latency` rules `jitter` is the kind's jitter in seconds (a `random` generator then keeps
+/// its default spread).
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct RuleSection {
+    /// `dos`, `delay`, `queue`, `replay`, `fdi`, `burst_loss` or `latency`.
+    #[serde(default)]
+    pub kind: Option<String>,
+    /// Delay: fixed delay (s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delay: Option<f64>,
+    /// Replay: age of the replayed packets (s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lag: Option<f64>,
+    /// Fdi: state offset `[dp, dv, da]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bias: Option<Vec<f64>>,
+    /// Fdi: input offset (m/s^2).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub u_bias: Option<f64>,
+    /// Fdi: state offset growth per second since the window's start.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ramp: Option<Vec<f64>>,
+    /// Burst loss: good to bad probability per send step.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p_good_bad: Option<f64>,
+    /// Burst loss: bad to good probability per send step.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p_bad_good: Option<f64>,
+    /// Burst loss: loss probability in the good state, default 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub loss_good: Option<f64>,
+    /// Burst loss: loss probability in the bad state, default 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub loss_bad: Option<f64>,
+    /// Latency: fixed delay (s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub base: Option<f64>,
+    /// The window keys, as in `[attack]` (unknown keys are refused there).
+    #[serde(flatten)]
+    pub window: AttackSection,
 }
 
 /// What the plant does with a follower whose controller process is gone.

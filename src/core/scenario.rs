@@ -1,6 +1,7 @@
 //! The validated scenario every part of the tool runs: parameters only, no I/O.
 
 use super::attack::DosSchedule;
+use super::network::AttackRule;
 use super::model::{Discrete, LeaderProfile, VehicleModel};
 use super::topology::{Topology, TopologyKind};
 use nalgebra::{Matrix3, RowVector3, Vector3};
@@ -167,8 +168,10 @@ pub struct Scenario {
     pub initial_estimation_error: Vector3<f64>,
     /// Noise.
     pub noise: NoiseSpec,
-    /// DoS schedule.
+    /// DoS schedule of the `[attack]` section.
     pub attack: DosSchedule,
+    /// The `[[attack.rule]]` rules, in file order (applied after `attack`).
+    pub rules: Vec<AttackRule>,
 }
 
 /// The thesis's state-feedback gain (valid with B = +1/tau).

@@ -4,10 +4,11 @@
 //!
 //! Delivery is split in two: [`Network`] knows who hears whom (the topology's links) and fans
 //! each packet out over them, and a [`Gate`] decides, packet by packet and link by link, what
-//! gets through. Today's gate is [`DosGate`], a pure function of the send step; a stateful
-//! network model (per-link state, packets delivered later than the next step) is a new `Gate`.
+//! gets through now and what it releases later. [`DosGate`] is a pure function of the send
+//! step; the stateful network model of the attack rules is `core::network::AttackGate`.
 
 use super::attack::{gate_forwards, DosSchedule};
+use super::network::{AttackRule, RuleKind};
 use super::estimation::V2vMessage;
 use super::follower::{Follower, SensorReading};
 use super::plant::Plant;
@@ -24,17 +25,28 @@ pub struct Link {
     pub to: usize,
 }
 
-/// The network model: decides the fate of each packet on each link.
+/// The network model: decides the fate of each packet on each link, now or later.
 pub trait Gate {
-    /// Whether the packet sent on `link` at control step `send_step` reaches its receiver
-    /// before the next control step.
-    fn passes(&mut self, link: Link, send_step: u64) -> bool;
+    /// The packet `msg` on `link` as it reaches the receiver before the next control step
+    /// (possibly altered), or `None` when it is withheld or held for a later step.
+    fn forward(&mut self, link: Link, msg: &V2vMessage) -> Option<V2vMessage>;
+
+    /// Hands `deliver` every held packet due by control step `step` (to be in the receivers'
+    /// hands before that step runs); a stateless gate holds none.
+    fn release<E>(
+        &mut self,
+        _step: u64,
+        _deliver: impl FnMut(Link, V2vMessage) -> Result<(), E>,
+    ) -> Result<(), E> {
+        Ok(())
+    }
 }
 
-/// Any `FnMut(link, send_step) -> bool` is a gate (forced modes, tests).
+/// Any `FnMut(link, send_step) -> bool` is a gate that passes or withholds (forced modes,
+/// tests).
 impl<F: FnMut(Link, u64) -> bool> Gate for F {
-    fn passes(&mut self, link: Link, send_step: u64) -> bool {
-        self(link, send_step)
+    fn forward(&mut self, link: Link, msg: &V2vMessage) -> Option<V2vMessage> {
+        self(link, msg.step).then_some(*msg)
     }
 }
 
@@ -66,8 +78,8 @@ impl DosGate {
 }
 
 impl Gate for DosGate {
-    fn passes(&mut self, link: Link, send_step: u64) -> bool {
-        !self.withholds(link, send_step)
+    fn forward(&mut self, link: Link, msg: &V2vMessage) -> Option<V2vMessage> {
+        (!self.withholds(link, msg.step)).then_some(*msg)
     }
 }
 
@@ -81,6 +93,8 @@ pub struct AttackExposure {
     /// Senders each follower hears (index i-1).
     incoming: Vec<Vec<usize>>,
     gate: DosGate,
+    /// The rules that withhold packets inside their windows (`dos`, `queue`).
+    cutting: Vec<AttackRule>,
 }
 
 impl AttackExposure {
@@ -95,20 +109,30 @@ impl AttackExposure {
                 }
             }
         }
+        let cutting = scn
+            .rules
+            .iter()
+            .filter(|r| matches!(r.action.kind(), RuleKind::Dos | RuleKind::Queue))
+            .cloned()
+            .collect();
         Self {
             incoming,
             gate: DosGate::new(scn),
+            cutting,
         }
     }
 
-    /// Whether follower `to` (1..N) has an incoming link withheld at `step`.
+    /// Whether follower `to` (1..N) has an incoming link withheld at `step` (by `[attack]`,
+    /// or a `dos` or `queue` rule inside its window).
     pub fn attacked(&self, to: usize, step: u64) -> bool {
+        let t = self.gate.timing.time_of(step);
         self.incoming
             .get(to.wrapping_sub(1))
             .is_some_and(|senders| {
-                senders
-                    .iter()
-                    .any(|&from| self.gate.withholds(Link { from, to }, step))
+                senders.iter().any(|&from| {
+                    self.gate.withholds(Link { from, to }, step)
+                        || self.cutting.iter().any(|r| r.cuts(from, to, t))
+                })
             })
     }
 
@@ -140,42 +164,51 @@ impl Network {
         self.receivers.len()
     }
 
-    /// The one fan-out: offers the packet `sender` sent at `send_step` to `gate` on each of the
-    /// sender's links, in receiver order, and hands each link with the verdict to `on_link`
-    /// (an id outside the platoon has no links).
+    /// The one fan-out: offers the packet `msg` to `gate` on each of its sender's links, in
+    /// receiver order, and hands each link with what reaches the receiver now (`None`:
+    /// withheld or held for later) to `on_link` (an id outside the platoon has no links).
     pub fn fan_out<E>(
         &self,
         gate: &mut impl Gate,
-        sender: usize,
-        send_step: u64,
-        mut on_link: impl FnMut(Link, bool) -> Result<(), E>,
+        msg: &V2vMessage,
+        mut on_link: impl FnMut(Link, Option<V2vMessage>) -> Result<(), E>,
     ) -> Result<(), E> {
-        let Some(receivers) = self.receivers.get(sender) else {
+        let Some(receivers) = self.receivers.get(msg.sender) else {
             return Ok(());
         };
         for &to in receivers {
-            let link = Link { from: sender, to };
-            on_link(link, gate.passes(link, send_step))?;
+            let link = Link {
+                from: msg.sender,
+                to,
+            };
+            on_link(link, gate.forward(link, msg))?;
         }
         Ok(())
     }
 
-    /// Delivers `packets` (in order) to every follower `gate` lets each one through to.
+    /// Delivers `packets` (in order) to every follower `gate` lets each one through to now,
+    /// then what the gate releases for step `next_step`.
     pub fn deliver(
         &self,
         gate: &mut impl Gate,
         packets: &[V2vMessage],
+        next_step: u64,
         followers: &mut [Follower],
     ) {
         for msg in packets {
-            let delivered = self.fan_out(gate, msg.sender, msg.step, |link, passes| {
-                if passes {
-                    followers[link.to - 1].receive(*msg);
+            let delivered = self.fan_out(gate, msg, |link, out| {
+                if let Some(m) = out {
+                    followers[link.to - 1].receive(m);
                 }
                 Ok::<(), Infallible>(())
             });
             let Ok(()) = delivered;
         }
+        let released = gate.release(next_step, |link, m| {
+            followers[link.to - 1].receive(m);
+            Ok::<(), Infallible>(())
+        });
+        let Ok(()) = released;
     }
 }
 
@@ -222,10 +255,11 @@ impl Platoon {
         }
     }
 
-    /// Hands every packet in flight to `gate`, and each one it passes to its receiver.
-    pub fn deliver(&mut self, gate: &mut impl Gate) {
+    /// Hands every packet in flight to `gate`, each one it passes to its receiver, and what
+    /// it releases for control step `next_step`.
+    pub fn deliver(&mut self, gate: &mut impl Gate, next_step: u64) {
         self.network
-            .deliver(gate, &self.in_flight, &mut self.followers);
+            .deliver(gate, &self.in_flight, next_step, &mut self.followers);
         self.in_flight.clear();
     }
 
@@ -284,8 +318,14 @@ mod tests {
         let network = Network::new(&scn);
         let mut seen = Vec::new();
         let mut gate = |link: Link, step: u64| link.to != 3 && step == 4;
-        let r = network.fan_out(&mut gate, 2, 4, |link, passes| {
-            seen.push((link.to, passes));
+        let msg = V2vMessage {
+            sender: 2,
+            step: 4,
+            state: Vector3::zeros(),
+            u: 0.0,
+        };
+        let r = network.fan_out(&mut gate, &msg, |link, out| {
+            seen.push((link.to, out.is_some()));
             Ok::<(), ()>(())
         });
         assert_eq!(r, Ok(()));
@@ -304,11 +344,11 @@ mod tests {
             loss: None,
             origin: WindowOrigin::Explicit,
         };
-        let mut gate = DosGate::new(&scn);
+        let gate = DosGate::new(&scn);
         let k = (0.5 / scn.timing.control_dt).round() as u64;
-        assert!(gate.passes(Link { from: 0, to: 1 }, k - 1));
-        assert!(!gate.passes(Link { from: 0, to: 1 }, k));
-        assert!(gate.passes(Link { from: 1, to: 2 }, k));
+        assert!(!gate.withholds(Link { from: 0, to: 1 }, k - 1));
+        assert!(gate.withholds(Link { from: 0, to: 1 }, k));
+        assert!(!gate.withholds(Link { from: 1, to: 2 }, k));
     }
 
     #[test]

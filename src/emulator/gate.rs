@@ -1,13 +1,15 @@
 //! The attack-gate process: forwards V2V packets from the senders' channels to the receivers'
-//! channels, withholding those whose link is under DoS at their send time (`core::Network::fan_out`
-//! through `core::DosGate`).
+//! channels through the core's attack gate (`core::Network::fan_out` through
+//! `core::AttackGate`): what it passes goes out at once, what it holds goes out when it is
+//! due (in lockstep at the step boundary, when every packet of the step is through; in real
+//! time when the leader's beacon of the step before arrives).
 
 use super::error::EmulatorError;
 use super::report::invalid_packets_fault;
 use super::report::{LatencyRecorder, ProcessReport};
 use super::shell::{ProcessShell, Role};
 use super::{wire, ProcessArgs, INVALID_PACKETS_FAULT};
-use crate::core::{DosGate, Network, Scenario};
+use crate::core::{AttackGate, Gate, Network, Scenario};
 use crate::ipc::{
     monotonic_ns, new_waitset, Control, ControlKind, Counterpart, IpcError, Pollable, Receiver,
     RunNode, Sender, TimerFd, V2vPacket, WakeNotifier, WakeTarget, PROCESS_GATE,
@@ -47,6 +49,7 @@ pub fn run(args: &ProcessArgs) -> Result<(), EmulatorError> {
             }
         }
         if gate.step_through(lost_now) {
+            gate.release(gate.seen_step + 1, &ports.downlinks)?;
             ports.status.send(Control::new(
                 ControlKind::Heartbeat,
                 PROCESS_GATE,
@@ -100,7 +103,7 @@ struct Forwarder<'a> {
     scn: &'a Scenario,
     lockstep: bool,
     network: Network,
-    dos: DosGate,
+    gate: AttackGate,
     /// Per-link counters indexed [from][to]: no allocation while forwarding.
     forwarded: Vec<Vec<u64>>,
     withheld: Vec<Vec<u64>>,
@@ -130,7 +133,7 @@ impl<'a> Forwarder<'a> {
             scn,
             lockstep,
             network: Network::new(scn),
-            dos: DosGate::new(scn),
+            gate: AttackGate::new(scn),
             forwarded: vec![vec![0u64; n + 1]; n + 1],
             withheld: vec![vec![0u64; n + 1]; n + 1],
             last_step: vec![None; n + 1],
@@ -186,10 +189,11 @@ impl<'a> Forwarder<'a> {
     ) -> Result<(), IpcError> {
         let got = monotonic_ns();
         let scn = self.scn;
-        if wire::from_packet(&p, scn.followers()).is_none() || p.sender as usize != j {
+        let Some(msg) = wire::from_packet(&p, scn.followers()).filter(|_| p.sender as usize == j)
+        else {
             self.invalid[j] += 1;
             return Ok(());
-        }
+        };
         // The leader's beacons come from the plant, the clock of the run: they set the
         // gate's current step, and the vehicles' packets may not run ahead of it.
         let current = if j == 0 {
@@ -212,22 +216,26 @@ impl<'a> Forwarder<'a> {
         self.last_step[j] = Some(p.step);
         let Self {
             network,
-            dos,
+            gate,
             forwarded,
             withheld,
             ..
         } = self;
         let mut passed = false;
-        network.fan_out(dos, j, p.step, |link, passes| {
-            if !passes {
+        network.fan_out(gate, &msg, |link, out| {
+            let Some(m) = out else {
                 withheld[j][link.to] += 1;
                 return Ok(());
-            }
-            downlinks[link.to - 1].send(p)?;
+            };
+            downlinks[link.to - 1].send(wire::to_packet(&m, p.sent_ns))?;
             forwarded[j][link.to] += 1;
             passed = true;
             Ok::<(), IpcError>(())
         })?;
+        if j == 0 && !self.lockstep {
+            // Real time: the leader's beacon marks the step; what is due next goes out now.
+            self.release(p.step + 1, downlinks)?;
+        }
         let done = monotonic_ns();
         self.forward_time.record_ns(done.saturating_sub(got));
         if passed {
@@ -247,6 +255,18 @@ impl<'a> Forwarder<'a> {
             self.seen_count += 1;
         }
         Ok(())
+    }
+
+    /// Sends every held packet due by control step `step` (counted as forwarded late).
+    fn release(&mut self, step: u64, downlinks: &[Sender<V2vPacket>]) -> Result<(), IpcError> {
+        let Self {
+            gate, forwarded, ..
+        } = self;
+        gate.release(step, |link, m| {
+            downlinks[link.to - 1].send(wire::to_packet(&m, monotonic_ns()))?;
+            forwarded[link.from][link.to] += 1;
+            Ok::<(), IpcError>(())
+        })
     }
 
     /// Lockstep: whether to tell the plant that every packet of the step is through

@@ -1,0 +1,550 @@
+//! The stateful network model: the scenario's attack rules (`[[attack.rule]]`, docs/attacks.md)
+//! applied packet by packet and link by link, with the state they need (held packets, each
+//! link's recorded history, loss-chain states). One [`AttackGate`] serves the offline
+//! simulator (driven once per control step), the emulator's gate process (driven with packets
+//! as they arrive and once per step boundary) and the mode-matrix extraction.
+//!
+//! **Composition.** A packet sent on a link at step k first meets the `[attack]` section (a
+//! `dos` rule: withheld by its windows or its Bernoulli loss), then every rule in file order,
+//! each one that covers the link and is active at the send time `t_k` acting on it: `dos` and
+//! `burst_loss` withhold it (nothing later sees it), `replay` swaps its content for the
+//! genuine packet the sender sent `lag` earlier (step rewritten to k), `fdi` adds its bias to
+//! the content as it is by then, `delay` and `latency` add their seconds to its arrival time
+//! (`t_k` to begin with), and `queue` moves the arrival to the window's end if that is later.
+//! The packet is used from the first control step at or after its arrival, and never before
+//! step k + 1: step `k + max(1, ceil((arrival - t_k) / control_dt))`, rounded up to a step
+//! that follows a beacon step (both engines hand packets over at beacon boundaries; every
+//! step when `v2v_dt = control_dt`). A delay of at most one control period changes nothing. Replay histories and loss chains advance with every genuine packet
+//! of their link, before any rule acts, so they do not depend on the rules' order.
+
+use super::attack::{DosSchedule, DosWindow};
+use super::estimation::V2vMessage;
+use super::model::TIME_TOLERANCE;
+use super::rng::{mix, unit};
+use super::scenario::{Scenario, Timing};
+use super::step::{Gate, Link};
+use nalgebra::Vector3;
+use serde::Serialize;
+use std::cmp::Reverse;
+use std::collections::{BinaryHeap, VecDeque};
+
+/// The kinds of attack rule.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RuleKind {
+    /// Withhold.
+    Dos,
+    /// Deliver later by a fixed delay plus seeded jitter.
+    Delay,
+    /// Hold and release in order after the window.
+    Queue,
+    /// Replace by the sender's packet of `lag` earlier.
+    Replay,
+    /// Alter the state and input.
+    Fdi,
+    /// Gilbert-Elliott loss.
+    BurstLoss,
+    /// The network's own delay on every link.
+    Latency,
+}
+
+impl RuleKind {
+    /// The name in scenario files and outputs.
+    pub fn name(self) -> &'static str {
+        match self {
+            RuleKind::Dos => "dos",
+            RuleKind::Delay => "delay",
+            RuleKind::Queue => "queue",
+            RuleKind::Replay => "replay",
+            RuleKind::Fdi => "fdi",
+            RuleKind::BurstLoss => "burst_loss",
+            RuleKind::Latency => "latency",
+        }
+    }
+
+    /// What its counter in `summary.json` counts.
+    pub fn counted(self) -> &'static str {
+        match self {
+            RuleKind::Dos => "withheld",
+            RuleKind::Delay | RuleKind::Latency => "delayed",
+            RuleKind::Queue => "queued",
+            RuleKind::Replay => "replayed",
+            RuleKind::Fdi => "altered",
+            RuleKind::BurstLoss => "lost",
+        }
+    }
+}
+
+/// Gilbert-Elliott two-state loss chain: at each send step of a link the chain first moves
+/// (good to bad with `p_good_bad`, bad to good with `p_bad_good`), then the packet is lost
+/// with the new state's loss probability. It starts good.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct GilbertElliott {
+    /// Good to bad transition probability per send step.
+    pub p_good_bad: f64,
+    /// Bad to good transition probability per send step.
+    pub p_bad_good: f64,
+    /// Loss probability in the good state.
+    pub loss_good: f64,
+    /// Loss probability in the bad state.
+    pub loss_bad: f64,
+}
+
+/// What a rule does to a packet it applies to.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RuleAction {
+    /// Withhold.
+    Dos,
+    /// Deliver `delay + u jitter` seconds later (u uniform in [0, 1), seeded per packet).
+    Delay {
+        /// Fixed delay (s).
+        delay: f64,
+        /// Largest extra delay (s).
+        jitter: f64,
+    },
+    /// Hold until the step after the window's end.
+    Queue,
+    /// Forward the sender's genuine packet of `lag` seconds earlier, stamped with the send step.
+    Replay {
+        /// Age of the replayed packet (s).
+        lag: f64,
+    },
+    /// Add `bias + ramp (t - window start)` to the state and `u_bias` to the input.
+    Fdi {
+        /// State offset `[dp, dv, da]`.
+        bias: Vector3<f64>,
+        /// Input offset.
+        u_bias: f64,
+        /// State offset growth per second since the window's start.
+        ramp: Vector3<f64>,
+    },
+    /// Gilbert-Elliott loss.
+    BurstLoss(GilbertElliott),
+    /// The network's delay: `base + u jitter` seconds, always on.
+    Latency {
+        /// Fixed delay (s).
+        base: f64,
+        /// Largest extra delay (s).
+        jitter: f64,
+    },
+}
+
+impl RuleAction {
+    /// The rule's kind.
+    pub fn kind(&self) -> RuleKind {
+        match self {
+            RuleAction::Dos => RuleKind::Dos,
+            RuleAction::Delay { .. } => RuleKind::Delay,
+            RuleAction::Queue => RuleKind::Queue,
+            RuleAction::Replay { .. } => RuleKind::Replay,
+            RuleAction::Fdi { .. } => RuleKind::Fdi,
+            RuleAction::BurstLoss(_) => RuleKind::BurstLoss,
+            RuleAction::Latency { .. } => RuleKind::Latency,
+        }
+    }
+}
+
+/// One `[[attack.rule]]`: what it does, when (windows) and where (targets).
+#[derive(Debug, Clone, PartialEq)]
+pub struct AttackRule {
+    /// What it does.
+    pub action: RuleAction,
+    /// Windows, targets and origin (and a `dos` rule's Bernoulli loss).
+    pub schedule: DosSchedule,
+    /// Active at every step, windows or not (`latency`, `burst_loss` without windows).
+    pub always: bool,
+    /// Seed of its draws (jitter, loss chain, Bernoulli loss).
+    pub seed: u64,
+}
+
+impl AttackRule {
+    /// Whether it acts on a packet sent on `from -> to` at time `t`.
+    pub fn applies(&self, from: usize, to: usize, t: f64) -> bool {
+        self.schedule.targets.covers(from, to) && (self.always || self.schedule.active_at(t))
+    }
+
+    /// The window holding `t`, if any.
+    pub fn window_at(&self, t: f64) -> Option<&DosWindow> {
+        let x = t + TIME_TOLERANCE;
+        let n = self.schedule.windows.partition_point(|w| w.start <= x);
+        (n > 0 && x < self.schedule.windows[n - 1].end).then(|| &self.schedule.windows[n - 1])
+    }
+
+    /// Whether the rule withholds the packet now (so the receiver's link goes stale): `dos`
+    /// and `queue` inside their windows (the window-based part of [`crate::core::AttackExposure`]).
+    pub fn cuts(&self, from: usize, to: usize, t: f64) -> bool {
+        matches!(self.action.kind(), RuleKind::Dos | RuleKind::Queue) && self.applies(from, to, t)
+    }
+
+    /// Largest number of control steps it makes a packet later than the next step:
+    /// `delay`/`latency` with their whole jitter, 0 for other kinds.
+    pub fn max_delay_steps(&self, timing: &Timing) -> u64 {
+        match self.action {
+            RuleAction::Delay { delay, jitter } => late_steps(delay + jitter, timing),
+            RuleAction::Latency { base, jitter } => late_steps(base + jitter, timing),
+            _ => 0,
+        }
+    }
+}
+
+/// Steps beyond the next one for a packet arriving `late` seconds after its send time: it is
+/// used from the first control step at or after its arrival, never before the next step.
+pub fn late_steps(late: f64, timing: &Timing) -> u64 {
+    let steps = (late / timing.control_dt - 1e-9).ceil();
+    if steps > 1.0 {
+        (steps - 1.0).min(u32::MAX as f64) as u64
+    } else {
+        0
+    }
+}
+
+/// A uniform draw in [0, 1) for `(seed, link, step, salt)`: the same in every engine.
+fn draw(seed: u64, link: Link, step: u64, salt: u64) -> f64 {
+    let mut h = mix(seed ^ salt);
+    h = mix(h ^ link.from as u64);
+    h = mix(h ^ (link.to as u64).rotate_left(32));
+    unit(mix(h ^ step))
+}
+
+/// Salts of the per-packet draws.
+const SALT_JITTER: u64 = 0x6A09_E667_F3BC_C908;
+const SALT_MOVE: u64 = 0xBB67_AE85_84CA_A73B;
+const SALT_LOSS: u64 = 0x3C6E_F372_FE94_F82B;
+
+/// A packet held for a later step.
+#[derive(Debug, Clone, Copy)]
+struct Held {
+    due: u64,
+    seq: u64,
+    link: Link,
+    msg: V2vMessage,
+}
+
+impl PartialEq for Held {
+    fn eq(&self, o: &Self) -> bool {
+        (self.due, self.seq) == (o.due, o.seq)
+    }
+}
+impl Eq for Held {}
+impl PartialOrd for Held {
+    fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(o))
+    }
+}
+impl Ord for Held {
+    fn cmp(&self, o: &Self) -> std::cmp::Ordering {
+        (self.due, self.seq).cmp(&(o.due, o.seq))
+    }
+}
+
+/// Per-rule state: the link-indexed history (replay), chain states (burst loss) and counters.
+#[derive(Debug, Clone)]
+struct RuleState {
+    rule: AttackRule,
+    /// Replay: lag in control steps (a whole number of beacon periods).
+    lag_steps: u64,
+    /// Replay: each link's genuine packets of the last `lag` (oldest first).
+    history: Vec<VecDeque<V2vMessage>>,
+    /// Burst loss: whether each link's chain is in the bad state.
+    bad: Vec<bool>,
+    /// Packets the rule acted on, per link.
+    tally: Vec<u64>,
+}
+
+/// Realised counts of one rule, per link.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RuleTally {
+    /// Index in `[[attack.rule]]`, or `None` for the `[attack]` section.
+    pub rule: Option<usize>,
+    /// Its kind.
+    pub kind: RuleKind,
+    /// What the counts count (`withheld`, `delayed`, `queued`, `replayed`, `altered`, `lost`).
+    pub counted: &'static str,
+    /// Packets acted on, over all links.
+    pub packets: u64,
+    /// Packets acted on per link `from>to` (links with none left out).
+    pub links: Vec<(String, u64)>,
+}
+
+/// The attack gate with every rule of the scenario (see the module docs for the order).
+#[derive(Debug, Clone)]
+pub struct AttackGate {
+    timing: Timing,
+    section: DosSchedule,
+    section_tally: Vec<u64>,
+    rules: Vec<RuleState>,
+    /// Link index by `[from][to]` (`usize::MAX`: no such link).
+    index: Vec<Vec<usize>>,
+    links: Vec<Link>,
+    held: BinaryHeap<Reverse<Held>>,
+    seq: u64,
+    /// Scratch of one release: the newest due packet per link.
+    due_now: Vec<(Link, V2vMessage)>,
+}
+
+impl AttackGate {
+    /// The gate of the scenario's `[attack]` section and rules, on its topology's links.
+    pub fn new(scn: &Scenario) -> Self {
+        let receivers = scn.topology.receivers();
+        let n = receivers.len();
+        let mut index = vec![vec![usize::MAX; n]; n];
+        let mut links = Vec::new();
+        for (from, tos) in receivers.iter().enumerate() {
+            for &to in tos {
+                if let Some(slot) = index.get_mut(from).and_then(|r| r.get_mut(to)) {
+                    *slot = links.len();
+                    links.push(Link { from, to });
+                }
+            }
+        }
+        let timing = scn.timing;
+        let rules = scn
+            .rules
+            .iter()
+            .map(|r| RuleState::new(r.clone(), links.len(), &timing))
+            .collect();
+        Self {
+            timing,
+            section: scn.attack.clone(),
+            section_tally: vec![0; links.len()],
+            rules,
+            index,
+            links,
+            held: BinaryHeap::with_capacity(64),
+            seq: 0,
+            due_now: Vec::with_capacity(n * n.min(8)),
+        }
+    }
+
+    /// Packets held for a later step.
+    pub fn held(&self) -> usize {
+        self.held.len()
+    }
+
+    /// Realised counts of the `[attack]` section (if it has windows or loss) and of every rule.
+    pub fn tallies(&self) -> Vec<RuleTally> {
+        let mut out = Vec::with_capacity(self.rules.len() + 1);
+        if !self.section.windows.is_empty() || self.section.loss.is_some() {
+            out.push(self.tally_of(None, RuleKind::Dos, &self.section_tally));
+        }
+        for (i, r) in self.rules.iter().enumerate() {
+            out.push(self.tally_of(Some(i), r.rule.action.kind(), &r.tally));
+        }
+        out
+    }
+
+    fn tally_of(&self, rule: Option<usize>, kind: RuleKind, counts: &[u64]) -> RuleTally {
+        let links = self
+            .links
+            .iter()
+            .zip(counts)
+            .filter(|(_, &c)| c > 0)
+            .map(|(l, &c)| (format!("{}>{}", l.from, l.to), c))
+            .collect();
+        RuleTally {
+            rule,
+            kind,
+            counted: kind.counted(),
+            packets: counts.iter().sum(),
+            links,
+        }
+    }
+
+    /// The first step at or after `due` that follows a beacon step (packets arrive at beacon
+    /// boundaries, where both engines hand them over).
+    fn aligned(&self, due: u64) -> u64 {
+        let b = self.timing.beacon_steps.max(1);
+        let r = (due + b - 1) % b;
+        if r == 0 {
+            due
+        } else {
+            due + (b - r)
+        }
+    }
+
+    /// The rules' fate of `msg` on link number `li`: `None` withheld, else the content and
+    /// the delivery step.
+    fn judge(&mut self, li: usize, link: Link, msg: &V2vMessage) -> Option<(V2vMessage, u64)> {
+        let t = self.timing.time_of(msg.step);
+        if self.section.withholds(link.from, link.to, msg.step, t) {
+            self.section_tally[li] += 1;
+            return None;
+        }
+        let mut out = *msg;
+        let mut late = 0.0;
+        let mut withheld = false;
+        for r in &mut self.rules {
+            r.observe(li, link, msg);
+            if !withheld && r.rule.applies(link.from, link.to, t) {
+                withheld = !r.act(li, link, msg, t, &mut out, &mut late);
+            }
+        }
+        (!withheld).then(|| (out, msg.step + 1 + late_steps(late, &self.timing)))
+    }
+
+    /// Gate verdicts for the `[attack]` section alone, no rules: today's pure DoS rule.
+    fn plain(&self) -> bool {
+        self.rules.is_empty()
+    }
+}
+
+impl RuleState {
+    fn new(rule: AttackRule, links: usize, timing: &Timing) -> Self {
+        let lag_steps = match rule.action {
+            RuleAction::Replay { lag } => {
+                let b = timing.beacon_steps.max(1);
+                let beacons = (lag / (timing.control_dt * b as f64)).round().max(0.0) as u64;
+                beacons * b
+            }
+            _ => 0,
+        };
+        let depth = (lag_steps / timing.beacon_steps.max(1)) as usize + 1;
+        let history = match rule.action {
+            RuleAction::Replay { .. } => vec![VecDeque::with_capacity(depth + 1); links],
+            _ => Vec::new(),
+        };
+        Self {
+            rule,
+            lag_steps,
+            history,
+            bad: vec![false; links],
+            tally: vec![0; links],
+        }
+    }
+
+    /// Advances the per-link state with a genuine packet (before any rule acts on it).
+    fn observe(&mut self, li: usize, link: Link, msg: &V2vMessage) {
+        match self.rule.action {
+            RuleAction::Replay { .. } => {
+                let h = &mut self.history[li];
+                h.push_back(*msg);
+                while h.front().is_some_and(|m| m.step + self.lag_steps < msg.step) {
+                    h.pop_front();
+                }
+            }
+            RuleAction::BurstLoss(ge) if self.rule.schedule.targets.covers(link.from, link.to) => {
+                let u = draw(self.rule.seed, link, msg.step, SALT_MOVE);
+                let bad = &mut self.bad[li];
+                *bad = if *bad { u >= ge.p_bad_good } else { u < ge.p_good_bad };
+            }
+            _ => {}
+        }
+    }
+
+    /// Acts on the packet (content `out`, arrival `late` seconds after sending); `false`
+    /// when it withholds it.
+    fn act(
+        &mut self,
+        li: usize,
+        link: Link,
+        msg: &V2vMessage,
+        t: f64,
+        out: &mut V2vMessage,
+        late: &mut f64,
+    ) -> bool {
+        let seed = self.rule.seed;
+        let jittered = |base: f64, jitter: f64| {
+            if jitter > 0.0 {
+                base + jitter * draw(seed, link, msg.step, SALT_JITTER)
+            } else {
+                base
+            }
+        };
+        match &self.rule.action {
+            RuleAction::Dos => {
+                self.tally[li] += 1;
+                return false;
+            }
+            RuleAction::BurstLoss(ge) => {
+                let p = if self.bad[li] { ge.loss_bad } else { ge.loss_good };
+                if draw(seed, link, msg.step, SALT_LOSS) < p {
+                    self.tally[li] += 1;
+                    return false;
+                }
+                return true;
+            }
+            RuleAction::Delay { delay, jitter } => *late += jittered(*delay, *jitter),
+            RuleAction::Latency { base, jitter } => *late += jittered(*base, *jitter),
+            RuleAction::Queue => {
+                let end = self.rule.window_at(t).map_or(t, |w| w.end);
+                *late = late.max(end - t);
+            }
+            RuleAction::Replay { .. } => {
+                let want = msg.step.checked_sub(self.lag_steps);
+                let h = &self.history[li];
+                match want.and_then(|w| h.iter().find(|m| m.step == w)) {
+                    Some(old) => *out = V2vMessage { step: msg.step, ..*old },
+                    None => {
+                        self.tally[li] += 1;
+                        return false;
+                    }
+                }
+            }
+            RuleAction::Fdi { bias, u_bias, ramp } => {
+                let since = self.rule.window_at(t).map_or(0.0, |w| t - w.start);
+                out.state += bias + ramp * since;
+                out.u += u_bias;
+            }
+        }
+        self.tally[li] += 1;
+        true
+    }
+}
+
+impl Gate for AttackGate {
+    fn forward(&mut self, link: Link, msg: &V2vMessage) -> Option<V2vMessage> {
+        let li = *self.index.get(link.from)?.get(link.to)?;
+        if li == usize::MAX {
+            return None;
+        }
+        if self.plain() {
+            let t = self.timing.time_of(msg.step);
+            if self.section.withholds(link.from, link.to, msg.step, t) {
+                self.section_tally[li] += 1;
+                return None;
+            }
+            return Some(*msg);
+        }
+        let (out, due) = self.judge(li, link, msg)?;
+        let due = self.aligned(due);
+        if due <= msg.step + 1 {
+            return Some(out);
+        }
+        self.seq += 1;
+        self.held.push(Reverse(Held {
+            due,
+            seq: self.seq,
+            link,
+            msg: out,
+        }));
+        None
+    }
+
+    fn release<E>(
+        &mut self,
+        step: u64,
+        mut deliver: impl FnMut(Link, V2vMessage) -> Result<(), E>,
+    ) -> Result<(), E> {
+        if self.held.peek().is_none_or(|h| h.0.due > step) {
+            return Ok(());
+        }
+        // Receivers keep only the newest packet of a link (docs/attacks.md): a burst is
+        // handed over as that one packet, so no receiver buffer overflows in either engine.
+        self.due_now.clear();
+        while let Some(Reverse(h)) = self.held.peek().copied() {
+            if h.due > step {
+                break;
+            }
+            self.held.pop();
+            match self.due_now.iter_mut().find(|(l, _)| *l == h.link) {
+                Some((_, m)) if h.msg.step >= m.step => *m = h.msg,
+                Some(_) => {}
+                None => self.due_now.push((h.link, h.msg)),
+            }
+        }
+        for &(link, msg) in &self.due_now {
+            deliver(link, msg)?;
+        }
+        Ok(())
+    }
+}
