@@ -46,9 +46,9 @@ use thiserror::Error;
 use crate::core::attack::DosTargets;
 use crate::core::estimation::NeighbourEstimate;
 use crate::core::model::LeaderProfile;
+use crate::core::network::{AttackGate, RuleKind};
 use crate::core::noise::GaussianNoise;
 use crate::core::scenario::NoiseSpec;
-use crate::core::network::{AttackGate, RuleKind};
 use crate::core::step::{Link, Network, Platoon};
 use crate::core::{AttackRule, DosSchedule, Follower, Plant, Scenario, Strategy, V2vMessage};
 #[cfg(test)]

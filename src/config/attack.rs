@@ -8,9 +8,9 @@ use crate::core::attack::{
 };
 use crate::core::model::TIME_TOLERANCE;
 use crate::core::network::{AttackRule, GilbertElliott, RuleAction, RuleKind};
-use nalgebra::Vector3;
 use crate::core::scenario::Timing;
 use crate::core::topology::Topology;
+use nalgebra::Vector3;
 
 /// Keys of `[attack]` that only one generator reads, for the "not read here" errors.
 const PERIODIC_KEYS: [&str; 8] = [
@@ -108,9 +108,9 @@ fn generated_windows(
     let start = a
         .start
         .map_or(Ok(0.0), |x| ck.non_negative(&format!("{at}.start"), x))?;
-    let stop = a
-        .stop
-        .map_or(Ok(timing.duration), |x| ck.non_negative(&format!("{at}.stop"), x))?;
+    let stop = a.stop.map_or(Ok(timing.duration), |x| {
+        ck.non_negative(&format!("{at}.stop"), x)
+    })?;
     if stop < start {
         return Err(ck.err(
             &format!("{at}.stop"),
@@ -146,7 +146,12 @@ fn periodic_period(ck: &Checker, a: &AttackSection, at: &str) -> Result<f64, Con
 }
 
 /// Window length of the periodic generator: from `duty`, `fraction` or `duration`.
-fn periodic_duration(ck: &Checker, a: &AttackSection, at: &str, period: f64) -> Result<f64, ConfigError> {
+fn periodic_duration(
+    ck: &Checker,
+    a: &AttackSection,
+    at: &str,
+    period: f64,
+) -> Result<f64, ConfigError> {
     match (a.duty, a.fraction, a.duration) {
         (Some(d), None, None) => Ok(period * ck.fraction_open(&format!("{at}.duty"), d)?),
         (None, Some(d), None) => Ok(period * ck.fraction_open(&format!("{at}.fraction"), d)?),
@@ -236,9 +241,12 @@ fn random_spec(
     start: f64,
     stop: f64,
 ) -> Result<RandomSpec, ConfigError> {
-    let frequency = a
-        .frequency
-        .ok_or_else(|| ck.err(&format!("{at}.frequency"), "generator = \"random\" needs it"))?;
+    let frequency = a.frequency.ok_or_else(|| {
+        ck.err(
+            &format!("{at}.frequency"),
+            "generator = \"random\" needs it",
+        )
+    })?;
     let frequency = ck.non_negative(&format!("{at}.frequency"), frequency)?;
     let fraction = a
         .fraction
@@ -250,7 +258,9 @@ fn random_spec(
             format!("must be below 1 (1 = attacked all the time), got {fraction}"),
         ));
     }
-    let eta = a.eta.map_or(Ok(2.0), |x| ck.finite(&format!("{at}.eta"), x))?;
+    let eta = a
+        .eta
+        .map_or(Ok(2.0), |x| ck.finite(&format!("{at}.eta"), x))?;
     if eta < 1.0 {
         return Err(ck.err(
             &format!("{at}.eta"),
@@ -309,7 +319,11 @@ fn random_t0(
 }
 
 /// Bernoulli packet loss on the targeted links, if asked for.
-fn bernoulli_loss(ck: &Checker, a: &AttackSection, at: &str) -> Result<Option<PacketLoss>, ConfigError> {
+fn bernoulli_loss(
+    ck: &Checker,
+    a: &AttackSection,
+    at: &str,
+) -> Result<Option<PacketLoss>, ConfigError> {
     let Some(p) = a.bernoulli else {
         return Ok(None);
     };
@@ -327,7 +341,11 @@ fn bernoulli_loss(ck: &Checker, a: &AttackSection, at: &str) -> Result<Option<Pa
 }
 
 /// The explicit windows, checked and sorted by start (none may overlap another).
-fn explicit_windows(ck: &Checker, a: &AttackSection, at: &str) -> Result<Vec<DosWindow>, ConfigError> {
+fn explicit_windows(
+    ck: &Checker,
+    a: &AttackSection,
+    at: &str,
+) -> Result<Vec<DosWindow>, ConfigError> {
     let mut windows = Vec::with_capacity(a.windows.len());
     for (i, w) in a.windows.iter().enumerate() {
         let key = format!("{at}.windows[{i}]");
@@ -505,7 +523,10 @@ fn rule_kind(ck: &Checker, r: &RuleSection, at: &str) -> Result<RuleKind, Config
         .ok_or_else(|| {
             ck.err(
                 &key,
-                format!("unknown kind `{name}`: use one of {}", KIND_NAMES.join(", ")),
+                format!(
+                    "unknown kind `{name}`: use one of {}",
+                    KIND_NAMES.join(", ")
+                ),
             )
         })
 }
@@ -577,7 +598,11 @@ fn seconds(ck: &Checker, at: &str, name: &str, v: Option<f64>) -> Result<f64, Co
 }
 
 /// A `[dp, dv, da]` vector, zero when not given.
-fn state_offset(ck: &Checker, key: &str, v: &Option<Vec<f64>>) -> Result<Vector3<f64>, ConfigError> {
+fn state_offset(
+    ck: &Checker,
+    key: &str,
+    v: &Option<Vec<f64>>,
+) -> Result<Vector3<f64>, ConfigError> {
     match v {
         None => Ok(Vector3::zeros()),
         Some(v) => Ok(Vector3::from_column_slice(&ck.vector(key, v, 3)?)),
@@ -620,7 +645,12 @@ fn rule_action(
         RuleKind::BurstLoss => {
             let need = |name: &str, v: Option<f64>| {
                 let key = format!("{at}.{name}");
-                let v = v.ok_or_else(|| ck.err(&key, "missing: burst_loss needs it (a probability in [0, 1])"))?;
+                let v = v.ok_or_else(|| {
+                    ck.err(
+                        &key,
+                        "missing: burst_loss needs it (a probability in [0, 1])",
+                    )
+                })?;
                 probability(ck, &key, v)
             };
             let or = |name: &str, v: Option<f64>, d: f64| {
@@ -644,10 +674,19 @@ fn build_rule(
     topology: &Topology,
     timing: &Timing,
 ) -> Result<AttackRule, ConfigError> {
+    if let Some(k) = r.unknown.keys().next() {
+        return Err(ck.err(
+            &format!("{at}.{k}"),
+            "unknown key of an attack rule (docs/attacks.md lists them)",
+        ));
+    }
     let kind = rule_kind(ck, r, at)?;
     for (k, given) in given_kind_keys(r) {
         if given && !kind_keys(kind).contains(&k) {
-            return Err(ck.err(&format!("{at}.{k}"), format!("not read by kind = \"{}\"", kind.name())));
+            return Err(ck.err(
+                &format!("{at}.{k}"),
+                format!("not read by kind = \"{}\"", kind.name()),
+            ));
         }
     }
     if !r.window.rule.is_empty() {
@@ -663,7 +702,10 @@ fn build_rule(
     let has_windows = !window.windows.is_empty() || window.generator.is_some();
     let always = match kind {
         RuleKind::Latency if has_windows => {
-            return Err(ck.err(&format!("{at}.windows"), "latency is always on: it takes no windows or generator"))
+            return Err(ck.err(
+                &format!("{at}.windows"),
+                "latency is always on: it takes no windows or generator",
+            ))
         }
         RuleKind::Latency => true,
         RuleKind::BurstLoss => !has_windows,

@@ -20,8 +20,7 @@ pub use overrides::{effective_scenario, parse_assignment, Overrides, RunOverride
 pub use schema::{
     AttackSection, BreakpointEntry, ControllerSection, EmulatorSection, GainsSection,
     LeaderSection, NoiseSection, ObserverGainEntry, PlatoonSection, RuleSection, ScenarioFile,
-    ScenarioSection,
-    TargetsEntry, VehicleLoss, VehicleSection,
+    ScenarioSection, TargetsEntry, VehicleLoss, VehicleSection,
 };
 
 use crate::core::scenario::{Scenario, Strategy};

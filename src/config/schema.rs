@@ -272,9 +272,12 @@ pub struct RuleSection {
     /// Latency: fixed delay (s).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub base: Option<f64>,
-    /// The window keys, as in `[attack]` (unknown keys are refused there).
+    /// The window keys, as in `[attack]`.
     #[serde(flatten)]
     pub window: AttackSection,
+    /// Keys neither the kinds nor the windows know (refused by validation, naming the key).
+    #[serde(flatten, skip_serializing)]
+    pub unknown: toml::Table,
 }
 
 /// What the plant does with a follower whose controller process is gone.

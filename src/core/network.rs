@@ -418,14 +418,21 @@ impl RuleState {
             RuleAction::Replay { .. } => {
                 let h = &mut self.history[li];
                 h.push_back(*msg);
-                while h.front().is_some_and(|m| m.step + self.lag_steps < msg.step) {
+                while h
+                    .front()
+                    .is_some_and(|m| m.step + self.lag_steps < msg.step)
+                {
                     h.pop_front();
                 }
             }
             RuleAction::BurstLoss(ge) if self.rule.schedule.targets.covers(link.from, link.to) => {
                 let u = draw(self.rule.seed, link, msg.step, SALT_MOVE);
                 let bad = &mut self.bad[li];
-                *bad = if *bad { u >= ge.p_bad_good } else { u < ge.p_good_bad };
+                *bad = if *bad {
+                    u >= ge.p_bad_good
+                } else {
+                    u < ge.p_good_bad
+                };
             }
             _ => {}
         }
@@ -456,7 +463,11 @@ impl RuleState {
                 return false;
             }
             RuleAction::BurstLoss(ge) => {
-                let p = if self.bad[li] { ge.loss_bad } else { ge.loss_good };
+                let p = if self.bad[li] {
+                    ge.loss_bad
+                } else {
+                    ge.loss_good
+                };
                 if draw(seed, link, msg.step, SALT_LOSS) < p {
                     self.tally[li] += 1;
                     return false;
@@ -473,7 +484,12 @@ impl RuleState {
                 let want = msg.step.checked_sub(self.lag_steps);
                 let h = &self.history[li];
                 match want.and_then(|w| h.iter().find(|m| m.step == w)) {
-                    Some(old) => *out = V2vMessage { step: msg.step, ..*old },
+                    Some(old) => {
+                        *out = V2vMessage {
+                            step: msg.step,
+                            ..*old
+                        }
+                    }
                     None => {
                         self.tally[li] += 1;
                         return false;

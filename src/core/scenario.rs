@@ -1,8 +1,8 @@
 //! The validated scenario every part of the tool runs: parameters only, no I/O.
 
 use super::attack::DosSchedule;
-use super::network::AttackRule;
 use super::model::{Discrete, LeaderProfile, VehicleModel};
+use super::network::AttackRule;
 use super::topology::{Topology, TopologyKind};
 use nalgebra::{Matrix3, RowVector3, Vector3};
 use serde::{Deserialize, Serialize};

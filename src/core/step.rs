@@ -8,9 +8,9 @@
 //! step; the stateful network model of the attack rules is `core::network::AttackGate`.
 
 use super::attack::{gate_forwards, DosSchedule};
-use super::network::{AttackRule, RuleKind};
 use super::estimation::V2vMessage;
 use super::follower::{Follower, SensorReading};
+use super::network::{AttackRule, RuleKind};
 use super::plant::Plant;
 use super::scenario::{Scenario, Timing};
 use nalgebra::Vector3;
