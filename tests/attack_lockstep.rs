@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{assert_same_lines, ok, platoon, repo, RunGuard};
+use common::{assert_same_lines, json, ok, platoon, repo, RunGuard};
 
 /// Thesis case 2 shortened to 3 s, with its `[attack]` replaced by `rules`.
 fn scenario(dir: &std::path::Path, name: &str, rules: &str) -> std::path::PathBuf {
@@ -73,6 +73,21 @@ fn lockstep_equals_sim_for_every_rule_kind_and_all_at_once() {
         for f in ["trajectory.csv", "attacks.csv"] {
             assert_same_lines(&emu.join(f), &sim.join(f));
         }
+        // The realised counts are the same in both engines, and every rule acted.
+        let (se, ss) = (
+            json(&emu.join("summary.json")),
+            json(&sim.join("summary.json")),
+        );
+        assert_eq!(se["attack_rules"], ss["attack_rules"], "{name}");
+        let tallies = ss["attack_rules"].as_array().cloned().unwrap_or_default();
+        assert_eq!(tallies.len(), if name == "all" { 7 } else { 1 }, "{name}");
+        assert!(
+            tallies.iter().all(|t| t["packets"].as_u64() > Some(0)),
+            "{name}: {tallies:?}"
+        );
+        let csv = std::fs::read_to_string(sim.join("attacks.csv")).unwrap_or_default();
+        assert!(csv.lines().skip(1).all(|l| l.starts_with("rule[")), "{csv}");
+        assert!(csv.lines().count() > 1, "{name}: no rows");
         // Each rule acts on this run (so the equality above is not that of two plain runs).
         let traj = std::fs::read_to_string(sim.join("trajectory.csv")).unwrap_or_default();
         assert!(!traj.is_empty() && traj != unattacked, "{name}: no effect");

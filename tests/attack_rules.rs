@@ -367,3 +367,35 @@ fn analyze_refuses_uncovered_rules_naming_them_and_accepts_neutral_delay() {
         }
     }
 }
+
+#[test]
+fn rule_keys_are_dotted_override_keys() {
+    use platoon_emu::config::{parse_scenario_file, validate, Overrides};
+    use platoon_emu::core::RuleAction;
+    let text = "[scenario]\nduration = 1.0\n[platoon]\nfollowers = 2\ngap = 5.0\n\
+                [[attack.rule]]\nkind = \"dos\"\nwindows = [[0.1, 0.2]]\n\
+                [[attack.rule]]\nkind = \"delay\"\ndelay = 0.05\nwindows = [[0.1, 0.5]]\n";
+    let raw = parse_scenario_file(text, "t.toml").unwrap_or_else(|e| panic!("{e}"));
+    let mut set = Overrides::default();
+    for (k, v) in [
+        ("attack.rule[1].delay", toml::Value::Float(0.3)),
+        ("attack.rule[1].windows[0][1]", toml::Value::Float(0.8)),
+    ] {
+        set.set(k, v).unwrap_or_else(|e| panic!("{e}"));
+    }
+    let raw = set.apply(&raw).unwrap_or_else(|e| panic!("{e}"));
+    let scn = validate(&raw, "t.toml").unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(scn.rules.len(), 2);
+    assert!(matches!(scn.rules[1].action, RuleAction::Delay { delay, .. } if delay == 0.3));
+    assert_eq!(scn.rules[1].schedule.windows[0].end, 0.8);
+    // A bad value set this way is reported under the rule's key.
+    let mut bad = Overrides::default();
+    bad.set("attack.rule[1].delay", toml::Value::Float(-1.0))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let raw = bad.apply(&raw).unwrap_or_else(|e| panic!("{e}"));
+    let err = validate(&raw, "t.toml")
+        .map(|_| ())
+        .err()
+        .map(|e| e.to_string());
+    assert!(err.is_some_and(|e| e.contains("attack.rule[1].delay")));
+}

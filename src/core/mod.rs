@@ -27,7 +27,10 @@ pub use divergence::Divergence;
 pub use estimation::V2vMessage;
 pub use follower::{Follower, FollowerOutput, SensorReading};
 pub use metrics::{FollowerRow, RunMetrics, Trajectory};
-pub use network::{AttackGate, AttackRule, GilbertElliott, RuleAction, RuleKind, RuleTally};
+pub use network::{
+    dos_like, realised_tallies, AttackGate, AttackRule, GilbertElliott, RuleAction, RuleKind,
+    RuleTally,
+};
 pub use plant::Plant;
 pub use scenario::{Scenario, Strategy, Timing};
 pub use step::{AttackExposure, DosGate, Gate, Link, Network, Platoon};

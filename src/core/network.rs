@@ -263,7 +263,7 @@ pub struct RuleTally {
     /// Packets acted on, over all links.
     pub packets: u64,
     /// Packets acted on per link `from>to` (links with none left out).
-    pub links: Vec<(String, u64)>,
+    pub links: std::collections::BTreeMap<String, u64>,
 }
 
 /// The attack gate with every rule of the scenario (see the module docs for the order).
@@ -563,4 +563,55 @@ impl Gate for AttackGate {
         }
         Ok(())
     }
+}
+
+/// The realised counts of every rule over the run, as both engines realise them: every sender
+/// sends at every beacon step (a pure function of the scenario, like
+/// [`crate::core::AttackExposure`]; packet contents do not change any rule's counts).
+pub fn realised_tallies(scn: &Scenario) -> Vec<RuleTally> {
+    let mut gate = AttackGate::new(scn);
+    let links = gate.links.clone();
+    for k in (0..scn.timing.steps).filter(|&k| scn.timing.is_beacon(k)) {
+        for link in &links {
+            let msg = V2vMessage {
+                sender: link.from,
+                step: k,
+                state: Vector3::zeros(),
+                u: 0.0,
+            };
+            let _ = gate.forward(*link, &msg);
+        }
+        let released = gate.release(k + 1, |_, _| Ok::<(), std::convert::Infallible>(()));
+        let Ok(()) = released;
+    }
+    gate.tallies()
+}
+
+/// The DoS-like schedule: the windows of `[attack]` and of every rule that makes links stale
+/// inside its windows (`dos`, `queue`), merged, with `[attack]`'s targets and loss. Its
+/// statistics are the run's `attack` figures in `summary.json`.
+pub fn dos_like(scn: &Scenario) -> DosSchedule {
+    let mut s = scn.attack.clone();
+    let cutting = scn
+        .rules
+        .iter()
+        .filter(|r| matches!(r.action.kind(), RuleKind::Dos | RuleKind::Queue));
+    let mut any = false;
+    for r in cutting {
+        s.windows.extend(r.schedule.windows.iter().copied());
+        any = true;
+    }
+    if !any {
+        return s;
+    }
+    s.windows.sort_by(|a, b| a.start.total_cmp(&b.start));
+    let mut merged: Vec<DosWindow> = Vec::with_capacity(s.windows.len());
+    for w in s.windows.drain(..) {
+        match merged.last_mut() {
+            Some(last) if w.start <= last.end + TIME_TOLERANCE => last.end = last.end.max(w.end),
+            _ => merged.push(w),
+        }
+    }
+    s.windows = merged;
+    s
 }

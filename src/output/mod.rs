@@ -9,7 +9,7 @@ pub mod sha256;
 pub mod staging;
 
 use crate::core::metrics::{Collision, RunMetrics, Trajectory, VehicleMetrics};
-use crate::core::{AttackStats, Scenario};
+use crate::core::{AttackStats, RuleTally, Scenario};
 pub use emulated::{EmulatorSummary, Fault, LatencyPath, ProcessSummary, SpawnedProcess};
 use plot::{Panel, Series};
 pub use provenance::{Provenance, Stamped, Tool};
@@ -107,8 +107,12 @@ pub struct Summary {
     pub min_gap: f64,
     /// Per-follower figures.
     pub vehicles: Vec<VehicleMetrics>,
-    /// Realised attack statistics.
+    /// Realised attack statistics of the DoS-like windows (`[attack]`, `dos` and `queue`
+    /// rules; `core::dos_like`).
     pub attack: AttackStats,
+    /// With `[[attack.rule]]`: the realised counts of `[attack]` and every rule, per link.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub attack_rules: Vec<RuleTally>,
     /// Control steps recorded (K + 1).
     pub steps: usize,
     /// Simulated seconds.
@@ -135,7 +139,12 @@ impl Summary {
             first_collision: metrics.first_collision,
             min_gap: metrics.min_gap,
             vehicles: metrics.vehicles.clone(),
-            attack: scn.attack.stats(scn.timing.duration),
+            attack: crate::core::dos_like(scn).stats(scn.timing.duration),
+            attack_rules: if scn.rules.is_empty() {
+                Vec::new()
+            } else {
+                crate::core::realised_tallies(scn)
+            },
             steps: traj.steps(),
             duration: scn.timing.duration,
             latency: None,
@@ -215,15 +224,35 @@ pub fn write_scenario(dir: &Path, text: &str) -> Result<PathBuf, OutputError> {
 /// Header of `attacks.csv`.
 pub const ATTACKS_HEADER: &str = "rule,kind,start,end,targets";
 
-/// Writes `attacks.csv`: every window of the scenario's attack, one row each, with the rule
-/// it comes from (index 0: a scenario has one `[attack]` rule), its kind (`window`,
-/// `periodic`, `random`), `[start, end)` in seconds and the targeted links.
+/// Writes `attacks.csv`: every window of the scenario's attack, one row each: first the
+/// `[attack]` section's (rule `0`, kind `window`, `periodic` or `random` after where the
+/// windows come from), then each `[[attack.rule]]`'s (rule `rule[i]`, kind the rule's kind;
+/// an always-on rule has one row over the whole run), with `[start, end)` in seconds and
+/// the targeted links.
 pub fn write_attacks(dir: &Path, scn: &Scenario) -> Result<PathBuf, OutputError> {
     let a = &scn.attack;
     let (kind, targets) = (a.origin.name(), a.targets.label());
     let mut text = format!("{ATTACKS_HEADER}\n");
     for w in &a.windows {
         text.push_str(&format!("0,{kind},{},{},{targets}\n", w.start, w.end));
+    }
+    for (i, r) in scn.rules.iter().enumerate() {
+        let (kind, targets) = (r.action.kind().name(), r.schedule.targets.label());
+        let whole = [crate::core::DosWindow {
+            start: 0.0,
+            end: scn.timing.duration,
+        }];
+        let windows = if r.always {
+            &whole[..]
+        } else {
+            &r.schedule.windows
+        };
+        for w in windows {
+            text.push_str(&format!(
+                "rule[{i}],{kind},{},{},{targets}\n",
+                w.start, w.end
+            ));
+        }
     }
     write_text(dir, "attacks.csv", &text)
 }
