@@ -25,8 +25,7 @@ use super::scenario::{Scenario, Timing};
 use super::step::{Gate, Link};
 use nalgebra::Vector3;
 use serde::Serialize;
-use std::cmp::Reverse;
-use std::collections::{BinaryHeap, VecDeque};
+use std::collections::VecDeque;
 
 /// The kinds of attack rule.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -198,43 +197,20 @@ pub fn late_steps(late: f64, timing: &Timing) -> u64 {
     }
 }
 
-/// A uniform draw in [0, 1) for `(seed, link, step, salt)`: the same in every engine.
-fn draw(seed: u64, link: Link, step: u64, salt: u64) -> f64 {
-    let mut h = mix(seed ^ salt);
+/// The hash of a rule's draws on one link, `(seed, from, to)`: per packet one more [`mix`]
+/// with the send step gives its draw, the same in every engine.
+fn link_hash(seed: u64, link: Link) -> u64 {
+    let mut h = mix(seed ^ 0x6A09_E667_F3BC_C908);
     h = mix(h ^ link.from as u64);
-    h = mix(h ^ (link.to as u64).rotate_left(32));
-    unit(mix(h ^ step))
+    mix(h ^ (link.to as u64).rotate_left(32))
 }
-
-/// Salts of the per-packet draws.
-const SALT_JITTER: u64 = 0x6A09_E667_F3BC_C908;
-const SALT_MOVE: u64 = 0xBB67_AE85_84CA_A73B;
-const SALT_LOSS: u64 = 0x3C6E_F372_FE94_F82B;
 
 /// A packet held for a later step.
 #[derive(Debug, Clone, Copy)]
 struct Held {
     due: u64,
-    seq: u64,
     link: Link,
     msg: V2vMessage,
-}
-
-impl PartialEq for Held {
-    fn eq(&self, o: &Self) -> bool {
-        (self.due, self.seq) == (o.due, o.seq)
-    }
-}
-impl Eq for Held {}
-impl PartialOrd for Held {
-    fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
-        Some(self.cmp(o))
-    }
-}
-impl Ord for Held {
-    fn cmp(&self, o: &Self) -> std::cmp::Ordering {
-        (self.due, self.seq).cmp(&(o.due, o.seq))
-    }
 }
 
 /// Per-rule state: the link-indexed history (replay), chain states (burst loss) and counters.
@@ -243,12 +219,20 @@ struct RuleState {
     rule: AttackRule,
     /// Replay: lag in control steps (a whole number of beacon periods).
     lag_steps: u64,
-    /// Replay: each link's genuine packets of the last `lag` (oldest first).
-    history: Vec<VecDeque<V2vMessage>>,
+    /// Replay: each link's genuine packets of the last `lag`, a ring indexed by beacon number.
+    history: Vec<Vec<Option<V2vMessage>>>,
+    /// Whether the rule targets each link.
+    covers: Vec<bool>,
+    /// Each link's draw hash ([`link_hash`]).
+    hashes: Vec<u64>,
     /// Burst loss: whether each link's chain is in the bad state.
     bad: Vec<bool>,
     /// Packets the rule acted on, per link.
     tally: Vec<u64>,
+    /// Control steps per beacon (the history ring's index unit).
+    beacon_steps: u64,
+    /// Whether it is active at the send step [`AttackGate`] last looked at.
+    active: bool,
 }
 
 /// Realised counts of one rule, per link.
@@ -276,8 +260,11 @@ pub struct AttackGate {
     /// Link index by `[from][to]` (`usize::MAX`: no such link).
     index: Vec<Vec<usize>>,
     links: Vec<Link>,
-    held: BinaryHeap<Reverse<Held>>,
-    seq: u64,
+    /// The send step the rules' `active` flags are for.
+    active_step: Option<u64>,
+    /// Held packets by due step, in arrival order within a step (due steps grow with the
+    /// send step, so an insertion from the back is short).
+    held: VecDeque<Held>,
     /// Scratch of one release: the newest due packet per link.
     due_now: Vec<(Link, V2vMessage)>,
 }
@@ -301,7 +288,7 @@ impl AttackGate {
         let rules = scn
             .rules
             .iter()
-            .map(|r| RuleState::new(r.clone(), links.len(), &timing))
+            .map(|r| RuleState::new(r.clone(), &links, &timing))
             .collect();
         Self {
             timing,
@@ -310,8 +297,8 @@ impl AttackGate {
             rules,
             index,
             links,
-            held: BinaryHeap::with_capacity(64),
-            seq: 0,
+            held: VecDeque::with_capacity(64),
+            active_step: None,
             due_now: Vec::with_capacity(n * n.min(8)),
         }
     }
@@ -373,10 +360,17 @@ impl AttackGate {
         let mut out = *msg;
         let mut late = 0.0;
         let mut withheld = false;
+        if self.active_step != Some(msg.step) {
+            // Window activity depends on the send step only: found once per step, not per link.
+            for r in &mut self.rules {
+                r.active = r.rule.always || r.rule.schedule.active_at(t);
+            }
+            self.active_step = Some(msg.step);
+        }
         for r in &mut self.rules {
-            r.observe(li, link, msg);
-            if !withheld && r.rule.applies(link.from, link.to, t) {
-                withheld = !r.act(li, link, msg, t, &mut out, &mut late);
+            r.observe(li, msg);
+            if !withheld && r.active && r.covers[li] {
+                withheld = !r.act(li, msg, t, &mut out, &mut late);
             }
         }
         (!withheld).then(|| (out, msg.step + 1 + late_steps(late, &self.timing)))
@@ -389,7 +383,7 @@ impl AttackGate {
 }
 
 impl RuleState {
-    fn new(rule: AttackRule, links: usize, timing: &Timing) -> Self {
+    fn new(rule: AttackRule, links: &[Link], timing: &Timing) -> Self {
         let lag_steps = match rule.action {
             RuleAction::Replay { lag } => {
                 let b = timing.beacon_steps.max(1);
@@ -400,33 +394,42 @@ impl RuleState {
         };
         let depth = (lag_steps / timing.beacon_steps.max(1)) as usize + 1;
         let history = match rule.action {
-            RuleAction::Replay { .. } => vec![VecDeque::with_capacity(depth + 1); links],
+            RuleAction::Replay { .. } => vec![vec![None; depth]; links.len()],
             _ => Vec::new(),
         };
+        let covers = links
+            .iter()
+            .map(|l| rule.schedule.targets.covers(l.from, l.to))
+            .collect();
+        let hashes = links.iter().map(|&l| link_hash(rule.seed, l)).collect();
         Self {
             rule,
             lag_steps,
             history,
-            bad: vec![false; links],
-            tally: vec![0; links],
+            covers,
+            hashes,
+            bad: vec![false; links.len()],
+            tally: vec![0; links.len()],
+            beacon_steps: timing.beacon_steps.max(1),
+            active: false,
         }
     }
 
+    /// The ring slot of send step `step`.
+    fn slot(&self, step: u64) -> usize {
+        let depth = self.history.first().map_or(1, Vec::len).max(1);
+        ((step / self.beacon_steps) % depth as u64) as usize
+    }
+
     /// Advances the per-link state with a genuine packet (before any rule acts on it).
-    fn observe(&mut self, li: usize, link: Link, msg: &V2vMessage) {
+    fn observe(&mut self, li: usize, msg: &V2vMessage) {
         match self.rule.action {
             RuleAction::Replay { .. } => {
-                let h = &mut self.history[li];
-                h.push_back(*msg);
-                while h
-                    .front()
-                    .is_some_and(|m| m.step + self.lag_steps < msg.step)
-                {
-                    h.pop_front();
-                }
+                let slot = self.slot(msg.step);
+                self.history[li][slot] = Some(*msg);
             }
-            RuleAction::BurstLoss(ge) if self.rule.schedule.targets.covers(link.from, link.to) => {
-                let u = draw(self.rule.seed, link, msg.step, SALT_MOVE);
+            RuleAction::BurstLoss(ge) if self.covers[li] => {
+                let u = unit(mix(self.hashes[li] ^ msg.step));
                 let bad = &mut self.bad[li];
                 *bad = if *bad {
                     u >= ge.p_bad_good
@@ -443,16 +446,16 @@ impl RuleState {
     fn act(
         &mut self,
         li: usize,
-        link: Link,
         msg: &V2vMessage,
         t: f64,
         out: &mut V2vMessage,
         late: &mut f64,
     ) -> bool {
-        let seed = self.rule.seed;
+        // The packet's draw (jitter; burst loss takes the next one, its move took this one).
+        let h = mix(self.hashes[li] ^ msg.step);
         let jittered = |base: f64, jitter: f64| {
             if jitter > 0.0 {
-                base + jitter * draw(seed, link, msg.step, SALT_JITTER)
+                base + jitter * unit(h)
             } else {
                 base
             }
@@ -468,7 +471,7 @@ impl RuleState {
                 } else {
                     ge.loss_good
                 };
-                if draw(seed, link, msg.step, SALT_LOSS) < p {
+                if unit(mix(h)) < p {
                     self.tally[li] += 1;
                     return false;
                 }
@@ -482,12 +485,12 @@ impl RuleState {
             }
             RuleAction::Replay { .. } => {
                 let want = msg.step.checked_sub(self.lag_steps);
-                let h = &self.history[li];
-                match want.and_then(|w| h.iter().find(|m| m.step == w)) {
+                let old = want.and_then(|w| self.history[li][self.slot(w)].filter(|m| m.step == w));
+                match old {
                     Some(old) => {
                         *out = V2vMessage {
                             step: msg.step,
-                            ..*old
+                            ..old
                         }
                     }
                     None => {
@@ -526,13 +529,18 @@ impl Gate for AttackGate {
         if due <= msg.step + 1 {
             return Some(out);
         }
-        self.seq += 1;
-        self.held.push(Reverse(Held {
-            due,
-            seq: self.seq,
-            link,
-            msg: out,
-        }));
+        let mut at = self.held.len();
+        while at > 0 && self.held[at - 1].due > due {
+            at -= 1;
+        }
+        self.held.insert(
+            at,
+            Held {
+                due,
+                link,
+                msg: out,
+            },
+        );
         None
     }
 
@@ -541,17 +549,17 @@ impl Gate for AttackGate {
         step: u64,
         mut deliver: impl FnMut(Link, V2vMessage) -> Result<(), E>,
     ) -> Result<(), E> {
-        if self.held.peek().is_none_or(|h| h.0.due > step) {
+        if self.held.front().is_none_or(|h| h.due > step) {
             return Ok(());
         }
         // Receivers keep only the newest packet of a link (docs/attacks.md): a burst is
         // handed over as that one packet, so no receiver buffer overflows in either engine.
         self.due_now.clear();
-        while let Some(Reverse(h)) = self.held.peek().copied() {
+        while let Some(h) = self.held.front().copied() {
             if h.due > step {
                 break;
             }
-            self.held.pop();
+            self.held.pop_front();
             match self.due_now.iter_mut().find(|(l, _)| *l == h.link) {
                 Some((_, m)) if h.msg.step >= m.step => *m = h.msg,
                 Some(_) => {}

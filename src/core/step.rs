@@ -126,21 +126,47 @@ impl AttackExposure {
     /// Whether follower `to` (1..N) has an incoming link withheld at `step` (by `[attack]`,
     /// or a `dos` or `queue` rule inside its window).
     pub fn attacked(&self, to: usize, step: u64) -> bool {
+        self.attacked_with(to, step, self.active_rules(step))
+    }
+
+    /// Bit r set: cutting rule r is inside a window at `step`, found once per step rather
+    /// than per link (with more than 64 such rules every bit is set: each is checked).
+    fn active_rules(&self, step: u64) -> u64 {
+        if self.cutting.len() > 64 {
+            return u64::MAX;
+        }
         let t = self.gate.timing.time_of(step);
+        let mut bits = 0u64;
+        for (r, rule) in self.cutting.iter().enumerate() {
+            if rule.schedule.active_at(t) {
+                bits |= 1u64 << r;
+            }
+        }
+        bits
+    }
+
+    fn attacked_with(&self, to: usize, step: u64, active: u64) -> bool {
+        let t = self.gate.timing.time_of(step);
+        let cut = |from: usize| {
+            self.cutting.iter().enumerate().any(|(r, rule)| {
+                let maybe = r >= 64 || active & (1u64 << r) != 0;
+                maybe && rule.cuts(from, to, t)
+            })
+        };
         self.incoming
             .get(to.wrapping_sub(1))
             .is_some_and(|senders| {
                 senders.iter().any(|&from| {
-                    self.gate.withholds(Link { from, to }, step)
-                        || self.cutting.iter().any(|r| r.cuts(from, to, t))
+                    self.gate.withholds(Link { from, to }, step) || (active != 0 && cut(from))
                 })
             })
     }
 
     /// Writes [`Self::attacked`] of followers 1..=`out.len()` at `step` into `out`.
     pub fn mark(&self, step: u64, out: &mut [bool]) {
+        let active = self.active_rules(step);
         for (i, a) in out.iter_mut().enumerate() {
-            *a = self.attacked(i + 1, step);
+            *a = self.attacked_with(i + 1, step, active);
         }
     }
 }
