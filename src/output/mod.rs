@@ -260,8 +260,8 @@ pub fn write_attacks(dir: &Path, scn: &Scenario) -> Result<PathBuf, OutputError>
 /// Spacing-error and velocity figures with the DoS windows shaded.
 pub fn trajectory_panels(scn: &Scenario, traj: &Trajectory, title: &str) -> (Panel, Panel) {
     let n = traj.followers;
-    let shaded: Vec<(f64, f64)> = scn
-        .attack
+    // The windows that make links stale: `[attack]`'s and the dos and queue rules'.
+    let shaded: Vec<(f64, f64)> = crate::core::dos_like(scn)
         .windows
         .iter()
         .map(|w| (w.start, w.end))
