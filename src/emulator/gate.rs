@@ -232,16 +232,17 @@ impl<'a> Forwarder<'a> {
             passed = true;
             Ok::<(), IpcError>(())
         })?;
-        if j == 0 && !self.lockstep {
-            // Real time: the leader's beacon marks the step; what is due next goes out now.
-            self.release(p.step + 1, downlinks)?;
-        }
         let done = monotonic_ns();
         self.forward_time.record_ns(done.saturating_sub(got));
         if passed {
             // Sent -> in every receiver's channel; the receiver reads it with its next
             // sample (no wake-up needed: packets are only used from the next step).
             self.v2v_latency.record_ns(done.saturating_sub(p.sent_ns));
+        }
+        if j == 0 && !self.lockstep {
+            // Real time: the leader's beacon marks the step; what is due next goes out now
+            // (after the packet's own forwarding time is taken).
+            self.release(p.step + 1, downlinks)?;
         }
         self.handled += 1;
         if self.handled == 100 {
