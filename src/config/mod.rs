@@ -21,8 +21,8 @@ pub use keys::known_keys;
 pub use overrides::{effective_scenario, parse_assignment, Overrides, RunOverrides};
 pub use schema::{
     AttackSection, BreakpointEntry, ControllerSection, EmulatorSection, GainsSection,
-    LeaderSection, NoiseSection, ObserverGainEntry, PlatoonSection, ScenarioFile, ScenarioSection,
-    TargetsEntry, VehicleLoss, VehicleSection,
+    LeaderSection, NoiseSection, ObserverGainEntry, PlatoonSection, RuleSection, ScenarioFile,
+    ScenarioSection, TargetsEntry, VehicleLoss, VehicleSection,
 };
 
 use crate::core::scenario::{Scenario, Strategy};
@@ -139,6 +139,7 @@ pub fn validate(raw: &ScenarioFile, file: &str) -> Result<Scenario, ConfigError>
     let radar = sections::radar(&ck, &raw.controller)?;
     let noise = sections::noise(&ck, &raw.noise)?;
     let attack = attack::build_attack(&ck, &raw.attack, &topology, &timing)?;
+    let rules = attack::build_rules(&ck, &raw.attack, &topology, &timing)?;
     let cs = &raw.controller;
     Ok(Scenario {
         name: raw.scenario.name.clone(),
@@ -166,5 +167,6 @@ pub fn validate(raw: &ScenarioFile, file: &str) -> Result<Scenario, ConfigError>
         initial_estimation_error: radar.initial_estimation_error,
         noise,
         attack,
+        rules,
     })
 }
