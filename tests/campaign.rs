@@ -2,6 +2,9 @@
 //! (Assumptions 1-2), periodic exactness, Bernoulli determinism and rate, a small campaign end
 //! to end through the binary, resume after interruptions, shard + merge, the emulator path.
 
+mod common;
+
+use common::TempDir;
 use platoon_emu::config::parse_scenario;
 use platoon_emu::core::{
     gate_forwards, DosSchedule, DosTargets, DosWindow, PacketLoss, PeriodicSpec, RandomSpec,
@@ -240,24 +243,6 @@ fn ok(out: &Output) {
     );
 }
 
-struct TempDir(PathBuf);
-impl TempDir {
-    fn new(tag: &str) -> Self {
-        let p = std::env::temp_dir().join(format!("platoon-campaign-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).unwrap_or_else(|e| panic!("{e}"));
-        Self(p)
-    }
-    fn path(&self, s: &str) -> String {
-        self.0.join(s).display().to_string()
-    }
-}
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 /// A small campaign: the thesis platoon for 20 s, 2 strategies x 2 fractions x 3 frequencies
 /// x 2 repeats = 24 runs, plus a third fraction (another 12 runs): 36 runs.
 fn small_campaign(dir: &TempDir) -> String {
@@ -318,7 +303,7 @@ fn ids(rows: &[String]) -> Vec<u64> {
 
 #[test]
 fn small_campaign_end_to_end() {
-    let dir = TempDir::new("e2e");
+    let dir = TempDir::new("campaign-e2e");
     let file = small_campaign(&dir);
     let cert = dir.path("certificate.json");
     std::fs::write(
@@ -398,7 +383,7 @@ fn small_campaign_end_to_end() {
 
 #[test]
 fn resume_after_interruption_adds_no_duplicates() {
-    let dir = TempDir::new("resume");
+    let dir = TempDir::new("campaign-resume");
     let file = small_campaign(&dir);
     let full = dir.path("full");
     ok(&platoon(&["campaign", &file, "--out", &full]));
@@ -448,7 +433,7 @@ fn resume_after_interruption_adds_no_duplicates() {
 
 #[test]
 fn shards_merge_to_the_unsharded_result() {
-    let dir = TempDir::new("shard");
+    let dir = TempDir::new("campaign-shard");
     let file = small_campaign(&dir);
     let whole = dir.path("whole");
     ok(&platoon(&["campaign", &file, "--out", &whole]));
@@ -586,7 +571,7 @@ values = ["observer"]
 
 #[test]
 fn bad_campaigns_exit_with_code_2() {
-    let dir = TempDir::new("bad");
+    let dir = TempDir::new("campaign-bad");
     let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
     let cases = [
         (
@@ -648,7 +633,7 @@ fn bad_campaigns_exit_with_code_2() {
 /// are refused with exit 2 and the key within seconds, with or without `--runs`.
 #[test]
 fn huge_campaign_plans_are_refused_before_any_run() {
-    let dir = TempDir::new("huge");
+    let dir = TempDir::new("campaign-huge");
     let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
     let cases = [
         (
@@ -738,7 +723,7 @@ fn refused(o: &Output, expect: &[&str]) {
 
 #[test]
 fn resume_refuses_an_edited_campaign_or_base_file() {
-    let dir = TempDir::new("hash-resume");
+    let dir = TempDir::new("campaign-hash-resume");
     let (file, base) = small_campaign_local_base(&dir, "c");
     let out = dir.path("out");
     ok(&platoon(&["campaign", &file, "--out", &out, "--runs", "6"]));
@@ -792,7 +777,7 @@ fn resume_refuses_an_edited_campaign_or_base_file() {
 
 #[test]
 fn merge_refuses_shards_of_different_campaign_or_base_files() {
-    let dir = TempDir::new("hash-merge");
+    let dir = TempDir::new("campaign-hash-merge");
     let (file, _) = small_campaign_local_base(&dir, "a");
     let (s1, s2) = (dir.path("s1"), dir.path("s2"));
     ok(&platoon(&[
@@ -855,7 +840,7 @@ fn merge_refuses_shards_of_different_campaign_or_base_files() {
 #[test]
 fn malformed_campaigns_are_refused_in_bounded_memory() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/bad_input/campaign");
-    let tmp = TempDir::new("bad-input");
+    let tmp = TempDir::new("campaign-bad-input");
     let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
         .map(|d| d.filter_map(|e| e.ok()).map(|e| e.path()).collect())
         .unwrap_or_default();

@@ -4,28 +4,10 @@
 
 mod common;
 
-use common::{ok, platoon, repo};
-use std::path::{Path, PathBuf};
+use common::{ok, platoon, repo, TempDir};
+use std::path::Path;
 
 /// A scratch folder removed when dropped.
-struct TempDir(PathBuf);
-impl TempDir {
-    fn new(tag: &str) -> Self {
-        let p = std::env::temp_dir().join(format!("platoon-replay-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).unwrap_or_else(|e| panic!("{e}"));
-        Self(p)
-    }
-    fn path(&self, s: &str) -> String {
-        self.0.join(s).display().to_string()
-    }
-}
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 /// A campaign over the thesis platoon with random DoS: 2 strategies x 2 fractions x
 /// 2 frequencies x 2 repeats = 16 runs; `fractions` replaces the fraction values.
 fn campaign(dir: &TempDir, name: &str, fractions: &str, duration: f64) -> String {
@@ -82,7 +64,7 @@ fn stderr(o: &std::process::Output) -> String {
 
 #[test]
 fn replay_reproduces_simulated_rows_and_notices_a_changed_one() {
-    let dir = TempDir::new("sim");
+    let dir = TempDir::new("replay-sim");
     let file = campaign(&dir, "c.toml", "[0.2, 0.6]", 20.0);
     let out = dir.path("out");
     ok(&platoon(&["campaign", &file, "--out", &out]));
@@ -161,7 +143,7 @@ fn replay_reproduces_simulated_rows_and_notices_a_changed_one() {
 
 #[test]
 fn replay_reproduces_an_emulated_row() {
-    let dir = TempDir::new("emu");
+    let dir = TempDir::new("replay-emu");
     let file = campaign(&dir, "c.toml", "[0.2, 0.6]", 4.0);
     let out = dir.path("out");
     ok(&platoon(&[
@@ -188,7 +170,7 @@ fn replay_reproduces_an_emulated_row() {
 
 #[test]
 fn campaign_set_changes_the_base_and_is_part_of_its_inputs() {
-    let dir = TempDir::new("set");
+    let dir = TempDir::new("replay-set");
     let file = campaign(&dir, "c.toml", "[0.2, 0.6]", 20.0);
     let (plain, set) = (dir.path("plain"), dir.path("set"));
     ok(&platoon(&[
@@ -254,7 +236,7 @@ fn campaign_set_changes_the_base_and_is_part_of_its_inputs() {
 
 #[test]
 fn a_bad_axis_value_exits_2_before_the_first_run() {
-    let dir = TempDir::new("bad-value");
+    let dir = TempDir::new("replay-bad-value");
     let file = campaign(&dir, "c.toml", "[0.2, 1.5]", 20.0);
     let out = dir.path("out");
     let o = platoon(&["campaign", &file, "--out", &out]);
@@ -272,7 +254,7 @@ fn a_bad_axis_value_exits_2_before_the_first_run() {
 
 #[test]
 fn out_is_replaced_as_a_whole_and_foreign_folders_are_refused() {
-    let dir = TempDir::new("out-policy");
+    let dir = TempDir::new("replay-out-policy");
     let file = campaign(&dir, "c.toml", "[0.2, 0.6]", 20.0);
     let out = dir.path("out");
     ok(&platoon(&["campaign", &file, "--out", &out, "--runs", "6"]));

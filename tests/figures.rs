@@ -4,8 +4,8 @@
 
 mod common;
 
-use common::{ok, platoon, repo, RunGuard};
-use std::path::{Path, PathBuf};
+use common::{ok, platoon, repo, RunGuard, TempDir};
+use std::path::Path;
 
 /// A parsed element: its name, attributes and the text directly inside it.
 #[derive(Debug, Default)]
@@ -198,27 +198,6 @@ fn assert_labels(path: &Path, labels: &[&str], times: usize) {
 }
 
 /// A folder for one test's outputs, removed when dropped.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(tag: &str) -> Self {
-        let p = std::env::temp_dir().join(format!("platoon-figures-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).unwrap_or_else(|e| panic!("{e}"));
-        Self(p)
-    }
-
-    fn path(&self, name: &str) -> PathBuf {
-        self.0.join(name)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 fn case2() -> String {
     repo("config/thesis_case2.toml").display().to_string()
 }
@@ -246,8 +225,8 @@ fn checker_refuses_malformed_documents() {
 
 #[test]
 fn sim_figures_have_their_axes() {
-    let dir = TempDir::new("sim");
-    let out = dir.path("run");
+    let dir = TempDir::new("figures-sim");
+    let out = dir.join("run");
     let out_s = out.display().to_string();
     ok(&platoon(&[
         "sim",
@@ -271,8 +250,8 @@ fn sim_figures_have_their_axes() {
 
 #[test]
 fn compare_is_a_grid_of_strategies_by_quantity() {
-    let dir = TempDir::new("compare");
-    let out = dir.path("cmp");
+    let dir = TempDir::new("figures-compare");
+    let out = dir.join("cmp");
     let out_s = out.display().to_string();
     let o = platoon(&[
         "sim",
@@ -374,8 +353,8 @@ fn run_latency_figures_have_their_axes() {
 
 #[test]
 fn campaign_map_has_its_axes_and_outcomes() {
-    let dir = TempDir::new("campaign");
-    let file = dir.path("map.toml");
+    let dir = TempDir::new("figures-campaign");
+    let file = dir.join("map.toml");
     let text = format!(
         r#"base = "{}"
 [campaign]
@@ -401,14 +380,14 @@ values = [0.2, 0.5]
         case2()
     );
     std::fs::write(&file, text).unwrap_or_else(|e| panic!("{e}"));
-    let out = dir.path("out").display().to_string();
+    let out = dir.join("out").display().to_string();
     ok(&platoon(&[
         "campaign",
         &file.display().to_string(),
         "--out",
         &out,
     ]));
-    let map = dir.path("out").join("map.svg");
+    let map = dir.join("out").join("map.svg");
     assert_labels(
         &map,
         &[
@@ -432,8 +411,8 @@ values = [0.2, 0.5]
 
 #[test]
 fn analyze_tolerance_has_a_log_frequency_axis() {
-    let dir = TempDir::new("analyze");
-    let out = dir.path("ana").display().to_string();
+    let dir = TempDir::new("figures-analyze");
+    let out = dir.join("ana").display().to_string();
     ok(&platoon(&[
         "analyze",
         &case2(),
@@ -442,7 +421,7 @@ fn analyze_tolerance_has_a_log_frequency_axis() {
         "--out",
         &out,
     ]));
-    let fig = dir.path("ana").join("tolerance.svg");
+    let fig = dir.join("ana").join("tolerance.svg");
     assert_labels(
         &fig,
         &[

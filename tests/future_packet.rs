@@ -7,11 +7,12 @@
 mod common;
 
 use common::{
-    assert_same_lines, json, launch_external_lockstep, ok, platoon, short_scenario, RunGuard,
+    assert_same_lines, json, launch_external_lockstep, ok, platoon, seat_args, short_scenario,
+    RunGuard,
 };
 use platoon_emu::core::Follower;
 use platoon_emu::emulator::shell::ProcessShell;
-use platoon_emu::emulator::{wire, ProcessArgs, Role};
+use platoon_emu::emulator::{wire, Role};
 use platoon_emu::ipc::{
     monotonic_ns, new_waitset, Command, ControlKind, Counterpart, Pollable, TimerFd, WakeTarget,
 };
@@ -22,16 +23,7 @@ const FORGED_AT: u64 = 100;
 
 /// Seat 2 of the run: the scenario's own control law, plus one forged packet.
 fn seat(run_dir: &Path, run_id: &str) -> Result<u64, Box<dyn std::error::Error>> {
-    let args = ProcessArgs {
-        run_dir: run_dir.to_path_buf(),
-        run_id: run_id.to_string(),
-        lockstep: true,
-        busy_poll: false,
-        pin: None,
-        fifo: None,
-        speed: 1.0,
-        launcher_pid: None,
-    };
+    let args = seat_args(run_dir.to_path_buf(), run_id, None);
     let id = 2;
     let shell = ProcessShell::open(&args, Role::Vehicle(id))?;
     let node = &shell.node;

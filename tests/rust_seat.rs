@@ -5,10 +5,12 @@
 
 mod common;
 
-use common::{assert_same_lines, launch_external_lockstep, ok, platoon, short_scenario, RunGuard};
+use common::{
+    assert_same_lines, launch_external_lockstep, ok, platoon, seat_args, short_scenario, RunGuard,
+};
 use platoon_emu::core::{Controller, Follower, FollowerOutput, SensorReading, V2vMessage};
 use platoon_emu::emulator::shell::ProcessShell;
-use platoon_emu::emulator::{vehicle, ProcessArgs, Role};
+use platoon_emu::emulator::{vehicle, Role};
 use std::path::PathBuf;
 use std::process::Command;
 
@@ -96,16 +98,7 @@ fn a_nan_command_is_rejected_and_ends_the_run_naming_vehicle_and_step() {
     let scn = short_scenario(&g.out, "case1", 4.0);
     let out = g.out.join("run");
     let (launcher, run_dir) = launch_external_lockstep(&g, &scn, &out, 2);
-    let args = ProcessArgs {
-        run_dir,
-        run_id: g.run_id.clone(),
-        lockstep: true,
-        busy_poll: false,
-        pin: None,
-        fifo: None,
-        speed: 1.0,
-        launcher_pid: Some(launcher.id()),
-    };
+    let args = seat_args(run_dir, &g.run_id, Some(launcher.id()));
     let seat = std::thread::spawn(move || {
         vehicle::run_seat(&args, 2, |scn| NanAt {
             law: Follower::new(scn, 2),
@@ -136,16 +129,7 @@ fn a_seat_that_leaves_before_ready_ends_the_start_with_exit_3() {
     let scn = short_scenario(&g.out, "case1", 4.0);
     let out = g.out.join("run");
     let (mut launcher, run_dir) = launch_external_lockstep(&g, &scn, &out, 2);
-    let args = ProcessArgs {
-        run_dir,
-        run_id: g.run_id.clone(),
-        lockstep: true,
-        busy_poll: false,
-        pin: None,
-        fifo: None,
-        speed: 1.0,
-        launcher_pid: Some(launcher.id()),
-    };
+    let args = seat_args(run_dir, &g.run_id, Some(launcher.id()));
     let attached = std::thread::spawn(move || {
         let shell = ProcessShell::open(&args, Role::Vehicle(2)).map_err(|e| e.to_string())?;
         // Long enough for the launcher to see it attached, then gone without a word.

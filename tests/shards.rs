@@ -4,26 +4,11 @@
 
 mod common;
 
-use common::{ok, platoon, repo};
+use common::{ok, platoon, repo, TempDir};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
 
 /// A scratch folder removed when dropped.
-struct TempDir(PathBuf);
-impl TempDir {
-    fn new(tag: &str) -> Self {
-        let p = std::env::temp_dir().join(format!("platoon-shards-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).unwrap_or_else(|e| panic!("{e}"));
-        Self(p)
-    }
-}
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 /// 2 strategies x 3 fractions x 2 frequencies x 2 repeats = 24 runs of 20 s.
 fn campaign(dir: &Path) -> PathBuf {
     let text = format!(
@@ -91,7 +76,7 @@ fn unsharded(dir: &Path, file: &Path) -> String {
 
 #[test]
 fn slurm_array_tasks_in_parallel_merge_to_the_unsharded_campaign() {
-    let tmp = TempDir::new("slurm");
+    let tmp = TempDir::new("shards-slurm");
     let file = campaign(&tmp.0);
     let out = tmp.0.join("out");
     let script = repo("deploy/slurm/campaign.sbatch");
@@ -156,7 +141,7 @@ fn k8s_shard_command() -> String {
 
 #[test]
 fn k8s_indexed_pods_in_parallel_merge_to_the_unsharded_campaign() {
-    let tmp = TempDir::new("k8s");
+    let tmp = TempDir::new("shards-k8s");
     let file = campaign(&tmp.0);
     let results = tmp.0.join("results");
     std::fs::create_dir_all(&results).unwrap_or_else(|e| panic!("{e}"));

@@ -159,3 +159,52 @@ pub fn launch_external_lockstep(
     }
     (launcher, run_dir)
 }
+
+/// A scratch folder `platoon-<tag>-<pid>` in the temp dir, removed when dropped (also when
+/// the test fails).
+pub struct TempDir(pub PathBuf);
+
+impl TempDir {
+    /// A fresh, empty folder.
+    pub fn new(tag: &str) -> Self {
+        let p = std::env::temp_dir().join(format!("platoon-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&p);
+        std::fs::create_dir_all(&p).unwrap_or_else(|e| panic!("{e}"));
+        Self(p)
+    }
+
+    /// `name` inside it, as a string for a command line.
+    pub fn path(&self, name: &str) -> String {
+        self.0.join(name).display().to_string()
+    }
+
+    /// `name` inside it.
+    pub fn join(&self, name: &str) -> PathBuf {
+        self.0.join(name)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// The arguments of follower `seat`'s process in the run `run_id` (lockstep), as the
+/// launcher would give them, for a seat run inside a test.
+pub fn seat_args(
+    run_dir: PathBuf,
+    run_id: &str,
+    launcher_pid: Option<u32>,
+) -> platoon_emu::emulator::ProcessArgs {
+    platoon_emu::emulator::ProcessArgs {
+        run_dir,
+        run_id: run_id.to_string(),
+        lockstep: true,
+        busy_poll: false,
+        pin: None,
+        fifo: None,
+        speed: 1.0,
+        launcher_pid,
+    }
+}
