@@ -5,6 +5,7 @@
 
 pub mod certificate;
 pub mod codesign;
+pub mod leader_input;
 pub mod modes;
 pub mod synthesis;
 
