@@ -2,9 +2,11 @@
 //! the peak bound on every spacing error against simulated runs.
 
 use nalgebra::DVector;
-use platoon_emu::analysis::leader_input::extract_leader_input;
+use platoon_emu::analysis::certificate::safety::{safety_bound, SafetyBound, SafetyConfig};
+use platoon_emu::analysis::leader_input::{extract_leader_input, in_formation};
 use platoon_emu::analysis::modes::{mode_of_step, pack, CoreState, Mode};
 use platoon_emu::config::load_scenario;
+use platoon_emu::core::attack::{DosSchedule, DosWindow};
 use platoon_emu::core::model::{LeaderProfile, ProfileBreakpoint};
 use platoon_emu::core::noise::GaussianNoise;
 use platoon_emu::core::{Scenario, Strategy};
@@ -80,4 +82,116 @@ fn leader_input_maps_reproduce_real_steps() {
         let e = model.input(Mode::Normal).amax() + model.input(Mode::Attacked).amax();
         assert!(e > 1e-3, "{strategy:?}: input maps vanish");
     }
+}
+
+/// Random DoS windows over `duration`: mean on and off lengths drawn per run (any fraction,
+/// any frequency, from 10 ms bursts to long outages).
+fn random_dos(g: &mut GaussianNoise, duration: f64) -> DosSchedule {
+    let on = 10f64.powf(-2.0 + 3.0 * g.uniform());
+    let off = 10f64.powf(-2.0 + 3.0 * g.uniform());
+    let mut windows = Vec::new();
+    let mut t = g.uniform() * off;
+    while t < duration {
+        let len = on * (0.2 + 1.6 * g.uniform());
+        windows.push(DosWindow {
+            start: t,
+            end: (t + len).min(duration),
+        });
+        t += len + off * (0.2 + 1.6 * g.uniform()) + 0.01;
+    }
+    let mut attack = DosSchedule::none();
+    attack.windows = windows;
+    attack
+}
+
+/// Largest |spacing error| per follower at the control instants of one run of the core.
+fn realised_peaks(scn: &Scenario, followers: usize) -> Vec<f64> {
+    let mut st = CoreState::new(scn);
+    let mut peak = vec![0.0f64; followers];
+    let steps = (scn.timing.duration / scn.timing.control_dt) as u64;
+    for _ in 0..steps {
+        let plant = &st.platoon.plant;
+        for (i, p) in peak.iter_mut().enumerate() {
+            let ahead = if i == 0 {
+                plant.leader[0]
+            } else {
+                plant.followers[i - 1][0]
+            };
+            *p = p.max((ahead - plant.followers[i][0] - scn.gap).abs());
+        }
+        st.deliver_scheduled();
+        st.control_step(true);
+    }
+    peak
+}
+
+/// Bound of the first `followers` followers of the thesis platoon, observer strategy.
+fn observer_bound(followers: usize, accel_bound: f64) -> SafetyBound {
+    let scn = thesis("thesis_case2", Strategy::Observer);
+    let mut cfg = SafetyConfig::new(accel_bound);
+    cfg.followers = Some(followers);
+    match safety_bound(&scn, &cfg) {
+        Ok(Ok(b)) => b,
+        Ok(Err(none)) => panic!("no bound: {}", none.reason),
+        Err(e) => panic!("{e}"),
+    }
+}
+
+/// The certified bound holds along simulated runs: random DoS of any fraction and frequency,
+/// random leader profiles inside the bound (hard braking included), in formation (forced
+/// bound) and from the thesis's initial state (forced plus free).
+#[test]
+fn peak_bound_holds_along_simulated_runs() {
+    let followers = 2;
+    let bound = observer_bound(followers, 2.0);
+    let base = thesis("thesis_case2", Strategy::Observer);
+    let mut g = GaussianNoise::new(2026);
+    let mut worst = vec![0.0f64; followers];
+    for run in 0..16 {
+        let mut scn = if run % 2 == 0 {
+            in_formation(&base)
+        } else {
+            base.clone()
+        };
+        scn.timing.duration = 30.0;
+        scn.attack = random_dos(&mut g, scn.timing.duration);
+        let hold = 0.05 + 3.0 * g.uniform();
+        scn.leader_profile = random_profile(&mut g, 2.0, hold, scn.timing.duration);
+        if run % 4 == 1 {
+            // Hard braking at the bound for the whole run, under attack.
+            scn.leader_profile = LeaderProfile {
+                initial_accel: -2.0,
+                breakpoints: Vec::new(),
+            };
+            scn.leader_speed = 60.0;
+            scn.initial_speeds = vec![60.0; scn.followers()];
+        }
+        let peaks = realised_peaks(&scn, followers);
+        let limit = if run % 2 == 0 {
+            &bound.forced_max_spacing_error
+        } else {
+            &bound.max_spacing_error
+        };
+        for i in 0..followers {
+            assert!(
+                peaks[i] <= limit[i],
+                "run {run}, follower {}: |e| reached {:.4} m above the certified {:.4} m",
+                i + 1,
+                peaks[i],
+                limit[i]
+            );
+            if run % 2 == 0 {
+                worst[i] = worst[i].max(peaks[i]);
+            }
+        }
+    }
+    eprintln!(
+        "forced bound {:?}, realised in formation {worst:?}",
+        bound.forced_max_spacing_error
+    );
+    // The bound is about the runs, not vacuous: the free part covers the initial error.
+    assert!(
+        bound.max_spacing_error[0] >= 3.0,
+        "thesis follower 1 starts 3 m off"
+    );
 }

@@ -52,6 +52,7 @@ pub mod file;
 pub mod full_p;
 pub mod joint;
 pub mod lyapunov;
+pub mod safety;
 pub mod search;
 pub mod solver;
 pub mod types;

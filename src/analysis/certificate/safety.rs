@@ -1,0 +1,593 @@
+//! Certified peak bound on every spacing error under any DoS pattern and any leader
+//! acceleration `|a0| <= accel_bound` (docs/certificates.md).
+//!
+//! **System.** With the leader-input taps of [`crate::analysis::leader_input`], the augmented
+//! state `x(k) = [z(k); a(k-1); a(k)]` (reduced z) and input `w(k) = a(k+1)` follow
+//! `x(k+1) = A_m x(k) + B_m w(k)` in the mode m of step k. Scaled by the bound (`|w| <= 1`), one
+//! `P > 0` and `lambda` in (0, 1) with, for **both** modes,
+//! `[A_m B_m]' P [A_m B_m] <= diag(lambda P, 1 - lambda)`
+//! give `V(k+1) <= lambda V(k) + (1 - lambda) w(k)^2` whatever the mode sequence, so the
+//! ellipsoid `V <= r^2` (`r >= 1`) is invariant and `|c' x| <= r sqrt(c' P^-1 c)` on it: a peak
+//! bound valid for every DoS pattern (no dwell-time condition: the same P serves both modes).
+//!
+//! **Per follower.** The modes are block lower triangular for predecessor-type topologies, so
+//! follower i's spacing error `p_{i-1} - p_i - gap` depends only on vehicles 1..i: its LMI is
+//! posed on that leading subsystem (exact, and smaller), balanced by an exact power-of-two
+//! diagonal similarity, minimising `c' P^-1 c` through the Schur complement
+//! `[g, c'; c, P] >= 0`, with a line search over lambda. Every solution is checked on the
+//! numbers (Cholesky of P and of both `diag(lambda P, 1 - lambda) - N' P N` with a round-off
+//! allowance, smallest eigenvalues) in the coordinates it was solved in, and the bound is
+//! recomputed from the checked P (not taken from the solver's objective).
+//!
+//! **Forced and free.** The run is linear: its error is the response to the leader's
+//! accelerations from formation (forced) plus the response to the initial error with the
+//! leader cruising (free). The forced part starts at cut 2 inside `V <= r^2` with r^2 the
+//! largest V over the vertices of the first three accelerations (both modes of step 1); the
+//! free part decays as `sqrt(g V0) lambda^((k-2)/2)` from its value `V0` at cut 2.
+
+use std::time::Instant;
+
+use nalgebra::{Cholesky, DMatrix, DVector, Dyn, SymmetricEigen};
+use serde::Serialize;
+
+use super::error::CertificateError;
+use crate::analysis::leader_input::{
+    extract_leader_input, initial_cut, InitialCut, LeaderInputModel, TAPS,
+};
+use crate::analysis::modes::Mode;
+use crate::core::Scenario;
+use crate::linalg::{balance_pair, block_spectral_radius, sym, upper_block_residual};
+use crate::lmi::{MatExpr, Problem, SolveOptions};
+
+/// Settings of the safety analysis.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SafetyConfig {
+    /// Largest |leader acceleration| covered (m/s^2).
+    pub accel_bound: f64,
+    /// Points of the coarse lambda grid (log-spaced in 1 - lambda).
+    pub lambda_grid: usize,
+    /// Golden-section refinements after the grid.
+    pub lambda_refinements: usize,
+    /// Margin of the posed LMIs (on P / (1 - lambda)).
+    pub margin: f64,
+    /// Bound only followers 1..=m (exact: each follower's bound uses vehicles 1..i only).
+    pub followers: Option<usize>,
+    /// One P per mode (every transition posed) instead of one P for both.
+    pub per_mode: bool,
+}
+
+impl SafetyConfig {
+    /// The default search for `accel_bound`.
+    pub fn new(accel_bound: f64) -> Self {
+        SafetyConfig {
+            accel_bound,
+            lambda_grid: 6,
+            lambda_refinements: 2,
+            followers: None,
+            margin: 1e-4,
+            per_mode: false,
+        }
+    }
+}
+
+/// The free part of the bound: `amplitude * exp(-rate (t - start))` for t >= start.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FreeEnvelope {
+    /// Envelope at `start`, per follower (m).
+    pub amplitude: Vec<f64>,
+    /// Decay rate of the envelope, per follower (1/s).
+    pub rate: Vec<f64>,
+    /// Time the envelope starts (s; the first two-mode cut).
+    pub start: f64,
+    /// Largest |free spacing error| before `start` (exact, leader cruising), per follower (m).
+    pub before_start: Vec<f64>,
+    /// Time after which the free envelope is below 10 % of the gap, per follower (s).
+    pub below_tenth_gap_after: Vec<f64>,
+}
+
+/// The certified safety bound of one strategy.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SafetyBound {
+    /// Largest |leader acceleration| covered (m/s^2).
+    pub accel_bound: f64,
+    /// DoS class covered: `"any"` (every pattern).
+    pub class: String,
+    /// Peak |spacing error| from formation, per follower (m).
+    pub forced_max_spacing_error: Vec<f64>,
+    /// Gap minus forced bound minus vehicle length, per follower (m).
+    pub min_gap_in_formation: Vec<f64>,
+    /// Forced plus free bound from the scenario's initial state, per follower (m).
+    pub max_spacing_error: Vec<f64>,
+    /// The free part's envelope.
+    pub free_envelope: FreeEnvelope,
+    /// How it was found.
+    pub method: String,
+    /// lambda chosen per follower.
+    pub lambda: Vec<f64>,
+    /// LMI solves run.
+    pub solves: usize,
+    /// Wall time of the whole analysis (ms).
+    pub solve_ms: f64,
+}
+
+/// One follower's peak problem on its leading augmented subsystem (balanced coordinates).
+struct PeakSystem {
+    /// `[A_m B_m]` per mode (normal, attacked), n x (n + 1).
+    steps: [DMatrix<f64>; 2],
+    /// Spacing-error row c (n).
+    output: DVector<f64>,
+    /// x(2) / accel_bound at the vertices of the first accelerations.
+    forced_start: Vec<DVector<f64>>,
+    /// x(2) of the free part (leader cruising), both modes of step 1.
+    free_start: Vec<DVector<f64>>,
+}
+
+/// A checked solution of one peak problem at one lambda.
+#[derive(Debug, Clone)]
+struct PeakSolution {
+    lambda: f64,
+    /// `r sqrt(c' P^-1 c)`: forced bound per unit accel_bound (k >= 2).
+    forced_gain: f64,
+    /// `sqrt(c' P^-1 c V0)`: free envelope at cut 2 (m).
+    free_amplitude: f64,
+}
+
+/// `[A B]` of the augmented leading subsystem of size `lead` in mode `mode`.
+fn augmented_step(model: &LeaderInputModel, mode: Mode, lead: usize) -> DMatrix<f64> {
+    let m = model.reduced.matrix(mode);
+    let e = model.reduced_input(mode);
+    let n = lead + 2;
+    let mut s = DMatrix::zeros(n, n + 1);
+    s.view_mut((0, 0), (lead, lead))
+        .copy_from(&m.view((0, 0), (lead, lead)));
+    s.view_mut((0, lead), (lead, TAPS))
+        .copy_from(&e.view((0, 0), (lead, TAPS)));
+    // a(k) becomes the next state's a(k-1); the input a(k+1) its a(k).
+    s[(lead, lead + 1)] = 1.0;
+    s[(lead + 1, lead + 2)] = 1.0;
+    s
+}
+
+/// The augmented start `[z; a(1); a(2)]` of the leading part.
+fn start(z: &DVector<f64>, lead: usize, a: [f64; 2]) -> DVector<f64> {
+    let mut x = DVector::zeros(lead + 2);
+    x.rows_mut(0, lead).copy_from(&z.rows(0, lead));
+    x[lead] = a[0];
+    x[lead + 1] = a[1];
+    x
+}
+
+impl PeakSystem {
+    fn new(model: &LeaderInputModel, cut: &InitialCut, follower: usize, lead: usize) -> Self {
+        let steps = [
+            augmented_step(model, Mode::Normal, lead),
+            augmented_step(model, Mode::Attacked, lead),
+        ];
+        let mut output = DVector::zeros(lead + 2);
+        output
+            .rows_mut(0, lead)
+            .copy_from(&model.spacing_output.row(follower).transpose().rows(0, lead));
+        let mut forced_start = Vec::new();
+        for resp in &cut.formation_response {
+            for v in 0..(1 << TAPS) {
+                let a: Vec<f64> = (0..TAPS)
+                    .map(|j| if v >> j & 1 == 1 { 1.0 } else { -1.0 })
+                    .collect();
+                let z = resp * DVector::from_row_slice(&a);
+                forced_start.push(start(&z, lead, [a[1], a[2]]));
+            }
+        }
+        let free_start = cut.z0.iter().map(|z| start(z, lead, [0.0; 2])).collect();
+        let mut sys = PeakSystem {
+            steps,
+            output,
+            forced_start,
+            free_start,
+        };
+        sys.balance();
+        sys
+    }
+
+    /// Exact power-of-two similarity `x = D w` that evens out the scales of both modes.
+    fn balance(&mut self) {
+        let n = self.output.len();
+        let sq = |s: &DMatrix<f64>| s.view((0, 0), (n, n)).into_owned();
+        let e = balance_pair(&sq(&self.steps[0]), &sq(&self.steps[1]));
+        let d = |i: usize| 2f64.powi(e[i]);
+        for s in &mut self.steps {
+            for i in 0..n {
+                for j in 0..=n {
+                    let dj = if j < n { d(j) } else { 1.0 };
+                    s[(i, j)] *= dj / d(i);
+                }
+            }
+        }
+        for i in 0..n {
+            self.output[i] *= d(i);
+            for x in self
+                .forced_start
+                .iter_mut()
+                .chain(self.free_start.iter_mut())
+            {
+                x[i] /= d(i);
+            }
+        }
+    }
+
+    /// Poses and solves the LMIs at `lambda` (one P per mode, every transition), minimising
+    /// `max_m c' P_m^-1 c`.
+    fn solve(
+        &self,
+        lambda: f64,
+        margin: f64,
+        per_mode: bool,
+    ) -> Result<[DMatrix<f64>; 2], CertificateError> {
+        let n = self.output.len();
+        let mut p = Problem::with_options(SolveOptions {
+            accept_almost_solved: true,
+            ..SolveOptions::default()
+        });
+        let first = p.symmetric(n);
+        let vars = if per_mode {
+            [first, p.symmetric(n)]
+        } else {
+            [first, first]
+        };
+        let ps = [vars[0].expr(), vars[1].expr()];
+        let g = p.scalar();
+        let zero_col = MatExpr::zeros(n, 1);
+        // P scaled by 1 / (1 - lambda): the input weight is 1, P stays well scaled.
+        let input = MatExpr::constant(&DMatrix::from_element(1, 1, 1.0));
+        let c = MatExpr::constant(&DMatrix::from_column_slice(n, 1, self.output.as_slice()));
+        for (s, now) in self.steps.iter().zip(&ps) {
+            let weight =
+                MatExpr::block2(&now.scale(lambda), &zero_col, &zero_col.transpose(), &input)?;
+            for next in &ps[..1 + usize::from(per_mode)] {
+                let grown = next.premul(&s.transpose())?.postmul(s)?;
+                p.nsd(&grown.sub(&weight)?, margin)?;
+            }
+        }
+        for px in &ps[..1 + usize::from(per_mode)] {
+            p.psd(
+                &MatExpr::block2(&MatExpr::scalar(g), &c.transpose(), &c, px)?,
+                0.0,
+            )?;
+        }
+        p.minimize(g)?;
+        let sol = p.solve()?;
+        Ok([
+            sym(&sol.sym(&vars[0])?) * (1.0 - lambda),
+            sym(&sol.sym(&vars[1])?) * (1.0 - lambda),
+        ])
+    }
+
+    /// Checks the P's on the numbers and computes the bounds they certify.
+    fn check(&self, ps: &[DMatrix<f64>; 2], lambda: f64) -> Result<PeakSolution, CertificateError> {
+        let n = self.output.len();
+        let not = |what: String| CertificateError::NotVerified(format!("safety: {what}"));
+        let mut gain2 = 0.0f64;
+        for (p, mode) in ps.iter().zip(["normal", "attacked"]) {
+            let chol = Cholesky::new(p.clone())
+                .ok_or_else(|| not(format!("P of the {mode} mode is not positive definite")))?;
+            gain2 = gain2.max(quad_inverse(&chol, &self.output)?);
+        }
+        let p_norm = ps
+            .iter()
+            .map(|p| SymmetricEigen::new(p.clone()).eigenvalues.max())
+            .fold(0.0, f64::max);
+        for ((s, now), mode) in self.steps.iter().zip(ps).zip(["normal", "attacked"]) {
+            let mut weight = DMatrix::zeros(n + 1, n + 1);
+            weight.view_mut((0, 0), (n, n)).copy_from(&(now * lambda));
+            weight[(n, n)] = 1.0 - lambda;
+            let s_norm = s.norm();
+            let allowance = 8.0 * (n + 1) as f64 * f64::EPSILON * (1.0 + s_norm * s_norm) * p_norm;
+            for (next, to) in ps.iter().zip(["normal", "attacked"]) {
+                let q = sym(&(&weight - s.transpose() * next * s));
+                let lo = SymmetricEigen::new(q.clone()).eigenvalues.min();
+                if lo.is_nan() || lo <= allowance {
+                    return Err(not(format!(
+                        "{mode} -> {to}: smallest eigenvalue {lo:e} of diag(lambda P, 1 - lambda) - N' P' N not above the allowance {allowance:e}"
+                    )));
+                }
+                let shifted = &q - DMatrix::from_diagonal_element(n + 1, n + 1, allowance);
+                Cholesky::new(shifted)
+                    .ok_or_else(|| not(format!("{mode} -> {to}: Cholesky failed")))?;
+            }
+        }
+        let v = |x: &DVector<f64>| {
+            ps.iter()
+                .map(|p| (x.transpose() * p * x)[(0, 0)])
+                .fold(0.0f64, f64::max)
+        };
+        let r2 = self.forced_start.iter().map(v).fold(1.0f64, f64::max);
+        let v0 = self.free_start.iter().map(v).fold(0.0f64, f64::max);
+        // Round-off of the recomputation, generously.
+        let up = 1.0 + 1e-9;
+        Ok(PeakSolution {
+            lambda,
+            forced_gain: (gain2 * r2).sqrt() * up,
+            free_amplitude: (gain2 * v0).sqrt() * up,
+        })
+    }
+}
+
+/// `c' P^-1 c` from P's Cholesky factor.
+fn quad_inverse(chol: &Cholesky<f64, Dyn>, c: &DVector<f64>) -> Result<f64, CertificateError> {
+    let y = chol
+        .l()
+        .solve_lower_triangular(c)
+        .ok_or_else(|| CertificateError::NotVerified("safety: singular Cholesky factor".into()))?;
+    Ok(y.norm_squared())
+}
+
+/// Line search over lambda for one follower: a log grid in 1 - lambda, then golden sections
+/// around the best point. Returns the best checked solution and the solves run.
+fn search_lambda(
+    sys: &PeakSystem,
+    rho2: f64,
+    cfg: &SafetyConfig,
+    last_error: &mut Option<CertificateError>,
+) -> (Option<PeakSolution>, usize) {
+    let mut solves = 0;
+    let mut eval = |s: f64| -> Option<PeakSolution> {
+        solves += 1;
+        let lambda = 1.0 - s.exp();
+        let r = sys
+            .solve(lambda, cfg.margin, cfg.per_mode)
+            .and_then(|p| sys.check(&p, lambda));
+        match r {
+            Ok(sol) => Some(sol),
+            Err(e) => {
+                *last_error = Some(e);
+                None
+            }
+        }
+    };
+    let cost = |s: &Option<PeakSolution>| s.as_ref().map_or(f64::INFINITY, |s| s.forced_gain);
+    let hi = (1.0 - rho2).max(1e-12).ln() - 1e-3;
+    let lo = (1e-7f64).ln().min(hi - 1.0);
+    let k = cfg.lambda_grid.max(2);
+    let grid: Vec<f64> = (0..k)
+        .map(|i| lo + (hi - lo) * i as f64 / (k - 1) as f64)
+        .collect();
+    let sols: Vec<Option<PeakSolution>> = grid.iter().map(|&s| eval(s)).collect();
+    let (best_i, _) = sols
+        .iter()
+        .enumerate()
+        .fold((0, f64::INFINITY), |acc, (i, s)| {
+            if cost(s) < acc.1 {
+                (i, cost(s))
+            } else {
+                acc
+            }
+        });
+    let mut best = sols[best_i].clone();
+    if best.is_none() {
+        return (None, solves);
+    }
+    let (mut a, mut b) = (
+        grid[best_i.saturating_sub(1)],
+        grid[(best_i + 1).min(k - 1)],
+    );
+    let phi = 0.5 * (5f64.sqrt() - 1.0);
+    for _ in 0..cfg.lambda_refinements {
+        let (x1, x2) = (b - phi * (b - a), a + phi * (b - a));
+        let (s1, s2) = (eval(x1), eval(x2));
+        if cost(&s1) <= cost(&s2) {
+            b = x2;
+        } else {
+            a = x1;
+        }
+        for s in [s1, s2] {
+            if cost(&s) < cost(&best) {
+                best = s;
+            }
+        }
+    }
+    (best, solves)
+}
+
+/// Errors of the safety analysis that are answers, not failures.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct NoSafetyBound {
+    /// Why no finite bound was found.
+    pub reason: String,
+    /// LMI solves run.
+    pub solves: usize,
+}
+
+/// Leading subsystem size of each follower's spacing error: vehicles 1..i when the reduced
+/// modes are block lower triangular, the whole state otherwise.
+fn leading_sizes(model: &LeaderInputModel) -> Vec<usize> {
+    let r = &model.reduced;
+    let ranges = r.block_ranges();
+    let n = model.modes.layout.followers;
+    let triangular = r.per_vehicle
+        && ranges.len() == n
+        && upper_block_residual(&r.normal, &ranges) == 0.0
+        && upper_block_residual(&r.attacked, &ranges) == 0.0;
+    (0..n)
+        .map(|i| if triangular { ranges[i].end } else { r.dim() })
+        .collect()
+}
+
+/// Time after which `amplitude exp(-rate (t - start))` is below `level`.
+fn settle_time(amplitude: f64, rate: f64, start: f64, level: f64) -> f64 {
+    if amplitude <= level {
+        start
+    } else if rate > 0.0 {
+        start + (amplitude / level).ln() / rate
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// The certified peak bound of `scn`'s strategy over every DoS pattern, or why there is none.
+pub fn safety_bound(
+    scn: &Scenario,
+    cfg: &SafetyConfig,
+) -> Result<Result<SafetyBound, NoSafetyBound>, CertificateError> {
+    let started = Instant::now();
+    if !(cfg.accel_bound.is_finite() && cfg.accel_bound >= 0.0) {
+        return Err(CertificateError::InvalidConfig(format!(
+            "accel_bound = {} (needs a finite value >= 0)",
+            cfg.accel_bound
+        )));
+    }
+    let model = extract_leader_input(scn)?;
+    let cut = initial_cut(scn, &model)?;
+    let r = &model.reduced;
+    let ranges = r.block_ranges();
+    let radius = |m: &DMatrix<f64>| {
+        block_spectral_radius(m, &ranges).map_err(|e| CertificateError::NotVerified(e.to_string()))
+    };
+    let (rho_s, rho_a) = (radius(&r.normal)?, radius(&r.attacked)?);
+    if rho_s.max(rho_a) >= 1.0 {
+        let mode = if rho_s >= 1.0 { "normal" } else { "attacked" };
+        return Ok(Err(NoSafetyBound {
+            reason: format!(
+                "the {mode} mode is not stable (spectral radius {:.6} >= 1): a long enough DoS lets the errors grow without bound, so no bound holds for every DoS pattern",
+                rho_s.max(rho_a)
+            ),
+            solves: 0,
+        }));
+    }
+    let rho2 = rho_s.max(rho_a).powi(2);
+    let t = model.modes.control_dt;
+    let mut solves = 0;
+    let mut per_follower = Vec::new();
+    let sizes = leading_sizes(&model);
+    let count = cfg.followers.unwrap_or(sizes.len()).min(sizes.len());
+    for (i, &lead) in sizes.iter().enumerate().take(count) {
+        let sys = PeakSystem::new(&model, &cut, i, lead);
+        let mut last = None;
+        let (best, n) = search_lambda(&sys, rho2, cfg, &mut last);
+        solves += n;
+        let Some(best) = best else {
+            let why = last.map_or_else(|| "no solve ran".to_string(), |e| e.to_string());
+            return Ok(Err(NoSafetyBound {
+                reason: format!(
+                    "follower {}: no common quadratic function bounds its spacing error in both modes ({why})",
+                    i + 1
+                ),
+                solves,
+            }));
+        };
+        per_follower.push(best);
+    }
+    Ok(Ok(assemble(
+        scn,
+        cfg,
+        &cut,
+        &per_follower,
+        t,
+        solves,
+        started,
+    )))
+}
+
+/// The bound's report from the per-follower solutions.
+fn assemble(
+    scn: &Scenario,
+    cfg: &SafetyConfig,
+    cut: &InitialCut,
+    sols: &[PeakSolution],
+    t: f64,
+    solves: usize,
+    started: Instant,
+) -> SafetyBound {
+    let b = cfg.accel_bound;
+    let start = 2.0 * t;
+    let forced: Vec<f64> = sols
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (s.forced_gain * b).max(cut.early_forced[i] * b))
+        .collect();
+    let before_start: Vec<f64> = (0..sols.len())
+        .map(|i| cut.early_free[0][i].abs().max(cut.early_free[1][i].abs()))
+        .collect();
+    let amplitude: Vec<f64> = sols.iter().map(|s| s.free_amplitude).collect();
+    let rate: Vec<f64> = sols.iter().map(|s| -s.lambda.ln() / (2.0 * t)).collect();
+    let free_max: Vec<f64> = amplitude
+        .iter()
+        .zip(&before_start)
+        .map(|(a, e)| a.max(*e))
+        .collect();
+    FreeEnvelope {
+        below_tenth_gap_after: amplitude
+            .iter()
+            .zip(&rate)
+            .map(|(&a, &r)| settle_time(a, r, start, 0.1 * scn.gap))
+            .collect(),
+        amplitude,
+        rate,
+        start,
+        before_start,
+    }
+    .into_bound(scn, cfg, forced, free_max, sols, solves, started)
+}
+
+impl FreeEnvelope {
+    #[allow(clippy::too_many_arguments)]
+    fn into_bound(
+        self,
+        scn: &Scenario,
+        cfg: &SafetyConfig,
+        forced: Vec<f64>,
+        free_max: Vec<f64>,
+        sols: &[PeakSolution],
+        solves: usize,
+        started: Instant,
+    ) -> SafetyBound {
+        SafetyBound {
+            accel_bound: cfg.accel_bound,
+            class: "any".into(),
+            min_gap_in_formation: forced
+                .iter()
+                .map(|f| scn.gap - f - scn.vehicle_length)
+                .collect(),
+            max_spacing_error: forced.iter().zip(&free_max).map(|(f, e)| f + e).collect(),
+            forced_max_spacing_error: forced,
+            free_envelope: self,
+            method: "invariant ellipsoid, one P for both modes, per follower on its leading subsystem; line search over lambda".into(),
+            lambda: sols.iter().map(|s| s.lambda).collect(),
+            solves,
+            solve_ms: started.elapsed().as_secs_f64() * 1e3,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::load_scenario;
+    use crate::core::Strategy;
+    use std::path::Path;
+
+    /// A checked P passes, and the same P scaled up (claiming half the bound) is caught.
+    #[test]
+    fn check_catches_a_bound_too_small() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
+        let scn = match load_scenario(&path) {
+            Ok(s) => s.with_strategy(Strategy::Observer),
+            Err(e) => panic!("{e}"),
+        };
+        let model = extract_leader_input(&scn).unwrap_or_else(|e| panic!("{e}"));
+        let cut = initial_cut(&scn, &model).unwrap_or_else(|e| panic!("{e}"));
+        let lead = leading_sizes(&model)[0];
+        let sys = PeakSystem::new(&model, &cut, 0, lead);
+        let lambda = 0.995;
+        let ps = sys
+            .solve(lambda, 1e-4, false)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let sol = sys.check(&ps, lambda).unwrap_or_else(|e| panic!("{e}"));
+        assert!(sol.forced_gain.is_finite() && sol.forced_gain > 0.0);
+        let tighter = [&ps[0] * 4.0, &ps[1] * 4.0];
+        assert!(
+            sys.check(&tighter, lambda).is_err(),
+            "P x 4 claims half the bound"
+        );
+        // A lambda the P was not solved for is caught too.
+        assert!(sys.check(&ps, lambda - 0.01).is_err());
+    }
+}
