@@ -2,6 +2,7 @@
 //! (docs/analysis.md) as command-line shells over `platoon_emu::analysis`.
 
 use anyhow::{Context, Result};
+use platoon_emu::analysis::certificate::safety::{safety_bound, SafetyConfig};
 use platoon_emu::analysis::certificate::{
     self, Analysis, AnalysisError, CertificateConfig, REPORT_FREQUENCIES,
 };
@@ -380,16 +381,79 @@ fn print_analysis(s: Strategy, a: &Analysis, path: &Path) {
     );
 }
 
+/// `--accel-bound`: a value in m/s^2, or `profile` (the scenario profile's largest |accel|).
+fn parse_accel_bound(text: &str, scn: &Scenario) -> Result<f64> {
+    if text == "profile" {
+        let p = &scn.leader_profile;
+        return Ok(p
+            .breakpoints
+            .iter()
+            .map(|b| b.accel.abs())
+            .fold(p.initial_accel.abs(), f64::max));
+    }
+    match text.parse::<f64>() {
+        Ok(b) if b.is_finite() && b >= 0.0 => Ok(b),
+        _ => Err(UserError(format!(
+            "--accel-bound = {text}: needs a finite number >= 0 (m/s^2)"
+        ))
+        .into()),
+    }
+}
+
+/// One strategy's certified peak bound: the `safety` value of certificate.json and its line.
+fn safety_of(scn: &Scenario, accel_bound: f64, file: &str) -> Result<(serde_json::Value, String)> {
+    let cfg = SafetyConfig::new(accel_bound);
+    let name = scn.strategy.name();
+    let found =
+        safety_bound(scn, &cfg).with_context(|| format!("peak bound for {name} of {file}"))?;
+    let bound = match found {
+        Ok(b) => b,
+        Err(none) => {
+            let line = format!(
+                "{name}: no finite peak bound for every DoS pattern with |a0| <= {accel_bound} m/s²: {}",
+                none.reason
+            );
+            let v = json!({"accel_bound": accel_bound, "class": "any", "none": none.reason,
+                "solves": none.solves, "method": "invariant ellipsoid, one P for both modes"});
+            return Ok((v, line));
+        }
+    };
+    let forced = bound
+        .forced_max_spacing_error
+        .iter()
+        .fold(0.0, |a: f64, &b| a.max(b));
+    let min_gap = bound
+        .min_gap_in_formation
+        .iter()
+        .fold(f64::INFINITY, |a: f64, &b| a.min(b));
+    let verdict = if min_gap > 0.0 {
+        "a platoon in formation cannot collide under any DoS pattern"
+    } else {
+        "finite but not useful: the certified bound does not keep every gap positive under every DoS pattern"
+    };
+    let line = format!(
+        "{name}: {verdict} while |a0| <= {accel_bound} m/s²: |e_i| <= {forced:.2} m, min gap >= {min_gap:.2} m (per follower {:.2?} m; from the scenario's start {:.2?} m; {} solves in {:.1} s)",
+        bound.forced_max_spacing_error,
+        bound.max_spacing_error,
+        bound.solves,
+        bound.solve_ms / 1e3
+    );
+    Ok((serde_json::to_value(&bound)?, line))
+}
+
 /// `platoon analyze`.
 pub fn cmd_analyze(
     scenario: &Path,
     strategy: Option<&str>,
     out: &Path,
-    full_p: bool,
+    (full_p, accel_bound): (bool, Option<&str>),
     set: &Overrides,
 ) -> Result<()> {
     let file = scenario.display().to_string();
     let (raw, scn) = effective_scenario(scenario, &RunOverrides::with_set(set.clone()))?;
+    let accel_bound = accel_bound
+        .map(|a| parse_accel_bound(a, &scn))
+        .transpose()?;
     let strategies = strategies_of(strategy, &scn)?;
     modes::check_supported(&scn.with_strategy(strategies[0])).map_err(|e| modes_error(e, &file))?;
     let origin = origin_of(&raw, scenario)?;
@@ -417,11 +481,20 @@ pub fn cmd_analyze(
         let stats = scn.attack.stats(scn.timing.duration);
         // The certificate's keys are sorted; the provenance keys join them in that order.
         let mut value = a.file(stats, &cfg)?.to_value()?;
+        let safety = accel_bound
+            .map(|b| safety_of(&scn.with_strategy(s), b, &file))
+            .transpose()?;
         if let Some(map) = value.as_object_mut() {
             map.extend(origin.provenance.fields());
+            if let Some((v, _)) = &safety {
+                map.insert("safety".into(), v.clone());
+            }
         }
         let path = output::write_json(out, &name, &value)?;
         print_analysis(s, &a, &path);
+        if let Some((_, line)) = safety {
+            outln!("{line}");
+        }
         done.push((s, a));
     }
     let signs = output::write_json(out, "sign_check.json", &sign_check_json(&scn)?)?;

@@ -119,6 +119,10 @@ enum Command {
         /// about a minute per try at n = 54).
         #[arg(long)]
         full_p: bool,
+        /// Also certify a peak bound on every spacing error for |leader accel| <= this (m/s^2;
+        /// bare flag: the profile's largest |accel|), every DoS pattern (docs/certificates.md).
+        #[arg(long, value_name = "M/S2", num_args = 0..=1, default_missing_value = "profile")]
+        accel_bound: Option<String>,
     },
 }
 
@@ -577,11 +581,12 @@ fn dispatch(command: Command) -> Result<()> {
             strategy,
             out,
             full_p,
+            accel_bound,
         } => analysis::cmd_analyze(
             &scenario,
             strategy.as_deref(),
             &out,
-            full_p,
+            (full_p, accel_bound.as_deref()),
             &set.overrides()?,
         ),
     }
