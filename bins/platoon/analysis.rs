@@ -13,7 +13,8 @@ use platoon_emu::config::{
     effective_scenario, effective_text, overrides, Overrides, RunOverrides, ScenarioFile,
 };
 use platoon_emu::core::{Scenario, Strategy};
-use platoon_emu::output::{self, plot, Provenance, RunOrigin, Stamped};
+use platoon_emu::output::tolerance_figure::{self, ToleranceFigure};
+use platoon_emu::output::{self, Provenance, RunOrigin, Stamped};
 use serde_json::json;
 use std::path::Path;
 
@@ -127,21 +128,26 @@ fn origin_of(raw: &ScenarioFile, scenario: &Path) -> Result<RunOrigin> {
     })
 }
 
-/// Creates `out` with its `scenario.toml`, and writes `body` followed by the provenance keys
-/// to `out/name`.
+/// Replaces `out` as a whole (staged next to it) with its `scenario.toml` and `name`: `body`
+/// followed by the provenance keys; returns the final path of `name`.
 fn write_stamped<T: serde::Serialize>(
     out: &Path,
     name: &str,
     body: &T,
     origin: &RunOrigin,
 ) -> Result<std::path::PathBuf> {
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    output::write_scenario(out, &origin.scenario_toml)?;
-    let stamped = Stamped {
-        body,
-        provenance: &origin.provenance,
-    };
-    Ok(output::write_json(out, name, &stamped)?)
+    let staging = output::Staging::begin(out).map_err(crate::output_error)?;
+    let written = (|| -> Result<()> {
+        output::write_scenario(staging.path(), &origin.scenario_toml)?;
+        let stamped = Stamped {
+            body,
+            provenance: &origin.provenance,
+        };
+        output::write_json(staging.path(), name, &stamped)?;
+        Ok(())
+    })();
+    crate::settle(staging, out, written)?;
+    Ok(out.join(name))
 }
 
 /// Puts synthesised K and G into a scenario file's gains section.
@@ -274,46 +280,32 @@ fn sign_check_json(scn: &Scenario) -> Result<serde_json::Value> {
     }))
 }
 
-fn tolerance_panel(
+/// What `tolerance.svg` shows: each certified strategy's best certificate region, the
+/// uncertified ones by name, the scenario's attack.
+fn tolerance_figure(
     results: &[(Strategy, &Analysis)],
+    uncertified: &[String],
     scn: &Scenario,
     cfg: &CertificateConfig,
-) -> plot::Panel {
-    let mut series: Vec<plot::Series> = results
-        .iter()
+) -> ToleranceFigure {
+    let stats = scn.attack.stats(scn.timing.duration);
+    ToleranceFigure {
+        scenario: scn.name.clone(),
         // The best certificate's region (the `boundary` campaigns check). The union of all
         // verified regions (`envelope`) is valid too, but its low-F gains come from mu >> 1
         // certificates whose decay there is so slow that finite runs do not show it.
-        .map(|(s, a)| plot::Series {
-            label: format!("{} (mu {})", s.name(), a.report.best().mu),
-            points: a
-                .report
-                .boundary(&cfg.frequencies)
-                .iter()
-                .map(|p| (p[0], p[1]))
-                .collect(),
-        })
-        .collect();
-    let stats = scn.attack.stats(scn.timing.duration);
-    let (x, y) = (stats.frequency, stats.fraction);
-    let (dx, dy) = (0.02, 0.03);
-    series.push(plot::Series {
-        label: format!("scenario ({x:.2}, {y:.2})"),
-        points: vec![
-            (x - dx, y),
-            (x + dx, y),
-            (f64::NAN, f64::NAN),
-            (x, y - dy),
-            (x, y + dy),
-        ],
-    });
-    plot::Panel {
-        title: format!("{}: certified DoS tolerance", scn.name),
-        x_label: "onset frequency F (1/s)".into(),
-        y_label: "attack fraction f (admissible below the line)".into(),
-        series,
-        y_range: Some((0.0, 1.0)),
-        ..plot::Panel::default()
+        boundaries: results
+            .iter()
+            .map(|(s, a)| {
+                let points = a.report.boundary(&cfg.frequencies);
+                (
+                    format!("{} (mu {})", s.name(), a.report.best().mu),
+                    points.iter().map(|p| (p[0], p[1])).collect(),
+                )
+            })
+            .collect(),
+        uncertified: uncertified.to_vec(),
+        attack: (stats.frequency, stats.fraction),
     }
 }
 
@@ -457,13 +449,46 @@ pub fn cmd_analyze(
     let strategies = strategies_of(strategy, &scn)?;
     modes::check_supported(&scn.with_strategy(strategies[0])).map_err(|e| modes_error(e, &file))?;
     let origin = origin_of(&raw, scenario)?;
+    // Written next to `out` and moved in place when every strategy is done (or refused).
+    let staging = output::Staging::begin(out).map_err(crate::output_error)?;
+    let written = certify_into(
+        staging.path(),
+        out,
+        &file,
+        &scn,
+        &strategies,
+        (full_p, accel_bound),
+        &origin,
+    );
+    let uncertified = crate::settle(staging, out, written)?;
+    if uncertified.is_empty() {
+        Ok(())
+    } else {
+        anyhow::bail!(
+            "no certificate for {} of {file} (the others are written)",
+            uncertified.join(", ")
+        )
+    }
+}
+
+/// Writes the certificates of `strategies`, sign_check.json and tolerance.svg into `dir`
+/// (the staging folder of `out`, which the messages name); returns the strategies that could
+/// not be certified.
+fn certify_into(
+    dir: &Path,
+    out: &Path,
+    file: &str,
+    scn: &Scenario,
+    strategies: &[Strategy],
+    (full_p, accel_bound): (bool, Option<f64>),
+    origin: &RunOrigin,
+) -> Result<Vec<String>> {
     let cfg = CertificateConfig::default();
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    output::write_scenario(out, &origin.scenario_toml)?;
+    output::write_scenario(dir, &origin.scenario_toml)?;
     let mut done: Vec<(Strategy, Analysis)> = Vec::new();
     let mut uncertified: Vec<String> = Vec::new();
-    for &s in &strategies {
-        let a = match analyse(&scn.with_strategy(s), &file, &cfg, full_p) {
+    for &s in strategies {
+        let a = match analyse(&scn.with_strategy(s), file, &cfg, full_p) {
             Ok(a) => a,
             // With several strategies, one that cannot be certified does not hide the others.
             Err(e) if strategies.len() > 1 && is_uncertified(&e) => {
@@ -482,7 +507,7 @@ pub fn cmd_analyze(
         // The certificate's keys are sorted; the provenance keys join them in that order.
         let mut value = a.file(stats, &cfg)?.to_value()?;
         let safety = accel_bound
-            .map(|b| safety_of(&scn.with_strategy(s), b, &file))
+            .map(|b| safety_of(&scn.with_strategy(s), b, file))
             .transpose()?;
         if let Some(map) = value.as_object_mut() {
             map.extend(origin.provenance.fields());
@@ -490,26 +515,22 @@ pub fn cmd_analyze(
                 map.insert("safety".into(), v.clone());
             }
         }
-        let path = output::write_json(out, &name, &value)?;
-        print_analysis(s, &a, &path);
+        output::write_json(dir, &name, &value)?;
+        print_analysis(s, &a, &out.join(&name));
         if let Some((_, line)) = safety {
             outln!("{line}");
         }
         done.push((s, a));
     }
-    let signs = output::write_json(out, "sign_check.json", &sign_check_json(&scn)?)?;
-    if !done.is_empty() {
-        let refs: Vec<(Strategy, &Analysis)> = done.iter().map(|(s, a)| (*s, a)).collect();
-        let svg = plot::render(&[tolerance_panel(&refs, &scn, &cfg)]);
-        let fig = output::write_text(out, "tolerance.svg", &svg)?;
-        outln!("figure {}; sign check {}", fig.display(), signs.display());
-    }
-    if uncertified.is_empty() {
-        Ok(())
-    } else {
-        anyhow::bail!(
-            "no certificate for {} of {file} (the others are written)",
-            uncertified.join(", ")
-        )
-    }
+    output::write_json(dir, "sign_check.json", &sign_check_json(scn)?)?;
+    // Also when nothing was certified: the figure then says so in its legend.
+    let refs: Vec<(Strategy, &Analysis)> = done.iter().map(|(s, a)| (*s, a)).collect();
+    let svg = tolerance_figure::render(&tolerance_figure(&refs, &uncertified, scn, &cfg));
+    output::write_text(dir, "tolerance.svg", &svg)?;
+    outln!(
+        "figure {}; sign check {}",
+        out.join("tolerance.svg").display(),
+        out.join("sign_check.json").display()
+    );
+    Ok(uncertified)
 }

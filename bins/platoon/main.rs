@@ -1,4 +1,4 @@
-//! `platoon`: the command-line front end (sim, run, campaign, synth, analyze, clean).
+//! `platoon`: the command-line front end (sim, run, synth, analyze, campaign, bench, clean).
 
 // First, so that every module below can print with `out!`/`outln!`.
 #[macro_use]
@@ -16,28 +16,78 @@ use platoon_emu::config::{
 use platoon_emu::core::Strategy;
 use platoon_emu::emulator::launcher::{self, RunOptions};
 use platoon_emu::emulator::EmulatorError;
-use platoon_emu::output::{self, plot, OutputError, Provenance, RunOrigin, Staging, Summary};
+use platoon_emu::output::compare_figure::{self, CompareColumn};
+use platoon_emu::output::{self, OutputError, Provenance, RunOrigin, Staging, Summary};
 use platoon_emu::sim;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 mod bench;
 
-/// The exit codes, as `--help` shows them (the README has the same table).
+/// The exit codes, as `--help` shows them (docs/cli.md has the same table).
 const EXIT_CODES: &str = "\
 Exit codes:
   0  done as asked (for `sim`, also when the platoon collided: a collision is a result)
   1  `run` completed with faults (a process lost), or ended early (interrupted, --timeout,
-     plant lost), or the closed loop diverged, or another failure; one line on stderr says why
+     plant lost), or the closed loop diverged; `campaign replay` found a row that differs;
+     or another failure; one line on stderr says why
   2  bad input or usage: a flag, a scenario or campaign key (named in the message)
   3  `run` could not start: shared memory, permissions, a process that did not come up,
      or the run id in use by a live run";
+
+/// Examples of `platoon sim --help`.
+const SIM_EXAMPLES: &str = "\
+Examples:
+  platoon sim config/thesis_case2.toml --out out/sim
+  platoon sim config/thesis_case2.toml --compare zero,observer --out out/cmp
+  platoon sim config/thesis_case1.toml --set attack.windows=[[5.0,9.0]] --duration 20";
+
+/// Examples and exit codes of `platoon run --help`.
+const RUN_HELP: &str = "\
+Examples:
+  platoon run config/thesis_case2.toml --out out/rt
+  platoon run config/thesis_case2.toml --lockstep --out out/lock    # equals `platoon sim`
+  platoon run config/thesis_case2.toml --control-rate 1000 --fifo 50 --pin --out out/1k
+  platoon run config/thesis_case1.toml --lockstep --external 2 --out out/seat
+
+Exit codes:
+  0  done as asked
+  1  completed with faults (a process lost), or ended early (interrupted, --timeout, plant
+     lost), or the closed loop diverged; one line on stderr says why
+  2  bad input or usage: a flag, a scenario key (named in the message)
+  3  could not start: shared memory, permissions, a process that did not come up, or the
+     run id in use by a live run";
+
+/// Examples of `platoon synth --help`.
+const SYNTH_EXAMPLES: &str = "\
+Examples:
+  platoon synth config/thesis_case2.toml --out out/synth --write-scenario out/synth/scenario.toml
+  platoon synth config/thesis_case1.toml --maximize-tolerance --frequency 0.2 --out out/codesign";
+
+/// Examples of `platoon analyze --help`.
+const ANALYZE_EXAMPLES: &str = "\
+Examples:
+  platoon analyze config/thesis_case2.toml --out out/cert
+  platoon analyze config/thesis_case1.toml --strategy zero,observer --out out/cert
+  platoon analyze config/thesis_case1.toml --strategy all --set platoon.topology=pf";
+
+/// The workflow, on `platoon --help`.
+const OVERVIEW: &str = "\
+Secure platooning under DoS: simulate, emulate, synthesise, certify.
+
+A study in the order of the subcommands: sim (offline, milliseconds), run (the multi-process
+emulator), synth (gains), analyze (certified DoS tolerance), campaign (sweeps), bench, clean.
+Every subcommand's --help has examples; docs/ in the repository has the rest.
+
+Example:
+  platoon sim config/thesis_case2.toml --compare zero,observer --out out/cmp";
 
 #[derive(Parser)]
 #[command(
     name = "platoon",
     version,
     about = "Secure platooning under DoS: simulate, emulate, synthesise, certify",
+    long_about = OVERVIEW,
     after_help = EXIT_CODES
 )]
 struct Cli {
@@ -48,72 +98,67 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Offline simulation of a scenario (milliseconds per run).
+    #[command(after_help = SIM_EXAMPLES)]
     Sim {
         /// Scenario file (TOML).
+        #[arg(value_name = "SCENARIO")]
         scenario: PathBuf,
         #[command(flatten)]
         set: ScenarioSet,
-        /// Output folder.
-        #[arg(long, default_value = "out/sim")]
+        /// Output folder (replaced as a whole when the run has finished).
+        #[arg(long, value_name = "DIR", default_value = "out/sim")]
         out: PathBuf,
-        /// Override `[controller] strategy`.
-        #[arg(long)]
+        /// Override `[controller] strategy`: zero, hold, predict or observer.
+        #[arg(long, value_name = "STRATEGY")]
         strategy: Option<String>,
         /// Run several strategies side by side, e.g. `zero,observer`, or `all`.
-        #[arg(long, value_delimiter = ',')]
+        #[arg(long, value_name = "STRATEGY,...", value_delimiter = ',')]
         compare: Vec<String>,
     },
-    /// Remove the shared-memory files of crashed or killed runs (live runs are left alone).
-    Clean {
-        /// Also clean this run id (ids given with `--run-id`); exactly this id, never ids that
-        /// merely start with it.
-        #[arg(long)]
-        run_id: Vec<String>,
-    },
     /// Multi-process emulation over iceoryx2 shared memory (real time or lockstep).
-    #[command(after_help = EXIT_CODES)]
+    #[command(after_help = RUN_HELP)]
     Run(RunArgs),
-    /// Latency benchmarks: IPC round trips, the 1 kHz emulator cycle, simulator timing.
-    Bench(bench::BenchArgs),
-    /// DoS attack campaign: sweep scenario keys, tolerance map, certificate check; `merge`.
-    Campaign(campaign::CampaignCmd),
     /// Synthesise K and G by SDPs (gains.json; optionally a scenario with them).
+    #[command(after_help = SYNTH_EXAMPLES)]
     Synth {
         /// Scenario file (TOML).
+        #[arg(value_name = "SCENARIO")]
         scenario: PathBuf,
         #[command(flatten)]
         set: ScenarioSet,
         /// Output folder.
-        #[arg(long, default_value = "out/synth")]
+        #[arg(long, value_name = "DIR", default_value = "out/synth")]
         out: PathBuf,
         /// Bound on |K| (default 6, the thesis's order of magnitude).
-        #[arg(long)]
+        #[arg(long, value_name = "BOUND")]
         gain_bound: Option<f64>,
         /// Bound on |G| (default 6).
-        #[arg(long)]
+        #[arg(long, value_name = "BOUND")]
         observer_gain_bound: Option<f64>,
         /// Also write the scenario with the synthesised gains to this file.
-        #[arg(long)]
+        #[arg(long, value_name = "FILE")]
         write_scenario: Option<PathBuf>,
         /// Co-design: pick |K|, |G| bounds and radar poles from a small grid by the certified
         /// f_max at --frequency (the scenario's strategy).
         #[arg(long)]
         maximize_tolerance: bool,
         /// Onset frequency (1/s) of the co-design objective (default 0.2).
-        #[arg(long)]
+        #[arg(long, value_name = "ONSETS_PER_S")]
         frequency: Option<f64>,
     },
     /// Certify DoS tolerance per strategy (certificate.json, tolerance.svg, sign_check.json).
+    #[command(after_help = ANALYZE_EXAMPLES)]
     Analyze {
         /// Scenario file (TOML).
+        #[arg(value_name = "SCENARIO")]
         scenario: PathBuf,
         #[command(flatten)]
         set: ScenarioSet,
         /// Strategy, comma list or `all` (default: the scenario's).
-        #[arg(long)]
+        #[arg(long, value_name = "STRATEGY,...")]
         strategy: Option<String>,
         /// Output folder.
-        #[arg(long, default_value = "out/analyze")]
+        #[arg(long, value_name = "DIR", default_value = "out/analyze")]
         out: PathBuf,
         /// Also try one dense P for both modes (strategies with a Schur-stable attacked mode;
         /// about a minute per try at n = 54).
@@ -123,6 +168,19 @@ enum Command {
         /// bare flag: the profile's largest |accel|), every DoS pattern (docs/certificates.md).
         #[arg(long, value_name = "M/S2", num_args = 0..=1, default_missing_value = "profile")]
         accel_bound: Option<String>,
+    },
+    /// DoS attack campaign: sweep scenario keys, tolerance map, certificate check; `merge`,
+    /// `replay`.
+    Campaign(campaign::CampaignCmd),
+    /// Latency benchmarks: IPC round trips, the 1 kHz emulator cycle, simulator timing.
+    Bench(bench::BenchArgs),
+    /// Remove the shared-memory files of crashed or killed runs (live runs are left alone).
+    #[command(after_help = "Examples:\n  platoon clean\n  platoon clean --run-id lab3")]
+    Clean {
+        /// Also clean this run id (ids given with `--run-id`); exactly this id, never ids that
+        /// merely start with it.
+        #[arg(long, value_name = "RUN_ID")]
+        run_id: Vec<String>,
     },
 }
 
@@ -142,17 +200,26 @@ struct ScenarioSet {
     duration: Option<f64>,
 }
 
+/// A refused `--set`: the user's to fix (exit code 2).
+fn bad_set(e: platoon_emu::config::overrides::OverrideError) -> UserError {
+    UserError(format!("--set {}: {}", e.key, e.reason))
+}
+
+/// Every `--set KEY=VALUE`, in order (one parser for every subcommand that takes them).
+pub(crate) fn set_overrides(texts: &[String]) -> Result<Overrides> {
+    let mut out = Overrides::default();
+    for text in texts {
+        let (key, value) = parse_assignment(text).map_err(bad_set)?;
+        out.set(&key, value).map_err(bad_set)?;
+    }
+    Ok(out)
+}
+
 impl ScenarioSet {
     /// The overrides, in order: every `--set`, then `--seed`, then `--duration`.
     fn overrides(&self) -> Result<Overrides> {
-        let mut out = Overrides::default();
-        let bad = |e: platoon_emu::config::overrides::OverrideError| {
-            UserError(format!("--set {}: {}", e.key, e.reason))
-        };
-        for text in &self.set {
-            let (key, value) = parse_assignment(text).map_err(bad)?;
-            out.set(&key, value).map_err(bad)?;
-        }
+        let mut out = set_overrides(&self.set)?;
+        let bad = bad_set;
         if let Some(seed) = self.seed {
             let seed = i64::try_from(seed).map_err(|_| {
                 UserError(format!("--seed must be at most {}, got {seed}", i64::MAX))
@@ -173,26 +240,27 @@ impl ScenarioSet {
 #[derive(clap::Args)]
 struct RunArgs {
     /// Scenario file (TOML).
+    #[arg(value_name = "SCENARIO")]
     scenario: PathBuf,
     #[command(flatten)]
     set: ScenarioSet,
-    /// Output folder.
-    #[arg(long, default_value = "out/run")]
+    /// Output folder (replaced as a whole when the run has finished).
+    #[arg(long, value_name = "DIR", default_value = "out/run")]
     out: PathBuf,
-    /// Override `[controller] strategy`.
-    #[arg(long)]
+    /// Override `[controller] strategy`: zero, hold, predict or observer.
+    #[arg(long, value_name = "STRATEGY")]
     strategy: Option<String>,
     /// The plant waits for every command each step: output equals `platoon sim`.
     #[arg(long)]
     lockstep: bool,
     /// Control rate in Hz (default from the scenario's control_dt).
-    #[arg(long)]
+    #[arg(long, value_name = "HZ")]
     control_rate: Option<f64>,
     /// Plant rate in Hz (default from the scenario's plant_dt).
-    #[arg(long)]
+    #[arg(long, value_name = "HZ")]
     plant_rate: Option<f64>,
     /// Real-time speed factor (0.5 = half speed, 2 = twice as fast).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, value_name = "FACTOR", default_value_t = 1.0)]
     speed: f64,
     /// Spin instead of blocking waits (burns a core per process).
     #[arg(long)]
@@ -201,11 +269,11 @@ struct RunArgs {
     #[arg(long)]
     pin: bool,
     /// SCHED_FIFO priority for every process (plus mlockall).
-    #[arg(long)]
+    #[arg(long, value_name = "PRIORITY")]
     fifo: Option<i32>,
     /// Run id (1..=47 chars of [A-Za-z0-9_-]): names every shared-memory file and service of
     /// the run (unique by default); a second run with a live run's id exits with code 3.
-    #[arg(long)]
+    #[arg(long, value_name = "RUN_ID")]
     run_id: Option<String>,
     /// Start no process for follower I: an outside controller takes its seat.
     #[arg(long, value_name = "I")]
@@ -216,7 +284,7 @@ struct RunArgs {
     seat_wait: Option<u64>,
     /// Wall-clock limit of the whole run in seconds, start-up included; when it is reached
     /// the run is stopped and exits 1.
-    #[arg(long)]
+    #[arg(long, value_name = "SECONDS")]
     timeout: Option<f64>,
 }
 
@@ -359,7 +427,7 @@ fn cmd_sim(
         return Ok(());
     }
     let written = (|| {
-        let mut panels = Vec::new();
+        let mut columns = Vec::new();
         let mut summaries = Vec::new();
         for (name, strategy) in &strategies {
             let s = scn.with_strategy(*strategy);
@@ -368,17 +436,17 @@ fn cmd_sim(
             let summary = Summary::new(&s, &run.metrics, &run.trajectory, "sim");
             let sub = dir.join(name);
             output::write_run(&sub, &s, &run.trajectory, &summary, &origin(*strategy)?)?;
-            let (spacing, _) = output::trajectory_panels(&s, &run.trajectory, name);
-            panels.push(spacing);
+            let (spacing, velocity) = output::trajectory_panels(&s, &run.trajectory, name);
+            columns.push(CompareColumn { spacing, velocity });
             summaries.push((name, summary));
         }
-        output::write_text(dir, "compare.svg", &plot::render(&panels))?;
+        output::write_text(dir, "compare.svg", &compare_figure::render(&columns))?;
         Ok(summaries)
     })();
     for (name, summary) in settle(staging, out, written)? {
         print_summary(&summary, &out.join(name));
     }
-    outln!("side-by-side figure: {}", out.join("compare.svg").display());
+    outln!("comparison figure: {}", out.join("compare.svg").display());
     Ok(())
 }
 

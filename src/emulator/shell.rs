@@ -10,10 +10,9 @@ use crate::config::EmulatorSettings;
 use crate::core::Scenario;
 use crate::ipc::{
     monotonic_ns, own_cpu_us, Control, ControlKind, Counterpart, IpcError, Pollable, Receiver,
-    RunNode, Sender, Svc, TimerFd, Waiter, Wake, WakeListener, WakeNotifier, WakeTarget,
-    PROCESS_GATE, PROCESS_PLANT,
+    RunNode, Sender, TimerFd, Waiter, Wake, WakeListener, WakeNotifier, WakeTarget, PROCESS_GATE,
+    PROCESS_PLANT,
 };
-use iceoryx2::waitset::WaitSet;
 use std::cell::Cell;
 
 /// Heartbeat period of every process: four per `peer_timeout`, at most 250 ms apart, so
@@ -110,6 +109,7 @@ impl ProcessShell {
     /// node and the control ports.
     pub fn open(args: &ProcessArgs, role: Role) -> Result<Self, EmulatorError> {
         die_with_parent();
+        crate::ipc::alloc::reserve_recycled_blocks();
         let (scn, settings) = args.load().map_err(EmulatorError::RunScenario)?;
         let n = scn.followers();
         if let Role::Vehicle(id) = role {
@@ -215,7 +215,7 @@ impl ProcessShell {
         &'a self,
         args: &ProcessArgs,
         pollables: &[&'a dyn Pollable],
-        waitset: &'a WaitSet<Svc>,
+        waitset: &'a crate::ipc::EpollSet,
         timer: &'a TimerFd,
     ) -> Result<Waiter<'a>, EmulatorError> {
         if args.busy_poll {
@@ -263,6 +263,9 @@ impl ProcessShell {
         step: u64,
     ) -> Result<(), EmulatorError> {
         report.cpu_us = own_cpu_us();
+        report
+            .counters
+            .insert("wakeups".into(), crate::ipc::wakeups());
         report.write(&args.run_dir)?;
         self.tell_launcher(ControlKind::Done, step, true)?;
         Ok(())
