@@ -234,3 +234,50 @@ fn measure_bound_against_1000_runs() {
     eprintln!("1000 runs: largest |e_i| {worst:.3?} m; runs above the bound: {above}");
     assert_eq!(above, 0);
 }
+
+/// `--accel-bound` on the command line: a strategy with an unstable attacked mode gets the
+/// reason in `safety.none`; a negative bound exits 2.
+#[test]
+fn analyze_reports_why_there_is_no_bound() {
+    let out = std::env::temp_dir().join(format!("platoon-safety-{}", std::process::id()));
+    let cfg = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
+    let run = |bound: &str| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_platoon"))
+            .arg("analyze")
+            .arg(&cfg)
+            .args([
+                "--strategy",
+                "zero",
+                &format!("--accel-bound={bound}"),
+                "--out",
+            ])
+            .arg(&out)
+            .output()
+            .unwrap_or_else(|e| panic!("{e}"))
+    };
+    let bad = run("-1");
+    assert_eq!(
+        bad.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&bad.stderr)
+    );
+    let ok = run("2");
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&ok.stdout);
+    assert!(stdout.contains("zero: no finite peak bound"), "{stdout}");
+    let text = std::fs::read_to_string(out.join("certificate.json")).unwrap_or_default();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{e}"));
+    assert!(
+        v["safety"]["none"]
+            .as_str()
+            .is_some_and(|r| r.contains("attacked mode")),
+        "{v}"
+    );
+    assert_eq!(v["safety"]["accel_bound"].as_f64(), Some(2.0));
+    let _ = std::fs::remove_dir_all(&out);
+}
