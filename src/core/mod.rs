@@ -10,6 +10,7 @@ pub mod estimation;
 pub mod follower;
 pub mod metrics;
 pub mod model;
+pub mod network;
 pub mod noise;
 pub mod plant;
 pub mod rng;
@@ -26,6 +27,10 @@ pub use divergence::Divergence;
 pub use estimation::V2vMessage;
 pub use follower::{Follower, FollowerOutput, SensorReading};
 pub use metrics::{FollowerRow, RunMetrics, Trajectory};
+pub use network::{
+    dos_like, realised_tallies, AttackGate, AttackRule, GilbertElliott, RuleAction, RuleKind,
+    RuleTally,
+};
 pub use plant::Plant;
 pub use scenario::{Scenario, Strategy, Timing};
 pub use step::{AttackExposure, DosGate, Gate, Link, Network, Platoon};

@@ -2,6 +2,7 @@
 
 use super::attack::DosSchedule;
 use super::model::{Discrete, LeaderProfile, VehicleModel};
+use super::network::AttackRule;
 use super::topology::{Topology, TopologyKind};
 use nalgebra::{Matrix3, RowVector3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -167,8 +168,10 @@ pub struct Scenario {
     pub initial_estimation_error: Vector3<f64>,
     /// Noise.
     pub noise: NoiseSpec,
-    /// DoS schedule.
+    /// DoS schedule of the `[attack]` section.
     pub attack: DosSchedule,
+    /// The `[[attack.rule]]` rules, in file order (applied after `attack`).
+    pub rules: Vec<AttackRule>,
 }
 
 /// The thesis's state-feedback gain (valid with B = +1/tau).
