@@ -1,0 +1,289 @@
+//! Certified safety (docs/certificates.md): the leader-input maps against real core steps, and
+//! the peak bound on every spacing error against simulated runs.
+
+use nalgebra::DVector;
+use platoon_emu::analysis::certificate::safety::{safety_bound, SafetyBound, SafetyConfig};
+use platoon_emu::analysis::leader_input::{extract_leader_input, in_formation};
+use platoon_emu::analysis::modes::{mode_of_step, pack, CoreState, Mode};
+use platoon_emu::config::load_scenario;
+use platoon_emu::core::attack::{DosSchedule, DosWindow};
+use platoon_emu::core::model::{LeaderProfile, ProfileBreakpoint};
+use platoon_emu::core::noise::GaussianNoise;
+use platoon_emu::core::{Scenario, Strategy};
+use std::path::Path;
+
+fn thesis(case: &str, strategy: Strategy) -> Scenario {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("config/{case}.toml"));
+    match load_scenario(&path) {
+        Ok(s) => s.with_strategy(strategy),
+        Err(e) => panic!("{e}"),
+    }
+}
+
+/// A leader profile with a new acceleration in [-bound, bound] every `hold` seconds (on the
+/// control grid).
+fn random_profile(g: &mut GaussianNoise, bound: f64, hold: f64, duration: f64) -> LeaderProfile {
+    let mut draw = || (2.0 * g.uniform() - 1.0) * bound;
+    let initial_accel = draw();
+    let breakpoints = (1..)
+        .map(|j| j as f64 * hold)
+        .take_while(|&t| t < duration)
+        .map(|t| ProfileBreakpoint { t, accel: draw() })
+        .collect();
+    LeaderProfile {
+        initial_accel,
+        breakpoints,
+    }
+}
+
+/// `E_s`, `E_a` with `Ms`, `Ma` reproduce real core steps of an accelerating leader under the
+/// thesis's DoS windows, in the stacked and in the reduced coordinates.
+#[test]
+fn leader_input_maps_reproduce_real_steps() {
+    for strategy in [Strategy::Observer, Strategy::Zero] {
+        let mut scn = thesis("thesis_case2", strategy);
+        let mut g = GaussianNoise::new(11);
+        scn.leader_profile = random_profile(&mut g, 3.0, 0.37, scn.timing.duration);
+        let model = extract_leader_input(&scn).unwrap_or_else(|e| panic!("{e}"));
+        let layout = &model.modes.layout;
+        let mut st = CoreState::new(&scn);
+        let (mut worst, mut worst_reduced, mut seen) = (0.0f64, 0.0f64, [0usize; 2]);
+        let accel = |k: u64| scn.leader_profile.accel_at(scn.timing.time_of(k));
+        for k in 0..2500u64 {
+            let before =
+                (k >= 2).then(|| pack(layout, &st, scn.gap).unwrap_or_else(|e| panic!("{e}")));
+            st.deliver_scheduled();
+            st.control_step(true);
+            let Some(z) = before else { continue };
+            let mode = mode_of_step(&scn, k).unwrap_or_else(|e| panic!("{e}"));
+            seen[usize::from(mode == Mode::Attacked)] += 1;
+            let a = DVector::from_row_slice(&[accel(k - 1), accel(k), accel(k + 1)]);
+            let got = pack(layout, &st, scn.gap).unwrap_or_else(|e| panic!("{e}"));
+            let want = model.matrix(mode) * &z + model.input(mode) * &a;
+            worst = worst.max((&got - &want).amax() / (1.0 + got.amax()));
+            let r = &model.reduced;
+            let want_r = r.matrix(mode) * r.project(&z) + model.reduced_input(mode) * &a;
+            let got_r = r.project(&got);
+            // Relative to the whole stacked state: the quotient's round-off scales with it.
+            worst_reduced =
+                worst_reduced.max((&got_r - &want_r).amax() / (1.0 + z.amax().max(got.amax())));
+        }
+        assert!(
+            seen[0] > 100 && seen[1] > 100,
+            "{strategy:?}: modes seen {seen:?}"
+        );
+        assert!(worst < 1e-11, "{strategy:?}: stacked residual {worst:e}");
+        eprintln!("{strategy:?}: residuals {worst:e} (stacked), {worst_reduced:e} (reduced)");
+        assert!(
+            worst_reduced < 1e-11,
+            "{strategy:?}: reduced residual {worst_reduced:e}"
+        );
+        // The leader input matters: without it the steps are not reproduced.
+        let e = model.input(Mode::Normal).amax() + model.input(Mode::Attacked).amax();
+        assert!(e > 1e-3, "{strategy:?}: input maps vanish");
+    }
+}
+
+/// Random DoS windows over `duration`: mean on and off lengths drawn per run (any fraction,
+/// any frequency, from 10 ms bursts to long outages).
+fn random_dos(g: &mut GaussianNoise, duration: f64) -> DosSchedule {
+    let on = 10f64.powf(-2.0 + 3.0 * g.uniform());
+    let off = 10f64.powf(-2.0 + 3.0 * g.uniform());
+    let mut windows = Vec::new();
+    let mut t = g.uniform() * off;
+    while t < duration {
+        let len = on * (0.2 + 1.6 * g.uniform());
+        windows.push(DosWindow {
+            start: t,
+            end: (t + len).min(duration),
+        });
+        t += len + off * (0.2 + 1.6 * g.uniform()) + 0.01;
+    }
+    let mut attack = DosSchedule::none();
+    attack.windows = windows;
+    attack
+}
+
+/// Largest |spacing error| per follower at the control instants of one run of the core.
+fn realised_peaks(scn: &Scenario, followers: usize) -> Vec<f64> {
+    let mut st = CoreState::new(scn);
+    let mut peak = vec![0.0f64; followers];
+    let steps = (scn.timing.duration / scn.timing.control_dt) as u64;
+    for _ in 0..steps {
+        let plant = &st.platoon.plant;
+        for (i, p) in peak.iter_mut().enumerate() {
+            let ahead = if i == 0 {
+                plant.leader[0]
+            } else {
+                plant.followers[i - 1][0]
+            };
+            *p = p.max((ahead - plant.followers[i][0] - scn.gap).abs());
+        }
+        st.deliver_scheduled();
+        st.control_step(true);
+    }
+    peak
+}
+
+/// Bound of the first `followers` followers of the thesis platoon, observer strategy.
+fn observer_bound(followers: usize, accel_bound: f64) -> SafetyBound {
+    let scn = thesis("thesis_case2", Strategy::Observer);
+    let mut cfg = SafetyConfig::new(accel_bound);
+    cfg.followers = Some(followers);
+    match safety_bound(&scn, &cfg) {
+        Ok(Ok(b)) => b,
+        Ok(Err(none)) => panic!("no bound: {}", none.reason),
+        Err(e) => panic!("{e}"),
+    }
+}
+
+/// The certified bound holds along simulated runs: random DoS of any fraction and frequency,
+/// random leader profiles inside the bound (hard braking included), in formation (forced
+/// bound) and from the thesis's initial state (forced plus free).
+#[test]
+fn peak_bound_holds_along_simulated_runs() {
+    let followers = 2;
+    let bound = observer_bound(followers, 2.0);
+    let base = thesis("thesis_case2", Strategy::Observer);
+    let mut g = GaussianNoise::new(2026);
+    let mut worst = vec![0.0f64; followers];
+    for run in 0..16 {
+        let mut scn = if run % 2 == 0 {
+            in_formation(&base)
+        } else {
+            base.clone()
+        };
+        scn.timing.duration = 30.0;
+        scn.attack = random_dos(&mut g, scn.timing.duration);
+        let hold = 0.05 + 3.0 * g.uniform();
+        scn.leader_profile = random_profile(&mut g, 2.0, hold, scn.timing.duration);
+        if run % 4 == 1 {
+            // Hard braking at the bound for the whole run, under attack.
+            scn.leader_profile = LeaderProfile {
+                initial_accel: -2.0,
+                breakpoints: Vec::new(),
+            };
+            scn.leader_speed = 60.0;
+            scn.initial_speeds = vec![60.0; scn.followers()];
+        }
+        let peaks = realised_peaks(&scn, followers);
+        let limit = if run % 2 == 0 {
+            &bound.forced_max_spacing_error
+        } else {
+            &bound.max_spacing_error
+        };
+        for i in 0..followers {
+            assert!(
+                peaks[i] <= limit[i],
+                "run {run}, follower {}: |e| reached {:.4} m above the certified {:.4} m",
+                i + 1,
+                peaks[i],
+                limit[i]
+            );
+            if run % 2 == 0 {
+                worst[i] = worst[i].max(peaks[i]);
+            }
+        }
+    }
+    eprintln!(
+        "forced bound {:?}, realised in formation {worst:?}",
+        bound.forced_max_spacing_error
+    );
+    // The bound is about the runs, not vacuous: the free part covers the initial error.
+    assert!(
+        bound.max_spacing_error[0] >= 3.0,
+        "thesis follower 1 starts 3 m off"
+    );
+}
+
+/// The measurement for the report (run by hand: `SAFETY_FOLLOWERS=2 cargo test --release
+/// --test safety -- --ignored --nocapture`): the bound of the first followers (all six take
+/// more than 15 minutes of dense solves today) and the largest realised |e_i| over 1000 runs
+/// in formation with random DoS and random leader profiles inside the bound.
+#[test]
+#[ignore]
+fn measure_bound_against_1000_runs() {
+    let followers = std::env::var("SAFETY_FOLLOWERS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(6);
+    let started = std::time::Instant::now();
+    let bound = observer_bound(followers, 2.0);
+    eprintln!(
+        "bound in {:.1} s ({} solves): forced {:.3?} m, lambda {:.5?}",
+        started.elapsed().as_secs_f64(),
+        bound.solves,
+        bound.forced_max_spacing_error,
+        bound.lambda
+    );
+    eprintln!(
+        "max (thesis initial state) {:.3?} m; free envelope {:?}",
+        bound.max_spacing_error, bound.free_envelope
+    );
+    let base = in_formation(&thesis("thesis_case2", Strategy::Observer));
+    let mut g = GaussianNoise::new(7);
+    let mut worst = vec![0.0f64; 6];
+    let mut above = 0;
+    for _ in 0..1000 {
+        let mut scn = base.clone();
+        scn.attack = random_dos(&mut g, scn.timing.duration);
+        let hold = 0.05 + 5.0 * g.uniform();
+        scn.leader_profile = random_profile(&mut g, 2.0, hold, scn.timing.duration);
+        let peaks = realised_peaks(&scn, 6);
+        for i in 0..6 {
+            worst[i] = worst[i].max(peaks[i]);
+            if i < followers {
+                above += usize::from(peaks[i] > bound.forced_max_spacing_error[i]);
+            }
+        }
+    }
+    eprintln!("1000 runs: largest |e_i| {worst:.3?} m; runs above the bound: {above}");
+    assert_eq!(above, 0);
+}
+
+/// `--accel-bound` on the command line: a strategy with an unstable attacked mode gets the
+/// reason in `safety.none`; a negative bound exits 2.
+#[test]
+fn analyze_reports_why_there_is_no_bound() {
+    let out = std::env::temp_dir().join(format!("platoon-safety-{}", std::process::id()));
+    let cfg = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
+    let run = |bound: &str| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_platoon"))
+            .arg("analyze")
+            .arg(&cfg)
+            .args([
+                "--strategy",
+                "zero",
+                &format!("--accel-bound={bound}"),
+                "--out",
+            ])
+            .arg(&out)
+            .output()
+            .unwrap_or_else(|e| panic!("{e}"))
+    };
+    let bad = run("-1");
+    assert_eq!(
+        bad.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&bad.stderr)
+    );
+    let ok = run("2");
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&ok.stdout);
+    assert!(stdout.contains("zero: no finite peak bound"), "{stdout}");
+    let text = std::fs::read_to_string(out.join("certificate.json")).unwrap_or_default();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{e}"));
+    assert!(
+        v["safety"]["none"]
+            .as_str()
+            .is_some_and(|r| r.contains("attacked mode")),
+        "{v}"
+    );
+    assert_eq!(v["safety"]["accel_bound"].as_f64(), Some(2.0));
+    let _ = std::fs::remove_dir_all(&out);
+}
