@@ -276,10 +276,6 @@ class _Seat:
         if len(state) != 3:
             raise ValueError(f"Action.state has {len(state)} entries, expected 3")
         self.counters["steps"] += 1
-        if sample.step >= self.seat.timing.steps:
-            # The last step: the report is in place before the plant can say Done, so the
-            # launcher, which does not wait for outside seats, finds it.
-            self.write_report()
         sent = monotonic_ns()
         self.ports.command.send(
             Command(
@@ -296,6 +292,11 @@ class _Seat:
             if self.notify:
                 self.ports.wake_gate.notify()
         self.latency["vehicle_compute"].record_ns(monotonic_ns() - woke)
+        if sample.step >= self.seat.timing.steps:
+            # The last step, its command sent (writing the file takes milliseconds, a whole
+            # period's budget): the report is in place early; the launcher also waits a
+            # little for this seat's Done, which follows the final report.
+            self.write_report()
 
     def loop(self, controller: Controller) -> Ending:
         """From Start until Stop, a Lost naming this seat, a signal or the launcher's end."""

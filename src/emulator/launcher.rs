@@ -425,6 +425,7 @@ fn run_with_prefix(
         ports.broadcast(ControlKind::Start)?;
         let seen = run.supervise(&mut waiter)?;
         ports.broadcast(ControlKind::Stop)?;
+        run.await_outside_done(&mut waiter)?;
         stop_all(&mut procs);
         let ending = Ending {
             wall_s: wall.elapsed().as_secs_f64(),
@@ -668,6 +669,31 @@ impl Supervisor<'_> {
         // The plant's last heartbeat came just before its `Done`, on the same channel.
         progress.finish();
         Ok(seen)
+    }
+
+    /// After Stop: waits (at most 2 s) for every outside seat's `Done`, which follows its
+    /// report, so that in real time (the plant does not wait for the last command) the
+    /// report is there when the launcher reads the reports.
+    fn await_outside_done(&self, waiter: &mut Waiter) -> Result<(), EmulatorError> {
+        let mut waiting: BTreeSet<Role> = self
+            .opts
+            .external
+            .iter()
+            .map(|&i| Role::Vehicle(i))
+            .collect();
+        let until = Instant::now() + Duration::from_secs(2);
+        while !waiting.is_empty() && Instant::now() < until {
+            waiter.set_deadline(monotonic_ns() + 50_000_000)?;
+            if waiter.wait()?.terminate {
+                break;
+            }
+            self.ports.receive(|role, c| {
+                if c.kind() == Some(ControlKind::Done) {
+                    waiting.remove(&role);
+                }
+            })?;
+        }
+        Ok(())
     }
 
     /// A seat is lost at `step`: the plant's loss ends the run; so does any seat's in
@@ -1032,12 +1058,12 @@ fn emulator_summary(
 /// Readable table of the latency paths.
 pub fn latency_table(s: &Summary) -> String {
     let mut t = String::from(
-        "path                    p50 us    p90 us    p99 us  p99.9 us    max us   samples\n",
+        "path                        p50 us    p90 us    p99 us  p99.9 us    max us   samples\n",
     );
     if let Some(lat) = &s.latency {
         for (name, l) in lat {
             t.push_str(&format!(
-                "{name:<20} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9}\n",
+                "{name:<24} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9}\n",
                 l.p50, l.p90, l.p99, l.p999, l.max, l.samples
             ));
         }
