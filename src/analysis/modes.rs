@@ -403,10 +403,10 @@ fn check_rule(scn: &Scenario, i: usize, r: &AttackRule) -> Result<(), ModesError
     let kind = r.action.kind();
     let reason = match kind {
         RuleKind::Dos => "the certificate reads DoS windows (and their dwell-time figures) from the [attack] section; give this rule's windows there".to_string(),
-        RuleKind::Delay | RuleKind::Latency if r.max_delay_steps(&scn.timing) == 0 => return Ok(()),
+        RuleKind::Delay | RuleKind::Latency if r.max_delay_steps(scn.timing.control_dt) == 0 => return Ok(()),
         RuleKind::Delay | RuleKind::Latency => format!(
             "it makes packets up to {} control steps late, so links go stale or run on aged data; the certificate covers only delays (with jitter) of at most one control period ({} s), which change nothing",
-            r.max_delay_steps(&scn.timing),
+            r.max_delay_steps(scn.timing.control_dt),
             scn.timing.control_dt * scn.timing.stale_after as f64
         ),
         RuleKind::Queue => "a queue releases held packets after its windows, which the two modes (all delivered now, or none) do not describe".into(),

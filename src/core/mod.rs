@@ -14,6 +14,7 @@ pub mod network;
 pub mod noise;
 pub mod plant;
 pub mod rng;
+pub mod rules;
 pub mod scenario;
 pub mod step;
 pub mod topology;

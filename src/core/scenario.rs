@@ -2,7 +2,7 @@
 
 use super::attack::DosSchedule;
 use super::model::{Discrete, LeaderProfile, VehicleModel};
-use super::network::AttackRule;
+use super::rules::AttackRule;
 use super::topology::{Topology, TopologyKind};
 use nalgebra::{Matrix3, RowVector3, Vector3};
 use serde::{Deserialize, Serialize};

@@ -14,6 +14,7 @@ pub mod gate;
 pub mod launcher;
 pub mod plant;
 pub mod report;
+pub mod role;
 pub mod seat;
 pub mod shell;
 pub mod stream;

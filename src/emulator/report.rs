@@ -2,7 +2,7 @@
 //! histograms per path, the plant's per-second control-loop timeline and counters, written
 //! as one JSON report per process; and the latency figures' inputs read back from them.
 
-use super::shell::Role;
+use super::role::Role;
 use crate::core::Scenario;
 use crate::output::latency_figure::{self, LatencyRecord, TimelineSecond};
 pub use crate::output::Fault;

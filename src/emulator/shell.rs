@@ -5,13 +5,13 @@
 
 use super::error::EmulatorError;
 use super::report::ProcessReport;
+pub use super::role::Role;
 use super::{apply_realtime, die_with_parent, ProcessArgs, HANDSHAKE_TIMEOUT, START_TIMEOUT};
 use crate::config::EmulatorSettings;
 use crate::core::Scenario;
 use crate::ipc::{
     monotonic_ns, own_cpu_us, Control, ControlKind, Counterpart, IpcError, Pollable, Receiver,
-    RunNode, Sender, TimerFd, Waiter, Wake, WakeListener, WakeNotifier, WakeTarget, PROCESS_GATE,
-    PROCESS_PLANT,
+    RunNode, Sender, TimerFd, Waiter, Wake, WakeListener, WakeNotifier, WakeTarget,
 };
 use std::cell::Cell;
 
@@ -29,55 +29,6 @@ fn process_exists(pid: u32) -> bool {
     // SAFETY: kill with signal 0 only checks for the process.
     let rc = unsafe { libc::kill(pid, 0) };
     rc == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
-}
-
-/// Which emulator process this is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
-pub enum Role {
-    /// The plant (true dynamics, sensors, the leader's beacon).
-    Plant,
-    /// The attack gate (V2V forwarding under DoS).
-    Gate,
-    /// Follower i's controller (1..=N).
-    Vehicle(usize),
-}
-
-impl Role {
-    /// Process name: `plant`, `gate`, `vehicle-<i>` (report, log and binary names follow it).
-    pub fn name(self) -> String {
-        match self {
-            Role::Plant => "plant".into(),
-            Role::Gate => "gate".into(),
-            Role::Vehicle(i) => format!("vehicle-{i}"),
-        }
-    }
-
-    /// Name of its binary next to `platoon`.
-    pub fn binary(self) -> &'static str {
-        match self {
-            Role::Plant => "plant",
-            Role::Gate => "gate",
-            Role::Vehicle(_) => "vehicle",
-        }
-    }
-
-    /// `Control::process` of this process.
-    pub fn process_id(self) -> u32 {
-        match self {
-            Role::Plant => PROCESS_PLANT,
-            Role::Gate => PROCESS_GATE,
-            Role::Vehicle(i) => i as u32,
-        }
-    }
-
-    /// The wake-up event this process waits on.
-    pub fn wake(self) -> WakeTarget {
-        match self {
-            Role::Plant => WakeTarget::Plant,
-            Role::Gate => WakeTarget::Gate,
-            Role::Vehicle(i) => WakeTarget::Vehicle(i as u32),
-        }
-    }
 }
 
 /// Node, scenario and control ports of one emulator process.
