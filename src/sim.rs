@@ -80,6 +80,7 @@ fn record_platoon<C: Controller>(
             v.u,
             v.degraded,
             v.attacked,
+            v.kinds,
             scn.gap,
         )
     })?;
@@ -104,6 +105,8 @@ pub struct StepView<'a> {
     pub degraded: &'a [bool],
     /// Whether the attack withheld one of follower i's incoming links at k.
     pub attacked: &'a [bool],
+    /// The attack kinds acting on each follower at k (bits [`crate::core::RuleKind::bit`]).
+    pub kinds: &'a [u8],
 }
 
 /// Runs the scenario, handing every control step to `on_step` instead of storing it (the
@@ -130,6 +133,7 @@ fn run_platoon<C: Controller>(
             u: &platoon.u,
             degraded: &platoon.degraded,
             attacked: &platoon.attacked,
+            kinds: &platoon.kinds,
         });
         if k == timing.steps {
             break;

@@ -164,12 +164,12 @@ fn rows(dir: &Path) -> Vec<(f64, usize, Vec<String>)> {
     let mut lines = text.lines();
     assert_eq!(
         lines.next(),
-        Some("t,vehicle,p,v,a,u,spacing_error,mode,attacked")
+        Some("t,vehicle,p,v,a,u,spacing_error,mode,attacked,dos,delay,queue,replay,fdi,burst_loss,latency")
     );
     lines
         .map(|l| {
             let f: Vec<String> = l.split(',').map(str::to_string).collect();
-            assert_eq!(f.len(), 9, "{l}");
+            assert_eq!(f.len(), 16, "{l}");
             let t = f[0].parse().unwrap_or(f64::NAN);
             let v = f[1].parse().unwrap_or(usize::MAX);
             (t, v, f)
@@ -204,11 +204,14 @@ fn attacked_is_one_exactly_inside_the_thesis_windows_and_the_leader_row_leads() 
         if *v == 0 {
             // The leader: its command is its acceleration; no error, mode or attack.
             assert_eq!(f[5], f[4], "{f:?}");
-            assert_eq!(&f[6..], ["0", "0", "0"], "{f:?}");
+            assert!(f[6..].iter().all(|x| x == "0"), "{f:?}");
             continue;
         }
         let expected = if inside(*t, &windows) { "1" } else { "0" };
         assert_eq!(f[8], expected, "t = {t}, vehicle {v}");
+        // Only `[attack]` windows: the dos kind column is `attacked`, the other kinds are 0.
+        assert_eq!(f[9], expected, "dos column, t = {t}, vehicle {v}");
+        assert!(f[10..].iter().all(|x| x == "0"), "{f:?}");
         if expected == "1" {
             marked += 1;
         } else {
@@ -236,6 +239,9 @@ fn attacked_is_one_exactly_inside_the_thesis_windows_and_the_leader_row_leads() 
             "0"
         };
         assert_eq!(f[8], expected, "t = {t}, vehicle {v}");
+        // Only `[attack]` windows: the dos kind column is `attacked`, the other kinds are 0.
+        assert_eq!(f[9], expected, "dos column, t = {t}, vehicle {v}");
+        assert!(f[10..].iter().all(|x| x == "0"), "{f:?}");
     }
     assert!(read(&Path::new(&out).join("attacks.csv")).ends_with("0,window,16,35,2>3\n"));
 }
@@ -266,6 +272,9 @@ fn attacks_csv_lists_generated_windows_as_the_gate_applies_them() {
             "0"
         };
         assert_eq!(f[8], expected, "t = {t}, vehicle {v}");
+        // Only `[attack]` windows: the dos kind column is `attacked`, the other kinds are 0.
+        assert_eq!(f[9], expected, "dos column, t = {t}, vehicle {v}");
+        assert!(f[10..].iter().all(|x| x == "0"), "{f:?}");
     }
     let random = d.0.join("random.toml");
     std::fs::write(
@@ -298,6 +307,9 @@ fn attacks_csv_lists_generated_windows_as_the_gate_applies_them() {
             "0"
         };
         assert_eq!(f[8], expected, "t = {t}, vehicle {v}");
+        // Only `[attack]` windows: the dos kind column is `attacked`, the other kinds are 0.
+        assert_eq!(f[9], expected, "dos column, t = {t}, vehicle {v}");
+        assert!(f[10..].iter().all(|x| x == "0"), "{f:?}");
     }
     let summary = json(&Path::new(&out).join("summary.json"));
     assert_eq!(summary["attack"]["onsets"], listed.len());
@@ -332,4 +344,49 @@ fn synth_and_bench_folders_describe_themselves() {
     assert_provenance(&meta, None, "bench");
     assert!(meta["command"].is_array() && meta["environment"].is_object());
     assert!(read(&Path::new(&bench).join("scenario.toml")).contains("thesis-case2"));
+}
+
+/// Each rule's kind has its column: 1 exactly for the followers whose incoming links the rule
+/// covers, inside its window (always-on latency: every step), and the figure shades each
+/// kind in its own colour with a legend entry.
+#[test]
+fn kind_columns_mark_each_rule_inside_its_window_on_its_links() {
+    let d = Dir::new("kinds");
+    let file = d.0.join("kinds.toml");
+    std::fs::write(
+        &file,
+        "[scenario]\nduration = 6.0\n[platoon]\nfollowers = 3\ngap = 5.0\n\
+         [[attack.rule]]\nkind = \"delay\"\ndelay = 0.05\nwindows = [[1.0, 2.0]]\ntargets = [[0, 1]]\n\
+         [[attack.rule]]\nkind = \"fdi\"\nbias = [0.5, 0.0, 0.0]\nwindows = [[3.0, 4.5]]\ntargets = [[1, 2]]\n\
+         [[attack.rule]]\nkind = \"latency\"\nbase = 0.002\n",
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let out = d.path("kinds");
+    ok(&platoon(&["sim", &file.to_string_lossy(), "--out", &out]));
+    let (mut delayed, mut altered) = (0, 0);
+    for (t, v, f) in rows(Path::new(&out)) {
+        if v == 0 {
+            continue;
+        }
+        let delay = v == 1 && inside(t, &[(1.0, 2.0)]);
+        let fdi = v == 2 && inside(t, &[(3.0, 4.5)]);
+        let bit = |b: bool| if b { "1" } else { "0" };
+        let expected = ["0", "0", bit(delay), "0", "0", bit(fdi), "0", "1"];
+        assert_eq!(&f[8..], expected, "t = {t}, vehicle {v}");
+        delayed += usize::from(delay);
+        altered += usize::from(fdi);
+    }
+    assert_eq!((delayed, altered), (100, 150));
+    let svg = read(&Path::new(&out).join("spacing.svg"));
+    for (label, colour) in [("delay", "#ff7f0e"), ("fdi", "#e377c2")] {
+        assert!(svg.contains(&format!(">{label}</text>")), "legend {label}");
+        assert!(
+            svg.contains(&format!("fill=\"{colour}\"")),
+            "colour {colour}"
+        );
+    }
+    assert!(
+        svg.contains("latency on every step"),
+        "always-on latency is a note"
+    );
 }

@@ -25,8 +25,11 @@ pub struct FollowerRow {
     /// 0 normal, 1 degraded (some link stale).
     pub mode: u8,
     /// 1 when the attack withheld one of its incoming links at this step, else 0
-    /// ([`crate::core::step::AttackExposure`]).
+    /// ([`crate::core::AttackExposure`]).
     pub attacked: u8,
+    /// The attack kinds acting on its incoming links at this step (bits
+    /// [`crate::core::RuleKind::bit`]).
+    pub kinds: u8,
 }
 
 /// A whole run: leader states and follower rows, step-major.
@@ -61,7 +64,8 @@ impl Trajectory {
     }
 
     /// Appends one control step. `states` are the followers' true states, `u` and `degraded`
-    /// their commands and modes, `attacked` whether the attack cut one of their links.
+    /// their commands and modes, `attacked` whether the attack cut one of their links and
+    /// `kinds` which attack kinds acted on them.
     #[allow(clippy::too_many_arguments)]
     pub fn record(
         &mut self,
@@ -72,6 +76,7 @@ impl Trajectory {
         u: &[f64],
         degraded: &[bool],
         attacked: &[bool],
+        kinds: &[u8],
         gap: f64,
     ) {
         self.leader.push(leader);
@@ -88,6 +93,7 @@ impl Trajectory {
                 spacing_error: ahead - x[0] - gap,
                 mode: u8::from(degraded[i]),
                 attacked: u8::from(attacked[i]),
+                kinds: kinds.get(i).copied().unwrap_or(0),
             });
         }
     }

@@ -7,6 +7,7 @@ pub mod attack;
 pub mod controller;
 pub mod divergence;
 pub mod estimation;
+pub mod exposure;
 pub mod follower;
 pub mod metrics;
 pub mod model;

@@ -21,20 +21,12 @@ use super::attack::{DosSchedule, DosWindow};
 use super::estimation::V2vMessage;
 use super::model::TIME_TOLERANCE;
 use super::rng::{mix, unit};
-pub use super::rules::{late_steps, AttackRule, GilbertElliott, RuleAction, RuleKind};
+pub use super::rules::{late_steps, link_hash, AttackRule, GilbertElliott, RuleAction, RuleKind};
 use super::scenario::{Scenario, Timing};
 use super::step::{Gate, Link};
 use nalgebra::Vector3;
 use serde::Serialize;
 use std::collections::VecDeque;
-
-/// The hash of a rule's draws on one link, `(seed, from, to)`: per packet one more [`mix`]
-/// with the send step gives its draw, the same in every engine.
-fn link_hash(seed: u64, link: Link) -> u64 {
-    let mut h = mix(seed ^ 0x6A09_E667_F3BC_C908);
-    h = mix(h ^ link.from as u64);
-    mix(h ^ (link.to as u64).rotate_left(32))
-}
 
 /// A packet held for a later step.
 #[derive(Debug, Clone, Copy)]
@@ -232,7 +224,10 @@ impl RuleState {
             .iter()
             .map(|l| rule.schedule.targets.covers(l.from, l.to))
             .collect();
-        let hashes = links.iter().map(|&l| link_hash(rule.seed, l)).collect();
+        let hashes = links
+            .iter()
+            .map(|l| link_hash(rule.seed, l.from, l.to))
+            .collect();
         Self {
             rule,
             lag_steps,
@@ -260,13 +255,7 @@ impl RuleState {
                 self.history[li][slot] = Some(*msg);
             }
             RuleAction::BurstLoss(ge) if self.covers[li] => {
-                let u = unit(mix(self.hashes[li] ^ msg.step));
-                let bad = &mut self.bad[li];
-                *bad = if *bad {
-                    u >= ge.p_bad_good
-                } else {
-                    u < ge.p_good_bad
-                };
+                self.bad[li] = ge.moved(self.bad[li], self.hashes[li], msg.step);
             }
             _ => {}
         }
@@ -297,12 +286,7 @@ impl RuleState {
                 return false;
             }
             RuleAction::BurstLoss(ge) => {
-                let p = if self.bad[li] {
-                    ge.loss_bad
-                } else {
-                    ge.loss_good
-                };
-                if unit(mix(h)) < p {
+                if ge.loses(self.bad[li], self.hashes[li], msg.step) {
                     self.tally[li] += 1;
                     return false;
                 }

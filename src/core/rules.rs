@@ -4,6 +4,7 @@
 
 use super::attack::{DosSchedule, DosWindow};
 use super::model::TIME_TOLERANCE;
+use super::rng::{mix, unit};
 use nalgebra::Vector3;
 use serde::Serialize;
 
@@ -28,6 +29,22 @@ pub enum RuleKind {
 }
 
 impl RuleKind {
+    /// Every kind, in the order of `trajectory.csv`'s kind columns.
+    pub const ALL: [RuleKind; 7] = [
+        RuleKind::Dos,
+        RuleKind::Delay,
+        RuleKind::Queue,
+        RuleKind::Replay,
+        RuleKind::Fdi,
+        RuleKind::BurstLoss,
+        RuleKind::Latency,
+    ];
+
+    /// Its bit in a follower's set of acting kinds (`FollowerRow::kinds`).
+    pub fn bit(self) -> u8 {
+        1 << (self as u8)
+    }
+
     /// The name in scenario files and outputs.
     pub fn name(self) -> &'static str {
         match self {
@@ -67,6 +84,34 @@ pub struct GilbertElliott {
     pub loss_good: f64,
     /// Loss probability in the bad state.
     pub loss_bad: f64,
+}
+
+impl GilbertElliott {
+    /// The chain's state after the packet of send step `step` moved it from `bad` (one draw
+    /// of the link's hash `link` and the step).
+    pub fn moved(&self, bad: bool, link: u64, step: u64) -> bool {
+        let u = unit(mix(link ^ step));
+        if bad {
+            u >= self.p_bad_good
+        } else {
+            u < self.p_good_bad
+        }
+    }
+
+    /// Whether the packet of send step `step` is lost with the chain in state `bad` (the
+    /// packet's draw after the move's: the same in every engine and in the exposure).
+    pub fn loses(&self, bad: bool, link: u64, step: u64) -> bool {
+        let p = if bad { self.loss_bad } else { self.loss_good };
+        unit(mix(mix(link ^ step))) < p
+    }
+}
+
+/// The hash of a rule's draws on the link `from -> to`: per packet one more [`mix`] with the
+/// send step gives its draw, the same in every engine.
+pub fn link_hash(seed: u64, from: usize, to: usize) -> u64 {
+    let mut h = mix(seed ^ 0x6A09_E667_F3BC_C908);
+    h = mix(h ^ from as u64);
+    mix(h ^ (to as u64).rotate_left(32))
 }
 
 /// What a rule does to a packet it applies to.

@@ -10,9 +10,9 @@
 use super::attack::{gate_forwards, DosSchedule};
 use super::controller::Controller;
 use super::estimation::V2vMessage;
+pub use super::exposure::AttackExposure;
 use super::follower::{Follower, SensorReading};
 use super::plant::Plant;
-use super::rules::{AttackRule, RuleKind};
 use super::scenario::{Scenario, Timing};
 use nalgebra::Vector3;
 use std::convert::Infallible;
@@ -81,93 +81,6 @@ impl DosGate {
 impl Gate for DosGate {
     fn forward(&mut self, link: Link, msg: &V2vMessage) -> Option<V2vMessage> {
         (!self.withholds(link, msg.step)).then_some(*msg)
-    }
-}
-
-/// Which followers the attack cuts off at a step: follower `i` is attacked at step `k` when
-/// the [`DosGate`] withholds a packet sent at `k` on one of its incoming V2V links (a DoS
-/// window or the Bernoulli loss). A pure function of the scenario, step and link, so the
-/// simulator and the emulator's plant mark the same rows (`trajectory.csv`'s `attacked`);
-/// on steps without a beacon it is the verdict a packet sent then would get.
-#[derive(Debug, Clone)]
-pub struct AttackExposure {
-    /// Senders each follower hears (index i-1).
-    incoming: Vec<Vec<usize>>,
-    gate: DosGate,
-    /// The rules that withhold packets inside their windows (`dos`, `queue`).
-    cutting: Vec<AttackRule>,
-}
-
-impl AttackExposure {
-    /// The exposure of the scenario's followers to its attack.
-    pub fn new(scn: &Scenario) -> Self {
-        let receivers = scn.topology.receivers();
-        let mut incoming = vec![Vec::new(); scn.followers()];
-        for (from, tos) in receivers.iter().enumerate() {
-            for &to in tos {
-                if let Some(senders) = incoming.get_mut(to - 1) {
-                    senders.push(from);
-                }
-            }
-        }
-        let cutting = scn
-            .rules
-            .iter()
-            .filter(|r| matches!(r.action.kind(), RuleKind::Dos | RuleKind::Queue))
-            .cloned()
-            .collect();
-        Self {
-            incoming,
-            gate: DosGate::new(scn),
-            cutting,
-        }
-    }
-
-    /// Whether follower `to` (1..N) has an incoming link withheld at `step` (by `[attack]`,
-    /// or a `dos` or `queue` rule inside its window).
-    pub fn attacked(&self, to: usize, step: u64) -> bool {
-        self.attacked_with(to, step, self.active_rules(step))
-    }
-
-    /// Bit r set: cutting rule r is inside a window at `step`, found once per step rather
-    /// than per link (with more than 64 such rules every bit is set: each is checked).
-    fn active_rules(&self, step: u64) -> u64 {
-        if self.cutting.len() > 64 {
-            return u64::MAX;
-        }
-        let t = self.gate.timing.time_of(step);
-        let mut bits = 0u64;
-        for (r, rule) in self.cutting.iter().enumerate() {
-            if rule.schedule.active_at(t) {
-                bits |= 1u64 << r;
-            }
-        }
-        bits
-    }
-
-    fn attacked_with(&self, to: usize, step: u64, active: u64) -> bool {
-        let t = self.gate.timing.time_of(step);
-        let cut = |from: usize| {
-            self.cutting.iter().enumerate().any(|(r, rule)| {
-                let maybe = r >= 64 || active & (1u64 << r) != 0;
-                maybe && rule.cuts(from, to, t)
-            })
-        };
-        self.incoming
-            .get(to.wrapping_sub(1))
-            .is_some_and(|senders| {
-                senders.iter().any(|&from| {
-                    self.gate.withholds(Link { from, to }, step) || (active != 0 && cut(from))
-                })
-            })
-    }
-
-    /// Writes [`Self::attacked`] of followers 1..=`out.len()` at `step` into `out`.
-    pub fn mark(&self, step: u64, out: &mut [bool]) {
-        let active = self.active_rules(step);
-        for (i, a) in out.iter_mut().enumerate() {
-            *a = self.attacked_with(i + 1, step, active);
-        }
     }
 }
 
@@ -257,6 +170,9 @@ pub struct Platoon<C = Follower> {
     /// Whether follower i had an incoming link withheld at the last control step (index
     /// i-1, [`AttackExposure`]).
     pub attacked: Vec<bool>,
+    /// The attack kinds acting on follower i's incoming links at the last control step
+    /// (index i-1, bits [`crate::core::RuleKind::bit`]).
+    pub kinds: Vec<u8>,
     network: Network,
     exposure: AttackExposure,
     readings: Vec<SensorReading>,
@@ -284,6 +200,7 @@ impl<C: Controller> Platoon<C> {
             u: vec![0.0; n],
             degraded: vec![false; n],
             attacked: vec![false; n],
+            kinds: vec![0; n],
             network: Network::new(scn),
             exposure: AttackExposure::new(scn),
             readings: vec![no_reading; n],
@@ -302,7 +219,7 @@ impl<C: Controller> Platoon<C> {
     /// commands and flags kept (and which followers the attack cuts off at `k`); with
     /// `beacon`, their packets and the leader's go in flight.
     pub fn control_step(&mut self, k: u64, beacon: bool) {
-        self.exposure.mark(k, &mut self.attacked);
+        self.exposure.mark(k, &mut self.attacked, &mut self.kinds);
         self.plant.read_sensors(&mut self.readings);
         self.in_flight.clear();
         let steps = self.followers.iter_mut().zip(&self.readings);
@@ -384,34 +301,5 @@ mod tests {
         assert!(!gate.withholds(Link { from: 0, to: 1 }, k - 1));
         assert!(gate.withholds(Link { from: 0, to: 1 }, k));
         assert!(!gate.withholds(Link { from: 1, to: 2 }, k));
-    }
-
-    #[test]
-    fn exposure_marks_only_receivers_of_withheld_links_inside_windows() {
-        let path =
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case1.toml");
-        let mut scn = crate::config::load_scenario(&path).unwrap_or_else(|e| panic!("{e}"));
-        scn.attack = DosSchedule {
-            windows: vec![DosWindow {
-                start: 0.5,
-                end: 1.0,
-            }],
-            // plf: follower 3 hears 2 and the leader; only 2 -> 3 is cut.
-            targets: DosTargets::Links(vec![(2, 3)]),
-            loss: None,
-            origin: WindowOrigin::Explicit,
-        };
-        let e = AttackExposure::new(&scn);
-        let mut marks = vec![false; scn.followers()];
-        e.mark(50, &mut marks);
-        assert_eq!(marks, [false, false, true, false, false, false]);
-        e.mark(49, &mut marks);
-        assert!(marks.iter().all(|m| !m));
-        e.mark(100, &mut marks);
-        assert!(marks.iter().all(|m| !m), "the window is half-open");
-        assert!(
-            !e.attacked(0, 50) && !e.attacked(99, 50),
-            "no such follower"
-        );
     }
 }

@@ -127,6 +127,7 @@ struct PlantLoop<'a> {
     /// Which followers the attack cuts off at the row's step (the simulator's marks).
     exposure: AttackExposure,
     row_attacked: Vec<bool>,
+    row_kinds: Vec<u8>,
     lateness: LatencyRecorder,
     misses: u64,
     late: u64,
@@ -180,6 +181,7 @@ impl<'a> PlantLoop<'a> {
             row_states: vec![Vector3::zeros(); n],
             exposure: AttackExposure::new(scn),
             row_attacked: vec![false; n],
+            row_kinds: vec![0; n],
             lateness: LatencyRecorder::new(),
             misses: 0,
             late: 0,
@@ -479,7 +481,8 @@ impl<'a> PlantLoop<'a> {
     fn record(&mut self, k: u64) -> Result<(), EmulatorError> {
         let run_dir = &self.args.run_dir;
         let stream_err = |e| EmulatorError::io("writing", &run_dir.join(STREAM_FILE), e);
-        self.exposure.mark(k, &mut self.row_attacked);
+        self.exposure
+            .mark(k, &mut self.row_attacked, &mut self.row_kinds);
         self.stream
             .write_step(
                 k,
@@ -489,6 +492,7 @@ impl<'a> PlantLoop<'a> {
                 &self.plant.inputs,
                 &self.ledger.degraded,
                 &self.row_attacked,
+                &self.row_kinds,
             )
             .map_err(stream_err)?;
         // Flushed often, so that a crash keeps the trajectory up to the fault.

@@ -10,11 +10,11 @@ use std::path::Path;
 /// File name inside the run's `processes/` folder.
 pub const STREAM_FILE: &str = "plant_trajectory.csv";
 
-/// Fields per follower on a line: `p,v,a,u,mode,attacked`.
-const FOLLOWER_FIELDS: usize = 6;
+/// Fields per follower on a line: `p,v,a,u,mode,attacked,kinds`.
+const FOLLOWER_FIELDS: usize = 7;
 
-/// Appends one line per control step: `k,t,leader p,v,a` then `p,v,a,u,mode,attacked` per
-/// follower.
+/// Appends one line per control step: `k,t,leader p,v,a` then `p,v,a,u,mode,attacked,kinds`
+/// per follower (`kinds` the bits of [`crate::core::RuleKind::bit`]).
 pub struct TrajectoryStream<W: Write> {
     out: W,
 }
@@ -36,16 +36,18 @@ impl<W: Write> TrajectoryStream<W> {
         u: &[f64],
         degraded: &[bool],
         attacked: &[bool],
+        kinds: &[u8],
     ) -> std::io::Result<()> {
         write!(
             self.out,
             "{k},{t},{},{},{}",
             leader[0], leader[1], leader[2]
         )?;
-        for (((x, ui), d), a) in followers.iter().zip(u).zip(degraded).zip(attacked) {
+        let flags = degraded.iter().zip(attacked).zip(kinds);
+        for ((x, ui), ((d, a), kind)) in followers.iter().zip(u).zip(flags) {
             write!(
                 self.out,
-                ",{},{},{},{},{},{}",
+                ",{},{},{},{},{},{},{kind}",
                 x[0],
                 x[1],
                 x[2],
@@ -72,6 +74,7 @@ pub fn read_stream(path: &Path, followers: usize, gap: f64) -> std::io::Result<T
     let mut u = vec![0.0; followers];
     let mut degraded = vec![false; followers];
     let mut attacked = vec![false; followers];
+    let mut kinds = vec![0u8; followers];
     for line in std::io::BufReader::new(f).lines() {
         let line = line?;
         let fields: Vec<&str> = line.split(',').collect();
@@ -94,12 +97,14 @@ pub fn read_stream(path: &Path, followers: usize, gap: f64) -> std::io::Result<T
                 num(fields[b + 1]),
                 num(fields[b + 2]),
                 num(fields[b + 3]),
+                fields[b + 6].parse::<u8>().ok(),
             ) {
-                (Some(p), Some(v), Some(a), Some(ui)) => {
+                (Some(p), Some(v), Some(a), Some(ui), Some(kind)) => {
                     states[i] = Vector3::new(p, v, a);
                     u[i] = ui;
                     degraded[i] = fields[b + 4] == "1";
                     attacked[i] = fields[b + 5] == "1";
+                    kinds[i] = kind;
                 }
                 _ => ok = false,
             }
@@ -108,7 +113,7 @@ pub fn read_stream(path: &Path, followers: usize, gap: f64) -> std::io::Result<T
             break;
         }
         let leader = Vector3::new(lp, lv, la);
-        traj.record(k, t, leader, &states, &u, &degraded, &attacked, gap);
+        traj.record(k, t, leader, &states, &u, &degraded, &attacked, &kinds, gap);
     }
     Ok(traj)
 }

@@ -4,7 +4,7 @@
 //! real-time runs `latency_timeline.csv` / `latency_timeline.svg` (the control loop's p99
 //! per second, the seconds with deadline misses shaded).
 
-use super::plot::{self, Panel, Series};
+use super::plot::{self, Panel, Series, Shading};
 use super::{write_text, LatencyPath, LatencyStats, OutputError};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -200,12 +200,15 @@ pub fn timeline_panel(timeline: &[TimelineSecond], deadline_us: f64) -> Panel {
                 points: timeline.iter().map(|s| at(s, s.max_us)).collect(),
             },
         ],
-        shaded: timeline
-            .iter()
-            .filter(|s| s.deadline_misses > 0)
-            .map(|s| (s.second as f64, s.second as f64 + 1.0))
-            .collect(),
-        shaded_label: "deadline misses".into(),
+        shading: vec![Shading {
+            label: "deadline misses".into(),
+            colour: "#d62728",
+            intervals: timeline
+                .iter()
+                .filter(|s| s.deadline_misses > 0)
+                .map(|s| (s.second as f64, s.second as f64 + 1.0))
+                .collect(),
+        }],
         log_y: true,
         x_range: Some((0.0, timeline.len() as f64)),
         markers: true,
@@ -256,7 +259,7 @@ mod tests {
             deadline_misses: misses,
         };
         let p = timeline_panel(&[second(0, 0), second(1, 3), second(2, 0)], 10_000.0);
-        assert_eq!(p.shaded, vec![(1.0, 2.0)]);
+        assert_eq!(p.shading[0].intervals, vec![(1.0, 2.0)]);
         assert!(p.title.contains("3 deadline misses"));
         let csv = timeline_csv(&[second(1, 3)]);
         assert_eq!(csv, format!("{TIMELINE_HEADER}\n1,100,80,200,3\n"));

@@ -12,9 +12,9 @@ pub mod staging;
 pub mod tolerance_figure;
 
 use crate::core::metrics::{Collision, RunMetrics, Trajectory, VehicleMetrics};
-use crate::core::{AttackStats, RuleTally, Scenario};
+use crate::core::{AttackStats, RuleKind, RuleTally, Scenario};
 pub use emulated::{EmulatorSummary, Fault, LatencyPath, ProcessSummary, SpawnedProcess};
-use plot::{Panel, Series};
+use plot::{Panel, Series, Shading};
 pub use provenance::{Provenance, Stamped, Tool};
 use serde::{Deserialize, Serialize};
 pub use staging::{Staging, OUTPUT_MARKERS};
@@ -182,8 +182,11 @@ pub fn write_json<T: Serialize>(dir: &Path, name: &str, v: &T) -> Result<PathBuf
     Ok(path)
 }
 
-/// Header of `trajectory.csv`.
-pub const TRAJECTORY_HEADER: &str = "t,vehicle,p,v,a,u,spacing_error,mode,attacked";
+/// Header of `trajectory.csv`: after `attacked`, one 0/1 column per attack kind
+/// ([`RuleKind::ALL`], named by [`RuleKind::name`]): whether that kind acted on one of the
+/// follower's incoming links at that step.
+pub const TRAJECTORY_HEADER: &str =
+    "t,vehicle,p,v,a,u,spacing_error,mode,attacked,dos,delay,queue,replay,fdi,burst_loss,latency";
 
 /// Writes `trajectory.csv`: per control step the leader's row (vehicle 0, `u` its
 /// acceleration, spacing error, mode and attacked 0), then one row per follower. Floats are
@@ -199,14 +202,18 @@ pub fn write_trajectory(dir: &Path, traj: &Trajectory) -> Result<PathBuf, Output
             if let Some(first) = rows.first() {
                 // The leader follows its profile: its command is its acceleration.
                 let (p, v, a) = (leader[0], leader[1], leader[2]);
-                writeln!(w, "{},0,{p},{v},{a},{a},0,0,0", first.t)?;
+                writeln!(w, "{},0,{p},{v},{a},{a},0,0,0,0,0,0,0,0,0,0", first.t)?;
             }
             for r in rows {
-                writeln!(
+                write!(
                     w,
                     "{},{},{},{},{},{},{},{},{}",
                     r.t, r.vehicle, r.p, r.v, r.a, r.u, r.spacing_error, r.mode, r.attacked
                 )?;
+                for kind in RuleKind::ALL {
+                    write!(w, ",{}", u8::from(r.kinds & kind.bit() != 0))?;
+                }
+                writeln!(w)?;
             }
         }
         w.flush()
@@ -260,15 +267,67 @@ pub fn write_attacks(dir: &Path, scn: &Scenario) -> Result<PathBuf, OutputError>
     write_text(dir, "attacks.csv", &text)
 }
 
-/// Spacing-error and velocity figures with the DoS windows shaded.
+/// Colour of an attack kind's shading in the figures.
+pub fn kind_colour(kind: RuleKind) -> &'static str {
+    match kind {
+        RuleKind::Dos => "#d62728",
+        RuleKind::Delay => "#ff7f0e",
+        RuleKind::Queue => "#9467bd",
+        RuleKind::Replay => "#8c564b",
+        RuleKind::Fdi => "#e377c2",
+        RuleKind::BurstLoss => "#7f7f7f",
+        RuleKind::Latency => "#bcbd22",
+    }
+}
+
+/// Per attack kind, the steps at which it acted on some follower (`FollowerRow::kinds`),
+/// merged into intervals `[t_k, t_k + control_dt)`. A kind acting over the whole run (the
+/// always-on `latency`) is not shaded: it goes into `notes` instead.
+fn kind_shading(traj: &Trajectory, control_dt: f64, notes: &mut Vec<String>) -> Vec<Shading> {
+    let steps = traj.steps();
+    let mut out = Vec::new();
+    for kind in RuleKind::ALL {
+        let mut intervals: Vec<(f64, f64)> = Vec::new();
+        let mut acting_steps = 0;
+        for s in 0..steps {
+            let rows = traj.step_rows(s);
+            if !rows.iter().any(|r| r.kinds & kind.bit() != 0) {
+                continue;
+            }
+            acting_steps += 1;
+            let t = rows[0].t;
+            match intervals.last_mut() {
+                Some(last) if (last.1 - t).abs() < 1e-9 * control_dt.max(1.0) + 1e-12 => {
+                    last.1 = t + control_dt
+                }
+                _ => intervals.push((t, t + control_dt)),
+            }
+        }
+        if acting_steps == 0 {
+            continue;
+        }
+        if acting_steps == steps {
+            notes.push(format!("{} on every step", kind.name()));
+            continue;
+        }
+        let label = match kind {
+            RuleKind::Dos => "DoS".to_string(),
+            k => k.name().replace('_', " "),
+        };
+        out.push(Shading {
+            label,
+            colour: kind_colour(kind),
+            intervals,
+        });
+    }
+    out
+}
+
+/// Spacing-error and velocity figures with the attack shaded per kind where it acted.
 pub fn trajectory_panels(scn: &Scenario, traj: &Trajectory, title: &str) -> (Panel, Panel) {
     let n = traj.followers;
-    // The windows that make links stale: `[attack]`'s and the dos and queue rules'.
-    let shaded: Vec<(f64, f64)> = crate::core::dos_like(scn)
-        .windows
-        .iter()
-        .map(|w| (w.start, w.end))
-        .collect();
+    let mut notes = Vec::new();
+    let shading = kind_shading(traj, scn.timing.control_dt, &mut notes);
     let mut spacing = Vec::with_capacity(n);
     let mut velocity = Vec::with_capacity(n + 1);
     velocity.push(Series {
@@ -290,8 +349,8 @@ pub fn trajectory_panels(scn: &Scenario, traj: &Trajectory, title: &str) -> (Pan
     }
     let base = Panel {
         x_label: "time t (s)".into(),
-        shaded,
-        shaded_label: "DoS".into(),
+        shading,
+        notes,
         ..Panel::default()
     };
     (

@@ -1,5 +1,5 @@
 //! Minimal SVG line charts: one panel per figure, panels side by side or in a grid (rows
-//! sharing their y axis), DoS windows shaded, labelled axes (linear, logarithmic or with
+//! sharing their y axis), attack windows shaded per kind, labelled axes (linear, logarithmic or with
 //! named ticks) and a legend (the thesis's Figs 3.5-3.12 as a reader expects them).
 //! Heatmap panels (campaign outcome maps) share the same frame. The one writer of SVG.
 
@@ -14,6 +14,17 @@ pub struct Series {
     pub points: Vec<(f64, f64)>,
 }
 
+/// A set of shaded x-intervals `[x0, x1)` in one colour, with its legend entry.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Shading {
+    /// Legend text.
+    pub label: String,
+    /// Fill colour (`#rrggbb`).
+    pub colour: &'static str,
+    /// The intervals.
+    pub intervals: Vec<(f64, f64)>,
+}
+
 /// One panel: title, axis labels, series and shaded x-intervals.
 #[derive(Debug, Clone, Default)]
 pub struct Panel {
@@ -25,10 +36,8 @@ pub struct Panel {
     pub y_label: String,
     /// Lines.
     pub series: Vec<Series>,
-    /// Shaded intervals `[x0, x1)` (DoS windows).
-    pub shaded: Vec<(f64, f64)>,
-    /// Label of the shading in the legend.
-    pub shaded_label: String,
+    /// Shaded x-intervals, each set in its own colour with a legend entry (attack kinds).
+    pub shading: Vec<Shading>,
     /// Logarithmic y axis (positive values only; latency plots).
     pub log_y: bool,
     /// Dashed horizontal reference lines `(y, label)`, e.g. the collision threshold.
@@ -265,7 +274,7 @@ fn panel_svg(out: &mut String, p: &Panel, ox: f64, oy: f64, clip: usize) {
         y1,
     };
     title(out, ox, oy, &p.title);
-    dos_shading(out, p, &f);
+    shading(out, p, &f);
     let _ = writeln!(
         out,
         r##"<clipPath id="pl{clip}"><rect x="{0:.1}" y="{1:.1}" width="{PW}" height="{PH}"/></clipPath><rect x="{0:.1}" y="{1:.1}" width="{PW}" height="{PH}" fill="none" stroke="#333"/>"##,
@@ -306,15 +315,16 @@ fn legend(out: &mut String, p: &Panel, f: &Frame) {
         }
         row += 1;
     }
-    if !p.shaded.is_empty() {
+    for s in p.shading.iter().filter(|s| !s.intervals.is_empty()) {
         let ly = f.legend_y(row);
         let _ = writeln!(
             out,
-            r##"<rect x="{lx:.1}" y="{:.1}" width="20" height="10" fill="#d62728" fill-opacity="0.2"/><text x="{:.1}" y="{:.1}" font-size="12">{}</text>"##,
+            r##"<rect x="{lx:.1}" y="{:.1}" width="20" height="10" fill="{}" fill-opacity="0.3"/><text x="{:.1}" y="{:.1}" font-size="12">{}</text>"##,
             ly - 5.0,
+            s.colour,
             lx + 25.0,
             ly + 4.0,
-            escape(&p.shaded_label)
+            escape(&s.label)
         );
         row += 1;
     }
@@ -329,19 +339,22 @@ fn legend(out: &mut String, p: &Panel, f: &Frame) {
     }
 }
 
-/// The shaded x-intervals (DoS windows), clipped to the x range.
-fn dos_shading(out: &mut String, p: &Panel, f: &Frame) {
-    for &(a, b) in &p.shaded {
-        let a = tx(p, a).max(f.x0);
-        let b = tx(p, b).min(f.x1);
-        if b > a {
-            let _ = writeln!(
-                out,
-                r##"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{PH}" fill="#d62728" fill-opacity="0.12"/>"##,
-                f.sx(a),
-                f.top(),
-                f.sx(b) - f.sx(a)
-            );
+/// The shaded x-intervals, each set in its colour, clipped to the x range.
+fn shading(out: &mut String, p: &Panel, f: &Frame) {
+    for s in &p.shading {
+        for &(a, b) in &s.intervals {
+            let a = tx(p, a).max(f.x0);
+            let b = tx(p, b).min(f.x1);
+            if b > a {
+                let _ = writeln!(
+                    out,
+                    r##"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{PH}" fill="{}" fill-opacity="0.12"/>"##,
+                    f.sx(a),
+                    f.top(),
+                    f.sx(b) - f.sx(a),
+                    s.colour
+                );
+            }
         }
     }
 }

@@ -1,0 +1,270 @@
+//! Which followers the attack acts on at each control step, and with which kinds of rule:
+//! `trajectory.csv`'s `attacked` column and its per-kind columns. A function of the scenario
+//! and the step alone (every sender sending at every beacon step, as the gate sees it), so
+//! the offline simulator and the emulator's plant, which never sees the gate's verdicts,
+//! mark the same rows.
+
+use super::attack::DosSchedule;
+use super::rules::{link_hash, AttackRule, RuleAction, RuleKind};
+use super::scenario::{Scenario, Timing};
+
+/// One rule as the exposure sees it, with a burst-loss rule's chains on the followers'
+/// incoming links.
+#[derive(Debug, Clone)]
+struct ExposedRule {
+    rule: AttackRule,
+    /// Per follower (index i-1) and incoming sender: the link's draw hash.
+    hashes: Vec<Vec<u64>>,
+    /// Burst loss: each incoming link's chain state (bad) after the last beacon step seen.
+    bad: Vec<Vec<bool>>,
+    /// Burst loss: whether that beacon step's packet was lost.
+    lost: Vec<Vec<bool>>,
+    /// Whether it is active at the step being marked.
+    active: bool,
+}
+
+/// The attack's reach at a step: follower `i` is **attacked** at step `k` when a packet sent
+/// at `k` on one of its incoming links is withheld by a DoS window (of `[attack]` or of a
+/// `dos` or `queue` rule), the Bernoulli loss or a burst-loss chain; its **kinds** are the
+/// rules' kinds acting on one of its incoming links at `k` (a window holds `t_k`, or the rule
+/// is always on; for `burst_loss`, its chain loses that packet). On steps without a beacon
+/// it is the verdict a packet sent then would get (burst loss: the last beacon's).
+#[derive(Debug, Clone)]
+pub struct AttackExposure {
+    timing: Timing,
+    /// Senders each follower hears (index i-1).
+    incoming: Vec<Vec<usize>>,
+    section: DosSchedule,
+    rules: Vec<ExposedRule>,
+    /// The last beacon step the chains moved with (None: none yet).
+    chain_step: Option<u64>,
+}
+
+impl AttackExposure {
+    /// The exposure of the scenario's followers to its attack.
+    pub fn new(scn: &Scenario) -> Self {
+        let receivers = scn.topology.receivers();
+        let mut incoming = vec![Vec::new(); scn.followers()];
+        for (from, tos) in receivers.iter().enumerate() {
+            for &to in tos {
+                if let Some(senders) = incoming.get_mut(to.wrapping_sub(1)) {
+                    senders.push(from);
+                }
+            }
+        }
+        let rules = scn
+            .rules
+            .iter()
+            .map(|r| {
+                let hashes: Vec<Vec<u64>> = incoming
+                    .iter()
+                    .enumerate()
+                    .map(|(i, senders)| {
+                        senders
+                            .iter()
+                            .map(|&from| link_hash(r.seed, from, i + 1))
+                            .collect()
+                    })
+                    .collect();
+                let none: Vec<Vec<bool>> = hashes.iter().map(|h| vec![false; h.len()]).collect();
+                ExposedRule {
+                    rule: r.clone(),
+                    hashes,
+                    bad: none.clone(),
+                    lost: none,
+                    active: false,
+                }
+            })
+            .collect();
+        Self {
+            timing: scn.timing,
+            incoming,
+            section: scn.attack.clone(),
+            rules,
+            chain_step: None,
+        }
+    }
+
+    /// Moves every burst-loss chain through the beacon steps up to `step` (from the start
+    /// again when asked for an earlier step).
+    fn advance_chains(&mut self, step: u64) {
+        if self.chain_step.is_some_and(|s| s > step) {
+            for r in &mut self.rules {
+                r.bad.iter_mut().flatten().for_each(|b| *b = false);
+            }
+            self.chain_step = None;
+        }
+        let b = self.timing.beacon_steps.max(1);
+        let first = self.chain_step.map_or(0, |s| s - s % b + b);
+        let Some(last) = step.checked_sub(step % b).filter(|&l| l >= first) else {
+            return;
+        };
+        for r in &mut self.rules {
+            let RuleAction::BurstLoss(ge) = &r.rule.action else {
+                continue;
+            };
+            for (i, senders) in self.incoming.iter().enumerate() {
+                for (j, &from) in senders.iter().enumerate() {
+                    if !r.rule.schedule.targets.covers(from, i + 1) {
+                        continue;
+                    }
+                    let (h, bad) = (r.hashes[i][j], &mut r.bad[i][j]);
+                    let mut s = first;
+                    while s <= last {
+                        *bad = ge.moved(*bad, h, s);
+                        s += b;
+                    }
+                    r.lost[i][j] = ge.loses(*bad, h, last);
+                }
+            }
+        }
+        self.chain_step = Some(last);
+    }
+
+    /// Writes whether followers 1..=`attacked.len()` are attacked at `step`, and their kinds
+    /// (bits [`RuleKind::bit`]) into `kinds`. Called once per step, in step order, by both
+    /// engines (an earlier step recomputes the chains from the start).
+    pub fn mark(&mut self, step: u64, attacked: &mut [bool], kinds: &mut [u8]) {
+        self.advance_chains(step);
+        let t = self.timing.time_of(step);
+        for r in &mut self.rules {
+            r.active = r.rule.always || r.rule.schedule.active_at(t);
+        }
+        let any_rule = self.rules.iter().any(|r| r.active);
+        for (i, (a, kind)) in attacked.iter_mut().zip(kinds.iter_mut()).enumerate() {
+            let (to, mut cut, mut bits) = (i + 1, false, 0u8);
+            let senders = self.incoming.get(i).map_or(&[][..], Vec::as_slice);
+            for (j, &from) in senders.iter().enumerate() {
+                if self.section.withholds(from, to, step, t) {
+                    cut = true;
+                    bits |= RuleKind::Dos.bit();
+                }
+                if !any_rule {
+                    continue;
+                }
+                for r in self.rules.iter().filter(|r| r.active) {
+                    if !r.rule.schedule.targets.covers(from, to) {
+                        continue;
+                    }
+                    let kind = r.rule.action.kind();
+                    let acts = match kind {
+                        RuleKind::BurstLoss => r.lost[i][j],
+                        _ => true,
+                    };
+                    if acts {
+                        bits |= kind.bit();
+                        cut |=
+                            matches!(kind, RuleKind::Dos | RuleKind::Queue | RuleKind::BurstLoss);
+                    }
+                }
+            }
+            *a = cut;
+            *kind = bits;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::attack::{DosTargets, DosWindow, WindowOrigin};
+    use crate::core::estimation::V2vMessage;
+    use crate::core::network::AttackGate;
+    use crate::core::step::{Gate, Link};
+    use nalgebra::Vector3;
+
+    fn scenario(extra: &str) -> Scenario {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case1.toml");
+        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{e}")) + extra;
+        crate::config::parse_scenario(&text, "case1+rules").unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    #[test]
+    fn exposure_marks_only_receivers_of_withheld_links_inside_windows() {
+        let mut scn = scenario("");
+        scn.attack = DosSchedule {
+            windows: vec![DosWindow {
+                start: 0.5,
+                end: 1.0,
+            }],
+            // plf: follower 3 hears 2 and the leader; only 2 -> 3 is cut.
+            targets: DosTargets::Links(vec![(2, 3)]),
+            loss: None,
+            origin: WindowOrigin::Explicit,
+        };
+        let mut e = AttackExposure::new(&scn);
+        let mut marks = vec![false; scn.followers()];
+        let mut kinds = vec![0u8; scn.followers()];
+        e.mark(50, &mut marks, &mut kinds);
+        assert_eq!(marks, [false, false, true, false, false, false]);
+        assert_eq!(kinds, [0, 0, RuleKind::Dos.bit(), 0, 0, 0]);
+        e.mark(49, &mut marks, &mut kinds);
+        assert!(marks.iter().all(|m| !m) && kinds.iter().all(|&k| k == 0));
+        e.mark(100, &mut marks, &mut kinds);
+        assert!(marks.iter().all(|m| !m), "the window is half-open");
+        let mut none: Vec<bool> = Vec::new();
+        e.mark(50, &mut none, &mut []);
+    }
+
+    /// The exposure's burst-loss verdicts are the gate's: a follower is attacked by the
+    /// chain exactly at the steps the gate loses a packet on one of its links.
+    #[test]
+    fn burst_loss_exposure_matches_the_gate() {
+        let scn = scenario(
+            "\n[[attack.rule]]\nkind = \"burst_loss\"\np_good_bad = 0.2\np_bad_good = 0.3\n\
+             loss_good = 0.05\nseed = 7\n[[attack.rule]]\nkind = \"delay\"\ndelay = 0.05\n\
+             windows = [[1.0, 2.0]]\n",
+        );
+        let mut scn = scn;
+        scn.attack.windows.clear();
+        let n = scn.followers();
+        let mut gate = AttackGate::new(&scn);
+        let mut e = AttackExposure::new(&scn);
+        let (mut marks, mut kinds) = (vec![false; n], vec![0u8; n]);
+        let receivers = scn.topology.receivers();
+        let mut lost_any = 0;
+        let mut before = std::collections::BTreeMap::new();
+        for k in 0..400u64 {
+            e.mark(k, &mut marks, &mut kinds);
+            for (from, tos) in receivers.iter().enumerate() {
+                for &to in tos {
+                    let msg = V2vMessage {
+                        sender: from,
+                        step: k,
+                        state: Vector3::zeros(),
+                        u: 0.0,
+                    };
+                    let _ = gate.forward(Link { from, to }, &msg);
+                }
+            }
+            // The burst rule's counts per link grow exactly where it lost this step's packet.
+            let tallies = gate.tallies();
+            let burst = tallies.iter().find(|t| t.rule == Some(0));
+            let now = burst.map(|t| t.links.clone()).unwrap_or_default();
+            let mut lost = vec![false; n];
+            for (link, c) in &now {
+                if before.get(link) != Some(c) {
+                    let to: usize = link
+                        .split('>')
+                        .nth(1)
+                        .and_then(|s| s.parse().ok())
+                        .unwrap_or(0);
+                    lost[to - 1] = true;
+                }
+            }
+            before = now;
+            let _ = gate.release(k + 1, |_, _| Ok::<(), ()>(()));
+            for i in 0..n {
+                assert_eq!(marks[i], lost[i], "step {k} follower {}", i + 1);
+                let bit = kinds[i] & RuleKind::BurstLoss.bit() != 0;
+                assert_eq!(bit, lost[i], "step {k} follower {}", i + 1);
+                let t = scn.timing.time_of(k);
+                let delayed = kinds[i] & RuleKind::Delay.bit() != 0;
+                assert_eq!(delayed, (1.0..2.0).contains(&t), "step {k}");
+            }
+            lost_any += lost.iter().filter(|&&l| l).count();
+        }
+        assert!(lost_any > 50, "the chain must lose packets: {lost_any}");
+    }
+}
