@@ -437,7 +437,59 @@ pub(super) fn attack_with_defaults(
     a: &AttackSection,
     timing: &Timing,
 ) -> Result<AttackSection, ConfigError> {
-    let at = "attack";
+    let mut out = windows_with_defaults(ck, a, "attack", timing)?;
+    out.rule = a
+        .rule
+        .iter()
+        .enumerate()
+        .map(|(i, r)| rule_with_defaults(ck, r, &format!("attack.rule[{i}]"), timing))
+        .collect::<Result<_, _>>()?;
+    Ok(out)
+}
+
+/// One `[[attack.rule]]` with its defaults written out: its window keys as for `[attack]`
+/// and its kind's optional keys (`jitter` of delay and latency, fdi's `bias`, `u_bias` and
+/// `ramp`, burst loss's `loss_good` and `loss_bad`).
+fn rule_with_defaults(
+    ck: &Checker,
+    r: &RuleSection,
+    at: &str,
+    timing: &Timing,
+) -> Result<RuleSection, ConfigError> {
+    let kind = rule_kind(ck, r, at)?;
+    let mut out = r.clone();
+    // In delay and latency rules `jitter` is the kind's, not the random generator's spread.
+    let kind_jitter = matches!(kind, RuleKind::Delay | RuleKind::Latency);
+    let mut window = r.window.clone();
+    if kind_jitter {
+        window.jitter = None;
+    }
+    out.window = windows_with_defaults(ck, &window, at, timing)?;
+    let zeros = || Some(vec![0.0; 3]);
+    match kind {
+        _ if kind_jitter => out.window.jitter = Some(r.window.jitter.unwrap_or(0.0)),
+        RuleKind::Fdi => {
+            out.bias = out.bias.or_else(zeros);
+            out.ramp = out.ramp.or_else(zeros);
+            out.u_bias.get_or_insert(0.0);
+        }
+        RuleKind::BurstLoss => {
+            out.loss_good.get_or_insert(0.0);
+            out.loss_bad.get_or_insert(1.0);
+        }
+        _ => {}
+    }
+    Ok(out)
+}
+
+/// The window keys of the table `a` at key `at` (`attack` or `attack.rule[i]`) with their
+/// defaults written out (see [`attack_with_defaults`]); its rules are left as they are.
+fn windows_with_defaults(
+    ck: &Checker,
+    a: &AttackSection,
+    at: &str,
+    timing: &Timing,
+) -> Result<AttackSection, ConfigError> {
     let mut out = a.clone();
     out.targets
         .get_or_insert_with(|| TargetsEntry::Name("all".into()));

@@ -129,8 +129,20 @@ mod tests {
             let (full, _) = with_defaults(&raw, "t.toml").unwrap_or_else(|e| panic!("{e}"));
             assert!(full.scenario.v2v_dt.is_some() && full.gains.k.is_some());
             assert!(full.controller.strategy.is_some() && full.emulator.peer_timeout.is_some());
-            if text.contains("random") {
+            if text.contains("[attack]\ngenerator = \"random\"") {
                 assert!(full.attack.t0.is_some() && full.attack.stop == Some(4.0));
+            }
+            if let [delay, fdi, burst, latency] = &full.attack.rule[..] {
+                // The generator's own keys are written, but not as the delay's jitter.
+                assert!(delay.window.t0.is_some() && delay.window.stop == Some(4.0));
+                assert_eq!(delay.window.jitter, Some(0.0));
+                assert_eq!(delay.window.seed, Some(0));
+                assert_eq!((fdi.u_bias, fdi.ramp.clone()), (Some(0.0), Some(vec![0.0; 3])));
+                assert_eq!((burst.loss_good, burst.loss_bad), (Some(0.0), Some(1.0)));
+                assert_eq!(latency.window.jitter, Some(0.001));
+                assert!(latency.window.targets.is_some() && latency.window.start.is_none());
+            } else if text.contains("attack.rule") {
+                panic!("four rules: {:?}", full.attack.rule);
             }
         }
     }
