@@ -154,8 +154,14 @@ impl DosSchedule {
     /// Whether a packet on `from -> to` sent at control step `step` (time `t`) is withheld:
     /// by a DoS window, or by the Bernoulli loss.
     pub fn withholds(&self, from: usize, to: usize, step: u64, t: f64) -> bool {
+        self.withholds_when(from, to, step, self.active_at(t))
+    }
+
+    /// [`Self::withholds`] with the window verdict of the send time given (`active`), so that
+    /// callers looking at many links of one step search the windows once.
+    pub fn withholds_when(&self, from: usize, to: usize, step: u64, active: bool) -> bool {
         self.targets.covers(from, to)
-            && (self.active_at(t) || self.loss.is_some_and(|l| l.drops(from, to, step)))
+            && (active || self.loss.is_some_and(|l| l.drops(from, to, step)))
     }
 
     /// Windows clipped to `[0, horizon)`, empty ones dropped.

@@ -15,6 +15,14 @@ struct ExposedRule {
     rule: AttackRule,
     /// Per follower (index i-1) and incoming sender: the link's draw hash.
     hashes: Vec<Vec<u64>>,
+    /// Per follower and incoming sender: whether the rule targets the link.
+    covers: Vec<Vec<bool>>,
+    /// Per follower: whether the rule targets one of its incoming links.
+    covers_any: Vec<bool>,
+    /// Burst loss, per follower: whether the last beacon's packet was lost on one of them.
+    lost_any: Vec<bool>,
+    /// Its kind.
+    kind: RuleKind,
     /// Burst loss: each incoming link's chain state (bad) after the last beacon step seen.
     bad: Vec<Vec<bool>>,
     /// Burst loss: whether that beacon step's packet was lost.
@@ -67,9 +75,23 @@ impl AttackExposure {
                     })
                     .collect();
                 let none: Vec<Vec<bool>> = hashes.iter().map(|h| vec![false; h.len()]).collect();
+                let covers: Vec<Vec<bool>> = incoming
+                    .iter()
+                    .enumerate()
+                    .map(|(i, senders)| {
+                        senders
+                            .iter()
+                            .map(|&from| r.schedule.targets.covers(from, i + 1))
+                            .collect()
+                    })
+                    .collect();
                 ExposedRule {
                     rule: r.clone(),
                     hashes,
+                    covers_any: covers.iter().map(|c| c.contains(&true)).collect(),
+                    lost_any: vec![false; covers.len()],
+                    covers,
+                    kind: r.action.kind(),
                     bad: none.clone(),
                     lost: none,
                     active: false,
@@ -104,8 +126,8 @@ impl AttackExposure {
                 continue;
             };
             for (i, senders) in self.incoming.iter().enumerate() {
-                for (j, &from) in senders.iter().enumerate() {
-                    if !r.rule.schedule.targets.covers(from, i + 1) {
+                for j in 0..senders.len() {
+                    if !r.covers[i][j] {
                         continue;
                     }
                     let (h, bad) = (r.hashes[i][j], &mut r.bad[i][j]);
@@ -116,6 +138,7 @@ impl AttackExposure {
                     }
                     r.lost[i][j] = ge.loses(*bad, h, last);
                 }
+                r.lost_any[i] = r.lost[i].contains(&true);
             }
         }
         self.chain_step = Some(last);
@@ -127,35 +150,35 @@ impl AttackExposure {
     pub fn mark(&mut self, step: u64, attacked: &mut [bool], kinds: &mut [u8]) {
         self.advance_chains(step);
         let t = self.timing.time_of(step);
+        let mut any_rule = false;
         for r in &mut self.rules {
             r.active = r.rule.always || r.rule.schedule.active_at(t);
+            any_rule |= r.active;
         }
-        let any_rule = self.rules.iter().any(|r| r.active);
+        let section_active = self.section.active_at(t);
+        let section_idle = !section_active && self.section.loss.is_none();
         for (i, (a, kind)) in attacked.iter_mut().zip(kinds.iter_mut()).enumerate() {
             let (to, mut cut, mut bits) = (i + 1, false, 0u8);
-            let senders = self.incoming.get(i).map_or(&[][..], Vec::as_slice);
-            for (j, &from) in senders.iter().enumerate() {
-                if self.section.withholds(from, to, step, t) {
+            if !section_idle {
+                let senders = self.incoming.get(i).map_or(&[][..], Vec::as_slice);
+                if senders
+                    .iter()
+                    .any(|&from| self.section.withholds_when(from, to, step, section_active))
+                {
                     cut = true;
                     bits |= RuleKind::Dos.bit();
                 }
-                if !any_rule {
-                    continue;
-                }
-                for r in self.rules.iter().filter(|r| r.active) {
-                    if !r.rule.schedule.targets.covers(from, to) {
+            }
+            if any_rule {
+                for r in self.rules.iter().filter(|r| r.active && r.covers_any[i]) {
+                    if r.kind == RuleKind::BurstLoss && !r.lost_any[i] {
                         continue;
                     }
-                    let kind = r.rule.action.kind();
-                    let acts = match kind {
-                        RuleKind::BurstLoss => r.lost[i][j],
-                        _ => true,
-                    };
-                    if acts {
-                        bits |= kind.bit();
-                        cut |=
-                            matches!(kind, RuleKind::Dos | RuleKind::Queue | RuleKind::BurstLoss);
-                    }
+                    bits |= r.kind.bit();
+                    cut |= matches!(
+                        r.kind,
+                        RuleKind::Dos | RuleKind::Queue | RuleKind::BurstLoss
+                    );
                 }
             }
             *a = cut;

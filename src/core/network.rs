@@ -83,8 +83,10 @@ pub struct AttackGate {
     /// Link index by `[from][to]` (`usize::MAX`: no such link).
     index: Vec<Vec<usize>>,
     links: Vec<Link>,
-    /// The send step the rules' `active` flags are for.
+    /// The send step the rules' `active` flags and `section_active` are for.
     active_step: Option<u64>,
+    /// Whether `[attack]`'s windows hold that send step.
+    section_active: bool,
     /// Held packets by due step, in arrival order within a step (due steps grow with the
     /// send step, so an insertion from the back is short).
     held: VecDeque<Held>,
@@ -122,6 +124,7 @@ impl AttackGate {
             links,
             held: VecDeque::with_capacity(64),
             active_step: None,
+            section_active: false,
             due_now: Vec::with_capacity(n * n.min(8)),
         }
     }
@@ -172,24 +175,41 @@ impl AttackGate {
         }
     }
 
+    /// Finds, once per send step rather than per link, which windows hold `step`.
+    fn refresh(&mut self, step: u64) {
+        if self.active_step == Some(step) {
+            return;
+        }
+        let t = self.timing.time_of(step);
+        self.section_active = self.section.active_at(t);
+        for r in &mut self.rules {
+            r.active = r.rule.always || r.rule.schedule.active_at(t);
+        }
+        self.active_step = Some(step);
+    }
+
+    /// Whether `[attack]` withholds `msg` on link number `li` (counted).
+    fn section_withholds(&mut self, li: usize, link: Link, msg: &V2vMessage) -> bool {
+        self.refresh(msg.step);
+        let cut = self
+            .section
+            .withholds_when(link.from, link.to, msg.step, self.section_active);
+        if cut {
+            self.section_tally[li] += 1;
+        }
+        cut
+    }
+
     /// The rules' fate of `msg` on link number `li`: `None` withheld, else the content and
     /// the delivery step.
     fn judge(&mut self, li: usize, link: Link, msg: &V2vMessage) -> Option<(V2vMessage, u64)> {
-        let t = self.timing.time_of(msg.step);
-        if self.section.withholds(link.from, link.to, msg.step, t) {
-            self.section_tally[li] += 1;
+        if self.section_withholds(li, link, msg) {
             return None;
         }
+        let t = self.timing.time_of(msg.step);
         let mut out = *msg;
         let mut late = 0.0;
         let mut withheld = false;
-        if self.active_step != Some(msg.step) {
-            // Window activity depends on the send step only: found once per step, not per link.
-            for r in &mut self.rules {
-                r.active = r.rule.always || r.rule.schedule.active_at(t);
-            }
-            self.active_step = Some(msg.step);
-        }
         for r in &mut self.rules {
             r.observe(li, msg);
             if !withheld && r.active && r.covers[li] {
@@ -332,12 +352,7 @@ impl Gate for AttackGate {
             return None;
         }
         if self.plain() {
-            let t = self.timing.time_of(msg.step);
-            if self.section.withholds(link.from, link.to, msg.step, t) {
-                self.section_tally[li] += 1;
-                return None;
-            }
-            return Some(*msg);
+            return (!self.section_withholds(li, link, msg)).then_some(*msg);
         }
         let (out, due) = self.judge(li, link, msg)?;
         let due = self.aligned(due);
