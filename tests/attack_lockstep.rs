@@ -94,3 +94,41 @@ fn lockstep_equals_sim_for_every_rule_kind_and_all_at_once() {
     }
     assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
 }
+
+/// In real time the gate hands held packets over on time: every queued or delayed packet goes
+/// out at the leader beacon before its due step (none late), and the gate releases exactly
+/// as many as the core model does when the simulator drives it. The rules hold the leader's
+/// beacons, which the plant sends at every step whatever the vehicles' timing.
+#[test]
+fn real_time_gate_releases_held_packets_on_their_due_step() {
+    let g = RunGuard::new("release");
+    let rules = "[[attack.rule]]\nkind = \"queue\"\nwindows = [[0.5, 1.5]]\ntargets = \"leader\"\n\
+                 [[attack.rule]]\nkind = \"delay\"\ndelay = 0.03\njitter = 0.05\nseed = 3\n\
+                 windows = [[1.6, 2.5]]\ntargets = \"leader\"\n";
+    let scn = scenario(&g.out, "release", rules);
+    let out = g.out.join("rt");
+    ok(&platoon(&[
+        "run",
+        &scn.to_string_lossy(),
+        "--run-id",
+        &g.run_id,
+        "--out",
+        &out.to_string_lossy(),
+    ]));
+    let s = json(&out.join("summary.json"));
+    assert_eq!(s["engine"], "emulator-realtime");
+    let procs = s["emulator"]["processes"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
+    let gate = procs
+        .iter()
+        .find(|p| p["process"] == "gate")
+        .unwrap_or_else(|| panic!("no gate report: {procs:?}"));
+    let model = platoon_emu::config::load_scenario(&scn).unwrap_or_else(|e| panic!("{e}"));
+    let (expected, _) = platoon_emu::core::network::realised_gate(&model).releases();
+    assert!(expected > 100, "the rules must hold packets: {expected}");
+    assert_eq!(gate["counters"]["released_late"], 0, "{gate}");
+    assert_eq!(gate["counters"]["released"], expected, "{gate}");
+    assert!(g.leftovers().is_empty(), "{:?}", g.leftovers());
+}

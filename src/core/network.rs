@@ -92,6 +92,38 @@ pub struct AttackGate {
     held: VecDeque<Held>,
     /// Scratch of one release: the newest due packet per link.
     due_now: Vec<(Link, V2vMessage)>,
+    /// Held packets handed over so far.
+    released: u64,
+    /// Of those, the ones handed over at a step after their due step (a late release).
+    released_late: u64,
+}
+
+/// Room for every packet the rules can hold at once (reserved up front, so that the gate's
+/// steady state does not allocate): per link, one packet per beacon over the longest hold,
+/// capped at 65,536 packets.
+fn hold_capacity(scn: &Scenario, links: usize) -> usize {
+    let dt = scn.timing.control_dt;
+    let hold: u64 = scn
+        .rules
+        .iter()
+        .map(|r| match r.action {
+            RuleAction::Queue => r
+                .schedule
+                .windows
+                .iter()
+                .map(|w| {
+                    ((w.end - w.start) / dt)
+                        .ceil()
+                        .max(0.0)
+                        .min(u32::MAX as f64) as u64
+                })
+                .max()
+                .unwrap_or(0),
+            _ => r.max_delay_steps(dt),
+        })
+        .fold(1u64, u64::saturating_add);
+    let per_link = hold / scn.timing.beacon_steps.max(1) + 1;
+    (per_link.saturating_mul(links as u64).min(1 << 16) as usize).max(64)
 }
 
 impl AttackGate {
@@ -110,6 +142,7 @@ impl AttackGate {
             }
         }
         let timing = scn.timing;
+        let held = VecDeque::with_capacity(hold_capacity(scn, links.len()));
         let rules = scn
             .rules
             .iter()
@@ -121,8 +154,10 @@ impl AttackGate {
             section_tally: vec![0; links.len()],
             rules,
             index,
+            released: 0,
+            released_late: 0,
             links,
-            held: VecDeque::with_capacity(64),
+            held,
             active_step: None,
             section_active: false,
             due_now: Vec::with_capacity(n * n.min(8)),
@@ -132,6 +167,11 @@ impl AttackGate {
     /// Packets held for a later step.
     pub fn held(&self) -> usize {
         self.held.len()
+    }
+
+    /// Held packets handed over so far, and how many of them after their due step.
+    pub fn releases(&self) -> (u64, u64) {
+        (self.released, self.released_late)
     }
 
     /// Realised counts of the `[attack]` section (if it has windows or loss) and of every rule.
@@ -390,6 +430,7 @@ impl Gate for AttackGate {
                 break;
             }
             self.held.pop_front();
+            self.released_late += u64::from(h.due < step);
             match self.due_now.iter_mut().find(|(l, _)| *l == h.link) {
                 Some((_, m)) if h.msg.step >= m.step => *m = h.msg,
                 Some(_) => {}
@@ -397,16 +438,17 @@ impl Gate for AttackGate {
             }
         }
         for &(link, msg) in &self.due_now {
+            self.released += 1;
             deliver(link, msg)?;
         }
         Ok(())
     }
 }
 
-/// The realised counts of every rule over the run, as both engines realise them: every sender
-/// sends at every beacon step (a pure function of the scenario, like
+/// The gate after the whole run as both engines drive it: every sender sends at every beacon
+/// step and what is due is released before each step (a pure function of the scenario, like
 /// [`crate::core::AttackExposure`]; packet contents do not change any rule's counts).
-pub fn realised_tallies(scn: &Scenario) -> Vec<RuleTally> {
+pub fn realised_gate(scn: &Scenario) -> AttackGate {
     let mut gate = AttackGate::new(scn);
     let links = gate.links.clone();
     for k in (0..scn.timing.steps).filter(|&k| scn.timing.is_beacon(k)) {
@@ -422,7 +464,12 @@ pub fn realised_tallies(scn: &Scenario) -> Vec<RuleTally> {
         let released = gate.release(k + 1, |_, _| Ok::<(), std::convert::Infallible>(()));
         let Ok(()) = released;
     }
-    gate.tallies()
+    gate
+}
+
+/// The realised counts of every rule over the run ([`realised_gate`]'s tallies).
+pub fn realised_tallies(scn: &Scenario) -> Vec<RuleTally> {
+    realised_gate(scn).tallies()
 }
 
 /// The DoS-like schedule: the windows of `[attack]` and of every rule that makes links stale

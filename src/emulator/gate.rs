@@ -284,6 +284,9 @@ impl<'a> Forwarder<'a> {
         report.add_allocations(self.alloc_baseline);
         report.add_histogram(LatencyPath::GateForwarding, &self.forward_time);
         report.add_histogram(LatencyPath::V2v, &self.v2v_latency);
+        let (released, late) = self.gate.releases();
+        report.counters.insert("released".into(), released);
+        report.counters.insert("released_late".into(), late);
         for j in 0..=n {
             for i in 1..=n {
                 if self.forwarded[j][i] + self.withheld[j][i] > 0 {
