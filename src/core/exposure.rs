@@ -46,6 +46,13 @@ pub struct AttackExposure {
     rules: Vec<ExposedRule>,
     /// The last beacon step the chains moved with (None: none yet).
     chain_step: Option<u64>,
+    /// The window rules' marks per follower (cut, kind bits) for the set of active rules in
+    /// `window_set` (bit r: rule r active): window edges are rare, so they are recomputed only
+    /// when the set changes.
+    window_marks: Vec<(bool, u8)>,
+    /// The active set `window_marks` is for (None: not computed; always None with more than
+    /// 64 rules, which are then recomputed at every step).
+    window_set: Option<u64>,
 }
 
 impl AttackExposure {
@@ -102,6 +109,8 @@ impl AttackExposure {
             timing: scn.timing,
             incoming,
             section: scn.attack.clone(),
+            window_marks: vec![(false, 0); scn.followers()],
+            window_set: None,
             rules,
             chain_step: None,
         }
@@ -150,15 +159,21 @@ impl AttackExposure {
     pub fn mark(&mut self, step: u64, attacked: &mut [bool], kinds: &mut [u8]) {
         self.advance_chains(step);
         let t = self.timing.time_of(step);
-        let mut any_rule = false;
-        for r in &mut self.rules {
-            r.active = r.rule.always || r.rule.schedule.active_at(t);
-            any_rule |= r.active;
+        let mut set = 0u64;
+        for (r, rule) in self.rules.iter_mut().enumerate() {
+            rule.active = rule.rule.always || rule.rule.schedule.active_at(t);
+            if rule.active && rule.kind != RuleKind::BurstLoss {
+                set |= 1u64.checked_shl(r as u32).unwrap_or(0);
+            }
+        }
+        if self.rules.len() > 64 || self.window_set != Some(set) {
+            self.update_window_marks();
+            self.window_set = (self.rules.len() <= 64).then_some(set);
         }
         let section_active = self.section.active_at(t);
         let section_idle = !section_active && self.section.loss.is_none();
         for (i, (a, kind)) in attacked.iter_mut().zip(kinds.iter_mut()).enumerate() {
-            let (to, mut cut, mut bits) = (i + 1, false, 0u8);
+            let (to, (mut cut, mut bits)) = (i + 1, self.window_marks[i]);
             if !section_idle {
                 let senders = self.incoming.get(i).map_or(&[][..], Vec::as_slice);
                 if senders
@@ -169,20 +184,30 @@ impl AttackExposure {
                     bits |= RuleKind::Dos.bit();
                 }
             }
-            if any_rule {
-                for r in self.rules.iter().filter(|r| r.active && r.covers_any[i]) {
-                    if r.kind == RuleKind::BurstLoss && !r.lost_any[i] {
-                        continue;
-                    }
-                    bits |= r.kind.bit();
-                    cut |= matches!(
-                        r.kind,
-                        RuleKind::Dos | RuleKind::Queue | RuleKind::BurstLoss
-                    );
-                }
+            let burst = RuleKind::BurstLoss;
+            if self
+                .rules
+                .iter()
+                .any(|r| r.kind == burst && r.active && r.lost_any[i])
+            {
+                cut = true;
+                bits |= burst.bit();
             }
             *a = cut;
             *kind = bits;
+        }
+    }
+
+    /// The active window rules' (every kind but `burst_loss`) marks per follower.
+    fn update_window_marks(&mut self) {
+        for (i, m) in self.window_marks.iter_mut().enumerate() {
+            *m = (false, 0);
+            for r in self.rules.iter().filter(|r| r.active && r.covers_any[i]) {
+                if r.kind != RuleKind::BurstLoss {
+                    m.0 |= matches!(r.kind, RuleKind::Dos | RuleKind::Queue);
+                    m.1 |= r.kind.bit();
+                }
+            }
         }
     }
 }

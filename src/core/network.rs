@@ -54,8 +54,6 @@ struct RuleState {
     tally: Vec<u64>,
     /// Control steps per beacon (the history ring's index unit).
     beacon_steps: u64,
-    /// Whether it is active at the send step [`AttackGate`] last looked at.
-    active: bool,
 }
 
 /// Realised counts of one rule, per link.
@@ -87,6 +85,10 @@ pub struct AttackGate {
     active_step: Option<u64>,
     /// Whether `[attack]`'s windows hold that send step.
     section_active: bool,
+    /// Indices of the rules active at that send step, in file order.
+    acting: Vec<usize>,
+    /// Indices of the rules that record every genuine packet (replay, burst loss).
+    observing: Vec<usize>,
     /// Held packets by due step, in arrival order within a step (due steps grow with the
     /// send step, so an insertion from the back is short).
     held: VecDeque<Held>,
@@ -160,6 +162,14 @@ impl AttackGate {
             held,
             active_step: None,
             section_active: false,
+            acting: Vec::with_capacity(scn.rules.len()),
+            observing: scn
+                .rules
+                .iter()
+                .enumerate()
+                .filter(|(_, r)| matches!(r.action.kind(), RuleKind::Replay | RuleKind::BurstLoss))
+                .map(|(i, _)| i)
+                .collect(),
             due_now: Vec::with_capacity(n * n.min(8)),
         }
     }
@@ -222,8 +232,11 @@ impl AttackGate {
         }
         let t = self.timing.time_of(step);
         self.section_active = self.section.active_at(t);
-        for r in &mut self.rules {
-            r.active = r.rule.always || r.rule.schedule.active_at(t);
+        self.acting.clear();
+        for (i, r) in self.rules.iter().enumerate() {
+            if r.rule.always || r.rule.schedule.active_at(t) {
+                self.acting.push(i);
+            }
         }
         self.active_step = Some(step);
     }
@@ -250,10 +263,14 @@ impl AttackGate {
         let mut out = *msg;
         let mut late = 0.0;
         let mut withheld = false;
-        for r in &mut self.rules {
-            r.observe(li, msg);
-            if !withheld && r.active && r.covers[li] {
-                withheld = !r.act(li, msg, t, &mut out, &mut late);
+        for &i in &self.observing {
+            self.rules[i].observe(li, msg);
+        }
+        for &i in &self.acting {
+            let r = &mut self.rules[i];
+            if r.covers[li] && !r.act(li, msg, t, &mut out, &mut late) {
+                withheld = true;
+                break;
             }
         }
         (!withheld).then(|| (out, msg.step + 1 + late_steps(late, self.timing.control_dt)))
@@ -297,7 +314,6 @@ impl RuleState {
             bad: vec![false; links.len()],
             tally: vec![0; links.len()],
             beacon_steps: timing.beacon_steps.max(1),
-            active: false,
         }
     }
 
