@@ -280,8 +280,9 @@ fn sign_check_json(scn: &Scenario) -> Result<serde_json::Value> {
     }))
 }
 
-/// What `tolerance.svg` shows: each certified strategy's best certificate region, the
-/// uncertified ones by name, the scenario's attack.
+/// What `tolerance.svg` shows: each certified strategy's certified region (the union of its
+/// verified certificates) and, where smaller, its best single certificate's; the uncertified
+/// ones by name; the scenario's attack.
 fn tolerance_figure(
     results: &[(Strategy, &Analysis)],
     uncertified: &[String],
@@ -289,21 +290,27 @@ fn tolerance_figure(
     cfg: &CertificateConfig,
 ) -> ToleranceFigure {
     let stats = scn.attack.stats(scn.timing.duration);
+    let line = |p: Vec<[f64; 2]>| p.iter().map(|q| (q[0], q[1])).collect::<Vec<_>>();
+    let mut best_single = Vec::new();
+    let mut boundaries = Vec::new();
+    for (s, a) in results {
+        let (union, best) = (
+            a.report.boundary(&cfg.frequencies),
+            a.report.best_single(&cfg.frequencies),
+        );
+        let members = a.report.union_members(&cfg.frequencies).len();
+        if union != best {
+            best_single.push((
+                format!("{} best single (mu {})", s.name(), a.report.best().mu),
+                line(best),
+            ));
+        }
+        boundaries.push((format!("{} (union of {members})", s.name()), line(union)));
+    }
     ToleranceFigure {
         scenario: scn.name.clone(),
-        // The best certificate's region (the `boundary` campaigns check). The union of all
-        // verified regions (`envelope`) is valid too, but its low-F gains come from mu >> 1
-        // certificates whose decay there is so slow that finite runs do not show it.
-        boundaries: results
-            .iter()
-            .map(|(s, a)| {
-                let points = a.report.boundary(&cfg.frequencies);
-                (
-                    format!("{} (mu {})", s.name(), a.report.best().mu),
-                    points.iter().map(|p| (p[0], p[1])).collect(),
-                )
-            })
-            .collect(),
+        boundaries,
+        best_single,
         uncertified: uncertified.to_vec(),
         attack: (stats.frequency, stats.fraction),
     }
@@ -330,8 +337,8 @@ fn is_uncertified(e: &anyhow::Error) -> bool {
         })
 }
 
-/// One analysed strategy's summary line.
-fn print_analysis(s: Strategy, a: &Analysis, path: &Path) {
+/// One analysed strategy's summary lines: the best single certificate, then the union.
+fn print_analysis(s: Strategy, a: &Analysis, path: &Path, frequencies: &[f64]) {
     let b = a.report.best();
     let at: Vec<String> = REPORT_FREQUENCIES
         .iter()
@@ -356,7 +363,7 @@ fn print_analysis(s: Strategy, a: &Analysis, path: &Path) {
         ),
     };
     outln!(
-        "{:8} reduced state {:3} ({} stacked), gs {:.3}, ga {:+.3}, mu {}: {}; mu = 1 {}{}; {} solves in {:.1} s{} -> {}",
+        "{:8} reduced state {:3} ({} stacked), best single: gs {:.3}, ga {:+.3}, mu {}: {}; mu = 1 {}{}; {} solves in {:.1} s{} -> {}",
         s.name(),
         a.reduced.dim(),
         a.reduced.full_dim,
@@ -370,6 +377,31 @@ fn print_analysis(s: Strategy, a: &Analysis, path: &Path) {
         a.report.search_ms / 1e3,
         if a.report.budget_exhausted { " (solve budget hit: coarse search)" } else { "" },
         path.display()
+    );
+    print_union(a, frequencies);
+}
+
+/// The certified region's line: the union's f_max at the report frequencies, each with the
+/// certificate giving it (members counted over `frequencies`, those of the file).
+fn print_union(a: &Analysis, frequencies: &[f64]) {
+    let rep = &a.report;
+    let at: Vec<String> = rep
+        .union(&REPORT_FREQUENCIES)
+        .iter()
+        .map(|p| match p.source.map(|i| &rep.certificates[i]) {
+            Some(c) => format!(
+                "f_max({}) = {:.3} (gs {:.3}, ga {:+.3}, mu {})",
+                p.frequency, p.f_max, c.gamma_s, c.gamma_a, c.mu
+            ),
+            None => format!("f_max({}) = 0", p.frequency),
+        })
+        .collect();
+    outln!(
+        "{:8} certified region (union of {} of {} verified certificates): {}",
+        "",
+        rep.union_members(frequencies).len(),
+        rep.certificates.len(),
+        at.join(", ")
     );
 }
 
@@ -516,7 +548,7 @@ fn certify_into(
             }
         }
         output::write_json(dir, &name, &value)?;
-        print_analysis(s, &a, &out.join(&name));
+        print_analysis(s, &a, &out.join(&name), &cfg.frequencies);
         if let Some((_, line)) = safety {
             outln!("{line}");
         }

@@ -325,8 +325,17 @@ fn print_summary(out: &Path, summary: &CampaignSummary) {
             s.soundness
                 .as_ref()
                 .map(|x| format!(
-                    ", {} inside the certified region: {} with a non-converging error, {} with a collision",
-                    x.inside, x.inside_not_converged, x.inside_collisions
+                    ", {} inside the certified region: {} V-checked, {} above their certificate's V bound{}; {} not converged by the end (descriptive), {} with a collision",
+                    x.inside,
+                    x.v_checked,
+                    x.v_violations,
+                    if x.v_unchecked > 0 {
+                        format!(", {} unchecked", x.v_unchecked)
+                    } else {
+                        String::new()
+                    },
+                    x.inside_not_converged,
+                    x.inside_collisions
                 ))
                 .unwrap_or_default()
         );
@@ -335,7 +344,7 @@ fn print_summary(out: &Path, summary: &CampaignSummary) {
         print_timing(t);
     }
     if let Some(n) = summary.soundness_count {
-        outln!("  soundness count (certified, tracking error not converged): {n}");
+        outln!("  soundness count (certified runs above a certificate's V bound): {n}");
     }
     outln!(
         "  outputs in {} (results.csv, summary.json, map.svg)",

@@ -8,6 +8,7 @@ pub mod replay;
 pub mod report;
 pub mod results;
 pub mod runner;
+pub mod soundness;
 pub mod spec;
 
 pub use inputs::{FileHash, InputHashes};

@@ -1,9 +1,11 @@
 //! What a campaign concludes: counts, per-strategy empirical tolerance per frequency bin, the
-//! certified boundary from `certificate.json` with the soundness count and the conservatism
-//! ratio, and the (frequency, fraction) map.
+//! certified boundary (the union) from `certificate.json` with the soundness count (the
+//! horizon-free V check of [`super::soundness`]) and the conservatism ratio, and the
+//! (frequency, fraction) map.
 
 use super::outcome::Criteria;
 use super::results::Results;
+use super::soundness::RunCheck;
 use super::CampaignError;
 use crate::analysis::certificate::CertificateFile;
 use crate::output::plot::{self, Category, Heatmap, Series};
@@ -99,14 +101,34 @@ pub struct ToleranceBin {
 pub struct Soundness {
     /// Certificate file.
     pub certificate: String,
-    /// Runs whose realised (F, f) is inside the certified region.
+    /// Runs whose realised (F, f) is inside the certified region (the union).
     pub inside: usize,
-    /// Of those, runs whose tracking error did not converge (must be 0).
-    pub inside_not_converged: usize,
-    /// Of those, runs with a collision (outside what the certificate bounds).
-    pub inside_collisions: usize,
+    /// Of those, runs whose Lyapunov functions were checked along the run (every certificate
+    /// of the union covering the run; [`super::soundness`]).
+    pub v_checked: usize,
+    /// Of those, runs where a covering certificate's V went above its guaranteed bound: the
+    /// certificate is unsound there (must be 0).
+    pub v_violations: usize,
     /// Their run ids (first 20).
     pub violations: Vec<u64>,
+    /// Runs inside that could not be checked (a file without `union`, or a run outside the
+    /// two-mode model).
+    pub v_unchecked: usize,
+    /// Why the first of them could not be checked.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub v_unchecked_reason: Option<String>,
+    /// Checked (run, certificate) pairs whose certificate does not verify on the run's
+    /// recomputed mode matrices (a file computed for another scenario).
+    pub not_verified_on_run_modes: usize,
+    /// Largest `ln V - ln V(0) - bound` over every check (<= 0: under the bound everywhere).
+    pub worst_log_v_margin: Option<f64>,
+    /// Descriptive, not a soundness figure: runs inside whose tracking error had not
+    /// converged by the end of the run (a slow certified decay can still be above threshold).
+    pub inside_not_converged: usize,
+    /// Their run ids (first 20).
+    pub not_converged_runs: Vec<u64>,
+    /// Runs inside with a collision (outside what the certificate bounds).
+    pub inside_collisions: usize,
 }
 
 /// Per-strategy figures (per strategy and topology when the campaign varies the topology).
@@ -177,7 +199,8 @@ pub struct CampaignSummary {
     pub criteria: Criteria,
     /// Counts over results.csv.
     pub counts: Counts,
-    /// Runs inside a certified region that did not converge, over all certified strategies
+    /// Runs inside a certified region where a covering certificate's Lyapunov function went
+    /// above its guaranteed bound (the horizon-free check), over all certified strategies
     /// (null without a certificate).
     pub soundness_count: Option<usize>,
     /// Per strategy, keyed `strategy` (or `strategy@topology` when several topologies ran).
@@ -188,20 +211,20 @@ pub struct CampaignSummary {
 
 /// The parsed columns the summary needs, per row.
 #[derive(Debug, Clone, Copy)]
-struct Row<'a> {
-    id: u64,
-    strategy: &'a str,
-    topology: &'a str,
+pub(super) struct Row<'a> {
+    pub(super) id: u64,
+    pub(super) strategy: &'a str,
+    pub(super) topology: &'a str,
     status: &'a str,
     converged: bool,
     error_converged: bool,
     collision: bool,
-    frequency: f64,
-    fraction: f64,
+    pub(super) frequency: f64,
+    pub(super) fraction: f64,
 }
 
 /// Runs that produced an outcome (converged or not, diverged included), not error rows.
-fn ran_rows<'a, 'b>(all: &'b [Row<'a>]) -> Vec<&'b Row<'a>> {
+pub(super) fn ran_rows<'a, 'b>(all: &'b [Row<'a>]) -> Vec<&'b Row<'a>> {
     all.iter()
         .filter(|r| r.status == "ok" || r.status == "diverged")
         .collect()
@@ -212,7 +235,8 @@ fn max_finite(values: impl Iterator<Item = f64>) -> f64 {
     values.filter(|v| v.is_finite()).fold(0.0, f64::max)
 }
 
-fn rows(res: &Results) -> Result<Vec<Row<'_>>, CampaignError> {
+/// The rows of `res` with the columns the summary needs.
+pub(super) fn rows(res: &Results) -> Result<Vec<Row<'_>>, CampaignError> {
     let need = |n: &str| {
         res.col(n).ok_or_else(|| CampaignError::Results {
             path: "results.csv".into(),
@@ -341,15 +365,41 @@ fn tolerance(mine: &[&Row], fedges: &[f64], cert: Option<&CertificateFile>) -> V
     tolerance
 }
 
-/// The runs inside `c`'s certified region and those among them that did not converge.
-fn soundness(mine: &[&Row], c: &CertificateFile) -> Soundness {
+/// The runs inside `c`'s certified region, their V checks (`checks`, by run id) and, apart,
+/// those that had not converged.
+fn soundness(mine: &[&Row], c: &CertificateFile, checks: &BTreeMap<u64, RunCheck>) -> Soundness {
     let inside: Vec<&&Row> = mine
         .iter()
         .filter(|r| c.covers(r.frequency, r.fraction))
         .collect();
+    let (mut checked, mut violations, mut unchecked) = (0, Vec::new(), 0);
+    let (mut reason, mut not_verified, mut worst) = (None, 0, None::<f64>);
+    for r in &inside {
+        match checks.get(&r.id) {
+            Some(RunCheck::Checked(members)) => {
+                checked += 1;
+                for m in members {
+                    not_verified += usize::from(!m.verified_on_run_modes);
+                    worst = Some(worst.map_or(m.worst_margin, |w| w.max(m.worst_margin)));
+                }
+                if members.iter().any(|m| m.violation.is_some()) {
+                    violations.push(r.id);
+                }
+            }
+            other => {
+                unchecked += 1;
+                if reason.is_none() {
+                    reason = Some(match other {
+                        Some(RunCheck::Unchecked(why)) => why.clone(),
+                        _ => "no certificate of the union with its P covers the run".into(),
+                    });
+                }
+            }
+        }
+    }
     // The certificate bounds the decay of the tracking error; a collision is a
     // transient-amplitude event it does not speak about, so it is counted apart.
-    let bad: Vec<u64> = inside
+    let slow: Vec<u64> = inside
         .iter()
         .filter(|r| !r.error_converged)
         .map(|r| r.id)
@@ -357,9 +407,16 @@ fn soundness(mine: &[&Row], c: &CertificateFile) -> Soundness {
     Soundness {
         certificate: c.file.clone(),
         inside: inside.len(),
+        v_checked: checked,
+        v_violations: violations.len(),
+        violations: violations.into_iter().take(20).collect(),
+        v_unchecked: unchecked,
+        v_unchecked_reason: reason,
+        not_verified_on_run_modes: not_verified,
+        worst_log_v_margin: worst,
+        inside_not_converged: slow.len(),
+        not_converged_runs: slow.into_iter().take(20).collect(),
         inside_collisions: inside.iter().filter(|r| r.collision).count(),
-        inside_not_converged: bad.len(),
-        violations: bad.into_iter().take(20).collect(),
     }
 }
 
@@ -374,6 +431,7 @@ pub fn summarise(
     criteria: Criteria,
     bins: (usize, usize),
     certificates: &[CertificateFile],
+    checks: &BTreeMap<u64, RunCheck>,
     timing: Option<CampaignTiming>,
 ) -> Result<CampaignSummary, CampaignError> {
     let all = rows(res)?;
@@ -389,9 +447,9 @@ pub fn summarise(
             .copied()
             .collect();
         let cert = certificates.iter().find(|c| c.applies(strategy, topology));
-        let soundness = cert.map(|c| soundness(&mine, c));
+        let soundness = cert.map(|c| soundness(&mine, c, checks));
         if let Some(s) = &soundness {
-            *soundness_total.get_or_insert(0) += s.inside_not_converged;
+            *soundness_total.get_or_insert(0) += s.v_violations;
         }
         let summary = StrategySummary {
             strategy: strategy.into(),

@@ -6,7 +6,8 @@ use super::inputs::{check_merge, check_resume, require_hashes};
 use super::outcome::{simulate_outcome, trajectory_outcome};
 use super::report::{render_map, summarise, write_reports, CampaignSummary, CampaignTiming};
 use super::results::{self, read_results, Results, RowWriter, RunResult};
-use super::spec::{Campaign, RunSpec};
+use super::soundness::{check_rows, Lyapunov, RunCheck};
+use super::spec::{load_campaign, Campaign, RunSpec};
 use super::{CampaignError, CampaignMeta, Criteria};
 use crate::analysis::certificate::CertificateFile;
 use crate::config::{ConfigError, ScenarioFile};
@@ -14,7 +15,7 @@ use crate::emulator::launcher::{self, EmulatorRun, RunOptions};
 use crate::emulator::EmulatorError;
 use crate::ipc::own_cpu_us;
 use crate::output::Provenance;
-use std::collections::HashSet;
+use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
@@ -428,6 +429,7 @@ pub fn report(
         threshold: meta.threshold,
         window: meta.window,
     };
+    let checks = v_checks(out, all, certificates)?;
     let summary = summarise(
         all,
         &meta.campaign,
@@ -437,11 +439,27 @@ pub fn report(
         criteria,
         meta.bins,
         certificates,
+        &checks,
         timing,
     )?;
     let map = render_map(all, meta.bins, certificates)?;
     write_reports(out, &summary, &map, provenance)?;
     Ok(summary)
+}
+
+/// The horizon-free V check of every run of `all` inside a certificate of the union, the runs
+/// rebuilt from `out`'s campaign.toml (so a merged folder is checked like a campaign's own).
+fn v_checks(
+    out: &Path,
+    all: &Results,
+    certificates: &[CertificateFile],
+) -> Result<BTreeMap<u64, RunCheck>, CampaignError> {
+    let lyapunov = Lyapunov::from_files(certificates)?;
+    if lyapunov.is_empty() {
+        return Ok(BTreeMap::new());
+    }
+    let campaign = load_campaign(&out.join(DEFINITION_FILE))?;
+    check_rows(&campaign, all, &lyapunov)
 }
 
 /// Folders joined by [`merge`].

@@ -1,4 +1,6 @@
-//! `tolerance.svg` of `platoon analyze`: each certified strategy's boundary f_max(F) over a
+//! `tolerance.svg` of `platoon analyze`: each certified strategy's boundary f_max(F) (the
+//! union of its verified certificates' regions, and its best single certificate's where that
+//! is smaller) over a
 //! logarithmic onset-frequency axis (the attacks of interest sit at F << 1/s, where a
 //! linear axis squeezes them against its edge), the scenario's own attack marked, and the
 //! strategies without a certificate named in the legend.
@@ -10,8 +12,11 @@ use super::plot::{self, Panel, Series};
 pub struct ToleranceFigure {
     /// Scenario name (title).
     pub scenario: String,
-    /// Per certified strategy: legend label and its boundary `(F, f_max)`.
+    /// Per certified strategy: legend label and its boundary `(F, f_max)` (the union).
     pub boundaries: Vec<(String, Vec<(f64, f64)>)>,
+    /// Best single certificates' boundaries, drawn after the unions (a strategy whose best
+    /// single certificate is the whole union need not be listed).
+    pub best_single: Vec<(String, Vec<(f64, f64)>)>,
     /// Strategies the analysis could not certify.
     pub uncertified: Vec<String>,
     /// The scenario's realised attack `(F, f)`.
@@ -26,6 +31,7 @@ pub fn panel(fig: &ToleranceFigure) -> Panel {
     let mut series: Vec<Series> = fig
         .boundaries
         .iter()
+        .chain(&fig.best_single)
         .map(|(label, points)| Series {
             label: label.clone(),
             points: points.clone(),
@@ -89,6 +95,7 @@ mod tests {
         let fig = ToleranceFigure {
             scenario: "case".into(),
             boundaries: vec![("observer (mu 1)".into(), vec![(0.01, 0.9), (1.0, 0.8)])],
+            best_single: vec![("observer best single".into(), vec![(0.01, 0.5), (1.0, 0.4)])],
             uncertified: vec!["hold".into()],
             attack: (0.03, 0.6),
         };
@@ -97,6 +104,7 @@ mod tests {
         assert_eq!(p.notes, vec!["hold: no certificate".to_string()]);
         let svg = render(&fig);
         assert!(svg.contains(">hold: no certificate<") && svg.contains(">0.01<"));
+        assert!(svg.contains("observer best single"));
         // No attack onset: said in the legend instead of a cross at F = 0.
         let still = panel(&ToleranceFigure {
             attack: (0.0, 0.0),

@@ -1,7 +1,9 @@
 //! The certificate file (`certificate.json`): one schema that `platoon analyze` writes and
-//! attack campaigns read. Campaigns read `strategy`, `boundary` and the optional `topology`;
-//! everything else is the analysis record ([`CertificateRecord`]), kept as written, so a
-//! hand-written file may leave it out.
+//! attack campaigns read. Campaigns read `strategy`, `boundary` (the union of every verified
+//! certificate's region), the optional `topology` and, when present, `union` (the certificates
+//! giving that boundary, with their P's, for the horizon-free V check); everything else is the
+//! analysis record ([`CertificateRecord`]), kept as written, so a hand-written file may leave
+//! it out.
 
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
@@ -10,10 +12,11 @@ use serde_json::{Map, Value};
 use super::config::CertificateConfig;
 use super::error::CertificateError;
 use super::full_p::FullPReport;
-use super::types::{Certificate, SearchAttempt, SearchReport, ThesisForm};
+use super::types::{Certificate, Rates, SearchAttempt, SearchReport, ThesisForm};
 use super::verify::Verification;
 use crate::analysis::modes::Reduced;
 use crate::core::attack::AttackStats;
+use crate::linalg::similarity;
 
 /// Onset frequencies (1/s) at which reports compare certificates.
 pub const REPORT_FREQUENCIES: [f64; 3] = [0.05, 0.2, 0.5];
@@ -31,7 +34,7 @@ pub struct CertificateFile {
     /// Topology it was computed for; when absent it applies to every topology.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub topology: Option<String>,
-    /// `[F, f_max]` pairs of the best certificate.
+    /// `[F, f_max]` pairs of the union of every verified certificate's region.
     pub boundary: Vec<[f64; 2]>,
     /// The rest of the file (the [`CertificateRecord`] analyze writes), by key.
     #[serde(flatten)]
@@ -97,15 +100,109 @@ impl CertificateFile {
         self.strategy == strategy && self.topology.as_deref().is_none_or(|t| t == topology)
     }
 
-    /// Whether realised (F, f) lies in the certified region.
+    /// Whether realised (F, f) lies in the certified region: inside some union member's own
+    /// region when the file lists them (exact), else below the interpolated `boundary`.
     pub fn covers(&self, freq: f64, fraction: f64) -> bool {
-        self.f_max(freq).is_some_and(|m| fraction < m)
+        match self.union_members() {
+            Ok(Some(members)) => members
+                .iter()
+                .any(|m| freq.is_finite() && fraction < m.rates.f_max(freq)),
+            _ => self.f_max(freq).is_some_and(|m| fraction < m),
+        }
+    }
+
+    /// The certificates of the union with their P's (`union`); none in a file without them
+    /// (hand-written, or written before the union was kept).
+    pub fn union_members(&self) -> Result<Option<Vec<UnionMember>>, String> {
+        match self.record.get("union") {
+            None => Ok(None),
+            Some(v) => serde_json::from_value(v.clone())
+                .map(Some)
+                .map_err(|e| format!("`union`: {e}")),
+        }
+    }
+}
+
+/// A certificate of the union, with what re-checking it and evaluating its Lyapunov function
+/// `V = w' P w` (`w = D^-1 z`, `D = diag(2^coordinate_scale_log2)`, z the reduced state; `Ps`
+/// in the normal mode, `Pa` in the attacked one) need. Its mode matrices are the file's
+/// `Ms`, `Ma` (given in the best certificate's coordinates) rescaled by the exact similarity
+/// with exponents `coordinate_scale_log2 - best's coordinate_scale_log2`
+/// ([`UnionMember::in_own_coordinates`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct UnionMember {
+    /// Its index in `certificates`.
+    pub certificate: usize,
+    /// Its rates.
+    #[serde(flatten)]
+    pub rates: Rates,
+    /// One P for both modes.
+    pub single_p: bool,
+    /// Exponents of its coordinates (empty: the reduced state itself).
+    pub coordinate_scale_log2: Vec<i32>,
+    /// P of the normal mode (rows).
+    #[serde(rename = "Ps")]
+    pub ps: Vec<Vec<f64>>,
+    /// P of the attacked mode (rows).
+    #[serde(rename = "Pa")]
+    pub pa: Vec<Vec<f64>>,
+    /// Checks it passed.
+    pub verification: Verification,
+    /// `[F, f_max(F)]` at [`REPORT_FREQUENCIES`].
+    pub f_max_at: Vec<[f64; 2]>,
+}
+
+impl UnionMember {
+    /// The member of certificate `index`.
+    fn new(index: usize, c: &Certificate) -> Self {
+        UnionMember {
+            certificate: index,
+            rates: c.rates(),
+            single_p: c.single_p,
+            coordinate_scale_log2: c.coordinate_scale_log2.clone(),
+            ps: rows(&c.ps),
+            pa: rows(&c.pa),
+            verification: c.verification,
+            f_max_at: REPORT_FREQUENCIES
+                .iter()
+                .map(|&f| [f, c.f_max(f)])
+                .collect(),
+        }
+    }
+
+    /// `(Ps, Pa)` as matrices; an error when they are not square of one size.
+    pub fn matrices(&self) -> Result<(DMatrix<f64>, DMatrix<f64>), String> {
+        let n = self.ps.len();
+        let square = |m: &[Vec<f64>]| m.len() == n && m.iter().all(|r| r.len() == n);
+        if n == 0 || !square(&self.ps) || !square(&self.pa) {
+            return Err(format!(
+                "certificate {}: Ps and Pa must be square matrices of one size",
+                self.certificate
+            ));
+        }
+        let of = |m: &[Vec<f64>]| DMatrix::from_fn(n, n, |i, j| m[i][j]);
+        Ok((of(&self.ps), of(&self.pa)))
+    }
+
+    /// A matrix given in coordinates `from` (exponents, empty: none) in this member's.
+    pub fn in_own_coordinates(&self, m: &DMatrix<f64>, from: &[i32]) -> DMatrix<f64> {
+        let exp = |e: &[i32], i: usize| e.get(i).copied().unwrap_or(0);
+        let shift: Vec<i32> = (0..m.nrows())
+            .map(|i| exp(&self.coordinate_scale_log2, i) - exp(from, i))
+            .collect();
+        if shift.iter().all(|&e| e == 0) {
+            m.clone()
+        } else {
+            similarity(m, &shift)
+        }
     }
 }
 
 /// One verified certificate in brief: its rates and f_max at the report frequencies.
 #[derive(Debug, Clone, Serialize)]
 pub struct CertificateSummary {
+    /// Whether it gives the union somewhere (then `union` holds its P's).
+    pub in_union: bool,
     /// Normal-mode decay rate of V (1/s).
     pub gamma_s: f64,
     /// Attacked-mode growth rate of V (1/s).
@@ -135,8 +232,9 @@ pub struct SearchRecord {
     pub config: CertificateConfig,
 }
 
-/// What one analysed strategy puts in its file besides strategy and boundary: the best
-/// certificate (rates, region, checks, matrices), the others in brief, and the search.
+/// What one analysed strategy puts in its file besides strategy and boundary (the union): the
+/// best single certificate (rates, region, checks, matrices), every certificate in brief, the
+/// union's members with their P's, and the search.
 #[derive(Debug, Clone, Serialize)]
 pub struct CertificateRecord {
     /// T (s).
@@ -167,10 +265,17 @@ pub struct CertificateRecord {
     pub scenario_attack: AttackStats,
     /// Whether that pattern is admissible.
     pub scenario_attack_admissible: bool,
-    /// Union of every verified region.
-    pub envelope: Vec<[f64; 2]>,
+    /// `[F, f_max]` of the best single certificate (the one the top-level rates and
+    /// matrices describe).
+    pub best_single: Vec<[f64; 2]>,
+    /// Per point of `boundary`: the index in `certificates` of the certificate giving it
+    /// (null: none admits any fraction there).
+    pub boundary_source: Vec<Option<usize>>,
     /// Every verified certificate in brief.
     pub certificates: Vec<CertificateSummary>,
+    /// The certificates giving `boundary` somewhere, with their P's (the others are in
+    /// `certificates` in brief only, to keep the file small).
+    pub union: Vec<UnionMember>,
     /// Checks the best certificate passed.
     pub verification: Verification,
     /// Reduced state dimension.
@@ -239,6 +344,7 @@ impl CertificateRecord {
         let (a, rep) = (analysis, &analysis.report);
         let best: &Certificate = rep.best();
         let dense = a.full_p.as_ref().and_then(|f| f.certificate.as_ref()) == Some(best);
+        let members = rep.union_members(&cfg.frequencies);
         CertificateRecord {
             control_dt: rep.control_dt,
             gamma_s: best.gamma_s,
@@ -258,8 +364,22 @@ impl CertificateRecord {
                 .collect(),
             scenario_attack_admissible: best.admissible(attack.frequency, attack.fraction),
             scenario_attack: attack,
-            envelope: rep.envelope(&cfg.frequencies),
-            certificates: rep.certificates.iter().map(summary).collect(),
+            best_single: rep.best_single(&cfg.frequencies),
+            boundary_source: rep
+                .union(&cfg.frequencies)
+                .iter()
+                .map(|p| p.source)
+                .collect(),
+            certificates: rep
+                .certificates
+                .iter()
+                .enumerate()
+                .map(|(i, c)| summary(c, members.contains(&i)))
+                .collect(),
+            union: members
+                .iter()
+                .map(|&i| UnionMember::new(i, &rep.certificates[i]))
+                .collect(),
             verification: best.verification,
             reduced_dim: a.reduced.dim(),
             stacked_dim: a.reduced.full_dim,
@@ -298,8 +418,9 @@ impl CertificateRecord {
 }
 
 /// One certificate in brief.
-fn summary(c: &Certificate) -> CertificateSummary {
+fn summary(c: &Certificate, in_union: bool) -> CertificateSummary {
     CertificateSummary {
+        in_union,
         gamma_s: c.gamma_s,
         gamma_a: c.gamma_a,
         mu: c.mu,

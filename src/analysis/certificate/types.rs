@@ -1,7 +1,7 @@
 //! A verified certificate, its admissible region and thesis form, and the search's record.
 
 use nalgebra::DMatrix;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::error::CertificateError;
 use super::verify::{verify, Verification};
@@ -79,6 +79,78 @@ impl Certificate {
         }
     }
 
+    /// The rates the region is computed from.
+    pub fn rates(&self) -> Rates {
+        Rates {
+            gamma_s: self.gamma_s,
+            gamma_a: self.gamma_a,
+            mu: self.mu,
+            delta_star: self.delta_star,
+        }
+    }
+
+    /// `2 ln mu + |gs + ga| Delta*`: the cost of one onset.
+    pub fn onset_cost(&self) -> f64 {
+        self.rates().onset_cost()
+    }
+
+    /// Whether a DoS with fraction f and frequency F satisfies the sound condition.
+    pub fn admissible(&self, frequency: f64, fraction: f64) -> bool {
+        self.rates().admissible(frequency, fraction)
+    }
+
+    /// Largest f such that every fraction in [0, f) is admissible at frequency F.
+    pub fn f_max(&self, frequency: f64) -> f64 {
+        self.rates().f_max(frequency)
+    }
+
+    /// f_max as F -> 0 (the attack fraction tolerated at vanishing onset frequency).
+    pub fn max_fraction(&self) -> f64 {
+        self.rates().max_fraction()
+    }
+
+    /// Largest onset frequency tolerated at f -> 0.
+    pub fn max_frequency(&self) -> f64 {
+        self.rates().max_frequency()
+    }
+
+    /// The thesis's (3.13)-(3.14), slips fixed, at frequency F.
+    pub fn thesis_form(&self, frequency: f64) -> ThesisForm {
+        let c = self.onset_cost();
+        let xi = c * frequency;
+        let slope = self.gamma_s + self.gamma_a;
+        let tau_a_min = if xi >= self.gamma_s {
+            None
+        } else if slope <= 0.0 {
+            Some(1.0)
+        } else {
+            Some((slope / (self.gamma_s - xi)).max(1.0))
+        };
+        ThesisForm {
+            frequency,
+            xi_star: xi,
+            frequency_bound_denominator: c,
+            tau_a_min,
+            f_max: self.f_max(frequency),
+        }
+    }
+}
+
+/// The rates of a certificate: all its region depends on (one definition of f_max, used by
+/// the search, the certificate file and campaigns).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Rates {
+    /// Normal-mode decay rate of V (1/s).
+    pub gamma_s: f64,
+    /// Attacked-mode growth rate of V (1/s; negative: it decays too).
+    pub gamma_a: f64,
+    /// Switching factor.
+    pub mu: f64,
+    /// Extra attacked time per window (s).
+    pub delta_star: f64,
+}
+
+impl Rates {
     /// `2 ln mu + |gs + ga| Delta*`: the cost of one onset.
     pub fn onset_cost(&self) -> f64 {
         2.0 * self.mu.ln() + (self.gamma_s + self.gamma_a).abs() * self.delta_star
@@ -104,7 +176,7 @@ impl Certificate {
         }
     }
 
-    /// f_max as F -> 0 (the attack fraction tolerated at vanishing onset frequency).
+    /// f_max as F -> 0.
     pub fn max_fraction(&self) -> f64 {
         let slope = self.gamma_s + self.gamma_a;
         if slope <= 0.0 {
@@ -124,26 +196,26 @@ impl Certificate {
         }
     }
 
-    /// The thesis's (3.13)-(3.14), slips fixed, at frequency F.
-    pub fn thesis_form(&self, frequency: f64) -> ThesisForm {
-        let c = self.onset_cost();
-        let xi = c * frequency;
-        let slope = self.gamma_s + self.gamma_a;
-        let tau_a_min = if xi >= self.gamma_s {
-            None
-        } else if slope <= 0.0 {
-            Some(1.0)
-        } else {
-            Some((slope / (self.gamma_s - xi)).max(1.0))
-        };
-        ThesisForm {
-            frequency,
-            xi_star: xi,
-            frequency_bound_denominator: c,
-            tau_a_min,
-            f_max: self.f_max(frequency),
-        }
+    /// The bound on `ln V(t) - ln V(0)` the certificate guarantees after `elapsed` seconds
+    /// with `attacked` seconds of DoS in `windows` windows:
+    /// `-gs t + (gs + ga) |attacked| + (2 ln mu + |gs + ga| Delta*) n(t)`.
+    pub fn log_v_bound(&self, elapsed: f64, attacked: f64, windows: usize) -> f64 {
+        -self.gamma_s * elapsed
+            + (self.gamma_s + self.gamma_a) * attacked
+            + self.onset_cost() * windows as f64
     }
+}
+
+/// The edge of the union of verified regions at one frequency and the certificate giving it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct UnionPoint {
+    /// F (onsets/s).
+    pub frequency: f64,
+    /// Largest f_max(F) over the verified certificates.
+    pub f_max: f64,
+    /// Index (into the certificates) of the first certificate reaching it; none when no
+    /// certificate admits any fraction at F.
+    pub source: Option<usize>,
 }
 
 /// The thesis-form numbers at one frequency.
@@ -219,26 +291,58 @@ impl SearchReport {
         &self.certificates[self.best]
     }
 
-    /// `[F, f_max(F)]` of the best certificate.
-    pub fn boundary(&self, frequencies: &[f64]) -> Vec<[f64; 2]> {
+    /// `[F, f_max(F)]` of the best single certificate.
+    pub fn best_single(&self, frequencies: &[f64]) -> Vec<[f64; 2]> {
         let c = self.best();
         frequencies.iter().map(|&f| [f, c.f_max(f)]).collect()
     }
 
-    /// `[F, max over certificates of f_max(F)]`: the union of the verified regions (each
-    /// certificate is valid on its own).
-    pub fn envelope(&self, frequencies: &[f64]) -> Vec<[f64; 2]> {
+    /// The certified region: at each F the largest f_max(F) over the verified certificates
+    /// (each is valid on its own, so their union is certified) and which one gives it.
+    pub fn union(&self, frequencies: &[f64]) -> Vec<UnionPoint> {
         frequencies
             .iter()
-            .map(|&f| {
-                let best = self
-                    .certificates
-                    .iter()
-                    .map(|c| c.f_max(f))
-                    .fold(0.0, f64::max);
-                [f, best]
+            .map(|&frequency| {
+                let mut point = UnionPoint {
+                    frequency,
+                    f_max: 0.0,
+                    source: None,
+                };
+                for (i, c) in self.certificates.iter().enumerate() {
+                    let m = c.f_max(frequency);
+                    if m > point.f_max {
+                        point.f_max = m;
+                        point.source = Some(i);
+                    }
+                }
+                point
             })
             .collect()
+    }
+
+    /// `[F, f_max(F)]` of the union: the certified boundary.
+    pub fn boundary(&self, frequencies: &[f64]) -> Vec<[f64; 2]> {
+        self.union(frequencies)
+            .iter()
+            .map(|p| [p.frequency, p.f_max])
+            .collect()
+    }
+
+    /// The same as [`Self::boundary`] (the name co-design uses).
+    pub fn envelope(&self, frequencies: &[f64]) -> Vec<[f64; 2]> {
+        self.boundary(frequencies)
+    }
+
+    /// Indices of the certificates that give the union somewhere in `frequencies`, ascending.
+    pub fn union_members(&self, frequencies: &[f64]) -> Vec<usize> {
+        let mut m: Vec<usize> = self
+            .union(frequencies)
+            .iter()
+            .filter_map(|p| p.source)
+            .collect();
+        m.sort_unstable();
+        m.dedup();
+        m
     }
 }
 

@@ -7,10 +7,10 @@ use nalgebra::{Cholesky, DMatrix, SymmetricEigen};
 
 use super::error::CertificateError;
 use crate::linalg::{block_spectral_radius, sym};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Numbers behind a verified certificate.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Verification {
     /// `lambda_max(Ps^-1/2 Ms' Ps Ms Ps^-1/2)`: must be <= exp(-gs T).
     pub normal_ratio: f64,
