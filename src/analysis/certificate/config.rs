@@ -6,8 +6,11 @@ use serde::Serialize;
 
 use super::error::CertificateError;
 
-/// Solve budget of one search (see [`CertificateConfig::max_solves`]).
-pub const DEFAULT_MAX_SOLVES: usize = 200;
+/// Solve budget of the refinement per frequency (see [`CertificateConfig::refine_solves`]).
+pub const DEFAULT_REFINE_SOLVES: usize = 50;
+/// Solve budget of one search (see [`CertificateConfig::max_solves`]): the grid's and the
+/// refinement's.
+pub const DEFAULT_MAX_SOLVES: usize = 200 + 3 * DEFAULT_REFINE_SOLVES;
 
 /// What the LMI solves minimise.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -50,6 +53,11 @@ pub struct CertificateConfig {
     pub cascade_margin: f64,
     /// Use the cascade when the modes are block lower triangular (else the joint LMI).
     pub cascade: bool,
+    /// Onset frequencies the refinement after the grid widens the union at, each by a pattern
+    /// search over (gs, mu) from the certificate widest there (empty: no refinement).
+    pub refine_frequencies: Vec<f64>,
+    /// Solves the refinement may spend per frequency (also bounded by `max_solves`).
+    pub refine_solves: usize,
 }
 
 impl Default for CertificateConfig {
@@ -83,12 +91,14 @@ impl Default for CertificateConfig {
             max_condition: 1e8,
             objective: Objective::Feasibility,
             frequencies: default_frequencies(),
-            // Above the largest full search of the thesis presets (hold: 141 solves; the
-            // bidirectional observer: 167), so that they are never cut.
+            // Above the largest full grid search of the thesis presets (hold: 141 solves; the
+            // bidirectional observer: 167) and three refinements, so that they are never cut.
             max_solves: DEFAULT_MAX_SOLVES,
             max_iter: 100,
             cascade_margin: 0.01,
             cascade: true,
+            refine_frequencies: vec![0.05, 0.2, 0.5],
+            refine_solves: DEFAULT_REFINE_SOLVES,
         }
     }
 }
@@ -136,6 +146,13 @@ impl CertificateConfig {
             .any(|&f| !(f.is_finite() && f > 0.0))
         {
             return bad("frequencies must be positive".into());
+        }
+        if self
+            .refine_frequencies
+            .iter()
+            .any(|&f| !(f.is_finite() && f > 0.0))
+        {
+            return bad("refine_frequencies must be positive".into());
         }
         if self.max_solves == 0 || self.max_iter == 0 {
             return bad("max_solves and max_iter must be > 0".into());

@@ -1,6 +1,8 @@
 //! The certificate search: a grid of (gs, mu), for each a feasible upper end of ga and a
-//! bisection on ga below it, every solve verified, stopped by a solve budget (never by the
-//! clock, so that the same input gives the same certificates on any machine).
+//! bisection on ga below it, then a refinement per target frequency (a pattern search over
+//! gs and ln mu from the certificate widest there), every solve verified, stopped by a solve
+//! budget (never by the clock, so that the same input gives the same certificates on any
+//! machine). The certified region is the union of every certificate verified on the way.
 
 use std::time::Instant;
 
@@ -62,6 +64,22 @@ pub(super) fn widest(certificates: &[Certificate], frequencies: &[f64]) -> usize
         }
     }
     best
+}
+
+/// First steps of the refinement in gs / gs_sup and in ln mu.
+const REFINE_FIRST_STEP: (f64, f64) = (0.04, std::f64::consts::LN_2);
+/// The refinement of one frequency ends when its gs step falls below this.
+const REFINE_LAST_GS_STEP: f64 = 0.009;
+/// Largest gs / gs_sup the refinement poses (at gs_sup itself no P exists).
+const REFINE_MAX_GS_FRACTION: f64 = 0.97;
+/// A neighbour must widen f_max(F) by more than this to be moved to.
+const REFINE_MIN_GAIN: f64 = 1e-4;
+/// Relative width (of gs + ga) to which the refinement bisects ga.
+const REFINE_GA_TOLERANCE: f64 = 0.005;
+
+/// mu to three significant digits (printed short; ln mu then moves by about the step).
+fn short(mu: f64) -> f64 {
+    format!("{mu:.2e}").parse().unwrap_or(mu)
 }
 
 /// One search in progress: the solver, the budget and the record.
@@ -172,6 +190,115 @@ impl Search<'_> {
         }
     }
 
+    /// After the grid: for each of `cfg.refine_frequencies`, a pattern search over
+    /// (gs / gs_sup, ln mu) from the certificate with the largest f_max(F) so far, each point
+    /// at its smallest verified ga ([`Self::smallest_ga`]); moves to a neighbour that widens
+    /// f_max(F), halves the steps when none does, and stops at `cfg.refine_solves` solves per
+    /// frequency. Every certificate it verifies joins the union.
+    fn refine(&mut self, lo0: f64, ga_cap: f64) {
+        let gs_sup = self.report.gamma_s_sup;
+        for &freq in &self.cfg.refine_frequencies {
+            let Some(c) = self
+                .report
+                .certificates
+                .iter()
+                .max_by(|a, b| a.f_max(freq).total_cmp(&b.f_max(freq)))
+            else {
+                return;
+            };
+            if c.f_max(freq) >= 1.0 {
+                continue;
+            }
+            let mut here = (c.gamma_s / gs_sup, c.mu.ln(), c.gamma_a, c.f_max(freq));
+            let mut step = REFINE_FIRST_STEP;
+            let spent = self.report.solves;
+            // The last move's direction is tried first; its reverse (where it came from) not.
+            let mut last: Option<(f64, f64)> = None;
+            'search: while step.0 >= REFINE_LAST_GS_STEP {
+                let mut moved = false;
+                let order = [(0.0, 1.0), (0.0, -1.0), (1.0, 0.0), (-1.0, 0.0)];
+                let dirs = last.into_iter().chain(
+                    order
+                        .into_iter()
+                        .filter(|&d| Some(d) != last && Some((-d.0, -d.1)) != last),
+                );
+                for (dx, dy) in dirs.collect::<Vec<_>>() {
+                    if self.report.solves - spent >= self.cfg.refine_solves {
+                        break 'search;
+                    }
+                    let x = (here.0 + dx * step.0).min(REFINE_MAX_GS_FRACTION);
+                    let y = (here.1 + dy * step.1).max(0.0);
+                    if x <= 0.0 || (x == here.0 && y == here.1) {
+                        continue;
+                    }
+                    let point = (x * gs_sup, if y == 0.0 { 1.0 } else { short(y.exp()) });
+                    let Some(found) = self.smallest_ga(point, here.2, lo0, ga_cap) else {
+                        return;
+                    };
+                    let Some(cert) = found else { continue };
+                    let (f, ga) = (cert.f_max(freq), cert.gamma_a);
+                    self.report.certificates.push(cert);
+                    if f > here.3 + REFINE_MIN_GAIN {
+                        here = (x, y, ga, f);
+                        last = Some((dx, dy));
+                        moved = true;
+                        break;
+                    }
+                }
+                if !moved {
+                    step = (step.0 / 2.0, step.1 / 2.0);
+                    last = None;
+                }
+            }
+        }
+    }
+
+    /// The verified certificate with the smallest ga found at (gs, mu), starting next to
+    /// `ga_near` (a neighbour's): up from it until one verifies, then bisection down to a
+    /// relative width of [`REFINE_GA_TOLERANCE`]. None: the budget ran out; Some(None): nothing
+    /// verified up to `ga_cap`.
+    fn smallest_ga(
+        &mut self,
+        (gs, mu): (f64, f64),
+        ga_near: f64,
+        lo0: f64,
+        ga_cap: f64,
+    ) -> Option<Option<Certificate>> {
+        let width = |ga: f64| REFINE_GA_TOLERANCE * (gs + ga).abs().max(0.1);
+        let mut lo = lo0;
+        let mut hi = ga_near.max(lo0 + width(ga_near));
+        let mut up = 4.0 * width(hi);
+        let mut best = loop {
+            match self.try_at(gs, hi, mu)? {
+                Some(c) => break c,
+                None if hi >= ga_cap => return Some(None),
+                None => {
+                    lo = hi;
+                    hi = (hi + up).min(ga_cap);
+                    up *= 2.0;
+                }
+            }
+        };
+        // Below the first verified ga: a step down first (the neighbour's ga is close).
+        let mut down = 4.0 * width(hi);
+        while best.gamma_a - lo > width(best.gamma_a) {
+            let ga = if lo == lo0 && best.gamma_a - down > lo {
+                best.gamma_a - down
+            } else {
+                0.5 * (lo + best.gamma_a)
+            };
+            match self.try_at(gs, ga, mu) {
+                None => break,
+                Some(Some(c)) => {
+                    best = c;
+                    down *= 2.0;
+                }
+                Some(None) => lo = ga,
+            }
+        }
+        Some(Some(best))
+    }
+
     /// Why no certificate came out.
     fn uncertifiable(self, ga_cap: f64) -> CertificateError {
         let (cfg, report) = (self.cfg, self.report);
@@ -249,6 +376,9 @@ pub fn search(
         last_status: String::from("none"),
     };
     search.run_grid(lo0, ga_cap);
+    if !search.report.certificates.is_empty() && !search.report.budget_exhausted {
+        search.refine(lo0, ga_cap);
+    }
     search.report.search_ms = start.elapsed().as_secs_f64() * 1e3;
     if search.report.certificates.is_empty() {
         return Err(search.uncertifiable(ga_cap));
