@@ -90,9 +90,15 @@ pub struct ToleranceBin {
     pub first_failure_fraction: Option<f64>,
     /// No failure seen: the tolerance is at least `max_tolerated_fraction`.
     pub censored: bool,
-    /// Certified f_max at the bin's centre.
+    /// Largest realised fraction with every run at or below it tolerated: not diverged and
+    /// under its certificates' V bounds where they were checked (inside the region), converged
+    /// by the end where not (outside it, or no Lyapunov function in the file).
+    pub empirical_tolerance: Option<f64>,
+    /// No run failed that test: the tolerance is at least `empirical_tolerance`.
+    pub empirical_censored: bool,
+    /// Certified f_max (the union's) at the bin's centre.
     pub certified_fraction: Option<f64>,
-    /// max_tolerated_fraction / certified_fraction (>= 1: the certificate is conservative).
+    /// empirical_tolerance / certified_fraction (>= 1: the certificate is conservative).
     pub conservatism: Option<f64>,
 }
 
@@ -325,8 +331,40 @@ fn counts(all: &[Row]) -> Counts {
     counts
 }
 
+/// The smallest fraction of a run in `runs` that fails `ok`, and the largest fraction with
+/// every run at or below it passing.
+fn tolerated(runs: &[&&Row], ok: impl Fn(&Row) -> bool) -> (Option<f64>, Option<f64>) {
+    let first_fail = runs
+        .iter()
+        .filter(|r| !ok(r))
+        .map(|r| r.fraction)
+        .fold(None, |m: Option<f64>, f| Some(m.map_or(f, |m| m.min(f))));
+    let tol = runs
+        .iter()
+        .filter(|r| ok(r) && first_fail.is_none_or(|ff| r.fraction < ff))
+        .map(|r| r.fraction)
+        .fold(None, |m: Option<f64>, f| Some(m.map_or(f, |m| m.max(f))));
+    (first_fail, tol)
+}
+
+/// Whether a run behaved as tolerated: not diverged and, when its certificates' V was
+/// checked, under every bound; otherwise (no V check: outside the region, or no Lyapunov
+/// function) converged by the end.
+fn stable(r: &Row, checks: &BTreeMap<u64, RunCheck>) -> bool {
+    r.status != "diverged"
+        && match checks.get(&r.id) {
+            Some(c @ RunCheck::Checked(_)) => !c.violated(),
+            _ => r.converged,
+        }
+}
+
 /// Empirical (and certified) tolerance in every frequency bin of `fedges` that holds runs.
-fn tolerance(mine: &[&Row], fedges: &[f64], cert: Option<&CertificateFile>) -> Vec<ToleranceBin> {
+fn tolerance(
+    mine: &[&Row],
+    fedges: &[f64],
+    cert: Option<&CertificateFile>,
+    checks: &BTreeMap<u64, RunCheck>,
+) -> Vec<ToleranceBin> {
     let mut tolerance = Vec::new();
     for b in 0..fedges.len() - 1 {
         let inb: Vec<&&Row> = mine
@@ -336,16 +374,8 @@ fn tolerance(mine: &[&Row], fedges: &[f64], cert: Option<&CertificateFile>) -> V
         if inb.is_empty() {
             continue;
         }
-        let first_fail = inb
-            .iter()
-            .filter(|r| !r.converged)
-            .map(|r| r.fraction)
-            .fold(None, |m: Option<f64>, f| Some(m.map_or(f, |m| m.min(f))));
-        let tol = inb
-            .iter()
-            .filter(|r| r.converged && first_fail.is_none_or(|ff| r.fraction < ff))
-            .map(|r| r.fraction)
-            .fold(None, |m: Option<f64>, f| Some(m.map_or(f, |m| m.max(f))));
+        let (first_fail, tol) = tolerated(&inb, |r| r.converged);
+        let (first_unstable, empirical) = tolerated(&inb, |r| stable(r, checks));
         let centre = 0.5 * (fedges[b] + fedges[b + 1]);
         let certified = cert.and_then(|c| c.f_max(centre));
         tolerance.push(ToleranceBin {
@@ -355,8 +385,10 @@ fn tolerance(mine: &[&Row], fedges: &[f64], cert: Option<&CertificateFile>) -> V
             max_tolerated_fraction: tol,
             first_failure_fraction: first_fail,
             censored: first_fail.is_none(),
+            empirical_tolerance: empirical,
+            empirical_censored: first_unstable.is_none(),
             certified_fraction: certified,
-            conservatism: match (tol, certified) {
+            conservatism: match (empirical, certified) {
                 (Some(t), Some(c)) if c > 0.0 => Some(t / c),
                 _ => None,
             },
@@ -457,7 +489,7 @@ pub fn summarise(
             runs: mine.len(),
             converged: mine.iter().filter(|r| r.converged).count(),
             collisions: mine.iter().filter(|r| r.collision).count(),
-            tolerance: tolerance(&mine, &fedges, cert),
+            tolerance: tolerance(&mine, &fedges, cert, checks),
             soundness,
         };
         strategies.insert(name, summary);
@@ -506,11 +538,13 @@ fn map_category(r: &Row) -> usize {
 }
 
 /// `map.svg`: per strategy, the runs in each (frequency, fraction) cell split by outcome
-/// (converged, not converged, collision, diverged), with the certified boundary on top.
+/// (converged, not converged, collision, diverged), with the certified boundary (the union)
+/// and the empirical tolerance per frequency bin on top.
 pub fn render_map(
     res: &Results,
     bins: (usize, usize),
     certificates: &[CertificateFile],
+    checks: &BTreeMap<u64, RunCheck>,
 ) -> Result<String, CampaignError> {
     let all = rows(res)?;
     let ran = ran_rows(&all);
@@ -538,10 +572,33 @@ pub fn render_map(
             y_edges: ye.clone(),
             cells,
             categories: categories.clone(),
-            lines: certified_lines(certificates, strategy, topology),
+            lines: {
+                let mine: Vec<&Row> = ran
+                    .iter()
+                    .filter(|r| r.strategy == strategy && r.topology == topology)
+                    .copied()
+                    .collect();
+                let mut lines = certified_lines(certificates, strategy, topology);
+                lines.push(empirical_line(&tolerance(&mine, &xe, None, checks)));
+                lines
+            },
         });
     }
     Ok(plot::render_heatmaps(&maps))
+}
+
+/// The empirical tolerance per frequency bin, at the bins' centres.
+fn empirical_line(bins: &[ToleranceBin]) -> Series {
+    Series {
+        label: "empirical tolerance".into(),
+        points: bins
+            .iter()
+            .filter_map(|b| {
+                let centre = 0.5 * (b.frequency[0] + b.frequency[1]);
+                b.empirical_tolerance.map(|t| (centre, t))
+            })
+            .collect(),
+    }
 }
 
 /// The certified boundaries that apply to a strategy (and topology), from F = 0.

@@ -442,7 +442,7 @@ pub fn report(
         &checks,
         timing,
     )?;
-    let map = render_map(all, meta.bins, certificates)?;
+    let map = render_map(all, meta.bins, certificates, &checks)?;
     write_reports(out, &summary, &map, provenance)?;
     Ok(summary)
 }

@@ -31,7 +31,7 @@ use super::spec::Campaign;
 use super::CampaignError;
 use crate::analysis::certificate::{verify, CertificateFile, Rates, UnionMember};
 use crate::analysis::modes::{self, CoreState, Mode, Reduced};
-use crate::core::{DosWindow, Scenario};
+use crate::core::{DosTargets, DosWindow, Scenario};
 use crate::linalg::similarity;
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
@@ -285,7 +285,20 @@ fn check_members(
         let z = modes::pack(&model_layout, st, run.gap).map_err(|e| e.to_string())?;
         Ok(reduced.project(&z))
     };
-    let mode_of = |k: u64| modes::mode_of_step(&run, k).map_err(|e| e.to_string());
+    // Every link attacked, no loss, no rules: map k is attacked iff the DoS is active when its
+    // packets are sent (what `mode_of_step` finds link by link, far cheaper per step).
+    let plain = run.attack.loss.is_none() && run.attack.targets == DosTargets::All;
+    let mode_of = |k: u64| -> Result<Mode, String> {
+        if plain {
+            let sent = k.checked_sub(1).map(|j| run.timing.time_of(j));
+            Ok(match sent {
+                Some(t) if run.attack.active_at(t) => Mode::Attacked,
+                _ => Mode::Normal,
+            })
+        } else {
+            modes::mode_of_step(&run, k).map_err(|e| e.to_string())
+        }
+    };
     let mut st = CoreState::new(&run);
     for _ in 0..2 {
         st.deliver_scheduled();
@@ -325,7 +338,7 @@ fn check_members(
             let bound = l.rates.log_v_bound(elapsed, attacked, n);
             let c = &mut checks[i];
             // NaN (a diverged state) never passes.
-            if !(log_v <= bound + LOG_V_TOLERANCE) {
+            if log_v.is_nan() || log_v > bound + LOG_V_TOLERANCE {
                 c.violation = Some(Violation {
                     time: (k + 1) as f64 * t,
                     log_v,
