@@ -1,9 +1,11 @@
 //! What a campaign concludes: counts, per-strategy empirical tolerance per frequency bin, the
-//! certified boundary from `certificate.json` with the soundness count and the conservatism
-//! ratio, and the (frequency, fraction) map.
+//! certified boundary (the union) from `certificate.json` with the soundness count (the
+//! horizon-free V check of [`super::soundness`]) and the conservatism ratio, and the
+//! (frequency, fraction) map.
 
 use super::outcome::Criteria;
 use super::results::Results;
+use super::soundness::RunCheck;
 use super::CampaignError;
 use crate::analysis::certificate::CertificateFile;
 use crate::output::plot::{self, Category, Heatmap, Series};
@@ -88,9 +90,15 @@ pub struct ToleranceBin {
     pub first_failure_fraction: Option<f64>,
     /// No failure seen: the tolerance is at least `max_tolerated_fraction`.
     pub censored: bool,
-    /// Certified f_max at the bin's centre.
+    /// Largest realised fraction with every run at or below it tolerated: not diverged and
+    /// under its certificates' V bounds where they were checked (inside the region), converged
+    /// by the end where not (outside it, or no Lyapunov function in the file).
+    pub empirical_tolerance: Option<f64>,
+    /// No run failed that test: the tolerance is at least `empirical_tolerance`.
+    pub empirical_censored: bool,
+    /// Certified f_max (the union's) at the bin's centre.
     pub certified_fraction: Option<f64>,
-    /// max_tolerated_fraction / certified_fraction (>= 1: the certificate is conservative).
+    /// empirical_tolerance / certified_fraction (>= 1: the certificate is conservative).
     pub conservatism: Option<f64>,
 }
 
@@ -99,14 +107,34 @@ pub struct ToleranceBin {
 pub struct Soundness {
     /// Certificate file.
     pub certificate: String,
-    /// Runs whose realised (F, f) is inside the certified region.
+    /// Runs whose realised (F, f) is inside the certified region (the union).
     pub inside: usize,
-    /// Of those, runs whose tracking error did not converge (must be 0).
-    pub inside_not_converged: usize,
-    /// Of those, runs with a collision (outside what the certificate bounds).
-    pub inside_collisions: usize,
+    /// Of those, runs whose Lyapunov functions were checked along the run (every certificate
+    /// of the union covering the run; [`super::soundness`]).
+    pub v_checked: usize,
+    /// Of those, runs where a covering certificate's V went above its guaranteed bound: the
+    /// certificate is unsound there (must be 0).
+    pub v_violations: usize,
     /// Their run ids (first 20).
     pub violations: Vec<u64>,
+    /// Runs inside that could not be checked (a file without `union`, or a run outside the
+    /// two-mode model).
+    pub v_unchecked: usize,
+    /// Why the first of them could not be checked.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub v_unchecked_reason: Option<String>,
+    /// Checked (run, certificate) pairs whose certificate does not verify on the run's
+    /// recomputed mode matrices (a file computed for another scenario).
+    pub not_verified_on_run_modes: usize,
+    /// Largest `ln V - ln V(0) - bound` over every check (<= 0: under the bound everywhere).
+    pub worst_log_v_margin: Option<f64>,
+    /// Descriptive, not a soundness figure: runs inside whose tracking error had not
+    /// converged by the end of the run (a slow certified decay can still be above threshold).
+    pub inside_not_converged: usize,
+    /// Their run ids (first 20).
+    pub not_converged_runs: Vec<u64>,
+    /// Runs inside with a collision (outside what the certificate bounds).
+    pub inside_collisions: usize,
 }
 
 /// Per-strategy figures (per strategy and topology when the campaign varies the topology).
@@ -177,7 +205,8 @@ pub struct CampaignSummary {
     pub criteria: Criteria,
     /// Counts over results.csv.
     pub counts: Counts,
-    /// Runs inside a certified region that did not converge, over all certified strategies
+    /// Runs inside a certified region where a covering certificate's Lyapunov function went
+    /// above its guaranteed bound (the horizon-free check), over all certified strategies
     /// (null without a certificate).
     pub soundness_count: Option<usize>,
     /// Per strategy, keyed `strategy` (or `strategy@topology` when several topologies ran).
@@ -188,20 +217,20 @@ pub struct CampaignSummary {
 
 /// The parsed columns the summary needs, per row.
 #[derive(Debug, Clone, Copy)]
-struct Row<'a> {
-    id: u64,
-    strategy: &'a str,
-    topology: &'a str,
+pub(super) struct Row<'a> {
+    pub(super) id: u64,
+    pub(super) strategy: &'a str,
+    pub(super) topology: &'a str,
     status: &'a str,
     converged: bool,
     error_converged: bool,
     collision: bool,
-    frequency: f64,
-    fraction: f64,
+    pub(super) frequency: f64,
+    pub(super) fraction: f64,
 }
 
 /// Runs that produced an outcome (converged or not, diverged included), not error rows.
-fn ran_rows<'a, 'b>(all: &'b [Row<'a>]) -> Vec<&'b Row<'a>> {
+pub(super) fn ran_rows<'a, 'b>(all: &'b [Row<'a>]) -> Vec<&'b Row<'a>> {
     all.iter()
         .filter(|r| r.status == "ok" || r.status == "diverged")
         .collect()
@@ -212,7 +241,8 @@ fn max_finite(values: impl Iterator<Item = f64>) -> f64 {
     values.filter(|v| v.is_finite()).fold(0.0, f64::max)
 }
 
-fn rows(res: &Results) -> Result<Vec<Row<'_>>, CampaignError> {
+/// The rows of `res` with the columns the summary needs.
+pub(super) fn rows(res: &Results) -> Result<Vec<Row<'_>>, CampaignError> {
     let need = |n: &str| {
         res.col(n).ok_or_else(|| CampaignError::Results {
             path: "results.csv".into(),
@@ -301,8 +331,40 @@ fn counts(all: &[Row]) -> Counts {
     counts
 }
 
+/// The smallest fraction of a run in `runs` that fails `ok`, and the largest fraction with
+/// every run at or below it passing.
+fn tolerated(runs: &[&&Row], ok: impl Fn(&Row) -> bool) -> (Option<f64>, Option<f64>) {
+    let first_fail = runs
+        .iter()
+        .filter(|r| !ok(r))
+        .map(|r| r.fraction)
+        .fold(None, |m: Option<f64>, f| Some(m.map_or(f, |m| m.min(f))));
+    let tol = runs
+        .iter()
+        .filter(|r| ok(r) && first_fail.is_none_or(|ff| r.fraction < ff))
+        .map(|r| r.fraction)
+        .fold(None, |m: Option<f64>, f| Some(m.map_or(f, |m| m.max(f))));
+    (first_fail, tol)
+}
+
+/// Whether a run behaved as tolerated: not diverged and, when its certificates' V was
+/// checked, under every bound; otherwise (no V check: outside the region, or no Lyapunov
+/// function) converged by the end.
+fn stable(r: &Row, checks: &BTreeMap<u64, RunCheck>) -> bool {
+    r.status != "diverged"
+        && match checks.get(&r.id) {
+            Some(c @ RunCheck::Checked(_)) => !c.violated(),
+            _ => r.converged,
+        }
+}
+
 /// Empirical (and certified) tolerance in every frequency bin of `fedges` that holds runs.
-fn tolerance(mine: &[&Row], fedges: &[f64], cert: Option<&CertificateFile>) -> Vec<ToleranceBin> {
+fn tolerance(
+    mine: &[&Row],
+    fedges: &[f64],
+    cert: Option<&CertificateFile>,
+    checks: &BTreeMap<u64, RunCheck>,
+) -> Vec<ToleranceBin> {
     let mut tolerance = Vec::new();
     for b in 0..fedges.len() - 1 {
         let inb: Vec<&&Row> = mine
@@ -312,16 +374,8 @@ fn tolerance(mine: &[&Row], fedges: &[f64], cert: Option<&CertificateFile>) -> V
         if inb.is_empty() {
             continue;
         }
-        let first_fail = inb
-            .iter()
-            .filter(|r| !r.converged)
-            .map(|r| r.fraction)
-            .fold(None, |m: Option<f64>, f| Some(m.map_or(f, |m| m.min(f))));
-        let tol = inb
-            .iter()
-            .filter(|r| r.converged && first_fail.is_none_or(|ff| r.fraction < ff))
-            .map(|r| r.fraction)
-            .fold(None, |m: Option<f64>, f| Some(m.map_or(f, |m| m.max(f))));
+        let (first_fail, tol) = tolerated(&inb, |r| r.converged);
+        let (first_unstable, empirical) = tolerated(&inb, |r| stable(r, checks));
         let centre = 0.5 * (fedges[b] + fedges[b + 1]);
         let certified = cert.and_then(|c| c.f_max(centre));
         tolerance.push(ToleranceBin {
@@ -331,8 +385,10 @@ fn tolerance(mine: &[&Row], fedges: &[f64], cert: Option<&CertificateFile>) -> V
             max_tolerated_fraction: tol,
             first_failure_fraction: first_fail,
             censored: first_fail.is_none(),
+            empirical_tolerance: empirical,
+            empirical_censored: first_unstable.is_none(),
             certified_fraction: certified,
-            conservatism: match (tol, certified) {
+            conservatism: match (empirical, certified) {
                 (Some(t), Some(c)) if c > 0.0 => Some(t / c),
                 _ => None,
             },
@@ -341,15 +397,41 @@ fn tolerance(mine: &[&Row], fedges: &[f64], cert: Option<&CertificateFile>) -> V
     tolerance
 }
 
-/// The runs inside `c`'s certified region and those among them that did not converge.
-fn soundness(mine: &[&Row], c: &CertificateFile) -> Soundness {
+/// The runs inside `c`'s certified region, their V checks (`checks`, by run id) and, apart,
+/// those that had not converged.
+fn soundness(mine: &[&Row], c: &CertificateFile, checks: &BTreeMap<u64, RunCheck>) -> Soundness {
     let inside: Vec<&&Row> = mine
         .iter()
         .filter(|r| c.covers(r.frequency, r.fraction))
         .collect();
+    let (mut checked, mut violations, mut unchecked) = (0, Vec::new(), 0);
+    let (mut reason, mut not_verified, mut worst) = (None, 0, None::<f64>);
+    for r in &inside {
+        match checks.get(&r.id) {
+            Some(RunCheck::Checked(members)) => {
+                checked += 1;
+                for m in members {
+                    not_verified += usize::from(!m.verified_on_run_modes);
+                    worst = Some(worst.map_or(m.worst_margin, |w| w.max(m.worst_margin)));
+                }
+                if members.iter().any(|m| m.violation.is_some()) {
+                    violations.push(r.id);
+                }
+            }
+            other => {
+                unchecked += 1;
+                if reason.is_none() {
+                    reason = Some(match other {
+                        Some(RunCheck::Unchecked(why)) => why.clone(),
+                        _ => "no certificate of the union with its P covers the run".into(),
+                    });
+                }
+            }
+        }
+    }
     // The certificate bounds the decay of the tracking error; a collision is a
     // transient-amplitude event it does not speak about, so it is counted apart.
-    let bad: Vec<u64> = inside
+    let slow: Vec<u64> = inside
         .iter()
         .filter(|r| !r.error_converged)
         .map(|r| r.id)
@@ -357,9 +439,16 @@ fn soundness(mine: &[&Row], c: &CertificateFile) -> Soundness {
     Soundness {
         certificate: c.file.clone(),
         inside: inside.len(),
+        v_checked: checked,
+        v_violations: violations.len(),
+        violations: violations.into_iter().take(20).collect(),
+        v_unchecked: unchecked,
+        v_unchecked_reason: reason,
+        not_verified_on_run_modes: not_verified,
+        worst_log_v_margin: worst,
+        inside_not_converged: slow.len(),
+        not_converged_runs: slow.into_iter().take(20).collect(),
         inside_collisions: inside.iter().filter(|r| r.collision).count(),
-        inside_not_converged: bad.len(),
-        violations: bad.into_iter().take(20).collect(),
     }
 }
 
@@ -374,6 +463,7 @@ pub fn summarise(
     criteria: Criteria,
     bins: (usize, usize),
     certificates: &[CertificateFile],
+    checks: &BTreeMap<u64, RunCheck>,
     timing: Option<CampaignTiming>,
 ) -> Result<CampaignSummary, CampaignError> {
     let all = rows(res)?;
@@ -389,9 +479,9 @@ pub fn summarise(
             .copied()
             .collect();
         let cert = certificates.iter().find(|c| c.applies(strategy, topology));
-        let soundness = cert.map(|c| soundness(&mine, c));
+        let soundness = cert.map(|c| soundness(&mine, c, checks));
         if let Some(s) = &soundness {
-            *soundness_total.get_or_insert(0) += s.inside_not_converged;
+            *soundness_total.get_or_insert(0) += s.v_violations;
         }
         let summary = StrategySummary {
             strategy: strategy.into(),
@@ -399,7 +489,7 @@ pub fn summarise(
             runs: mine.len(),
             converged: mine.iter().filter(|r| r.converged).count(),
             collisions: mine.iter().filter(|r| r.collision).count(),
-            tolerance: tolerance(&mine, &fedges, cert),
+            tolerance: tolerance(&mine, &fedges, cert, checks),
             soundness,
         };
         strategies.insert(name, summary);
@@ -448,11 +538,13 @@ fn map_category(r: &Row) -> usize {
 }
 
 /// `map.svg`: per strategy, the runs in each (frequency, fraction) cell split by outcome
-/// (converged, not converged, collision, diverged), with the certified boundary on top.
+/// (converged, not converged, collision, diverged), with the certified boundary (the union)
+/// and the empirical tolerance per frequency bin on top.
 pub fn render_map(
     res: &Results,
     bins: (usize, usize),
     certificates: &[CertificateFile],
+    checks: &BTreeMap<u64, RunCheck>,
 ) -> Result<String, CampaignError> {
     let all = rows(res)?;
     let ran = ran_rows(&all);
@@ -480,10 +572,33 @@ pub fn render_map(
             y_edges: ye.clone(),
             cells,
             categories: categories.clone(),
-            lines: certified_lines(certificates, strategy, topology),
+            lines: {
+                let mine: Vec<&Row> = ran
+                    .iter()
+                    .filter(|r| r.strategy == strategy && r.topology == topology)
+                    .copied()
+                    .collect();
+                let mut lines = certified_lines(certificates, strategy, topology);
+                lines.push(empirical_line(&tolerance(&mine, &xe, None, checks)));
+                lines
+            },
         });
     }
     Ok(plot::render_heatmaps(&maps))
+}
+
+/// The empirical tolerance per frequency bin, at the bins' centres.
+fn empirical_line(bins: &[ToleranceBin]) -> Series {
+    Series {
+        label: "empirical tolerance".into(),
+        points: bins
+            .iter()
+            .filter_map(|b| {
+                let centre = 0.5 * (b.frequency[0] + b.frequency[1]);
+                b.empirical_tolerance.map(|t| (centre, t))
+            })
+            .collect(),
+    }
 }
 
 /// The certified boundaries that apply to a strategy (and topology), from F = 0.
