@@ -2,6 +2,7 @@
 //! the peak bound on every spacing error against simulated runs.
 
 use nalgebra::DVector;
+use platoon_emu::analysis::certificate::safety::adversary::{worst_case_run, worst_cases};
 use platoon_emu::analysis::certificate::safety::{safety_bound, SafetyBound, SafetyConfig};
 use platoon_emu::analysis::leader_input::{extract_leader_input, in_formation};
 use platoon_emu::analysis::modes::{mode_of_step, pack, CoreState, Mode};
@@ -196,6 +197,51 @@ fn peak_bound_holds_along_simulated_runs() {
     );
 }
 
+/// The realisable worst case: a periodic DoS pattern with a bang-bang leader inside the bound,
+/// run through the real core from formation. It reaches what the linear maps predict, stays
+/// below the certified bound, and is close enough to it that a bound a quarter of the size
+/// (a mutation) would be caught by a real run. Random runs do not come near it: they rarely
+/// line the leader's braking up with the attack.
+#[test]
+fn worst_case_run_reaches_its_prediction_below_the_bound() {
+    let bound = observer_bound(1, 2.0);
+    let found = &bound.worst_case_found;
+    assert_eq!(found.len(), 1);
+    let wc = &found[0];
+    let scn = thesis("thesis_case2", Strategy::Observer);
+    let model = extract_leader_input(&scn).unwrap_or_else(|e| panic!("{e}"));
+    let (run, last) = worst_case_run(&scn, &model, wc, 2.0);
+    assert!(run
+        .leader_profile
+        .breakpoints
+        .iter()
+        .all(|b| b.accel.abs() <= 2.0));
+    let mut st = CoreState::new(&run);
+    for _ in 0..last {
+        st.deliver_scheduled();
+        st.control_step(true);
+    }
+    let plant = &st.platoon.plant;
+    let realised = (plant.leader[0] - plant.followers[0][0] - run.gap).abs();
+    eprintln!(
+        "worst case {wc:?}: realised {realised:.4} m, certified {:.4} m",
+        bound.forced_max_spacing_error[0]
+    );
+    assert!(
+        (realised - wc.spacing_error).abs() <= 1e-6 * (1.0 + realised),
+        "realised {realised} vs predicted {}",
+        wc.spacing_error
+    );
+    assert!(realised <= bound.forced_max_spacing_error[0]);
+    assert!(
+        realised > 0.25 * bound.forced_max_spacing_error[0],
+        "a bound of a quarter ({:.3} m) must be caught by this run ({realised:.3} m)",
+        0.25 * bound.forced_max_spacing_error[0]
+    );
+    // Far above what random runs reach (0.95 m over 1000 runs in formation).
+    assert!(realised > 2.0, "{realised}");
+}
+
 /// The measurement for the report (run by hand: `SAFETY_FOLLOWERS=2 cargo test --release
 /// --test safety -- --ignored --nocapture`): the bound of the first followers (all six take
 /// more than 15 minutes of dense solves today) and the largest realised |e_i| over 1000 runs
@@ -219,6 +265,16 @@ fn measure_bound_against_1000_runs() {
     eprintln!(
         "max (thesis initial state) {:.3?} m; free envelope {:?}",
         bound.max_spacing_error, bound.free_envelope
+    );
+    let scn6 = thesis("thesis_case2", Strategy::Observer);
+    let model6 = extract_leader_input(&scn6).unwrap_or_else(|e| panic!("{e}"));
+    let t0 = std::time::Instant::now();
+    for wc in worst_cases(&model6, 2.0, 6) {
+        eprintln!("worst case found (periodic DoS, bang-bang leader): {wc:?}");
+    }
+    eprintln!(
+        "worst-case search of 6 followers: {:.1} s",
+        t0.elapsed().as_secs_f64()
     );
     let base = in_formation(&thesis("thesis_case2", Strategy::Observer));
     let mut g = GaussianNoise::new(7);

@@ -423,8 +423,13 @@ fn safety_of(scn: &Scenario, accel_bound: f64, file: &str) -> Result<(serde_json
     } else {
         "finite but not useful: the certified bound does not keep every gap positive under every DoS pattern"
     };
+    let reached: Vec<f64> = bound
+        .worst_case_found
+        .iter()
+        .map(|w| w.spacing_error)
+        .collect();
     let line = format!(
-        "{name}: {verdict} while |a0| <= {accel_bound} m/s²: |e_i| <= {forced:.2} m, min gap >= {min_gap:.2} m (per follower {:.2?} m; from the scenario's start {:.2?} m; {} solves in {:.1} s)",
+        "{name}: {verdict} while |a0| <= {accel_bound} m/s²: |e_i| <= {forced:.2} m, min gap >= {min_gap:.2} m (per follower {:.2?} m; from the scenario's start {:.2?} m; runs that exist reach {reached:.2?} m; {} solves in {:.1} s)",
         bound.forced_max_spacing_error,
         bound.max_spacing_error,
         bound.solves,

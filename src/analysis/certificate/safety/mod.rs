@@ -27,6 +27,8 @@
 
 use std::time::Instant;
 
+pub mod adversary;
+
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn, SymmetricEigen};
 use serde::Serialize;
 
@@ -108,6 +110,10 @@ pub struct SafetyBound {
     pub solves: usize,
     /// Wall time of the whole analysis (ms).
     pub solve_ms: f64,
+    /// Per follower, the largest |spacing error| of a run that exists inside the class (a
+    /// periodic DoS pattern and a bang-bang leader from formation, [`adversary`]): the true
+    /// worst case lies between it and the forced bound.
+    pub worst_case_found: Vec<adversary::WorstCase>,
 }
 
 /// One follower's peak problem on its leading augmented subsystem (balanced coordinates).
@@ -475,15 +481,10 @@ pub fn safety_bound(
         };
         per_follower.push(best);
     }
-    Ok(Ok(assemble(
-        scn,
-        cfg,
-        &cut,
-        &per_follower,
-        t,
-        solves,
-        started,
-    )))
+    let mut bound = assemble(scn, cfg, &cut, &per_follower, t, solves, started);
+    bound.worst_case_found = adversary::worst_cases(&model, cfg.accel_bound, count);
+    bound.solve_ms = started.elapsed().as_secs_f64() * 1e3;
+    Ok(Ok(bound))
 }
 
 /// The bound's report from the per-follower solutions.
@@ -553,6 +554,7 @@ impl FreeEnvelope {
             lambda: sols.iter().map(|s| s.lambda).collect(),
             solves,
             solve_ms: started.elapsed().as_secs_f64() * 1e3,
+            worst_case_found: Vec::new(),
         }
     }
 }
