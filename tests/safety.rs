@@ -197,6 +197,35 @@ fn peak_bound_holds_along_simulated_runs() {
     );
 }
 
+/// From formation the free part vanishes: the whole bound is the forced one (and it is not
+/// the scenario's: thesis case 2 starts follower 1 three metres off).
+#[test]
+fn bound_from_formation_is_the_forced_bound() {
+    let scn = in_formation(&thesis("thesis_case2", Strategy::Observer));
+    let mut cfg = SafetyConfig::new(2.0);
+    cfg.followers = Some(1);
+    let bound = match safety_bound(&scn, &cfg) {
+        Ok(Ok(b)) => b,
+        Ok(Err(none)) => panic!("no bound: {}", none.reason),
+        Err(e) => panic!("{e}"),
+    };
+    let (forced, total) = (
+        bound.forced_max_spacing_error[0],
+        bound.max_spacing_error[0],
+    );
+    assert!(
+        forced > 0.0 && (total - forced).abs() <= 1e-9 * forced,
+        "{total} vs {forced}"
+    );
+    assert!(
+        bound.free_envelope.amplitude[0] <= 1e-9,
+        "{:?}",
+        bound.free_envelope
+    );
+    let from_start = observer_bound(1, 2.0);
+    assert!(from_start.max_spacing_error[0] >= forced + 2.9);
+}
+
 /// The realisable worst case: a periodic DoS pattern with a bang-bang leader inside the bound,
 /// run through the real core from formation. It reaches what the linear maps predict, stays
 /// below the certified bound, and is close enough to it that a bound a quarter of the size

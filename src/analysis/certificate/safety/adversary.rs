@@ -82,12 +82,15 @@ fn coefficients(
         .collect()
 }
 
-/// The periodic patterns tried: every period up to 30 steps with 1, half or all but one step
-/// attacked, and the two constant modes.
+/// The periodic patterns tried: every period up to 40 steps with 1, a quarter, half, three
+/// quarters or all but one step attacked, and the two constant modes.
 fn patterns() -> Vec<(usize, usize)> {
     let mut p = vec![(1, 0), (1, 1)];
-    for period in 2..=30 {
-        for on in [1, period / 2, period - 1] {
+    for period in 2..=40 {
+        for on in [1, period / 4, period / 2, 3 * period / 4, period - 1] {
+            if on == 0 {
+                continue;
+            }
             if !p.contains(&(period, on)) {
                 p.push((period, on));
             }
