@@ -673,6 +673,8 @@ pub struct ModeModel {
     pub error_output: DMatrix<f64>,
     /// Relative residual of the affinity check (both modes).
     pub affine_residual: f64,
+    /// `H = L + diag(a_i0)` of the scenario's topology (structured certificates read it).
+    pub graph: DMatrix<f64>,
 }
 
 /// Applies one real control step of the core to a stacked state.
@@ -768,6 +770,7 @@ pub fn extract(scn: &Scenario) -> Result<ModeModel, ModesError> {
         normal_offset,
         attacked_offset,
         affine_residual: r1.max(r2),
+        graph: scn.topology.h_matrix(),
     })
 }
 
@@ -830,6 +833,8 @@ pub struct Reduced {
     pub full_dim: usize,
     /// Dimension of the quotiented (jointly unobservable) subspace.
     pub unobservable_dim: usize,
+    /// `H = L + diag(a_i0)` of the scenario's topology (as in [`ModeModel::graph`]).
+    pub graph: DMatrix<f64>,
 }
 
 impl Reduced {
@@ -940,6 +945,7 @@ pub fn reduce(model: &ModeModel) -> Result<Reduced, ModesError> {
         basis,
         blocks,
         per_vehicle,
+        graph: model.graph.clone(),
     })
 }
 

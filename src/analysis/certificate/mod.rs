@@ -52,6 +52,7 @@ pub mod file;
 pub mod full_p;
 pub mod joint;
 pub mod lyapunov;
+pub mod modal;
 pub mod safety;
 pub mod search;
 pub mod solver;
@@ -66,6 +67,7 @@ pub use file::{Analysis, CertificateFile, CertificateRecord, REPORT_FREQUENCIES}
 pub use full_p::{merge_full_p, single_p_full, FullPConfig, FullPReport};
 pub use joint::BlockLmi;
 pub use lyapunov::LyapunovCertificates;
+pub use modal::Modal;
 pub use search::{choose_solver, search, solver_status};
 pub use solver::CertificateSolver;
 pub use types::{Certificate, SearchAttempt, SearchReport, ThesisForm};

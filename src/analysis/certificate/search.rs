@@ -11,6 +11,7 @@ use super::config::CertificateConfig;
 use super::error::CertificateError;
 use super::joint::BlockLmi;
 use super::lyapunov::LyapunovCertificates;
+use super::modal::Modal;
 use super::solver::CertificateSolver;
 use super::types::{Certificate, SearchAttempt, SearchReport};
 use super::verify::spectral_radius;
@@ -22,10 +23,14 @@ use crate::lmi::{LmiError, Status};
 pub const MAX_DENSE_LMI_BLOCK: usize = 16;
 
 /// The cascade when `cfg.cascade` is set and the modes are block lower triangular, else the
-/// Lyapunov candidates for a block too large for an LMI, else the joint LMI.
+/// modal split of a symmetric topology, else the Lyapunov candidates for a block too large
+/// for an LMI, else the joint LMI.
 pub fn choose_solver(reduced: &Reduced, cfg: &CertificateConfig) -> Box<dyn CertificateSolver> {
-    match cfg.cascade.then(|| Cascade::new(reduced, cfg)).flatten() {
-        Some(c) => Box::new(c),
+    if let Some(c) = cfg.cascade.then(|| Cascade::new(reduced, cfg)).flatten() {
+        return Box::new(c);
+    }
+    match Modal::new(reduced, cfg) {
+        Some(m) => Box::new(m),
         None if reduced.blocks.iter().any(|&b| b > MAX_DENSE_LMI_BLOCK) => {
             Box::new(LyapunovCertificates::new(reduced, cfg))
         }

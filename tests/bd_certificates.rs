@@ -1,0 +1,134 @@
+//! Certificates on a bidirectional (`bd`) topology: the modal solver's certificate is re-checked
+//! here from the matrices `certificate.json` holds, with nalgebra and nothing of the crate's
+//! own verification, and a mutated certificate must fail that check.
+
+mod common;
+
+use common::{json, platoon, repo, TempDir};
+use nalgebra::{Cholesky, DMatrix};
+use serde_json::Value;
+
+/// A matrix from a JSON array of rows.
+fn matrix(v: &Value, key: &str) -> DMatrix<f64> {
+    let rows = v[key]
+        .as_array()
+        .unwrap_or_else(|| panic!("{key} is not an array"));
+    let n = rows.len();
+    DMatrix::from_fn(n, n, |i, j| {
+        rows[i][j]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{key}[{i}][{j}] is not a number"))
+    })
+}
+
+/// A number from the file.
+fn number(v: &Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{key} is not a number"))
+}
+
+/// The certificate's inequalities, checked independently: `P > 0` and the gaps
+/// `c P - M' P M` positive definite (Cholesky of the symmetric part), the couplings when
+/// `Ps != Pa`. The relative room `1e-9` keeps round-off of the check itself out.
+fn holds(
+    ms: &DMatrix<f64>,
+    ma: &DMatrix<f64>,
+    ps: &DMatrix<f64>,
+    pa: &DMatrix<f64>,
+    rates: (f64, f64, f64),
+    t: f64,
+) -> bool {
+    let (gs, ga, mu) = rates;
+    let pd = |m: DMatrix<f64>| Cholesky::new((&m + m.transpose()) * 0.5).is_some();
+    let gap =
+        |m: &DMatrix<f64>, p: &DMatrix<f64>, c: f64| p * (c * (1.0 - 1e-9)) - m.transpose() * p * m;
+    let couplings = ps == pa || (pd(pa * mu - ps) && pd(ps * mu - pa));
+    pd(ps.clone())
+        && pd(pa.clone())
+        && pd(gap(ms, ps, (-gs * t).exp()))
+        && pd(gap(ma, pa, (ga * t).exp()))
+        && couplings
+}
+
+/// `platoon analyze` of a three-follower `bd` copy of thesis case 2 for `strategy`; the
+/// certificate file.
+fn analyze_bd3(dir: &TempDir, strategy: &str) -> Value {
+    let out = dir.path("cert");
+    let scenario = repo("config/thesis_case2.toml").display().to_string();
+    let o = platoon(&[
+        "analyze",
+        &scenario,
+        "--strategy",
+        strategy,
+        "--set",
+        "platoon.topology=bd",
+        "--set",
+        "platoon.followers=3",
+        "--set",
+        "platoon.initial_positions=[-7.0, -15.0, -35.0]",
+        "--out",
+        &out,
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // One strategy: `certificate.json`.
+    json(&dir.join("cert/certificate.json"))
+}
+
+/// The `bd` pair is not block lower triangular (no cascade); the modal solver certifies `zero`
+/// with a region wider than the Lyapunov candidates gave (f_max(0.05) = 0.029 on the thesis
+/// platoon), and its matrices pass the independent check; inflating gs past what the normal
+/// mode allows, or distorting Ps, fails it.
+#[test]
+fn bd_certificate_is_rechecked_from_its_own_matrices() {
+    let dir = TempDir::new("bd-cert");
+    let c = analyze_bd3(&dir, "zero");
+    assert_eq!(c["method"], "modal", "{}", c["method"]);
+    let (ms, ma) = (matrix(&c, "Ms"), matrix(&c, "Ma"));
+    let (ps, pa) = (matrix(&c, "Ps"), matrix(&c, "Pa"));
+    assert!(
+        c["coordinate_scale_log2"]
+            .as_array()
+            .is_some_and(Vec::is_empty),
+        "reported in the reduced coordinates"
+    );
+    let t = number(&c, "control_dt");
+    let rates = (
+        number(&c, "gamma_s"),
+        number(&c, "gamma_a"),
+        number(&c, "mu"),
+    );
+    assert!(
+        holds(&ms, &ma, &ps, &pa, rates, t),
+        "the certificate must hold"
+    );
+    let f = c["boundary"]
+        .as_array()
+        .and_then(|b| b.iter().find(|p| p[0].as_f64() == Some(0.05)))
+        .and_then(|p| p[1].as_f64())
+        .unwrap_or(0.0);
+    assert!(f > 0.1, "f_max(0.05) = {f}");
+    // Mutations: gs beyond its supremum (no P decays that fast), and Ps with one coordinate
+    // stretched (the gaps no longer hold).
+    let gs_sup = number(&c, "gamma_s_sup");
+    let inflated = (gs_sup + 0.05, rates.1, rates.2);
+    assert!(
+        !holds(&ms, &ma, &ps, &pa, inflated, t),
+        "inflated gs must fail"
+    );
+    let mut stretched = ps.clone();
+    let n = stretched.nrows();
+    for k in 0..n {
+        stretched[(0, k)] *= 30.0;
+        stretched[(k, 0)] *= 30.0;
+    }
+    let pa_m = if rates.2 == 1.0 {
+        stretched.clone()
+    } else {
+        pa.clone()
+    };
+    assert!(
+        !holds(&ms, &ma, &stretched, &pa_m, rates, t),
+        "a distorted Ps must fail"
+    );
+}
