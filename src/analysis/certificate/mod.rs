@@ -40,7 +40,7 @@
 //!
 //! **Rooms.** [`config`] holds the search's knobs, [`types`] the certificate and the search's
 //! record, [`verify`] the numerical checks every candidate must pass, [`solver`] the
-//! [`CertificateSolver`] trait with one file per solver ([`joint`], [`cascade`],
+//! [`CertificateSolver`] trait with one file per solver ([`joint`], [`cascade`], [`modal`],
 //! [`lyapunov`]), [`search`] the grid search, [`full_p`] the single dense-P attempt and
 //! [`file`] the `certificate.json` schema that `platoon analyze` writes and campaigns read.
 

@@ -6,7 +6,7 @@ use super::types::Certificate;
 /// One way of finding `(Ps, Pa)` at given rates; whatever it returns has passed
 /// [`super::verify::verify`].
 pub trait CertificateSolver {
-    /// Name for reports: "joint", "cascade" or "lyapunov".
+    /// Name for reports: "joint", "cascade", "modal" or "lyapunov".
     fn name(&self) -> &'static str;
 
     /// How far (1/s) above what `Pa = I` needs the search looks for ga: a P shared with the
