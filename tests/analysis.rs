@@ -589,7 +589,8 @@ fn thesis_platoon_v_bound_under_long_random_dos() {
 }
 
 /// A bidirectional topology does not split by vehicle: one dense block, where an LMI would take
-/// minutes; the search then uses Lyapunov-equation candidates, still verified.
+/// minutes; the search then splits it by the eigenvectors of H (the modal solver), still
+/// verified (it used Lyapunov-equation candidates before the modal solver).
 #[test]
 fn bidirectional_platoon_is_certified_by_lyapunov_candidates() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
@@ -602,7 +603,7 @@ fn bidirectional_platoon_is_certified_by_lyapunov_candidates() {
     assert!(!red.per_vehicle && red.blocks.len() == 1);
     let rep =
         certificate::search(&red, &CertificateConfig::default()).unwrap_or_else(|e| panic!("{e}"));
-    assert_eq!(rep.method, "lyapunov");
+    assert_eq!(rep.method, "modal");
     let t = red.control_dt;
     for c in &rep.certificates {
         let (ms, ma) = (&red.normal, &red.attacked);
