@@ -21,20 +21,12 @@ use super::attack::{DosSchedule, DosWindow};
 use super::estimation::V2vMessage;
 use super::model::TIME_TOLERANCE;
 use super::rng::{mix, unit};
-pub use super::rules::{late_steps, AttackRule, GilbertElliott, RuleAction, RuleKind};
+pub use super::rules::{late_steps, link_hash, AttackRule, GilbertElliott, RuleAction, RuleKind};
 use super::scenario::{Scenario, Timing};
 use super::step::{Gate, Link};
 use nalgebra::Vector3;
 use serde::Serialize;
 use std::collections::VecDeque;
-
-/// The hash of a rule's draws on one link, `(seed, from, to)`: per packet one more [`mix`]
-/// with the send step gives its draw, the same in every engine.
-fn link_hash(seed: u64, link: Link) -> u64 {
-    let mut h = mix(seed ^ 0x6A09_E667_F3BC_C908);
-    h = mix(h ^ link.from as u64);
-    mix(h ^ (link.to as u64).rotate_left(32))
-}
 
 /// A packet held for a later step.
 #[derive(Debug, Clone, Copy)]
@@ -62,8 +54,6 @@ struct RuleState {
     tally: Vec<u64>,
     /// Control steps per beacon (the history ring's index unit).
     beacon_steps: u64,
-    /// Whether it is active at the send step [`AttackGate`] last looked at.
-    active: bool,
 }
 
 /// Realised counts of one rule, per link.
@@ -91,13 +81,51 @@ pub struct AttackGate {
     /// Link index by `[from][to]` (`usize::MAX`: no such link).
     index: Vec<Vec<usize>>,
     links: Vec<Link>,
-    /// The send step the rules' `active` flags are for.
+    /// The send step the rules' `active` flags and `section_active` are for.
     active_step: Option<u64>,
+    /// Whether `[attack]`'s windows hold that send step.
+    section_active: bool,
+    /// Indices of the rules active at that send step, in file order.
+    acting: Vec<usize>,
+    /// Indices of the rules that record every genuine packet (replay, burst loss).
+    observing: Vec<usize>,
     /// Held packets by due step, in arrival order within a step (due steps grow with the
     /// send step, so an insertion from the back is short).
     held: VecDeque<Held>,
     /// Scratch of one release: the newest due packet per link.
     due_now: Vec<(Link, V2vMessage)>,
+    /// Held packets handed over so far.
+    released: u64,
+    /// Of those, the ones handed over at a step after their due step (a late release).
+    released_late: u64,
+}
+
+/// Room for every packet the rules can hold at once (reserved up front, so that the gate's
+/// steady state does not allocate): per link, one packet per beacon over the longest hold,
+/// capped at 65,536 packets.
+fn hold_capacity(scn: &Scenario, links: usize) -> usize {
+    let dt = scn.timing.control_dt;
+    let hold: u64 = scn
+        .rules
+        .iter()
+        .map(|r| match r.action {
+            RuleAction::Queue => r
+                .schedule
+                .windows
+                .iter()
+                .map(|w| {
+                    ((w.end - w.start) / dt)
+                        .ceil()
+                        .max(0.0)
+                        .min(u32::MAX as f64) as u64
+                })
+                .max()
+                .unwrap_or(0),
+            _ => r.max_delay_steps(dt),
+        })
+        .fold(1u64, u64::saturating_add);
+    let per_link = hold / scn.timing.beacon_steps.max(1) + 1;
+    (per_link.saturating_mul(links as u64).min(1 << 16) as usize).max(64)
 }
 
 impl AttackGate {
@@ -116,6 +144,7 @@ impl AttackGate {
             }
         }
         let timing = scn.timing;
+        let held = VecDeque::with_capacity(hold_capacity(scn, links.len()));
         let rules = scn
             .rules
             .iter()
@@ -127,9 +156,20 @@ impl AttackGate {
             section_tally: vec![0; links.len()],
             rules,
             index,
+            released: 0,
+            released_late: 0,
             links,
-            held: VecDeque::with_capacity(64),
+            held,
             active_step: None,
+            section_active: false,
+            acting: Vec::with_capacity(scn.rules.len()),
+            observing: scn
+                .rules
+                .iter()
+                .enumerate()
+                .filter(|(_, r)| matches!(r.action.kind(), RuleKind::Replay | RuleKind::BurstLoss))
+                .map(|(i, _)| i)
+                .collect(),
             due_now: Vec::with_capacity(n * n.min(8)),
         }
     }
@@ -137,6 +177,11 @@ impl AttackGate {
     /// Packets held for a later step.
     pub fn held(&self) -> usize {
         self.held.len()
+    }
+
+    /// Held packets handed over so far, and how many of them after their due step.
+    pub fn releases(&self) -> (u64, u64) {
+        (self.released, self.released_late)
     }
 
     /// Realised counts of the `[attack]` section (if it has windows or loss) and of every rule.
@@ -180,28 +225,52 @@ impl AttackGate {
         }
     }
 
+    /// Finds, once per send step rather than per link, which windows hold `step`.
+    fn refresh(&mut self, step: u64) {
+        if self.active_step == Some(step) {
+            return;
+        }
+        let t = self.timing.time_of(step);
+        self.section_active = self.section.active_at(t);
+        self.acting.clear();
+        for (i, r) in self.rules.iter().enumerate() {
+            if r.rule.always || r.rule.schedule.active_at(t) {
+                self.acting.push(i);
+            }
+        }
+        self.active_step = Some(step);
+    }
+
+    /// Whether `[attack]` withholds `msg` on link number `li` (counted).
+    fn section_withholds(&mut self, li: usize, link: Link, msg: &V2vMessage) -> bool {
+        self.refresh(msg.step);
+        let cut = self
+            .section
+            .withholds_when(link.from, link.to, msg.step, self.section_active);
+        if cut {
+            self.section_tally[li] += 1;
+        }
+        cut
+    }
+
     /// The rules' fate of `msg` on link number `li`: `None` withheld, else the content and
     /// the delivery step.
     fn judge(&mut self, li: usize, link: Link, msg: &V2vMessage) -> Option<(V2vMessage, u64)> {
-        let t = self.timing.time_of(msg.step);
-        if self.section.withholds(link.from, link.to, msg.step, t) {
-            self.section_tally[li] += 1;
+        if self.section_withholds(li, link, msg) {
             return None;
         }
+        let t = self.timing.time_of(msg.step);
         let mut out = *msg;
         let mut late = 0.0;
         let mut withheld = false;
-        if self.active_step != Some(msg.step) {
-            // Window activity depends on the send step only: found once per step, not per link.
-            for r in &mut self.rules {
-                r.active = r.rule.always || r.rule.schedule.active_at(t);
-            }
-            self.active_step = Some(msg.step);
+        for &i in &self.observing {
+            self.rules[i].observe(li, msg);
         }
-        for r in &mut self.rules {
-            r.observe(li, msg);
-            if !withheld && r.active && r.covers[li] {
-                withheld = !r.act(li, msg, t, &mut out, &mut late);
+        for &i in &self.acting {
+            let r = &mut self.rules[i];
+            if r.covers[li] && !r.act(li, msg, t, &mut out, &mut late) {
+                withheld = true;
+                break;
             }
         }
         (!withheld).then(|| (out, msg.step + 1 + late_steps(late, self.timing.control_dt)))
@@ -232,7 +301,10 @@ impl RuleState {
             .iter()
             .map(|l| rule.schedule.targets.covers(l.from, l.to))
             .collect();
-        let hashes = links.iter().map(|&l| link_hash(rule.seed, l)).collect();
+        let hashes = links
+            .iter()
+            .map(|l| link_hash(rule.seed, l.from, l.to))
+            .collect();
         Self {
             rule,
             lag_steps,
@@ -242,7 +314,6 @@ impl RuleState {
             bad: vec![false; links.len()],
             tally: vec![0; links.len()],
             beacon_steps: timing.beacon_steps.max(1),
-            active: false,
         }
     }
 
@@ -260,13 +331,7 @@ impl RuleState {
                 self.history[li][slot] = Some(*msg);
             }
             RuleAction::BurstLoss(ge) if self.covers[li] => {
-                let u = unit(mix(self.hashes[li] ^ msg.step));
-                let bad = &mut self.bad[li];
-                *bad = if *bad {
-                    u >= ge.p_bad_good
-                } else {
-                    u < ge.p_good_bad
-                };
+                self.bad[li] = ge.moved(self.bad[li], self.hashes[li], msg.step);
             }
             _ => {}
         }
@@ -297,12 +362,7 @@ impl RuleState {
                 return false;
             }
             RuleAction::BurstLoss(ge) => {
-                let p = if self.bad[li] {
-                    ge.loss_bad
-                } else {
-                    ge.loss_good
-                };
-                if unit(mix(h)) < p {
+                if ge.loses(self.bad[li], self.hashes[li], msg.step) {
                     self.tally[li] += 1;
                     return false;
                 }
@@ -348,12 +408,7 @@ impl Gate for AttackGate {
             return None;
         }
         if self.plain() {
-            let t = self.timing.time_of(msg.step);
-            if self.section.withholds(link.from, link.to, msg.step, t) {
-                self.section_tally[li] += 1;
-                return None;
-            }
-            return Some(*msg);
+            return (!self.section_withholds(li, link, msg)).then_some(*msg);
         }
         let (out, due) = self.judge(li, link, msg)?;
         let due = self.aligned(due);
@@ -391,6 +446,7 @@ impl Gate for AttackGate {
                 break;
             }
             self.held.pop_front();
+            self.released_late += u64::from(h.due < step);
             match self.due_now.iter_mut().find(|(l, _)| *l == h.link) {
                 Some((_, m)) if h.msg.step >= m.step => *m = h.msg,
                 Some(_) => {}
@@ -398,16 +454,17 @@ impl Gate for AttackGate {
             }
         }
         for &(link, msg) in &self.due_now {
+            self.released += 1;
             deliver(link, msg)?;
         }
         Ok(())
     }
 }
 
-/// The realised counts of every rule over the run, as both engines realise them: every sender
-/// sends at every beacon step (a pure function of the scenario, like
+/// The gate after the whole run as both engines drive it: every sender sends at every beacon
+/// step and what is due is released before each step (a pure function of the scenario, like
 /// [`crate::core::AttackExposure`]; packet contents do not change any rule's counts).
-pub fn realised_tallies(scn: &Scenario) -> Vec<RuleTally> {
+pub fn realised_gate(scn: &Scenario) -> AttackGate {
     let mut gate = AttackGate::new(scn);
     let links = gate.links.clone();
     for k in (0..scn.timing.steps).filter(|&k| scn.timing.is_beacon(k)) {
@@ -423,7 +480,12 @@ pub fn realised_tallies(scn: &Scenario) -> Vec<RuleTally> {
         let released = gate.release(k + 1, |_, _| Ok::<(), std::convert::Infallible>(()));
         let Ok(()) = released;
     }
-    gate.tallies()
+    gate
+}
+
+/// The realised counts of every rule over the run ([`realised_gate`]'s tallies).
+pub fn realised_tallies(scn: &Scenario) -> Vec<RuleTally> {
+    realised_gate(scn).tallies()
 }
 
 /// The DoS-like schedule: the windows of `[attack]` and of every rule that makes links stale
