@@ -40,7 +40,7 @@
 //!
 //! **Rooms.** [`config`] holds the search's knobs, [`types`] the certificate and the search's
 //! record, [`verify`] the numerical checks every candidate must pass, [`solver`] the
-//! [`CertificateSolver`] trait with one file per solver ([`joint`], [`cascade`],
+//! [`CertificateSolver`] trait with one file per solver ([`joint`], [`cascade`], [`modal`],
 //! [`lyapunov`]), [`search`] the grid search, [`full_p`] the single dense-P attempt and
 //! [`file`] the `certificate.json` schema that `platoon analyze` writes and campaigns read.
 
@@ -52,6 +52,7 @@ pub mod file;
 pub mod full_p;
 pub mod joint;
 pub mod lyapunov;
+pub mod modal;
 pub mod safety;
 pub mod search;
 pub mod solver;
@@ -66,6 +67,7 @@ pub use file::{Analysis, CertificateFile, CertificateRecord, UnionMember, REPORT
 pub use full_p::{merge_full_p, single_p_full, FullPConfig, FullPReport};
 pub use joint::BlockLmi;
 pub use lyapunov::LyapunovCertificates;
+pub use modal::Modal;
 pub use search::{choose_solver, search, solver_status};
 pub use solver::CertificateSolver;
 pub use types::{Certificate, Rates, SearchAttempt, SearchReport, ThesisForm, UnionPoint};
