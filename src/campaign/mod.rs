@@ -7,6 +7,7 @@ pub mod outcome;
 pub mod replay;
 pub mod report;
 pub mod results;
+pub mod rows;
 pub mod runner;
 pub mod soundness;
 pub mod spec;

@@ -5,6 +5,7 @@
 
 use super::outcome::Criteria;
 use super::results::Results;
+use super::rows::{ran_rows, rows, Row};
 use super::soundness::RunCheck;
 use super::CampaignError;
 use crate::analysis::certificate::CertificateFile;
@@ -215,65 +216,9 @@ pub struct CampaignSummary {
     pub timing: Option<CampaignTiming>,
 }
 
-/// The parsed columns the summary needs, per row.
-#[derive(Debug, Clone, Copy)]
-pub(super) struct Row<'a> {
-    pub(super) id: u64,
-    pub(super) strategy: &'a str,
-    pub(super) topology: &'a str,
-    status: &'a str,
-    converged: bool,
-    error_converged: bool,
-    collision: bool,
-    pub(super) frequency: f64,
-    pub(super) fraction: f64,
-}
-
-/// Runs that produced an outcome (converged or not, diverged included), not error rows.
-pub(super) fn ran_rows<'a, 'b>(all: &'b [Row<'a>]) -> Vec<&'b Row<'a>> {
-    all.iter()
-        .filter(|r| r.status == "ok" || r.status == "diverged")
-        .collect()
-}
-
 /// Largest finite value, 0 when there is none.
 fn max_finite(values: impl Iterator<Item = f64>) -> f64 {
     values.filter(|v| v.is_finite()).fold(0.0, f64::max)
-}
-
-/// The rows of `res` with the columns the summary needs.
-pub(super) fn rows(res: &Results) -> Result<Vec<Row<'_>>, CampaignError> {
-    let need = |n: &str| {
-        res.col(n).ok_or_else(|| CampaignError::Results {
-            path: "results.csv".into(),
-            reason: format!("no `{n}` column"),
-        })
-    };
-    let (cs, ct, cst, cc, cec, ccol, cf, cfr) = (
-        need("strategy")?,
-        need("topology")?,
-        need("status")?,
-        need("converged")?,
-        need("error_converged")?,
-        need("collision")?,
-        need("attack_frequency")?,
-        need("attack_fraction")?,
-    );
-    Ok(res
-        .rows
-        .iter()
-        .map(|r| Row {
-            id: res.id(r),
-            strategy: &r[cs],
-            topology: &r[ct],
-            status: &r[cst],
-            converged: r[cc] == "true",
-            error_converged: r[cec] == "true",
-            collision: r[ccol] == "true",
-            frequency: r[cf].parse().unwrap_or(f64::NAN),
-            fraction: r[cfr].parse().unwrap_or(f64::NAN),
-        })
-        .collect())
 }
 
 /// Frequency bin edges over the realised frequencies: `n` equal bins on `[0, max]`.

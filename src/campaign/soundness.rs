@@ -25,8 +25,8 @@
 //! `V(0) e^`[`LOG_V_FLOOR`]: there the round-off of the state (positions of ~1e3 m, errors of
 //! ~1e-13 m) dominates what is left of it.
 
-use super::report::{ran_rows, rows};
 use super::results::Results;
+use super::rows::{ran_rows, rows};
 use super::spec::Campaign;
 use super::CampaignError;
 use crate::analysis::certificate::{verify, CertificateFile, Rates, UnionMember};

@@ -1,0 +1,61 @@
+//! The rows of `results.csv` as the campaign's summary and its soundness check read them:
+//! the parsed columns they need, per run.
+
+use super::results::Results;
+use super::CampaignError;
+
+/// The parsed columns the summary needs, per row.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Row<'a> {
+    pub(super) id: u64,
+    pub(super) strategy: &'a str,
+    pub(super) topology: &'a str,
+    pub(super) status: &'a str,
+    pub(super) converged: bool,
+    pub(super) error_converged: bool,
+    pub(super) collision: bool,
+    pub(super) frequency: f64,
+    pub(super) fraction: f64,
+}
+
+/// Runs that produced an outcome (converged or not, diverged included), not error rows.
+pub(super) fn ran_rows<'a, 'b>(all: &'b [Row<'a>]) -> Vec<&'b Row<'a>> {
+    all.iter()
+        .filter(|r| r.status == "ok" || r.status == "diverged")
+        .collect()
+}
+
+/// The rows of `res` with the columns the summary needs.
+pub(super) fn rows(res: &Results) -> Result<Vec<Row<'_>>, CampaignError> {
+    let need = |n: &str| {
+        res.col(n).ok_or_else(|| CampaignError::Results {
+            path: "results.csv".into(),
+            reason: format!("no `{n}` column"),
+        })
+    };
+    let (cs, ct, cst, cc, cec, ccol, cf, cfr) = (
+        need("strategy")?,
+        need("topology")?,
+        need("status")?,
+        need("converged")?,
+        need("error_converged")?,
+        need("collision")?,
+        need("attack_frequency")?,
+        need("attack_fraction")?,
+    );
+    Ok(res
+        .rows
+        .iter()
+        .map(|r| Row {
+            id: res.id(r),
+            strategy: &r[cs],
+            topology: &r[ct],
+            status: &r[cst],
+            converged: r[cc] == "true",
+            error_converged: r[cec] == "true",
+            collision: r[ccol] == "true",
+            frequency: r[cf].parse().unwrap_or(f64::NAN),
+            fraction: r[cfr].parse().unwrap_or(f64::NAN),
+        })
+        .collect())
+}
