@@ -3,7 +3,7 @@
 use super::UserError;
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use platoon_emu::bench::{cycle, ipc, sim, BenchError, BenchReport};
+use platoon_emu::bench::{cycle, ipc, sim, soak, BenchError, BenchReport};
 use platoon_emu::output::Provenance;
 use std::path::{Path, PathBuf};
 
@@ -13,6 +13,7 @@ use std::path::{Path, PathBuf};
   platoon bench ipc --out out/bench/ipc
   platoon bench ipc --only emulator,iceoryx2-waitset --samples 50000
   platoon bench loop --out out/bench/loop --duration 5
+  platoon bench soak --duration 600 --out out/bench/soak
   platoon bench sim --only sim-thesis")]
 pub struct BenchArgs {
     #[command(subcommand)]
@@ -57,6 +58,24 @@ enum Kind {
         /// Only these configurations: default, fifo-pin.
         #[arg(long, value_name = "CONFIG,...", value_delimiter = ',')]
         only: Vec<String>,
+    },
+    /// The 1 kHz emulator for a long run: per-second p50/p99 and misses by cause (CSV, SVG).
+    Soak {
+        /// Output folder (run/, soak.csv, soak.svg).
+        #[arg(long, value_name = "DIR", default_value = "out/bench/soak")]
+        out: PathBuf,
+        /// Seconds to run (more than 0, at most 86400).
+        #[arg(long, value_name = "SECONDS", default_value_t = 60.0)]
+        duration: f64,
+        /// Number of followers.
+        #[arg(long, value_name = "N", default_value_t = 6)]
+        followers: usize,
+        /// Pin processes to CPUs (plant 0, gate 1, vehicles round-robin).
+        #[arg(long)]
+        pin: bool,
+        /// SCHED_FIFO priority for every process (plus mlockall).
+        #[arg(long, value_name = "PRIORITY")]
+        fifo: Option<i32>,
     },
     /// Offline simulator timing: thesis run and N = 10, 100, 1000.
     Sim {
@@ -138,6 +157,30 @@ pub fn run(args: BenchArgs) -> Result<()> {
             };
             let report = cycle::bench(&opts, &command).map_err(user)?;
             finish(&report, &out, &provenance)
+        }
+        Kind::Soak {
+            out,
+            duration,
+            followers,
+            pin,
+            fifo,
+        } => {
+            let opts = soak::SoakOptions {
+                out: out.clone(),
+                followers,
+                duration_s: duration,
+                pin,
+                fifo,
+            };
+            let result = soak::soak(&opts).map_err(user)?;
+            out!("{}", soak::table(&result));
+            outln!(
+                "written: {}, {} and the run in {}",
+                out.join("soak.csv").display(),
+                out.join("soak.svg").display(),
+                result.run.out.display()
+            );
+            Ok(())
         }
         Kind::Sim { out, samples, only } => {
             let report = sim::bench(&sim::SimOptions { samples, only }, &command).map_err(user)?;

@@ -6,7 +6,8 @@
 //!   crossbeam channels between two threads;
 //! - [`cycle`]: the full emulator cycle at 1 kHz (through [`crate::emulator::launcher::run`])
 //!   next to a bare timerfd tick;
-//! - [`sim`]: offline simulator timing (thesis run, N-scaling).
+//! - [`sim`]: offline simulator timing (thesis run, N-scaling);
+//! - [`soak`]: the 1 kHz emulator for a long run, its latency and misses by cause per second.
 //!
 //! Every bench produces [`BenchEntry`] rows, [`Ratio`]s and an [`Environment`] record;
 //! [`BenchReport::write`] writes `bench.json` (the list of entries), `bench-meta.json`
@@ -16,6 +17,7 @@ pub mod cycle;
 pub mod ipc;
 pub mod pingpong;
 pub mod sim;
+pub mod soak;
 
 use crate::emulator::report::LatencyRecorder;
 use crate::output::Provenance;

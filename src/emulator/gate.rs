@@ -6,13 +6,13 @@
 
 use super::error::EmulatorError;
 use super::report::invalid_packets_fault;
-use super::report::{LatencyRecorder, ProcessReport};
-use super::shell::{ProcessShell, Role};
+use super::report::{GateLateness, LatencyRecorder, ProcessReport};
+use super::shell::{HandshakePort, ProcessShell, Role};
 use super::{wire, ProcessArgs, INVALID_PACKETS_FAULT};
 use crate::core::{AttackGate, Gate, Network, Scenario};
 use crate::ipc::{
-    monotonic_ns, new_waitset, Control, ControlKind, Counterpart, IpcError, Pollable, Receiver,
-    RunNode, Sender, TimerFd, V2vPacket, WakeNotifier, WakeTarget, PROCESS_GATE,
+    monotonic_ns, new_waitset, Control, ControlKind, IpcError, Pollable, Receiver, RunNode, Sender,
+    TimerFd, V2vPacket, WakeNotifier, WakeTarget, PROCESS_GATE,
 };
 use crate::output::LatencyPath;
 
@@ -21,13 +21,14 @@ pub fn run(args: &ProcessArgs) -> Result<(), EmulatorError> {
     let shell = ProcessShell::open(args, Role::Gate)?;
     let n = shell.scn.followers();
     let ports = GatePorts::open(&shell.node, n)?;
-    let mut report = shell.handshake(args, &ports.counterparts())?;
-    let mut gate = Forwarder::new(&shell.scn, args.lockstep);
+    let mut report = shell.connect(args, &ports.counterparts())?;
+    let mut gate = Forwarder::new(&shell.scn, args.lockstep, args.speed);
     let notify = args.wait_mode().notifies();
     let timer = TimerFd::new()?;
     let waitset = new_waitset()?;
     let pollables: Vec<&dyn Pollable> = ports.uplinks.iter().map(|u| u as &dyn Pollable).collect();
     let mut waiter = shell.waiter(args, &pollables, &waitset, &timer)?;
+    shell.ready(args, &mut report)?;
     loop {
         let deadline = args.lockstep.then(|| monotonic_ns() + 2_000_000_000);
         let wake = shell.wait(&mut waiter, deadline, gate.seen_step)?;
@@ -89,10 +90,10 @@ impl GatePorts {
     }
 
     /// The ports whose other side the handshake waits for, in the order it waits.
-    fn counterparts(&self) -> Vec<&dyn Counterpart> {
-        let mut all: Vec<&dyn Counterpart> = Vec::new();
-        all.extend(self.uplinks.iter().map(|u| u as &dyn Counterpart));
-        all.extend(self.downlinks.iter().map(|d| d as &dyn Counterpart));
+    fn counterparts(&self) -> Vec<&dyn HandshakePort> {
+        let mut all: Vec<&dyn HandshakePort> = Vec::new();
+        all.extend(self.uplinks.iter().map(|u| u as &dyn HandshakePort));
+        all.extend(self.downlinks.iter().map(|d| d as &dyn HandshakePort));
         all.push(&self.status);
         all
     }
@@ -123,12 +124,16 @@ struct Forwarder<'a> {
     forward_time: LatencyRecorder,
     v2v_latency: LatencyRecorder,
     handled: u64,
+    /// Real time: the packets late at the gate.
+    lateness: GateLateness,
     alloc_baseline: Option<crate::ipc::alloc::AllocationCount>,
 }
 
 impl<'a> Forwarder<'a> {
-    fn new(scn: &'a Scenario, lockstep: bool) -> Self {
+    fn new(scn: &'a Scenario, lockstep: bool, speed: f64) -> Self {
         let n = scn.followers();
+        let t = scn.timing;
+        let period_ns = (!lockstep).then(|| (t.control_dt * 1e9 / speed.max(1e-6)) as u64);
         Self {
             scn,
             lockstep,
@@ -147,6 +152,7 @@ impl<'a> Forwarder<'a> {
             forward_time: LatencyRecorder::new(),
             v2v_latency: LatencyRecorder::new(),
             handled: 0,
+            lateness: GateLateness::new(period_ns, t.duration, t.control_dt),
             alloc_baseline: None,
         }
     }
@@ -238,6 +244,7 @@ impl<'a> Forwarder<'a> {
             // Sent -> in every receiver's channel; the receiver reads it with its next
             // sample (no wake-up needed: packets are only used from the next step).
             self.v2v_latency.record_ns(done.saturating_sub(p.sent_ns));
+            self.lateness.forwarded(j, p.step, p.sent_ns, done);
         }
         if j == 0 && !self.lockstep {
             // Real time: the leader's beacon marks the step; what is due next goes out now
@@ -282,6 +289,7 @@ impl<'a> Forwarder<'a> {
     fn account(&self, report: &mut ProcessReport) {
         let n = self.scn.followers();
         report.add_allocations(self.alloc_baseline);
+        self.lateness.write(report);
         report.add_histogram(LatencyPath::GateForwarding, &self.forward_time);
         report.add_histogram(LatencyPath::V2v, &self.v2v_latency);
         for j in 0..=n {

@@ -1027,6 +1027,7 @@ fn emulator_summary(
             .filter_map(|r| r.counters.get("invalid_packets"))
             .sum(),
         late_commands: plant.counters.get("late_commands").copied().unwrap_or(0),
+        misses: super::report::miss_causes(reports),
         missing_reports: Vec::new(),
         processes: reports
             .iter()

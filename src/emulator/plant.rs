@@ -8,15 +8,15 @@
 
 use super::error::EmulatorError;
 use super::report::invalid_packets_fault;
-use super::report::{LatencyRecorder, LatencyTimeline, ProcessReport};
-use super::shell::{ProcessShell, Role};
+use super::report::{LatencyRecorder, LatencyTimeline, MissLedger, ProcessReport};
+use super::shell::{HandshakePort, ProcessShell, Role};
 use super::stream::{TrajectoryStream, STREAM_FILE};
 use super::{wire, ProcessArgs, INVALID_PACKETS_FAULT};
 use crate::config::VehicleLoss;
 use crate::core::{AttackExposure, Divergence, Plant, SensorReading};
 use crate::ipc::{
-    monotonic_ns, new_waitset, Command, Control, ControlKind, Counterpart, IpcError, Pollable,
-    Receiver, RunNode, Sender, SensorSample, TimerFd, V2vPacket, Waiter, WakeNotifier, WakeTarget,
+    monotonic_ns, new_waitset, Command, Control, ControlKind, IpcError, Pollable, Receiver,
+    RunNode, Sender, SensorSample, TimerFd, V2vPacket, Waiter, WakeNotifier, WakeTarget,
     PROCESS_GATE,
 };
 use crate::output::{Fault, LatencyPath};
@@ -31,7 +31,7 @@ const START_DELAY_NS: u64 = 20_000_000;
 pub fn run(args: &ProcessArgs) -> Result<(), EmulatorError> {
     let shell = ProcessShell::open(args, Role::Plant)?;
     let ports = PlantPorts::open(&shell.node, shell.scn.followers())?;
-    let report = shell.handshake(args, &ports.counterparts())?;
+    let report = shell.connect(args, &ports.counterparts())?;
     let stream_path = args.run_dir.join(STREAM_FILE);
     let file =
         File::create(&stream_path).map_err(|e| EmulatorError::io("creating", &stream_path, e))?;
@@ -41,9 +41,12 @@ pub fn run(args: &ProcessArgs) -> Result<(), EmulatorError> {
     let mut pollables: Vec<&dyn Pollable> =
         ports.commands.iter().map(|c| c as &dyn Pollable).collect();
     pollables.push(&ports.gate_status);
-    let mut waiter = shell.waiter(args, &pollables, &waitset, &timer)?;
-    shell.wait_for_start(&mut waiter)?;
+    let waiter = shell.waiter(args, &pollables, &waitset, &timer)?;
+    // Everything of the loop is built (and then touched by `ready`) before the start.
     let mut plant = PlantLoop::new(args, &shell, &ports, waiter, stream, report);
+    shell.ready(args, &mut plant.report)?;
+    shell.wait_for_start(&mut plant.waiter)?;
+    plant.clock.t0 = monotonic_ns() + START_DELAY_NS;
     let last_step = plant.run()?;
     // The last step reached, for the launcher's last progress line.
     shell.tell_launcher(ControlKind::Heartbeat, last_step, false)?;
@@ -81,13 +84,13 @@ impl PlantPorts {
     }
 
     /// The ports whose other side the handshake waits for, in the order it waits.
-    fn counterparts(&self) -> Vec<&dyn Counterpart> {
-        let mut all: Vec<&dyn Counterpart> = Vec::new();
+    fn counterparts(&self) -> Vec<&dyn HandshakePort> {
+        let mut all: Vec<&dyn HandshakePort> = Vec::new();
         for (s, w) in self.sensors.iter().zip(&self.wake_vehicles) {
             all.push(s);
             all.push(w);
         }
-        all.extend(self.commands.iter().map(|c| c as &dyn Counterpart));
+        all.extend(self.commands.iter().map(|c| c as &dyn HandshakePort));
         all.push(&self.leader_up);
         all.push(&self.wake_gate);
         all.push(&self.gate_status);
@@ -164,7 +167,8 @@ impl<'a> PlantLoop<'a> {
         let readings = vec![reading; n];
         // Real time only: the per-second record, allocated here for the whole run.
         let timeline = LatencyTimeline::new(!args.lockstep, timing.duration, timing.control_dt);
-        let ledger = CommandLedger::new(n, timeline);
+        let control_ns = (timing.control_dt * 1e9 / args.speed.max(1e-6)) as u64;
+        let ledger = CommandLedger::new(n, timeline, MissLedger::new(n, control_ns));
         let period_ns = (timing.plant_dt * 1e9 / args.speed.max(1e-6)) as u64;
         Self {
             args,
@@ -185,6 +189,7 @@ impl<'a> PlantLoop<'a> {
             late: 0,
             peers: Peers::new(n),
             clock: TickClock {
+                // Set again at the start signal.
                 t0: monotonic_ns() + START_DELAY_NS,
                 period_ns,
                 substeps: timing.substeps as u64,
@@ -259,9 +264,10 @@ impl<'a> PlantLoop<'a> {
             self.ledger
                 .drain(commands, k, &mut self.plant, &self.peers.lost)?;
         }
+        let lateness = monotonic_ns().saturating_sub(deadline);
+        self.ledger.misses.woke(k, lateness);
         if k == 0 {
-            self.lateness
-                .record_ns(monotonic_ns().saturating_sub(self.clock.t0));
+            self.lateness.record_ns(lateness);
         }
         Ok(())
     }
@@ -453,26 +459,29 @@ impl<'a> PlantLoop<'a> {
                 break;
             }
         }
-        self.lateness
-            .record_ns(monotonic_ns().saturating_sub(deadline));
+        let lateness = monotonic_ns().saturating_sub(deadline);
+        self.lateness.record_ns(lateness);
+        self.ledger.misses.woke(k, lateness);
         Ok(())
     }
 
-    /// Real time: live followers that did not answer step k missed its deadline.
+    /// Real time: live followers that did not answer step k missed its deadline (their
+    /// causes go to the miss ledger).
     fn account_misses(&mut self, k: u64) {
-        let missed = self
-            .ledger
-            .got
-            .iter()
-            .zip(&self.peers.lost)
-            .filter(|(&g, &l)| !g && !l)
-            .count() as u64;
-        if missed > 0 && self.miss_steps_len < self.miss_steps.len() {
+        let CommandLedger {
+            got,
+            misses,
+            timeline,
+            ..
+        } = &mut self.ledger;
+        let missed = got.iter().zip(&self.peers.lost).map(|(&g, &l)| !g && !l);
+        let count = missed.clone().filter(|&m| m).count() as u64;
+        misses.end_step(k, missed, timeline);
+        if count > 0 && self.miss_steps_len < self.miss_steps.len() {
             self.miss_steps[self.miss_steps_len] = k;
             self.miss_steps_len += 1;
         }
-        self.misses += missed;
-        self.ledger.timeline.miss(k, missed);
+        self.misses += count;
     }
 
     /// Streams the row of step k.
@@ -532,6 +541,13 @@ impl<'a> PlantLoop<'a> {
         let r = &mut self.report;
         r.add_histogram(LatencyPath::ControlLoop, &self.ledger.control_loop);
         r.add_histogram(LatencyPath::PlantTickLateness, &self.lateness);
+        if !self.args.lockstep {
+            let CommandLedger {
+                misses, timeline, ..
+            } = &mut self.ledger;
+            misses.finish(timeline);
+            misses.write(&mut r.counters);
+        }
         r.timeline = self.ledger.timeline.seconds();
         r.counters.insert("deadline_misses".into(), self.misses);
         if self.miss_steps_len > 0 {
@@ -627,6 +643,8 @@ struct CommandLedger {
     control_loop: LatencyRecorder,
     /// The same per second of the run, with the deadline misses (real time).
     timeline: LatencyTimeline,
+    /// The deadline misses and their causes (real time).
+    misses: MissLedger,
     /// Commands for an older step (they missed their period).
     stale: u64,
     /// Commands that failed validation, per follower (0-based).
@@ -637,12 +655,13 @@ struct CommandLedger {
 }
 
 impl CommandLedger {
-    fn new(n: usize, timeline: LatencyTimeline) -> Self {
+    fn new(n: usize, timeline: LatencyTimeline, misses: MissLedger) -> Self {
         Self {
             got: vec![false; n],
             degraded: vec![false; n],
             control_loop: LatencyRecorder::new(),
             timeline,
+            misses,
             stale: 0,
             invalid: vec![0; n],
             non_finite: None,
@@ -679,6 +698,8 @@ impl CommandLedger {
                     self.invalid[i] += 1;
                     continue;
                 }
+                // Any answer, late or not, tells why this follower's earlier misses happened.
+                self.misses.answered(i, c.step, &mut self.timeline);
                 if c.step != k {
                     self.stale += 1;
                     continue;

@@ -6,7 +6,7 @@ use super::role::Role;
 use crate::core::Scenario;
 use crate::output::latency_figure::{self, LatencyRecord, TimelineSecond};
 pub use crate::output::Fault;
-use crate::output::{LatencyPath, LatencyStats, OutputError, Summary};
+use crate::output::{LatencyPath, LatencyStats, MissCauses, OutputError, Summary};
 use hdrhistogram::serialization::{Deserializer, Serializer, V2Serializer};
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
@@ -295,13 +295,15 @@ const TIMELINE_BINS: usize =
     (TIMELINE_OCTAVES.1 - TIMELINE_OCTAVES.0) as usize * TIMELINE_BINS_PER_OCTAVE;
 
 /// One second of control-loop latencies: a fixed log histogram (8 bins per octave, so its
-/// p99 is within 9 % of the true one), the largest sample and the deadline misses.
+/// percentiles are within 9 % of the true ones), the largest sample and the deadline misses
+/// by cause (indexed by [`MissCause`]), plus the V2V packets late at the gate (gate only).
 #[derive(Debug, Clone, Copy)]
 struct SecondLatency {
     counts: [u32; TIMELINE_BINS],
     samples: u64,
     max_ns: u64,
-    misses: u64,
+    misses: [u64; MissCause::ALL.len()],
+    gate_late: u64,
 }
 
 impl SecondLatency {
@@ -309,7 +311,8 @@ impl SecondLatency {
         counts: [0; TIMELINE_BINS],
         samples: 0,
         max_ns: 0,
-        misses: 0,
+        misses: [0; MissCause::ALL.len()],
+        gate_late: 0,
     };
 
     /// The bin of a latency (clamped into the bins' range).
@@ -327,10 +330,10 @@ impl SecondLatency {
         (9 + m as u64) << (e as u32 + TIMELINE_OCTAVES.0 - 3)
     }
 
-    /// The 99th percentile (ns): the upper edge of the bin holding it, at most the largest
+    /// The quantile `q` (ns): the upper edge of the bin holding it, at most the largest
     /// sample; None without samples.
-    fn p99_ns(&self) -> Option<u64> {
-        let rank = (self.samples as f64 * 0.99).ceil() as u64;
+    fn quantile_ns(&self, q: f64) -> Option<u64> {
+        let rank = ((self.samples as f64 * q).ceil() as u64).max(1);
         let mut seen = 0u64;
         for (b, &c) in self.counts.iter().enumerate() {
             seen += u64::from(c);
@@ -383,11 +386,19 @@ impl LatencyTimeline {
         }
     }
 
-    /// Records `count` deadline misses at step k.
+    /// Records `count` deadline misses of `cause` at step k.
     #[inline]
-    pub fn miss(&mut self, k: u64, count: u64) {
+    pub fn miss(&mut self, k: u64, cause: MissCause, count: u64) {
         if let Some(s) = self.second_mut(k) {
-            s.misses += count;
+            s.misses[cause as usize] += count;
+        }
+    }
+
+    /// Records a V2V packet of step k late at the gate.
+    #[inline]
+    pub fn gate_late(&mut self, k: u64) {
+        if let Some(s) = self.second_mut(k) {
+            s.gate_late += 1;
         }
     }
 
@@ -400,12 +411,251 @@ impl LatencyTimeline {
             .map(|(i, s)| TimelineSecond {
                 second: i as u64,
                 samples: s.samples,
-                p99_us: s.p99_ns().map(us),
+                p50_us: s.quantile_ns(0.50).map(us),
+                p99_us: s.quantile_ns(0.99).map(us),
                 max_us: (s.samples > 0).then(|| us(s.max_ns)),
-                deadline_misses: s.misses,
+                deadline_misses: s.misses.iter().sum(),
+                misses_stall: s.misses[MissCause::Stall as usize],
+                misses_vehicle_late: s.misses[MissCause::VehicleLate as usize],
+                misses_other: s.misses[MissCause::Other as usize],
+                gate_late: s.gate_late,
             })
             .collect()
     }
+}
+
+/// Why a command missed its period (real time; the rule is in docs/benchmarks.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MissCause {
+    /// The plant woke more than one control period late in that step: the machine (or the
+    /// plant) paused, so no process could have been on time.
+    Stall = 0,
+    /// The plant was on time and the vehicle's answer came after the period's end (or it
+    /// skipped the sample and answered a later one).
+    VehicleLate = 1,
+    /// Neither: no answer to that step or a later one ever came.
+    Other = 2,
+}
+
+impl MissCause {
+    /// Every cause, in index order.
+    pub const ALL: [MissCause; 3] = [MissCause::Stall, MissCause::VehicleLate, MissCause::Other];
+
+    /// The counter name in the plant's report.
+    pub fn counter(self) -> &'static str {
+        match self {
+            MissCause::Stall => "misses_stall",
+            MissCause::VehicleLate => "misses_vehicle_late",
+            MissCause::Other => "misses_other",
+        }
+    }
+}
+
+/// Steps at the start of a run whose misses are also counted on their own (the start-up).
+pub const START_STEPS: u64 = 100;
+
+/// Misses of one follower still waiting for its late answer to tell their cause.
+#[derive(Debug, Clone, Copy, Default)]
+struct PendingMisses {
+    first_step: u64,
+    count: u64,
+}
+
+/// The plant's account of the deadline misses in real time, each with its cause: a stall is
+/// known at once, a vehicle's lateness once its late answer (or a later one) comes; what is
+/// still unanswered at the end is `other`. Allocates only in [`MissLedger::new`].
+#[derive(Debug, Clone)]
+pub struct MissLedger {
+    /// One control period in wall time (ns): lateness beyond it is a stall.
+    period_ns: u64,
+    /// The plant's largest lateness over the waits of the current step.
+    step_lateness_ns: u64,
+    /// The longest stall: lateness (ns) and step.
+    longest_stall: Option<(u64, u64)>,
+    pending: Vec<Option<PendingMisses>>,
+    counts: [u64; MissCause::ALL.len()],
+    /// Misses in the first [`START_STEPS`] steps: every cause, and the stalls among them.
+    first_steps: u64,
+    first_steps_stall: u64,
+}
+
+impl MissLedger {
+    /// A ledger for `n` followers and a control period of `period_ns` wall-clock ns.
+    pub fn new(n: usize, period_ns: u64) -> Self {
+        Self {
+            period_ns: period_ns.max(1),
+            step_lateness_ns: 0,
+            longest_stall: None,
+            pending: vec![None; n],
+            counts: [0; MissCause::ALL.len()],
+            first_steps: 0,
+            first_steps_stall: 0,
+        }
+    }
+
+    /// The plant woke `lateness_ns` after a deadline of step k.
+    #[inline]
+    pub fn woke(&mut self, k: u64, lateness_ns: u64) {
+        self.step_lateness_ns = self.step_lateness_ns.max(lateness_ns);
+        if lateness_ns > self.period_ns && self.longest_stall.is_none_or(|(l, _)| lateness_ns > l) {
+            self.longest_stall = Some((lateness_ns, k));
+        }
+    }
+
+    /// End of step k: `missed[i]` says follower i (0-based) missed it.
+    pub fn end_step(
+        &mut self,
+        k: u64,
+        missed: impl Iterator<Item = bool>,
+        t: &mut LatencyTimeline,
+    ) {
+        let stalled = self.step_lateness_ns > self.period_ns;
+        self.step_lateness_ns = 0;
+        for (i, _) in missed.enumerate().filter(|(_, m)| *m) {
+            if k < START_STEPS {
+                self.first_steps += 1;
+                self.first_steps_stall += u64::from(stalled);
+            }
+            if stalled {
+                self.count(MissCause::Stall, k, 1, t);
+            } else if let Some(p) = self.pending.get_mut(i) {
+                let run = p.get_or_insert(PendingMisses {
+                    first_step: k,
+                    count: 0,
+                });
+                run.count += 1;
+            }
+        }
+    }
+
+    /// Follower i (0-based) answered `step`: its pending misses up to that step were late
+    /// answers.
+    #[inline]
+    pub fn answered(&mut self, i: usize, step: u64, t: &mut LatencyTimeline) {
+        let Some(slot) = self.pending.get_mut(i) else {
+            return;
+        };
+        if let Some(p) = slot.filter(|p| step >= p.first_step) {
+            *slot = None;
+            self.count(MissCause::VehicleLate, p.first_step, p.count, t);
+        }
+    }
+
+    /// End of the run: what is still unanswered has no cause.
+    pub fn finish(&mut self, t: &mut LatencyTimeline) {
+        for i in 0..self.pending.len() {
+            if let Some(p) = self.pending[i].take() {
+                self.count(MissCause::Other, p.first_step, p.count, t);
+            }
+        }
+    }
+
+    /// `count` misses of `cause`, the steps from `first_step` on.
+    fn count(&mut self, cause: MissCause, first_step: u64, count: u64, t: &mut LatencyTimeline) {
+        self.counts[cause as usize] += count;
+        for k in first_step..first_step + count {
+            t.miss(k, cause, 1);
+        }
+    }
+
+    /// Every miss so far with a cause.
+    pub fn total(&self) -> u64 {
+        self.counts.iter().sum()
+    }
+
+    /// The counters of the plant's report (read back by [`miss_causes`]).
+    pub fn write(&self, counters: &mut BTreeMap<String, u64>) {
+        for c in MissCause::ALL {
+            counters.insert(c.counter().into(), self.counts[c as usize]);
+        }
+        counters.insert("misses_first_100_steps".into(), self.first_steps);
+        counters.insert(
+            "misses_first_100_steps_stall".into(),
+            self.first_steps_stall,
+        );
+        if let Some((ns, k)) = self.longest_stall {
+            counters.insert("longest_stall_us".into(), ns / 1000);
+            counters.insert("longest_stall_step".into(), k);
+        }
+    }
+}
+
+/// The gate's account of V2V packets late at the gate (real time): a packet is late when it
+/// is in its receivers' channels more than one control period after its step began (the
+/// leader's beacon of that step was sent), so its receivers read it a step late.
+#[derive(Debug, Clone)]
+pub struct GateLateness {
+    /// One control period in wall time (ns); None in lockstep (no deadlines).
+    period_ns: Option<u64>,
+    /// The newest leader beacon: its step and when the plant sent it.
+    beacon: Option<(u64, u64)>,
+    late: u64,
+    timeline: LatencyTimeline,
+}
+
+impl GateLateness {
+    /// The account of a run (`period_ns` None in lockstep), sized for `duration` seconds of
+    /// steps `control_dt` apart.
+    pub fn new(period_ns: Option<u64>, duration: f64, control_dt: f64) -> Self {
+        Self {
+            period_ns,
+            beacon: None,
+            late: 0,
+            timeline: LatencyTimeline::new(period_ns.is_some(), duration, control_dt),
+        }
+    }
+
+    /// A packet of `step` from sender `j` (0: the leader, sent at `sent_ns`) was forwarded
+    /// at once, in every receiver's channel at `done_ns`.
+    #[inline]
+    pub fn forwarded(&mut self, j: usize, step: u64, sent_ns: u64, done_ns: u64) {
+        let Some(period) = self.period_ns else {
+            return;
+        };
+        if j == 0 {
+            self.beacon = Some((step, sent_ns));
+        }
+        // Before its step's beacon has come, the packet's own sending time stands in.
+        let began = match self.beacon {
+            Some((s, t)) if s == step => t.min(sent_ns),
+            _ => sent_ns,
+        };
+        if done_ns.saturating_sub(began) > period {
+            self.late += 1;
+            self.timeline.gate_late(step);
+        }
+    }
+
+    /// The counter and the per-second record into the gate's report.
+    pub fn write(&self, report: &mut ProcessReport) {
+        if self.period_ns.is_some() {
+            report.counters.insert("late_packets".into(), self.late);
+            report.timeline = self.timeline.seconds();
+        }
+    }
+}
+
+/// `summary.emulator.misses` from the reports: the plant's counters by cause and the gate's
+/// late packets; None when the plant counted none (lockstep, or no plant report).
+pub fn miss_causes(reports: &[ProcessReport]) -> Option<MissCauses> {
+    let plant = reports.iter().find(|r| r.process == Role::Plant.name())?;
+    let c = &plant.counters;
+    let get = |name: &str| c.get(name).copied();
+    let gate_late = reports
+        .iter()
+        .find(|r| r.process == Role::Gate.name())
+        .and_then(|g| g.counters.get("late_packets").copied())
+        .unwrap_or(0);
+    Some(MissCauses {
+        first_100_steps: get("misses_first_100_steps")?,
+        first_100_steps_stall: get("misses_first_100_steps_stall")?,
+        gate_late,
+        longest_stall_ms: get("longest_stall_us").map_or(0.0, |us| us as f64 / 1000.0),
+        longest_stall_step: get("longest_stall_step"),
+        other: get(MissCause::Other.counter())?,
+        stall: get(MissCause::Stall.counter())?,
+        vehicle_late: get(MissCause::VehicleLate.counter())?,
+    })
 }
 
 /// The fault of a seat that sent `count` invalid `what` (commands, V2V packets) by `step`.
@@ -465,7 +715,8 @@ mod tests {
         for k in 100..200 {
             t.record(k, 50_000);
         }
-        t.miss(150, 2);
+        t.miss(150, MissCause::Stall, 2);
+        t.miss(160, MissCause::VehicleLate, 1);
         t.record(500, 30_000);
         let s = t.seconds();
         assert_eq!(s.len(), 2);
@@ -473,9 +724,70 @@ mod tests {
         assert!(p99(0) >= 20.0 && p99(0) < 20.0 * 1.1, "{s:?}");
         assert_eq!(s[0].max_us, Some(5000.0));
         assert!(p99(1) >= 50.0 && p99(1) < 55.0, "{s:?}");
-        assert_eq!((s[1].deadline_misses, s[0].deadline_misses), (2, 0));
+        assert_eq!((s[1].deadline_misses, s[0].deadline_misses), (3, 0));
+        assert_eq!((s[1].misses_stall, s[1].misses_vehicle_late), (2, 1));
+        let p50 = s[1].p50_us.unwrap_or(f64::NAN);
+        assert!((50.0..55.0).contains(&p50), "{s:?}");
         // Beyond the duration: the last second.
         assert_eq!(s[1].samples, 101);
         assert!(LatencyTimeline::new(false, 2.0, 0.01).seconds().is_empty());
+    }
+
+    #[test]
+    fn misses_get_their_cause() {
+        let period = 1_000_000;
+        let mut t = LatencyTimeline::new(true, 2.0, 0.001);
+        let mut m = MissLedger::new(2, period);
+        // Step 5: the plant woke 40 ms late, both followers missed: two stalls.
+        m.woke(5, 40_000_000);
+        m.end_step(5, [true, true].into_iter(), &mut t);
+        // Steps 6, 7: the plant on time, follower 1 silent; its answer to step 8 comes.
+        for k in 6..8 {
+            m.woke(k, 20_000);
+            m.end_step(k, [true, false].into_iter(), &mut t);
+        }
+        m.answered(0, 8, &mut t);
+        // Step 1200: follower 2 misses and never answers again.
+        m.woke(1200, 10_000);
+        m.end_step(1200, [false, true].into_iter(), &mut t);
+        // An old answer does not explain a newer miss.
+        m.answered(1, 1199, &mut t);
+        m.finish(&mut t);
+        let mut c = BTreeMap::new();
+        m.write(&mut c);
+        let get = |k: &str| c.get(k).copied();
+        assert_eq!(get("misses_stall"), Some(2));
+        assert_eq!(get("misses_vehicle_late"), Some(2));
+        assert_eq!(get("misses_other"), Some(1));
+        assert_eq!(get("misses_first_100_steps"), Some(4));
+        assert_eq!(get("misses_first_100_steps_stall"), Some(2));
+        assert_eq!(
+            (get("longest_stall_us"), get("longest_stall_step")),
+            (Some(40_000), Some(5))
+        );
+        assert_eq!(m.total(), 5);
+        let s = t.seconds();
+        assert_eq!((s[0].misses_stall, s[0].misses_vehicle_late), (2, 2));
+        assert_eq!((s[1].misses_other, s[1].deadline_misses), (1, 1));
+    }
+
+    #[test]
+    fn late_packets_are_judged_from_their_step_s_beacon() {
+        let mut g = GateLateness::new(Some(1_000_000), 1.0, 0.001);
+        // Beacon of step 3 sent at 10 ms; a follower's packet of step 3 forwarded at
+        // 10.5 ms is in time, at 11.5 ms late; a late beacon (a stalled plant) is not.
+        g.forwarded(0, 3, 10_000_000, 10_010_000);
+        g.forwarded(2, 3, 10_400_000, 10_500_000);
+        g.forwarded(2, 3, 10_400_000, 11_500_000);
+        g.forwarded(0, 4, 50_000_000, 50_010_000);
+        let mut r = ProcessReport::new("gate");
+        g.write(&mut r);
+        assert_eq!(r.counters.get("late_packets"), Some(&1));
+        assert_eq!(r.timeline[0].gate_late, 1);
+        let mut lockstep = GateLateness::new(None, 1.0, 0.001);
+        lockstep.forwarded(0, 3, 0, 5_000_000_000);
+        let mut r = ProcessReport::new("gate");
+        lockstep.write(&mut r);
+        assert!(r.counters.is_empty() && r.timeline.is_empty());
     }
 }

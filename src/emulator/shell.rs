@@ -13,7 +13,10 @@ use crate::ipc::{
     monotonic_ns, own_cpu_us, Control, ControlKind, Counterpart, IpcError, Pollable, Receiver,
     RunNode, Sender, TimerFd, Waiter, Wake, WakeListener, WakeNotifier, WakeTarget,
 };
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::ZeroCopySend;
 use std::cell::Cell;
+use std::fmt::Debug;
 
 /// Heartbeat period of every process: four per `peer_timeout`, at most 250 ms apart, so
 /// that the launcher's liveness rule never mistakes a working process for a silent one.
@@ -29,6 +32,60 @@ fn process_exists(pid: u32) -> bool {
     // SAFETY: kill with signal 0 only checks for the process.
     let rc = unsafe { libc::kill(pid, 0) };
     rc == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
+}
+
+/// Stack the loops may use, touched before step 0 so that no page fault lands in a step.
+const STACK_PREFAULT_BYTES: usize = 256 * 1024;
+
+/// Writes every page of [`STACK_PREFAULT_BYTES`] of stack below the caller.
+#[inline(never)]
+fn prefault_stack() {
+    let mut stack = [0u8; STACK_PREFAULT_BYTES];
+    for page in stack.chunks_mut(4096) {
+        page[0] = 1;
+    }
+    std::hint::black_box(&mut stack);
+}
+
+/// Locks (and so faults in) every page mapped now: code, heap, the shared-memory segments.
+/// Only current pages, so a later mapping cannot fail on the limit; false when refused
+/// (no privilege, RLIMIT_MEMLOCK), which only costs the first touches their faults.
+fn lock_current_pages() -> bool {
+    // SAFETY: plain system call on this process.
+    unsafe { libc::mlockall(libc::MCL_CURRENT) == 0 }
+}
+
+/// A port of the start-up handshake: waited for, then warmed up before step 0.
+pub trait HandshakePort: Counterpart {
+    /// Connects to the counterparts now and takes the path of a first send or receive once,
+    /// moving no data (best effort: a failure shows up again at the first real use).
+    fn warm_up(&self);
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static> HandshakePort for Sender<T> {
+    fn warm_up(&self) {
+        let _ = self.port().update_connections();
+        // A loan returned unsent: the chunk, the sample's state and its allocation are warm.
+        let _ = crate::ipc::alloc::in_ipc(|| self.port().loan_uninit().map(drop));
+    }
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static> HandshakePort for Receiver<T> {
+    fn warm_up(&self) {
+        // Maps the publishers' data segments (nothing is sent before the start).
+        let _ = crate::ipc::alloc::in_ipc(|| self.port().has_samples());
+    }
+}
+
+impl HandshakePort for WakeNotifier {
+    fn warm_up(&self) {
+        let _ = self.port().update_connections();
+    }
+}
+
+impl HandshakePort for WakeListener {
+    /// Nothing to take: draining could swallow a notification meant for later.
+    fn warm_up(&self) {}
 }
 
 /// Node, scenario and control ports of one emulator process.
@@ -143,9 +200,9 @@ impl ProcessShell {
         }
     }
 
-    /// The start-up handshake: applies `--pin`/`--fifo` (refusals become notes of the
-    /// returned report), waits for the counterpart of every port, then tells the launcher
-    /// this process is ready.
+    /// The start-up handshake in one for a seat of its own: applies `--pin`/`--fifo`, waits
+    /// for the counterpart of every port, then [`ProcessShell::ready`]. The project's
+    /// processes use [`ProcessShell::connect`], which also warms the ports up.
     pub fn handshake(
         &self,
         args: &ProcessArgs,
@@ -156,8 +213,44 @@ impl ProcessShell {
         for p in ports {
             p.wait_for_counterpart(HANDSHAKE_TIMEOUT)?;
         }
-        self.tell_launcher(ControlKind::Ready, 0, true)?;
+        self.ready(args, &mut report)?;
         Ok(report)
+    }
+
+    /// First half of the handshake: applies `--pin`/`--fifo` (refusals become notes of the
+    /// returned report), waits for the counterpart of every port and warms each up.
+    pub fn connect(
+        &self,
+        args: &ProcessArgs,
+        ports: &[&dyn HandshakePort],
+    ) -> Result<ProcessReport, EmulatorError> {
+        let mut report = ProcessReport::new(&self.role.name());
+        report.notes = apply_realtime(args.pin, args.fifo);
+        for p in ports {
+            p.wait_for_counterpart(HANDSHAKE_TIMEOUT)?;
+        }
+        for p in ports {
+            p.warm_up();
+        }
+        Ok(report)
+    }
+
+    /// Second half, once the process has built its loop: touches its memory (stack
+    /// pre-faulted, every mapped page locked where permitted: `counters.memory_locked`),
+    /// then tells the launcher this process is ready, so step 0 finds it warm.
+    pub fn ready(
+        &self,
+        args: &ProcessArgs,
+        report: &mut ProcessReport,
+    ) -> Result<(), EmulatorError> {
+        prefault_stack();
+        // `--fifo` has locked current and future pages already.
+        let locked = args.fifo.is_some() || lock_current_pages();
+        report
+            .counters
+            .insert("memory_locked".into(), u64::from(locked));
+        self.tell_launcher(ControlKind::Ready, 0, true)?;
+        Ok(())
     }
 
     /// The waiter of the process's loop: busy polling on `pollables` and the control channel,

@@ -3,12 +3,12 @@
 
 use super::error::EmulatorError;
 use super::report::{LatencyRecorder, ProcessReport};
-use super::shell::{ProcessShell, Role};
+use super::shell::{HandshakePort, ProcessShell, Role};
 use super::{wire, ProcessArgs};
 use crate::core::{Controller, Follower, Scenario};
 use crate::ipc::{
-    monotonic_ns, new_waitset, Command, Control, ControlKind, Counterpart, IpcError, Pollable,
-    Receiver, RunNode, Sender, SensorSample, TimerFd, V2vPacket, WakeNotifier, WakeTarget,
+    monotonic_ns, new_waitset, Command, Control, ControlKind, IpcError, Pollable, Receiver,
+    RunNode, Sender, SensorSample, TimerFd, V2vPacket, WakeNotifier, WakeTarget,
 };
 use crate::output::LatencyPath;
 
@@ -27,13 +27,15 @@ pub fn run_seat<C: Controller>(
 ) -> Result<(), EmulatorError> {
     let shell = ProcessShell::open(args, Role::Vehicle(id))?;
     let ports = VehiclePorts::open(&shell.node, id as u32)?;
-    let report = shell.handshake(args, &ports.counterparts())?;
+    let report = shell.connect(args, &ports.counterparts())?;
     let law = law(&shell.scn);
     let mut vehicle = Seat::new(&shell, args, id, law, report);
     let timer = TimerFd::new()?;
     let waitset = new_waitset()?;
     let pollables: [&dyn Pollable; 2] = [&ports.sensor, &ports.v2v_in];
     let mut waiter = shell.waiter(args, &pollables, &waitset, &timer)?;
+    // Built before `ready` touches the memory, so step 0 finds the seat warm.
+    shell.ready(args, &mut vehicle.report)?;
     shell.wait_for_start(&mut waiter)?;
     // The plant may be silent for long in lockstep (waiting for another seat): judging it
     // is the launcher's part, which says `Stop` when the plant is lost.
@@ -71,7 +73,7 @@ impl VehiclePorts {
     }
 
     /// The ports whose other side the handshake waits for, in the order it waits.
-    fn counterparts(&self) -> [&dyn Counterpart; 6] {
+    fn counterparts(&self) -> [&dyn HandshakePort; 6] {
         [
             &self.sensor,
             &self.v2v_in,

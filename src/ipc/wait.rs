@@ -52,7 +52,8 @@ pub fn new_waitset() -> Result<EpollSet, IpcError> {
     EpollSet::new()
 }
 
-/// Most descriptors one wait reports (a process waits on its wake listener and its timer).
+/// Most descriptors one wait reports (a process waits on its wake listener and its timer;
+/// more are fine, the rest are reported by the next wait).
 const MAX_EVENTS: usize = 8;
 
 /// An epoll instance, created once per process; descriptors are added by [`Waiter::blocking`]
@@ -264,9 +265,9 @@ impl<'a> Waiter<'a> {
         if listeners.is_empty() && timer.is_none() {
             return Err(IpcError::NothingToWaitOn);
         }
-        if listeners.len() >= MAX_EVENTS {
-            return Err(IpcError::NothingToWaitOn);
-        }
+        // Any number of listeners: one wait reports at most MAX_EVENTS of them, but epoll is
+        // level-triggered and every wait drains all listeners before it blocks, so none is
+        // left behind.
         // Built first, so that a failed add below still removes what was added.
         let mut waiter = Self {
             mode: Mode::Blocking {
@@ -463,4 +464,47 @@ fn wait_busy(pollables: &[&dyn Pollable], deadline_ns: &mut Option<u64>) -> Resu
     }
     WAKEUPS.fetch_add(1, Ordering::Relaxed);
     Ok(wake)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ipc::{CleanupGuard, RunNode, RunPrefix, ServiceNames, WakeTarget};
+
+    type R = Result<(), Box<dyn std::error::Error>>;
+
+    #[test]
+    fn more_listeners_than_one_wait_reports() -> R {
+        let prefix = RunPrefix::unique();
+        let _guard = CleanupGuard::new(prefix.clone());
+        let n = 3 * MAX_EVENTS as u32;
+        let node = RunNode::new(ServiceNames::new(prefix, n), "many")?;
+        let listeners = (1..=n)
+            .map(|i| node.wake_listener(WakeTarget::Vehicle(i)))
+            .collect::<Result<Vec<_>, _>>()?;
+        let notifiers = (1..=n)
+            .map(|i| node.wake_notifier(WakeTarget::Vehicle(i)))
+            .collect::<Result<Vec<_>, _>>()?;
+        let borrowed: Vec<&WakeListener> = listeners.iter().collect();
+        let ws = new_waitset()?;
+        let timer = TimerFd::new()?;
+        let mut w = Waiter::blocking(&ws, &borrowed, Some(&timer))?;
+        // The last listener alone wakes the waiter.
+        w.set_deadline(monotonic_ns() + 5_000_000_000)?;
+        notifiers[n as usize - 1].notify()?;
+        assert!(w.wait()?.notified);
+        // All at once: after the wake-up nothing is left pending, so the next wait sleeps
+        // until its deadline.
+        for t in &notifiers {
+            t.notify()?;
+        }
+        w.set_deadline(monotonic_ns() + 5_000_000_000)?;
+        assert!(w.wait()?.notified);
+        let deadline = monotonic_ns() + 2_000_000;
+        w.set_deadline(deadline)?;
+        let wake = w.wait()?;
+        assert!(wake.deadline_reached && !wake.notified, "{wake:?}");
+        assert!(listeners.iter().all(|l| l.drain().is_ok_and(|d| d == 0)));
+        Ok(())
+    }
 }

@@ -115,6 +115,29 @@ pub struct ProcessSummary {
     pub wakeups_per_period: Option<f64>,
 }
 
+/// `summary.emulator.misses` (real time): the deadline misses by cause, the rule in
+/// docs/benchmarks.md (fields in key order).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct MissCauses {
+    /// Missed commands in control steps 0..100 (every cause): the start-up.
+    pub first_100_steps: u64,
+    /// Of those, stalls.
+    pub first_100_steps_stall: u64,
+    /// V2V packets in their receivers' channels more than a control period after their
+    /// step began (counted by the gate; not part of `deadline_misses`).
+    pub gate_late: u64,
+    /// The plant's longest stall (ms; 0 without a stall).
+    pub longest_stall_ms: f64,
+    /// The control step at which it woke from it.
+    pub longest_stall_step: Option<u64>,
+    /// Missed commands without either cause.
+    pub other: u64,
+    /// Missed commands in a step the plant woke more than a control period late.
+    pub stall: u64,
+    /// Missed commands the vehicle answered after the period's end.
+    pub vehicle_late: u64,
+}
+
 /// A process the launcher started (fields in key order).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SpawnedProcess {
@@ -146,6 +169,9 @@ pub struct EmulatorSummary {
     pub invalid_packets: u64,
     /// Commands applied after their period's first tick.
     pub late_commands: u64,
+    /// Real time: the deadline misses by cause.
+    #[serde(default)]
+    pub misses: Option<MissCauses>,
     /// Processes that left no report (killed during the run).
     pub missing_reports: Vec<String>,
     /// Every process's report.
@@ -208,6 +234,10 @@ mod tests {
             interrupted: false,
             invalid_packets: 0,
             late_commands: 1,
+            misses: Some(MissCauses {
+                longest_stall_step: Some(3),
+                ..MissCauses::default()
+            }),
             missing_reports: vec!["gate".into()],
             processes: vec![ProcessSummary {
                 counters: BTreeMap::from([("steps".to_string(), 4)]),

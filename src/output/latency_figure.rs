@@ -12,18 +12,33 @@ use std::path::Path;
 
 /// One second of the plant's control loop in real time (`[second, second + 1)` of simulated
 /// time; wall time is that over `--speed`).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct TimelineSecond {
     /// Start of the second (s).
     pub second: u64,
     /// Commands answering a step of that second.
     pub samples: u64,
+    /// Their median control-loop latency (µs, within 9 %), null without samples.
+    #[serde(default)]
+    pub p50_us: Option<f64>,
     /// Their 99th percentile control-loop latency (µs, within 9 %), null without samples.
     pub p99_us: Option<f64>,
     /// Their largest (µs), null without samples.
     pub max_us: Option<f64>,
     /// Commands that missed their period's end.
     pub deadline_misses: u64,
+    /// Of those, missed because the plant stalled (docs/benchmarks.md).
+    #[serde(default)]
+    pub misses_stall: u64,
+    /// Of those, missed because the vehicle answered late.
+    #[serde(default)]
+    pub misses_vehicle_late: u64,
+    /// Of those, unexplained.
+    #[serde(default)]
+    pub misses_other: u64,
+    /// Gate only: V2V packets of that second late at the gate.
+    #[serde(default)]
+    pub gate_late: u64,
 }
 
 /// What the latency figures draw, read back from the processes' reports.
@@ -254,6 +269,7 @@ mod tests {
             p99_us: Some(80.0),
             max_us: Some(200.0),
             deadline_misses: misses,
+            ..TimelineSecond::default()
         };
         let p = timeline_panel(&[second(0, 0), second(1, 3), second(2, 0)], 10_000.0);
         assert_eq!(p.shaded, vec![(1.0, 2.0)]);

@@ -13,7 +13,9 @@ pub mod tolerance_figure;
 
 use crate::core::metrics::{Collision, RunMetrics, Trajectory, VehicleMetrics};
 use crate::core::{AttackStats, RuleTally, Scenario};
-pub use emulated::{EmulatorSummary, Fault, LatencyPath, ProcessSummary, SpawnedProcess};
+pub use emulated::{
+    EmulatorSummary, Fault, LatencyPath, MissCauses, ProcessSummary, SpawnedProcess,
+};
 use plot::{Panel, Series};
 pub use provenance::{Provenance, Stamped, Tool};
 use serde::{Deserialize, Serialize};
