@@ -251,18 +251,24 @@ impl<'a> PlantLoop<'a> {
     /// late for their period.
     fn wait_until_step(&mut self, k: u64) -> Result<(), EmulatorError> {
         let deadline = self.clock.deadline(k, 0);
-        loop {
+        // t_k is also the last tick of step k - 1, mostly past by now: waiting for it again
+        // would cost a wake-up's system calls for nothing (the ticks drain the commands).
+        let mut due = monotonic_ns() < deadline;
+        if !due {
+            drain_controls(&self.shell.ctrl_down, &mut self.peers)?;
+        }
+        while due {
             let w = self.shell.wait(&mut self.waiter, Some(deadline), k)?;
             if w.terminate {
                 self.peers.stopped = true;
             }
             drain_controls(&self.shell.ctrl_down, &mut self.peers)?;
-            if w.deadline_reached || self.peers.stopped {
-                break;
+            due = !(w.deadline_reached || self.peers.stopped);
+            if due {
+                let commands = &self.ports.commands;
+                self.ledger
+                    .drain(commands, k, &mut self.plant, &self.peers.lost)?;
             }
-            let commands = &self.ports.commands;
-            self.ledger
-                .drain(commands, k, &mut self.plant, &self.peers.lost)?;
         }
         let lateness = monotonic_ns().saturating_sub(deadline);
         self.ledger.misses.woke(k, lateness);
