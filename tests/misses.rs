@@ -7,7 +7,16 @@ mod common;
 use common::{json, partials, short_scenario, RunGuard};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
+use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
+
+/// These tests measure timing: one at a time, so that no test's processes load another's run
+/// (or start up together with it).
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn one_at_a_time() -> MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
 
 fn launch(g: &RunGuard, scenario: &Path, extra: &[&str]) -> Child {
     Command::new(env!("CARGO_BIN_EXE_platoon"))
@@ -77,6 +86,7 @@ fn timeline_sum(plant: &serde_json::Value, field: &str, from: u64, to: u64) -> u
 
 #[test]
 fn paused_plant_vehicle_and_gate_are_told_apart() {
+    let _one = one_at_a_time();
     let g = RunGuard::new("misscause");
     let scn = short_scenario(&g.out, "no_attack", 8.0);
     let child = launch(&g, &scn, &[]);
@@ -118,6 +128,7 @@ fn paused_plant_vehicle_and_gate_are_told_apart() {
 
 #[test]
 fn a_normal_100hz_run_misses_nothing() {
+    let _one = one_at_a_time();
     let g = RunGuard::new("miss100");
     let scn = short_scenario(&g.out, "case2", 3.0);
     let (code, stderr) = finish(launch(&g, &scn, &[]));
@@ -176,6 +187,7 @@ fn start_up_run(attempt: u32) -> Result<(), String> {
 
 #[test]
 fn the_first_100_steps_at_1khz_miss_no_more_than_the_rest() {
+    let _one = one_at_a_time();
     // Timing on a shared machine: a second run may clear a first one that a load burst
     // spoiled; a cold start spoils both.
     if let Err(first) = start_up_run(1) {
