@@ -145,6 +145,7 @@ fn a_normal_100hz_run_misses_nothing() {
     ] {
         assert_eq!(m[cause], 0, "{cause}: {m}");
     }
+    assert_eq!(m["first_miss_step"], serde_json::Value::Null, "{m}");
     assert_eq!(m["longest_stall_step"], serde_json::Value::Null, "{m}");
 }
 
@@ -153,6 +154,9 @@ fn a_normal_100hz_run_misses_nothing() {
 /// first 100 steps must not fail the test, while a cold start (followers missing step 0 and
 /// the few after, in every run) must whenever the rest of the run is clean.
 const START_UP_FACTOR: f64 = 3.0;
+
+/// The steps a cold start misses: none of them may miss.
+const COLD_STEPS: u64 = 5;
 
 /// One 3 s run at 1 kHz: `Err` with the figures when its first 100 steps missed more (not
 /// counting stalls, which are the machine's) than `START_UP_FACTOR` times the rest's rate.
@@ -171,6 +175,11 @@ fn start_up_run(attempt: u32) -> Result<(), String> {
     let m = &s["emulator"]["misses"];
     let steps = count(&s["steps"]);
     assert_eq!(steps, 3001);
+    // A cold start misses step 0 or 1 (every run without the warm-up did, 4 of 4 on the
+    // loaded machine; with it none of 4 missed before step 25).
+    if let Some(k) = m["first_miss_step"].as_u64().filter(|&k| k < COLD_STEPS) {
+        return Err(format!("a miss at step {k}, at the very start; {m}"));
+    }
     let first = count(&m["first_100_steps"]) - count(&m["first_100_steps_stall"]);
     let all = count(&s["deadline_misses"]) - count(&m["stall"]);
     let rest = all - first;

@@ -477,6 +477,8 @@ pub struct MissLedger {
     /// Misses in the first [`START_STEPS`] steps: every cause, and the stalls among them.
     first_steps: u64,
     first_steps_stall: u64,
+    /// The first step with a miss of any cause.
+    first_miss_step: Option<u64>,
 }
 
 impl MissLedger {
@@ -490,6 +492,7 @@ impl MissLedger {
             counts: [0; MissCause::ALL.len()],
             first_steps: 0,
             first_steps_stall: 0,
+            first_miss_step: None,
         }
     }
 
@@ -512,6 +515,7 @@ impl MissLedger {
         let stalled = self.step_lateness_ns > self.period_ns;
         self.step_lateness_ns = 0;
         for (i, _) in missed.enumerate().filter(|(_, m)| *m) {
+            self.first_miss_step.get_or_insert(k);
             if k < START_STEPS {
                 self.first_steps += 1;
                 self.first_steps_stall += u64::from(stalled);
@@ -573,6 +577,9 @@ impl MissLedger {
             "misses_first_100_steps_stall".into(),
             self.first_steps_stall,
         );
+        if let Some(k) = self.first_miss_step {
+            counters.insert("first_miss_step".into(), k);
+        }
         if let Some((ns, k)) = self.longest_stall {
             counters.insert("longest_stall_us".into(), ns / 1000);
             counters.insert("longest_stall_step".into(), k);
@@ -649,6 +656,7 @@ pub fn miss_causes(reports: &[ProcessReport]) -> Option<MissCauses> {
     Some(MissCauses {
         first_100_steps: get("misses_first_100_steps")?,
         first_100_steps_stall: get("misses_first_100_steps_stall")?,
+        first_miss_step: get("first_miss_step"),
         gate_late,
         longest_stall_ms: get("longest_stall_us").map_or(0.0, |us| us as f64 / 1000.0),
         longest_stall_step: get("longest_stall_step"),
@@ -766,6 +774,7 @@ mod tests {
             (Some(40_000), Some(5))
         );
         assert_eq!(m.total(), 5);
+        assert_eq!(get("first_miss_step"), Some(5));
         let s = t.seconds();
         assert_eq!((s[0].misses_stall, s[0].misses_vehicle_late), (2, 2));
         assert_eq!((s[1].misses_other, s[1].deadline_misses), (1, 1));

@@ -123,6 +123,8 @@ pub struct MissCauses {
     pub first_100_steps: u64,
     /// Of those, stalls.
     pub first_100_steps_stall: u64,
+    /// The first control step with a miss of any cause (`null`: none).
+    pub first_miss_step: Option<u64>,
     /// V2V packets in their receivers' channels more than a control period after their
     /// step began (counted by the gate; not part of `deadline_misses`).
     pub gate_late: u64,
