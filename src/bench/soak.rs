@@ -9,7 +9,7 @@ use crate::emulator::launcher::{self, EmulatorRun, RunOptions};
 use crate::emulator::report::ProcessReport;
 use crate::emulator::{report_path, Role};
 use crate::output::latency_figure::TimelineSecond;
-use crate::output::plot::{self, Panel, Series};
+use crate::output::plot::{self, Panel, Series, Shading};
 use crate::output::{write_text, MissCauses};
 use std::path::{Path, PathBuf};
 
@@ -161,11 +161,15 @@ pub fn figure(seconds: &[TimelineSecond], deadline_us: f64) -> String {
         points: seconds.iter().map(|s| at(s, f(s))).collect(),
     };
     let nan = |v: Option<f64>| v.unwrap_or(f64::NAN);
-    let shaded: Vec<(f64, f64)> = seconds
-        .iter()
-        .filter(|s| s.deadline_misses > 0)
-        .map(|s| (s.second as f64, s.second as f64 + 1.0))
-        .collect();
+    let shading = vec![Shading {
+        label: "deadline misses".into(),
+        colour: "#d62728",
+        intervals: seconds
+            .iter()
+            .filter(|s| s.deadline_misses > 0)
+            .map(|s| (s.second as f64, s.second as f64 + 1.0))
+            .collect(),
+    }];
     let x_range = Some((0.0, seconds.len().max(1) as f64));
     let latency = Panel {
         title: "control_loop per second".into(),
@@ -176,8 +180,7 @@ pub fn figure(seconds: &[TimelineSecond], deadline_us: f64) -> String {
             line("p99", &|s| nan(s.p99_us)),
             line("max", &|s| nan(s.max_us)),
         ],
-        shaded: shaded.clone(),
-        shaded_label: "deadline misses".into(),
+        shading: shading.clone(),
         log_y: true,
         hlines: vec![(deadline_us, format!("deadline {deadline_us} µs"))],
         x_range,
@@ -195,8 +198,7 @@ pub fn figure(seconds: &[TimelineSecond], deadline_us: f64) -> String {
             line("gate_late (packets)", &|s| count(s.gate_late)),
             line("other", &|s| count(s.misses_other)),
         ],
-        shaded,
-        shaded_label: "deadline misses".into(),
+        shading,
         x_range,
         markers: true,
         ..Panel::default()
