@@ -305,7 +305,13 @@ fn tolerance_figure(
                 line(best),
             ));
         }
-        boundaries.push((format!("{} (union of {members})", s.name()), line(union)));
+        // One member is the best single certificate itself: name its mu as before.
+        let label = if members <= 1 {
+            format!("{} (mu {})", s.name(), a.report.best().mu)
+        } else {
+            format!("{} (union of {members} certificates)", s.name())
+        };
+        boundaries.push((label, line(union)));
     }
     ToleranceFigure {
         scenario: scn.name.clone(),

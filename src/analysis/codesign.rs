@@ -120,10 +120,10 @@ impl CoDesignPoint {
             Err(e) => self.outcome = e.to_string(),
             Ok(rep) => {
                 let c = rep.best();
-                self.f_max = rep.envelope(&[frequency])[0][1];
+                self.f_max = rep.boundary(&[frequency])[0][1];
                 let all = certificate::default_frequencies();
                 self.mean_f_max =
-                    rep.envelope(&all).iter().map(|p| p[1]).sum::<f64>() / all.len() as f64;
+                    rep.boundary(&all).iter().map(|p| p[1]).sum::<f64>() / all.len() as f64;
                 self.gamma_s = Some(c.gamma_s);
                 self.gamma_a = Some(c.gamma_a);
                 self.mu = Some(c.mu);

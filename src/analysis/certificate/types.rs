@@ -328,11 +328,6 @@ impl SearchReport {
             .collect()
     }
 
-    /// The same as [`Self::boundary`] (the name co-design uses).
-    pub fn envelope(&self, frequencies: &[f64]) -> Vec<[f64; 2]> {
-        self.boundary(frequencies)
-    }
-
     /// Indices of the certificates that give the union somewhere in `frequencies`, ascending.
     pub fn union_members(&self, frequencies: &[f64]) -> Vec<usize> {
         let mut m: Vec<usize> = self
