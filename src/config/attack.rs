@@ -566,42 +566,23 @@ pub(super) fn build_rules(
 fn rule_kind(ck: &Checker, r: &RuleSection, at: &str) -> Result<RuleKind, ConfigError> {
     let key = format!("{at}.kind");
     let Some(name) = r.kind.as_deref() else {
-        return Err(ck.err(&key, format!("missing: one of {}", KIND_NAMES.join(", "))));
+        return Err(ck.err(&key, format!("missing: one of {}", kind_names())));
     };
-    KINDS
-        .iter()
-        .copied()
+    RuleKind::ALL
+        .into_iter()
         .find(|k| k.name() == name)
         .ok_or_else(|| {
             ck.err(
                 &key,
-                format!(
-                    "unknown kind `{name}`: use one of {}",
-                    KIND_NAMES.join(", ")
-                ),
+                format!("unknown kind `{name}`: use one of {}", kind_names()),
             )
         })
 }
 
-/// Every rule kind, in the order the docs list them.
-const KINDS: [RuleKind; 7] = [
-    RuleKind::Dos,
-    RuleKind::Delay,
-    RuleKind::Queue,
-    RuleKind::Replay,
-    RuleKind::Fdi,
-    RuleKind::BurstLoss,
-    RuleKind::Latency,
-];
-const KIND_NAMES: [&str; 7] = [
-    "dos",
-    "delay",
-    "queue",
-    "replay",
-    "fdi",
-    "burst_loss",
-    "latency",
-];
+/// Every kind's name, in the order the docs list them, for error messages.
+fn kind_names() -> String {
+    RuleKind::ALL.map(RuleKind::name).join(", ")
+}
 
 /// The kind keys given in `r`, for the "not read by this kind" errors.
 fn given_kind_keys(r: &RuleSection) -> [(&'static str, bool); 11] {
