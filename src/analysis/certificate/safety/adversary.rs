@@ -8,7 +8,8 @@
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
-use crate::analysis::leader_input::{in_formation, LeaderInputModel, TAPS};
+use super::augmented_step;
+use crate::analysis::leader_input::{in_formation, LeaderInputModel};
 use crate::analysis::modes::Mode;
 use crate::core::attack::{DosSchedule, DosWindow};
 use crate::core::model::{LeaderProfile, ProfileBreakpoint};
@@ -29,21 +30,6 @@ pub struct WorstCase {
     pub period: usize,
     /// Attacked steps at the start of each period (counted back from the final step).
     pub attacked: usize,
-}
-
-/// `[A B]` of the augmented leading subsystem (`[z; a(k-1); a(k)]`, input `a(k+1)`).
-fn augmented(model: &LeaderInputModel, mode: Mode, lead: usize) -> DMatrix<f64> {
-    let m = model.reduced.matrix(mode);
-    let e = model.reduced_input(mode);
-    let n = lead + 2;
-    let mut s = DMatrix::zeros(n, n + 1);
-    s.view_mut((0, 0), (lead, lead))
-        .copy_from(&m.view((0, 0), (lead, lead)));
-    s.view_mut((0, lead), (lead, TAPS))
-        .copy_from(&e.view((0, 0), (lead, TAPS)));
-    s[(lead, lead + 1)] = 1.0;
-    s[(lead + 1, lead + 2)] = 1.0;
-    s
 }
 
 /// Leading subsystem size of follower i: vehicles 1..=i when the modes are block lower
@@ -104,8 +90,8 @@ pub fn worst_cases(model: &LeaderInputModel, accel_bound: f64, count: usize) -> 
     (0..count.min(model.modes.layout.followers))
         .map(|i| {
             let lead = lead_size(model, i);
-            let ss = augmented(model, Mode::Normal, lead);
-            let sa = augmented(model, Mode::Attacked, lead);
+            let ss = augmented_step(model, Mode::Normal, lead);
+            let sa = augmented_step(model, Mode::Attacked, lead);
             let mut c = DVector::zeros(lead + 2);
             c.rows_mut(0, lead)
                 .copy_from(&model.spacing_output.row(i).transpose().rows(0, lead));
@@ -142,8 +128,8 @@ pub fn worst_case_run(
 ) -> (Scenario, u64) {
     let i = wc.follower - 1;
     let lead = lead_size(model, i);
-    let ss = augmented(model, Mode::Normal, lead);
-    let sa = augmented(model, Mode::Attacked, lead);
+    let ss = augmented_step(model, Mode::Normal, lead);
+    let sa = augmented_step(model, Mode::Attacked, lead);
     let mut c = DVector::zeros(lead + 2);
     c.rows_mut(0, lead)
         .copy_from(&model.spacing_output.row(i).transpose().rows(0, lead));

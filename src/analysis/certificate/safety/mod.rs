@@ -138,7 +138,8 @@ struct PeakSolution {
     free_amplitude: f64,
 }
 
-/// `[A B]` of the augmented leading subsystem of size `lead` in mode `mode`.
+/// `[A B]` of the augmented leading subsystem of size `lead` in mode `mode` (state
+/// `[z; a(k-1); a(k)]`, input `a(k+1)`); the bound and the worst-case search both use it.
 fn augmented_step(model: &LeaderInputModel, mode: Mode, lead: usize) -> DMatrix<f64> {
     let m = model.reduced.matrix(mode);
     let e = model.reduced_input(mode);
