@@ -3,6 +3,8 @@
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use platoon_emu::bench::sim::{scaled, thesis_scenario, SCALING};
+use platoon_emu::core::network::realised_gate;
+use platoon_emu::core::{AttackExposure, Scenario};
 use platoon_emu::sim::simulate_trajectory;
 use std::hint::black_box;
 
@@ -23,6 +25,13 @@ fn bench(c: &mut Criterion) {
             c.bench_function("thesis_every_rule_kind_run", |b| {
                 b.iter(|| black_box(simulate_trajectory(black_box(&s)).ok()))
             });
+            // Its two attack parts alone, to see where the extra cost sits.
+            c.bench_function("every_rule_kind_exposure", |b| {
+                b.iter(|| black_box(exposure_marks(black_box(&s))))
+            });
+            c.bench_function("every_rule_kind_gate", |b| {
+                b.iter(|| black_box(realised_gate(black_box(&s)).releases()))
+            });
         }
         Err(e) => eprintln!("every-kind scenario: {e}"),
     }
@@ -37,8 +46,22 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
+/// Every step's marks of the scenario's followers, as both engines compute them (the number
+/// of attacked follower-steps, so the work cannot be optimised away).
+fn exposure_marks(scn: &Scenario) -> usize {
+    let n = scn.followers();
+    let (mut attacked, mut kinds) = (vec![false; n], vec![0u8; n]);
+    let mut exposure = AttackExposure::new(scn);
+    let mut count = 0;
+    for k in 0..=scn.timing.steps {
+        exposure.mark(k, &mut attacked, &mut kinds);
+        count += attacked.iter().filter(|&&a| a).count();
+    }
+    count
+}
+
 /// Thesis case 2 with one rule of every kind besides its `[attack]` windows.
-fn every_kind() -> Result<platoon_emu::core::Scenario, String> {
+fn every_kind() -> Result<Scenario, String> {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/config/thesis_case2.toml");
     let text = std::fs::read_to_string(path).map_err(|e| e.to_string())?;
     let rules = "

@@ -131,6 +131,62 @@ pub struct AttackStats {
     pub tau_d: Option<f64>,
 }
 
+/// A window verdict and the control steps `from..=to` it holds for ([`DosSchedule::span_at`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WindowSpan {
+    /// Whether a window holds these steps' times.
+    pub active: bool,
+    /// The step the verdict was found at.
+    pub from: u64,
+    /// The last step before the next window edge (`u64::MAX`: none).
+    pub to: u64,
+}
+
+impl WindowSpan {
+    /// Whether the verdict is known for `step`.
+    pub fn holds(&self, step: u64) -> bool {
+        self.from <= step && step <= self.to
+    }
+}
+
+/// The largest step `s >= step` whose time `s * dt` (plus the grid tolerance) is still before
+/// `edge`, found with the same arithmetic as [`DosSchedule::active_at`] (so a cached verdict is
+/// exactly the one a search would give); `step` itself when that cannot be settled in a few
+/// tries (far out, where steps stop being distinct times).
+fn last_step_before(edge: f64, step: u64, dt: f64) -> u64 {
+    let before = |s: u64| s as f64 * dt + TIME_TOLERANCE < edge;
+    if edge == f64::INFINITY {
+        return u64::MAX;
+    }
+    if !(dt > 0.0) || !edge.is_finite() {
+        return step;
+    }
+    let guess = ((edge - TIME_TOLERANCE) / dt).floor();
+    let mut s = if guess >= u64::MAX as f64 {
+        return step;
+    } else if guess > step as f64 {
+        guess as u64
+    } else {
+        step
+    };
+    for _ in 0..4 {
+        if s == step || before(s) {
+            break;
+        }
+        s -= 1;
+    }
+    if !before(s) {
+        return step;
+    }
+    for _ in 0..4 {
+        if s == u64::MAX || !before(s + 1) {
+            return s;
+        }
+        s += 1;
+    }
+    step
+}
+
 impl DosSchedule {
     /// No attack at all.
     pub fn none() -> Self {
@@ -149,6 +205,38 @@ impl DosSchedule {
         let x = t + TIME_TOLERANCE;
         let n = self.windows.partition_point(|w| w.start <= x);
         n > 0 && x < self.windows[n - 1].end
+    }
+
+    /// [`Self::active_at`] at control step `step` (time `step * control_dt`), with the steps
+    /// the verdict holds for: callers walking the steps in order search the windows again
+    /// only at an edge.
+    pub fn span_at(&self, step: u64, control_dt: f64) -> WindowSpan {
+        let x = step as f64 * control_dt + TIME_TOLERANCE;
+        let n = self.windows.partition_point(|w| w.start <= x);
+        let active = n > 0 && x < self.windows[n - 1].end;
+        let edge = if active {
+            self.windows[n - 1].end
+        } else {
+            self.windows.get(n).map_or(f64::INFINITY, |w| w.start)
+        };
+        WindowSpan {
+            active,
+            from: step,
+            to: last_step_before(edge, step, control_dt),
+        }
+    }
+
+    /// [`Self::active_at`] at control step `step` through the cache `span` (searched again only
+    /// when `step` is outside the span it holds).
+    pub fn active_cached(&self, span: &mut Option<WindowSpan>, step: u64, control_dt: f64) -> bool {
+        match span {
+            Some(sp) if sp.holds(step) => sp.active,
+            _ => {
+                let sp = self.span_at(step, control_dt);
+                *span = Some(sp);
+                sp.active
+            }
+        }
     }
 
     /// Whether a packet on `from -> to` sent at control step `step` (time `t`) is withheld:
@@ -439,6 +527,47 @@ mod tests {
         assert!(gate_forwards(&s, 0, 1, 0, 1000.0 * 0.01));
         assert!(gate_forwards(&s, 0, 1, 0, 15.99));
         assert!(!gate_forwards(&s, 0, 1, 0, 1600.0 * 0.01));
+    }
+
+    /// A cached span gives, step by step, exactly the verdict of a fresh search, and ends at
+    /// an edge (the next step's search would see another window boundary).
+    #[test]
+    fn spans_agree_with_the_search_at_every_step() {
+        let mut s = case2();
+        // Touching and one-step windows, edges off the grid and on it.
+        s.windows.extend(
+            [
+                (45.0, 45.013),
+                (45.013, 45.02),
+                (50.005, 50.006),
+                (60.0, 61.0),
+            ]
+            .map(|(start, end)| DosWindow { start, end }),
+        );
+        for dt in [0.01, 0.001, 0.003, 0.1] {
+            let mut span: Option<WindowSpan> = None;
+            let mut searches = 0;
+            let steps = (70.0 / dt) as u64;
+            for k in 0..steps {
+                let fresh = s.active_at(k as f64 * dt);
+                let cached = match span.filter(|sp| sp.holds(k)) {
+                    Some(sp) => sp.active,
+                    None => {
+                        searches += 1;
+                        let sp = s.span_at(k, dt);
+                        span = Some(sp);
+                        sp.active
+                    }
+                };
+                assert_eq!(cached, fresh, "dt {dt} step {k}");
+            }
+            assert!(
+                searches <= 2 * s.windows.len() + 2,
+                "dt {dt}: {searches} searches"
+            );
+        }
+        assert_eq!(DosSchedule::none().span_at(5, 0.01).to, u64::MAX);
+        assert_eq!(s.span_at(5, 0.0).to, 5, "no time grid: no caching");
     }
 
     #[test]

@@ -4,31 +4,38 @@
 //! the offline simulator and the emulator's plant, which never sees the gate's verdicts,
 //! mark the same rows.
 
-use super::attack::DosSchedule;
+use super::attack::{DosSchedule, WindowSpan};
 use super::rules::{link_hash, AttackRule, RuleAction, RuleKind};
 use super::scenario::{Scenario, Timing};
+
+/// A burst-loss rule's chain on one incoming link of a follower it targets.
+#[derive(Debug, Clone)]
+struct Chain {
+    /// The receiving follower's index (i-1).
+    follower: usize,
+    /// The link's draw hash.
+    hash: u64,
+    /// The chain's state (bad) after the last beacon step seen.
+    bad: bool,
+}
 
 /// One rule as the exposure sees it, with a burst-loss rule's chains on the followers'
 /// incoming links.
 #[derive(Debug, Clone)]
 struct ExposedRule {
     rule: AttackRule,
-    /// Per follower (index i-1) and incoming sender: the link's draw hash.
-    hashes: Vec<Vec<u64>>,
-    /// Per follower and incoming sender: whether the rule targets the link.
-    covers: Vec<Vec<bool>>,
     /// Per follower: whether the rule targets one of its incoming links.
     covers_any: Vec<bool>,
+    /// Burst loss: its chains, one per targeted incoming link, in follower order.
+    chains: Vec<Chain>,
     /// Burst loss, per follower: whether the last beacon's packet was lost on one of them.
     lost_any: Vec<bool>,
     /// Its kind.
     kind: RuleKind,
-    /// Burst loss: each incoming link's chain state (bad) after the last beacon step seen.
-    bad: Vec<Vec<bool>>,
-    /// Burst loss: whether that beacon step's packet was lost.
-    lost: Vec<Vec<bool>>,
     /// Whether it is active at the step being marked.
     active: bool,
+    /// Its window verdict and the steps it holds for.
+    span: Option<WindowSpan>,
 }
 
 /// The attack's reach at a step: follower `i` is **attacked** at step `k` when a packet sent
@@ -43,7 +50,11 @@ pub struct AttackExposure {
     /// Senders each follower hears (index i-1).
     incoming: Vec<Vec<usize>>,
     section: DosSchedule,
+    /// `[attack]`'s window verdict and the steps it holds for.
+    section_span: Option<WindowSpan>,
     rules: Vec<ExposedRule>,
+    /// Indices of the burst-loss rules (the only ones with per-step state).
+    bursts: Vec<usize>,
     /// The last beacon step the chains moved with (None: none yet).
     chain_step: Option<u64>,
     /// The window rules' marks per follower (cut, kind bits) for the set of active rules in
@@ -67,51 +78,61 @@ impl AttackExposure {
                 }
             }
         }
-        let rules = scn
+        let rules: Vec<ExposedRule> = scn
             .rules
             .iter()
             .map(|r| {
-                let hashes: Vec<Vec<u64>> = incoming
+                let kind = r.action.kind();
+                let covers_any = incoming
                     .iter()
                     .enumerate()
                     .map(|(i, senders)| {
                         senders
                             .iter()
-                            .map(|&from| link_hash(r.seed, from, i + 1))
-                            .collect()
+                            .any(|&from| r.schedule.targets.covers(from, i + 1))
                     })
                     .collect();
-                let none: Vec<Vec<bool>> = hashes.iter().map(|h| vec![false; h.len()]).collect();
-                let covers: Vec<Vec<bool>> = incoming
-                    .iter()
-                    .enumerate()
-                    .map(|(i, senders)| {
-                        senders
-                            .iter()
-                            .map(|&from| r.schedule.targets.covers(from, i + 1))
-                            .collect()
-                    })
-                    .collect();
+                let chains = if kind == RuleKind::BurstLoss {
+                    incoming
+                        .iter()
+                        .enumerate()
+                        .flat_map(|(i, senders)| senders.iter().map(move |&from| (i, from)))
+                        .filter(|&(i, from)| r.schedule.targets.covers(from, i + 1))
+                        .map(|(i, from)| Chain {
+                            follower: i,
+                            hash: link_hash(r.seed, from, i + 1),
+                            bad: false,
+                        })
+                        .collect()
+                } else {
+                    Vec::new()
+                };
                 ExposedRule {
                     rule: r.clone(),
-                    hashes,
-                    covers_any: covers.iter().map(|c| c.contains(&true)).collect(),
-                    lost_any: vec![false; covers.len()],
-                    covers,
-                    kind: r.action.kind(),
-                    bad: none.clone(),
-                    lost: none,
+                    covers_any,
+                    chains,
+                    lost_any: vec![false; incoming.len()],
+                    kind,
                     active: false,
+                    span: None,
                 }
             })
+            .collect();
+        let bursts = rules
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| r.kind == RuleKind::BurstLoss)
+            .map(|(i, _)| i)
             .collect();
         Self {
             timing: scn.timing,
             incoming,
             section: scn.attack.clone(),
+            section_span: None,
             window_marks: vec![(false, 0); scn.followers()],
             window_set: None,
             rules,
+            bursts,
             chain_step: None,
         }
     }
@@ -119,35 +140,34 @@ impl AttackExposure {
     /// Moves every burst-loss chain through the beacon steps up to `step` (from the start
     /// again when asked for an earlier step).
     fn advance_chains(&mut self, step: u64) {
+        if self.bursts.is_empty() {
+            return;
+        }
         if self.chain_step.is_some_and(|s| s > step) {
-            for r in &mut self.rules {
-                r.bad.iter_mut().flatten().for_each(|b| *b = false);
+            for &r in &self.bursts {
+                self.rules[r].chains.iter_mut().for_each(|c| c.bad = false);
             }
             self.chain_step = None;
         }
         let b = self.timing.beacon_steps.max(1);
-        let first = self.chain_step.map_or(0, |s| s - s % b + b);
-        let Some(last) = step.checked_sub(step % b).filter(|&l| l >= first) else {
+        let first = self.chain_step.map_or(0, |s| s + b);
+        let last = self.timing.beacon_at_or_before(step);
+        if last < first {
             return;
-        };
-        for r in &mut self.rules {
-            let RuleAction::BurstLoss(ge) = &r.rule.action else {
+        }
+        for &r in &self.bursts {
+            let rule = &mut self.rules[r];
+            let RuleAction::BurstLoss(ge) = rule.rule.action else {
                 continue;
             };
-            for (i, senders) in self.incoming.iter().enumerate() {
-                for j in 0..senders.len() {
-                    if !r.covers[i][j] {
-                        continue;
-                    }
-                    let (h, bad) = (r.hashes[i][j], &mut r.bad[i][j]);
-                    let mut s = first;
-                    while s <= last {
-                        *bad = ge.moved(*bad, h, s);
-                        s += b;
-                    }
-                    r.lost[i][j] = ge.loses(*bad, h, last);
+            rule.lost_any.iter_mut().for_each(|l| *l = false);
+            for c in &mut rule.chains {
+                let mut s = first;
+                while s <= last {
+                    c.bad = ge.moved(c.bad, c.hash, s);
+                    s += b;
                 }
-                r.lost_any[i] = r.lost[i].contains(&true);
+                rule.lost_any[c.follower] |= ge.loses(c.bad, c.hash, last);
             }
         }
         self.chain_step = Some(last);
@@ -158,10 +178,11 @@ impl AttackExposure {
     /// engines (an earlier step recomputes the chains from the start).
     pub fn mark(&mut self, step: u64, attacked: &mut [bool], kinds: &mut [u8]) {
         self.advance_chains(step);
-        let t = self.timing.time_of(step);
+        let dt = self.timing.control_dt;
         let mut set = 0u64;
         for (r, rule) in self.rules.iter_mut().enumerate() {
-            rule.active = rule.rule.always || rule.rule.schedule.active_at(t);
+            rule.active =
+                rule.rule.always || rule.rule.schedule.active_cached(&mut rule.span, step, dt);
             if rule.active && rule.kind != RuleKind::BurstLoss {
                 set |= 1u64.checked_shl(r as u32).unwrap_or(0);
             }
@@ -170,7 +191,7 @@ impl AttackExposure {
             self.update_window_marks();
             self.window_set = (self.rules.len() <= 64).then_some(set);
         }
-        let section_active = self.section.active_at(t);
+        let section_active = self.section.active_cached(&mut self.section_span, step, dt);
         let section_idle = !section_active && self.section.loss.is_none();
         for (i, (a, kind)) in attacked.iter_mut().zip(kinds.iter_mut()).enumerate() {
             let (to, (mut cut, mut bits)) = (i + 1, self.window_marks[i]);
@@ -184,14 +205,12 @@ impl AttackExposure {
                     bits |= RuleKind::Dos.bit();
                 }
             }
-            let burst = RuleKind::BurstLoss;
-            if self
-                .rules
-                .iter()
-                .any(|r| r.kind == burst && r.active && r.lost_any[i])
-            {
+            if self.bursts.iter().any(|&r| {
+                let rule = &self.rules[r];
+                rule.active && rule.lost_any[i]
+            }) {
                 cut = true;
-                bits |= burst.bit();
+                bits |= RuleKind::BurstLoss.bit();
             }
             *a = cut;
             *kind = bits;
@@ -264,8 +283,15 @@ mod tests {
              loss_good = 0.05\nseed = 7\n[[attack.rule]]\nkind = \"delay\"\ndelay = 0.05\n\
              windows = [[1.0, 2.0]]\n",
         );
+        // The section's window on the leader's links: the chains still move under it (the
+        // sender sent), so the verdicts agree again after it.
         let mut scn = scn;
-        scn.attack.windows.clear();
+        scn.attack.windows = vec![DosWindow {
+            start: 1.5,
+            end: 2.7,
+        }];
+        scn.attack.targets = DosTargets::Leader;
+        let in_section = |k: u64| (1.5..2.7).contains(&scn.timing.time_of(k));
         let n = scn.followers();
         let mut gate = AttackGate::new(&scn);
         let mut e = AttackExposure::new(&scn);
@@ -303,6 +329,11 @@ mod tests {
             }
             before = now;
             let _ = gate.release(k + 1, |_, _| Ok::<(), ()>(()));
+            if in_section(k) {
+                // Every follower hears the leader: all are cut by the section, nothing more.
+                assert!(marks.iter().all(|&m| m), "step {k}");
+                continue;
+            }
             for i in 0..n {
                 assert_eq!(marks[i], lost[i], "step {k} follower {}", i + 1);
                 let bit = kinds[i] & RuleKind::BurstLoss.bit() != 0;

@@ -22,7 +22,7 @@ pub mod topology;
 
 pub use attack::{
     gate_forwards, AttackStats, DosSchedule, DosTargets, DosWindow, PacketLoss, PeriodicSpec,
-    RandomSpec, WindowOrigin,
+    RandomSpec, WindowOrigin, WindowSpan,
 };
 pub use controller::Controller;
 pub use divergence::Divergence;

@@ -15,9 +15,10 @@
 //! step k + 1: step `k + max(1, ceil((arrival - t_k) / control_dt))`, rounded up to a step
 //! that follows a beacon step (both engines hand packets over at beacon boundaries; every
 //! step when `v2v_dt = control_dt`). A delay of at most one control period changes nothing. Replay histories and loss chains advance with every genuine packet
-//! of their link, before any rule acts, so they do not depend on the rules' order.
+//! of their link, before any rule acts (the `[attack]` section included), so they do not
+//! depend on the rules' order.
 
-use super::attack::{DosSchedule, DosWindow};
+use super::attack::{DosSchedule, DosWindow, WindowSpan};
 use super::estimation::V2vMessage;
 use super::model::TIME_TOLERANCE;
 use super::rng::{mix, unit};
@@ -54,6 +55,9 @@ struct RuleState {
     tally: Vec<u64>,
     /// Control steps per beacon (the history ring's index unit).
     beacon_steps: u64,
+    /// Its window verdict at the send step, and at the step `lag` later (replay's reading).
+    span: Option<WindowSpan>,
+    read_span: Option<WindowSpan>,
 }
 
 /// Realised counts of one rule, per link.
@@ -85,10 +89,14 @@ pub struct AttackGate {
     active_step: Option<u64>,
     /// Whether `[attack]`'s windows hold that send step.
     section_active: bool,
+    /// `[attack]`'s window verdict and the steps it holds for.
+    section_span: Option<WindowSpan>,
     /// Indices of the rules active at that send step, in file order.
     acting: Vec<usize>,
-    /// Indices of the rules that record every genuine packet (replay, burst loss).
-    observing: Vec<usize>,
+    /// Indices of the rules that record that send step's genuine packets: every burst loss
+    /// (its chain moves), and a replay rule when it is active `lag` later (the one step that
+    /// reads them back).
+    recording: Vec<usize>,
     /// Held packets by due step, in arrival order within a step (due steps grow with the
     /// send step, so an insertion from the back is short).
     held: VecDeque<Held>,
@@ -162,14 +170,9 @@ impl AttackGate {
             held,
             active_step: None,
             section_active: false,
+            section_span: None,
             acting: Vec::with_capacity(scn.rules.len()),
-            observing: scn
-                .rules
-                .iter()
-                .enumerate()
-                .filter(|(_, r)| matches!(r.action.kind(), RuleKind::Replay | RuleKind::BurstLoss))
-                .map(|(i, _)| i)
-                .collect(),
+            recording: Vec::with_capacity(scn.rules.len()),
             due_now: Vec::with_capacity(n * n.min(8)),
         }
     }
@@ -217,6 +220,9 @@ impl AttackGate {
     /// boundaries, where both engines hand them over).
     fn aligned(&self, due: u64) -> u64 {
         let b = self.timing.beacon_steps.max(1);
+        if b == 1 {
+            return due;
+        }
         let r = (due + b - 1) % b;
         if r == 0 {
             due
@@ -226,16 +232,36 @@ impl AttackGate {
     }
 
     /// Finds, once per send step rather than per link, which windows hold `step`.
+    #[inline]
     fn refresh(&mut self, step: u64) {
-        if self.active_step == Some(step) {
-            return;
+        if self.active_step != Some(step) {
+            self.refresh_now(step);
         }
-        let t = self.timing.time_of(step);
-        self.section_active = self.section.active_at(t);
+    }
+
+    /// [`Self::refresh`]'s work, out of line: it runs once per send step, the check per packet.
+    #[inline(never)]
+    fn refresh_now(&mut self, step: u64) {
+        let dt = self.timing.control_dt;
+        self.section_active = self.section.active_cached(&mut self.section_span, step, dt);
         self.acting.clear();
-        for (i, r) in self.rules.iter().enumerate() {
-            if r.rule.always || r.rule.schedule.active_at(t) {
+        self.recording.clear();
+        for (i, r) in self.rules.iter_mut().enumerate() {
+            let schedule = &r.rule.schedule;
+            if r.rule.always || schedule.active_cached(&mut r.span, step, dt) {
                 self.acting.push(i);
+            }
+            let recording = match r.rule.action {
+                // Replay reads a send step's packets back only when it is active `lag` later.
+                RuleAction::Replay { .. } => {
+                    let read_at = step.saturating_add(r.lag_steps);
+                    r.rule.always || schedule.active_cached(&mut r.read_span, read_at, dt)
+                }
+                RuleAction::BurstLoss(_) => true,
+                _ => false,
+            };
+            if recording {
+                self.recording.push(i);
             }
         }
         self.active_step = Some(step);
@@ -256,6 +282,13 @@ impl AttackGate {
     /// The rules' fate of `msg` on link number `li`: `None` withheld, else the content and
     /// the delivery step.
     fn judge(&mut self, li: usize, link: Link, msg: &V2vMessage) -> Option<(V2vMessage, u64)> {
+        // Every genuine packet moves the histories and chains, also one `[attack]` withholds
+        // (the sender sent it): so they are a function of the send steps alone, as
+        // `AttackExposure` assumes.
+        self.refresh(msg.step);
+        for &i in &self.recording {
+            self.rules[i].observe(li, msg);
+        }
         if self.section_withholds(li, link, msg) {
             return None;
         }
@@ -263,9 +296,6 @@ impl AttackGate {
         let mut out = *msg;
         let mut late = 0.0;
         let mut withheld = false;
-        for &i in &self.observing {
-            self.rules[i].observe(li, msg);
-        }
         for &i in &self.acting {
             let r = &mut self.rules[i];
             if r.covers[li] && !r.act(li, msg, t, &mut out, &mut late) {
@@ -292,7 +322,8 @@ impl RuleState {
             }
             _ => 0,
         };
-        let depth = (lag_steps / timing.beacon_steps.max(1)) as usize + 1;
+        // A power of two, so the slot is a mask (each slot is checked by its step anyway).
+        let depth = ((lag_steps / timing.beacon_steps.max(1)) as usize + 1).next_power_of_two();
         let history = match rule.action {
             RuleAction::Replay { .. } => vec![vec![None; depth]; links.len()],
             _ => Vec::new(),
@@ -314,13 +345,20 @@ impl RuleState {
             bad: vec![false; links.len()],
             tally: vec![0; links.len()],
             beacon_steps: timing.beacon_steps.max(1),
+            span: None,
+            read_span: None,
         }
     }
 
     /// The ring slot of send step `step`.
     fn slot(&self, step: u64) -> usize {
-        let depth = self.history.first().map_or(1, Vec::len).max(1);
-        ((step / self.beacon_steps) % depth as u64) as usize
+        let mask = self.history.first().map_or(1, Vec::len).max(1) as u64 - 1;
+        let beacon = if self.beacon_steps == 1 {
+            step
+        } else {
+            step / self.beacon_steps
+        };
+        (beacon & mask) as usize
     }
 
     /// Advances the per-link state with a genuine packet (before any rule acts on it).
@@ -347,11 +385,12 @@ impl RuleState {
         out: &mut V2vMessage,
         late: &mut f64,
     ) -> bool {
-        // The packet's draw (jitter; burst loss takes the next one, its move took this one).
-        let h = mix(self.hashes[li] ^ msg.step);
+        // The packet's draw (jitter; burst loss takes the next one, its move took this one),
+        // made only when a jitter needs it.
+        let hash = self.hashes[li];
         let jittered = |base: f64, jitter: f64| {
             if jitter > 0.0 {
-                base + jitter * unit(h)
+                base + jitter * unit(mix(hash ^ msg.step))
             } else {
                 base
             }

@@ -102,6 +102,10 @@ impl GilbertElliott {
     /// packet's draw after the move's: the same in every engine and in the exposure).
     pub fn loses(&self, bad: bool, link: u64, step: u64) -> bool {
         let p = if bad { self.loss_bad } else { self.loss_good };
+        // A draw in [0, 1) decides nothing at p <= 0 or p >= 1 (the defaults): skip it.
+        if p <= 0.0 || p >= 1.0 {
+            return p >= 1.0;
+        }
         unit(mix(mix(link ^ step))) < p
     }
 }
@@ -214,6 +218,10 @@ impl AttackRule {
 /// Steps beyond the next one for a packet arriving `late` seconds after its send time: it is
 /// used from the first control step at or after its arrival, never before the next step.
 pub fn late_steps(late: f64, control_dt: f64) -> u64 {
+    // Exact shortcut (late <= dt gives late / dt <= 1): the common case skips the division.
+    if late <= control_dt {
+        return 0;
+    }
     let steps = (late / control_dt - 1e-9).ceil();
     if steps > 1.0 {
         (steps - 1.0).min(u32::MAX as f64) as u64

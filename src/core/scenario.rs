@@ -79,7 +79,27 @@ impl Timing {
 
     /// Whether control step k sends V2V beacons.
     pub fn is_beacon(&self, k: u64) -> bool {
-        k.is_multiple_of(self.beacon_steps)
+        // The common case (v2v_dt = control_dt) without the division.
+        self.beacon_steps == 1 || k.is_multiple_of(self.beacon_steps)
+    }
+
+    /// The last beacon step at or before `k`.
+    pub fn beacon_at_or_before(&self, k: u64) -> u64 {
+        match self.beacon_steps {
+            0 | 1 => k,
+            b => k - k % b,
+        }
+    }
+
+    /// The first beacon step at or after `k` (saturating at the largest one).
+    pub fn beacon_at_or_after(&self, k: u64) -> u64 {
+        match self.beacon_steps {
+            0 | 1 => k,
+            b => match k % b {
+                0 => k,
+                r => k.saturating_add(b - r),
+            },
+        }
     }
 }
 
@@ -244,5 +264,26 @@ mod tests {
         // Found by the `scenario` fuzz target: stale_after = i64::MAX with v2v_dt = 3 control_dt.
         t.stale_after = i64::MAX as u64;
         assert_eq!(t.fresh_age(), u64::MAX);
+    }
+
+    #[test]
+    fn beacon_neighbours_round_to_the_beacon_grid() {
+        let mut t = Timing {
+            duration: 1.0,
+            plant_dt: 0.001,
+            control_dt: 0.01,
+            substeps: 10,
+            beacon_steps: 3,
+            stale_after: 2,
+            steps: 100,
+        };
+        let before: Vec<u64> = (0..7).map(|k| t.beacon_at_or_before(k)).collect();
+        let after: Vec<u64> = (0..7).map(|k| t.beacon_at_or_after(k)).collect();
+        assert_eq!(before, [0, 0, 0, 3, 3, 3, 6]);
+        assert_eq!(after, [0, 3, 3, 3, 6, 6, 6]);
+        assert_eq!(t.beacon_at_or_after(u64::MAX - 1), u64::MAX);
+        t.beacon_steps = 1;
+        assert_eq!((t.beacon_at_or_before(5), t.beacon_at_or_after(5)), (5, 5));
+        assert!((0..5).all(|k| t.is_beacon(k)));
     }
 }
