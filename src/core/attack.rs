@@ -158,7 +158,8 @@ fn last_step_before(edge: f64, step: u64, dt: f64) -> u64 {
     if edge == f64::INFINITY {
         return u64::MAX;
     }
-    if !(dt > 0.0) || !edge.is_finite() {
+    // NaN-safe: a dt that is not positive (or NaN) gives no grid to cache over.
+    if dt.is_nan() || dt <= 0.0 || !edge.is_finite() {
         return step;
     }
     let guess = ((edge - TIME_TOLERANCE) / dt).floor();
