@@ -73,11 +73,14 @@ fn run_child(prefix: &RunPrefix, mode: WaitMode) -> Result<(), BenchError> {
     let waitset = new_waitset()?;
     let timer = TimerFd::new()?;
     let mut waiter = match mode {
-        WaitMode::Blocking => Waiter::blocking(&waitset, &[&wake], Some(&timer))?,
+        WaitMode::Blocking => {
+            Waiter::blocking(&waitset, &[&wake], Some(&timer))?.watching(&[&up as &dyn Pollable])
+        }
         WaitMode::BusyPoll => Waiter::busy(&[&up as &dyn Pollable]),
     };
+    let mut limit = StickyDeadline::new(IDLE_TIMEOUT_NS);
     loop {
-        waiter.set_deadline(monotonic_ns() + IDLE_TIMEOUT_NS)?;
+        waiter.set_deadline(limit.next())?;
         let w = waiter.wait()?;
         if w.terminate {
             return Err(BenchError::PingPong("child: terminated".into()));
@@ -101,8 +104,31 @@ fn run_child(prefix: &RunPrefix, mode: WaitMode) -> Result<(), BenchError> {
             return Ok(());
         }
         if w.deadline_reached {
-            return Err(BenchError::PingPong("child: parent silent for 10 s".into()));
+            return Err(BenchError::PingPong("child: parent silent for at least 5 s".into()));
         }
+    }
+}
+
+/// A timeout renewed only when half of it is left, so that waits, like the emulator's
+/// (bounded by the next heartbeat), rarely arm their timer again: at least half the timeout
+/// passes before it expires.
+struct StickyDeadline {
+    timeout_ns: u64,
+    at: u64,
+}
+
+impl StickyDeadline {
+    fn new(timeout_ns: u64) -> Self {
+        Self { timeout_ns, at: 0 }
+    }
+
+    /// The deadline of the next wait.
+    fn next(&mut self) -> u64 {
+        let now = monotonic_ns();
+        if self.at < now + self.timeout_ns / 2 {
+            self.at = now + self.timeout_ns;
+        }
+        self.at
     }
 }
 
@@ -265,7 +291,9 @@ fn parent_loop(
     let waitset = new_waitset()?;
     let timer = TimerFd::new()?;
     let mut waiter = match opts.mode {
-        WaitMode::Blocking => Waiter::blocking(&waitset, &[wake], Some(&timer))?,
+        WaitMode::Blocking => {
+            Waiter::blocking(&waitset, &[wake], Some(&timer))?.watching(&[down as &dyn Pollable])
+        }
         WaitMode::BusyPoll => Waiter::busy(&[down as &dyn Pollable]),
     };
     let run = timed_round_trips(child, down, up, notify, &mut waiter, opts)?;
@@ -292,6 +320,7 @@ fn timed_round_trips(
 ) -> Result<PingPongRun, BenchError> {
     let (mode, iterations, warmup) = (opts.mode, opts.iterations, opts.warmup);
     let mut rtts = Vec::with_capacity(iterations);
+    let mut limit = StickyDeadline::new(REPLY_TIMEOUT_NS);
     let peer = child.id();
     let mut cpu0 = (own_cpu_ns(), process_cpu_ns(peer));
     for k in 0..(warmup + iterations) as u64 {
@@ -310,7 +339,7 @@ fn timed_round_trips(
         if mode.notifies() {
             notify.notify()?;
         }
-        waiter.set_deadline(t0 + REPLY_TIMEOUT_NS)?;
+        waiter.set_deadline(limit.next())?;
         let mut got = false;
         while !got {
             let w = waiter.wait()?;
@@ -321,7 +350,7 @@ fn timed_round_trips(
             if !got && w.deadline_reached {
                 child_exited(child)?;
                 return Err(BenchError::PingPong(format!(
-                    "no reply to step {k} within 2 s"
+                    "no reply to step {k} for at least 1 s"
                 )));
             }
         }

@@ -161,6 +161,26 @@ pub fn apply_realtime(pin: Option<usize>, fifo: Option<i32>) -> Vec<String> {
     notes
 }
 
+/// Puts the gate under SCHED_BATCH when it runs without `--fifo`: a batch task does not
+/// preempt the task that woke it, so a vehicle sends its command and packet and sleeps
+/// before the gate runs, instead of being switched out and in again (two context switches,
+/// the costliest part of a period on a VM), and the packets of one period come in fewer
+/// wake-ups (a notifier skips its socket write while the gate has not drained). The gate
+/// has a whole period for its packets; the vehicles stay normal tasks, since a batch task
+/// also waits for the end of another task's time slice on a busy CPU. Same priority
+/// otherwise; any user may choose it. A refusal is a note.
+pub fn apply_batch() -> Option<String> {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: plain system call on this process.
+    let ok = unsafe { libc::sched_setscheduler(0, libc::SCHED_BATCH, &param) == 0 };
+    (!ok).then(|| {
+        format!(
+            "SCHED_BATCH refused: {}",
+            std::io::Error::last_os_error()
+        )
+    })
+}
+
 /// Exits this child when its launcher dies, so no process runs on as an orphan: the death
 /// signal is SIGTERM, which ends the waits of blocking and busy-polling processes alike.
 pub fn die_with_parent() {

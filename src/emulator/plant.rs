@@ -35,7 +35,9 @@ pub fn run(args: &ProcessArgs) -> Result<(), EmulatorError> {
     let stream_path = args.run_dir.join(STREAM_FILE);
     let file =
         File::create(&stream_path).map_err(|e| EmulatorError::io("creating", &stream_path, e))?;
-    let stream = TrajectoryStream::new(BufWriter::new(file));
+    // Room for a flush interval of rows (about 60 bytes per follower and step), so that the
+    // stream reaches the OS only at its flushes.
+    let stream = TrajectoryStream::new(BufWriter::with_capacity(1 << 16, file));
     let timer = TimerFd::new()?;
     let waitset = new_waitset()?;
     let mut pollables: Vec<&dyn Pollable> =
@@ -46,6 +48,12 @@ pub fn run(args: &ProcessArgs) -> Result<(), EmulatorError> {
     let mut plant = PlantLoop::new(args, &shell, &ports, waiter, stream, report);
     shell.ready(args, &mut plant.report)?;
     shell.wait_for_start(&mut plant.waiter)?;
+    if !args.lockstep && !args.busy_poll {
+        // Real time: the clock alone paces the plant, which reads its channels at every tick
+        // (commands are not notified, the launcher's messages wait for the next tick), so it
+        // sleeps until each tick: one system call per tick.
+        plant.waiter = Waiter::sleeping();
+    }
     plant.clock.t0 = monotonic_ns() + START_DELAY_NS;
     let last_step = plant.run()?;
     // The last step reached, for the launcher's last progress line.
@@ -146,6 +154,8 @@ struct PlantLoop<'a> {
     /// The first steps with a miss, kept without allocating.
     miss_steps: [u64; 16],
     miss_steps_len: usize,
+    /// The stream is flushed every this many steps.
+    flush_steps: u64,
 }
 
 impl<'a> PlantLoop<'a> {
@@ -202,6 +212,7 @@ impl<'a> PlantLoop<'a> {
             reached: 0,
             miss_steps: [0; 16],
             miss_steps_len: 0,
+            flush_steps: flush_steps(timing.control_dt),
         }
     }
 
@@ -272,8 +283,10 @@ impl<'a> PlantLoop<'a> {
                     .drain(commands, k, &mut self.plant, &self.peers.lost)?;
             }
         }
+        // Measured just before the samples go out: how late the step is published.
         let lateness = monotonic_ns().saturating_sub(deadline);
         self.ledger.misses.woke(k, lateness);
+        self.ledger.misses.published(lateness);
         if k == 0 {
             self.lateness.record_ns(lateness);
         }
@@ -344,6 +357,18 @@ impl<'a> PlantLoop<'a> {
         let timing = scn.timing;
         let ports = self.ports;
         let t = timing.time_of(k);
+        // The beacon first: it marks the step at the gate before any follower's packet of the
+        // step can reach it.
+        if k < timing.steps && timing.is_beacon(k) {
+            let beacon = wire::to_packet(&self.plant.leader_message(k), monotonic_ns());
+            ports.leader_up.send(beacon)?;
+            // In real time the gate keeps its own time (it forwards each step's packets in
+            // the middle of the period); in lockstep it must pass the step even when no
+            // follower is left.
+            if self.notify && self.args.lockstep {
+                ports.wake_gate.notify()?;
+            }
+        }
         for (i, (s, r)) in ports.sensors.iter().zip(&self.readings).enumerate() {
             if self.peers.lost[i] {
                 continue;
@@ -351,13 +376,6 @@ impl<'a> PlantLoop<'a> {
             s.send(wire::to_sample(r, i + 1, k, t, scn.c_rows, monotonic_ns()))?;
             if self.notify {
                 ports.wake_vehicles[i].notify()?;
-            }
-        }
-        if k < timing.steps && timing.is_beacon(k) {
-            let beacon = wire::to_packet(&self.plant.leader_message(k), monotonic_ns());
-            ports.leader_up.send(beacon)?;
-            if self.notify {
-                ports.wake_gate.notify()?;
             }
         }
         Ok(())
@@ -511,7 +529,7 @@ impl<'a> PlantLoop<'a> {
             )
             .map_err(stream_err)?;
         // Flushed often, so that a crash keeps the trajectory up to the fault.
-        if k.is_multiple_of(10) {
+        if k.is_multiple_of(self.flush_steps) {
             self.stream.flush().map_err(stream_err)?;
         }
         Ok(())
@@ -587,6 +605,12 @@ impl<'a> PlantLoop<'a> {
         }
         Ok((self.report, self.plant.plant_steps()))
     }
+}
+
+/// Steps between flushes of the trajectory stream: 100 ms of run time, at least 10 steps
+/// (10 at the default 100 Hz, 100 at 1 kHz: one write per 100 ms instead of per 10 ms).
+fn flush_steps(control_dt: f64) -> u64 {
+    ((0.1 / control_dt).round() as u64).max(10)
 }
 
 /// What the launcher has told the plant about its peers.
@@ -709,7 +733,8 @@ impl CommandLedger {
                     continue;
                 }
                 // Any answer, late or not, tells why this follower's earlier misses happened.
-                self.misses.answered(i, c.step, &mut self.timeline);
+                let woke_late = c.degraded & Command::WOKE_LATE != 0;
+                self.misses.answered(i, c.step, woke_late, &mut self.timeline);
                 if c.step != k {
                     self.stale += 1;
                     continue;
@@ -721,7 +746,7 @@ impl CommandLedger {
                 self.timeline.record(k, ns);
                 plant.apply(i + 1, c.u);
                 self.got[i] = true;
-                self.degraded[i] = c.degraded != 0;
+                self.degraded[i] = c.degraded & Command::DEGRADED != 0;
             }
         }
         Ok(())

@@ -427,11 +427,14 @@ impl LatencyTimeline {
 /// Why a command missed its period (real time; the rule is in docs/benchmarks.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum MissCause {
-    /// The plant woke more than one control period late in that step: the machine (or the
-    /// plant) paused, so no process could have been on time.
+    /// The machine held the step: the plant woke more than one control period late in it,
+    /// or published its samples more than half a period late, or the follower says it woke
+    /// more than half a period after the sample without having been stopped (it waited for
+    /// a CPU), so no process of the chain could have been on time.
     Stall = 0,
     /// The plant was on time and the vehicle's answer came after the period's end (or it
-    /// skipped the sample and answered a later one).
+    /// skipped the sample and answered a later one), on its own account: its computation
+    /// was slow, it was stopped, or it does not say why.
     VehicleLate = 1,
     /// Neither: no answer to that step or a later one ever came.
     Other = 2,
@@ -470,6 +473,8 @@ pub struct MissLedger {
     period_ns: u64,
     /// The plant's largest lateness over the waits of the current step.
     step_lateness_ns: u64,
+    /// How late the plant published the current step's samples.
+    publish_lateness_ns: u64,
     /// The longest stall: lateness (ns) and step.
     longest_stall: Option<(u64, u64)>,
     pending: Vec<Option<PendingMisses>>,
@@ -487,6 +492,7 @@ impl MissLedger {
         Self {
             period_ns: period_ns.max(1),
             step_lateness_ns: 0,
+            publish_lateness_ns: 0,
             longest_stall: None,
             pending: vec![None; n],
             counts: [0; MissCause::ALL.len()],
@@ -505,6 +511,12 @@ impl MissLedger {
         }
     }
 
+    /// The plant published the samples of the current step `lateness_ns` after its start.
+    #[inline]
+    pub fn published(&mut self, lateness_ns: u64) {
+        self.publish_lateness_ns = lateness_ns;
+    }
+
     /// End of step k: `missed[i]` says follower i (0-based) missed it.
     pub fn end_step(
         &mut self,
@@ -512,13 +524,15 @@ impl MissLedger {
         missed: impl Iterator<Item = bool>,
         t: &mut LatencyTimeline,
     ) {
-        let stalled = self.step_lateness_ns > self.period_ns;
+        // Late by more than a period, or left less than half a period to its followers.
+        let stalled = self.step_lateness_ns > self.period_ns
+            || self.publish_lateness_ns > self.period_ns / 2;
         self.step_lateness_ns = 0;
+        self.publish_lateness_ns = 0;
         for (i, _) in missed.enumerate().filter(|(_, m)| *m) {
             self.first_miss_step.get_or_insert(k);
             if k < START_STEPS {
                 self.first_steps += 1;
-                self.first_steps_stall += u64::from(stalled);
             }
             if stalled {
                 self.count(MissCause::Stall, k, 1, t);
@@ -533,15 +547,21 @@ impl MissLedger {
     }
 
     /// Follower i (0-based) answered `step`: its pending misses up to that step were late
-    /// answers.
+    /// answers, the machine's if it says it `woke_late` (more than half a period after the
+    /// first sample it took, not stopped), else its own.
     #[inline]
-    pub fn answered(&mut self, i: usize, step: u64, t: &mut LatencyTimeline) {
+    pub fn answered(&mut self, i: usize, step: u64, woke_late: bool, t: &mut LatencyTimeline) {
         let Some(slot) = self.pending.get_mut(i) else {
             return;
         };
         if let Some(p) = slot.filter(|p| step >= p.first_step) {
             *slot = None;
-            self.count(MissCause::VehicleLate, p.first_step, p.count, t);
+            let cause = if woke_late {
+                MissCause::Stall
+            } else {
+                MissCause::VehicleLate
+            };
+            self.count(cause, p.first_step, p.count, t);
         }
     }
 
@@ -557,6 +577,11 @@ impl MissLedger {
     /// `count` misses of `cause`, the steps from `first_step` on.
     fn count(&mut self, cause: MissCause, first_step: u64, count: u64, t: &mut LatencyTimeline) {
         self.counts[cause as usize] += count;
+        if cause == MissCause::Stall {
+            self.first_steps_stall += START_STEPS
+                .saturating_sub(first_step)
+                .min(count);
+        }
         for k in first_step..first_step + count {
             t.miss(k, cause, 1);
         }
@@ -754,29 +779,37 @@ mod tests {
             m.woke(k, 20_000);
             m.end_step(k, [true, false].into_iter(), &mut t);
         }
-        m.answered(0, 8, &mut t);
+        m.answered(0, 8, false, &mut t);
+        // Step 9: published 600 us late, follower 2 missed: the plant left it too little.
+        m.woke(9, 20_000);
+        m.published(600_000);
+        m.end_step(9, [false, true].into_iter(), &mut t);
+        // Step 10: published 400 us late, follower 2 missed and says it woke late.
+        m.published(400_000);
+        m.end_step(10, [false, true].into_iter(), &mut t);
+        m.answered(1, 11, true, &mut t);
         // Step 1200: follower 2 misses and never answers again.
         m.woke(1200, 10_000);
         m.end_step(1200, [false, true].into_iter(), &mut t);
         // An old answer does not explain a newer miss.
-        m.answered(1, 1199, &mut t);
+        m.answered(1, 1199, true, &mut t);
         m.finish(&mut t);
         let mut c = BTreeMap::new();
         m.write(&mut c);
         let get = |k: &str| c.get(k).copied();
-        assert_eq!(get("misses_stall"), Some(2));
+        assert_eq!(get("misses_stall"), Some(4));
         assert_eq!(get("misses_vehicle_late"), Some(2));
         assert_eq!(get("misses_other"), Some(1));
-        assert_eq!(get("misses_first_100_steps"), Some(4));
-        assert_eq!(get("misses_first_100_steps_stall"), Some(2));
+        assert_eq!(get("misses_first_100_steps"), Some(6));
+        assert_eq!(get("misses_first_100_steps_stall"), Some(4));
         assert_eq!(
             (get("longest_stall_us"), get("longest_stall_step")),
             (Some(40_000), Some(5))
         );
-        assert_eq!(m.total(), 5);
+        assert_eq!(m.total(), 7);
         assert_eq!(get("first_miss_step"), Some(5));
         let s = t.seconds();
-        assert_eq!((s[0].misses_stall, s[0].misses_vehicle_late), (2, 2));
+        assert_eq!((s[0].misses_stall, s[0].misses_vehicle_late), (4, 2));
         assert_eq!((s[1].misses_other, s[1].deadline_misses), (1, 1));
     }
 

@@ -6,7 +6,9 @@
 use super::error::EmulatorError;
 use super::report::ProcessReport;
 pub use super::role::Role;
-use super::{apply_realtime, die_with_parent, ProcessArgs, HANDSHAKE_TIMEOUT, START_TIMEOUT};
+use super::{
+    apply_batch, apply_realtime, die_with_parent, ProcessArgs, HANDSHAKE_TIMEOUT, START_TIMEOUT,
+};
 use crate::config::EmulatorSettings;
 use crate::core::Scenario;
 use crate::ipc::{
@@ -208,8 +210,7 @@ impl ProcessShell {
         args: &ProcessArgs,
         ports: &[&dyn Counterpart],
     ) -> Result<ProcessReport, EmulatorError> {
-        let mut report = ProcessReport::new(&self.role.name());
-        report.notes = apply_realtime(args.pin, args.fifo);
+        let mut report = self.scheduled(args);
         for p in ports {
             p.wait_for_counterpart(HANDSHAKE_TIMEOUT)?;
         }
@@ -224,8 +225,7 @@ impl ProcessShell {
         args: &ProcessArgs,
         ports: &[&dyn HandshakePort],
     ) -> Result<ProcessReport, EmulatorError> {
-        let mut report = ProcessReport::new(&self.role.name());
-        report.notes = apply_realtime(args.pin, args.fifo);
+        let report = self.scheduled(args);
         for p in ports {
             p.wait_for_counterpart(HANDSHAKE_TIMEOUT)?;
         }
@@ -233,6 +233,17 @@ impl ProcessShell {
             p.warm_up();
         }
         Ok(report)
+    }
+
+    /// A new report after applying `--pin`/`--fifo`, or SCHED_BATCH for the gate without
+    /// `--fifo` (refusals become notes).
+    fn scheduled(&self, args: &ProcessArgs) -> ProcessReport {
+        let mut report = ProcessReport::new(&self.role.name());
+        report.notes = apply_realtime(args.pin, args.fifo);
+        if args.fifo.is_none() && self.role == Role::Gate {
+            report.notes.extend(apply_batch());
+        }
+        report
     }
 
     /// Second half, once the process has built its loop: touches its memory (stack
@@ -253,8 +264,9 @@ impl ProcessShell {
         Ok(())
     }
 
-    /// The waiter of the process's loop: busy polling on `pollables` and the control channel,
-    /// or blocking on the wake-up event with `timer` for deadlines.
+    /// The waiter of the process's loop: busy polling on `pollables` (the channels whose
+    /// senders wake this process) and the control channel, or blocking on the wake-up event
+    /// with `timer` for deadlines, looking at the same channels before it blocks.
     pub fn waiter<'a>(
         &'a self,
         args: &ProcessArgs,
@@ -262,12 +274,12 @@ impl ProcessShell {
         waitset: &'a crate::ipc::EpollSet,
         timer: &'a TimerFd,
     ) -> Result<Waiter<'a>, EmulatorError> {
+        let mut all = pollables.to_vec();
+        all.push(&self.ctrl_down);
         if args.busy_poll {
-            let mut all = pollables.to_vec();
-            all.push(&self.ctrl_down);
             Ok(Waiter::busy(&all))
         } else {
-            Ok(Waiter::blocking(waitset, &[&self.my_wake], Some(timer))?)
+            Ok(Waiter::blocking(waitset, &[&self.my_wake], Some(timer))?.watching(&all))
         }
     }
 

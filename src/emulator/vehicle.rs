@@ -11,6 +11,7 @@ use crate::ipc::{
     RunNode, Sender, SensorSample, TimerFd, V2vPacket, WakeNotifier, WakeTarget,
 };
 use crate::output::LatencyPath;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Runs follower `id` with the built-in controller until the launcher says stop.
 pub fn run(args: &ProcessArgs, id: usize) -> Result<(), EmulatorError> {
@@ -30,9 +31,11 @@ pub fn run_seat<C: Controller>(
     let report = shell.connect(args, &ports.counterparts())?;
     let law = law(&shell.scn);
     let mut vehicle = Seat::new(&shell, args, id, law, report);
+    vehicle.sees_stops = count_continues();
     let timer = TimerFd::new()?;
     let waitset = new_waitset()?;
-    let pollables: [&dyn Pollable; 2] = [&ports.sensor, &ports.v2v_in];
+    // Only the plant's sample wakes a vehicle: the packets in its downlink wait for it.
+    let pollables: [&dyn Pollable; 1] = [&ports.sensor];
     let mut waiter = shell.waiter(args, &pollables, &waitset, &timer)?;
     // Built before `ready` touches the memory, so step 0 finds the seat warm.
     shell.ready(args, &mut vehicle.report)?;
@@ -48,6 +51,32 @@ pub fn run_seat<C: Controller>(
     }
     let steps = vehicle.steps;
     shell.finish(args, vehicle.into_report(), steps)
+}
+
+/// Whether a SIGCONT came since the seat last looked: a stopped seat (job control, a
+/// debugger) is late on its own account, not the machine's.
+static CONTINUED: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_continue(_: libc::c_int) {
+    CONTINUED.store(true, Ordering::Relaxed);
+}
+
+/// Notes every SIGCONT from now on; false if refused (the seat then never says it woke
+/// late: a stop it cannot see must not pass for the machine's).
+fn count_continues() -> bool {
+    // SAFETY: a zeroed sigaction with a handler that only stores an atomic flag.
+    unsafe {
+        let mut action: libc::sigaction = std::mem::zeroed();
+        action.sa_sigaction = on_continue as extern "C" fn(libc::c_int) as libc::sighandler_t;
+        action.sa_flags = libc::SA_RESTART;
+        libc::sigemptyset(&mut action.sa_mask);
+        libc::sigaction(libc::SIGCONT, &action, std::ptr::null_mut()) == 0
+    }
+}
+
+/// Whether a SIGCONT came since the last call.
+fn continued_since_last_look() -> bool {
+    CONTINUED.swap(false, Ordering::Relaxed)
 }
 
 /// The vehicle's ports besides the shell's.
@@ -104,6 +133,10 @@ struct Seat<'a, C> {
     unknown: u64,
     last_step: Option<u64>,
     alloc_baseline: Option<crate::ipc::alloc::AllocationCount>,
+    /// One control period in wall time (ns).
+    period_ns: u64,
+    /// SIGCONTs are noted, so a late wake-up can be told from a stop.
+    sees_stops: bool,
 }
 
 impl<'a, C: Controller> Seat<'a, C> {
@@ -131,6 +164,8 @@ impl<'a, C: Controller> Seat<'a, C> {
             unknown: 0,
             last_step: None,
             alloc_baseline: None,
+            period_ns: (shell.scn.timing.control_dt * 1e9 / args.speed.max(1e-6)) as u64,
+            sees_stops: false,
         }
     }
 
@@ -159,10 +194,12 @@ impl<'a, C: Controller> Seat<'a, C> {
     fn answer(&mut self, ports: &VehiclePorts) -> Result<(), IpcError> {
         // Take only the newest sample: a controller that fell behind answers the present.
         let mut newest = None;
+        let mut first_sent = None;
         while let Some(s) = ports.sensor.receive()? {
             if newest.is_some() {
                 self.skipped += 1;
             }
+            first_sent.get_or_insert(s.sent_ns);
             newest = Some(s);
         }
         // Packets that became visible before the sample are usable at its step (lockstep
@@ -173,6 +210,11 @@ impl<'a, C: Controller> Seat<'a, C> {
             return Ok(());
         };
         let woke = monotonic_ns();
+        // Woken late without having been stopped: it waited for a CPU, the machine's delay.
+        let stopped = continued_since_last_look();
+        let woke_late = self.sees_stops
+            && !stopped
+            && first_sent.is_some_and(|f| woke.saturating_sub(f) > self.period_ns / 2);
         self.wake_latency
             .record_ns(woke.saturating_sub(sample.sent_ns));
         if sample.vehicle as usize != self.id || self.last_step.is_some_and(|l| sample.step <= l) {
@@ -185,7 +227,8 @@ impl<'a, C: Controller> Seat<'a, C> {
         let sent = monotonic_ns();
         ports.command.send(Command {
             vehicle: self.id as u32,
-            degraded: u32::from(out.degraded),
+            degraded: if out.degraded { Command::DEGRADED } else { 0 }
+                | if woke_late { Command::WOKE_LATE } else { 0 },
             step: sample.step,
             u: out.u,
             sample_sent_ns: sample.sent_ns,

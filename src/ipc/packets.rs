@@ -49,7 +49,7 @@ pub struct SensorSample {
 /// | offset | size | field |
 /// |---|---|---|
 /// | 0 | 4 | `vehicle: u32` sending follower index i |
-/// | 4 | 4 | `degraded: u32` 1 if some V2V link was stale (the DoS strategy acted), else 0 |
+/// | 4 | 4 | `degraded: u32` flags: bit 0 ([`Command::DEGRADED`]) some V2V link was stale (the DoS strategy acted); bit 1 ([`Command::WOKE_LATE`], optional) the seat woke more than half a control period after the first sample it took and was not stopped meanwhile; other bits 0 |
 /// | 8 | 8 | `step: u64` step of the sample this command answers |
 /// | 16 | 8 | `u: f64` control input (acceleration command) |
 /// | 24 | 8 | `sample_sent_ns: u64` `sent_ns` of the answered sample (latency measurement) |
@@ -60,7 +60,8 @@ pub struct SensorSample {
 pub struct Command {
     /// Sending follower index (1..=N).
     pub vehicle: u32,
-    /// 1 if some V2V link was stale when the command was computed.
+    /// Flags: [`Command::DEGRADED`] (some V2V link was stale when the command was
+    /// computed), [`Command::WOKE_LATE`].
     pub degraded: u32,
     /// Step of the answered sample.
     pub step: u64,
@@ -70,6 +71,16 @@ pub struct Command {
     pub sample_sent_ns: u64,
     /// CLOCK_MONOTONIC ns at publication.
     pub sent_ns: u64,
+}
+
+impl Command {
+    /// `degraded` bit 0: some V2V link was stale (the `mode` column).
+    pub const DEGRADED: u32 = 1;
+    /// `degraded` bit 1: the seat was woken more than half a control period after the first
+    /// sample it took in this answer was published, and was not stopped meanwhile (SIGSTOP):
+    /// if the answer is late, the machine held it (a stall), not the seat. A seat that does
+    /// not set it has its late answers counted as its own.
+    pub const WOKE_LATE: u32 = 2;
 }
 
 /// V2V broadcast of one vehicle (sender -> gate, gate -> receivers), 56 bytes, align 8.

@@ -452,6 +452,69 @@ fn timer_returns_at_absolute_deadline() -> R {
     Ok(())
 }
 
+/// A waiter watching its channels wakes for a notification with samples, and not again for
+/// it once the samples are taken: the next wait sleeps until its deadline.
+#[test]
+fn watching_waiter_wakes_once_per_notification() -> R {
+    let (_g, names) = fresh(1);
+    let n = RunNode::new(names, "w")?;
+    let l = n.wake_listener(WakeTarget::Vehicle(1))?;
+    let notify = n.wake_notifier(WakeTarget::Vehicle(1))?;
+    let rx = n.sensor_receiver(1)?;
+    let tx = n.sensor_sender(1)?;
+    let ws = new_waitset()?;
+    let timer = TimerFd::new()?;
+    let mut w = Waiter::blocking(&ws, &[&l], Some(&timer))?.watching(&[&rx as &dyn Pollable]);
+    for round in 0..3 {
+        tx.send(SensorSample {
+            step: round,
+            ..SensorSample::default()
+        })?;
+        notify.notify()?;
+        w.set_deadline(monotonic_ns() + 5_000_000_000)?;
+        let wake = w.wait()?;
+        assert!(wake.notified && !wake.deadline_reached, "{wake:?}");
+        assert_eq!(rx.drain(|_| {})?, 1);
+        // The notification is consumed by the next wait, which then sleeps to its deadline.
+        let deadline = monotonic_ns() + 3_000_000;
+        w.set_deadline(deadline)?;
+        let wake = w.wait()?;
+        assert!(wake.deadline_reached && !wake.notified, "{wake:?}");
+        assert!(monotonic_ns() >= deadline);
+    }
+    // Samples published without a notification (a notifier that skipped its socket write,
+    // the iceoryx2 race) are still seen before the waiter blocks.
+    tx.send(SensorSample::default())?;
+    w.set_deadline(monotonic_ns() + 5_000_000_000)?;
+    let started = monotonic_ns();
+    assert!(w.wait()?.notified);
+    assert!(monotonic_ns() - started < 1_000_000_000);
+    assert_eq!(rx.drain(|_| {})?, 1);
+    // An unchanged deadline keeps the armed timer: it still ends the wait.
+    let deadline = monotonic_ns() + 2_000_000;
+    w.set_deadline(deadline)?;
+    w.set_deadline(deadline)?;
+    let wake = w.wait()?;
+    assert!(wake.deadline_reached && monotonic_ns() >= deadline, "{wake:?}");
+    Ok(())
+}
+
+/// The sleeping waiter returns at (not before) its absolute deadline and needs one.
+#[test]
+fn sleeping_waiter_returns_at_its_deadline() -> R {
+    let mut w = Waiter::sleeping();
+    assert!(matches!(w.wait(), Err(IpcError::NothingToWaitOn)));
+    for offset_ns in [0u64, 300_000, 2_000_000] {
+        let deadline = monotonic_ns() + offset_ns;
+        w.set_deadline(deadline)?;
+        let wake = w.wait()?;
+        assert!(wake.deadline_reached, "{wake:?}");
+        assert!(monotonic_ns() >= deadline);
+        assert_eq!(w.deadline(), None);
+    }
+    Ok(())
+}
+
 #[test]
 fn handshake_waits_for_counterparts() -> R {
     let (_g, names) = fresh(2);

@@ -1,14 +1,15 @@
 //! Wait strategy: an epoll set of the process's own over the wake listeners' file
-//! descriptors plus an optional Linux `timerfd` with absolute CLOCK_MONOTONIC deadlines, or a
-//! busy-poll mode that spins on the subscribers without system calls.
+//! descriptors plus an optional Linux `timerfd` with absolute CLOCK_MONOTONIC deadlines, a
+//! busy-poll mode that spins on the subscribers without system calls, or a plain sleep until
+//! an absolute deadline (`clock_nanosleep`) for a loop paced by its clock alone.
 //!
 //! The epoll set replaces iceoryx2's `WaitSet`, which allocates on every wait (0.10 builds its
 //! list of ready attachments per call); this one is created once and waits into a fixed
 //! array on the stack, so a steady-state wait allocates nothing.
 //!
 //! Use: create the set ([`new_waitset`]), the [`TimerFd`] and the listeners first, then a
-//! [`Waiter`] borrowing them; per cycle `set_deadline` (absolute ns), `wait`, then receive
-//! every subscriber until `None` (the waiter already drained the listeners).
+//! [`Waiter`] borrowing them (with [`Waiter::watching`] the channels their senders notify);
+//! per cycle `set_deadline` (absolute ns), `wait`, then receive every subscriber until `None`.
 
 use super::clock::monotonic_ns;
 use super::error::IpcError;
@@ -223,13 +224,19 @@ enum Mode<'a> {
         epoll: &'a EpollSet,
         listeners: Vec<&'a WakeListener>,
         timer: Option<&'a TimerFd>,
+        /// The channels whose senders notify the listeners (empty: not known).
+        data: Vec<&'a dyn Pollable>,
+        /// The deadline the timer is armed for (None: disarmed, or it has passed).
+        armed: Option<u64>,
     },
     Busy {
         pollables: Vec<&'a dyn Pollable>,
     },
+    Sleep,
 }
 
-/// Waits for wake-ups and/or an absolute deadline, in blocking or busy-poll mode.
+/// Waits for wake-ups and/or an absolute deadline: blocking in epoll, busy polling, or
+/// sleeping until the deadline.
 pub struct Waiter<'a> {
     mode: Mode<'a>,
     deadline_ns: Option<u64>,
@@ -240,6 +247,7 @@ impl std::fmt::Debug for Waiter<'_> {
         let mode = match &self.mode {
             Mode::Blocking { .. } => "Blocking",
             Mode::Busy { .. } => "BusyPoll",
+            Mode::Sleep => "Sleep",
         };
         f.debug_struct("Waiter")
             .field("mode", &mode)
@@ -274,6 +282,8 @@ impl<'a> Waiter<'a> {
                 epoll,
                 listeners: Vec::with_capacity(listeners.len()),
                 timer: None,
+                data: Vec::new(),
+                armed: None,
             },
             deadline_ns: None,
         };
@@ -295,6 +305,18 @@ impl<'a> Waiter<'a> {
         Ok(waiter)
     }
 
+    /// Blocking only: `data` are the channels whose senders notify the listeners (every one
+    /// of them). The waiter then drains the listeners only before it blocks and looks at the
+    /// channels themselves instead of returning for a notification whose samples the caller
+    /// has already taken: one `recv` and one `epoll_wait` per wake-up instead of four or five
+    /// system calls.
+    pub fn watching(mut self, channels: &[&'a dyn Pollable]) -> Self {
+        if let Mode::Blocking { data, .. } = &mut self.mode {
+            *data = channels.to_vec();
+        }
+        self
+    }
+
     /// Busy-poll waiter spinning on `pollables` (typically the process's receivers).
     pub fn busy(pollables: &[&'a dyn Pollable]) -> Self {
         Self {
@@ -305,11 +327,29 @@ impl<'a> Waiter<'a> {
         }
     }
 
-    /// Sets the absolute CLOCK_MONOTONIC deadline (ns) of the following waits.
+    /// A waiter that only sleeps until its deadline (`clock_nanosleep` on an absolute
+    /// CLOCK_MONOTONIC time, one system call per wait), for a loop paced by its clock alone
+    /// that polls its channels at every tick. Sets this thread's timer slack to 1 ns: the
+    /// default 50 us of a normal thread would make every tick up to 50 us late.
+    pub fn sleeping() -> Self {
+        // SAFETY: prctl with integer arguments, on this thread only.
+        unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) };
+        Self {
+            mode: Mode::Sleep,
+            deadline_ns: None,
+        }
+    }
+
+    /// Sets the absolute CLOCK_MONOTONIC deadline (ns) of the following waits (the timer is
+    /// armed again only when the deadline changed).
     pub fn set_deadline(&mut self, deadline_ns: u64) -> Result<(), IpcError> {
-        if let Mode::Blocking { timer, .. } = &self.mode {
+        if let Mode::Blocking { timer, armed, .. } = &mut self.mode {
             match timer {
-                Some(t) => t.arm_at(deadline_ns)?,
+                Some(t) if *armed != Some(deadline_ns) => {
+                    t.arm_at(deadline_ns)?;
+                    *armed = Some(deadline_ns);
+                }
+                Some(_) => {}
                 None => return Err(IpcError::NothingToWaitOn),
             }
         }
@@ -319,9 +359,15 @@ impl<'a> Waiter<'a> {
 
     /// Removes the deadline.
     pub fn clear_deadline(&mut self) -> Result<(), IpcError> {
-        if let Mode::Blocking { timer: Some(t), .. } = &self.mode {
+        if let Mode::Blocking {
+            timer: Some(t),
+            armed,
+            ..
+        } = &mut self.mode
+        {
             t.disarm()?;
             t.consume()?;
+            *armed = None;
         }
         self.deadline_ns = None;
         Ok(())
@@ -332,16 +378,27 @@ impl<'a> Waiter<'a> {
         self.deadline_ns
     }
 
-    /// Waits until a wake-up, the deadline or a termination signal; drains the fired
-    /// listeners before returning (the caller then receives until `None`).
+    /// Waits until a wake-up, the deadline or a termination signal (the caller then receives
+    /// until `None`).
     pub fn wait(&mut self) -> Result<Wake, IpcError> {
-        match &self.mode {
+        match &mut self.mode {
             Mode::Blocking {
                 epoll,
                 listeners,
                 timer,
-            } => wait_blocking(epoll, listeners, *timer, &mut self.deadline_ns),
+                data,
+                armed,
+            } => {
+                let ports = Ports {
+                    epoll,
+                    listeners,
+                    timer: *timer,
+                    data,
+                };
+                wait_blocking(&ports, armed, &mut self.deadline_ns)
+            }
             Mode::Busy { pollables } => wait_busy(pollables, &mut self.deadline_ns),
+            Mode::Sleep => wait_sleeping(&mut self.deadline_ns),
         }
     }
 }
@@ -353,6 +410,7 @@ impl Drop for Waiter<'_> {
             epoll,
             listeners,
             timer,
+            ..
         } = &self.mode
         {
             for l in listeners {
@@ -365,33 +423,47 @@ impl Drop for Waiter<'_> {
     }
 }
 
+/// What a blocking wait waits on.
+struct Ports<'p, 'a> {
+    epoll: &'p EpollSet,
+    listeners: &'p [&'a WakeListener],
+    timer: Option<&'a TimerFd>,
+    data: &'p [&'a dyn Pollable],
+}
+
 /// The blocking wait: drain, then block in the epoll set until a listener, the timer or a
 /// signal fires.
 #[inline]
 fn wait_blocking(
-    epoll: &EpollSet,
-    listeners: &[&WakeListener],
-    timer: Option<&TimerFd>,
+    p: &Ports,
+    armed: &mut Option<u64>,
     deadline_ns: &mut Option<u64>,
 ) -> Result<Wake, IpcError> {
     let mut wake = Wake::default();
-    // iceoryx2 0.10's event can lose a wake-up: a drain that races a notifier
-    // leaves the listener "notified" with an empty socket, and later notifiers
-    // then skip the socket write, so epoll never fires again. Draining before
-    // every block resets that state; if it found events, the caller has work and
-    // must not block.
+    // iceoryx2 0.10's event can lose a wake-up: a drain that races a notifier leaves the
+    // listener "notified" with an empty socket, and later notifiers then skip the socket
+    // write, so epoll never fires again. Draining before every block resets that state; the
+    // notifier whose write the drain swallowed had published first, so its samples are
+    // there to see. With the channels known, they decide whether there is work (a drained
+    // notification may be one whose samples the caller took already); otherwise any
+    // drained notification means work.
     let mut pending = 0;
-    for l in listeners {
+    for l in p.listeners {
         pending += l.drain()?;
     }
-    if pending > 0 {
-        wake.notified = true;
-        if deadline_ns.is_some_and(|d| monotonic_ns() >= d) {
-            if let Some(t) = timer {
-                t.consume()?;
-            }
+    let work = if p.data.is_empty() {
+        pending > 0
+    } else {
+        p.data.iter().any(|d| d.has_pending())
+    };
+    let passed = |d: &Option<u64>| d.is_some_and(|d| monotonic_ns() >= d);
+    if work || passed(deadline_ns) {
+        wake.notified = work;
+        if passed(deadline_ns) {
             wake.deadline_reached = true;
             *deadline_ns = None;
+            // Fired or about to: the next deadline arms it again (which clears its count).
+            *armed = None;
         }
         return Ok(wake);
     }
@@ -401,36 +473,87 @@ fn wait_blocking(
     }
     // With a deadline the timer ends the wait; without one, a second bounds it (the caller
     // sees a wake-up with nothing to do and waits again).
-    let timeout_ms = if deadline_ns.is_some() && timer.is_some() {
+    let timeout_ms = if deadline_ns.is_some() && p.timer.is_some() {
         -1
     } else {
         1000
     };
     let mut ready = [0u64; MAX_EVENTS];
-    let n = epoll.wait(&mut ready, timeout_ms)?;
+    let n = p.epoll.wait(&mut ready, timeout_ms)?;
     WAKEUPS.fetch_add(1, Ordering::Relaxed);
     let mut timer_fired = false;
     for &token in &ready[..n] {
         if token == TIMER_TOKEN {
             timer_fired = true;
-        } else if let Some(l) = listeners.get(token as usize) {
-            l.drain()?;
+        } else if let Some(l) = p.listeners.get(token as usize) {
+            // With the channels known, the next wait drains (one drain per wake-up).
+            if p.data.is_empty() {
+                l.drain()?;
+            }
             wake.notified = true;
         }
     }
-    let passed = deadline_ns.is_some_and(|d| monotonic_ns() >= d);
-    if timer_fired || passed {
-        if let Some(t) = timer {
+    if timer_fired {
+        // Only a read clears a fired timerfd (a stale expiry would end the next wait).
+        if let Some(t) = p.timer {
             t.consume()?;
         }
-        if deadline_ns.is_some() {
-            wake.deadline_reached = true;
+        if deadline_ns.is_none() {
+            *armed = None;
         }
+    }
+    // The clock decides: an expiry counted for an earlier deadline ends nothing.
+    if passed(deadline_ns) {
+        wake.deadline_reached = true;
         *deadline_ns = None;
+        *armed = None;
     }
     // Only SIGINT/SIGTERM end a process. An interrupt (EINTR: SIGCONT after a stop, a
     // debugger or strace attaching, SIGCHLD) is a wake-up with nothing to do: the caller
     // waits again, and a pending termination request is reported by that next wait.
+    wake.terminate = SignalHandler::termination_requested();
+    Ok(wake)
+}
+
+/// The sleeping wait: `clock_nanosleep` until the deadline (restarted after a signal's
+/// handler, so a termination request is seen at the deadline, at most one tick later).
+#[inline]
+fn wait_sleeping(deadline_ns: &mut Option<u64>) -> Result<Wake, IpcError> {
+    let Some(d) = *deadline_ns else {
+        return Err(IpcError::NothingToWaitOn);
+    };
+    let mut wake = Wake::default();
+    if SignalHandler::termination_requested() {
+        wake.terminate = true;
+        return Ok(wake);
+    }
+    if monotonic_ns() < d {
+        let at = libc::timespec {
+            tv_sec: (d / 1_000_000_000) as libc::time_t,
+            tv_nsec: (d % 1_000_000_000) as libc::c_long,
+        };
+        // SAFETY: `at` is a valid timespec; no remainder is asked for (absolute time).
+        let rc = unsafe {
+            libc::clock_nanosleep(
+                libc::CLOCK_MONOTONIC,
+                libc::TIMER_ABSTIME,
+                &at,
+                std::ptr::null_mut(),
+            )
+        };
+        // It returns the error number itself; EINTR is a wake-up with nothing to do.
+        if rc != 0 && rc != libc::EINTR {
+            return Err(IpcError::Sys {
+                call: "clock_nanosleep",
+                source: std::io::Error::from_raw_os_error(rc),
+            });
+        }
+        WAKEUPS.fetch_add(1, Ordering::Relaxed);
+    }
+    if monotonic_ns() >= d {
+        wake.deadline_reached = true;
+        *deadline_ns = None;
+    }
     wake.terminate = SignalHandler::termination_requested();
     Ok(wake)
 }
