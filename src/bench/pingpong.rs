@@ -104,7 +104,9 @@ fn run_child(prefix: &RunPrefix, mode: WaitMode) -> Result<(), BenchError> {
             return Ok(());
         }
         if w.deadline_reached {
-            return Err(BenchError::PingPong("child: parent silent for at least 5 s".into()));
+            return Err(BenchError::PingPong(
+                "child: parent silent for at least 5 s".into(),
+            ));
         }
     }
 }

@@ -173,12 +173,7 @@ pub fn apply_batch() -> Option<String> {
     let param = libc::sched_param { sched_priority: 0 };
     // SAFETY: plain system call on this process.
     let ok = unsafe { libc::sched_setscheduler(0, libc::SCHED_BATCH, &param) == 0 };
-    (!ok).then(|| {
-        format!(
-            "SCHED_BATCH refused: {}",
-            std::io::Error::last_os_error()
-        )
-    })
+    (!ok).then(|| format!("SCHED_BATCH refused: {}", std::io::Error::last_os_error()))
 }
 
 /// Exits this child when its launcher dies, so no process runs on as an orphan: the death

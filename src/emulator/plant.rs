@@ -734,7 +734,8 @@ impl CommandLedger {
                 }
                 // Any answer, late or not, tells why this follower's earlier misses happened.
                 let woke_late = c.degraded & Command::WOKE_LATE != 0;
-                self.misses.answered(i, c.step, woke_late, &mut self.timeline);
+                self.misses
+                    .answered(i, c.step, woke_late, &mut self.timeline);
                 if c.step != k {
                     self.stale += 1;
                     continue;

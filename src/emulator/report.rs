@@ -525,8 +525,8 @@ impl MissLedger {
         t: &mut LatencyTimeline,
     ) {
         // Late by more than a period, or left less than half a period to its followers.
-        let stalled = self.step_lateness_ns > self.period_ns
-            || self.publish_lateness_ns > self.period_ns / 2;
+        let stalled =
+            self.step_lateness_ns > self.period_ns || self.publish_lateness_ns > self.period_ns / 2;
         self.step_lateness_ns = 0;
         self.publish_lateness_ns = 0;
         for (i, _) in missed.enumerate().filter(|(_, m)| *m) {
@@ -578,9 +578,7 @@ impl MissLedger {
     fn count(&mut self, cause: MissCause, first_step: u64, count: u64, t: &mut LatencyTimeline) {
         self.counts[cause as usize] += count;
         if cause == MissCause::Stall {
-            self.first_steps_stall += START_STEPS
-                .saturating_sub(first_step)
-                .min(count);
+            self.first_steps_stall += START_STEPS.saturating_sub(first_step).min(count);
         }
         for k in first_step..first_step + count {
             t.miss(k, cause, 1);

@@ -11,7 +11,6 @@ use crate::ipc::{
     RunNode, Sender, SensorSample, TimerFd, V2vPacket, WakeNotifier, WakeTarget,
 };
 use crate::output::LatencyPath;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Runs follower `id` with the built-in controller until the launcher says stop.
 pub fn run(args: &ProcessArgs, id: usize) -> Result<(), EmulatorError> {
@@ -26,12 +25,14 @@ pub fn run_seat<C: Controller>(
     id: usize,
     law: impl FnOnce(&Scenario) -> C,
 ) -> Result<(), EmulatorError> {
+    // First, before any signal can come: a stop (SIGCONT) must be told from a late wake-up.
+    let sees_stops = crate::ipc::note_continues();
     let shell = ProcessShell::open(args, Role::Vehicle(id))?;
     let ports = VehiclePorts::open(&shell.node, id as u32)?;
     let report = shell.connect(args, &ports.counterparts())?;
     let law = law(&shell.scn);
     let mut vehicle = Seat::new(&shell, args, id, law, report);
-    vehicle.sees_stops = count_continues();
+    vehicle.sees_stops = sees_stops;
     let timer = TimerFd::new()?;
     let waitset = new_waitset()?;
     // Only the plant's sample wakes a vehicle: the packets in its downlink wait for it.
@@ -51,32 +52,6 @@ pub fn run_seat<C: Controller>(
     }
     let steps = vehicle.steps;
     shell.finish(args, vehicle.into_report(), steps)
-}
-
-/// Whether a SIGCONT came since the seat last looked: a stopped seat (job control, a
-/// debugger) is late on its own account, not the machine's.
-static CONTINUED: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_continue(_: libc::c_int) {
-    CONTINUED.store(true, Ordering::Relaxed);
-}
-
-/// Notes every SIGCONT from now on; false if refused (the seat then never says it woke
-/// late: a stop it cannot see must not pass for the machine's).
-fn count_continues() -> bool {
-    // SAFETY: a zeroed sigaction with a handler that only stores an atomic flag.
-    unsafe {
-        let mut action: libc::sigaction = std::mem::zeroed();
-        action.sa_sigaction = on_continue as extern "C" fn(libc::c_int) as libc::sighandler_t;
-        action.sa_flags = libc::SA_RESTART;
-        libc::sigemptyset(&mut action.sa_mask);
-        libc::sigaction(libc::SIGCONT, &action, std::ptr::null_mut()) == 0
-    }
-}
-
-/// Whether a SIGCONT came since the last call.
-fn continued_since_last_look() -> bool {
-    CONTINUED.swap(false, Ordering::Relaxed)
 }
 
 /// The vehicle's ports besides the shell's.
@@ -211,7 +186,7 @@ impl<'a, C: Controller> Seat<'a, C> {
         };
         let woke = monotonic_ns();
         // Woken late without having been stopped: it waited for a CPU, the machine's delay.
-        let stopped = continued_since_last_look();
+        let stopped = crate::ipc::continued();
         let woke_late = self.sees_stops
             && !stopped
             && first_sent.is_some_and(|f| woke.saturating_sub(f) > self.period_ns / 2);

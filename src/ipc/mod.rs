@@ -58,4 +58,6 @@ pub use ports::{
     WakeListener, WakeNotifier,
 };
 pub use service::{quiet_logging, run_config, Pollable, Svc, UmaskGuard};
-pub use wait::{new_waitset, wakeups, EpollSet, TimerFd, WaitMode, Waiter, Wake};
+pub use wait::{
+    continued, new_waitset, note_continues, wakeups, EpollSet, TimerFd, WaitMode, Waiter, Wake,
+};

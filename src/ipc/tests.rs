@@ -495,7 +495,10 @@ fn watching_waiter_wakes_once_per_notification() -> R {
     w.set_deadline(deadline)?;
     w.set_deadline(deadline)?;
     let wake = w.wait()?;
-    assert!(wake.deadline_reached && monotonic_ns() >= deadline, "{wake:?}");
+    assert!(
+        wake.deadline_reached && monotonic_ns() >= deadline,
+        "{wake:?}"
+    );
     Ok(())
 }
 

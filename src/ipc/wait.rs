@@ -17,7 +17,7 @@ use super::ports::WakeListener;
 use super::service::Pollable;
 use iceoryx2::prelude::FileDescriptorBased;
 use iceoryx2_bb_posix::signal::SignalHandler;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 /// Wake-ups of this process so far: returns of a blocking wait from the kernel, or of a busy
 /// wait with something to do (the processes wait in one loop each).
@@ -27,6 +27,36 @@ static WAKEUPS: AtomicU64 = AtomicU64::new(0);
 /// found work while spinning).
 pub fn wakeups() -> u64 {
     WAKEUPS.load(Ordering::Relaxed)
+}
+
+/// Whether a SIGCONT came since [`continued`] last looked.
+static CONTINUED: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_continue(_: libc::c_int) {
+    CONTINUED.store(true, Ordering::Relaxed);
+}
+
+/// Notes every SIGCONT from now on, so that a process can tell a stop (job control, a
+/// debugger) from a late wake-up; false if refused. iceoryx2's signal handler, which also
+/// takes SIGCONT (and would then overwrite a pending termination request with it), is
+/// installed first, so this handler replaces it for SIGCONT only. Call it before a
+/// termination signal can come: it reads (and so clears) iceoryx2's last signal.
+pub fn note_continues() -> bool {
+    let _ = SignalHandler::termination_requested();
+    // SAFETY: a zeroed sigaction with a handler that only stores an atomic flag.
+    unsafe {
+        let mut action: libc::sigaction = std::mem::zeroed();
+        action.sa_sigaction = on_continue as extern "C" fn(libc::c_int) as libc::sighandler_t;
+        action.sa_flags = libc::SA_RESTART;
+        libc::sigemptyset(&mut action.sa_mask);
+        libc::sigaction(libc::SIGCONT, &action, std::ptr::null_mut()) == 0
+    }
+}
+
+/// Whether the process was continued (SIGCONT) since the last call (with
+/// [`note_continues`]).
+pub fn continued() -> bool {
+    CONTINUED.swap(false, Ordering::Relaxed)
 }
 
 /// How a process waits for input.
