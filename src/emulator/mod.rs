@@ -176,6 +176,49 @@ pub fn apply_batch() -> Option<String> {
     (!ok).then(|| format!("SCHED_BATCH refused: {}", std::io::Error::last_os_error()))
 }
 
+/// Gives the plant a short time slice (100 us; SCHED_OTHER with `sched_runtime`, EEVDF's
+/// slice request, Linux 6.12 and later) when it runs without `--fifo`: its virtual deadline
+/// is then earlier than those of the vehicles it wakes, so they do not preempt it after
+/// each notification (it publishes every sample in one go, well inside the slice), and it
+/// preempts them when its tick comes. Any user may ask; a refusal (an older kernel) is a
+/// note.
+pub fn apply_short_slice() -> Option<String> {
+    /// `struct sched_attr` (SCHED_ATTR_SIZE_VER1).
+    #[repr(C)]
+    struct SchedAttr {
+        size: u32,
+        sched_policy: u32,
+        sched_flags: u64,
+        sched_nice: i32,
+        sched_priority: u32,
+        sched_runtime: u64,
+        sched_deadline: u64,
+        sched_period: u64,
+        sched_util_min: u32,
+        sched_util_max: u32,
+    }
+    let attr = SchedAttr {
+        size: std::mem::size_of::<SchedAttr>() as u32,
+        sched_policy: libc::SCHED_OTHER as u32,
+        sched_flags: 0,
+        sched_nice: 0,
+        sched_priority: 0,
+        sched_runtime: 100_000,
+        sched_deadline: 0,
+        sched_period: 0,
+        sched_util_min: 0,
+        sched_util_max: 0,
+    };
+    // SAFETY: sched_setattr(0, attr, 0) on this thread; `attr` is a valid sched_attr.
+    let rc = unsafe { libc::syscall(libc::SYS_sched_setattr, 0, &attr as *const SchedAttr, 0) };
+    (rc != 0).then(|| {
+        format!(
+            "a short time slice was refused: {}",
+            std::io::Error::last_os_error()
+        )
+    })
+}
+
 /// Exits this child when its launcher dies, so no process runs on as an orphan: the death
 /// signal is SIGTERM, which ends the waits of blocking and busy-polling processes alike.
 pub fn die_with_parent() {

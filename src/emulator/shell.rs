@@ -7,7 +7,8 @@ use super::error::EmulatorError;
 use super::report::ProcessReport;
 pub use super::role::Role;
 use super::{
-    apply_batch, apply_realtime, die_with_parent, ProcessArgs, HANDSHAKE_TIMEOUT, START_TIMEOUT,
+    apply_batch, apply_realtime, apply_short_slice, die_with_parent, ProcessArgs,
+    HANDSHAKE_TIMEOUT, START_TIMEOUT,
 };
 use crate::config::EmulatorSettings;
 use crate::core::Scenario;
@@ -235,13 +236,17 @@ impl ProcessShell {
         Ok(report)
     }
 
-    /// A new report after applying `--pin`/`--fifo`, or SCHED_BATCH for the gate without
-    /// `--fifo` (refusals become notes).
+    /// A new report after applying `--pin`/`--fifo`, or without `--fifo` SCHED_BATCH for
+    /// the gate and a short time slice for the plant (refusals become notes).
     fn scheduled(&self, args: &ProcessArgs) -> ProcessReport {
         let mut report = ProcessReport::new(&self.role.name());
         report.notes = apply_realtime(args.pin, args.fifo);
-        if args.fifo.is_none() && self.role == Role::Gate {
-            report.notes.extend(apply_batch());
+        if args.fifo.is_none() {
+            match self.role {
+                Role::Gate => report.notes.extend(apply_batch()),
+                Role::Plant => report.notes.extend(apply_short_slice()),
+                Role::Vehicle(_) => {}
+            }
         }
         report
     }
