@@ -588,11 +588,14 @@ fn thesis_platoon_v_bound_under_long_random_dos() {
     }
 }
 
-/// A bidirectional topology does not split by vehicle: one dense block, where an LMI would take
-/// minutes; the search then splits it by the eigenvectors of H (the modal solver), still
-/// verified (it used Lyapunov-equation candidates before the modal solver).
+/// A bidirectional topology couples every vehicle with both neighbours, yet the reduction still
+/// splits by vehicle (six states each for `zero`: the dead-reckoned estimates nothing reads are
+/// quotiented out) and the search splits the pair by the eigenvectors of H (the modal solver).
+/// Every certificate holds on the reduced matrices, and the union's region is at least half of
+/// what `plf` certifies at F = 0.05, 0.2, 0.5 (0.49; the slowest eigenvalue of H, 0.058,
+/// bounds every rate).
 #[test]
-fn bidirectional_platoon_is_certified_by_lyapunov_candidates() {
+fn bidirectional_platoon_is_certified_by_the_modal_split() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
     let mut scn = platoon_emu::config::load_scenario(&path)
         .unwrap_or_else(|e| panic!("{e}"))
@@ -600,7 +603,8 @@ fn bidirectional_platoon_is_certified_by_lyapunov_candidates() {
     scn.topology = Topology::preset(TopologyKind::Bd, 6).unwrap_or_else(|| unreachable!());
     let red = modes::reduce(&modes::extract(&scn).unwrap_or_else(|e| panic!("{e}")))
         .unwrap_or_else(|e| panic!("{e}"));
-    assert!(!red.per_vehicle && red.blocks.len() == 1);
+    assert!(red.per_vehicle, "blocks {:?}", red.blocks);
+    assert_eq!(red.blocks, vec![6; 6]);
     let rep =
         certificate::search(&red, &CertificateConfig::default()).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(rep.method, "modal");
@@ -611,8 +615,18 @@ fn bidirectional_platoon_is_certified_by_lyapunov_candidates() {
         let gap_a = &c.pa * (c.gamma_a * t).exp() - ma.transpose() * &c.pa * ma;
         assert!(min_eig(&gap_s) > 0.0 && min_eig(&gap_a) > 0.0);
     }
-    assert!(rep.best().f_max(0.05) > 0.0);
+    for p in rep.union(&[0.05, 0.2, 0.5]) {
+        assert!(
+            p.f_max >= BD_ZERO_FLOOR,
+            "f_max({}) = {}",
+            p.frequency,
+            p.f_max
+        );
+    }
 }
+
+/// Half of what `plf` certifies for `zero` on thesis case 2 at F = 0.5 (0.490).
+const BD_ZERO_FLOOR: f64 = 0.245;
 
 /// What `platoon analyze` exports holds on its own: every inequality re-checked from the JSON
 /// matrices alone (as an outside reviewer would), the keys the issue names, the boundary

@@ -51,11 +51,16 @@ fn holds(
         && couplings
 }
 
-/// `platoon analyze` of a three-follower `bd` copy of thesis case 2 for `strategy`; the
+/// Initial positions of thesis case 2, the first `followers` of them.
+const POSITIONS: [f64; 6] = [-7.0, -15.0, -35.0, -44.0, -57.0, -68.0];
+
+/// `platoon analyze` of a `followers`-follower `bd` copy of thesis case 2 for `strategy`; the
 /// certificate file.
-fn analyze_bd3(dir: &TempDir, strategy: &str) -> Value {
+fn analyze_bd(dir: &TempDir, strategy: &str, followers: usize) -> Value {
     let out = dir.path("cert");
     let scenario = repo("config/thesis_case2.toml").display().to_string();
+    let count = format!("platoon.followers={followers}");
+    let positions = format!("platoon.initial_positions={:?}", &POSITIONS[..followers]);
     let o = platoon(&[
         "analyze",
         &scenario,
@@ -64,15 +69,29 @@ fn analyze_bd3(dir: &TempDir, strategy: &str) -> Value {
         "--set",
         "platoon.topology=bd",
         "--set",
-        "platoon.followers=3",
+        &count,
         "--set",
-        "platoon.initial_positions=[-7.0, -15.0, -35.0]",
+        &positions,
         "--out",
         &out,
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     // One strategy: `certificate.json`.
     json(&dir.join("cert/certificate.json"))
+}
+
+/// f_max at F from the file's `boundary`.
+fn boundary_at(c: &Value, f: f64) -> f64 {
+    c["boundary"]
+        .as_array()
+        .and_then(|b| b.iter().find(|p| p[0].as_f64() == Some(f)))
+        .and_then(|p| p[1].as_f64())
+        .unwrap_or(0.0)
+}
+
+/// The rates of the file's top-level certificate.
+fn rates(c: &Value) -> (f64, f64, f64) {
+    (number(c, "gamma_s"), number(c, "gamma_a"), number(c, "mu"))
 }
 
 /// The `bd` pair is not block lower triangular (no cascade); the modal solver certifies `zero`
@@ -82,7 +101,7 @@ fn analyze_bd3(dir: &TempDir, strategy: &str) -> Value {
 #[test]
 fn bd_certificate_is_rechecked_from_its_own_matrices() {
     let dir = TempDir::new("bd-cert");
-    let c = analyze_bd3(&dir, "zero");
+    let c = analyze_bd(&dir, "zero", 3);
     assert_eq!(c["method"], "modal", "{}", c["method"]);
     let (ms, ma) = (matrix(&c, "Ms"), matrix(&c, "Ma"));
     let (ps, pa) = (matrix(&c, "Ps"), matrix(&c, "Pa"));
@@ -93,20 +112,12 @@ fn bd_certificate_is_rechecked_from_its_own_matrices() {
         "reported in the reduced coordinates"
     );
     let t = number(&c, "control_dt");
-    let rates = (
-        number(&c, "gamma_s"),
-        number(&c, "gamma_a"),
-        number(&c, "mu"),
-    );
+    let rates = rates(&c);
     assert!(
         holds(&ms, &ma, &ps, &pa, rates, t),
         "the certificate must hold"
     );
-    let f = c["boundary"]
-        .as_array()
-        .and_then(|b| b.iter().find(|p| p[0].as_f64() == Some(0.05)))
-        .and_then(|p| p[1].as_f64())
-        .unwrap_or(0.0);
+    let f = boundary_at(&c, 0.05);
     assert!(f > 0.1, "f_max(0.05) = {f}");
     // Mutations: gs beyond its supremum (no P decays that fast), and Ps with one coordinate
     // stretched (the gaps no longer hold).

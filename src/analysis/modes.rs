@@ -53,7 +53,9 @@ use crate::core::step::{Link, Network, Platoon};
 use crate::core::{AttackRule, DosSchedule, Follower, Plant, Scenario, Strategy, V2vMessage};
 #[cfg(test)]
 use crate::linalg::upper_block_residual;
-use crate::linalg::{null_space, range_space, unobservable_subspace};
+use crate::linalg::{
+    invariance_residual, null_space, observable_complement, range_space, unobservable_subspace,
+};
 use std::convert::Infallible;
 
 /// Control step at which the maps are taken (any k >= 2 gives the same map).
@@ -62,6 +64,19 @@ const MAP_STEP: u64 = 10;
 const AFFINE_TOL: f64 = 1e-9;
 /// Relative singular-value tolerance for kernels and subspace intersections.
 pub const SUBSPACE_TOL: f64 = 1e-9;
+/// Rank tolerances of the reduction's second way to the jointly unobservable subspace
+/// ([`observable_complement`]), tried when the recursion of [`unobservable_subspace`] at
+/// [`SUBSPACE_TOL`] stops short: on bidirectional graphs it keeps 18 states of the thesis
+/// platoon that nothing reads (the dead-reckoned estimates behind Jordan blocks at 1 leave
+/// singular values near 1e-8 on the way).
+const CLOSURE_TOLS: [f64; 2] = [1e-9, 1e-7];
+/// Tolerance of the per-vehicle split of a subspace the row closure found.
+const SPLIT_TOL: f64 = 1e-7;
+/// A subspace the row closure found is quotiented only when what is quotiented (split by
+/// vehicle or not) is jointly unobservable and invariant to this residual
+/// ([`invariance_residual`], relative; the presets' subspaces reach 6e-11): soundness rests on
+/// that check, not on the tolerance that found it.
+const INVARIANCE_TOL: f64 = 1e-10;
 
 /// Settings the two-mode model does not cover, and numerical failures.
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -870,30 +885,99 @@ impl Reduced {
     }
 }
 
+/// A jointly unobservable subspace and how it is quotiented: per-vehicle parts (each
+/// supported on its vehicle's block, local coordinates) or one block.
+struct Quotient {
+    /// Its dimension.
+    dim: usize,
+    /// Per-vehicle parts `U_i` in local coordinates, when it splits by vehicle.
+    parts: Option<Vec<DMatrix<f64>>>,
+    /// Orthonormal basis (stacked coordinates).
+    u: DMatrix<f64>,
+}
+
+impl Quotient {
+    /// `u` split by vehicle at `tol` when its parts `U_i = U ∩ V_i` add up to it.
+    fn new(model: &ModeModel, u: DMatrix<f64>, tol: f64) -> Result<Self, ModesError> {
+        let n = model.layout.dim;
+        let mut parts = Vec::with_capacity(model.layout.followers);
+        let mut total = 0;
+        for r in &model.layout.vehicles {
+            // Vectors of U with no entries outside vehicle i's block.
+            let outside: Vec<usize> = (0..n).filter(|j| !r.contains(j)).collect();
+            let sel = DMatrix::from_fn(outside.len(), u.ncols(), |a, b| u[(outside[a], b)]);
+            let a = null_space(&sel, tol)?;
+            let ui = range_space(&(&u * a), tol)?;
+            total += ui.ncols();
+            // Local coordinates (the entries outside the block are round-off).
+            parts.push(ui.rows(r.start, r.len()).into_owned());
+        }
+        let dim = u.ncols();
+        let parts = (total == dim).then_some(parts);
+        Ok(Self { dim, parts, u })
+    }
+
+    /// The stacked-coordinate basis of what is quotiented (the parts placed in their blocks).
+    fn quotiented(&self, model: &ModeModel) -> DMatrix<f64> {
+        let Some(parts) = &self.parts else {
+            return self.u.clone();
+        };
+        let mut out = DMatrix::zeros(model.layout.dim, self.dim);
+        let mut col = 0;
+        for (r, p) in model.layout.vehicles.iter().zip(parts) {
+            out.view_mut((r.start, col), (r.len(), p.ncols()))
+                .copy_from(p);
+            col += p.ncols();
+        }
+        out
+    }
+
+    /// Its invariance residual, as quotiented.
+    fn residual(&self, model: &ModeModel) -> f64 {
+        let modes = [&model.normal, &model.attacked];
+        invariance_residual(&model.error_output, &modes, &self.quotiented(model))
+    }
+}
+
+/// The jointly unobservable subspace to quotient: the recursion's at [`SUBSPACE_TOL`] (as it
+/// always was), unless the row closure finds a larger one that passes the invariance check as
+/// it is quotiented.
+fn unobservable(model: &ModeModel) -> Result<Quotient, ModesError> {
+    let (c, modes) = (&model.error_output, [&model.normal, &model.attacked]);
+    let mut best = Quotient::new(
+        model,
+        unobservable_subspace(c, &modes, SUBSPACE_TOL)?,
+        SUBSPACE_TOL,
+    )?;
+    for tol in CLOSURE_TOLS {
+        let u = observable_complement(c, &modes, tol)?;
+        if u.ncols() <= best.dim {
+            continue;
+        }
+        let mut q = Quotient::new(model, u, SPLIT_TOL)?;
+        if q.parts.is_some() && q.residual(model) > INVARIANCE_TOL {
+            // Not by vehicle, then: as one block.
+            q.parts = None;
+        }
+        if q.residual(model) <= INVARIANCE_TOL {
+            best = q;
+        }
+    }
+    Ok(best)
+}
+
 /// Quotients out the jointly unobservable part, keeping one block per vehicle when the
 /// subspace splits by vehicle (tracking error first in each block).
 pub fn reduce(model: &ModeModel) -> Result<Reduced, ModesError> {
     let tol = SUBSPACE_TOL;
     let n = model.layout.dim;
-    let u = unobservable_subspace(&model.error_output, &[&model.normal, &model.attacked], tol)?;
-    // Per-vehicle parts U_i = U ∩ V_i: vectors of U with no entries outside vehicle i's block.
-    let mut parts = Vec::with_capacity(model.layout.followers);
-    let mut total = 0;
-    for r in &model.layout.vehicles {
-        let outside: Vec<usize> = (0..n).filter(|j| !r.contains(j)).collect();
-        let sel = DMatrix::from_fn(outside.len(), u.ncols(), |a, b| u[(outside[a], b)]);
-        let a = null_space(&sel, tol)?;
-        let ui = range_space(&(&u * a), tol)?;
-        total += ui.ncols();
-        parts.push(ui);
-    }
-    let (basis, blocks, per_vehicle) = if total == u.ncols() {
+    let q = unobservable(model)?;
+    let (basis, blocks, per_vehicle) = if let Some(parts) = &q.parts {
         let mut cols: Vec<DVector<f64>> = Vec::new();
         let mut blocks = Vec::new();
-        for (r, ui) in model.layout.vehicles.iter().zip(&parts) {
+        for (r, local_u) in model.layout.vehicles.iter().zip(parts) {
             let len = r.len();
             // Complement of U_i inside V_i, tracking-error coordinates first.
-            let local_u = ui.rows(r.start, len).into_owned();
             let track: Vec<usize> = model
                 .layout
                 .slots
@@ -909,9 +993,7 @@ pub fn reduce(model: &ModeModel) -> Result<Reduced, ModesError> {
             }
             // Remaining directions: orthogonal to U_i and to the tracking coordinates.
             let mut spanned = DMatrix::zeros(len, local_u.ncols() + track.len());
-            spanned
-                .view_mut((0, 0), local_u.shape())
-                .copy_from(&local_u);
+            spanned.view_mut((0, 0), local_u.shape()).copy_from(local_u);
             for (c, e) in local.iter().enumerate() {
                 spanned.set_column(local_u.ncols() + c, e);
             }
@@ -929,7 +1011,7 @@ pub fn reduce(model: &ModeModel) -> Result<Reduced, ModesError> {
         (DMatrix::from_columns(&cols), blocks, true)
     } else {
         // Not split by vehicle: one block, the orthogonal complement of U.
-        let w = null_space(&u.transpose(), tol)?;
+        let w = null_space(&q.u.transpose(), tol)?;
         let d = w.ncols();
         (w, vec![d], false)
     };
@@ -941,7 +1023,7 @@ pub fn reduce(model: &ModeModel) -> Result<Reduced, ModesError> {
         attacked: &wt * &model.attacked * &basis,
         error_output: &model.error_output * &basis,
         full_dim: n,
-        unobservable_dim: u.ncols(),
+        unobservable_dim: q.dim,
         basis,
         blocks,
         per_vehicle,
@@ -1034,6 +1116,53 @@ mod tests {
             "Bernoulli loss splits most steps ({refused} of 199)"
         );
         assert_eq!(mode_of_step(&scn, 0), Ok(Mode::Normal));
+    }
+
+    /// Every preset topology reduces by vehicle, to the same sizes as `plf` (predict: 64, or
+    /// 66 where every vehicle has two V2V neighbours), each quotient invariant to round-off:
+    /// on `bd` the row closure finds the 18 dead-reckoned states of `zero` the recursion keeps,
+    /// and on `tpf`/`tplf` the 5 of `predict` it kept.
+    #[test]
+    fn every_preset_topology_reduces_by_vehicle() {
+        use crate::core::{Topology, TopologyKind};
+        for kind in [
+            TopologyKind::Pf,
+            TopologyKind::Plf,
+            TopologyKind::Bd,
+            TopologyKind::Bdl,
+            TopologyKind::Tpf,
+            TopologyKind::Tplf,
+        ] {
+            let predict = if matches!(kind, TopologyKind::Bd | TopologyKind::Bdl) {
+                66
+            } else {
+                64
+            };
+            for (s, dim) in [
+                (Strategy::Zero, 36),
+                (Strategy::Hold, 42),
+                (Strategy::Predict, predict),
+                (Strategy::Observer, 54),
+            ] {
+                let mut scn = thesis(s);
+                scn.topology =
+                    Topology::preset(kind, scn.followers()).unwrap_or_else(|| unreachable!());
+                let m = extract(&scn).unwrap_or_else(|e| panic!("{e}"));
+                let r = reduce(&m).unwrap_or_else(|e| panic!("{e}"));
+                // Not yet: on `bd` the closure finds the 50 unobservable states of `observer`
+                // only at rank tolerance 1e-7 and only to a residual of 4e-9, so 68 are kept.
+                let want = if (kind, s) == (TopologyKind::Bd, Strategy::Observer) {
+                    (68, false)
+                } else {
+                    (dim, true)
+                };
+                assert_eq!((r.dim(), r.per_vehicle), want, "{kind:?} {s:?}");
+                let u = null_space(&r.basis.transpose(), SUBSPACE_TOL)
+                    .unwrap_or_else(|e| panic!("{e}"));
+                let res = invariance_residual(&m.error_output, &[&m.normal, &m.attacked], &u);
+                assert!(res <= 1e-9, "{kind:?} {s:?}: residual {res:e}");
+            }
+        }
     }
 
     #[test]

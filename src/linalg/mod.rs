@@ -17,4 +17,6 @@ pub use eigen::{
 pub use error::LinalgError;
 pub use lyapunov::discrete_lyapunov;
 pub use scaling::{balance_pair, similarity};
-pub use subspace::{null_space, range_space, unobservable_subspace};
+pub use subspace::{
+    invariance_residual, null_space, observable_complement, range_space, unobservable_subspace,
+};

@@ -78,3 +78,57 @@ pub fn unobservable_subspace(
         b = range_space(&(&b * a), tol)?;
     }
 }
+
+/// How far the orthonormal columns `u` are from spanning a subspace inside `ker C` that every
+/// matrix of `modes` maps into itself: the largest of `|C u|` and `|(I - u u') M u|` (max
+/// entry), relative to the largest entry of `C` and the modes (at least 1). Zero for an exact
+/// jointly unobservable subspace, whatever tolerance found it.
+pub fn invariance_residual(c: &DMatrix<f64>, modes: &[&DMatrix<f64>], u: &DMatrix<f64>) -> f64 {
+    if u.ncols() == 0 {
+        return 0.0;
+    }
+    let scale = modes
+        .iter()
+        .map(|m| m.amax())
+        .fold(c.amax(), f64::max)
+        .max(1.0);
+    let mut worst = (c * u).amax();
+    for m in modes {
+        let mu = *m * u;
+        let outside = &mu - u * (u.transpose() * &mu);
+        worst = worst.max(outside.amax());
+    }
+    worst / scale
+}
+
+/// The orthogonal complement of the smallest row space that contains the rows of `c` and is
+/// closed under right multiplication by every matrix of `modes` (orthonormal columns): the
+/// jointly unobservable subspace, found from the observable side. It adds rows instead of
+/// intersecting kernels, so its rank decisions do not compound the way
+/// [`unobservable_subspace`]'s do on long Jordan chains.
+pub fn observable_complement(
+    c: &DMatrix<f64>,
+    modes: &[&DMatrix<f64>],
+    tol: f64,
+) -> Result<DMatrix<f64>, LinalgError> {
+    let n = c.ncols();
+    // Columns spanning the row space: row r M is column M' r.
+    let mut rows = range_space(&c.transpose(), tol)?;
+    let transposed: Vec<DMatrix<f64>> = modes.iter().map(|m| m.transpose()).collect();
+    loop {
+        let r = rows.ncols();
+        if r == n {
+            return Ok(DMatrix::zeros(n, 0));
+        }
+        let mut stacked = DMatrix::zeros(n, r * (modes.len() + 1));
+        stacked.columns_mut(0, r).copy_from(&rows);
+        for (i, mt) in transposed.iter().enumerate() {
+            stacked.columns_mut(r * (i + 1), r).copy_from(&(mt * &rows));
+        }
+        let next = range_space(&stacked, tol)?;
+        if next.ncols() == r {
+            return null_space(&rows.transpose(), tol);
+        }
+        rows = next;
+    }
+}

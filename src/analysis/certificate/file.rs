@@ -390,6 +390,8 @@ impl CertificateRecord {
             gamma_a_inf: rep.gamma_a_inf,
             p_structure: if dense {
                 "dense (single full P, verified on the exactly balanced pair)"
+            } else if rep.method == "modal" {
+                "block diagonal in the modal coordinates of H (P = O' D^-1 diag(Q_k) D^-1 O, dense in z)"
             } else {
                 "per-vehicle block diagonal"
             },
