@@ -719,3 +719,51 @@ fn exported_certificate_rechecks_from_the_json_alone() {
         }
     }
 }
+
+/// `hold` on the thesis platoon reaches its widest regions only near the normal mode's rate
+/// supremum (gs above 0.94 of it), where the per-vehicle LMIs end `NumericalError` in their
+/// own coordinates and succeed only in the whitened ones. Three grid points there (no
+/// refinement) must certify at least the figures of an independent block-diagonal
+/// re-derivation (cvxpy + Clarabel) at F = 0.05 / 0.2 / 0.5, every certificate re-checked
+/// here with plain eigenvalues.
+#[test]
+fn hold_is_certified_near_the_rate_supremum() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
+    let scn = platoon_emu::config::load_scenario(&path)
+        .unwrap_or_else(|e| panic!("{e}"))
+        .with_strategy(Strategy::Hold);
+    let red = modes::reduce(&modes::extract(&scn).unwrap_or_else(|e| panic!("{e}")))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let cfg = CertificateConfig {
+        grid: vec![(0.985, 2.0), (0.96, 10.0), (0.95, 100.0)],
+        bisection_steps: 7,
+        refine_frequencies: Vec::new(),
+        ..CertificateConfig::default()
+    };
+    let rep = certificate::search(&red, &cfg).unwrap_or_else(|e| panic!("{e}"));
+    let t = scn.timing.control_dt;
+    for c in &rep.certificates {
+        let (ms, ma) = (
+            &c.in_coordinates(&red.normal),
+            &c.in_coordinates(&red.attacked),
+        );
+        let gap_s = &c.ps * (-c.gamma_s * t).exp() - ms.transpose() * &c.ps * ms;
+        let gap_a = &c.pa * (c.gamma_a * t).exp() - ma.transpose() * &c.pa * ma;
+        assert!(min_eig(&c.ps) > 0.0 && min_eig(&c.pa) > 0.0);
+        assert!(min_eig(&gap_s) > 0.0, "normal gap {}", min_eig(&gap_s));
+        assert!(min_eig(&gap_a) > 0.0, "attacked gap {}", min_eig(&gap_a));
+        assert!(min_eig(&(&c.pa * c.mu - &c.ps)) > -1e-9 * c.ps.amax());
+        assert!(min_eig(&(&c.ps * c.mu - &c.pa)) > -1e-9 * c.pa.amax());
+    }
+    let union = rep.boundary(&[0.05, 0.2, 0.5]);
+    for (point, reference) in union.iter().zip([0.59, 0.23, 0.11]) {
+        assert!(
+            point[1] >= reference,
+            "hold f_max({}) = {:.4} < {reference} ({} certificates, {} solves)",
+            point[0],
+            point[1],
+            rep.certificates.len(),
+            rep.solves
+        );
+    }
+}

@@ -208,9 +208,11 @@ impl Cascade {
 }
 
 /// Relative room the scaling search leaves below each rate, larger than the round-off
-/// allowance of the final [`super::verify::verify`] (~1e-8 at n = 54), so that a weight
-/// the search accepts also passes there.
-const SEARCH_ROOM: f64 = 1e-6;
+/// allowance of the final [`super::verify::verify`] (~1e-8 at n = 54 with well-conditioned
+/// blocks, ~6e-6 for `hold` near its rate supremum, where the per-vehicle P's have condition
+/// numbers ~5e5), so that a weight the search accepts also passes there; well below the
+/// per-vehicle margin (`cascade_margin` T = 1e-4).
+const SEARCH_ROOM: f64 = 3e-5;
 
 /// Quick test of `M' P M < c (1 - SEARCH_ROOM) P` by Cholesky (the whole certificate is
 /// verified properly afterwards).

@@ -7,7 +7,7 @@ use serde::Serialize;
 use super::error::CertificateError;
 
 /// Solve budget of the refinement per frequency (see [`CertificateConfig::refine_solves`]).
-pub const DEFAULT_REFINE_SOLVES: usize = 50;
+pub const DEFAULT_REFINE_SOLVES: usize = 100;
 /// Solve budget of one search (see [`CertificateConfig::max_solves`]): the grid's and the
 /// refinement's.
 pub const DEFAULT_MAX_SOLVES: usize = 200 + 3 * DEFAULT_REFINE_SOLVES;

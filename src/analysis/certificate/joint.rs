@@ -1,16 +1,86 @@
 //! The joint solver: the block-diagonal LMIs of one mode pair (a whole reduced system, or one
 //! vehicle's diagonal blocks in the cascade), posed directly (no Schur complement) with
 //! `P >= I`, `trace P <= max_condition`, and verified on the numbers.
+//!
+//! **Whitened retry.** Near the normal mode's rate supremum the set of `Ps` shrinks to a thin
+//! sliver in the pair's own coordinates and interior-point solves end `NumericalError` (hold
+//! on the thesis platoon: every solve above gs = 0.94 gs_sup at mu = 10). A single-block pair
+//! therefore keeps a second formulation in the coordinates `w = L' z` of `P_L = L L'`, the
+//! Lyapunov solution of `Ms' P Ms = c (P - I)` at [`WHITEN_FRACTION`] of that supremum, where
+//! `Ms` is nearly a contraction and `P` near the identity. A solve that fails in the own
+//! coordinates is retried there; the solution is mapped back, `P = L P_w L'`, and verified on
+//! the pair itself like every other (nothing about the mapping is trusted).
 
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, SymmetricEigen};
 
 use super::config::{CertificateConfig, Objective};
 use super::error::CertificateError;
 use super::solver::CertificateSolver;
 use super::types::Certificate;
+use super::verify::spectral_radius;
 use crate::analysis::modes::Reduced;
 use crate::core::Strategy;
+use crate::linalg::{discrete_lyapunov, sym};
 use crate::lmi::{LinExpr, LmiError, MatExpr, Problem, SolveOptions, SymVar};
+
+/// Rate of the whitening Lyapunov solution, as a fraction of the normal mode's supremum:
+/// close enough to it that `Ms` is nearly a contraction in the whitened coordinates, far enough
+/// that `P_L` stays well conditioned (at 0.94 and above, the mapped-back P needs a round-off
+/// allowance larger than the rate slack; at 0.83 large-mu solves still succeed).
+pub const WHITEN_FRACTION: f64 = 0.83;
+
+/// The whitened coordinates of a single-block pair: `L` (`P_L = L L'`) and both modes in them.
+struct Whitened {
+    l: DMatrix<f64>,
+    normal: DMatrix<f64>,
+    attacked: DMatrix<f64>,
+}
+
+impl Whitened {
+    /// The pair in the coordinates `w = L' z`, `M_w = L' M L^-T`; None when the normal mode
+    /// is not Schur stable or the factorisation fails (no retry then).
+    fn of(normal: &DMatrix<f64>, attacked: &DMatrix<f64>) -> Option<Self> {
+        let n = normal.nrows();
+        let rho = spectral_radius(normal, &[0..n]).ok()?;
+        if !(rho > 0.0 && rho < 1.0) {
+            return None;
+        }
+        // c = rho^(2 WHITEN_FRACTION): the rate WHITEN_FRACTION * (-2 ln rho / T).
+        let c = rho.powf(2.0 * WHITEN_FRACTION);
+        let pl = discrete_lyapunov(normal, c)?;
+        let l = nalgebra::Cholesky::new(sym(&pl))?.l();
+        let l_inv_t = l
+            .transpose()
+            .solve_upper_triangular(&DMatrix::identity(n, n))?;
+        Some(Self {
+            normal: l.transpose() * normal * &l_inv_t,
+            attacked: l.transpose() * attacked * &l_inv_t,
+            l,
+        })
+    }
+
+    /// `L P_w L'` for both P's: whitened-coordinate P's in the pair's own coordinates.
+    fn back(&self, ps_w: &DMatrix<f64>, pa_w: &DMatrix<f64>) -> (DMatrix<f64>, DMatrix<f64>) {
+        let ps = sym(&(&self.l * ps_w * self.l.transpose()));
+        let pa = sym(&(&self.l * pa_w * self.l.transpose()));
+        (ps, pa)
+    }
+}
+
+/// Both P's scaled together so that the smaller of their smallest eigenvalues is 1 (a
+/// certificate stays one under a common positive factor). A feasibility solve's scale is
+/// arbitrary (`P >= I` only bounds it from below, and a whitened solve's bound is about other
+/// coordinates), and a cascade stacks the blocks of several vehicles into one P whose condition
+/// number, hence the verification's round-off allowance, spans all of them.
+fn normalised((ps, pa): (DMatrix<f64>, DMatrix<f64>)) -> (DMatrix<f64>, DMatrix<f64>) {
+    let low = |p: &DMatrix<f64>| SymmetricEigen::new(p.clone()).eigenvalues.min();
+    let scale = low(&ps).min(low(&pa));
+    if scale.is_finite() && scale > 0.0 {
+        (ps / scale, pa / scale)
+    } else {
+        (ps, pa)
+    }
+}
 
 /// Block-diagonal matrix expression of per-block symmetric variables.
 fn block_diag(vars: &[SymVar]) -> Result<MatExpr, LmiError> {
@@ -50,6 +120,9 @@ pub struct BlockLmi {
     rate_slack: f64,
     mu_slack: f64,
     objective: Objective,
+    /// The whitened retry of a single-block pair (none for several blocks: a dense `L` would
+    /// couple them).
+    whitened: Option<Whitened>,
 }
 
 impl BlockLmi {
@@ -74,12 +147,18 @@ impl BlockLmi {
         blocks: Vec<usize>,
         cfg: &CertificateConfig,
     ) -> Self {
+        let whitened = if blocks.len() == 1 {
+            Whitened::of(&normal, &attacked)
+        } else {
+            None
+        };
         Self {
             strategy,
             control_dt,
             normal,
             attacked,
             blocks,
+            whitened,
             options: SolveOptions {
                 // Iterations bound one solve (blocks larger than the search poses as LMIs go
                 // to the Lyapunov candidates: see `solver::MAX_DENSE_LMI_BLOCK`).
@@ -111,7 +190,8 @@ impl BlockLmi {
         }
     }
 
-    /// One solve with or without the trace objective, verified.
+    /// One solve with or without the trace objective, verified; on failure retried in the
+    /// whitened coordinates (module docs), and the first error returned if that fails too.
     fn solve_with(
         &self,
         gamma_s: f64,
@@ -119,7 +199,37 @@ impl BlockLmi {
         mu: f64,
         min_trace: bool,
     ) -> Result<Certificate, CertificateError> {
-        let posed = self.pose(gamma_s, gamma_a, mu, min_trace)?;
+        let own = (&self.normal, &self.attacked);
+        let first = self.solve_in(own, gamma_s, gamma_a, mu, min_trace, |ps, pa| {
+            (ps.clone(), pa.clone())
+        });
+        match (&first, &self.whitened) {
+            (Err(_), Some(w)) => self
+                .solve_in(
+                    (&w.normal, &w.attacked),
+                    gamma_s,
+                    gamma_a,
+                    mu,
+                    min_trace,
+                    |ps, pa| w.back(ps, pa),
+                )
+                .or(first),
+            _ => first,
+        }
+    }
+
+    /// One solve posed on `modes` (the pair itself or its whitened form), its P's mapped to the
+    /// pair's own coordinates by `back` (Ps, Pa -> Ps, Pa), verified there.
+    fn solve_in(
+        &self,
+        modes: (&DMatrix<f64>, &DMatrix<f64>),
+        gamma_s: f64,
+        gamma_a: f64,
+        mu: f64,
+        min_trace: bool,
+        back: impl Fn(&DMatrix<f64>, &DMatrix<f64>) -> (DMatrix<f64>, DMatrix<f64>),
+    ) -> Result<Certificate, CertificateError> {
+        let posed = self.pose(modes, gamma_s, gamma_a, mu, min_trace)?;
         let sol = posed.problem.solve()?;
         if std::env::var_os("PLATOON_CERT_DEBUG").is_some() {
             eprintln!(
@@ -127,11 +237,12 @@ impl BlockLmi {
                 sol.status, sol.stats
             );
         }
+        let (ps, pa) = normalised(back(&sol.eval(&posed.ps)?, &sol.eval(&posed.pa)?));
         Certificate::verified(
             self.strategy,
             self.control_dt,
             (&self.normal, &self.attacked),
-            (sol.eval(&posed.ps)?, sol.eval(&posed.pa)?),
+            (ps, pa),
             (gamma_s, gamma_a, mu),
             Vec::new(),
         )
@@ -140,6 +251,7 @@ impl BlockLmi {
     /// The LMI problem at (gs, ga, mu): normalised P's, couplings, both decay inequalities.
     fn pose(
         &self,
+        (normal, attacked): (&DMatrix<f64>, &DMatrix<f64>),
         gamma_s: f64,
         gamma_a: f64,
         mu: f64,
@@ -180,8 +292,8 @@ impl BlockLmi {
         // Posed tighter than reported by rate_slack, so the check has a margin.
         let cs = (-(gamma_s + self.rate_slack) * t).exp();
         let ca = ((gamma_a - self.rate_slack) * t).exp();
-        p.nsd(&decay(&self.normal, &ps, cs)?, 0.0)?;
-        p.nsd(&decay(&self.attacked, &pa, ca)?, 0.0)?;
+        p.nsd(&decay(normal, &ps, cs)?, 0.0)?;
+        p.nsd(&decay(attacked, &pa, ca)?, 0.0)?;
         let obj = if !min_trace {
             LinExpr::default()
         } else if single {

@@ -76,7 +76,7 @@ const REFINE_FIRST_STEP: (f64, f64) = (0.04, std::f64::consts::LN_2);
 /// The refinement of one frequency ends when its gs step falls below this.
 const REFINE_LAST_GS_STEP: f64 = 0.009;
 /// Largest gs / gs_sup the refinement poses (at gs_sup itself no P exists).
-const REFINE_MAX_GS_FRACTION: f64 = 0.97;
+const REFINE_MAX_GS_FRACTION: f64 = 0.985;
 /// A neighbour must widen f_max(F) by more than this to be moved to.
 const REFINE_MIN_GAIN: f64 = 1e-4;
 /// Relative width (of gs + ga) to which the refinement bisects ga.
