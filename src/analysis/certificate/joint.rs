@@ -41,7 +41,8 @@ impl Whitened {
     /// is not Schur stable or the factorisation fails (no retry then).
     fn of(normal: &DMatrix<f64>, attacked: &DMatrix<f64>) -> Option<Self> {
         let n = normal.nrows();
-        let rho = spectral_radius(normal, &[0..n]).ok()?;
+        // One block: the whole state.
+        let rho = spectral_radius(normal, std::slice::from_ref(&(0..n))).ok()?;
         if !(rho > 0.0 && rho < 1.0) {
             return None;
         }
