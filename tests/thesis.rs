@@ -190,14 +190,7 @@ fn leader_only_attack_degrades_and_link_list_targets_one_link() {
 
 #[test]
 fn every_preset_converges_without_attack() {
-    for kind in [
-        TopologyKind::Pf,
-        TopologyKind::Plf,
-        TopologyKind::Bd,
-        TopologyKind::Bdl,
-        TopologyKind::Tpf,
-        TopologyKind::Tplf,
-    ] {
+    for kind in TopologyKind::PRESETS {
         let mut s = thesis("no_attack");
         s.topology_kind = kind;
         s.topology = Topology::preset(kind, 6).unwrap_or_else(|| unreachable!());

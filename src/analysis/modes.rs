@@ -1125,14 +1125,7 @@ mod tests {
     #[test]
     fn every_preset_topology_reduces_by_vehicle() {
         use crate::core::{Topology, TopologyKind};
-        for kind in [
-            TopologyKind::Pf,
-            TopologyKind::Plf,
-            TopologyKind::Bd,
-            TopologyKind::Bdl,
-            TopologyKind::Tpf,
-            TopologyKind::Tplf,
-        ] {
+        for kind in TopologyKind::PRESETS {
             let predict = if matches!(kind, TopologyKind::Bd | TopologyKind::Bdl) {
                 66
             } else {

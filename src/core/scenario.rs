@@ -249,9 +249,9 @@ impl Scenario {
 mod tests {
     use super::*;
 
-    #[test]
-    fn fresh_age_saturates_instead_of_overflowing() {
-        let mut t = Timing {
+    /// 100 steps of 10 ms with a beacon every 3 steps, stale after 2 beacons.
+    fn three_step_beacons() -> Timing {
+        Timing {
             duration: 1.0,
             plant_dt: 0.001,
             control_dt: 0.01,
@@ -259,7 +259,12 @@ mod tests {
             beacon_steps: 3,
             stale_after: 2,
             steps: 100,
-        };
+        }
+    }
+
+    #[test]
+    fn fresh_age_saturates_instead_of_overflowing() {
+        let mut t = three_step_beacons();
         assert_eq!(t.fresh_age(), 6);
         // Found by the `scenario` fuzz target: stale_after = i64::MAX with v2v_dt = 3 control_dt.
         t.stale_after = i64::MAX as u64;
@@ -268,15 +273,7 @@ mod tests {
 
     #[test]
     fn beacon_neighbours_round_to_the_beacon_grid() {
-        let mut t = Timing {
-            duration: 1.0,
-            plant_dt: 0.001,
-            control_dt: 0.01,
-            substeps: 10,
-            beacon_steps: 3,
-            stale_after: 2,
-            steps: 100,
-        };
+        let mut t = three_step_beacons();
         let before: Vec<u64> = (0..7).map(|k| t.beacon_at_or_before(k)).collect();
         let after: Vec<u64> = (0..7).map(|k| t.beacon_at_or_after(k)).collect();
         assert_eq!(before, [0, 0, 0, 3, 3, 3, 6]);

@@ -26,6 +26,16 @@ pub enum TopologyKind {
 impl TopologyKind {
     /// Names accepted in a scenario file.
     pub const NAMES: &'static str = "pf, plf, bd, bdl, tpf, tplf, custom";
+
+    /// Every preset (each kind but `Custom`), in the order of [`Self::NAMES`].
+    pub const PRESETS: [TopologyKind; 6] = [
+        TopologyKind::Pf,
+        TopologyKind::Plf,
+        TopologyKind::Bd,
+        TopologyKind::Bdl,
+        TopologyKind::Tpf,
+        TopologyKind::Tplf,
+    ];
 }
 
 /// Weights of the V2V graph: `adjacency[i-1][j-1] = a_ij` for followers, `pinning[i-1] = a_i0`.
