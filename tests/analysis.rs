@@ -185,6 +185,20 @@ fn min_eig(m: &DMatrix<f64>) -> f64 {
         .min()
 }
 
+/// The certificate's two decay gaps over one control period `t` on the modes `ms`, `ma`:
+/// `Ps e^(-gs t) - Ms' Ps Ms` and `Pa e^(ga t) - Ma' Pa Ma` (both positive definite when it holds).
+fn decay_gaps(
+    c: &certificate::Certificate,
+    ms: &DMatrix<f64>,
+    ma: &DMatrix<f64>,
+    t: f64,
+) -> (DMatrix<f64>, DMatrix<f64>) {
+    (
+        &c.ps * (-c.gamma_s * t).exp() - ms.transpose() * &c.ps * ms,
+        &c.pa * (c.gamma_a * t).exp() - ma.transpose() * &c.pa * ma,
+    )
+}
+
 /// The exported matrices satisfy every inequality of the certificate, re-checked here with
 /// plain symmetric eigenvalues; the region formula agrees with the condition.
 #[test]
@@ -213,8 +227,7 @@ fn certificates_hold_on_their_matrices() {
                 &c.in_coordinates(&red.normal),
                 &c.in_coordinates(&red.attacked),
             );
-            let gap_s = &c.ps * (-c.gamma_s * t).exp() - ms.transpose() * &c.ps * ms;
-            let gap_a = &c.pa * (c.gamma_a * t).exp() - ma.transpose() * &c.pa * ma;
+            let (gap_s, gap_a) = decay_gaps(c, ms, ma, t);
             assert!(min_eig(&c.ps) >= 1.0 - 1e-6 && min_eig(&c.pa) >= 1.0 - 1e-6);
             assert!(
                 min_eig(&gap_s) > 0.0,
@@ -611,8 +624,7 @@ fn bidirectional_platoon_is_certified_by_the_modal_split() {
     let t = red.control_dt;
     for c in &rep.certificates {
         let (ms, ma) = (&red.normal, &red.attacked);
-        let gap_s = &c.ps * (-c.gamma_s * t).exp() - ms.transpose() * &c.ps * ms;
-        let gap_a = &c.pa * (c.gamma_a * t).exp() - ma.transpose() * &c.pa * ma;
+        let (gap_s, gap_a) = decay_gaps(c, ms, ma, t);
         assert!(min_eig(&gap_s) > 0.0 && min_eig(&gap_a) > 0.0);
     }
     for p in rep.union(&[0.05, 0.2, 0.5]) {
@@ -764,8 +776,7 @@ fn hold_is_certified_near_the_rate_supremum() {
             &c.in_coordinates(&red.normal),
             &c.in_coordinates(&red.attacked),
         );
-        let gap_s = &c.ps * (-c.gamma_s * t).exp() - ms.transpose() * &c.ps * ms;
-        let gap_a = &c.pa * (c.gamma_a * t).exp() - ma.transpose() * &c.pa * ma;
+        let (gap_s, gap_a) = decay_gaps(c, ms, ma, t);
         assert!(min_eig(&c.ps) > 0.0 && min_eig(&c.pa) > 0.0);
         assert!(min_eig(&gap_s) > 0.0, "normal gap {}", min_eig(&gap_s));
         assert!(min_eig(&gap_a) > 0.0, "attacked gap {}", min_eig(&gap_a));
