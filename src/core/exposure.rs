@@ -5,7 +5,7 @@
 //! mark the same rows.
 
 use super::attack::{DosSchedule, WindowSpan};
-use super::rules::{link_hash, AttackRule, RuleAction, RuleKind};
+use super::rules::{link_hash, AttackRule, LossChain, RuleAction, RuleKind};
 use super::scenario::{Scenario, Timing};
 
 /// A burst-loss rule's chain on one incoming link of a follower it targets.
@@ -13,10 +13,8 @@ use super::scenario::{Scenario, Timing};
 struct Chain {
     /// The receiving follower's index (i-1).
     follower: usize,
-    /// The link's draw hash.
-    hash: u64,
-    /// The chain's state (bad) after the last beacon step seen.
-    bad: bool,
+    /// The link's chain (the gate's, realised independently from the same draws).
+    chain: LossChain,
 }
 
 /// One rule as the exposure sees it, with a burst-loss rule's chains on the followers'
@@ -30,6 +28,10 @@ struct ExposedRule {
     chains: Vec<Chain>,
     /// Burst loss, per follower: whether the last beacon's packet was lost on one of them.
     lost_any: Vec<bool>,
+    /// Burst loss: the send step numbers `[from, until)` over which `lost_any` holds without
+    /// looking at the chains again (every chain's verdict needs no draw and none of them
+    /// changes state before `until`).
+    settled: Option<(u64, u64)>,
     /// Its kind.
     kind: RuleKind,
     /// Whether it is active at the step being marked.
@@ -55,7 +57,7 @@ pub struct AttackExposure {
     rules: Vec<ExposedRule>,
     /// Indices of the burst-loss rules (the only ones with per-step state).
     bursts: Vec<usize>,
-    /// The last beacon step the chains moved with (None: none yet).
+    /// The last beacon step the chains' verdicts are for (None: none yet).
     chain_step: Option<u64>,
     /// The window rules' marks per follower (cut, kind bits) for the set of active rules in
     /// `window_set` (bit r: rule r active): window edges are rare, so they are recomputed only
@@ -92,7 +94,7 @@ impl AttackExposure {
                             .any(|&from| r.schedule.targets.covers(from, i + 1))
                     })
                     .collect();
-                let chains = if kind == RuleKind::BurstLoss {
+                let chains = if let RuleAction::BurstLoss(ge) = &r.action {
                     incoming
                         .iter()
                         .enumerate()
@@ -100,8 +102,7 @@ impl AttackExposure {
                         .filter(|&(i, from)| r.schedule.targets.covers(from, i + 1))
                         .map(|(i, from)| Chain {
                             follower: i,
-                            hash: link_hash(r.seed, from, i + 1),
-                            bad: false,
+                            chain: LossChain::new(ge, link_hash(r.seed, from, i + 1)),
                         })
                         .collect()
                 } else {
@@ -112,6 +113,7 @@ impl AttackExposure {
                     covers_any,
                     chains,
                     lost_any: vec![false; incoming.len()],
+                    settled: None,
                     kind,
                     active: false,
                     span: None,
@@ -137,38 +139,38 @@ impl AttackExposure {
         }
     }
 
-    /// Moves every burst-loss chain through the beacon steps up to `step` (from the start
-    /// again when asked for an earlier step).
+    /// Finds every burst-loss chain's verdict on the packets of the last beacon step at or
+    /// before `step`.
     fn advance_chains(&mut self, step: u64) {
         if self.bursts.is_empty() {
             return;
         }
-        if self.chain_step.is_some_and(|s| s > step) {
-            for &r in &self.bursts {
-                self.rules[r].chains.iter_mut().for_each(|c| c.bad = false);
-            }
-            self.chain_step = None;
-        }
-        let b = self.timing.beacon_steps.max(1);
-        let first = self.chain_step.map_or(0, |s| s + b);
         let last = self.timing.beacon_at_or_before(step);
-        if last < first {
+        if self.chain_step == Some(last) {
             return;
         }
+        let send = match self.timing.beacon_steps {
+            0 | 1 => last,
+            b => last / b,
+        };
         for &r in &self.bursts {
             let rule = &mut self.rules[r];
             let RuleAction::BurstLoss(ge) = rule.rule.action else {
                 continue;
             };
-            rule.lost_any.iter_mut().for_each(|l| *l = false);
-            for c in &mut rule.chains {
-                let mut s = first;
-                while s <= last {
-                    c.bad = ge.moved(c.bad, c.hash, s);
-                    s += b;
-                }
-                rule.lost_any[c.follower] |= ge.loses(c.bad, c.hash, last);
+            if rule
+                .settled
+                .is_some_and(|(from, until)| from <= send && send < until)
+            {
+                continue;
             }
+            rule.lost_any.iter_mut().for_each(|l| *l = false);
+            let mut until = Some(u64::MAX);
+            for c in &mut rule.chains {
+                rule.lost_any[c.follower] |= c.chain.loses(&ge, send, last);
+                until = until.zip(c.chain.verdict_until()).map(|(a, b)| a.min(b));
+            }
+            rule.settled = until.map(|u| (send, u));
         }
         self.chain_step = Some(last);
     }

@@ -14,15 +14,18 @@
 //! The packet is used from the first control step at or after its arrival, and never before
 //! step k + 1: step `k + max(1, ceil((arrival - t_k) / control_dt))`, rounded up to a step
 //! that follows a beacon step (both engines hand packets over at beacon boundaries; every
-//! step when `v2v_dt = control_dt`). A delay of at most one control period changes nothing. Replay histories and loss chains advance with every genuine packet
-//! of their link, before any rule acts (the `[attack]` section included), so they do not
-//! depend on the rules' order.
+//! step when `v2v_dt = control_dt`). A delay of at most one control period changes nothing. Replay histories record every genuine packet
+//! of their link, before any rule acts (the `[attack]` section included), and a loss chain's
+//! state is a function of the send step alone ([`LossChain`]), so neither depends on the
+//! rules' order or on what other rules did to earlier packets.
 
 use super::attack::{DosSchedule, DosWindow, WindowSpan};
 use super::estimation::V2vMessage;
 use super::model::TIME_TOLERANCE;
 use super::rng::{mix, unit};
-pub use super::rules::{late_steps, link_hash, AttackRule, GilbertElliott, RuleAction, RuleKind};
+pub use super::rules::{
+    late_steps, link_hash, AttackRule, GilbertElliott, LossChain, RuleAction, RuleKind,
+};
 use super::scenario::{Scenario, Timing};
 use super::step::{Gate, Link};
 use nalgebra::Vector3;
@@ -49,8 +52,8 @@ struct RuleState {
     covers: Vec<bool>,
     /// Each link's draw hash ([`link_hash`]).
     hashes: Vec<u64>,
-    /// Burst loss: whether each link's chain is in the bad state.
-    bad: Vec<bool>,
+    /// Burst loss: each link's chain (empty for other kinds).
+    chains: Vec<LossChain>,
     /// Packets the rule acted on, per link.
     tally: Vec<u64>,
     /// Control steps per beacon (the history ring's index unit).
@@ -82,8 +85,12 @@ pub struct AttackGate {
     section: DosSchedule,
     section_tally: Vec<u64>,
     rules: Vec<RuleState>,
-    /// Link index by `[from][to]` (`usize::MAX`: no such link).
-    index: Vec<Vec<usize>>,
+    /// Link index at `from * vehicles + to` (`usize::MAX`: no such link).
+    index: Vec<usize>,
+    /// Vehicles, leader included (the stride of `index`).
+    vehicles: usize,
+    /// Whether `[attack]` targets each link.
+    section_covers: Vec<bool>,
     links: Vec<Link>,
     /// The send step the rules' `active` flags and `section_active` are for.
     active_step: Option<u64>,
@@ -93,9 +100,8 @@ pub struct AttackGate {
     section_span: Option<WindowSpan>,
     /// Indices of the rules active at that send step, in file order.
     acting: Vec<usize>,
-    /// Indices of the rules that record that send step's genuine packets: every burst loss
-    /// (its chain moves), and a replay rule when it is active `lag` later (the one step that
-    /// reads them back).
+    /// Indices of the replay rules that record that send step's genuine packets: those active
+    /// `lag` later (the one step that reads them back).
     recording: Vec<usize>,
     /// Held packets by due step, in arrival order within a step (due steps grow with the
     /// send step, so an insertion from the back is short).
@@ -141,16 +147,18 @@ impl AttackGate {
     pub fn new(scn: &Scenario) -> Self {
         let receivers = scn.topology.receivers();
         let n = receivers.len();
-        let mut index = vec![vec![usize::MAX; n]; n];
+        let mut index = vec![usize::MAX; n * n];
         let mut links = Vec::new();
         for (from, tos) in receivers.iter().enumerate() {
-            for &to in tos {
-                if let Some(slot) = index.get_mut(from).and_then(|r| r.get_mut(to)) {
-                    *slot = links.len();
-                    links.push(Link { from, to });
-                }
+            for &to in tos.iter().filter(|&&to| to < n) {
+                index[from * n + to] = links.len();
+                links.push(Link { from, to });
             }
         }
+        let section_covers = links
+            .iter()
+            .map(|l| scn.attack.targets.covers(l.from, l.to))
+            .collect();
         let timing = scn.timing;
         let held = VecDeque::with_capacity(hold_capacity(scn, links.len()));
         let rules = scn
@@ -164,6 +172,8 @@ impl AttackGate {
             section_tally: vec![0; links.len()],
             rules,
             index,
+            vehicles: n,
+            section_covers,
             released: 0,
             released_late: 0,
             links,
@@ -257,7 +267,6 @@ impl AttackGate {
                     let read_at = step.saturating_add(r.lag_steps);
                     r.rule.always || schedule.active_cached(&mut r.read_span, read_at, dt)
                 }
-                RuleAction::BurstLoss(_) => true,
                 _ => false,
             };
             if recording {
@@ -267,12 +276,13 @@ impl AttackGate {
         self.active_step = Some(step);
     }
 
-    /// Whether `[attack]` withholds `msg` on link number `li` (counted).
+    /// Whether `[attack]` withholds `msg` on link number `li` (counted; the windows' verdict
+    /// refreshed for its step).
+    #[inline]
     fn section_withholds(&mut self, li: usize, link: Link, msg: &V2vMessage) -> bool {
-        self.refresh(msg.step);
-        let cut = self
-            .section
-            .withholds_when(link.from, link.to, msg.step, self.section_active);
+        let cut = self.section_covers[li]
+            && (self.section_active
+                || (self.section.loss).is_some_and(|l| l.drops(link.from, link.to, msg.step)));
         if cut {
             self.section_tally[li] += 1;
         }
@@ -282,10 +292,8 @@ impl AttackGate {
     /// The rules' fate of `msg` on link number `li`: `None` withheld, else the content and
     /// the delivery step.
     fn judge(&mut self, li: usize, link: Link, msg: &V2vMessage) -> Option<(V2vMessage, u64)> {
-        // Every genuine packet moves the histories and chains, also one `[attack]` withholds
-        // (the sender sent it): so they are a function of the send steps alone, as
-        // `AttackExposure` assumes.
-        self.refresh(msg.step);
+        // Every genuine packet enters the replay histories, also one `[attack]` withholds (the
+        // sender sent it); the loss chains are functions of the send step alone.
         for &i in &self.recording {
             self.rules[i].observe(li, msg);
         }
@@ -310,6 +318,15 @@ impl AttackGate {
     fn plain(&self) -> bool {
         self.rules.is_empty()
     }
+
+    /// Holds `msg` on `link` for step `due`, after the packets due by then.
+    fn hold(&mut self, due: u64, link: Link, msg: V2vMessage) {
+        let mut at = self.held.len();
+        while at > 0 && self.held[at - 1].due > due {
+            at -= 1;
+        }
+        self.held.insert(at, Held { due, link, msg });
+    }
 }
 
 impl RuleState {
@@ -332,17 +349,21 @@ impl RuleState {
             .iter()
             .map(|l| rule.schedule.targets.covers(l.from, l.to))
             .collect();
-        let hashes = links
+        let hashes: Vec<u64> = links
             .iter()
             .map(|l| link_hash(rule.seed, l.from, l.to))
             .collect();
+        let chains = match &rule.action {
+            RuleAction::BurstLoss(ge) => hashes.iter().map(|&h| LossChain::new(ge, h)).collect(),
+            _ => Vec::new(),
+        };
         Self {
             rule,
             lag_steps,
             history,
             covers,
             hashes,
-            bad: vec![false; links.len()],
+            chains,
             tally: vec![0; links.len()],
             beacon_steps: timing.beacon_steps.max(1),
             span: None,
@@ -361,17 +382,11 @@ impl RuleState {
         (beacon & mask) as usize
     }
 
-    /// Advances the per-link state with a genuine packet (before any rule acts on it).
+    /// Records a genuine packet in a replay rule's history (before any rule acts on it).
     fn observe(&mut self, li: usize, msg: &V2vMessage) {
-        match self.rule.action {
-            RuleAction::Replay { .. } => {
-                let slot = self.slot(msg.step);
-                self.history[li][slot] = Some(*msg);
-            }
-            RuleAction::BurstLoss(ge) if self.covers[li] => {
-                self.bad[li] = ge.moved(self.bad[li], self.hashes[li], msg.step);
-            }
-            _ => {}
+        if let RuleAction::Replay { .. } = self.rule.action {
+            let slot = self.slot(msg.step);
+            self.history[li][slot] = Some(*msg);
         }
     }
 
@@ -401,7 +416,11 @@ impl RuleState {
                 return false;
             }
             RuleAction::BurstLoss(ge) => {
-                if ge.loses(self.bad[li], self.hashes[li], msg.step) {
+                let send = match self.beacon_steps {
+                    1 => msg.step,
+                    b => msg.step / b,
+                };
+                if self.chains[li].loses(ge, send, msg.step) {
                     self.tally[li] += 1;
                     return false;
                 }
@@ -442,10 +461,14 @@ impl RuleState {
 
 impl Gate for AttackGate {
     fn forward(&mut self, link: Link, msg: &V2vMessage) -> Option<V2vMessage> {
-        let li = *self.index.get(link.from)?.get(link.to)?;
+        if link.from >= self.vehicles || link.to >= self.vehicles {
+            return None;
+        }
+        let li = self.index[link.from * self.vehicles + link.to];
         if li == usize::MAX {
             return None;
         }
+        self.refresh(msg.step);
         if self.plain() {
             return (!self.section_withholds(li, link, msg)).then_some(*msg);
         }
@@ -454,18 +477,7 @@ impl Gate for AttackGate {
         if due <= msg.step + 1 {
             return Some(out);
         }
-        let mut at = self.held.len();
-        while at > 0 && self.held[at - 1].due > due {
-            at -= 1;
-        }
-        self.held.insert(
-            at,
-            Held {
-                due,
-                link,
-                msg: out,
-            },
-        );
+        self.hold(due, link, out);
         None
     }
 

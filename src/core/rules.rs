@@ -73,7 +73,7 @@ impl RuleKind {
 
 /// Gilbert-Elliott two-state loss chain: at each send step of a link the chain first moves
 /// (good to bad with `p_good_bad`, bad to good with `p_bad_good`), then the packet is lost
-/// with the new state's loss probability. It starts good.
+/// with the new state's loss probability. It starts good. [`LossChain`] realises it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct GilbertElliott {
     /// Good to bad transition probability per send step.
@@ -87,19 +87,29 @@ pub struct GilbertElliott {
 }
 
 impl GilbertElliott {
-    /// The chain's state after the packet of send step `step` moved it from `bad` (one draw
-    /// of the link's hash `link` and the step).
-    pub fn moved(&self, bad: bool, link: u64, step: u64) -> bool {
-        let u = unit(mix(link ^ step));
-        if bad {
-            u >= self.p_bad_good
+    /// How many send steps the chain stays in the state (`bad`) it enters at send number
+    /// `entry` (one draw of the link's hash `link` and `entry`): geometric, at least 1, with
+    /// the state's leaving probability, the law of one move per send step.
+    fn sojourn(&self, bad: bool, link: u64, entry: u64) -> u64 {
+        let leave = if bad {
+            self.p_bad_good
         } else {
-            u < self.p_good_bad
+            self.p_good_bad
+        };
+        if leave >= 1.0 {
+            return 1;
         }
+        if leave <= 0.0 {
+            return u64::MAX;
+        }
+        // u in (0, 1]: P(stay >= s + 1) = (1 - leave)^s.
+        let u = 1.0 - unit(mix(link.rotate_left(29) ^ entry));
+        let extra = (u.ln() / (-leave).ln_1p()).floor();
+        1u64.saturating_add(extra.clamp(0.0, u64::MAX as f64) as u64)
     }
 
     /// Whether the packet of send step `step` is lost with the chain in state `bad` (the
-    /// packet's draw after the move's: the same in every engine and in the exposure).
+    /// packet's own draw: the same in every engine and in the exposure).
     pub fn loses(&self, bad: bool, link: u64, step: u64) -> bool {
         let p = if bad { self.loss_bad } else { self.loss_good };
         // A draw in [0, 1) decides nothing at p <= 0 or p >= 1 (the defaults): skip it.
@@ -107,6 +117,86 @@ impl GilbertElliott {
             return p >= 1.0;
         }
         unit(mix(mix(link ^ step))) < p
+    }
+}
+
+/// One link's [`GilbertElliott`] chain, realised by its sojourn times: on entering a state it
+/// draws how many send steps it stays, so finding its state at a send step costs a comparison
+/// instead of a draw per step, and the state is a function of the send step alone (a link
+/// whose sender skipped a step, or a second observer of the same link, sees the same chain).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossChain {
+    /// The link's draw hash ([`link_hash`]).
+    link: u64,
+    /// Whether the current sojourn is in the bad state.
+    bad: bool,
+    /// Send numbers of the current sojourn, `[entry, until)`; send number m is send step
+    /// m - 1 (m = 0: the good state before the first send step).
+    entry: u64,
+    until: u64,
+    /// The current state's loss verdict when its probability (0 or 1) needs no draw.
+    decided: Option<bool>,
+}
+
+impl LossChain {
+    /// The chain of the link with draw hash `link`, in the good state before its first send.
+    pub fn new(ge: &GilbertElliott, link: u64) -> Self {
+        Self {
+            link,
+            bad: false,
+            entry: 0,
+            until: ge.sojourn(false, link, 0),
+            decided: Self::decided(ge, false),
+        }
+    }
+
+    fn decided(ge: &GilbertElliott, bad: bool) -> Option<bool> {
+        let p = if bad { ge.loss_bad } else { ge.loss_good };
+        (p <= 0.0 || p >= 1.0).then_some(p >= 1.0)
+    }
+
+    /// Whether the chain is bad at the link's send step number `send` (the beacon number):
+    /// it moves forward from where it was; asked for an earlier step, it starts again.
+    #[inline]
+    pub fn bad_at(&mut self, ge: &GilbertElliott, send: u64) -> bool {
+        let m = send.saturating_add(1);
+        if m < self.entry || m >= self.until {
+            self.move_to(ge, m);
+        }
+        self.bad
+    }
+
+    /// [`Self::bad_at`] across a sojourn's end (rare: out of line).
+    #[inline(never)]
+    fn move_to(&mut self, ge: &GilbertElliott, m: u64) {
+        if m < self.entry {
+            *self = Self::new(ge, self.link);
+        }
+        // `until` = MAX: the chain never leaves this state.
+        while m >= self.until && self.until < u64::MAX {
+            self.bad = !self.bad;
+            self.entry = self.until;
+            self.until = self
+                .entry
+                .saturating_add(ge.sojourn(self.bad, self.link, self.entry));
+        }
+        self.decided = Self::decided(ge, self.bad);
+    }
+
+    /// The first send step number at which its loss verdict may change, when it needs no
+    /// draw until then (`None`: every packet takes its own draw).
+    pub fn verdict_until(&self) -> Option<u64> {
+        self.decided.map(|_| self.until.saturating_sub(1))
+    }
+
+    /// Whether the packet of send step `step` (send number `send`) is lost.
+    #[inline]
+    pub fn loses(&mut self, ge: &GilbertElliott, send: u64, step: u64) -> bool {
+        let bad = self.bad_at(ge, send);
+        match self.decided {
+            Some(lost) => lost,
+            None => ge.loses(bad, self.link, step),
+        }
     }
 }
 
@@ -227,5 +317,85 @@ pub fn late_steps(late: f64, control_dt: f64) -> u64 {
         (steps - 1.0).min(u32::MAX as f64) as u64
     } else {
         0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GE: GilbertElliott = GilbertElliott {
+        p_good_bad: 0.2,
+        p_bad_good: 0.3,
+        loss_good: 0.0,
+        loss_bad: 1.0,
+    };
+
+    /// The sojourn-time realisation has the law of one move per send step: stationary bad
+    /// fraction p_gb / (p_gb + p_bg), mean sojourns 1 / p_bg and 1 / p_gb, and a first
+    /// send step bad with probability p_gb (the chain starts good and moves first).
+    #[test]
+    fn loss_chain_follows_the_gilbert_elliott_law() {
+        let mut chain = LossChain::new(&GE, link_hash(3, 1, 2));
+        let sends = 400_000u64;
+        let (mut bad, mut runs_bad, mut runs_good) = (0u64, 0u64, 0u64);
+        let mut last = None;
+        for s in 0..sends {
+            let b = chain.bad_at(&GE, s);
+            bad += u64::from(b);
+            if last != Some(b) {
+                if b {
+                    runs_bad += 1;
+                } else {
+                    runs_good += 1;
+                }
+            }
+            last = Some(b);
+        }
+        let fraction = bad as f64 / sends as f64;
+        assert!((fraction - 0.4).abs() < 0.01, "bad fraction {fraction}");
+        let mean_bad = bad as f64 / runs_bad as f64;
+        let mean_good = (sends - bad) as f64 / runs_good as f64;
+        assert!(
+            (mean_bad - 1.0 / 0.3).abs() < 0.08,
+            "mean bad sojourn {mean_bad}"
+        );
+        assert!(
+            (mean_good - 5.0).abs() < 0.12,
+            "mean good sojourn {mean_good}"
+        );
+        let links = 40_000u64;
+        let first_bad = (0..links)
+            .filter(|&l| LossChain::new(&GE, link_hash(l, 0, 1)).bad_at(&GE, 0))
+            .count();
+        let p = first_bad as f64 / links as f64;
+        assert!((p - 0.2).abs() < 0.01, "first send bad with {p}");
+    }
+
+    /// The state is a function of the send step: asked in any order, the chain answers as
+    /// it does walking forward; probabilities 0 and 1 hold or flip for ever.
+    #[test]
+    fn loss_chain_state_depends_on_the_send_step_alone() {
+        let hash = link_hash(9, 2, 3);
+        let mut forward = LossChain::new(&GE, hash);
+        let walk: Vec<bool> = (0..500).map(|s| forward.bad_at(&GE, s)).collect();
+        let mut jumping = LossChain::new(&GE, hash);
+        for s in [499u64, 3, 250, 251, 0, 17, 498, 100] {
+            assert_eq!(jumping.bad_at(&GE, s), walk[s as usize], "send {s}");
+        }
+        let stuck = GilbertElliott {
+            p_good_bad: 0.0,
+            ..GE
+        };
+        let mut never = LossChain::new(&stuck, hash);
+        assert!((0..1000).all(|s| !never.loses(&stuck, s, s)));
+        assert!(!never.bad_at(&stuck, u64::MAX));
+        let flip = GilbertElliott {
+            p_good_bad: 1.0,
+            p_bad_good: 1.0,
+            ..GE
+        };
+        let mut always = LossChain::new(&flip, hash);
+        assert!((0..1000).all(|s| always.bad_at(&flip, s) == (s % 2 == 0)));
     }
 }
