@@ -149,6 +149,44 @@ impl WindowSpan {
     }
 }
 
+/// The control steps `from..=to` over which a set of cached window verdicts all hold (the
+/// intersection of their spans): a caller looking at many windows per step searches none of
+/// them again while the step stays inside.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SettledSteps {
+    /// First step.
+    pub from: u64,
+    /// Last step.
+    pub to: u64,
+}
+
+impl SettledSteps {
+    /// No step (nothing cached yet).
+    pub const NONE: Self = Self { from: 1, to: 0 };
+    /// Every step (no window to watch).
+    pub const ALL: Self = Self {
+        from: 0,
+        to: u64::MAX,
+    };
+
+    /// Whether every verdict holds at `step`.
+    pub fn holds(&self, step: u64) -> bool {
+        self.from <= step && step <= self.to
+    }
+
+    /// Narrows to the steps `s` whose verdict `span` holds at `s + shift` (a verdict read
+    /// `shift` steps ahead).
+    pub fn narrow(&mut self, span: Option<WindowSpan>, shift: u64) {
+        match span {
+            Some(sp) => {
+                self.from = self.from.max(sp.from.saturating_sub(shift));
+                self.to = self.to.min(sp.to.saturating_sub(shift));
+            }
+            None => *self = Self::NONE,
+        }
+    }
+}
+
 /// The largest step `s >= step` whose time `s * dt` (plus the grid tolerance) is still before
 /// `edge`, found with the same arithmetic as [`DosSchedule::active_at`] (so a cached verdict is
 /// exactly the one a search would give); `step` itself when that cannot be settled in a few

@@ -4,7 +4,7 @@
 //! the offline simulator and the emulator's plant, which never sees the gate's verdicts,
 //! mark the same rows.
 
-use super::attack::{DosSchedule, WindowSpan};
+use super::attack::{DosSchedule, SettledSteps, WindowSpan};
 use super::rules::{link_hash, AttackRule, LossChain, RuleAction, RuleKind};
 use super::scenario::{Scenario, Timing};
 
@@ -59,13 +59,13 @@ pub struct AttackExposure {
     bursts: Vec<usize>,
     /// The last beacon step the chains' verdicts are for (None: none yet).
     chain_step: Option<u64>,
-    /// The window rules' marks per follower (cut, kind bits) for the set of active rules in
-    /// `window_set` (bit r: rule r active): window edges are rare, so they are recomputed only
-    /// when the set changes.
+    /// The window rules' marks per follower (cut, kind bits) while `settled` holds.
     window_marks: Vec<(bool, u8)>,
-    /// The active set `window_marks` is for (None: not computed; always None with more than
-    /// 64 rules, which are then recomputed at every step).
-    window_set: Option<u64>,
+    /// Whether `[attack]`'s windows hold the steps of `settled`.
+    section_active: bool,
+    /// The steps over which every rule's `active` flag, `window_marks` and `section_active`
+    /// hold (window edges are rare: they are recomputed only on crossing one).
+    settled: SettledSteps,
 }
 
 impl AttackExposure {
@@ -132,7 +132,8 @@ impl AttackExposure {
             section: scn.attack.clone(),
             section_span: None,
             window_marks: vec![(false, 0); scn.followers()],
-            window_set: None,
+            section_active: false,
+            settled: SettledSteps::NONE,
             rules,
             bursts,
             chain_step: None,
@@ -180,20 +181,10 @@ impl AttackExposure {
     /// engines (an earlier step recomputes the chains from the start).
     pub fn mark(&mut self, step: u64, attacked: &mut [bool], kinds: &mut [u8]) {
         self.advance_chains(step);
-        let dt = self.timing.control_dt;
-        let mut set = 0u64;
-        for (r, rule) in self.rules.iter_mut().enumerate() {
-            rule.active =
-                rule.rule.always || rule.rule.schedule.active_cached(&mut rule.span, step, dt);
-            if rule.active && rule.kind != RuleKind::BurstLoss {
-                set |= 1u64.checked_shl(r as u32).unwrap_or(0);
-            }
+        if !self.settled.holds(step) {
+            self.settle(step);
         }
-        if self.rules.len() > 64 || self.window_set != Some(set) {
-            self.update_window_marks();
-            self.window_set = (self.rules.len() <= 64).then_some(set);
-        }
-        let section_active = self.section.active_cached(&mut self.section_span, step, dt);
+        let section_active = self.section_active;
         let section_idle = !section_active && self.section.loss.is_none();
         for (i, (a, kind)) in attacked.iter_mut().zip(kinds.iter_mut()).enumerate() {
             let (to, (mut cut, mut bits)) = (i + 1, self.window_marks[i]);
@@ -217,6 +208,23 @@ impl AttackExposure {
             *a = cut;
             *kind = bits;
         }
+    }
+
+    /// The window verdicts at `step` and the steps they hold for.
+    fn settle(&mut self, step: u64) {
+        let dt = self.timing.control_dt;
+        let mut settled = SettledSteps::ALL;
+        for rule in &mut self.rules {
+            rule.active =
+                rule.rule.always || rule.rule.schedule.active_cached(&mut rule.span, step, dt);
+            if !rule.rule.always {
+                settled.narrow(rule.span, 0);
+            }
+        }
+        self.section_active = self.section.active_cached(&mut self.section_span, step, dt);
+        settled.narrow(self.section_span, 0);
+        self.settled = settled;
+        self.update_window_marks();
     }
 
     /// The active window rules' (every kind but `burst_loss`) marks per follower.
@@ -274,6 +282,38 @@ mod tests {
         assert!(marks.iter().all(|m| !m), "the window is half-open");
         let mut none: Vec<bool> = Vec::new();
         e.mark(50, &mut none, &mut []);
+    }
+
+    /// Rules with touching, one-step and overlapping windows, a replay reading ahead and a
+    /// burst chain: the window edges the caches must see.
+    const EDGES: &str = "\n[[attack.rule]]\nkind = \"delay\"\ndelay = 0.05\nwindows = [[0.3, 0.31], [0.31, 0.8]]\n\
+         [[attack.rule]]\nkind = \"replay\"\nlag = 0.2\nwindows = [[0.5, 1.03]]\n\
+         [[attack.rule]]\nkind = \"queue\"\nwindows = [[0.7, 0.9], [1.2, 1.21]]\n\
+         [[attack.rule]]\nkind = \"burst_loss\"\np_good_bad = 0.3\np_bad_good = 0.4\nwindows = [[0.2, 1.5]]\n\
+         [[attack.rule]]\nkind = \"latency\"\nbase = 0.001\n";
+
+    /// Marks walked forward through the caches equal marks found from scratch at every step.
+    #[test]
+    fn cached_marks_equal_fresh_marks_at_every_step() {
+        let mut scn = scenario(EDGES);
+        scn.attack.windows = vec![DosWindow {
+            start: 0.4,
+            end: 0.6,
+        }];
+        let n = scn.followers();
+        let mut walked = AttackExposure::new(&scn);
+        let (mut a, mut b) = (
+            (vec![false; n], vec![0u8; n]),
+            (vec![false; n], vec![0u8; n]),
+        );
+        let mut seen = 0u8;
+        for k in 0..200u64 {
+            walked.mark(k, &mut a.0, &mut a.1);
+            AttackExposure::new(&scn).mark(k, &mut b.0, &mut b.1);
+            assert_eq!(a, b, "step {k}");
+            seen |= a.1.iter().fold(0, |x, y| x | y);
+        }
+        assert_eq!(seen.count_ones(), 6, "every kind but fdi marked: {seen:#b}");
     }
 
     /// The exposure's burst-loss verdicts are the gate's: a follower is attacked by the

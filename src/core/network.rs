@@ -19,7 +19,7 @@
 //! state is a function of the send step alone ([`LossChain`]), so neither depends on the
 //! rules' order or on what other rules did to earlier packets.
 
-use super::attack::{DosSchedule, DosWindow, WindowSpan};
+use super::attack::{DosSchedule, DosWindow, SettledSteps, WindowSpan};
 use super::estimation::V2vMessage;
 use super::model::TIME_TOLERANCE;
 use super::rng::{mix, unit};
@@ -92,8 +92,8 @@ pub struct AttackGate {
     /// Whether `[attack]` targets each link.
     section_covers: Vec<bool>,
     links: Vec<Link>,
-    /// The send step the rules' `active` flags and `section_active` are for.
-    active_step: Option<u64>,
+    /// The send steps over which `acting`, `recording` and `section_active` hold.
+    settled: SettledSteps,
     /// Whether `[attack]`'s windows hold that send step.
     section_active: bool,
     /// `[attack]`'s window verdict and the steps it holds for.
@@ -178,7 +178,7 @@ impl AttackGate {
             released_late: 0,
             links,
             held,
-            active_step: None,
+            settled: SettledSteps::NONE,
             section_active: false,
             section_span: None,
             acting: Vec::with_capacity(scn.rules.len()),
@@ -241,15 +241,15 @@ impl AttackGate {
         }
     }
 
-    /// Finds, once per send step rather than per link, which windows hold `step`.
+    /// Finds, once per window edge rather than per link or step, which windows hold `step`.
     #[inline]
     fn refresh(&mut self, step: u64) {
-        if self.active_step != Some(step) {
+        if !self.settled.holds(step) {
             self.refresh_now(step);
         }
     }
 
-    /// [`Self::refresh`]'s work, out of line: it runs once per send step, the check per packet.
+    /// [`Self::refresh`]'s work, out of line: it runs at window edges, the check per packet.
     #[inline(never)]
     fn refresh_now(&mut self, step: u64) {
         let dt = self.timing.control_dt;
@@ -273,7 +273,16 @@ impl AttackGate {
                 self.recording.push(i);
             }
         }
-        self.active_step = Some(step);
+        // The lists hold until the first window edge any of the verdicts meets.
+        let mut settled = SettledSteps::ALL;
+        settled.narrow(self.section_span, 0);
+        for r in self.rules.iter().filter(|r| !r.rule.always) {
+            settled.narrow(r.span, 0);
+            if let RuleAction::Replay { .. } = r.rule.action {
+                settled.narrow(r.read_span, r.lag_steps);
+            }
+        }
+        self.settled = settled;
     }
 
     /// Whether `[attack]` withholds `msg` on link number `li` (counted; the windows' verdict
@@ -566,4 +575,49 @@ pub fn dos_like(scn: &Scenario) -> DosSchedule {
     }
     s.windows = merged;
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The acting and recording lists, kept between window edges, equal the rules' own
+    /// verdicts at every step (touching and one-step windows, a replay read `lag` ahead).
+    #[test]
+    fn cached_rule_lists_equal_the_rules_verdicts_at_every_step() {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case1.toml");
+        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{e}"));
+        let rules = "\n[[attack.rule]]\nkind = \"delay\"\ndelay = 0.05\nwindows = [[0.3, 0.31], [0.31, 0.8]]\n\
+             [[attack.rule]]\nkind = \"replay\"\nlag = 0.2\nwindows = [[0.5, 1.03]]\n\
+             [[attack.rule]]\nkind = \"queue\"\nwindows = [[0.7, 0.9], [1.2, 1.21]]\n\
+             [[attack.rule]]\nkind = \"latency\"\nbase = 0.001\n";
+        let mut scn = crate::config::parse_scenario(&(text + rules), "case1+rules")
+            .unwrap_or_else(|e| panic!("{e}"));
+        scn.attack.windows = vec![DosWindow {
+            start: 0.4,
+            end: 0.6,
+        }];
+        let mut gate = AttackGate::new(&scn);
+        let (mut changes, mut last) = (0, None);
+        for k in 0..200u64 {
+            gate.refresh(k);
+            let t = scn.timing.time_of(k);
+            let acting: Vec<usize> = (0..scn.rules.len())
+                .filter(|&i| scn.rules[i].always || scn.rules[i].schedule.active_at(t))
+                .collect();
+            assert_eq!(gate.acting, acting, "step {k}");
+            let read = scn.timing.time_of(k + gate.rules[1].lag_steps);
+            let recording = if scn.rules[1].schedule.active_at(read) {
+                vec![1]
+            } else {
+                vec![]
+            };
+            assert_eq!(gate.recording, recording, "step {k}");
+            assert_eq!(gate.section_active, scn.attack.active_at(t), "step {k}");
+            changes += usize::from(last.as_ref() != Some(&acting));
+            last = Some(acting);
+        }
+        assert!(changes >= 8, "the windows' edges were crossed: {changes}");
+    }
 }
