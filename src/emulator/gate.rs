@@ -3,6 +3,10 @@
 //! `core::AttackGate`): what it passes goes out at once, what it holds goes out when it is
 //! due (in lockstep at the step boundary, when every packet of the step is through; in real
 //! time when the leader's beacon of the step before arrives).
+//!
+//! In real time the gate keeps the plant's clock (read off the leader's beacons) and drains
+//! every uplink once per beacon period, half a period after the step's tick: the vehicles
+//! send their packets early in the period without waking it (a late one wakes it).
 
 use super::error::EmulatorError;
 use super::report::invalid_packets_fault;
@@ -22,7 +26,7 @@ pub fn run(args: &ProcessArgs) -> Result<(), EmulatorError> {
     let n = shell.scn.followers();
     let ports = GatePorts::open(&shell.node, n)?;
     let mut report = shell.connect(args, &ports.counterparts())?;
-    let mut gate = Forwarder::new(&shell.scn, args.lockstep, args.speed);
+    let mut gate = Forwarder::new(&shell.scn, args);
     let notify = args.wait_mode().notifies();
     let timer = TimerFd::new()?;
     let waitset = new_waitset()?;
@@ -30,12 +34,18 @@ pub fn run(args: &ProcessArgs) -> Result<(), EmulatorError> {
     let mut waiter = shell.waiter(args, &pollables, &waitset, &timer)?;
     shell.ready(args, &mut report)?;
     loop {
-        let deadline = args.lockstep.then(|| monotonic_ns() + 2_000_000_000);
+        let deadline = if args.lockstep {
+            Some(monotonic_ns() + 2_000_000_000)
+        } else {
+            gate.pacer
+                .as_ref()
+                .and_then(|p| p.next_wake(monotonic_ns(), gate.expected))
+        };
         let wake = shell.wait(&mut waiter, deadline, gate.seen_step)?;
         if wake.terminate {
             break;
         }
-        if wake.deadline_reached && !wake.notified {
+        if args.lockstep && wake.deadline_reached && !wake.notified {
             eprintln!(
                 "gate: no packet for 2 s; step {} has {} of {}",
                 gate.seen_step, gate.seen_count, gate.expected
@@ -99,6 +109,69 @@ impl GatePorts {
     }
 }
 
+/// Real time: when the gate drains its uplinks. The plant's clock is read off the leader's
+/// beacons (the plant sends each at or after its step's tick, so the earliest `sent_ns -
+/// step * period` is its start, to within the plant's best publishing delay); the gate then
+/// wakes half a period after each beacon step's tick, when the vehicles have sent their
+/// packets, and forwards them all in one wake-up, half a period before their receivers
+/// read them. A vehicle that sends later than a quarter period after its sample wakes the
+/// gate itself; a step not complete at its mark is looked at again every eighth of a period
+/// until the next mark.
+#[derive(Debug, Clone)]
+struct Pacer {
+    /// One control period (ns), as the plant's clock counts it.
+    period: u64,
+    /// Control steps per beacon period.
+    beacon_steps: u64,
+    /// The plant's step 0 on CLOCK_MONOTONIC, once a beacon came.
+    grid: Option<u64>,
+    /// The newest beacon step and the packets of it seen so far (the beacon included).
+    step: Option<u64>,
+    count: u64,
+}
+
+impl Pacer {
+    fn new(period: u64, beacon_steps: u64) -> Self {
+        Self {
+            period,
+            beacon_steps: beacon_steps.max(1),
+            grid: None,
+            step: None,
+            count: 0,
+        }
+    }
+
+    /// A valid packet of `step` from sender `j` (0: the leader's beacon, sent at `sent_ns`).
+    fn packet(&mut self, j: usize, step: u64, sent_ns: u64) {
+        if j == 0 {
+            let start = sent_ns.saturating_sub(step.saturating_mul(self.period));
+            self.grid = Some(self.grid.map_or(start, |g| g.min(start)));
+            self.step = Some(step);
+            self.count = 1;
+        } else if self.step == Some(step) {
+            self.count += 1;
+        }
+    }
+
+    /// When to drain next after `now`, with `expected` packets per beacon step (None: no
+    /// beacon yet; the plant wakes the gate with the first).
+    fn next_wake(&self, now: u64, expected: u64) -> Option<u64> {
+        let first = self.grid? + self.period / 2;
+        let every = self.period * self.beacon_steps;
+        if now < first {
+            return Some(first);
+        }
+        let passed = (now - first) / every;
+        let next = first + (passed + 1) * every;
+        let complete = self.step == Some(passed * self.beacon_steps) && self.count >= expected;
+        if complete {
+            Some(next)
+        } else {
+            Some((now + self.period / 8).min(next))
+        }
+    }
+}
+
 /// The gate's forwarding state and its accounts.
 struct Forwarder<'a> {
     scn: &'a Scenario,
@@ -127,13 +200,18 @@ struct Forwarder<'a> {
     /// Real time: the packets late at the gate.
     lateness: GateLateness,
     alloc_baseline: Option<crate::ipc::alloc::AllocationCount>,
+    /// Real time with blocking waits: when to drain (None: lockstep, or busy polling).
+    pacer: Option<Pacer>,
 }
 
 impl<'a> Forwarder<'a> {
-    fn new(scn: &'a Scenario, lockstep: bool, speed: f64) -> Self {
+    fn new(scn: &'a Scenario, args: &ProcessArgs) -> Self {
         let n = scn.followers();
         let t = scn.timing;
-        let period_ns = (!lockstep).then(|| (t.control_dt * 1e9 / speed.max(1e-6)) as u64);
+        let lockstep = args.lockstep;
+        let period_ns = (!lockstep).then(|| (t.control_dt * 1e9 / args.speed.max(1e-6)) as u64);
+        let paced = !lockstep && args.wait_mode().notifies();
+        let tick = args.plant_tick_ns(&t);
         Self {
             scn,
             lockstep,
@@ -154,6 +232,7 @@ impl<'a> Forwarder<'a> {
             handled: 0,
             lateness: GateLateness::new(period_ns, t.duration, t.control_dt),
             alloc_baseline: None,
+            pacer: paced.then(|| Pacer::new(tick * t.substeps as u64, t.beacon_steps)),
         }
     }
 
@@ -220,6 +299,9 @@ impl<'a> Forwarder<'a> {
             }
         }
         self.last_step[j] = Some(p.step);
+        if let Some(pacer) = &mut self.pacer {
+            pacer.packet(j, p.step, p.sent_ns);
+        }
         let Self {
             network,
             gate,

@@ -84,6 +84,12 @@ impl ProcessArgs {
         ))
     }
 
+    /// One plant tick in wall time (ns), as the plant's clock counts it: a control period is
+    /// `substeps` of them, so every process that follows the plant's clock uses this.
+    pub fn plant_tick_ns(&self, timing: &crate::core::Timing) -> u64 {
+        (timing.plant_dt * 1e9 / self.speed.max(1e-6)) as u64
+    }
+
     /// Blocking or busy-poll waits.
     pub fn wait_mode(&self) -> WaitMode {
         if self.busy_poll {

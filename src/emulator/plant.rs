@@ -180,7 +180,7 @@ impl<'a> PlantLoop<'a> {
         let timeline = LatencyTimeline::new(!args.lockstep, timing.duration, timing.control_dt);
         let control_ns = (timing.control_dt * 1e9 / args.speed.max(1e-6)) as u64;
         let ledger = CommandLedger::new(n, timeline, MissLedger::new(n, control_ns));
-        let period_ns = (timing.plant_dt * 1e9 / args.speed.max(1e-6)) as u64;
+        let period_ns = args.plant_tick_ns(&timing);
         Self {
             args,
             shell,
@@ -362,10 +362,10 @@ impl<'a> PlantLoop<'a> {
         if k < timing.steps && timing.is_beacon(k) {
             let beacon = wire::to_packet(&self.plant.leader_message(k), monotonic_ns());
             ports.leader_up.send(beacon)?;
-            // In real time the gate keeps its own time (it forwards each step's packets in
-            // the middle of the period); in lockstep it must pass the step even when no
-            // follower is left.
-            if self.notify && self.args.lockstep {
+            // In real time the gate keeps the plant's clock, read off the beacons: only the
+            // first wakes it; in lockstep it must pass every step even when no follower is
+            // left.
+            if self.notify && (self.args.lockstep || k == 0) {
                 ports.wake_gate.notify()?;
             }
         }

@@ -236,13 +236,16 @@ impl ProcessShell {
         Ok(report)
     }
 
-    /// A new report after applying `--pin`/`--fifo`, or without `--fifo` SCHED_BATCH for
-    /// the gate and a short time slice for the plant (refusals become notes).
+    /// A new report after applying `--pin`/`--fifo`, or without `--fifo` a short time slice
+    /// for the plant and for the gate on its own clock (real time, blocking waits), else
+    /// SCHED_BATCH for the gate, which is then woken by the packets (refusals become notes).
     fn scheduled(&self, args: &ProcessArgs) -> ProcessReport {
         let mut report = ProcessReport::new(&self.role.name());
         report.notes = apply_realtime(args.pin, args.fifo);
+        let paced_gate = !args.lockstep && !args.busy_poll;
         if args.fifo.is_none() {
             match self.role {
+                Role::Gate if paced_gate => report.notes.extend(apply_short_slice()),
                 Role::Gate => report.notes.extend(apply_batch()),
                 Role::Plant => report.notes.extend(apply_short_slice()),
                 Role::Vehicle(_) => {}

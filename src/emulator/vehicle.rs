@@ -216,7 +216,11 @@ impl<'a, C: Controller> Seat<'a, C> {
         }
         if self.shell.scn.timing.is_beacon(sample.step) {
             ports.v2v_out.send(wire::to_packet(&out.packet, sent))?;
-            if self.notify {
+            // In real time the gate drains its uplinks half a period after each beacon step's
+            // tick on its own: only a packet sent later than a quarter period after the
+            // sample wakes it (it may come after that drain).
+            let late = sent.saturating_sub(sample.sent_ns) > self.period_ns / 4;
+            if self.notify && (self.args.lockstep || late) {
                 ports.wake_gate.notify()?;
             }
         }

@@ -187,6 +187,10 @@ impl WakeTarget {
     }
 }
 
+/// The largest event id of a wake event: every notifier sends the default id 0. iceoryx2's
+/// default (255) makes each listener drain swap 256 counters in shared memory.
+pub const WAKE_EVENT_ID_MAX: usize = 0;
+
 /// An iceoryx2 node of one run plus the run's service names; creates every port.
 #[derive(Debug)]
 pub struct RunNode {
@@ -390,6 +394,7 @@ impl RunNode {
             .max_notifiers(q.notifiers)
             .max_listeners(q.listeners)
             .max_nodes(q.nodes())
+            .event_id_max_value(WAKE_EVENT_ID_MAX)
             .open_or_create()
             .map_err(|source| IpcError::EventService {
                 service: name.to_string(),

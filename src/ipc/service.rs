@@ -19,9 +19,12 @@ pub fn quiet_logging() {
 }
 
 /// The iceoryx2 config of a run: defaults with `global.prefix` = `<id>.`, so that every file
-/// of the run is named `<id>.<rest>`.
+/// of the run is named `<id>.<rest>`, and a subscriber's buffer of expired connections cut
+/// from 128 to its borrow limit: every receive scans that many slots plus one per publisher.
 pub fn run_config(prefix: &RunPrefix) -> Result<Config, IpcError> {
     let mut config = Config::default();
+    let pubsub = &mut config.defaults.publish_subscribe;
+    pubsub.subscriber_expired_connection_buffer = pubsub.subscriber_max_borrowed_samples;
     let file_prefix = prefix.file_prefix();
     config.global.prefix =
         FileName::new(file_prefix.as_bytes()).map_err(|source| IpcError::InvalidName {

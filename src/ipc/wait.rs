@@ -258,6 +258,9 @@ enum Mode<'a> {
         data: Vec<&'a dyn Pollable>,
         /// The deadline the timer is armed for (None: disarmed, or it has passed).
         armed: Option<u64>,
+        /// The timer fired and its expiry was not read: arming it again clears that, so
+        /// it is read only if the waiter blocks before a new deadline.
+        stale: bool,
     },
     Busy {
         pollables: Vec<&'a dyn Pollable>,
@@ -314,6 +317,7 @@ impl<'a> Waiter<'a> {
                 timer: None,
                 data: Vec::new(),
                 armed: None,
+                stale: false,
             },
             deadline_ns: None,
         };
@@ -373,11 +377,19 @@ impl<'a> Waiter<'a> {
     /// Sets the absolute CLOCK_MONOTONIC deadline (ns) of the following waits (the timer is
     /// armed again only when the deadline changed).
     pub fn set_deadline(&mut self, deadline_ns: u64) -> Result<(), IpcError> {
-        if let Mode::Blocking { timer, armed, .. } = &mut self.mode {
+        if let Mode::Blocking {
+            timer,
+            armed,
+            stale,
+            ..
+        } = &mut self.mode
+        {
             match timer {
                 Some(t) if *armed != Some(deadline_ns) => {
+                    // timerfd_settime also resets the expiry count.
                     t.arm_at(deadline_ns)?;
                     *armed = Some(deadline_ns);
+                    *stale = false;
                 }
                 Some(_) => {}
                 None => return Err(IpcError::NothingToWaitOn),
@@ -392,12 +404,13 @@ impl<'a> Waiter<'a> {
         if let Mode::Blocking {
             timer: Some(t),
             armed,
+            stale,
             ..
         } = &mut self.mode
         {
             t.disarm()?;
-            t.consume()?;
             *armed = None;
+            *stale = false;
         }
         self.deadline_ns = None;
         Ok(())
@@ -418,6 +431,7 @@ impl<'a> Waiter<'a> {
                 timer,
                 data,
                 armed,
+                stale,
             } => {
                 let ports = Ports {
                     epoll,
@@ -425,7 +439,7 @@ impl<'a> Waiter<'a> {
                     timer: *timer,
                     data,
                 };
-                wait_blocking(&ports, armed, &mut self.deadline_ns)
+                wait_blocking(&ports, armed, stale, &mut self.deadline_ns)
             }
             Mode::Busy { pollables } => wait_busy(pollables, &mut self.deadline_ns),
             Mode::Sleep => wait_sleeping(&mut self.deadline_ns),
@@ -467,6 +481,7 @@ struct Ports<'p, 'a> {
 fn wait_blocking(
     p: &Ports,
     armed: &mut Option<u64>,
+    stale: &mut bool,
     deadline_ns: &mut Option<u64>,
 ) -> Result<Wake, IpcError> {
     let mut wake = Wake::default();
@@ -508,6 +523,12 @@ fn wait_blocking(
     } else {
         1000
     };
+    if std::mem::take(stale) {
+        // Not armed again since it fired: an unread expiry would end this wait at once.
+        if let Some(t) = p.timer {
+            t.consume()?;
+        }
+    }
     let mut ready = [0u64; MAX_EVENTS];
     let n = p.epoll.wait(&mut ready, timeout_ms)?;
     WAKEUPS.fetch_add(1, Ordering::Relaxed);
@@ -523,17 +544,19 @@ fn wait_blocking(
             wake.notified = true;
         }
     }
+    // The clock decides: an expiry counted for an earlier deadline ends nothing.
+    let reached = passed(deadline_ns);
     if timer_fired {
-        // Only a read clears a fired timerfd (a stale expiry would end the next wait).
-        if let Some(t) = p.timer {
+        if reached || deadline_ns.is_none() {
+            // The expiry is read only if no new deadline arms the timer before the next
+            // block (arming clears it): one system call less per timed wake-up.
+            *stale = true;
+            *armed = None;
+        } else if let Some(t) = p.timer {
             t.consume()?;
         }
-        if deadline_ns.is_none() {
-            *armed = None;
-        }
     }
-    // The clock decides: an expiry counted for an earlier deadline ends nothing.
-    if passed(deadline_ns) {
+    if reached {
         wake.deadline_reached = true;
         *deadline_ns = None;
         *armed = None;
