@@ -163,8 +163,15 @@ impl Pacer {
         }
         let passed = (now - first) / every;
         let next = first + (passed + 1) * every;
-        let complete = self.step == Some(passed * self.beacon_steps) && self.count >= expected;
-        if complete {
+        // The step of the last mark passed: through once all its packets came, or once a
+        // newer beacon did.
+        let due = passed * self.beacon_steps;
+        let through = match self.step {
+            Some(s) if s == due => self.count >= expected,
+            Some(s) => s > due,
+            None => false,
+        };
+        if through {
             Some(next)
         } else {
             Some((now + self.period / 8).min(next))
@@ -406,5 +413,60 @@ impl<'a> Forwarder<'a> {
                 ));
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Pacer;
+
+    const P: u64 = 1_000_000;
+
+    /// The gate drains half a period after each beacon step's tick of the plant's clock, read
+    /// off the earliest beacon; a step still incomplete at its mark is looked at again every
+    /// eighth of a period until the next mark.
+    #[test]
+    fn the_gate_drains_once_per_beacon_period_on_the_plants_clock() {
+        let t0 = 5_000_000_000;
+        let mut pacer = Pacer::new(P, 1);
+        assert_eq!(pacer.next_wake(t0, 3), None, "no clock before the first beacon");
+        pacer.packet(0, 0, t0 + 40_000);
+        assert_eq!(pacer.next_wake(t0 + 60_000, 3), Some(t0 + 40_000 + P / 2));
+        // A beacon published later in its period does not move the clock.
+        pacer.packet(0, 1, t0 + P + 90_000);
+        pacer.packet(1, 1, t0 + P + 120_000);
+        pacer.packet(2, 1, t0 + P + 130_000);
+        let mark = t0 + 40_000 + P + P / 2;
+        assert_eq!(pacer.next_wake(mark + 5_000, 3), Some(mark + P));
+        // One more beacon, whose followers' packets are not all in at its mark.
+        pacer.packet(0, 2, t0 + 2 * P + 30_000);
+        pacer.packet(2, 2, t0 + 2 * P + 100_000);
+        let mark = t0 + 30_000 + 2 * P + P / 2;
+        assert_eq!(pacer.next_wake(mark + 1, 3), Some(mark + 1 + P / 8));
+        assert_eq!(pacer.next_wake(mark + P - 100, 3), Some(mark + P));
+        // A packet of an older step does not count for this one.
+        pacer.packet(1, 1, t0 + 2 * P + 200_000);
+        assert_eq!(pacer.next_wake(mark + 1, 3), Some(mark + 1 + P / 8));
+        pacer.packet(1, 2, t0 + 2 * P + 300_000);
+        assert_eq!(pacer.next_wake(mark + 1, 3), Some(mark + P));
+        // The beacon of the mark's step has not come (the plant is late): look again soon.
+        assert_eq!(
+            pacer.next_wake(mark + P + 1, 3),
+            Some(mark + P + 1 + P / 8)
+        );
+    }
+
+    /// With a beacon every other step, the marks are two periods apart.
+    #[test]
+    fn marks_follow_the_beacon_period() {
+        let mut pacer = Pacer::new(P, 2);
+        pacer.packet(0, 4, 4 * P + 10);
+        pacer.packet(1, 4, 4 * P + 20);
+        let first = 10 + P / 2;
+        // Step 4's beacon came before its mark: the earlier marks are through.
+        assert_eq!(pacer.next_wake(4 * P + 100, 3), Some(first + 4 * P));
+        assert_eq!(pacer.next_wake(first + 4 * P, 3), Some(first + 4 * P + P / 8));
+        pacer.packet(2, 4, 4 * P + 30);
+        assert_eq!(pacer.next_wake(first + 4 * P, 3), Some(first + 6 * P));
     }
 }

@@ -17,15 +17,22 @@ const FOLLOWER_FIELDS: usize = 7;
 /// per follower (`kinds` the bits of [`crate::core::RuleKind::bit`]).
 pub struct TrajectoryStream<W: Write> {
     out: W,
+    /// The line being built (kept, so a step allocates nothing once it has grown).
+    line: Vec<u8>,
 }
 
 impl<W: Write> TrajectoryStream<W> {
     /// Wraps a writer (a `BufWriter<File>` in the plant).
     pub fn new(out: W) -> Self {
-        Self { out }
+        Self {
+            out,
+            line: Vec::with_capacity(1024),
+        }
     }
 
-    /// Writes step `k` (floats in shortest round-trip form, so the reader gets the same bits).
+    /// Writes step `k` (floats in shortest round-trip form, so the reader gets the same bits;
+    /// zmij and itoa instead of `write!`, which cost half the plant's time per step at
+    /// 1 kHz).
     #[allow(clippy::too_many_arguments)]
     pub fn write_step(
         &mut self,
@@ -38,25 +45,27 @@ impl<W: Write> TrajectoryStream<W> {
         attacked: &[bool],
         kinds: &[u8],
     ) -> std::io::Result<()> {
-        write!(
-            self.out,
-            "{k},{t},{},{},{}",
-            leader[0], leader[1], leader[2]
-        )?;
+        let line = &mut self.line;
+        line.clear();
+        let mut floats = zmij::Buffer::new();
+        let mut ints = itoa::Buffer::new();
+        line.extend_from_slice(ints.format(k).as_bytes());
+        for x in [t, leader[0], leader[1], leader[2]] {
+            line.push(b',');
+            line.extend_from_slice(floats.format(x).as_bytes());
+        }
         let flags = degraded.iter().zip(attacked).zip(kinds);
         for ((x, ui), ((d, a), kind)) in followers.iter().zip(u).zip(flags) {
-            write!(
-                self.out,
-                ",{},{},{},{},{},{},{kind}",
-                x[0],
-                x[1],
-                x[2],
-                ui,
-                u8::from(*d),
-                u8::from(*a)
-            )?;
+            for v in [x[0], x[1], x[2], *ui] {
+                line.push(b',');
+                line.extend_from_slice(floats.format(v).as_bytes());
+            }
+            line.extend_from_slice(&[b',', b'0' + u8::from(*d), b',', b'0' + u8::from(*a)]);
+            line.push(b',');
+            line.extend_from_slice(ints.format(*kind).as_bytes());
         }
-        writeln!(self.out)
+        line.push(b'\n');
+        self.out.write_all(line)
     }
 
     /// Flushes to the OS.
@@ -116,4 +125,69 @@ pub fn read_stream(path: &Path, followers: usize, gap: f64) -> std::io::Result<T
         traj.record(k, t, leader, &states, &u, &degraded, &attacked, &kinds, gap);
     }
     Ok(traj)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every float comes back with its bits, whatever its form (exponents, signed zero,
+    /// subnormals, non-finite values of a diverged run), and the flags and kinds with it.
+    #[test]
+    fn a_streamed_step_reads_back_bit_for_bit() {
+        let values = [
+            0.1,
+            -0.0,
+            1e21,
+            1.5e-7,
+            f64::MIN_POSITIVE / 8.0,
+            f64::MAX,
+            -123.456789012345,
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            15.0,
+            1.0 / 3.0,
+        ];
+        let followers: Vec<_> = values
+            .chunks(3)
+            .map(|c| Vector3::new(c[0], c[1], c[2]))
+            .collect();
+        let n = followers.len();
+        let u: Vec<f64> = values.iter().rev().take(n).copied().collect();
+        let degraded = [true, false, true, false];
+        let attacked = [false, true, true, false];
+        let kinds = [0u8, 3, 255, 16];
+        let leader = Vector3::new(-7.25, 15.0, 2.0);
+        let mut bytes = Vec::new();
+        let mut stream = TrajectoryStream::new(&mut bytes);
+        for k in [0, 1, 12345] {
+            let t = k as f64 * 0.001;
+            let flags = (&degraded[..], &attacked[..], &kinds[..]);
+            let (d, a, kind) = flags;
+            stream
+                .write_step(k, t, &leader, &followers, &u, d, a, kind)
+                .unwrap();
+        }
+        let path = std::env::temp_dir().join(format!("stream-test-{}.csv", std::process::id()));
+        std::fs::write(&path, &bytes).unwrap();
+        let traj = read_stream(&path, n, 10.0).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        assert_eq!(traj.leader.len(), 3);
+        assert_eq!(traj.rows.len(), 3 * n);
+        let bits = |x: f64| x.to_bits();
+        for (r, row) in traj.rows.iter().enumerate() {
+            let i = r % n;
+            assert_eq!(row.vehicle, i + 1);
+            for (got, want) in [row.p, row.v, row.a].into_iter().zip(followers[i].iter()) {
+                assert_eq!(bits(got), bits(*want), "row {r}: {got} != {want}");
+            }
+            assert_eq!(bits(row.u), bits(u[i]));
+            assert_eq!(row.mode, u8::from(degraded[i]));
+            assert_eq!(row.attacked, u8::from(attacked[i]));
+            assert_eq!(row.kinds, kinds[i]);
+        }
+        assert_eq!(traj.rows[2 * n].k, 12345);
+        assert_eq!(bits(traj.rows[2 * n].t), bits(12345.0 * 0.001));
+    }
 }
