@@ -125,6 +125,8 @@ struct Pacer {
     beacon_steps: u64,
     /// The plant's step 0 on CLOCK_MONOTONIC, once a beacon came.
     grid: Option<u64>,
+    /// The launcher's start signal came: the plant's step 0 is 20 ms after it.
+    started: bool,
     /// The newest beacon step and the packets of it seen so far (the beacon included).
     step: Option<u64>,
     count: u64,
@@ -136,6 +138,7 @@ impl Pacer {
             period,
             beacon_steps: beacon_steps.max(1),
             grid: None,
+            started: false,
             step: None,
             count: 0,
         }
@@ -153,10 +156,14 @@ impl Pacer {
         }
     }
 
-    /// When to drain next after `now`, with `expected` packets per beacon step (None: no
-    /// beacon yet; the plant wakes the gate with the first).
+    /// When to drain next after `now`, with `expected` packets per beacon step (None: the
+    /// run has not started; the start signal wakes the gate, which then looks every half
+    /// period until the first beacon has come).
     fn next_wake(&self, now: u64, expected: u64) -> Option<u64> {
-        let first = self.grid? + self.period / 2;
+        let Some(grid) = self.grid else {
+            return self.started.then_some(now + self.period / 2);
+        };
+        let first = grid + self.period / 2;
         let every = self.period * self.beacon_steps;
         if now < first {
             return Some(first);
@@ -250,6 +257,11 @@ impl<'a> Forwarder<'a> {
         let mut lost_now = false;
         while let Some(c) = ctrl_down.receive()? {
             match c.kind() {
+                Some(ControlKind::Start) => {
+                    if let Some(p) = &mut self.pacer {
+                        p.started = true;
+                    }
+                }
                 // Stop, or this gate declared lost (the plant treats every link as stale
                 // from then on, so forwarding more would be out of step with it).
                 Some(ControlKind::Stop) => return Ok(None),
@@ -429,7 +441,13 @@ mod tests {
     fn the_gate_drains_once_per_beacon_period_on_the_plants_clock() {
         let t0 = 5_000_000_000;
         let mut pacer = Pacer::new(P, 1);
-        assert_eq!(pacer.next_wake(t0, 3), None, "no clock before the first beacon");
+        assert_eq!(pacer.next_wake(t0, 3), None, "no clock before the start");
+        pacer.started = true;
+        assert_eq!(
+            pacer.next_wake(t0, 3),
+            Some(t0 + P / 2),
+            "looking for a beacon"
+        );
         pacer.packet(0, 0, t0 + 40_000);
         assert_eq!(pacer.next_wake(t0 + 60_000, 3), Some(t0 + 40_000 + P / 2));
         // A beacon published later in its period does not move the clock.
@@ -450,10 +468,7 @@ mod tests {
         pacer.packet(1, 2, t0 + 2 * P + 300_000);
         assert_eq!(pacer.next_wake(mark + 1, 3), Some(mark + P));
         // The beacon of the mark's step has not come (the plant is late): look again soon.
-        assert_eq!(
-            pacer.next_wake(mark + P + 1, 3),
-            Some(mark + P + 1 + P / 8)
-        );
+        assert_eq!(pacer.next_wake(mark + P + 1, 3), Some(mark + P + 1 + P / 8));
     }
 
     /// With a beacon every other step, the marks are two periods apart.
@@ -465,7 +480,10 @@ mod tests {
         let first = 10 + P / 2;
         // Step 4's beacon came before its mark: the earlier marks are through.
         assert_eq!(pacer.next_wake(4 * P + 100, 3), Some(first + 4 * P));
-        assert_eq!(pacer.next_wake(first + 4 * P, 3), Some(first + 4 * P + P / 8));
+        assert_eq!(
+            pacer.next_wake(first + 4 * P, 3),
+            Some(first + 4 * P + P / 8)
+        );
         pacer.packet(2, 4, 4 * P + 30);
         assert_eq!(pacer.next_wake(first + 4 * P, 3), Some(first + 6 * P));
     }

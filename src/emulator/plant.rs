@@ -362,10 +362,10 @@ impl<'a> PlantLoop<'a> {
         if k < timing.steps && timing.is_beacon(k) {
             let beacon = wire::to_packet(&self.plant.leader_message(k), monotonic_ns());
             ports.leader_up.send(beacon)?;
-            // In real time the gate keeps the plant's clock, read off the beacons: only the
-            // first wakes it; in lockstep it must pass every step even when no follower is
-            // left.
-            if self.notify && (self.args.lockstep || k == 0) {
+            // In real time the gate keeps the plant's clock, read off the beacons (it looks
+            // for the first from the start signal on); in lockstep it must pass every step
+            // even when no follower is left.
+            if self.notify && self.args.lockstep {
                 ports.wake_gate.notify()?;
             }
         }
