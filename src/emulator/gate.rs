@@ -12,7 +12,7 @@ use super::error::EmulatorError;
 use super::report::invalid_packets_fault;
 use super::report::{GateLateness, LatencyRecorder, ProcessReport};
 use super::shell::{HandshakePort, ProcessShell, Role};
-use super::{wire, ProcessArgs, INVALID_PACKETS_FAULT};
+use super::{wire, ProcessArgs, INVALID_PACKETS_FAULT, START_DELAY_NS};
 use crate::core::{AttackGate, Gate, Network, Scenario};
 use crate::ipc::{
     monotonic_ns, new_waitset, Control, ControlKind, IpcError, Pollable, Receiver, RunNode, Sender,
@@ -125,8 +125,9 @@ struct Pacer {
     beacon_steps: u64,
     /// The plant's step 0 on CLOCK_MONOTONIC, once a beacon came.
     grid: Option<u64>,
-    /// The launcher's start signal came: the plant's step 0 is 20 ms after it.
-    started: bool,
+    /// When the launcher sent the start signal: the plant's step 0 is START_DELAY_NS after
+    /// the plant received it.
+    started: Option<u64>,
     /// The newest beacon step and the packets of it seen so far (the beacon included).
     step: Option<u64>,
     count: u64,
@@ -138,7 +139,7 @@ impl Pacer {
             period,
             beacon_steps: beacon_steps.max(1),
             grid: None,
-            started: false,
+            started: None,
             step: None,
             count: 0,
         }
@@ -157,11 +158,13 @@ impl Pacer {
     }
 
     /// When to drain next after `now`, with `expected` packets per beacon step (None: the
-    /// run has not started; the start signal wakes the gate, which then looks every half
-    /// period until the first beacon has come).
+    /// run has not started; the start signal wakes the gate, which then sleeps until half
+    /// a period after the earliest step 0 and looks every eighth of a period from then on
+    /// until the first beacon has come).
     fn next_wake(&self, now: u64, expected: u64) -> Option<u64> {
         let Some(grid) = self.grid else {
-            return self.started.then_some(now + self.period / 2);
+            let first = self.started? + START_DELAY_NS + self.period / 2;
+            return Some(first.max(now + self.period / 8));
         };
         let first = grid + self.period / 2;
         let every = self.period * self.beacon_steps;
@@ -259,7 +262,7 @@ impl<'a> Forwarder<'a> {
             match c.kind() {
                 Some(ControlKind::Start) => {
                     if let Some(p) = &mut self.pacer {
-                        p.started = true;
+                        p.started = Some(c.sent_ns);
                     }
                 }
                 // Stop, or this gate declared lost (the plant treats every link as stale
@@ -430,7 +433,7 @@ impl<'a> Forwarder<'a> {
 
 #[cfg(test)]
 mod tests {
-    use super::Pacer;
+    use super::{Pacer, START_DELAY_NS};
 
     const P: u64 = 1_000_000;
 
@@ -442,11 +445,17 @@ mod tests {
         let t0 = 5_000_000_000;
         let mut pacer = Pacer::new(P, 1);
         assert_eq!(pacer.next_wake(t0, 3), None, "no clock before the start");
-        pacer.started = true;
+        let start = t0 - START_DELAY_NS;
+        pacer.started = Some(start);
         assert_eq!(
-            pacer.next_wake(t0, 3),
+            pacer.next_wake(start + 1, 3),
             Some(t0 + P / 2),
-            "looking for a beacon"
+            "asleep until step 0"
+        );
+        assert_eq!(
+            pacer.next_wake(t0 + P, 3),
+            Some(t0 + P + P / 8),
+            "looking for the first beacon"
         );
         pacer.packet(0, 0, t0 + 40_000);
         assert_eq!(pacer.next_wake(t0 + 60_000, 3), Some(t0 + 40_000 + P / 2));

@@ -252,3 +252,7 @@ pub const INVALID_PACKETS_FAULT: u64 = 10;
 /// every seat to be ready (at most 300 s with external seats), so that only a launcher that
 /// is gone lets it expire.
 pub const START_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(360);
+
+/// Real time: delay between the start signal and the plant's step 0, so every process is
+/// waiting when it comes (the gate sleeps until half a period after it).
+pub const START_DELAY_NS: u64 = 20_000_000;

@@ -11,7 +11,7 @@ use super::report::invalid_packets_fault;
 use super::report::{LatencyRecorder, LatencyTimeline, MissLedger, ProcessReport};
 use super::shell::{HandshakePort, ProcessShell, Role};
 use super::stream::{TrajectoryStream, STREAM_FILE};
-use super::{wire, ProcessArgs, INVALID_PACKETS_FAULT};
+use super::{wire, ProcessArgs, INVALID_PACKETS_FAULT, START_DELAY_NS};
 use crate::config::VehicleLoss;
 use crate::core::{AttackExposure, Divergence, Plant, SensorReading};
 use crate::ipc::{
@@ -23,9 +23,6 @@ use crate::output::{Fault, LatencyPath};
 use nalgebra::Vector3;
 use std::fs::File;
 use std::io::BufWriter;
-
-/// Delay between the start signal and step 0, so every process is waiting when it comes.
-const START_DELAY_NS: u64 = 20_000_000;
 
 /// Runs the plant for the whole scenario.
 pub fn run(args: &ProcessArgs) -> Result<(), EmulatorError> {
