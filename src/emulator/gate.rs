@@ -3,12 +3,16 @@
 //! `core::AttackGate`): what it passes goes out at once, what it holds goes out when it is
 //! due (in lockstep at the step boundary, when every packet of the step is through; in real
 //! time when the leader's beacon of the step before arrives).
+//!
+//! In real time the gate keeps the plant's clock (read off the leader's beacons) and drains
+//! every uplink once per beacon period, half a period after the step's tick: the vehicles
+//! send their packets early in the period without waking it (a late one wakes it).
 
 use super::error::EmulatorError;
 use super::report::invalid_packets_fault;
 use super::report::{GateLateness, LatencyRecorder, ProcessReport};
 use super::shell::{HandshakePort, ProcessShell, Role};
-use super::{wire, ProcessArgs, INVALID_PACKETS_FAULT};
+use super::{wire, ProcessArgs, INVALID_PACKETS_FAULT, START_DELAY_NS};
 use crate::core::{AttackGate, Gate, Network, Scenario};
 use crate::ipc::{
     monotonic_ns, new_waitset, Control, ControlKind, IpcError, Pollable, Receiver, RunNode, Sender,
@@ -22,7 +26,7 @@ pub fn run(args: &ProcessArgs) -> Result<(), EmulatorError> {
     let n = shell.scn.followers();
     let ports = GatePorts::open(&shell.node, n)?;
     let mut report = shell.connect(args, &ports.counterparts())?;
-    let mut gate = Forwarder::new(&shell.scn, args.lockstep, args.speed);
+    let mut gate = Forwarder::new(&shell.scn, args);
     let notify = args.wait_mode().notifies();
     let timer = TimerFd::new()?;
     let waitset = new_waitset()?;
@@ -30,12 +34,18 @@ pub fn run(args: &ProcessArgs) -> Result<(), EmulatorError> {
     let mut waiter = shell.waiter(args, &pollables, &waitset, &timer)?;
     shell.ready(args, &mut report)?;
     loop {
-        let deadline = args.lockstep.then(|| monotonic_ns() + 2_000_000_000);
+        let deadline = if args.lockstep {
+            Some(monotonic_ns() + 2_000_000_000)
+        } else {
+            gate.pacer
+                .as_ref()
+                .and_then(|p| p.next_wake(monotonic_ns(), gate.expected))
+        };
         let wake = shell.wait(&mut waiter, deadline, gate.seen_step)?;
         if wake.terminate {
             break;
         }
-        if wake.deadline_reached && !wake.notified {
+        if args.lockstep && wake.deadline_reached && !wake.notified {
             eprintln!(
                 "gate: no packet for 2 s; step {} has {} of {}",
                 gate.seen_step, gate.seen_count, gate.expected
@@ -99,6 +109,86 @@ impl GatePorts {
     }
 }
 
+/// Real time: when the gate drains its uplinks. The plant's clock is read off the leader's
+/// beacons (the plant sends each at or after its step's tick, so the earliest `sent_ns -
+/// step * period` is its start, to within the plant's best publishing delay); the gate then
+/// wakes half a period after each beacon step's tick, when the vehicles have sent their
+/// packets, and forwards them all in one wake-up, half a period before their receivers
+/// read them. A vehicle that sends later than a quarter period after its sample wakes the
+/// gate itself; a step not complete at its mark is looked at again every eighth of a period
+/// until the next mark.
+#[derive(Debug, Clone)]
+struct Pacer {
+    /// One control period (ns), as the plant's clock counts it.
+    period: u64,
+    /// Control steps per beacon period.
+    beacon_steps: u64,
+    /// The plant's step 0 on CLOCK_MONOTONIC, once a beacon came.
+    grid: Option<u64>,
+    /// When the launcher sent the start signal: the plant's step 0 is START_DELAY_NS after
+    /// the plant received it.
+    started: Option<u64>,
+    /// The newest beacon step and the packets of it seen so far (the beacon included).
+    step: Option<u64>,
+    count: u64,
+}
+
+impl Pacer {
+    fn new(period: u64, beacon_steps: u64) -> Self {
+        Self {
+            period,
+            beacon_steps: beacon_steps.max(1),
+            grid: None,
+            started: None,
+            step: None,
+            count: 0,
+        }
+    }
+
+    /// A valid packet of `step` from sender `j` (0: the leader's beacon, sent at `sent_ns`).
+    fn packet(&mut self, j: usize, step: u64, sent_ns: u64) {
+        if j == 0 {
+            let start = sent_ns.saturating_sub(step.saturating_mul(self.period));
+            self.grid = Some(self.grid.map_or(start, |g| g.min(start)));
+            self.step = Some(step);
+            self.count = 1;
+        } else if self.step == Some(step) {
+            self.count += 1;
+        }
+    }
+
+    /// When to drain next after `now`, with `expected` packets per beacon step (None: the
+    /// run has not started; the start signal wakes the gate, which then sleeps until half
+    /// a period after the earliest step 0 and looks every eighth of a period from then on
+    /// until the first beacon has come).
+    fn next_wake(&self, now: u64, expected: u64) -> Option<u64> {
+        let Some(grid) = self.grid else {
+            let first = self.started? + START_DELAY_NS + self.period / 2;
+            return Some(first.max(now + self.period / 8));
+        };
+        let first = grid + self.period / 2;
+        let every = self.period * self.beacon_steps;
+        if now < first {
+            return Some(first);
+        }
+        let passed = (now - first) / every;
+        let next = first + (passed + 1) * every;
+        // The step of the last mark passed: through once all its packets came, or once a
+        // newer beacon did.
+        let due = passed * self.beacon_steps;
+        let through = match self.step {
+            Some(s) if s == due => self.count >= expected,
+            Some(s) => s > due,
+            None => false,
+        };
+        if through {
+            Some(next)
+        } else {
+            Some((now + self.period / 8).min(next))
+        }
+    }
+}
+
 /// The gate's forwarding state and its accounts.
 struct Forwarder<'a> {
     scn: &'a Scenario,
@@ -127,13 +217,18 @@ struct Forwarder<'a> {
     /// Real time: the packets late at the gate.
     lateness: GateLateness,
     alloc_baseline: Option<crate::ipc::alloc::AllocationCount>,
+    /// Real time with blocking waits: when to drain (None: lockstep, or busy polling).
+    pacer: Option<Pacer>,
 }
 
 impl<'a> Forwarder<'a> {
-    fn new(scn: &'a Scenario, lockstep: bool, speed: f64) -> Self {
+    fn new(scn: &'a Scenario, args: &ProcessArgs) -> Self {
         let n = scn.followers();
         let t = scn.timing;
-        let period_ns = (!lockstep).then(|| (t.control_dt * 1e9 / speed.max(1e-6)) as u64);
+        let lockstep = args.lockstep;
+        let period_ns = (!lockstep).then(|| (t.control_dt * 1e9 / args.speed.max(1e-6)) as u64);
+        let paced = !lockstep && args.wait_mode().notifies();
+        let tick = args.plant_tick_ns(&t);
         Self {
             scn,
             lockstep,
@@ -154,6 +249,7 @@ impl<'a> Forwarder<'a> {
             handled: 0,
             lateness: GateLateness::new(period_ns, t.duration, t.control_dt),
             alloc_baseline: None,
+            pacer: paced.then(|| Pacer::new(tick * t.substeps as u64, t.beacon_steps)),
         }
     }
 
@@ -164,6 +260,11 @@ impl<'a> Forwarder<'a> {
         let mut lost_now = false;
         while let Some(c) = ctrl_down.receive()? {
             match c.kind() {
+                Some(ControlKind::Start) => {
+                    if let Some(p) = &mut self.pacer {
+                        p.started = Some(c.sent_ns);
+                    }
+                }
                 // Stop, or this gate declared lost (the plant treats every link as stale
                 // from then on, so forwarding more would be out of step with it).
                 Some(ControlKind::Stop) => return Ok(None),
@@ -220,6 +321,9 @@ impl<'a> Forwarder<'a> {
             }
         }
         self.last_step[j] = Some(p.step);
+        if let Some(pacer) = &mut self.pacer {
+            pacer.packet(j, p.step, p.sent_ns);
+        }
         let Self {
             network,
             gate,
@@ -324,5 +428,72 @@ impl<'a> Forwarder<'a> {
                 ));
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{Pacer, START_DELAY_NS};
+
+    const P: u64 = 1_000_000;
+
+    /// The gate drains half a period after each beacon step's tick of the plant's clock, read
+    /// off the earliest beacon; a step still incomplete at its mark is looked at again every
+    /// eighth of a period until the next mark.
+    #[test]
+    fn the_gate_drains_once_per_beacon_period_on_the_plants_clock() {
+        let t0 = 5_000_000_000;
+        let mut pacer = Pacer::new(P, 1);
+        assert_eq!(pacer.next_wake(t0, 3), None, "no clock before the start");
+        let start = t0 - START_DELAY_NS;
+        pacer.started = Some(start);
+        assert_eq!(
+            pacer.next_wake(start + 1, 3),
+            Some(t0 + P / 2),
+            "asleep until step 0"
+        );
+        assert_eq!(
+            pacer.next_wake(t0 + P, 3),
+            Some(t0 + P + P / 8),
+            "looking for the first beacon"
+        );
+        pacer.packet(0, 0, t0 + 40_000);
+        assert_eq!(pacer.next_wake(t0 + 60_000, 3), Some(t0 + 40_000 + P / 2));
+        // A beacon published later in its period does not move the clock.
+        pacer.packet(0, 1, t0 + P + 90_000);
+        pacer.packet(1, 1, t0 + P + 120_000);
+        pacer.packet(2, 1, t0 + P + 130_000);
+        let mark = t0 + 40_000 + P + P / 2;
+        assert_eq!(pacer.next_wake(mark + 5_000, 3), Some(mark + P));
+        // One more beacon, whose followers' packets are not all in at its mark.
+        pacer.packet(0, 2, t0 + 2 * P + 30_000);
+        pacer.packet(2, 2, t0 + 2 * P + 100_000);
+        let mark = t0 + 30_000 + 2 * P + P / 2;
+        assert_eq!(pacer.next_wake(mark + 1, 3), Some(mark + 1 + P / 8));
+        assert_eq!(pacer.next_wake(mark + P - 100, 3), Some(mark + P));
+        // A packet of an older step does not count for this one.
+        pacer.packet(1, 1, t0 + 2 * P + 200_000);
+        assert_eq!(pacer.next_wake(mark + 1, 3), Some(mark + 1 + P / 8));
+        pacer.packet(1, 2, t0 + 2 * P + 300_000);
+        assert_eq!(pacer.next_wake(mark + 1, 3), Some(mark + P));
+        // The beacon of the mark's step has not come (the plant is late): look again soon.
+        assert_eq!(pacer.next_wake(mark + P + 1, 3), Some(mark + P + 1 + P / 8));
+    }
+
+    /// With a beacon every other step, the marks are two periods apart.
+    #[test]
+    fn marks_follow_the_beacon_period() {
+        let mut pacer = Pacer::new(P, 2);
+        pacer.packet(0, 4, 4 * P + 10);
+        pacer.packet(1, 4, 4 * P + 20);
+        let first = 10 + P / 2;
+        // Step 4's beacon came before its mark: the earlier marks are through.
+        assert_eq!(pacer.next_wake(4 * P + 100, 3), Some(first + 4 * P));
+        assert_eq!(
+            pacer.next_wake(first + 4 * P, 3),
+            Some(first + 4 * P + P / 8)
+        );
+        pacer.packet(2, 4, 4 * P + 30);
+        assert_eq!(pacer.next_wake(first + 4 * P, 3), Some(first + 6 * P));
     }
 }

@@ -84,6 +84,12 @@ impl ProcessArgs {
         ))
     }
 
+    /// One plant tick in wall time (ns), as the plant's clock counts it: a control period is
+    /// `substeps` of them, so every process that follows the plant's clock uses this.
+    pub fn plant_tick_ns(&self, timing: &crate::core::Timing) -> u64 {
+        (timing.plant_dt * 1e9 / self.speed.max(1e-6)) as u64
+    }
+
     /// Blocking or busy-poll waits.
     pub fn wait_mode(&self) -> WaitMode {
         if self.busy_poll {
@@ -246,3 +252,7 @@ pub const INVALID_PACKETS_FAULT: u64 = 10;
 /// every seat to be ready (at most 300 s with external seats), so that only a launcher that
 /// is gone lets it expire.
 pub const START_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(360);
+
+/// Real time: delay between the start signal and the plant's step 0, so every process is
+/// waiting when it comes (the gate sleeps until half a period after it).
+pub const START_DELAY_NS: u64 = 20_000_000;

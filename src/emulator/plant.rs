@@ -11,7 +11,7 @@ use super::report::invalid_packets_fault;
 use super::report::{LatencyRecorder, LatencyTimeline, MissLedger, ProcessReport};
 use super::shell::{HandshakePort, ProcessShell, Role};
 use super::stream::{TrajectoryStream, STREAM_FILE};
-use super::{wire, ProcessArgs, INVALID_PACKETS_FAULT};
+use super::{wire, ProcessArgs, INVALID_PACKETS_FAULT, START_DELAY_NS};
 use crate::config::VehicleLoss;
 use crate::core::{AttackExposure, Divergence, Plant, SensorReading};
 use crate::ipc::{
@@ -23,9 +23,6 @@ use crate::output::{Fault, LatencyPath};
 use nalgebra::Vector3;
 use std::fs::File;
 use std::io::BufWriter;
-
-/// Delay between the start signal and step 0, so every process is waiting when it comes.
-const START_DELAY_NS: u64 = 20_000_000;
 
 /// Runs the plant for the whole scenario.
 pub fn run(args: &ProcessArgs) -> Result<(), EmulatorError> {
@@ -180,7 +177,7 @@ impl<'a> PlantLoop<'a> {
         let timeline = LatencyTimeline::new(!args.lockstep, timing.duration, timing.control_dt);
         let control_ns = (timing.control_dt * 1e9 / args.speed.max(1e-6)) as u64;
         let ledger = CommandLedger::new(n, timeline, MissLedger::new(n, control_ns));
-        let period_ns = (timing.plant_dt * 1e9 / args.speed.max(1e-6)) as u64;
+        let period_ns = args.plant_tick_ns(&timing);
         Self {
             args,
             shell,
@@ -362,9 +359,9 @@ impl<'a> PlantLoop<'a> {
         if k < timing.steps && timing.is_beacon(k) {
             let beacon = wire::to_packet(&self.plant.leader_message(k), monotonic_ns());
             ports.leader_up.send(beacon)?;
-            // In real time the gate keeps its own time (it forwards each step's packets in
-            // the middle of the period); in lockstep it must pass the step even when no
-            // follower is left.
+            // In real time the gate keeps the plant's clock, read off the beacons (it looks
+            // for the first from the start signal on); in lockstep it must pass every step
+            // even when no follower is left.
             if self.notify && self.args.lockstep {
                 ports.wake_gate.notify()?;
             }
