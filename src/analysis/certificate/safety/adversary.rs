@@ -8,13 +8,12 @@
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
-use super::augmented_step;
+use super::{augmented_step, triangular};
 use crate::analysis::leader_input::{in_formation, LeaderInputModel};
 use crate::analysis::modes::Mode;
 use crate::core::attack::{DosSchedule, DosWindow};
 use crate::core::model::{LeaderProfile, ProfileBreakpoint};
 use crate::core::Scenario;
-use crate::linalg::upper_block_residual;
 
 /// Control steps looked back from the final step (20 s at 10 ms: the gains decay well before).
 pub const HORIZON: usize = 2000;
@@ -36,13 +35,8 @@ pub struct WorstCase {
 /// triangular, the whole reduced state otherwise.
 fn lead_size(model: &LeaderInputModel, follower: usize) -> usize {
     let r = &model.reduced;
-    let ranges = r.block_ranges();
-    let triangular = r.per_vehicle
-        && ranges.len() == model.modes.layout.followers
-        && upper_block_residual(&r.normal, &ranges) == 0.0
-        && upper_block_residual(&r.attacked, &ranges) == 0.0;
-    if triangular {
-        ranges[follower].end
+    if triangular(model) {
+        r.block_ranges()[follower].end
     } else {
         r.dim()
     }

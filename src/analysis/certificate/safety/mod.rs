@@ -25,6 +25,7 @@
 //! largest V over the vertices of the first three accelerations (both modes of step 1); the
 //! free part decays as `sqrt(g V0) lambda^((k-2)/2)` from its value `V0` at cut 2.
 
+use std::ops::Range;
 use std::time::Instant;
 
 pub mod adversary;
@@ -56,6 +57,11 @@ pub struct SafetyConfig {
     pub followers: Option<usize>,
     /// One P per mode (every transition posed) instead of one P for both.
     pub per_mode: bool,
+    /// Vehicles per window of the cascade (each follower's LMI holds its last `window`
+    /// vehicles, reading the bounded states of the window before); 0 (default): the whole
+    /// leading subsystem, no cascade. Experimental: windows that read coupling inputs end in
+    /// clarabel NumericalError on the thesis platoon (docs/certificates.md).
+    pub window: usize,
 }
 
 impl SafetyConfig {
@@ -68,6 +74,7 @@ impl SafetyConfig {
             followers: None,
             margin: 1e-4,
             per_mode: false,
+            window: 0,
         }
     }
 }
@@ -116,9 +123,25 @@ pub struct SafetyBound {
     pub worst_case_found: Vec<adversary::WorstCase>,
 }
 
-/// One follower's peak problem on its leading augmented subsystem (balanced coordinates).
+/// The bounded signal a window reads from the window before it: the upstream vehicles'
+/// reduced states `y = z[cols]`, scaled `y = L ytilde`, lie at every cut k >= 2 in the upstream
+/// invariant set, projected: `ytilde' R_m ytilde <= V_m(x_up(k))` in the mode m of step k.
+#[derive(Debug, Clone)]
+struct Coupling {
+    /// `R_m` per mode (q x q), checked against the upstream P's.
+    weight: [DMatrix<f64>; 2],
+    /// Upstream forced level: `V_m(x_up(k)) <= level` per unit accel_bound.
+    level: f64,
+    /// Upstream free part: `V_m(x_up(k)) <= free_alpha * free_rho^(k-2)`.
+    free_alpha: f64,
+    /// Its decay per step.
+    free_rho: f64,
+}
+
+/// One follower's peak problem on its window of vehicles (balanced coordinates).
 struct PeakSystem {
-    /// `[A_m B_m]` per mode (normal, attacked), n x (n + 1).
+    /// `[A_m b_m B_m]` per mode (normal, attacked): state, leader input, coupling inputs;
+    /// n x (n + 1 + q).
     steps: [DMatrix<f64>; 2],
     /// Spacing-error row c (n).
     output: DVector<f64>,
@@ -126,6 +149,12 @@ struct PeakSystem {
     forced_start: Vec<DVector<f64>>,
     /// x(2) of the free part (leader cruising), both modes of step 1.
     free_start: Vec<DVector<f64>>,
+    /// Bounded inputs from the window before (none for a window from vehicle 1).
+    coupling: Option<Coupling>,
+    /// Balancing exponents: `x = D w`, `D = diag(2^scale)`.
+    scale: Vec<i32>,
+    /// Reduced-state rows of the window.
+    rows: Range<usize>,
 }
 
 /// A checked solution of one peak problem at one lambda.
@@ -134,46 +163,112 @@ struct PeakSolution {
     lambda: f64,
     /// `r sqrt(c' P^-1 c)`: forced bound per unit accel_bound (k >= 2).
     forced_gain: f64,
-    /// `sqrt(c' P^-1 c V0)`: free envelope at cut 2 (m).
+    /// `sqrt(c' P^-1 c alpha)`: free envelope at cut 2 (m).
     free_amplitude: f64,
+    /// Forced level `r^2`: `V_m(x(k)) <= level` for k >= 2 per unit accel_bound.
+    level: f64,
+    /// Free envelope of V: `V_m(x_free(k)) <= free_alpha free_rho^(k-2)`.
+    free_alpha: f64,
+    /// Its decay per step.
+    free_rho: f64,
+    /// The checked P's (balanced coordinates).
+    p: [DMatrix<f64>; 2],
 }
 
-/// `[A B]` of the augmented leading subsystem of size `lead` in mode `mode` (state
-/// `[z; a(k-1); a(k)]`, input `a(k+1)`); the bound and the worst-case search both use it.
-fn augmented_step(model: &LeaderInputModel, mode: Mode, lead: usize) -> DMatrix<f64> {
+/// `[A b B]` of the augmented window `rows` in mode `mode` (state `[z[rows]; a(k-1); a(k)]`,
+/// inputs `a(k+1)` and `z[cols]`); the bound and the worst-case search both use it.
+fn window_step(
+    model: &LeaderInputModel,
+    mode: Mode,
+    rows: &Range<usize>,
+    cols: &[usize],
+) -> DMatrix<f64> {
     let m = model.reduced.matrix(mode);
     let e = model.reduced_input(mode);
-    let n = lead + 2;
-    let mut s = DMatrix::zeros(n, n + 1);
-    s.view_mut((0, 0), (lead, lead))
-        .copy_from(&m.view((0, 0), (lead, lead)));
-    s.view_mut((0, lead), (lead, TAPS))
-        .copy_from(&e.view((0, 0), (lead, TAPS)));
+    let w = rows.len();
+    let n = w + 2;
+    let mut s = DMatrix::zeros(n, n + 1 + cols.len());
+    s.view_mut((0, 0), (w, w))
+        .copy_from(&m.view((rows.start, rows.start), (w, w)));
+    s.view_mut((0, w), (w, TAPS))
+        .copy_from(&e.view((rows.start, 0), (w, TAPS)));
     // a(k) becomes the next state's a(k-1); the input a(k+1) its a(k).
-    s[(lead, lead + 1)] = 1.0;
-    s[(lead + 1, lead + 2)] = 1.0;
+    s[(w, w + 1)] = 1.0;
+    s[(w + 1, w + 2)] = 1.0;
+    for (j, &c) in cols.iter().enumerate() {
+        for r in 0..w {
+            s[(r, n + 1 + j)] = m[(rows.start + r, c)];
+        }
+    }
     s
 }
 
-/// The augmented start `[z; a(1); a(2)]` of the leading part.
-fn start(z: &DVector<f64>, lead: usize, a: [f64; 2]) -> DVector<f64> {
-    let mut x = DVector::zeros(lead + 2);
-    x.rows_mut(0, lead).copy_from(&z.rows(0, lead));
-    x[lead] = a[0];
-    x[lead + 1] = a[1];
+/// `[A B]` of the augmented leading subsystem of size `lead` (no coupling inputs).
+fn augmented_step(model: &LeaderInputModel, mode: Mode, lead: usize) -> DMatrix<f64> {
+    window_step(model, mode, &(0..lead), &[])
+}
+
+/// The augmented start `[z[rows]; a(1); a(2)]` of a window.
+fn start(z: &DVector<f64>, rows: &Range<usize>, a: [f64; 2]) -> DVector<f64> {
+    let w = rows.len();
+    let mut x = DVector::zeros(w + 2);
+    x.rows_mut(0, w).copy_from(&z.rows(rows.start, w));
+    x[w] = a[0];
+    x[w + 1] = a[1];
     x
 }
 
+/// Shrink of the projected upstream weight, so that round-off cannot make it too large.
+const PROJECTION_SHRINK: f64 = 1e-4;
+
 impl PeakSystem {
-    fn new(model: &LeaderInputModel, cut: &InitialCut, follower: usize, lead: usize) -> Self {
-        let steps = [
-            augmented_step(model, Mode::Normal, lead),
-            augmented_step(model, Mode::Attacked, lead),
+    /// Follower `follower`'s window `rows`, reading `z[cols]` of the window `up` before it.
+    fn new(
+        model: &LeaderInputModel,
+        cut: &InitialCut,
+        follower: usize,
+        rows: Range<usize>,
+        cols: &[usize],
+        up: Option<(&PeakSystem, &PeakSolution)>,
+    ) -> Result<Self, CertificateError> {
+        let mut steps = [
+            window_step(model, Mode::Normal, &rows, cols),
+            window_step(model, Mode::Attacked, &rows, cols),
         ];
-        let mut output = DVector::zeros(lead + 2);
-        output
-            .rows_mut(0, lead)
-            .copy_from(&model.spacing_output.row(follower).transpose().rows(0, lead));
+        let n = rows.len() + 2;
+        let coupling = match up {
+            Some((sys, sol)) if !cols.is_empty() => {
+                let (l, weight) = sys.projection(sol, cols)?;
+                for s in &mut steps {
+                    let b = s.columns(n + 1, cols.len()) * &l;
+                    s.columns_mut(n + 1, cols.len()).copy_from(&b);
+                }
+                Some(Coupling {
+                    weight,
+                    level: sol.level,
+                    free_alpha: sol.free_alpha,
+                    free_rho: sol.free_rho,
+                })
+            }
+            _ if cols.is_empty() => None,
+            _ => {
+                return Err(CertificateError::NotVerified(
+                    "safety: a window reads vehicles no window before it bounds".into(),
+                ))
+            }
+        };
+        let mut output = DVector::zeros(n);
+        let row = model.spacing_output.row(follower);
+        for (j, v) in row.iter().enumerate() {
+            if rows.contains(&j) {
+                output[j - rows.start] = *v;
+            } else if *v != 0.0 {
+                return Err(CertificateError::NotVerified(format!(
+                    "safety: follower {}'s spacing error reads state {j} outside its window",
+                    follower + 1
+                )));
+            }
+        }
         let mut forced_start = Vec::new();
         for resp in &cut.formation_response {
             for v in 0..(1 << TAPS) {
@@ -181,29 +276,38 @@ impl PeakSystem {
                     .map(|j| if v >> j & 1 == 1 { 1.0 } else { -1.0 })
                     .collect();
                 let z = resp * DVector::from_row_slice(&a);
-                forced_start.push(start(&z, lead, [a[1], a[2]]));
+                forced_start.push(start(&z, &rows, [a[1], a[2]]));
             }
         }
-        let free_start = cut.z0.iter().map(|z| start(z, lead, [0.0; 2])).collect();
+        let free_start = cut.z0.iter().map(|z| start(z, &rows, [0.0; 2])).collect();
         let mut sys = PeakSystem {
             steps,
             output,
             forced_start,
             free_start,
+            coupling,
+            scale: vec![0; n],
+            rows,
         };
         sys.balance();
-        sys
+        Ok(sys)
+    }
+
+    /// State dimension n.
+    fn dim(&self) -> usize {
+        self.output.len()
     }
 
     /// Exact power-of-two similarity `x = D w` that evens out the scales of both modes.
     fn balance(&mut self) {
-        let n = self.output.len();
+        let n = self.dim();
         let sq = |s: &DMatrix<f64>| s.view((0, 0), (n, n)).into_owned();
         let e = balance_pair(&sq(&self.steps[0]), &sq(&self.steps[1]));
         let d = |i: usize| 2f64.powi(e[i]);
         for s in &mut self.steps {
+            let cols = s.ncols();
             for i in 0..n {
-                for j in 0..=n {
+                for j in 0..cols {
                     let dj = if j < n { d(j) } else { 1.0 };
                     s[(i, j)] *= dj / d(i);
                 }
@@ -219,17 +323,70 @@ impl PeakSystem {
                 x[i] /= d(i);
             }
         }
+        self.scale = e;
     }
 
-    /// Poses and solves the LMIs at `lambda` (one P per mode, every transition), minimising
-    /// `max_m c' P_m^-1 c`.
+    /// The scaling `L` and the weights `R_m` of the reduced states `cols` (inside this
+    /// window) as a downstream window reads them, checked: `P_m - H' R_m H >= 0` with
+    /// `ytilde = H w`, so `ytilde' R_m ytilde <= V_m` wherever this window's state is.
+    fn projection(
+        &self,
+        sol: &PeakSolution,
+        cols: &[usize],
+    ) -> Result<(DMatrix<f64>, [DMatrix<f64>; 2]), CertificateError> {
+        let not = |what: &str| CertificateError::NotVerified(format!("safety: coupling {what}"));
+        let n = self.dim();
+        let q = cols.len();
+        // y = H0 w: the selected entries of x = D w.
+        let mut h0 = DMatrix::zeros(q, n);
+        for (j, &c) in cols.iter().enumerate() {
+            if !self.rows.contains(&c) {
+                return Err(not("reads a state outside the window before"));
+            }
+            let i = c - self.rows.start;
+            h0[(j, i)] = 2f64.powi(self.scale[i]);
+        }
+        let chols: Vec<Cholesky<f64, Dyn>> = sol
+            .p
+            .iter()
+            .map(|p| Cholesky::new(p.clone()).ok_or_else(|| not("P not positive definite")))
+            .collect::<Result<_, _>>()?;
+        // G_m = H0 P_m^-1 H0'.
+        let gram = |c: &Cholesky<f64, Dyn>| sym(&(&h0 * c.solve(&h0.transpose())));
+        let g = [gram(&chols[0]), gram(&chols[1])];
+        let l = Cholesky::new(g[0].clone())
+            .ok_or_else(|| not("Gram matrix not positive definite"))?
+            .l();
+        let l_inv = l
+            .clone()
+            .try_inverse()
+            .ok_or_else(|| not("singular scaling"))?;
+        let h = &l_inv * &h0;
+        let mut weight = [DMatrix::zeros(q, q), DMatrix::zeros(q, q)];
+        for m in 0..2 {
+            let gt = sym(&(&l_inv * &g[m] * l_inv.transpose()));
+            let inv = gt
+                .try_inverse()
+                .ok_or_else(|| not("singular Gram matrix"))?;
+            weight[m] = sym(&inv) * (1.0 - PROJECTION_SHRINK);
+            let rest = sym(&(&sol.p[m] - h.transpose() * &weight[m] * &h));
+            if Cholesky::new(rest).is_none() {
+                return Err(not("weight not below the upstream P"));
+            }
+        }
+        Ok((l, weight))
+    }
+
+    /// Poses and solves the LMIs at `lambda` (one P per mode with every transition when
+    /// `per_mode`), minimising `max_m c' P_m^-1 c`. Returns the P's and the input weights
+    /// `(mu_a, mu_y)` per mode.
     fn solve(
         &self,
         lambda: f64,
         margin: f64,
         per_mode: bool,
-    ) -> Result<[DMatrix<f64>; 2], CertificateError> {
-        let n = self.output.len();
+    ) -> Result<([DMatrix<f64>; 2], [[f64; 2]; 2]), CertificateError> {
+        let n = self.dim();
         let mut p = Problem::with_options(SolveOptions {
             accept_almost_solved: true,
             ..SolveOptions::default()
@@ -242,16 +399,41 @@ impl PeakSystem {
         };
         let ps = [vars[0].expr(), vars[1].expr()];
         let g = p.scalar();
-        let zero_col = MatExpr::zeros(n, 1);
-        // P scaled by 1 / (1 - lambda): the input weight is 1, P stays well scaled.
-        let input = MatExpr::constant(&DMatrix::from_element(1, 1, 1.0));
+        // P scaled by 1 / (1 - lambda): the input weights sum to 1, P stays well scaled.
+        let mut mus = Vec::new();
+        let mut weights = Vec::new();
+        for now in &ps {
+            let w = match &self.coupling {
+                None => {
+                    let zero_col = MatExpr::zeros(n, 1);
+                    let input = MatExpr::constant(&DMatrix::from_element(1, 1, 1.0));
+                    MatExpr::block2(&now.scale(lambda), &zero_col, &zero_col.transpose(), &input)?
+                }
+                Some(c) => {
+                    let mode = weights.len();
+                    let (ma, my) = (p.scalar(), p.scalar());
+                    p.scalar_geq(ma, 0.0)?;
+                    p.scalar_geq(my, 0.0)?;
+                    p.scalar_leq(ma.expr().plus(&my.expr().scale(c.level)), 1.0)?;
+                    mus.push((ma, my));
+                    let q = c.weight[mode].nrows();
+                    let inputs = MatExpr::block2(
+                        &MatExpr::scalar(ma),
+                        &MatExpr::zeros(1, q),
+                        &MatExpr::zeros(q, 1),
+                        &MatExpr::constant_times(&c.weight[mode], &my.expr()),
+                    )?;
+                    let cross = MatExpr::zeros(n, q + 1);
+                    MatExpr::block2(&now.scale(lambda), &cross, &cross.transpose(), &inputs)?
+                }
+            };
+            weights.push(w);
+        }
         let c = MatExpr::constant(&DMatrix::from_column_slice(n, 1, self.output.as_slice()));
-        for (s, now) in self.steps.iter().zip(&ps) {
-            let weight =
-                MatExpr::block2(&now.scale(lambda), &zero_col, &zero_col.transpose(), &input)?;
+        for (s, w) in self.steps.iter().zip(&weights) {
             for next in &ps[..1 + usize::from(per_mode)] {
                 let grown = next.premul(&s.transpose())?.postmul(s)?;
-                p.nsd(&grown.sub(&weight)?, margin)?;
+                p.nsd(&grown.sub(w)?, margin)?;
             }
         }
         for px in &ps[..1 + usize::from(per_mode)] {
@@ -262,16 +444,37 @@ impl PeakSystem {
         }
         p.minimize(g)?;
         let sol = p.solve()?;
-        Ok([
-            sym(&sol.sym(&vars[0])?) * (1.0 - lambda),
-            sym(&sol.sym(&vars[1])?) * (1.0 - lambda),
-        ])
+        let mut mu = [[1.0 - lambda, 0.0]; 2];
+        for (m, (ma, my)) in mus.iter().enumerate() {
+            mu[m] = [
+                sol.value(*ma)?.max(0.0) * (1.0 - lambda),
+                sol.value(*my)?.max(0.0) * (1.0 - lambda),
+            ];
+        }
+        Ok((
+            [
+                sym(&sol.sym(&vars[0])?) * (1.0 - lambda),
+                sym(&sol.sym(&vars[1])?) * (1.0 - lambda),
+            ],
+            mu,
+        ))
     }
 
-    /// Checks the P's on the numbers and computes the bounds they certify.
-    fn check(&self, ps: &[DMatrix<f64>; 2], lambda: f64) -> Result<PeakSolution, CertificateError> {
-        let n = self.output.len();
+    /// Checks the P's and input weights on the numbers and computes the bounds they
+    /// certify.
+    fn check(
+        &self,
+        ps: &[DMatrix<f64>; 2],
+        mu: &[[f64; 2]; 2],
+        lambda: f64,
+    ) -> Result<PeakSolution, CertificateError> {
+        let n = self.dim();
         let not = |what: String| CertificateError::NotVerified(format!("safety: {what}"));
+        if !(lambda > 0.0 && lambda < 1.0) || mu.iter().flatten().any(|m| !(*m >= 0.0)) {
+            return Err(not(format!(
+                "lambda {lambda} or weights {mu:?} out of range"
+            )));
+        }
         let mut gain2 = 0.0f64;
         for (p, mode) in ps.iter().zip(["normal", "attacked"]) {
             let chol = Cholesky::new(p.clone())
@@ -282,21 +485,35 @@ impl PeakSystem {
             .iter()
             .map(|p| SymmetricEigen::new(p.clone()).eigenvalues.max())
             .fold(0.0, f64::max);
-        for ((s, now), mode) in self.steps.iter().zip(ps).zip(["normal", "attacked"]) {
-            let mut weight = DMatrix::zeros(n + 1, n + 1);
+        let cols = self.steps[0].ncols();
+        for (m, ((s, now), mode)) in self
+            .steps
+            .iter()
+            .zip(ps)
+            .zip(["normal", "attacked"])
+            .enumerate()
+        {
+            let mut weight = DMatrix::zeros(cols, cols);
             weight.view_mut((0, 0), (n, n)).copy_from(&(now * lambda));
-            weight[(n, n)] = 1.0 - lambda;
+            weight[(n, n)] = mu[m][0];
+            if let Some(c) = &self.coupling {
+                let q = cols - n - 1;
+                weight
+                    .view_mut((n + 1, n + 1), (q, q))
+                    .copy_from(&(&c.weight[m] * mu[m][1]));
+            }
             let s_norm = s.norm();
-            let allowance = 8.0 * (n + 1) as f64 * f64::EPSILON * (1.0 + s_norm * s_norm) * p_norm;
+            let scale = p_norm.max(weight.amax());
+            let allowance = 8.0 * cols as f64 * f64::EPSILON * (1.0 + s_norm * s_norm) * scale;
             for (next, to) in ps.iter().zip(["normal", "attacked"]) {
                 let q = sym(&(&weight - s.transpose() * next * s));
                 let lo = SymmetricEigen::new(q.clone()).eigenvalues.min();
                 if lo.is_nan() || lo <= allowance {
                     return Err(not(format!(
-                        "{mode} -> {to}: smallest eigenvalue {lo:e} of diag(lambda P, 1 - lambda) - N' P' N not above the allowance {allowance:e}"
+                        "{mode} -> {to}: smallest eigenvalue {lo:e} of diag(lambda P, mu) - N' P' N not above the allowance {allowance:e}"
                     )));
                 }
-                let shifted = &q - DMatrix::from_diagonal_element(n + 1, n + 1, allowance);
+                let shifted = &q - DMatrix::from_diagonal_element(cols, cols, allowance);
                 Cholesky::new(shifted)
                     .ok_or_else(|| not(format!("{mode} -> {to}: Cholesky failed")))?;
             }
@@ -306,14 +523,37 @@ impl PeakSystem {
                 .map(|p| (x.transpose() * p * x)[(0, 0)])
                 .fold(0.0f64, f64::max)
         };
-        let r2 = self.forced_start.iter().map(v).fold(1.0f64, f64::max);
-        let v0 = self.free_start.iter().map(v).fold(0.0f64, f64::max);
         // Round-off of the recomputation, generously.
         let up = 1.0 + 1e-9;
+        let (up_level, up_alpha, up_rho) = self
+            .coupling
+            .as_ref()
+            .map_or((0.0, 0.0, 0.0), |c| (c.level, c.free_alpha, c.free_rho));
+        // V(k+1) <= lambda V(k) + mu_a + mu_y level_up: invariant above this level.
+        let input_level = mu
+            .iter()
+            .map(|m| (m[0] + m[1] * up_level) / (1.0 - lambda))
+            .fold(0.0f64, f64::max);
+        let level = self.forced_start.iter().map(v).fold(input_level, f64::max) * up;
+        let v0 = self.free_start.iter().map(v).fold(0.0f64, f64::max) * up;
+        // V(j+1) <= lambda V(j) + mu_y alpha_up rho_up^j sums to (V0 + mu_y alpha_up /
+        // (rho - low)) rho^j for any rho >= max(lambda, rho_up) above low = min of them.
+        let (free_alpha, free_rho) = if up_alpha > 0.0 {
+            let low = lambda.min(up_rho);
+            let rho = lambda.max(up_rho).max(low + 0.05 * (1.0 - low));
+            let mu_y = mu[0][1].max(mu[1][1]);
+            ((v0 + mu_y * up_alpha / (rho - low)) * up, rho)
+        } else {
+            (v0, lambda)
+        };
         Ok(PeakSolution {
             lambda,
-            forced_gain: (gain2 * r2).sqrt() * up,
-            free_amplitude: (gain2 * v0).sqrt() * up,
+            forced_gain: (gain2 * level).sqrt() * up,
+            free_amplitude: (gain2 * free_alpha).sqrt() * up,
+            level,
+            free_alpha,
+            free_rho,
+            p: ps.clone(),
         })
     }
 }
@@ -341,7 +581,7 @@ fn search_lambda(
         let lambda = 1.0 - s.exp();
         let r = sys
             .solve(lambda, cfg.margin, cfg.per_mode)
-            .and_then(|p| sys.check(&p, lambda));
+            .and_then(|(p, mu)| sys.check(&p, &mu, lambda));
         match r {
             Ok(sol) => Some(sol),
             Err(e) => {
@@ -403,19 +643,41 @@ pub struct NoSafetyBound {
     pub solves: usize,
 }
 
-/// Leading subsystem size of each follower's spacing error: vehicles 1..i when the reduced
-/// modes are block lower triangular, the whole state otherwise.
-fn leading_sizes(model: &LeaderInputModel) -> Vec<usize> {
+/// Whether the reduced modes are block lower triangular by vehicle (predecessor-type
+/// topologies): then follower i's spacing error depends on vehicles 1..i only.
+fn triangular(model: &LeaderInputModel) -> bool {
     let r = &model.reduced;
     let ranges = r.block_ranges();
-    let n = model.modes.layout.followers;
-    let triangular = r.per_vehicle
-        && ranges.len() == n
+    r.per_vehicle
+        && ranges.len() == model.modes.layout.followers
         && upper_block_residual(&r.normal, &ranges) == 0.0
-        && upper_block_residual(&r.attacked, &ranges) == 0.0;
-    (0..n)
-        .map(|i| if triangular { ranges[i].end } else { r.dim() })
-        .collect()
+        && upper_block_residual(&r.attacked, &ranges) == 0.0
+}
+
+/// Follower i's window: the reduced rows of its last `window` vehicles and the reduced
+/// states outside them that those rows read (in either mode). Without the triangular
+/// structure (or with `window = 0`) the window is the leading subsystem (whole state when not
+/// triangular) and reads nothing.
+fn window_of(model: &LeaderInputModel, i: usize, window: usize) -> (Range<usize>, Vec<usize>) {
+    let r = &model.reduced;
+    let ranges = r.block_ranges();
+    if !triangular(model) {
+        return (0..r.dim(), Vec::new());
+    }
+    let first = if window == 0 {
+        0
+    } else {
+        (i + 1).saturating_sub(window)
+    };
+    let rows = ranges[first].start..ranges[i].end;
+    let cols = (0..r.dim())
+        .filter(|c| !rows.contains(c))
+        .filter(|&c| {
+            rows.clone()
+                .any(|row| r.normal[(row, c)] != 0.0 || r.attacked[(row, c)] != 0.0)
+        })
+        .collect();
+    (rows, cols)
 }
 
 /// Time after which `amplitude exp(-rate (t - start))` is below `level`.
@@ -463,10 +725,24 @@ pub fn safety_bound(
     let t = model.modes.control_dt;
     let mut solves = 0;
     let mut per_follower = Vec::new();
-    let sizes = leading_sizes(&model);
-    let count = cfg.followers.unwrap_or(sizes.len()).min(sizes.len());
-    for (i, &lead) in sizes.iter().enumerate().take(count) {
-        let sys = PeakSystem::new(&model, &cut, i, lead);
+    let count = cfg
+        .followers
+        .unwrap_or(model.modes.layout.followers)
+        .min(model.modes.layout.followers);
+    // Windows in order: each reads the bounded states of the one before it.
+    let mut systems: Vec<PeakSystem> = Vec::new();
+    for i in 0..count {
+        let (mut rows, mut cols) = window_of(&model, i, cfg.window);
+        let before = i.checked_sub(1).map(|j| (&systems[j], &per_follower[j]));
+        if !cols.is_empty()
+            && !before.is_some_and(|(s, _): (&PeakSystem, &PeakSolution)| {
+                cols.iter().all(|c| s.rows.contains(c))
+            })
+        {
+            // It reads vehicles the window before does not hold: the leading subsystem.
+            (rows, cols) = (0..rows.end, Vec::new());
+        }
+        let sys = PeakSystem::new(&model, &cut, i, rows, &cols, before)?;
         let mut last = None;
         let (best, n) = search_lambda(&sys, rho2, cfg, &mut last);
         solves += n;
@@ -474,13 +750,14 @@ pub fn safety_bound(
             let why = last.map_or_else(|| "no solve ran".to_string(), |e| e.to_string());
             return Ok(Err(NoSafetyBound {
                 reason: format!(
-                    "follower {}: no common quadratic function bounds its spacing error in both modes ({why})",
+                    "follower {}: no quadratic function bounds its spacing error in both modes ({why})",
                     i + 1
                 ),
                 solves,
             }));
         };
         per_follower.push(best);
+        systems.push(sys);
     }
     let mut bound = assemble(scn, cfg, &cut, &per_follower, t, solves, started);
     bound.worst_case_found = adversary::worst_cases(&model, cfg.accel_bound, count);
@@ -509,7 +786,7 @@ fn assemble(
         .map(|i| cut.early_free[0][i].abs().max(cut.early_free[1][i].abs()))
         .collect();
     let amplitude: Vec<f64> = sols.iter().map(|s| s.free_amplitude).collect();
-    let rate: Vec<f64> = sols.iter().map(|s| -s.lambda.ln() / (2.0 * t)).collect();
+    let rate: Vec<f64> = sols.iter().map(|s| -s.free_rho.ln() / (2.0 * t)).collect();
     let free_max: Vec<f64> = amplitude
         .iter()
         .zip(&before_start)
@@ -577,20 +854,24 @@ mod tests {
         };
         let model = extract_leader_input(&scn).unwrap_or_else(|e| panic!("{e}"));
         let cut = initial_cut(&scn, &model).unwrap_or_else(|e| panic!("{e}"));
-        let lead = leading_sizes(&model)[0];
-        let sys = PeakSystem::new(&model, &cut, 0, lead);
+        let (rows, cols) = window_of(&model, 0, 2);
+        assert!(cols.is_empty());
+        let sys =
+            PeakSystem::new(&model, &cut, 0, rows, &cols, None).unwrap_or_else(|e| panic!("{e}"));
         let lambda = 0.995;
-        let ps = sys
+        let (ps, mu) = sys
             .solve(lambda, 1e-4, false)
             .unwrap_or_else(|e| panic!("{e}"));
-        let sol = sys.check(&ps, lambda).unwrap_or_else(|e| panic!("{e}"));
+        let sol = sys
+            .check(&ps, &mu, lambda)
+            .unwrap_or_else(|e| panic!("{e}"));
         assert!(sol.forced_gain.is_finite() && sol.forced_gain > 0.0);
         let tighter = [&ps[0] * 4.0, &ps[1] * 4.0];
         assert!(
-            sys.check(&tighter, lambda).is_err(),
+            sys.check(&tighter, &mu, lambda).is_err(),
             "P x 4 claims half the bound"
         );
         // A lambda the P was not solved for is caught too.
-        assert!(sys.check(&ps, lambda - 0.01).is_err());
+        assert!(sys.check(&ps, &mu, lambda - 0.01).is_err());
     }
 }
