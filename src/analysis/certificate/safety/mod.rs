@@ -218,6 +218,9 @@ fn start(z: &DVector<f64>, rows: &Range<usize>, a: [f64; 2]) -> DVector<f64> {
     x
 }
 
+/// The P's of one solve and its input weights `(mu_a, mu_y)` per mode.
+type Posed = ([DMatrix<f64>; 2], [[f64; 2]; 2]);
+
 /// Shrink of the projected upstream weight, so that round-off cannot make it too large.
 const PROJECTION_SHRINK: f64 = 1e-4;
 
@@ -380,12 +383,7 @@ impl PeakSystem {
     /// Poses and solves the LMIs at `lambda` (one P per mode with every transition when
     /// `per_mode`), minimising `max_m c' P_m^-1 c`. Returns the P's and the input weights
     /// `(mu_a, mu_y)` per mode.
-    fn solve(
-        &self,
-        lambda: f64,
-        margin: f64,
-        per_mode: bool,
-    ) -> Result<([DMatrix<f64>; 2], [[f64; 2]; 2]), CertificateError> {
+    fn solve(&self, lambda: f64, margin: f64, per_mode: bool) -> Result<Posed, CertificateError> {
         let n = self.dim();
         let mut p = Problem::with_options(SolveOptions {
             accept_almost_solved: true,
@@ -470,7 +468,7 @@ impl PeakSystem {
     ) -> Result<PeakSolution, CertificateError> {
         let n = self.dim();
         let not = |what: String| CertificateError::NotVerified(format!("safety: {what}"));
-        if !(lambda > 0.0 && lambda < 1.0) || mu.iter().flatten().any(|m| !(*m >= 0.0)) {
+        if !(lambda > 0.0 && lambda < 1.0) || mu.iter().flatten().any(|m| m.is_nan() || *m < 0.0) {
             return Err(not(format!(
                 "lambda {lambda} or weights {mu:?} out of range"
             )));
