@@ -185,6 +185,20 @@ fn min_eig(m: &DMatrix<f64>) -> f64 {
         .min()
 }
 
+/// The certificate's two decay gaps over one control period `t` on the modes `ms`, `ma`:
+/// `Ps e^(-gs t) - Ms' Ps Ms` and `Pa e^(ga t) - Ma' Pa Ma` (both positive definite when it holds).
+fn decay_gaps(
+    c: &certificate::Certificate,
+    ms: &DMatrix<f64>,
+    ma: &DMatrix<f64>,
+    t: f64,
+) -> (DMatrix<f64>, DMatrix<f64>) {
+    (
+        &c.ps * (-c.gamma_s * t).exp() - ms.transpose() * &c.ps * ms,
+        &c.pa * (c.gamma_a * t).exp() - ma.transpose() * &c.pa * ma,
+    )
+}
+
 /// The exported matrices satisfy every inequality of the certificate, re-checked here with
 /// plain symmetric eigenvalues; the region formula agrees with the condition.
 #[test]
@@ -213,8 +227,7 @@ fn certificates_hold_on_their_matrices() {
                 &c.in_coordinates(&red.normal),
                 &c.in_coordinates(&red.attacked),
             );
-            let gap_s = &c.ps * (-c.gamma_s * t).exp() - ms.transpose() * &c.ps * ms;
-            let gap_a = &c.pa * (c.gamma_a * t).exp() - ma.transpose() * &c.pa * ma;
+            let (gap_s, gap_a) = decay_gaps(c, ms, ma, t);
             assert!(min_eig(&c.ps) >= 1.0 - 1e-6 && min_eig(&c.pa) >= 1.0 - 1e-6);
             assert!(
                 min_eig(&gap_s) > 0.0,
@@ -588,11 +601,14 @@ fn thesis_platoon_v_bound_under_long_random_dos() {
     }
 }
 
-/// A bidirectional topology does not split by vehicle: one dense block, where an LMI would take
-/// minutes; the search then splits it by the eigenvectors of H (the modal solver), still
-/// verified (it used Lyapunov-equation candidates before the modal solver).
+/// A bidirectional topology couples every vehicle with both neighbours, yet the reduction still
+/// splits by vehicle (six states each for `zero`: the dead-reckoned estimates nothing reads are
+/// quotiented out) and the search splits the pair by the eigenvectors of H (the modal solver).
+/// Every certificate holds on the reduced matrices, and the union's region stays above a floor
+/// the 54-state reduction did not reach (0.177 at F = 0.5; the slowest eigenvalue of H, 0.058,
+/// bounds every rate: `plf` reaches 0.49).
 #[test]
-fn bidirectional_platoon_is_certified_by_lyapunov_candidates() {
+fn bidirectional_platoon_is_certified_by_the_modal_split() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
     let mut scn = platoon_emu::config::load_scenario(&path)
         .unwrap_or_else(|e| panic!("{e}"))
@@ -600,19 +616,30 @@ fn bidirectional_platoon_is_certified_by_lyapunov_candidates() {
     scn.topology = Topology::preset(TopologyKind::Bd, 6).unwrap_or_else(|| unreachable!());
     let red = modes::reduce(&modes::extract(&scn).unwrap_or_else(|e| panic!("{e}")))
         .unwrap_or_else(|e| panic!("{e}"));
-    assert!(!red.per_vehicle && red.blocks.len() == 1);
+    assert!(red.per_vehicle, "blocks {:?}", red.blocks);
+    assert_eq!(red.blocks, vec![6; 6]);
     let rep =
         certificate::search(&red, &CertificateConfig::default()).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(rep.method, "modal");
     let t = red.control_dt;
     for c in &rep.certificates {
         let (ms, ma) = (&red.normal, &red.attacked);
-        let gap_s = &c.ps * (-c.gamma_s * t).exp() - ms.transpose() * &c.ps * ms;
-        let gap_a = &c.pa * (c.gamma_a * t).exp() - ma.transpose() * &c.pa * ma;
+        let (gap_s, gap_a) = decay_gaps(c, ms, ma, t);
         assert!(min_eig(&gap_s) > 0.0 && min_eig(&gap_a) > 0.0);
     }
-    assert!(rep.best().f_max(0.05) > 0.0);
+    for p in rep.union(&[0.05, 0.2, 0.5]) {
+        assert!(
+            p.f_max >= BD_ZERO_FLOOR,
+            "f_max({}) = {}",
+            p.frequency,
+            p.f_max
+        );
+    }
 }
+
+/// Below what `bd` certifies for `zero` on thesis case 2 (0.187 at F = 0.5, 2026-12-17), above
+/// what it certified before the reduction split it by vehicle (0.177).
+const BD_ZERO_FLOOR: f64 = 0.18;
 
 /// What `platoon analyze` exports holds on its own: every inequality re-checked from the JSON
 /// matrices alone (as an outside reviewer would), the keys the issue names, the boundary
@@ -718,4 +745,55 @@ fn exported_certificate_rechecks_from_the_json_alone() {
             assert!(ga.is_some_and(|g| g < 0.0));
         }
     }
+}
+
+/// `hold` on the thesis platoon reaches its widest regions at F = 0.2 and 0.5 only near the
+/// normal mode's rate supremum (gs above 0.94 of it), where the per-vehicle LMIs end
+/// `NumericalError` in their own coordinates and succeed only in the whitened ones. Three grid
+/// points (no refinement) must certify at F = 0.2 / 0.5 at least the figures of an independent
+/// block-diagonal re-derivation (cvxpy + Clarabel), 0.23 / 0.11 (before the whitened retry the
+/// search got 0.212 / 0.106), and at F = 0.05 at least 0.53 (this cheap grid's bisection ends
+/// near 0.54; the full search with its refinement gets 0.580, the re-derivation 0.59), every
+/// certificate re-checked here with plain eigenvalues.
+#[test]
+fn hold_is_certified_near_the_rate_supremum() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
+    let scn = platoon_emu::config::load_scenario(&path)
+        .unwrap_or_else(|e| panic!("{e}"))
+        .with_strategy(Strategy::Hold);
+    let red = modes::reduce(&modes::extract(&scn).unwrap_or_else(|e| panic!("{e}")))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let cfg = CertificateConfig {
+        grid: vec![(0.985, 2.0), (0.96, 10.0), (0.92, 160.0)],
+        bisection_steps: 8,
+        refine_frequencies: Vec::new(),
+        ..CertificateConfig::default()
+    };
+    let rep = certificate::search(&red, &cfg).unwrap_or_else(|e| panic!("{e}"));
+    let t = scn.timing.control_dt;
+    for c in &rep.certificates {
+        let (ms, ma) = (
+            &c.in_coordinates(&red.normal),
+            &c.in_coordinates(&red.attacked),
+        );
+        let (gap_s, gap_a) = decay_gaps(c, ms, ma, t);
+        assert!(min_eig(&c.ps) > 0.0 && min_eig(&c.pa) > 0.0);
+        assert!(min_eig(&gap_s) > 0.0, "normal gap {}", min_eig(&gap_s));
+        assert!(min_eig(&gap_a) > 0.0, "attacked gap {}", min_eig(&gap_a));
+        assert!(min_eig(&(&c.pa * c.mu - &c.ps)) > -1e-9 * c.ps.amax());
+        assert!(min_eig(&(&c.ps * c.mu - &c.pa)) > -1e-9 * c.pa.amax());
+    }
+    let union = rep.boundary(&[0.05, 0.2, 0.5]);
+    let short: Vec<String> = union
+        .iter()
+        .zip([0.53, 0.23, 0.11])
+        .filter(|(point, least)| point[1] < *least)
+        .map(|(point, least)| format!("f_max({}) = {:.4} < {least}", point[0], point[1]))
+        .collect();
+    assert!(
+        short.is_empty(),
+        "hold: {short:?} ({} certificates, {} solves)",
+        rep.certificates.len(),
+        rep.solves
+    );
 }
