@@ -47,9 +47,9 @@ use crate::lmi::{MatExpr, Problem, SolveOptions};
 pub struct SafetyConfig {
     /// Largest |leader acceleration| covered (m/s^2).
     pub accel_bound: f64,
-    /// Points of the coarse lambda grid (log-spaced in 1 - lambda).
+    /// Points of the coarse lambda grid (log-spaced in 1 - lambda below 1 - rho^2).
     pub lambda_grid: usize,
-    /// Golden-section refinements after the grid.
+    /// Golden-section steps after the grid (one solve each).
     pub lambda_refinements: usize,
     /// Margin of the posed LMIs (on P / (1 - lambda)).
     pub margin: f64,
@@ -69,8 +69,8 @@ impl SafetyConfig {
     pub fn new(accel_bound: f64) -> Self {
         SafetyConfig {
             accel_bound,
-            lambda_grid: 6,
-            lambda_refinements: 2,
+            lambda_grid: 4,
+            lambda_refinements: 4,
             followers: None,
             margin: 1e-4,
             per_mode: false,
@@ -565,8 +565,16 @@ fn quad_inverse(chol: &Cholesky<f64, Dyn>, c: &DVector<f64>) -> Result<f64, Cert
     Ok(y.norm_squared())
 }
 
-/// Line search over lambda for one follower: a log grid in 1 - lambda, then golden sections
-/// around the best point. Returns the best checked solution and the solves run.
+/// How far below `1 - rho^2` the lambda grid reaches in `1 - lambda` (a factor). Above
+/// `1 - rho^2` no P exists; far below it the input weight `1 - lambda` starves the bound,
+/// which grows like `(1 - lambda)^(-1/2)` there (thesis platoon: the best `1 - lambda` lies
+/// within a factor 5 of `1 - rho^2` for every follower).
+const LAMBDA_SPAN: f64 = 30.0;
+
+/// Line search over lambda for one follower: a grid log-spaced in `1 - lambda` over
+/// `[(1 - rho^2) / LAMBDA_SPAN, 1 - rho^2]`, then golden-section steps (one solve each) in
+/// the bracket around the best grid point. Returns the best checked solution and the solves
+/// run.
 fn search_lambda(
     sys: &PeakSystem,
     rho2: f64,
@@ -588,48 +596,80 @@ fn search_lambda(
             }
         }
     };
-    let cost = |s: &Option<PeakSolution>| s.as_ref().map_or(f64::INFINITY, |s| s.forced_gain);
-    let hi = (1.0 - rho2).max(1e-12).ln() - 1e-3;
-    let lo = (1e-7f64).ln().min(hi - 1.0);
-    let k = cfg.lambda_grid.max(2);
-    let grid: Vec<f64> = (0..k)
-        .map(|i| lo + (hi - lo) * i as f64 / (k - 1) as f64)
-        .collect();
-    let sols: Vec<Option<PeakSolution>> = grid.iter().map(|&s| eval(s)).collect();
-    let (best_i, _) = sols
-        .iter()
-        .enumerate()
-        .fold((0, f64::INFINITY), |acc, (i, s)| {
-            if cost(s) < acc.1 {
-                (i, cost(s))
-            } else {
-                acc
-            }
-        });
-    let mut best = sols[best_i].clone();
-    if best.is_none() {
-        return (None, solves);
+    let grid = lambda_grid(rho2, cfg.lambda_grid);
+    let best = line_search(&grid, cfg.lambda_refinements, &mut eval, |s| s.forced_gain);
+    (best, solves)
+}
+
+/// Minimises `cost(eval(s))` over `s`: the grid first (a failed `eval` costs infinity), then
+/// `refinements` golden-section steps in the bracket of the best grid point's neighbours, one
+/// `eval` each.
+fn line_search<T: Clone>(
+    grid: &[f64],
+    refinements: usize,
+    eval: &mut impl FnMut(f64) -> Option<T>,
+    cost: impl Fn(&T) -> f64,
+) -> Option<T> {
+    let cost = |s: &Option<T>| s.as_ref().map_or(f64::INFINITY, &cost);
+    let k = grid.len();
+    if k == 0 {
+        return None;
     }
-    let (mut a, mut b) = (
+    let costs: Vec<(f64, Option<T>)> = grid
+        .iter()
+        .map(|&s| {
+            let sol = eval(s);
+            (cost(&sol), sol)
+        })
+        .collect();
+    let best_i = (0..k).fold(0, |b, i| if costs[i].0 < costs[b].0 { i } else { b });
+    let mut best = costs[best_i].1.clone();
+    best.as_ref()?;
+    // Bracket a <= x <= b around the best point x (f(x) below both ends when interior).
+    let (mut a, mut x, mut b) = (
         grid[best_i.saturating_sub(1)],
+        grid[best_i],
         grid[(best_i + 1).min(k - 1)],
     );
-    let phi = 0.5 * (5f64.sqrt() - 1.0);
-    for _ in 0..cfg.lambda_refinements {
-        let (x1, x2) = (b - phi * (b - a), a + phi * (b - a));
-        let (s1, s2) = (eval(x1), eval(x2));
-        if cost(&s1) <= cost(&s2) {
-            b = x2;
+    let mut fx = costs[best_i].0;
+    const GOLD: f64 = 0.381_966_011_250_105_1;
+    for _ in 0..refinements {
+        // The larger side of the bracket, whichever way the grid runs.
+        let right = (b - x).abs() >= (x - a).abs();
+        let u = if right {
+            x + GOLD * (b - x)
         } else {
-            a = x1;
-        }
-        for s in [s1, s2] {
-            if cost(&s) < cost(&best) {
-                best = s;
+            x - GOLD * (x - a)
+        };
+        let sol = eval(u);
+        let fu = cost(&sol);
+        if fu < fx {
+            // u is the new centre; x becomes the end on its side.
+            if right {
+                a = x;
+            } else {
+                b = x;
             }
+            (x, fx) = (u, fu);
+            best = sol;
+        } else if right {
+            b = u;
+        } else {
+            a = u;
         }
     }
-    (best, solves)
+    best
+}
+
+/// The grid of `ln(1 - lambda)`: `points` values log-spaced from `1 - rho^2` (just inside
+/// it) down to `(1 - rho^2) / LAMBDA_SPAN`.
+fn lambda_grid(rho2: f64, points: usize) -> Vec<f64> {
+    let hi = (1.0 - rho2).max(1e-12).ln() - 1e-3;
+    let lo = hi - LAMBDA_SPAN.ln();
+    let k = points.max(2);
+    (0..k)
+        .map(|i| hi - (hi - lo) * i as f64 / (k - 1) as f64)
+        .collect()
 }
 
 /// Errors of the safety analysis that are answers, not failures.
@@ -871,5 +911,36 @@ mod tests {
         );
         // A lambda the P was not solved for is caught too.
         assert!(sys.check(&ps, &mu, lambda - 0.01).is_err());
+    }
+
+    /// The line search finds the minimum of a unimodal cost between grid points, skips
+    /// failed points, and the lambda grid stays below 1 - rho^2 and spans LAMBDA_SPAN.
+    #[test]
+    fn line_search_refines_between_grid_points() {
+        let rho2 = 0.982f64;
+        let grid = lambda_grid(rho2, 4);
+        let top = (1.0 - rho2).ln();
+        assert!(grid
+            .iter()
+            .all(|&s| s < top && s >= top - LAMBDA_SPAN.ln() - 1e-2));
+        assert!(grid.windows(2).all(|w| w[1] < w[0]));
+        // Minimum at s* between two grid points; s above s_fail "fails" (no P).
+        let s_star = grid[1] - 0.37 * (grid[1] - grid[2]);
+        let s_fail = grid[0] - 0.1;
+        let mut evals = 0;
+        let mut eval = |s: f64| {
+            evals += 1;
+            (s < s_fail).then_some(s)
+        };
+        let f = |s: &f64| 1.0 + (s - s_star).powi(2);
+        let coarse = line_search(&grid, 0, &mut eval, f).unwrap_or(f64::NAN);
+        let fine = line_search(&grid, 6, &mut eval, f).unwrap_or(f64::NAN);
+        assert_eq!(evals, 4 + 4 + 6);
+        assert!(
+            (fine - s_star).abs() < 0.3 * (coarse - s_star).abs(),
+            "{fine} vs {coarse}, s* = {s_star}"
+        );
+        let mut none = |_: f64| None::<f64>;
+        assert!(line_search(&grid, 3, &mut none, f).is_none());
     }
 }
