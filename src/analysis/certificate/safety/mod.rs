@@ -59,8 +59,9 @@ pub struct SafetyConfig {
     pub per_mode: bool,
     /// Vehicles per window of the cascade (each follower's LMI holds its last `window`
     /// vehicles, reading the bounded states of the window before); 0 (default): the whole
-    /// leading subsystem, no cascade. Experimental: windows that read coupling inputs end in
-    /// clarabel NumericalError on the thesis platoon (docs/certificates.md).
+    /// leading subsystem, no cascade. Experimental: on the thesis platoon a window that reads
+    /// coupling inputs is infeasible at the default margin, and far looser than the leading
+    /// subsystem without it (docs/certificates.md).
     pub window: usize,
 }
 
