@@ -226,6 +226,53 @@ fn bound_from_formation_is_the_forced_bound() {
     assert!(from_start.max_spacing_error[0] >= forced + 2.9);
 }
 
+/// The window cascade (w = 2) is verified wherever it answers and never looser than the dense
+/// leading subsystem: followers 1-2 have no coupling (the same problems), follower 3's coupled
+/// window verifies no bound on the thesis platoon and falls back to its leading subsystem.
+/// (A short lambda search: the comparison needs the same one on both sides, not the best.)
+#[test]
+fn cascade_is_verified_and_no_looser_than_the_dense_bound() {
+    let scn = in_formation(&thesis("thesis_case2", Strategy::Observer));
+    let bound_of = |window: usize, followers: usize| {
+        let mut cfg = SafetyConfig::new(2.0);
+        cfg.followers = Some(followers);
+        cfg.window = window;
+        (cfg.lambda_grid, cfg.lambda_refinements) = (2, 0);
+        match safety_bound(&scn, &cfg) {
+            Ok(Ok(b)) => b,
+            Ok(Err(none)) => panic!("window {window}: no bound: {}", none.reason),
+            Err(e) => panic!("{e}"),
+        }
+    };
+    let (dense, cascade) = (bound_of(0, 2), bound_of(2, 3));
+    eprintln!(
+        "dense {:?} ({} solves), cascade {:?} ({} solves, {})",
+        dense.forced_max_spacing_error,
+        dense.solves,
+        cascade.forced_max_spacing_error,
+        cascade.solves,
+        cascade.method
+    );
+    for (i, c) in cascade.forced_max_spacing_error.iter().enumerate() {
+        assert!(c.is_finite() && *c > 0.0, "follower {}: {c}", i + 1);
+        // Runs that exist stay below it.
+        assert!(cascade.worst_case_found[i].spacing_error <= *c);
+    }
+    for i in 0..2 {
+        let (d, c) = (
+            dense.forced_max_spacing_error[i],
+            cascade.forced_max_spacing_error[i],
+        );
+        assert!(
+            c <= d * (1.0 + 1e-9),
+            "follower {}: cascade {c} > dense {d}",
+            i + 1
+        );
+    }
+    // Follower 3's window was tried (2 solves) before its leading subsystem (2 more).
+    assert_eq!(cascade.solves, dense.solves + 4);
+}
+
 /// The realisable worst case: a periodic DoS pattern with a bang-bang leader inside the bound,
 /// run through the real core from formation. It reaches what the linear maps predict, stays
 /// below the certified bound, and is close enough to it that a bound a quarter of the size

@@ -59,9 +59,10 @@ pub struct SafetyConfig {
     pub per_mode: bool,
     /// Vehicles per window of the cascade (each follower's LMI holds its last `window`
     /// vehicles, reading the bounded states of the window before); 0 (default): the whole
-    /// leading subsystem, no cascade. Experimental: on the thesis platoon a window that reads
-    /// coupling inputs is infeasible at the default margin, and far looser than the leading
-    /// subsystem without it (docs/certificates.md).
+    /// leading subsystem, no cascade. A window whose search verifies no bound falls back to
+    /// the leading subsystem. Experimental: on the thesis platoon a window that reads coupling
+    /// inputs is infeasible at the default margin, and far looser than the leading subsystem
+    /// without it (docs/certificates.md).
     pub window: usize,
 }
 
@@ -770,6 +771,7 @@ pub fn safety_bound(
         .min(model.modes.layout.followers);
     // Windows in order: each reads the bounded states of the one before it.
     let mut systems: Vec<PeakSystem> = Vec::new();
+    let mut cascaded = 0;
     for i in 0..count {
         let (mut rows, mut cols) = window_of(&model, i, cfg.window);
         let before = i.checked_sub(1).map(|j| (&systems[j], &per_follower[j]));
@@ -781,10 +783,20 @@ pub fn safety_bound(
             // It reads vehicles the window before does not hold: the leading subsystem.
             (rows, cols) = (0..rows.end, Vec::new());
         }
-        let sys = PeakSystem::new(&model, &cut, i, rows, &cols, before)?;
+        let coupled = !cols.is_empty();
+        let lead = rows.end;
+        let mut sys = PeakSystem::new(&model, &cut, i, rows, &cols, before)?;
         let mut last = None;
-        let (best, n) = search_lambda(&sys, rho2, cfg, &mut last);
+        let (mut best, n) = search_lambda(&sys, rho2, cfg, &mut last);
         solves += n;
+        if coupled && best.is_some() {
+            cascaded += 1;
+        } else if coupled {
+            // No window bound verified: the leading subsystem instead (it needs no input).
+            sys = PeakSystem::new(&model, &cut, i, 0..lead, &[], None)?;
+            let (dense, n) = search_lambda(&sys, rho2, cfg, &mut last);
+            (best, solves) = (dense, solves + n);
+        }
         let Some(best) = best else {
             let why = last.map_or_else(|| "no solve ran".to_string(), |e| e.to_string());
             return Ok(Err(NoSafetyBound {
@@ -799,6 +811,12 @@ pub fn safety_bound(
         systems.push(sys);
     }
     let mut bound = assemble(scn, cfg, &cut, &per_follower, t, solves, started);
+    if cascaded > 0 {
+        bound.method = format!(
+            "invariant ellipsoid, one P for both modes; window cascade of {} vehicles for {cascaded} followers, the leading subsystem for the others; line search over lambda",
+            cfg.window
+        );
+    }
     bound.worst_case_found = adversary::worst_cases(&model, cfg.accel_bound, count);
     bound.solve_ms = started.elapsed().as_secs_f64() * 1e3;
     Ok(Ok(bound))
