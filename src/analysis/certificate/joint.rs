@@ -37,9 +37,9 @@ struct Whitened {
 }
 
 impl Whitened {
-    /// The pair in the coordinates `w = L' z`, `M_w = L' M L^-T`; None when the normal mode
-    /// is not Schur stable or the factorisation fails (no retry then).
-    fn of(normal: &DMatrix<f64>, attacked: &DMatrix<f64>) -> Option<Self> {
+    /// `P_L` of the normal mode: the Lyapunov solution of `Ms' P Ms = c (P - I)` at
+    /// [`WHITEN_FRACTION`] of its rate supremum; None when `Ms` is not Schur stable.
+    fn normal_lyapunov(normal: &DMatrix<f64>) -> Option<DMatrix<f64>> {
         let n = normal.nrows();
         // One block: the whole state.
         let rho = spectral_radius(normal, std::slice::from_ref(&(0..n))).ok()?;
@@ -47,9 +47,14 @@ impl Whitened {
             return None;
         }
         // c = rho^(2 WHITEN_FRACTION): the rate WHITEN_FRACTION * (-2 ln rho / T).
-        let c = rho.powf(2.0 * WHITEN_FRACTION);
-        let pl = discrete_lyapunov(normal, c)?;
-        let l = nalgebra::Cholesky::new(sym(&pl))?.l();
+        discrete_lyapunov(normal, rho.powf(2.0 * WHITEN_FRACTION))
+    }
+
+    /// The pair in the coordinates `w = L' z` of `P_L = L L'`, `M_w = L' M L^-T`; None when
+    /// the factorisation fails (no retry then).
+    fn with(pl: &DMatrix<f64>, normal: &DMatrix<f64>, attacked: &DMatrix<f64>) -> Option<Self> {
+        let n = normal.nrows();
+        let l = nalgebra::Cholesky::new(sym(pl))?.l();
         let l_inv_t = l
             .transpose()
             .solve_upper_triangular(&DMatrix::identity(n, n))?;
@@ -58,6 +63,22 @@ impl Whitened {
             attacked: l.transpose() * attacked * &l_inv_t,
             l,
         })
+    }
+
+    /// Coordinates balanced between both modes: `P_L` the sum of the normal mode's
+    /// [`Self::normal_lyapunov`] and the attacked mode's Lyapunov solution at the posed rate
+    /// `ca = exp(ga T)`, each scaled to unit trace. Near the attacked mode's rate infimum (a
+    /// Jordan block at 1 for `hold`) the sought `Pa` is itself ill-conditioned in the pair's
+    /// own coordinates and in the normal mode's whitened ones; here neither P is far from I.
+    fn balanced(
+        normal_pl: &DMatrix<f64>,
+        normal: &DMatrix<f64>,
+        attacked: &DMatrix<f64>,
+        ca: f64,
+    ) -> Option<Self> {
+        let pa_l = discrete_lyapunov(attacked, ca)?;
+        let unit = |p: &DMatrix<f64>| p / p.trace();
+        Self::with(&(unit(normal_pl) + unit(&pa_l)), normal, attacked)
     }
 
     /// `L P_w L'` for both P's: whitened-coordinate P's in the pair's own coordinates.
@@ -124,6 +145,8 @@ pub struct BlockLmi {
     /// The whitened retry of a single-block pair (none for several blocks: a dense `L` would
     /// couple them).
     whitened: Option<Whitened>,
+    /// The normal mode's `P_L` of that retry, for the second, balanced retry.
+    normal_pl: Option<DMatrix<f64>>,
 }
 
 impl BlockLmi {
@@ -148,11 +171,14 @@ impl BlockLmi {
         blocks: Vec<usize>,
         cfg: &CertificateConfig,
     ) -> Self {
-        let whitened = if blocks.len() == 1 {
-            Whitened::of(&normal, &attacked)
+        let normal_pl = if blocks.len() == 1 {
+            Whitened::normal_lyapunov(&normal)
         } else {
             None
         };
+        let whitened = normal_pl
+            .as_ref()
+            .and_then(|pl| Whitened::with(pl, &normal, &attacked));
         Self {
             strategy,
             control_dt,
@@ -160,6 +186,7 @@ impl BlockLmi {
             attacked,
             blocks,
             whitened,
+            normal_pl,
             options: SolveOptions {
                 // Iterations bound one solve (blocks larger than the search poses as LMIs go
                 // to the Lyapunov candidates: see `solver::MAX_DENSE_LMI_BLOCK`).
@@ -204,18 +231,37 @@ impl BlockLmi {
         let first = self.solve_in(own, gamma_s, gamma_a, mu, min_trace, |ps, pa| {
             (ps.clone(), pa.clone())
         });
-        match (&first, &self.whitened) {
-            (Err(_), Some(w)) => self
+        let Err(_) = first else { return first };
+        let Some(w) = &self.whitened else {
+            return first;
+        };
+        let second = self.solve_in(
+            (&w.normal, &w.attacked),
+            gamma_s,
+            gamma_a,
+            mu,
+            min_trace,
+            |ps, pa| w.back(ps, pa),
+        );
+        let Err(_) = second else { return second };
+        // The balanced coordinates depend on the posed ga: built per solve (a small block).
+        let ca = ((gamma_a - self.rate_slack) * self.control_dt).exp();
+        let balanced = self
+            .normal_pl
+            .as_ref()
+            .and_then(|pl| Whitened::balanced(pl, &self.normal, &self.attacked, ca));
+        match balanced {
+            Some(b) => self
                 .solve_in(
-                    (&w.normal, &w.attacked),
+                    (&b.normal, &b.attacked),
                     gamma_s,
                     gamma_a,
                     mu,
                     min_trace,
-                    |ps, pa| w.back(ps, pa),
+                    |ps, pa| b.back(ps, pa),
                 )
                 .or(first),
-            _ => first,
+            None => first,
         }
     }
 
