@@ -747,14 +747,14 @@ fn exported_certificate_rechecks_from_the_json_alone() {
     }
 }
 
-/// `hold` on the thesis platoon reaches its widest regions at F = 0.2 and 0.5 only near the
-/// normal mode's rate supremum (gs above 0.94 of it), where the per-vehicle LMIs end
-/// `NumericalError` in their own coordinates and succeed only in the whitened ones. Three grid
-/// points (no refinement) must certify at F = 0.2 / 0.5 at least the figures of an independent
-/// block-diagonal re-derivation (cvxpy + Clarabel), 0.23 / 0.11 (before the whitened retry the
-/// search got 0.212 / 0.106), and at F = 0.05 at least 0.53 (this cheap grid's bisection ends
-/// near 0.54; the full search with its refinement gets 0.580, the re-derivation 0.59), every
-/// certificate re-checked here with plain eigenvalues.
+/// `hold` on the thesis platoon reaches its widest regions only near the normal mode's rate
+/// supremum (gs above 0.94 of it), where the per-vehicle LMIs end `NumericalError` in their own
+/// coordinates and succeed only in whitened ones: at F = 0.2 / 0.5 in the normal mode's, at
+/// F = 0.05 (mu in the hundreds, ga near 0.29) only in the coordinates balanced between both
+/// modes. Four grid points (no refinement) must certify at least the figures of an independent
+/// block-diagonal re-derivation (cvxpy + Clarabel), 0.59 / 0.23 / 0.11 at F = 0.05 / 0.2 / 0.5
+/// (before the balanced retry the full search got 0.580 at F = 0.05; before the first whitened
+/// retry 0.541 / 0.212 / 0.106), every certificate re-checked here with plain eigenvalues.
 #[test]
 fn hold_is_certified_near_the_rate_supremum() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
@@ -764,7 +764,7 @@ fn hold_is_certified_near_the_rate_supremum() {
     let red = modes::reduce(&modes::extract(&scn).unwrap_or_else(|e| panic!("{e}")))
         .unwrap_or_else(|e| panic!("{e}"));
     let cfg = CertificateConfig {
-        grid: vec![(0.985, 2.0), (0.96, 10.0), (0.92, 160.0)],
+        grid: vec![(0.985, 2.0), (0.96, 10.0), (0.92, 160.0), (0.985, 226.0)],
         bisection_steps: 8,
         refine_frequencies: Vec::new(),
         ..CertificateConfig::default()
@@ -786,7 +786,7 @@ fn hold_is_certified_near_the_rate_supremum() {
     let union = rep.boundary(&[0.05, 0.2, 0.5]);
     let short: Vec<String> = union
         .iter()
-        .zip([0.53, 0.23, 0.11])
+        .zip([0.59, 0.23, 0.11])
         .filter(|(point, least)| point[1] < *least)
         .map(|(point, least)| format!("f_max({}) = {:.4} < {least}", point[0], point[1]))
         .collect();
