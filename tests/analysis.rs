@@ -797,3 +797,185 @@ fn hold_is_certified_near_the_rate_supremum() {
         rep.solves
     );
 }
+
+/// `ln lambda_max(Ps^-1 (Ma^k)' Ps Ma^k)`, with `Ma^k` by repeated squaring (not the window
+/// module's step-by-step powers) and the generalised eigenvalue through the inverse of Ps.
+fn plain_window_gain(ps: &DMatrix<f64>, ma: &DMatrix<f64>, k: u32) -> f64 {
+    let n = ma.nrows();
+    let (mut power, mut base, mut e) = (DMatrix::<f64>::identity(n, n), ma.clone(), k);
+    while e > 0 {
+        if e & 1 == 1 {
+            power = &power * &base;
+        }
+        base = &base * &base;
+        e >>= 1;
+    }
+    let l = nalgebra::Cholesky::new(ps.clone())
+        .unwrap_or_else(|| panic!("Ps not positive definite"))
+        .l();
+    let li = l
+        .clone()
+        .try_inverse()
+        .unwrap_or_else(|| panic!("singular factor"));
+    let q = &li * power.transpose() * ps * &power * li.transpose();
+    SymmetricEigen::new((&q + q.transpose()) * 0.5)
+        .eigenvalues
+        .max()
+        .ln()
+}
+
+/// Window-gain certificates of `hold` (a Jordan block at 1 in the attacked mode, growth
+/// polynomial in the window length): every one re-checked here with plain eigenvalues (the
+/// normal decay, and the line above the exact gain of attacked intervals of 1 to 2000 maps at
+/// sampled lengths), a mutated one (intercept lowered, slope below the tail) refused by the
+/// check, the union at F = 0.2 / 0.5 above what the classical certificates reach (0.242 /
+/// 0.114 for the whole search), and along the thesis platoon under random DoS at F = 0.5
+/// inside the window region, `V = z' Ps z` stays under the line's bound at every step
+/// (`-gs T` per normal map, `a` per attacked interval, `b` per attacked map).
+#[test]
+fn hold_window_certificates_hold_and_bound_v() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
+    let base = platoon_emu::config::load_scenario(&path).unwrap_or_else(|e| panic!("{e}"));
+    let (frequency, fraction) = (0.5, 0.125);
+    let steps = 8000u64;
+    let mut scn = modes::linearisation_scenario(&base.with_strategy(Strategy::Hold));
+    scn.attack = platoon_emu::core::DosSchedule {
+        windows: platoon_emu::core::RandomSpec {
+            frequency,
+            fraction,
+            eta: 2.0,
+            t0: 2.0 * fraction / frequency,
+            jitter: 0.5,
+            seed: 5,
+            start: 0.0,
+            stop: steps as f64 * scn.timing.control_dt,
+            grid: scn.timing.control_dt,
+        }
+        .windows(),
+        ..platoon_emu::core::DosSchedule::none()
+    };
+    let model = modes::extract(&scn).unwrap_or_else(|e| panic!("{e}"));
+    let red = modes::reduce(&model).unwrap_or_else(|e| panic!("{e}"));
+    let cfg = CertificateConfig {
+        grid: vec![(0.985, 2.0), (0.96, 10.0)],
+        bisection_steps: 8,
+        refine_frequencies: Vec::new(),
+        ..CertificateConfig::default()
+    };
+    let rep = certificate::search(&red, &cfg).unwrap_or_else(|e| panic!("{e}"));
+    let t = scn.timing.control_dt;
+    let windows: Vec<&certificate::Certificate> = rep
+        .certificates
+        .iter()
+        .filter(|c| c.window.is_some())
+        .collect();
+    assert!(!windows.is_empty(), "no window certificate");
+    assert!(rep.best().window.is_none(), "best single must be classical");
+    for c in &windows {
+        let w = c.window.unwrap_or_else(|| unreachable!());
+        let (ms, ma) = (
+            &c.in_coordinates(&red.normal),
+            &c.in_coordinates(&red.attacked),
+        );
+        assert_eq!(c.ps, c.pa);
+        let gap = &c.ps * (-c.gamma_s * t).exp() - ms.transpose() * &c.ps * ms;
+        assert!(min_eig(&gap) > 0.0, "normal gap {}", min_eig(&gap));
+        assert!(c.gamma_a * t >= w.slope && 2.0 * c.mu.ln() >= w.intercept);
+        for k in [1u32, 2, 5, 17, 60, 100, 150, 333, 700, 1200, 1999, 2000] {
+            let g = plain_window_gain(&c.ps, ma, k);
+            let line = w.intercept + w.slope * k as f64;
+            assert!(g <= line + 1e-9, "k {k}: gain {g} above the line {line}");
+        }
+        // Beyond the computed lengths the tail needs b K >= G(K).
+        assert!(w.slope * w.steps as f64 >= plain_window_gain(&c.ps, ma, w.steps as u32) - 1e-9);
+        let r = c.rates();
+        certificate::verify_window((ms, ma), &c.ps, &w, &r, t)
+            .unwrap_or_else(|e| panic!("window check: {e}"));
+        let lowered = certificate::WindowBound {
+            intercept: w.intercept - 0.5,
+            ..w
+        };
+        assert!(certificate::verify_window((ms, ma), &c.ps, &lowered, &r, t).is_err());
+        let flat = certificate::WindowBound { slope: 0.0, ..w };
+        assert!(certificate::verify_window((ms, ma), &c.ps, &flat, &r, t).is_err());
+        let better = certificate::Rates {
+            gamma_a: 0.9 * r.gamma_a,
+            ..r
+        };
+        assert!(certificate::verify_window((ms, ma), &c.ps, &w, &better, t).is_err());
+    }
+    let union = rep.boundary(&[0.2, 0.5]);
+    let classical = |f: f64| {
+        rep.certificates
+            .iter()
+            .filter(|c| c.window.is_none())
+            .map(|c| c.f_max(f))
+            .fold(0.0, f64::max)
+    };
+    assert!(
+        union[0][1] >= 0.26 && union[1][1] >= 0.135,
+        "union {union:?} (classical {} / {})",
+        classical(0.2),
+        classical(0.5)
+    );
+    // The run: inside the region of the widest window certificate at F = 0.5.
+    let stats = scn.attack.stats(steps as f64 * t);
+    let c = windows
+        .iter()
+        .max_by(|a, b| a.f_max(0.5).total_cmp(&b.f_max(0.5)))
+        .unwrap_or_else(|| unreachable!());
+    assert!(
+        c.admissible(stats.frequency, stats.fraction),
+        "realised F {} f {} outside f_max {}",
+        stats.frequency,
+        stats.fraction,
+        c.f_max(stats.frequency)
+    );
+    let w = c.window.unwrap_or_else(|| unreachable!());
+    let scale: Vec<f64> = c
+        .coordinate_scale_log2
+        .iter()
+        .map(|&e| 2f64.powi(-e))
+        .collect();
+    let v = |r: &DVector<f64>| {
+        let x = DVector::from_fn(r.len(), |i, _| r[i] * scale[i]);
+        (x.transpose() * &c.ps * &x)[(0, 0)]
+    };
+    let state = |st: &CoreState| {
+        red.project(&modes::pack(&model.layout, st, scn.gap).unwrap_or_else(|e| panic!("{e}")))
+    };
+    let mut st = CoreState::new(&scn);
+    for _ in 0..2 {
+        st.deliver_scheduled();
+        st.control_step(true);
+    }
+    let v0 = v(&state(&st)).ln();
+    let (mut bound, mut intervals, mut last) = (0.0, 0, 0.0);
+    let mut mode = modes::mode_of_step(&scn, 2).unwrap_or_else(|e| panic!("{e}"));
+    let mut previous = Mode::Normal;
+    for k in 2..steps {
+        // The map about to run: a new attacked interval costs a, each attacked map b.
+        bound += match mode {
+            Mode::Normal => -c.gamma_s * t,
+            Mode::Attacked => w.slope,
+        };
+        if mode == Mode::Attacked && previous == Mode::Normal {
+            bound += w.intercept;
+            intervals += 1;
+        }
+        previous = mode;
+        st.deliver_scheduled();
+        st.control_step(true);
+        mode = modes::mode_of_step(&scn, k + 1).unwrap_or_else(|e| panic!("{e}"));
+        last = v(&state(&st)).ln() - v0;
+        if last < -30.0 {
+            break;
+        }
+        assert!(
+            last <= bound + 1e-6,
+            "step {k}: ln V - ln V0 = {last} > bound {bound}"
+        );
+    }
+    assert!(intervals >= 5, "only {intervals} attacked intervals");
+    assert!(last < -5.0, "ln V fell by only {last}");
+}

@@ -29,7 +29,9 @@ use super::results::Results;
 use super::rows::{ran_rows, rows};
 use super::spec::Campaign;
 use super::CampaignError;
-use crate::analysis::certificate::{verify, CertificateFile, Rates, UnionMember};
+use crate::analysis::certificate::{
+    verify, verify_window, CertificateFile, Rates, UnionMember, WindowBound,
+};
 use crate::analysis::modes::{self, CoreState, Mode, Reduced};
 use crate::core::{DosTargets, DosWindow, Scenario};
 use crate::linalg::similarity;
@@ -60,6 +62,8 @@ pub struct Lyapunov {
     /// `P_s`, `P_a`.
     ps: DMatrix<f64>,
     pa: DMatrix<f64>,
+    /// A window-gain certificate's line (re-checked by its own check).
+    window: Option<WindowBound>,
 }
 
 impl Lyapunov {
@@ -101,6 +105,7 @@ impl Lyapunov {
             exponents,
             ps,
             pa,
+            window: m.window,
         })
     }
 
@@ -134,6 +139,9 @@ impl Lyapunov {
             similarity(&reduced.normal, &self.exponents),
             similarity(&reduced.attacked, &self.exponents),
         );
+        if let Some(w) = &self.window {
+            return verify_window((&ms, &ma), &self.ps, w, r, reduced.control_dt).is_ok();
+        }
         verify(
             &ms,
             &ma,

@@ -14,6 +14,7 @@ use super::error::CertificateError;
 use super::full_p::FullPReport;
 use super::types::{Certificate, Rates, SearchAttempt, SearchReport, ThesisForm};
 use super::verify::Verification;
+use super::window::WindowBound;
 use crate::analysis::modes::Reduced;
 use crate::core::attack::AttackStats;
 use crate::linalg::similarity;
@@ -150,6 +151,10 @@ pub struct UnionMember {
     pub verification: Verification,
     /// `[F, f_max(F)]` at [`REPORT_FREQUENCIES`].
     pub f_max_at: Vec<[f64; 2]>,
+    /// A window-gain certificate's line (`Pa = Ps`; re-checked by
+    /// [`super::window::verify_window`] instead of the attacked inequality).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub window: Option<WindowBound>,
 }
 
 impl UnionMember {
@@ -167,6 +172,7 @@ impl UnionMember {
                 .iter()
                 .map(|&f| [f, c.f_max(f)])
                 .collect(),
+            window: c.window,
         }
     }
 

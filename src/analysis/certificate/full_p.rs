@@ -244,6 +244,7 @@ impl<'a> FullPAttempt<'a> {
             verification,
             solve_ms,
             coordinate_scale_log2: self.exponents.clone(),
+            window: None,
         }
     }
 

@@ -41,7 +41,8 @@
 //! **Rooms.** [`config`] holds the search's knobs, [`types`] the certificate and the search's
 //! record, [`verify`] the numerical checks every candidate must pass, [`solver`] the
 //! [`CertificateSolver`] trait with one file per solver ([`joint`], [`cascade`], [`modal`],
-//! [`lyapunov`]), [`search`] the grid search, [`full_p`] the single dense-P attempt and
+//! [`lyapunov`]), [`search`] the grid search, [`window`] the window-gain certificates derived
+//! from the union's members, [`full_p`] the single dense-P attempt and
 //! [`file`] the `certificate.json` schema that `platoon analyze` writes and campaigns read.
 
 pub mod analyse;
@@ -58,6 +59,7 @@ pub mod search;
 pub mod solver;
 pub mod types;
 pub mod verify;
+pub mod window;
 
 pub use analyse::{analyse, AnalysisError};
 pub use cascade::Cascade;
@@ -72,3 +74,4 @@ pub use search::{choose_solver, search, solver_status};
 pub use solver::CertificateSolver;
 pub use types::{Certificate, Rates, SearchAttempt, SearchReport, ThesisForm, UnionPoint};
 pub use verify::{spectral_radius, verify, Verification};
+pub use window::{verify_window, window_certificates, WindowBound};

@@ -58,13 +58,14 @@ pub fn solver_status(e: &CertificateError) -> Option<Status> {
     }
 }
 
-/// Index of the certificate with the largest summed f_max over `frequencies`; on ties the
-/// earlier one (the cheaper structure, tried first).
+/// Index of the classical certificate (not a window-gain one: the best single certificate is
+/// one of `Ms' Ps Ms`, `Ma' Pa Ma`, couplings) with the largest summed f_max over
+/// `frequencies`; on ties the earlier one (the cheaper structure, tried first).
 pub(super) fn widest(certificates: &[Certificate], frequencies: &[f64]) -> usize {
     let score = |c: &Certificate| -> f64 { frequencies.iter().map(|&f| c.f_max(f)).sum() };
     let mut best = 0;
     for (i, c) in certificates.iter().enumerate() {
-        if score(c) > score(&certificates[best]) {
+        if c.window.is_none() && score(c) > score(&certificates[best]) {
             best = i;
         }
     }
@@ -347,6 +348,23 @@ fn empty_report(reduced: &Reduced, method: &'static str, rho: (f64, f64)) -> Sea
     }
 }
 
+/// Adds the window-gain certificates ([`super::window`]) of every classical certificate that
+/// gives the union somewhere, unless the union already admits every fraction everywhere or the
+/// attacked mode decays (its classical rates are then as good).
+fn add_windows(report: &mut SearchReport, reduced: &Reduced, frequencies: &[f64]) {
+    if report.rho_attacked < 1.0 || report.union(frequencies).iter().all(|p| p.f_max >= 1.0) {
+        return;
+    }
+    for i in report.union_members(frequencies) {
+        let base = &report.certificates[i];
+        let ma = base.in_coordinates(&reduced.attacked);
+        // A base whose gains cannot be computed soundly simply gives none.
+        if let Ok(found) = super::window::window_certificates(i, base, &ma) {
+            report.certificates.extend(found);
+        }
+    }
+}
+
 /// Searches (gs, mu) with bisection on ga for the widest verified region (module docs).
 pub fn search(
     reduced: &Reduced,
@@ -384,11 +402,13 @@ pub fn search(
     if !search.report.certificates.is_empty() && !search.report.budget_exhausted {
         search.refine(lo0, ga_cap);
     }
-    search.report.search_ms = start.elapsed().as_secs_f64() * 1e3;
     if search.report.certificates.is_empty() {
+        search.report.search_ms = start.elapsed().as_secs_f64() * 1e3;
         return Err(search.uncertifiable(ga_cap));
     }
     let mut report = search.report;
+    add_windows(&mut report, reduced, &cfg.frequencies);
+    report.search_ms = start.elapsed().as_secs_f64() * 1e3;
     report.best = widest(&report.certificates, &cfg.frequencies);
     Ok(report)
 }

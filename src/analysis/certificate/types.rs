@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use super::error::CertificateError;
 use super::verify::{verify, Verification};
+use super::window::WindowBound;
 use crate::core::Strategy;
 use crate::linalg::similarity;
 
@@ -39,6 +40,10 @@ pub struct Certificate {
     /// state scaled by `D = diag(2^e)`, i.e. `w = D^-1 z`, `M_w = D^-1 M D` (exact in floating
     /// point). Empty: the reduced coordinates themselves.
     pub coordinate_scale_log2: Vec<i32>,
+    /// A window-gain certificate ([`super::window`]): `Pa = Ps`, and the attacked inequality
+    /// is this line on the exact gains of attacked intervals; `verification` is the base's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub window: Option<WindowBound>,
 }
 
 impl Certificate {
@@ -67,6 +72,7 @@ impl Certificate {
             verification,
             solve_ms: 0.0,
             coordinate_scale_log2,
+            window: None,
         })
     }
 
@@ -368,6 +374,7 @@ mod tests {
             },
             solve_ms: 0.0,
             coordinate_scale_log2: Vec::new(),
+            window: None,
         }
     }
 
