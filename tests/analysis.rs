@@ -221,7 +221,7 @@ fn certificates_hold_on_their_matrices() {
         let rep = certificate::search(&red, &cfg).unwrap_or_else(|e| panic!("{s:?}: {e}"));
         assert!(!rep.certificates.is_empty());
         let t = scn.timing.control_dt;
-        for c in &rep.certificates {
+        for c in rep.classical() {
             // Each certificate is stated in its own (exactly scaled) coordinates.
             let (ms, ma) = (
                 &c.in_coordinates(&red.normal),
@@ -539,11 +539,38 @@ fn certificates_bound_v_along_simulated_runs() {
         let model = modes::extract(&scn).unwrap_or_else(|e| panic!("{e}"));
         let red = modes::reduce(&model).unwrap_or_else(|e| panic!("{e}"));
         let rep = certificate::search(&red, &cfg).unwrap_or_else(|e| panic!("{s:?}: {e}"));
-        for c in &rep.certificates {
+        for c in rep.classical() {
             let (switches, _) = check_v_bound(&scn, &model, &red, c, scn.timing.steps);
             assert_eq!(switches, 4, "two windows: four switches");
         }
     }
+}
+
+/// The linearisation scenario of `scn` under random DoS on every link at onset frequency and
+/// fraction `(F, f)` over `steps` control periods (Assumptions 1-2 with eta = 2).
+fn under_random_dos(
+    scn: &Scenario,
+    (frequency, fraction): (f64, f64),
+    seed: u64,
+    steps: u64,
+) -> Scenario {
+    let mut scn = modes::linearisation_scenario(scn);
+    scn.attack = platoon_emu::core::DosSchedule {
+        windows: platoon_emu::core::RandomSpec {
+            frequency,
+            fraction,
+            eta: 2.0,
+            t0: 2.0 * fraction / frequency,
+            jitter: 0.5,
+            seed,
+            start: 0.0,
+            stop: steps as f64 * scn.timing.control_dt,
+            grid: scn.timing.control_dt,
+        }
+        .windows(),
+        ..platoon_emu::core::DosSchedule::none()
+    };
+    scn
 }
 
 /// The thesis platoon (6 followers, leader cruising) under long random DoS inside each
@@ -565,22 +592,7 @@ fn thesis_platoon_v_bound_under_long_random_dos() {
         (Strategy::Predict, 0.1, 0.65),
         (Strategy::Observer, 0.3, 0.9),
     ] {
-        let mut scn = modes::linearisation_scenario(&base.with_strategy(s));
-        scn.attack = platoon_emu::core::DosSchedule {
-            windows: platoon_emu::core::RandomSpec {
-                frequency,
-                fraction,
-                eta: 2.0,
-                t0: 2.0 * fraction / frequency,
-                jitter: 0.5,
-                seed: 11,
-                start: 0.0,
-                stop: steps as f64 * scn.timing.control_dt,
-                grid: scn.timing.control_dt,
-            }
-            .windows(),
-            ..platoon_emu::core::DosSchedule::none()
-        };
+        let scn = under_random_dos(&base.with_strategy(s), (frequency, fraction), 11, steps);
         let model = modes::extract(&scn).unwrap_or_else(|e| panic!("{e}"));
         let red = modes::reduce(&model).unwrap_or_else(|e| panic!("{e}"));
         let rep = certificate::search(&red, &cfg).unwrap_or_else(|e| panic!("{s:?}: {e}"));
@@ -622,7 +634,7 @@ fn bidirectional_platoon_is_certified_by_the_modal_split() {
         certificate::search(&red, &CertificateConfig::default()).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(rep.method, "modal");
     let t = red.control_dt;
-    for c in &rep.certificates {
+    for c in rep.classical() {
         let (ms, ma) = (&red.normal, &red.attacked);
         let (gap_s, gap_a) = decay_gaps(c, ms, ma, t);
         assert!(min_eig(&gap_s) > 0.0 && min_eig(&gap_a) > 0.0);
@@ -771,7 +783,7 @@ fn hold_is_certified_near_the_rate_supremum() {
     };
     let rep = certificate::search(&red, &cfg).unwrap_or_else(|e| panic!("{e}"));
     let t = scn.timing.control_dt;
-    for c in &rep.certificates {
+    for c in rep.classical() {
         let (ms, ma) = (
             &c.in_coordinates(&red.normal),
             &c.in_coordinates(&red.attacked),
@@ -838,22 +850,12 @@ fn hold_window_certificates_hold_and_bound_v() {
     let base = platoon_emu::config::load_scenario(&path).unwrap_or_else(|e| panic!("{e}"));
     let (frequency, fraction) = (0.5, 0.125);
     let steps = 8000u64;
-    let mut scn = modes::linearisation_scenario(&base.with_strategy(Strategy::Hold));
-    scn.attack = platoon_emu::core::DosSchedule {
-        windows: platoon_emu::core::RandomSpec {
-            frequency,
-            fraction,
-            eta: 2.0,
-            t0: 2.0 * fraction / frequency,
-            jitter: 0.5,
-            seed: 5,
-            start: 0.0,
-            stop: steps as f64 * scn.timing.control_dt,
-            grid: scn.timing.control_dt,
-        }
-        .windows(),
-        ..platoon_emu::core::DosSchedule::none()
-    };
+    let scn = under_random_dos(
+        &base.with_strategy(Strategy::Hold),
+        (frequency, fraction),
+        5,
+        steps,
+    );
     let model = modes::extract(&scn).unwrap_or_else(|e| panic!("{e}"));
     let red = modes::reduce(&model).unwrap_or_else(|e| panic!("{e}"));
     let cfg = CertificateConfig {

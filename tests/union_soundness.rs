@@ -120,6 +120,7 @@ fn boundary_is_the_pointwise_maximum_of_the_verified_certificates() {
         .unwrap_or_else(|e| panic!("{e}"))
         .unwrap_or_default();
     let t = num(&v["control_dt"]);
+    let mut windows = 0;
     for (m, p) in union.iter().zip(&parsed) {
         let (gs, ga, mu) = (num(&m["gamma_s"]), num(&m["gamma_a"]), num(&m["mu"]));
         let (ps, pa) = (matrix(&m["Ps"]), matrix(&m["Pa"]));
@@ -132,9 +133,21 @@ fn boundary_is_the_pointwise_maximum_of_the_verified_certificates() {
             rel(&ps * (-gs * t).exp() - ms.transpose() * &ps * &ms, &ps) > 0.0,
             "{m}"
         );
+        if let Some(w) = &p.window {
+            // A window-gain member: Pa = Ps, the attacked inequality is its line on the exact
+            // gains of attacked intervals (tests/analysis.rs re-checks those with plain
+            // eigenvalues).
+            assert_eq!(ps, pa);
+            certificate::verify_window((&ms, &ma), &ps, w, &p.rates, t)
+                .unwrap_or_else(|e| panic!("window member {m}: {e}"));
+            windows += 1;
+            continue;
+        }
         assert!(rel(&pa * (ga * t).exp() - ma.transpose() * &pa * &ma, &pa) > 0.0);
         assert!(rel(&pa * mu - &ps, &ps) > -1e-12 && rel(&ps * mu - &pa, &pa) > -1e-12);
     }
+    // zero's attacked mode is unstable: window-gain members widen its union at high F.
+    assert!(windows > 0, "no window-gain member");
 }
 
 #[test]

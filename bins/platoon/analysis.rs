@@ -396,8 +396,19 @@ fn print_union(a: &Analysis, frequencies: &[f64]) {
         .iter()
         .map(|p| match p.source.map(|i| &rep.certificates[i]) {
             Some(c) => format!(
-                "f_max({}) = {:.3} (gs {:.3}, ga {:+.3}, mu {})",
-                p.frequency, p.f_max, c.gamma_s, c.gamma_a, c.mu
+                "f_max({}) = {:.3} (gs {:.3}, ga {:+.3}, mu {}{})",
+                p.frequency,
+                p.f_max,
+                c.gamma_s,
+                c.gamma_a,
+                format!("{:.3}", c.mu)
+                    .trim_end_matches('0')
+                    .trim_end_matches('.'),
+                if c.window.is_some() {
+                    ", window gain"
+                } else {
+                    ""
+                }
             ),
             None => format!("f_max({}) = 0", p.frequency),
         })

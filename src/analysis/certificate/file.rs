@@ -12,9 +12,9 @@ use serde_json::{Map, Value};
 use super::config::CertificateConfig;
 use super::error::CertificateError;
 use super::full_p::FullPReport;
+use super::types::WindowBound;
 use super::types::{Certificate, Rates, SearchAttempt, SearchReport, ThesisForm};
 use super::verify::Verification;
-use super::window::WindowBound;
 use crate::analysis::modes::Reduced;
 use crate::core::attack::AttackStats;
 use crate::linalg::similarity;
@@ -219,6 +219,9 @@ pub struct CertificateSummary {
     pub single_p: bool,
     /// `[F, f_max(F)]` at [`REPORT_FREQUENCIES`].
     pub f_max_at: Vec<[f64; 2]>,
+    /// The window-gain line, for a certificate derived from a classical one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub window: Option<WindowBound>,
 }
 
 /// How the search went: its cost and everything it tried.
@@ -437,6 +440,7 @@ fn summary(c: &Certificate, in_union: bool) -> CertificateSummary {
             .iter()
             .map(|&f| [f, c.f_max(f)])
             .collect(),
+        window: c.window,
     }
 }
 

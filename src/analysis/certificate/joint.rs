@@ -235,37 +235,27 @@ impl BlockLmi {
             (ps.clone(), pa.clone())
         });
         let Err(_) = first else { return first };
+        let retry = |w: &Whitened| {
+            self.solve_in(
+                (&w.normal, &w.attacked),
+                gamma_s,
+                gamma_a,
+                mu,
+                min_trace,
+                |ps, pa| w.back(ps, pa),
+            )
+        };
         let Some(w) = &self.whitened else {
             return first;
         };
-        let second = self.solve_in(
-            (&w.normal, &w.attacked),
-            gamma_s,
-            gamma_a,
-            mu,
-            min_trace,
-            |ps, pa| w.back(ps, pa),
-        );
+        let second = retry(w);
         let Err(_) = second else { return second };
         // The balanced coordinates depend on the posed ga: built per solve (a small block).
         let ca = ((gamma_a - self.rate_slack) * self.control_dt).exp();
-        let balanced = self
-            .normal_pl
+        self.normal_pl
             .as_ref()
-            .and_then(|pl| Whitened::balanced(pl, &self.normal, &self.attacked, ca));
-        match balanced {
-            Some(b) => self
-                .solve_in(
-                    (&b.normal, &b.attacked),
-                    gamma_s,
-                    gamma_a,
-                    mu,
-                    min_trace,
-                    |ps, pa| b.back(ps, pa),
-                )
-                .or(first),
-            None => first,
-        }
+            .and_then(|pl| Whitened::balanced(pl, &self.normal, &self.attacked, ca))
+            .map_or(first, |b| retry(&b).or(first))
     }
 
     /// One solve posed on `modes` (the pair itself or its whitened form), its P's mapped to the

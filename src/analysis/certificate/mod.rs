@@ -72,6 +72,8 @@ pub use lyapunov::LyapunovCertificates;
 pub use modal::Modal;
 pub use search::{choose_solver, search, solver_status};
 pub use solver::CertificateSolver;
-pub use types::{Certificate, Rates, SearchAttempt, SearchReport, ThesisForm, UnionPoint};
+pub use types::{
+    Certificate, Rates, SearchAttempt, SearchReport, ThesisForm, UnionPoint, WindowBound,
+};
 pub use verify::{spectral_radius, verify, Verification};
-pub use window::{verify_window, window_certificates, WindowBound};
+pub use window::{verify_window, window_certificates};

@@ -5,7 +5,6 @@ use serde::{Deserialize, Serialize};
 
 use super::error::CertificateError;
 use super::verify::{verify, Verification};
-use super::window::WindowBound;
 use crate::core::Strategy;
 use crate::linalg::similarity;
 
@@ -212,6 +211,23 @@ impl Rates {
     }
 }
 
+/// The line that bounds the log gain of an attacked interval in the `Ps` norm.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct WindowBound {
+    /// Index (in the search's certificates) of the classical certificate whose `Ps` it uses.
+    pub base: usize,
+    /// Intervals computed exactly (maps).
+    pub steps: usize,
+    /// `a`: the log gain allowed per interval on top of the slope (= 2 ln mu).
+    pub intercept: f64,
+    /// `b`: log gain per attacked map (= ga T).
+    pub slope: f64,
+    /// The window length the line was drawn tangent to (maps).
+    pub tangent: usize,
+    /// Smallest `a + b k - G(k)` over `k <= steps` (>= 0), and `b steps - G(steps)` (>= 0).
+    pub margin: f64,
+}
+
 /// The edge of the union of verified regions at one frequency and the certificate giving it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct UnionPoint {
@@ -295,6 +311,12 @@ impl SearchReport {
     /// The certificate with the widest region.
     pub fn best(&self) -> &Certificate {
         &self.certificates[self.best]
+    }
+
+    /// The classical certificates (`Ms' Ps Ms`, `Ma' Pa Ma`, couplings), without the
+    /// window-gain ones derived from them.
+    pub fn classical(&self) -> impl Iterator<Item = &Certificate> {
+        self.certificates.iter().filter(|c| c.window.is_none())
     }
 
     /// `[F, f_max(F)]` of the best single certificate.

@@ -19,10 +19,9 @@
 //! inequality is the window-gain line instead of `Ma' Pa Ma <= exp(ga T) Pa`.
 
 use nalgebra::{Cholesky, DMatrix};
-use serde::{Deserialize, Serialize};
 
 use super::error::CertificateError;
-use super::types::{Certificate, Rates};
+use super::types::{Certificate, Rates, WindowBound};
 use super::verify::verify;
 use crate::linalg::sym;
 
@@ -40,23 +39,6 @@ const MAX_RELATIVE_ROUNDOFF: f64 = 1e-6;
 
 /// Relative rounding up of the rates read off a line.
 const ROUND_UP: f64 = 1e-12;
-
-/// The line that bounds the log gain of an attacked interval in the `Ps` norm.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct WindowBound {
-    /// Index (in the search's certificates) of the classical certificate whose `Ps` it uses.
-    pub base: usize,
-    /// Intervals computed exactly (maps).
-    pub steps: usize,
-    /// `a`: the log gain allowed per interval on top of the slope (= 2 ln mu).
-    pub intercept: f64,
-    /// `b`: log gain per attacked map (= ga T).
-    pub slope: f64,
-    /// The window length the line was drawn tangent to (maps).
-    pub tangent: usize,
-    /// Smallest `a + b k - G(k)` over `k <= steps` (>= 0), and `b steps - G(steps)` (>= 0).
-    pub margin: f64,
-}
 
 /// `G(k) = ln |W^k|_2^2` with `W = L' Ma L^-T`, `Ps = L L'`, for `k = 0..=steps`, each raised by
 /// its round-off allowance; shorter when the allowance passes [`MAX_RELATIVE_ROUNDOFF`].
