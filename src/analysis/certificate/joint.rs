@@ -252,10 +252,14 @@ impl BlockLmi {
         let Err(_) = second else { return second };
         // The balanced coordinates depend on the posed ga: built per solve (a small block).
         let ca = ((gamma_a - self.rate_slack) * self.control_dt).exp();
-        self.normal_pl
+        let balanced = self
+            .normal_pl
             .as_ref()
-            .and_then(|pl| Whitened::balanced(pl, &self.normal, &self.attacked, ca))
-            .map_or(first, |b| retry(&b).or(first))
+            .and_then(|pl| Whitened::balanced(pl, &self.normal, &self.attacked, ca));
+        match balanced {
+            Some(b) => retry(&b).or(first),
+            None => first,
+        }
     }
 
     /// One solve posed on `modes` (the pair itself or its whitened form), its P's mapped to the
