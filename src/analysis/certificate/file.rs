@@ -12,6 +12,7 @@ use serde_json::{Map, Value};
 use super::config::CertificateConfig;
 use super::error::CertificateError;
 use super::full_p::FullPReport;
+use super::types::WindowBound;
 use super::types::{Certificate, Rates, SearchAttempt, SearchReport, ThesisForm};
 use super::verify::Verification;
 use crate::analysis::modes::Reduced;
@@ -150,6 +151,10 @@ pub struct UnionMember {
     pub verification: Verification,
     /// `[F, f_max(F)]` at [`REPORT_FREQUENCIES`].
     pub f_max_at: Vec<[f64; 2]>,
+    /// A window-gain certificate's line (`Pa = Ps`; re-checked by
+    /// [`super::window::verify_window`] instead of the attacked inequality).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub window: Option<WindowBound>,
 }
 
 impl UnionMember {
@@ -167,6 +172,7 @@ impl UnionMember {
                 .iter()
                 .map(|&f| [f, c.f_max(f)])
                 .collect(),
+            window: c.window,
         }
     }
 
@@ -213,6 +219,9 @@ pub struct CertificateSummary {
     pub single_p: bool,
     /// `[F, f_max(F)]` at [`REPORT_FREQUENCIES`].
     pub f_max_at: Vec<[f64; 2]>,
+    /// The window-gain line, for a certificate derived from a classical one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub window: Option<WindowBound>,
 }
 
 /// How the search went: its cost and everything it tried.
@@ -431,6 +440,7 @@ fn summary(c: &Certificate, in_union: bool) -> CertificateSummary {
             .iter()
             .map(|&f| [f, c.f_max(f)])
             .collect(),
+        window: c.window,
     }
 }
 

@@ -39,6 +39,10 @@ pub struct Certificate {
     /// state scaled by `D = diag(2^e)`, i.e. `w = D^-1 z`, `M_w = D^-1 M D` (exact in floating
     /// point). Empty: the reduced coordinates themselves.
     pub coordinate_scale_log2: Vec<i32>,
+    /// A window-gain certificate ([`super::window`]): `Pa = Ps`, and the attacked inequality
+    /// is this line on the exact gains of attacked intervals; `verification` is the base's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub window: Option<WindowBound>,
 }
 
 impl Certificate {
@@ -67,6 +71,7 @@ impl Certificate {
             verification,
             solve_ms: 0.0,
             coordinate_scale_log2,
+            window: None,
         })
     }
 
@@ -206,6 +211,23 @@ impl Rates {
     }
 }
 
+/// The line that bounds the log gain of an attacked interval in the `Ps` norm.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct WindowBound {
+    /// Index (in the search's certificates) of the classical certificate whose `Ps` it uses.
+    pub base: usize,
+    /// Intervals computed exactly (maps).
+    pub steps: usize,
+    /// `a`: the log gain allowed per interval on top of the slope (= 2 ln mu).
+    pub intercept: f64,
+    /// `b`: log gain per attacked map (= ga T).
+    pub slope: f64,
+    /// The window length the line was drawn tangent to (maps).
+    pub tangent: usize,
+    /// Smallest `a + b k - G(k)` over `k <= steps` (>= 0), and `b steps - G(steps)` (>= 0).
+    pub margin: f64,
+}
+
 /// The edge of the union of verified regions at one frequency and the certificate giving it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct UnionPoint {
@@ -291,6 +313,12 @@ impl SearchReport {
         &self.certificates[self.best]
     }
 
+    /// The classical certificates (`Ms' Ps Ms`, `Ma' Pa Ma`, couplings), without the
+    /// window-gain ones derived from them.
+    pub fn classical(&self) -> impl Iterator<Item = &Certificate> {
+        self.certificates.iter().filter(|c| c.window.is_none())
+    }
+
     /// `[F, f_max(F)]` of the best single certificate.
     pub fn best_single(&self, frequencies: &[f64]) -> Vec<[f64; 2]> {
         let c = self.best();
@@ -368,6 +396,7 @@ mod tests {
             },
             solve_ms: 0.0,
             coordinate_scale_log2: Vec::new(),
+            window: None,
         }
     }
 
