@@ -2,7 +2,7 @@
 //! the same scenarios as `platoon bench sim`.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
-use platoon_emu::bench::sim::{scaled, thesis_scenario, SCALING};
+use platoon_emu::bench::sim::{every_rule_kind_scenario, scaled, thesis_scenario, SCALING};
 use platoon_emu::core::network::realised_gate;
 use platoon_emu::core::{AttackExposure, Scenario};
 use platoon_emu::sim::simulate_trajectory;
@@ -20,7 +20,7 @@ fn bench(c: &mut Criterion) {
         b.iter(|| black_box(simulate_trajectory(black_box(&base)).ok()))
     });
     // The same run with every attack-rule kind active (docs/attacks.md): the gate's cost.
-    match every_kind() {
+    match every_rule_kind_scenario() {
         Ok(s) => {
             c.bench_function("thesis_every_rule_kind_run", |b| {
                 b.iter(|| black_box(simulate_trajectory(black_box(&s)).ok()))
@@ -58,22 +58,6 @@ fn exposure_marks(scn: &Scenario) -> usize {
         count += attacked.iter().filter(|&&a| a).count();
     }
     count
-}
-
-/// Thesis case 2 with one rule of every kind besides its `[attack]` windows.
-fn every_kind() -> Result<Scenario, String> {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/config/thesis_case2.toml");
-    let text = std::fs::read_to_string(path).map_err(|e| e.to_string())?;
-    let rules = "
-[[attack.rule]]\nkind = \"delay\"\ndelay = 0.03\njitter = 0.02\nwindows = [[10.0, 16.0]]
-[[attack.rule]]\nkind = \"queue\"\nwindows = [[50.0, 52.0]]
-[[attack.rule]]\nkind = \"replay\"\nlag = 1.0\nwindows = [[45.0, 50.0]]
-[[attack.rule]]\nkind = \"fdi\"\nbias = [1.0, 0.0, 0.0]\nwindows = [[52.0, 60.0]]
-[[attack.rule]]\nkind = \"burst_loss\"\np_good_bad = 0.01\np_bad_good = 0.3
-[[attack.rule]]\nkind = \"latency\"\nbase = 0.005\njitter = 0.004
-[[attack.rule]]\nkind = \"dos\"\nwindows = [[60.0, 61.0]]
-";
-    platoon_emu::config::parse_scenario(&format!("{text}{rules}"), path).map_err(|e| e.to_string())
 }
 
 criterion_group!(benches, bench);

@@ -146,7 +146,7 @@ fn sim_bench_writes_results() {
             "--samples",
             "3",
             "--only",
-            "sim-thesis,sim-n10",
+            "sim-thesis,sim-every-rule-kind,sim-n10",
         ])
         .arg("--out")
         .arg(&out)
@@ -162,8 +162,18 @@ fn sim_bench_writes_results() {
         .iter()
         .filter_map(|e| e.get("name").and_then(|v| v.as_str()))
         .collect();
-    assert_eq!(names, ["sim-thesis", "sim-n10"]);
+    assert_eq!(names, ["sim-thesis", "sim-every-rule-kind", "sim-n10"]);
     check_rows(&rows, 3.0);
+    // The every-kind row is compared with the thesis row against its target.
+    let meta = std::fs::read_to_string(out.join("bench-meta.json")).unwrap_or_default();
+    let meta: serde_json::Value = serde_json::from_str(&meta).unwrap_or_default();
+    let ratio = meta["ratios"]
+        .as_array()
+        .and_then(|r| r.iter().find(|x| x["numerator"] == "sim-every-rule-kind"))
+        .unwrap_or_else(|| panic!("no every-kind ratio in {meta}"));
+    assert_eq!(ratio["denominator"], "sim-thesis");
+    assert_eq!(ratio["target"], 1.5);
+    assert!(num(ratio, "value") > 0.0, "{ratio}");
     let _ = std::fs::remove_dir_all(&out);
 }
 
