@@ -277,6 +277,12 @@ class _Seat:
             raise ValueError(f"Action.state has {len(state)} entries, expected 3")
         self.counters["steps"] += 1
         sent = monotonic_ns()
+        # Lockstep: the packet goes out before the command, so a seat stopped between the
+        # two leaves the plant without its command (the seat is named lost), never the gate
+        # without its packet while the plant has everything (the gate would be blamed). In
+        # real time the command goes first: it is the control loop's latency.
+        if self.seat.lockstep:
+            self._send_packet(sample.step, u, state, sent)
         self.ports.command.send(
             Command(
                 self.seat.follower, int(bool(action.degraded)), sample.step, u, sample.sent_ns, sent
@@ -284,13 +290,8 @@ class _Seat:
         )
         if self.notify and self.seat.lockstep:
             self.ports.wake_plant.notify()
-        if self.seat.is_beacon(sample.step):
-            pkt = V2vPacket()
-            pkt.sender, pkt.step, pkt.u, pkt.sent_ns = self.seat.follower, sample.step, u, sent
-            pkt.state[0], pkt.state[1], pkt.state[2] = state
-            self.ports.v2v_out.send(pkt)
-            if self.notify:
-                self.ports.wake_gate.notify()
+        if not self.seat.lockstep:
+            self._send_packet(sample.step, u, state, sent)
         self.latency["vehicle_compute"].record_ns(monotonic_ns() - woke)
         if sample.step >= self.seat.timing.steps:
             # The last step, its command sent (writing the file takes milliseconds, a whole
@@ -312,6 +313,17 @@ class _Seat:
             self.answer(controller)
 
     # --- the end -----------------------------------------------------------------------
+
+    def _send_packet(self, step: int, u: float, state: list[float], sent: int) -> None:
+        """Sends this step's V2V packet to the gate (beacon steps only) and wakes it."""
+        if not self.seat.is_beacon(step):
+            return
+        pkt = V2vPacket()
+        pkt.sender, pkt.step, pkt.u, pkt.sent_ns = self.seat.follower, step, u, sent
+        pkt.state[0], pkt.state[1], pkt.state[2] = state
+        self.ports.v2v_out.send(pkt)
+        if self.notify:
+            self.ports.wake_gate.notify()
 
     def write_report(self) -> None:
         """`vehicle-I.json` in the launcher's `ProcessReport` format, written whole
