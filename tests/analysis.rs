@@ -185,17 +185,21 @@ fn min_eig(m: &DMatrix<f64>) -> f64 {
         .min()
 }
 
-/// The certificate's two decay gaps over one control period `t` on the modes `ms`, `ma`:
-/// `Ps e^(-gs t) - Ms' Ps Ms` and `Pa e^(ga t) - Ma' Pa Ma` (both positive definite when it holds).
+/// The certificate's two decay gaps over one control period `t`, on the modes of `red` in the
+/// certificate's own coordinates: `Ps e^(-gs t) - Ms' Ps Ms` and `Pa e^(ga t) - Ma' Pa Ma` (both
+/// positive definite when it holds).
 fn decay_gaps(
     c: &certificate::Certificate,
-    ms: &DMatrix<f64>,
-    ma: &DMatrix<f64>,
+    red: &modes::Reduced,
     t: f64,
 ) -> (DMatrix<f64>, DMatrix<f64>) {
+    let (ms, ma) = (
+        c.in_coordinates(&red.normal),
+        c.in_coordinates(&red.attacked),
+    );
     (
-        &c.ps * (-c.gamma_s * t).exp() - ms.transpose() * &c.ps * ms,
-        &c.pa * (c.gamma_a * t).exp() - ma.transpose() * &c.pa * ma,
+        &c.ps * (-c.gamma_s * t).exp() - ms.transpose() * &c.ps * &ms,
+        &c.pa * (c.gamma_a * t).exp() - ma.transpose() * &c.pa * &ma,
     )
 }
 
@@ -207,6 +211,8 @@ fn certificates_hold_on_their_matrices() {
         grid: vec![(0.5, 1.0), (0.5, 10.0)],
         bisection_steps: 2,
         max_solves: 200,
+        refine_frequencies: vec![0.2],
+        refine_solves: 10,
         ..CertificateConfig::default()
     };
     for s in [Strategy::Zero, Strategy::Observer] {
@@ -223,11 +229,7 @@ fn certificates_hold_on_their_matrices() {
         let t = scn.timing.control_dt;
         for c in rep.classical() {
             // Each certificate is stated in its own (exactly scaled) coordinates.
-            let (ms, ma) = (
-                &c.in_coordinates(&red.normal),
-                &c.in_coordinates(&red.attacked),
-            );
-            let (gap_s, gap_a) = decay_gaps(c, ms, ma, t);
+            let (gap_s, gap_a) = decay_gaps(c, &red, t);
             assert!(min_eig(&c.ps) >= 1.0 - 1e-6 && min_eig(&c.pa) >= 1.0 - 1e-6);
             assert!(
                 min_eig(&gap_s) > 0.0,
@@ -356,6 +358,7 @@ fn single_full_p_holds_on_the_reduced_matrices() {
             &CertificateConfig {
                 grid: vec![(0.5, 10.0)],
                 bisection_steps: 1,
+                refine_frequencies: Vec::new(),
                 ..CertificateConfig::default()
             },
         )
@@ -390,7 +393,11 @@ fn rep_without_certificate() -> certificate::FullPReport {
 fn thesis_observer_tolerates_every_dos_pattern() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
     let base = platoon_emu::config::load_scenario(&path).unwrap_or_else(|e| panic!("{e}"));
-    let cfg = CertificateConfig::default();
+    // The grid's first point is the single-P attempt this test is about: no refinement.
+    let cfg = CertificateConfig {
+        refine_frequencies: Vec::new(),
+        ..CertificateConfig::default()
+    };
     let reduced = |s: Strategy| {
         modes::reduce(&modes::extract(&base.with_strategy(s)).unwrap_or_else(|e| panic!("{e}")))
             .unwrap_or_else(|e| panic!("{e}"))
@@ -405,13 +412,7 @@ fn thesis_observer_tolerates_every_dos_pattern() {
         assert_eq!(best.f_max(f), 1.0, "F = {f}");
     }
     // Re-check in the certificate's coordinates, independently of `verify`.
-    let t = red.control_dt;
-    let (ms, ma) = (
-        best.in_coordinates(&red.normal),
-        best.in_coordinates(&red.attacked),
-    );
-    let gap_s = &best.ps * (-best.gamma_s * t).exp() - ms.transpose() * &best.ps * &ms;
-    let gap_a = &best.pa * (best.gamma_a * t).exp() - ma.transpose() * &best.pa * &ma;
+    let (gap_s, gap_a) = decay_gaps(best, &red, red.control_dt);
     assert!(min_eig(&gap_s) > 0.0 && min_eig(&gap_a) > 0.0);
     assert!(min_eig(&best.ps) >= 1.0 - 1e-6);
     let zero =
@@ -529,9 +530,12 @@ fn check_v_bound(
 /// control grid: every verified certificate of the search bounds V step by step.
 #[test]
 fn certificates_bound_v_along_simulated_runs() {
+    // One short refinement: its certificates are members of the union too.
     let cfg = CertificateConfig {
         grid: vec![(0.5, 1.0), (0.8, 2.0), (0.5, 10.0)],
         bisection_steps: 2,
+        refine_frequencies: vec![0.2],
+        refine_solves: 10,
         ..CertificateConfig::default()
     };
     for s in [Strategy::Zero, Strategy::Predict, Strategy::Observer] {
@@ -581,9 +585,11 @@ fn under_random_dos(
 fn thesis_platoon_v_bound_under_long_random_dos() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
     let base = platoon_emu::config::load_scenario(&path).unwrap_or_else(|e| panic!("{e}"));
+    // The best single certificate is all this test uses: no refinement of the union.
     let cfg = CertificateConfig {
         grid: vec![(0.8, 1.0)],
         bisection_steps: 5,
+        refine_frequencies: Vec::new(),
         ..CertificateConfig::default()
     };
     let steps = 8000; // 80 s
@@ -635,8 +641,7 @@ fn bidirectional_platoon_is_certified_by_the_modal_split() {
     assert_eq!(rep.method, "modal");
     let t = red.control_dt;
     for c in rep.classical() {
-        let (ms, ma) = (&red.normal, &red.attacked);
-        let (gap_s, gap_a) = decay_gaps(c, ms, ma, t);
+        let (gap_s, gap_a) = decay_gaps(c, &red, t);
         assert!(min_eig(&gap_s) > 0.0 && min_eig(&gap_a) > 0.0);
     }
     for p in rep.union(&[0.05, 0.2, 0.5]) {
@@ -784,11 +789,7 @@ fn hold_is_certified_near_the_rate_supremum() {
     let rep = certificate::search(&red, &cfg).unwrap_or_else(|e| panic!("{e}"));
     let t = scn.timing.control_dt;
     for c in rep.classical() {
-        let (ms, ma) = (
-            &c.in_coordinates(&red.normal),
-            &c.in_coordinates(&red.attacked),
-        );
-        let (gap_s, gap_a) = decay_gaps(c, ms, ma, t);
+        let (gap_s, gap_a) = decay_gaps(c, &red, t);
         assert!(min_eig(&c.ps) > 0.0 && min_eig(&c.pa) > 0.0);
         assert!(min_eig(&gap_s) > 0.0, "normal gap {}", min_eig(&gap_s));
         assert!(min_eig(&gap_a) > 0.0, "attacked gap {}", min_eig(&gap_a));

@@ -5,7 +5,7 @@ use super::error::EmulatorError;
 use super::report::{LatencyRecorder, ProcessReport};
 use super::shell::{HandshakePort, ProcessShell, Role};
 use super::{wire, ProcessArgs};
-use crate::core::{Controller, Follower, Scenario};
+use crate::core::{Controller, Follower, Scenario, V2vMessage};
 use crate::ipc::{
     monotonic_ns, new_waitset, Command, Control, ControlKind, IpcError, Pollable, Receiver,
     RunNode, Sender, SensorSample, TimerFd, V2vPacket, WakeNotifier, WakeTarget,
@@ -200,7 +200,7 @@ impl<'a, C: Controller> Seat<'a, C> {
         self.last_step = Some(sample.step);
         let out = self.law.step(sample.step, &reading);
         let sent = monotonic_ns();
-        ports.command.send(Command {
+        let command = Command {
             vehicle: self.id as u32,
             degraded: if out.degraded { Command::DEGRADED } else { 0 }
                 | if woke_late { Command::WOKE_LATE } else { 0 },
@@ -208,26 +208,50 @@ impl<'a, C: Controller> Seat<'a, C> {
             u: out.u,
             sample_sent_ns: sample.sent_ns,
             sent_ns: sent,
-        })?;
-        // In real time the plant reads commands at its own ticks, so waking it is wasted
-        // work; in lockstep it waits for them.
-        if self.notify && self.args.lockstep {
-            ports.wake_plant.notify()?;
-        }
-        if self.shell.scn.timing.is_beacon(sample.step) {
-            ports.v2v_out.send(wire::to_packet(&out.packet, sent))?;
-            // In real time the gate drains its uplinks half a period after each beacon step's
-            // tick on its own: only a packet sent later than a quarter period after the
-            // sample wakes it (it may come after that drain).
-            let late = sent.saturating_sub(sample.sent_ns) > self.period_ns / 4;
-            if self.notify && (self.args.lockstep || late) {
-                ports.wake_gate.notify()?;
+        };
+        let beacon = self.shell.scn.timing.is_beacon(sample.step);
+        if self.args.lockstep {
+            // The packet goes first: a vehicle stopped between the two sends then holds back
+            // its own command, so the plant names this vehicle lost, not the gate.
+            if beacon {
+                self.send_packet(ports, &out.packet, sent, sample.sent_ns)?;
+            }
+            ports.command.send(command)?;
+            // The plant waits for every command in lockstep.
+            if self.notify {
+                ports.wake_plant.notify()?;
+            }
+        } else {
+            // In real time the command is on the control loop's latency, and the plant reads
+            // commands at its own ticks, so waking it is wasted work.
+            ports.command.send(command)?;
+            if beacon {
+                self.send_packet(ports, &out.packet, sent, sample.sent_ns)?;
             }
         }
         self.compute.record_ns(monotonic_ns().saturating_sub(woke));
         self.steps += 1;
         if self.steps == 10 {
             self.alloc_baseline = Some(crate::ipc::alloc::allocations());
+        }
+        Ok(())
+    }
+
+    /// Publishes this beacon step's V2V packet and wakes the gate when it needs waking.
+    fn send_packet(
+        &self,
+        ports: &VehiclePorts,
+        packet: &V2vMessage,
+        sent: u64,
+        sample_sent_ns: u64,
+    ) -> Result<(), IpcError> {
+        ports.v2v_out.send(wire::to_packet(packet, sent))?;
+        // In real time the gate drains its uplinks half a period after each beacon step's
+        // tick on its own: only a packet sent later than a quarter period after the sample
+        // wakes it (it may come after that drain).
+        let late = sent.saturating_sub(sample_sent_ns) > self.period_ns / 4;
+        if self.notify && (self.args.lockstep || late) {
+            ports.wake_gate.notify()?;
         }
         Ok(())
     }
