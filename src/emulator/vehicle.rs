@@ -6,6 +6,7 @@ use super::report::{LatencyRecorder, ProcessReport};
 use super::shell::{HandshakePort, ProcessShell, Role};
 use super::{wire, ProcessArgs};
 use crate::core::{Controller, Follower, Scenario, V2vMessage};
+use crate::ipc::clock::own_cpu_ns;
 use crate::ipc::{
     monotonic_ns, new_waitset, Command, Control, ControlKind, IpcError, Pollable, Receiver,
     RunNode, Sender, SensorSample, TimerFd, V2vPacket, WakeNotifier, WakeTarget,
@@ -185,6 +186,7 @@ impl<'a, C: Controller> Seat<'a, C> {
             return Ok(());
         };
         let woke = monotonic_ns();
+        let cpu_at_wake = own_cpu_ns();
         // Woken late without having been stopped: it waited for a CPU, the machine's delay.
         let stopped = crate::ipc::continued();
         let woke_late = self.sees_stops
@@ -200,10 +202,25 @@ impl<'a, C: Controller> Seat<'a, C> {
         self.last_step = Some(sample.step);
         let out = self.law.step(sample.step, &reading);
         let sent = monotonic_ns();
+        // Woken on time, then held off the CPU while answering (a descheduled vCPU): the
+        // machine's delay too. Wall time against the process's CPU time tells it from a slow
+        // step; judged only for answers late enough to miss (one clock read more).
+        let held = self.sees_stops
+            && !stopped
+            && sent.saturating_sub(sample.sent_ns) > self.period_ns / 2
+            && sent
+                .saturating_sub(woke)
+                .saturating_sub(own_cpu_ns().saturating_sub(cpu_at_wake))
+                > self.period_ns / 4
+            && !crate::ipc::continued();
         let command = Command {
             vehicle: self.id as u32,
             degraded: if out.degraded { Command::DEGRADED } else { 0 }
-                | if woke_late { Command::WOKE_LATE } else { 0 },
+                | if woke_late || held {
+                    Command::WOKE_LATE
+                } else {
+                    0
+                },
             step: sample.step,
             u: out.u,
             sample_sent_ns: sample.sent_ns,
