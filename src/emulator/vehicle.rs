@@ -113,6 +113,11 @@ struct Seat<'a, C> {
     period_ns: u64,
     /// SIGCONTs are noted, so a late wake-up can be told from a stop.
     sees_stops: bool,
+    /// Answers sent more than a period after their sample, and those of them flagged as held
+    /// by the machine (woken late or off the CPU): what the plant's miss causes rest on.
+    late_answers: [u64; 2],
+    /// When the previous answer was done (CLOCK_MONOTONIC ns): from then on it was waiting.
+    idle_since: u64,
 }
 
 impl<'a, C: Controller> Seat<'a, C> {
@@ -142,6 +147,8 @@ impl<'a, C: Controller> Seat<'a, C> {
             alloc_baseline: None,
             period_ns: (shell.scn.timing.control_dt * 1e9 / args.speed.max(1e-6)) as u64,
             sees_stops: false,
+            late_answers: [0; 2],
+            idle_since: 0,
         }
     }
 
@@ -187,11 +194,17 @@ impl<'a, C: Controller> Seat<'a, C> {
         };
         let woke = monotonic_ns();
         let cpu_at_wake = own_cpu_ns();
-        // Woken late without having been stopped: it waited for a CPU, the machine's delay.
         let stopped = crate::ipc::continued();
-        let woke_late = self.sees_stops
-            && !stopped
-            && first_sent.is_some_and(|f| woke.saturating_sub(f) > self.period_ns / 2);
+        let ready = ready_since(
+            Unanswered {
+                first_sent: first_sent.unwrap_or(sample.sent_ns),
+                newest_sent: sample.sent_ns,
+                newest_step: sample.step,
+                last_answered: self.last_step,
+            },
+            self.idle_since,
+            self.period_ns,
+        );
         self.wake_latency
             .record_ns(woke.saturating_sub(sample.sent_ns));
         if sample.vehicle as usize != self.id || self.last_step.is_some_and(|l| sample.step <= l) {
@@ -202,30 +215,29 @@ impl<'a, C: Controller> Seat<'a, C> {
         self.last_step = Some(sample.step);
         let out = self.law.step(sample.step, &reading);
         let sent = monotonic_ns();
-        // Woken on time, then held off the CPU while answering (a descheduled vCPU): the
-        // machine's delay too. Wall time against the process's CPU time tells it from a slow
-        // step; judged only for answers late enough to miss (one clock read more).
+        // Judged only for answers that may miss (one clock read more).
+        let since_ready = sent.saturating_sub(ready);
         let held = self.sees_stops
             && !stopped
-            && sent.saturating_sub(sample.sent_ns) > self.period_ns / 2
-            && sent
-                .saturating_sub(woke)
-                .saturating_sub(own_cpu_ns().saturating_sub(cpu_at_wake))
-                > self.period_ns / 4
+            && held_by_machine(
+                since_ready,
+                || own_cpu_ns().saturating_sub(cpu_at_wake),
+                self.period_ns,
+            )
             && !crate::ipc::continued();
         let command = Command {
             vehicle: self.id as u32,
             degraded: if out.degraded { Command::DEGRADED } else { 0 }
-                | if woke_late || held {
-                    Command::WOKE_LATE
-                } else {
-                    0
-                },
+                | if held { Command::WOKE_LATE } else { 0 },
             step: sample.step,
             u: out.u,
             sample_sent_ns: sample.sent_ns,
             sent_ns: sent,
         };
+        if sent.saturating_sub(sample.sent_ns) > self.period_ns {
+            self.late_answers[0] += 1;
+            self.late_answers[1] += u64::from(held);
+        }
         let beacon = self.shell.scn.timing.is_beacon(sample.step);
         if self.args.lockstep {
             // The packet goes first: a vehicle stopped between the two sends then holds back
@@ -246,7 +258,8 @@ impl<'a, C: Controller> Seat<'a, C> {
                 self.send_packet(ports, &out.packet, sent, sample.sent_ns)?;
             }
         }
-        self.compute.record_ns(monotonic_ns().saturating_sub(woke));
+        self.idle_since = monotonic_ns();
+        self.compute.record_ns(self.idle_since.saturating_sub(woke));
         self.steps += 1;
         if self.steps == 10 {
             self.alloc_baseline = Some(crate::ipc::alloc::allocations());
@@ -310,6 +323,95 @@ impl<'a, C: Controller> Seat<'a, C> {
         r.counters.insert("invalid_packets".into(), self.invalid);
         r.counters.insert("unknown_senders".into(), self.unknown);
         r.counters.insert("future_packets".into(), self.future);
+        r.counters
+            .insert("late_answers".into(), self.late_answers[0]);
+        r.counters
+            .insert("late_answers_held".into(), self.late_answers[1]);
         self.report
+    }
+}
+
+/// The samples a vehicle takes at one wake-up.
+#[derive(Debug, Clone, Copy)]
+struct Unanswered {
+    /// Publication of the first sample drained (CLOCK_MONOTONIC ns).
+    first_sent: u64,
+    /// Publication of the newest sample (the one answered).
+    newest_sent: u64,
+    /// Step of the newest sample.
+    newest_step: u64,
+    /// Last step answered before.
+    last_answered: Option<u64>,
+}
+
+/// The moment the vehicle could have started this answer: the later of the first sample it
+/// had not answered (one the subscriber no longer holds is placed one period per step before
+/// the newest) and the end of its previous answer (being busy is its own delay).
+fn ready_since(samples: Unanswered, idle_since: u64, period_ns: u64) -> u64 {
+    let unanswered = match samples.last_answered {
+        Some(l) if samples.newest_step > l + 1 => samples
+            .newest_sent
+            .saturating_sub((samples.newest_step - l - 1).saturating_mul(period_ns)),
+        _ => samples.newest_sent,
+    };
+    samples.first_sent.min(unanswered).max(idle_since)
+}
+
+/// Whether the machine held an answer sent `since_ready` ns after [`ready_since`]: off the CPU
+/// (not yet woken, or descheduled) for more than a quarter period, by wall time minus the CPU
+/// time `cpu_used` (a slow step uses CPU, a waiting vehicle does not). Only answers more than
+/// half a period after `ready` are judged (earlier ones meet their deadline unless the plant
+/// stalled), so `cpu_used` is read only for them.
+fn held_by_machine(since_ready: u64, cpu_used: impl FnOnce() -> u64, period_ns: u64) -> bool {
+    since_ready > period_ns / 2 && since_ready.saturating_sub(cpu_used()) > period_ns / 4
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PERIOD: u64 = 1_000_000;
+
+    fn samples(first_sent: u64, newest_sent: u64, newest_step: u64, last: u64) -> Unanswered {
+        Unanswered {
+            first_sent,
+            newest_sent,
+            newest_step,
+            last_answered: Some(last),
+        }
+    }
+
+    #[test]
+    fn a_skipped_sample_counts_from_its_own_publication() {
+        // Step 10 answered; steps 11 and 12 published at 11 ms and 12 ms, the subscriber only
+        // holds 12: the vehicle could have run from 11 ms.
+        let s = samples(12 * PERIOD, 12 * PERIOD, 12, 10);
+        assert_eq!(ready_since(s, 0, PERIOD), 11 * PERIOD);
+        // Both held: the first drained one.
+        let s = samples(11 * PERIOD, 12 * PERIOD, 12, 10);
+        assert_eq!(ready_since(s, 0, PERIOD), 11 * PERIOD);
+        // Nothing skipped: the sample itself.
+        let s = samples(12 * PERIOD, 12 * PERIOD, 12, 11);
+        assert_eq!(ready_since(s, 0, PERIOD), 12 * PERIOD);
+    }
+
+    #[test]
+    fn a_vehicle_busy_with_its_previous_answer_is_ready_only_when_done() {
+        let s = samples(12 * PERIOD, 12 * PERIOD, 12, 11);
+        assert_eq!(ready_since(s, 12 * PERIOD + 700_000, PERIOD), 12_700_000);
+    }
+
+    #[test]
+    fn only_time_off_the_cpu_is_the_machines() {
+        let never = || -> u64 { panic!("CPU time read for an answer that cannot miss") };
+        // Sent 0.4 periods after ready: on time whatever the CPU did, the clock is not read.
+        assert!(!held_by_machine(400_000, never, PERIOD));
+        // 0.9 periods, 0.8 of them computing: a slow step, the vehicle's own.
+        assert!(!held_by_machine(900_000, || 800_000, PERIOD));
+        // 0.9 periods, 5 us computing: waiting for a CPU or descheduled.
+        assert!(held_by_machine(900_000, || 5_000, PERIOD));
+        // Exactly a quarter off the CPU is not enough.
+        assert!(!held_by_machine(600_000, || 350_000, PERIOD));
+        assert!(held_by_machine(600_000, || 349_999, PERIOD));
     }
 }

@@ -49,7 +49,7 @@ pub struct SensorSample {
 /// | offset | size | field |
 /// |---|---|---|
 /// | 0 | 4 | `vehicle: u32` sending follower index i |
-/// | 4 | 4 | `degraded: u32` flags: bit 0 ([`Command::DEGRADED`]) some V2V link was stale (the DoS strategy acted); bit 1 ([`Command::WOKE_LATE`], optional) the machine held the seat: it woke more than half a control period after the first sample it took, or spent more than a quarter period off the CPU between waking and answering, and was not stopped meanwhile; other bits 0 |
+/// | 4 | 4 | `degraded: u32` flags: bit 0 ([`Command::DEGRADED`]) some V2V link was stale (the DoS strategy acted); bit 1 ([`Command::WOKE_LATE`], optional) the machine held the seat: between the moment it could have run (the later of the first unanswered sample's publication and the end of its previous answer) and its answer it was off the CPU (not woken yet, or descheduled) for more than a quarter control period, and was not stopped meanwhile; other bits 0 |
 /// | 8 | 8 | `step: u64` step of the sample this command answers |
 /// | 16 | 8 | `u: f64` control input (acceleration command) |
 /// | 24 | 8 | `sample_sent_ns: u64` `sent_ns` of the answered sample (latency measurement) |
@@ -76,10 +76,11 @@ pub struct Command {
 impl Command {
     /// `degraded` bit 0: some V2V link was stale (the `mode` column).
     pub const DEGRADED: u32 = 1;
-    /// `degraded` bit 1: the machine held the seat, which was woken more than half a control
-    /// period after the first sample it took in this answer was published, or spent more than
-    /// a quarter period off the CPU (wall time minus its CPU time) between waking and
-    /// answering, and was not stopped meanwhile (SIGSTOP): if the answer is late, it is a
+    /// `degraded` bit 1: the machine held the seat: between the moment it could have run (the
+    /// later of the first unanswered sample's publication and the end of its previous answer)
+    /// and its answer it spent more than a quarter period off the CPU (wall time minus its CPU
+    /// time: not woken yet, or descheduled), and was not stopped meanwhile (SIGSTOP): if the
+    /// answer is late, it is a
     /// stall, not the seat's. A seat that does not set it has its late answers counted as its
     /// own.
     pub const WOKE_LATE: u32 = 2;
