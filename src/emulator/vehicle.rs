@@ -116,7 +116,8 @@ struct Seat<'a, C> {
     /// Answers sent more than a period after their sample, and those of them flagged as held
     /// by the machine (woken late or off the CPU): what the plant's miss causes rest on.
     late_answers: [u64; 2],
-    /// When the previous answer was done (CLOCK_MONOTONIC ns): from then on it was waiting.
+    /// When the previous answer was done (CLOCK_MONOTONIC ns), 0 if the machine held it: from
+    /// then on the vehicle was waiting.
     idle_since: u64,
 }
 
@@ -258,8 +259,10 @@ impl<'a, C: Controller> Seat<'a, C> {
                 self.send_packet(ports, &out.packet, sent, sample.sent_ns)?;
             }
         }
-        self.idle_since = monotonic_ns();
-        self.compute.record_ns(self.idle_since.saturating_sub(woke));
+        let done = monotonic_ns();
+        // Busy with an answer the machine held is the machine's delay, not the vehicle's.
+        self.idle_since = if held { 0 } else { done };
+        self.compute.record_ns(done.saturating_sub(woke));
         self.steps += 1;
         if self.steps == 10 {
             self.alloc_baseline = Some(crate::ipc::alloc::allocations());
@@ -346,7 +349,8 @@ struct Unanswered {
 
 /// The moment the vehicle could have started this answer: the later of the first sample it
 /// had not answered (one the subscriber no longer holds is placed one period per step before
-/// the newest) and the end of its previous answer (being busy is its own delay).
+/// the newest) and `idle_since`, the end of its previous answer (being busy is its own delay)
+/// or 0 when the machine held that answer.
 fn ready_since(samples: Unanswered, idle_since: u64, period_ns: u64) -> u64 {
     let unanswered = match samples.last_answered {
         Some(l) if samples.newest_step > l + 1 => samples
@@ -399,6 +403,8 @@ mod tests {
     fn a_vehicle_busy_with_its_previous_answer_is_ready_only_when_done() {
         let s = samples(12 * PERIOD, 12 * PERIOD, 12, 11);
         assert_eq!(ready_since(s, 12 * PERIOD + 700_000, PERIOD), 12_700_000);
+        // Unless the machine held that answer (idle_since 0): then from the sample on.
+        assert_eq!(ready_since(s, 0, PERIOD), 12 * PERIOD);
     }
 
     #[test]
