@@ -83,6 +83,18 @@ const REFINE_MIN_GAIN: f64 = 1e-4;
 /// Relative width (of gs + ga) to which the refinement bisects ga.
 const REFINE_GA_TOLERANCE: f64 = 0.005;
 
+/// The largest ga at which (gs, mu) reaches `f_max(F) >= target`, or None when no ga does
+/// (`2 ln mu F >= gs`, or a target of 1 or more). f_max falls with ga where `gs + ga > 0`:
+/// `(gs - (2 ln mu + (gs + ga) T) F) / (gs + ga) >= target` iff
+/// `gs + ga <= (gs - 2 ln mu F) / (target + T F)`.
+fn ga_to_widen((gs, mu): (f64, f64), frequency: f64, target: f64, t: f64) -> Option<f64> {
+    let margin = gs - 2.0 * mu.ln() * frequency;
+    if margin <= 0.0 || target >= 1.0 {
+        return None;
+    }
+    Some(margin / (target + t * frequency) - gs)
+}
+
 /// mu to three significant digits (printed short; ln mu then moves by about the step).
 fn short(mu: f64) -> f64 {
     format!("{mu:.2e}").parse().unwrap_or(mu)
@@ -203,6 +215,7 @@ impl Search<'_> {
     /// frequency. Every certificate it verifies joins the union.
     fn refine(&mut self, lo0: f64, ga_cap: f64) {
         let gs_sup = self.report.gamma_s_sup;
+        let t = self.report.control_dt;
         for &freq in &self.cfg.refine_frequencies {
             let Some(c) = self
                 .report
@@ -212,7 +225,9 @@ impl Search<'_> {
             else {
                 return;
             };
-            if c.f_max(freq) >= 1.0 {
+            // Nothing to widen (every fraction admitted), or nothing to start from (no
+            // certificate admits any fraction at F: the grid found no usable rates there).
+            if c.f_max(freq) >= 1.0 || c.f_max(freq) <= 0.0 {
                 continue;
             }
             let mut here = (c.gamma_s / gs_sup, c.mu.ln(), c.gamma_a, c.f_max(freq));
@@ -238,7 +253,12 @@ impl Search<'_> {
                         continue;
                     }
                     let point = (x * gs_sup, if y == 0.0 { 1.0 } else { short(y.exp()) });
-                    let Some(found) = self.smallest_ga(point, here.2, lo0, ga_cap) else {
+                    // Above this ga the point cannot make the move (widen f_max(F)): not posed.
+                    let Some(ga_top) = ga_to_widen(point, freq, here.3 + REFINE_MIN_GAIN, t) else {
+                        continue;
+                    };
+                    let Some(found) = self.smallest_ga(point, here.2, lo0, ga_cap.min(ga_top))
+                    else {
                         return;
                     };
                     let Some(cert) = found else { continue };
@@ -271,8 +291,11 @@ impl Search<'_> {
         ga_cap: f64,
     ) -> Option<Option<Certificate>> {
         let width = |ga: f64| REFINE_GA_TOLERANCE * (gs + ga).abs().max(0.1);
+        if ga_cap <= lo0 {
+            return Some(None);
+        }
         let mut lo = lo0;
-        let mut hi = ga_near.max(lo0 + width(ga_near));
+        let mut hi = ga_near.max(lo0 + width(ga_near)).min(ga_cap);
         let mut up = 4.0 * width(hi);
         let mut best = loop {
             match self.try_at(gs, hi, mu)? {
@@ -357,9 +380,12 @@ fn add_windows(report: &mut SearchReport, reduced: &Reduced, frequencies: &[f64]
     }
     for i in report.union_members(frequencies) {
         let base = &report.certificates[i];
-        let ma = base.in_coordinates(&reduced.attacked);
+        let (ms, ma) = (
+            base.in_coordinates(&reduced.normal),
+            base.in_coordinates(&reduced.attacked),
+        );
         // A base whose gains cannot be computed soundly simply gives none.
-        if let Ok(found) = super::window::window_certificates(i, base, &ma) {
+        if let Ok(found) = super::window::window_certificates(i, base, (&ms, &ma)) {
             report.certificates.extend(found);
         }
     }

@@ -40,7 +40,8 @@ pub struct Certificate {
     /// point). Empty: the reduced coordinates themselves.
     pub coordinate_scale_log2: Vec<i32>,
     /// A window-gain certificate ([`super::window`]): `Pa = Ps`, and the attacked inequality
-    /// is this line on the exact gains of attacked intervals; `verification` is the base's.
+    /// is this line on the exact gains of attacked intervals; `verification` holds the
+    /// normal-mode checks at its gs (the largest its `Ps` verifies, at least the base's).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub window: Option<WindowBound>,
 }

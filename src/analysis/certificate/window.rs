@@ -22,7 +22,7 @@ use nalgebra::{Cholesky, DMatrix};
 
 use super::error::CertificateError;
 use super::types::{Certificate, Rates, WindowBound};
-use super::verify::verify;
+use super::verify::{verify, Verification};
 use crate::linalg::sym;
 
 /// Attacked intervals up to this many maps are computed exactly (20 s at T = 10 ms: windows of
@@ -30,8 +30,13 @@ use crate::linalg::sym;
 pub const WINDOW_STEPS: usize = 2000;
 
 /// Window lengths (maps) the lines are drawn tangent to: about the window lengths `f / (F T)`
-/// of the frequencies and fractions where `hold` is certified.
-pub const TANGENTS: [usize; 9] = [6, 12, 25, 50, 100, 200, 400, 800, 1600];
+/// of the frequencies and fractions where `hold` is certified, and the shortest intervals
+/// (1, 3 maps: where the gain of a slowly decaying normal mode's `Ps` rises fastest).
+pub const TANGENTS: [usize; 11] = [1, 3, 6, 12, 25, 50, 100, 200, 400, 800, 1600];
+
+/// Relative rooms above the normal mode's verified ratio `lambda_max(Ps^-1 Ms' Ps Ms)` tried for
+/// the window certificates' gs, tightest first ([`tight_normal_rate`]).
+const NORMAL_ROOMS: [f64; 3] = [1e-9, 1e-7, 1e-5];
 
 /// Largest relative round-off of the computed powers accepted (beyond it the gains are cut at
 /// the last step below it).
@@ -179,19 +184,48 @@ pub fn verify_window(
     check_line(&gains, bound.intercept, bound.slope)
 }
 
+/// The largest normal rate `Ps` verifies for `ms`, with its checks: the base's gs was posed
+/// (the solver's, with its slack), while the window certificate only needs the normal decay of
+/// this `Ps`, so it takes `-ln((1 + room) r) / T` with `r` the verified ratio plus round-off
+/// allowance, for the smallest room in [`NORMAL_ROOMS`] that verifies; the base's gs (and
+/// checks) when none does better.
+fn tight_normal_rate(
+    ms: &DMatrix<f64>,
+    ps: &DMatrix<f64>,
+    base: &Certificate,
+) -> Result<(f64, Verification), CertificateError> {
+    let (t, n) = (base.control_dt, ps.nrows());
+    let zero = DMatrix::zeros(n, n);
+    let at = |gs: f64| verify(ms, &zero, ps, ps, gs, 0.0, 1.0, t);
+    let v = at(base.gamma_s)?;
+    let ratio = v.normal_ratio + v.allowance;
+    for room in NORMAL_ROOMS {
+        let gs = -(ratio * (1.0 + room)).ln() / t;
+        if gs <= base.gamma_s {
+            break;
+        }
+        if let Ok(w) = at(gs) {
+            return Ok((gs, w));
+        }
+    }
+    Ok((base.gamma_s, v))
+}
+
 /// The window certificates of classical certificate `base` (index `base_index`): one per
-/// tangent in [`TANGENTS`], each a certificate with `Pa = Ps`, the base's gs and the line's
-/// (ga, mu). `ma` is the attacked mode in the base's coordinates.
+/// tangent in [`TANGENTS`], each a certificate with `Pa = Ps`, the largest gs its `Ps`
+/// verifies for the normal mode (at least the base's) and the line's (ga, mu). `ms`, `ma` are
+/// the modes in the base's coordinates.
 pub fn window_certificates(
     base_index: usize,
     base: &Certificate,
-    ma: &DMatrix<f64>,
+    (ms, ma): (&DMatrix<f64>, &DMatrix<f64>),
 ) -> Result<Vec<Certificate>, CertificateError> {
     let t = base.control_dt;
     let gains = window_gains(&base.ps, ma, WINDOW_STEPS)?;
     if gains.len() < 2 {
         return Ok(Vec::new());
     }
+    let (gamma_s, verification) = tight_normal_rate(ms, &base.ps, base)?;
     let mut out: Vec<Certificate> = Vec::new();
     for k0 in TANGENTS {
         let (a, b) = line(&gains, k0);
@@ -202,9 +236,11 @@ pub fn window_certificates(
             continue;
         }
         out.push(Certificate {
+            gamma_s,
             gamma_a,
             mu,
             single_p: false,
+            verification,
             pa: base.ps.clone(),
             solve_ms: 0.0,
             window: Some(WindowBound {
