@@ -1,11 +1,13 @@
 //! Certificates on a bidirectional (`bd`) topology: the modal solver's certificate is re-checked
 //! here from the matrices `certificate.json` holds, with nalgebra and nothing of the crate's
-//! own verification, and a mutated certificate must fail that check.
+//! own verification, and a mutated certificate must fail that check; its window-gain members
+//! are re-checked and bound V along runs under random DoS.
 
 mod common;
 
-use common::{json, platoon, repo, TempDir};
+use common::{json, ok, platoon, repo, TempDir};
 use nalgebra::{Cholesky, DMatrix};
+use platoon_emu::analysis::certificate::{self, CertificateFile};
 use serde_json::Value;
 
 /// A matrix from a JSON array of rows.
@@ -142,4 +144,116 @@ fn bd_certificate_is_rechecked_from_its_own_matrices() {
         !holds(&ms, &ma, &stretched, &pa_m, rates, t),
         "a distorted Ps must fail"
     );
+}
+
+/// A campaign of the `followers`-follower `bd` copy of thesis case 2 (`zero`, 20 s runs under
+/// random DoS at low fractions, inside the certified region) checked against `cert`: its
+/// summary.
+fn bd_campaign(dir: &TempDir, followers: usize, cert: &Value, tag: &str) -> Value {
+    let campaign = dir.path(&format!("campaign-{tag}.toml"));
+    let text = format!(
+        r#"base = "{}"
+[campaign]
+name = "bd-window-soundness"
+sample = "grid"
+repeats = 1
+seed = 5
+[set.scenario]
+duration = 20.0
+[set.platoon]
+topology = "bd"
+followers = {followers}
+initial_positions = {:?}
+[set.attack]
+windows = []
+generator = "random"
+eta = 2.0
+[[axis]]
+key = "controller.strategy"
+values = ["zero"]
+[[axis]]
+key = "attack.frequency"
+values = [0.1, 0.2]
+[[axis]]
+key = "attack.fraction"
+values = [0.05, 0.1]
+"#,
+        repo("config/thesis_case2.toml").display(),
+        &POSITIONS[..followers]
+    );
+    std::fs::write(&campaign, text).unwrap_or_else(|e| panic!("{e}"));
+    let path = dir.path(&format!("{tag}.json"));
+    std::fs::write(&path, cert.to_string()).unwrap_or_else(|e| panic!("{e}"));
+    let out = dir.path(&format!("out-{tag}"));
+    ok(&platoon(&[
+        "campaign",
+        &campaign,
+        "--out",
+        &out,
+        "--certificate",
+        &path,
+    ]));
+    json(std::path::Path::new(&format!("{out}/summary.json")))
+}
+
+/// The window-gain members of a `bd` certificate take the largest normal rate their `Ps`
+/// verifies, not the base's: each is re-checked here (the normal gap at its gs by an
+/// independent Cholesky factor, the line by `verify_window`) and refused with gs raised by 2 %;
+/// under random DoS inside the region the campaign's horizon-free check finds every run under
+/// the members' V bounds, and catches the members claiming three times their rate.
+#[test]
+fn bd_window_members_take_the_tightest_rate_and_bound_v_under_random_dos() {
+    let dir = TempDir::new("bd-window");
+    let followers = 3;
+    let c = analyze_bd(&dir, "zero", followers);
+    let (ms, ma) = (matrix(&c, "Ms"), matrix(&c, "Ma"));
+    let t = number(&c, "control_dt");
+    let file: CertificateFile = serde_json::from_value(c.clone()).unwrap_or_else(|e| panic!("{e}"));
+    let members = file
+        .union_members()
+        .unwrap_or_else(|e| panic!("{e}"))
+        .unwrap_or_default();
+    let best_e: Vec<i32> =
+        serde_json::from_value(c["coordinate_scale_log2"].clone()).unwrap_or_default();
+    let pd = |m: DMatrix<f64>| Cholesky::new((&m + m.transpose()) * 0.5).is_some();
+    let mut windows = 0;
+    for m in &members {
+        let Some(w) = &m.window else { continue };
+        windows += 1;
+        let (ms, ma) = (
+            m.in_own_coordinates(&ms, &best_e),
+            m.in_own_coordinates(&ma, &best_e),
+        );
+        let (ps, _) = m.matrices().unwrap_or_else(|e| panic!("{e}"));
+        let gs = m.rates.gamma_s;
+        let gap = |gs: f64| &ps * (-gs * t).exp() - ms.transpose() * &ps * &ms;
+        assert!(pd(gap(gs)), "normal gap at gs {gs}");
+        certificate::verify_window((&ms, &ma), &ps, w, &m.rates, t)
+            .unwrap_or_else(|e| panic!("window member: {e}"));
+        let raised = certificate::Rates {
+            gamma_s: 1.02 * gs,
+            ..m.rates
+        };
+        assert!(!pd(gap(raised.gamma_s)), "gs {gs} is not the tightest");
+        assert!(certificate::verify_window((&ms, &ma), &ps, w, &raised, t).is_err());
+    }
+    assert!(windows > 0, "no window-gain member in the union");
+    let good = bd_campaign(&dir, followers, &c, "genuine");
+    let s = &good["strategies"]["zero"]["soundness"];
+    assert!(s["inside"].as_u64().is_some_and(|n| n > 0), "{s}");
+    assert_eq!(s["v_checked"], s["inside"], "{s}");
+    assert_eq!(good["soundness_count"], 0, "{s}");
+    let mut bad = c.clone();
+    if let Some(union) = bad["union"].as_array_mut() {
+        for m in union {
+            m["gamma_s"] = Value::from(number(m, "gamma_s") * 3.0);
+        }
+    }
+    let caught = bad_count(&bd_campaign(&dir, followers, &bad, "inflated"));
+    assert!(caught > 0, "inflated rates not caught");
+}
+
+/// `soundness_count` of a campaign summary.
+fn bad_count(summary: &Value) -> u64 {
+    summary["soundness_count"].as_u64().unwrap_or(0)
 }

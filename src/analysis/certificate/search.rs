@@ -253,12 +253,11 @@ impl Search<'_> {
                         continue;
                     }
                     let point = (x * gs_sup, if y == 0.0 { 1.0 } else { short(y.exp()) });
-                    // Above this ga the point cannot make the move (widen f_max(F)): not posed.
-                    let Some(ga_top) = ga_to_widen(point, freq, here.3 + REFINE_MIN_GAIN, t) else {
-                        continue;
-                    };
-                    let Some(found) = self.smallest_ga(point, here.2, lo0, ga_cap.min(ga_top))
-                    else {
+                    // Above this ga the point cannot make the move (widen f_max(F)): once
+                    // the neighbour's ga fails there, no higher one is posed.
+                    let ga_top = ga_to_widen(point, freq, here.3 + REFINE_MIN_GAIN, t)
+                        .unwrap_or(f64::NEG_INFINITY);
+                    let Some(found) = self.smallest_ga(point, here.2, lo0, (ga_cap, ga_top)) else {
                         return;
                     };
                     let Some(cert) = found else { continue };
@@ -280,7 +279,8 @@ impl Search<'_> {
     }
 
     /// The verified certificate with the smallest ga found at (gs, mu), starting next to
-    /// `ga_near` (a neighbour's): up from it until one verifies, then bisection down to a
+    /// `ga_near` (a neighbour's): up from it until one verifies (not past `ga_cap`, nor past
+    /// `ga_stop` once a solve there has failed), then bisection down to a
     /// relative width of [`REFINE_GA_TOLERANCE`]. None: the budget ran out; Some(None): nothing
     /// verified up to `ga_cap`.
     fn smallest_ga(
@@ -288,19 +288,16 @@ impl Search<'_> {
         (gs, mu): (f64, f64),
         ga_near: f64,
         lo0: f64,
-        ga_cap: f64,
+        (ga_cap, ga_stop): (f64, f64),
     ) -> Option<Option<Certificate>> {
         let width = |ga: f64| REFINE_GA_TOLERANCE * (gs + ga).abs().max(0.1);
-        if ga_cap <= lo0 {
-            return Some(None);
-        }
         let mut lo = lo0;
-        let mut hi = ga_near.max(lo0 + width(ga_near)).min(ga_cap);
+        let mut hi = ga_near.max(lo0 + width(ga_near));
         let mut up = 4.0 * width(hi);
         let mut best = loop {
             match self.try_at(gs, hi, mu)? {
                 Some(c) => break c,
-                None if hi >= ga_cap => return Some(None),
+                None if hi >= ga_cap.min(ga_stop) => return Some(None),
                 None => {
                     lo = hi;
                     hi = (hi + up).min(ga_cap);
