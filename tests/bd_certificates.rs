@@ -150,38 +150,18 @@ fn bd_certificate_is_rechecked_from_its_own_matrices() {
 /// random DoS at low fractions, inside the certified region) checked against `cert`: its
 /// summary.
 fn bd_campaign(dir: &TempDir, followers: usize, cert: &Value, tag: &str) -> Value {
-    let campaign = dir.path(&format!("campaign-{tag}.toml"));
-    let text = format!(
-        r#"base = "{}"
-[campaign]
-name = "bd-window-soundness"
-sample = "grid"
-repeats = 1
-seed = 5
-[set.scenario]
-duration = 20.0
-[set.platoon]
-topology = "bd"
-followers = {followers}
-initial_positions = {:?}
-[set.attack]
-windows = []
-generator = "random"
-eta = 2.0
-[[axis]]
-key = "controller.strategy"
-values = ["zero"]
-[[axis]]
-key = "attack.frequency"
-values = [0.1, 0.2]
-[[axis]]
-key = "attack.fraction"
-values = [0.05, 0.1]
-"#,
-        repo("config/thesis_case2.toml").display(),
+    let set = format!(
+        "[set.platoon]\ntopology = \"bd\"\nfollowers = {followers}\ninitial_positions = {:?}",
         &POSITIONS[..followers]
     );
-    std::fs::write(&campaign, text).unwrap_or_else(|e| panic!("{e}"));
+    let campaign = common::random_dos_campaign(
+        dir,
+        &format!("campaign-{tag}"),
+        &set,
+        "zero",
+        (&[0.1, 0.2], &[0.05, 0.1]),
+        5,
+    );
     let path = dir.path(&format!("{tag}.json"));
     std::fs::write(&path, cert.to_string()).unwrap_or_else(|e| panic!("{e}"));
     let out = dir.path(&format!("out-{tag}"));

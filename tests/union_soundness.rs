@@ -166,35 +166,14 @@ fn certificate_file_round_trips() {
 
 /// A small campaign of the thesis platoon under random DoS (zero strategy, 20 s).
 fn small_campaign(dir: &TempDir) -> String {
-    let base = repo("config/thesis_case2.toml");
-    let text = format!(
-        r#"base = "{}"
-[campaign]
-name = "union-soundness"
-sample = "grid"
-repeats = 1
-seed = 3
-[set.scenario]
-duration = 20.0
-[set.attack]
-windows = []
-generator = "random"
-eta = 2.0
-[[axis]]
-key = "controller.strategy"
-values = ["zero"]
-[[axis]]
-key = "attack.frequency"
-values = [0.1, 0.3]
-[[axis]]
-key = "attack.fraction"
-values = [0.1, 0.3]
-"#,
-        base.display()
-    );
-    let path = dir.path("campaign.toml");
-    std::fs::write(&path, text).unwrap_or_else(|e| panic!("{e}"));
-    path
+    common::random_dos_campaign(
+        dir,
+        "union-soundness",
+        "",
+        "zero",
+        (&[0.1, 0.3], &[0.1, 0.3]),
+        3,
+    )
 }
 
 /// The campaign with `cert`: its summary.

@@ -208,3 +208,45 @@ pub fn seat_args(
         launcher_pid,
     }
 }
+
+/// A campaign file `<tag>.toml` in `dir`: thesis case 2 with the `[set.*]` tables of `set`
+/// merged in, 20 s runs under random DoS (eta 2), one repeat per point of `strategy` x
+/// `frequencies` x `fractions`, drawn with `seed`; its path.
+pub fn random_dos_campaign(
+    dir: &TempDir,
+    tag: &str,
+    set: &str,
+    strategy: &str,
+    (frequencies, fractions): (&[f64], &[f64]),
+    seed: u64,
+) -> String {
+    let text = format!(
+        r#"base = "{}"
+[campaign]
+name = "{tag}"
+sample = "grid"
+repeats = 1
+seed = {seed}
+[set.scenario]
+duration = 20.0
+{set}
+[set.attack]
+windows = []
+generator = "random"
+eta = 2.0
+[[axis]]
+key = "controller.strategy"
+values = ["{strategy}"]
+[[axis]]
+key = "attack.frequency"
+values = {frequencies:?}
+[[axis]]
+key = "attack.fraction"
+values = {fractions:?}
+"#,
+        repo("config/thesis_case2.toml").display()
+    );
+    let path = dir.path(&format!("{tag}.toml"));
+    std::fs::write(&path, text).unwrap_or_else(|e| panic!("{e}"));
+    path
+}
