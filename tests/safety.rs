@@ -128,9 +128,19 @@ fn realised_peaks(scn: &Scenario, followers: usize) -> Vec<f64> {
 
 /// Bound of the first `followers` followers of the thesis platoon, observer strategy.
 fn observer_bound(followers: usize, accel_bound: f64) -> SafetyBound {
-    let scn = thesis("thesis_case2", Strategy::Observer);
+    observer_bound_with(followers, accel_bound, true)
+}
+
+/// [`observer_bound`], on the reachable subspaces or (`reachable = false`) the whole leading
+/// subsystems.
+fn observer_bound_with(followers: usize, accel_bound: f64, reachable: bool) -> SafetyBound {
+    let mut scn = thesis("thesis_case2", Strategy::Observer);
+    if std::env::var("SAFETY_FORMATION").is_ok_and(|v| v == "1") {
+        scn = in_formation(&scn);
+    }
     let mut cfg = SafetyConfig::new(accel_bound);
     cfg.followers = Some(followers);
+    cfg.reachable = reachable;
     match safety_bound(&scn, &cfg) {
         Ok(Ok(b)) => b,
         Ok(Err(none)) => panic!("no bound: {}", none.reason),
@@ -229,7 +239,8 @@ fn bound_from_formation_is_the_forced_bound() {
 /// The window cascade (w = 2) is verified wherever it answers and never looser than the dense
 /// leading subsystem: followers 1-2 have no coupling (the same problems), follower 3's coupled
 /// window verifies no bound on the thesis platoon and falls back to its leading subsystem.
-/// (A short lambda search: the comparison needs the same one on both sides, not the best.)
+/// (A short lambda search, the same on both sides, on the whole leading subsystems: the
+/// comparison needs the same problems, not the best.)
 #[test]
 fn cascade_is_verified_and_no_looser_than_the_dense_bound() {
     let scn = in_formation(&thesis("thesis_case2", Strategy::Observer));
@@ -238,6 +249,7 @@ fn cascade_is_verified_and_no_looser_than_the_dense_bound() {
         cfg.followers = Some(followers);
         cfg.window = window;
         (cfg.lambda_grid, cfg.lambda_refinements) = (2, 0);
+        (cfg.reachable, cfg.follow_lambda) = (false, false);
         match safety_bound(&scn, &cfg) {
             Ok(Ok(b)) => b,
             Ok(Err(none)) => panic!("window {window}: no bound: {}", none.reason),
@@ -271,6 +283,54 @@ fn cascade_is_verified_and_no_looser_than_the_dense_bound() {
     }
     // Follower 3's window was tried (2 solves) before its leading subsystem (2 more).
     assert_eq!(cascade.solves, dense.solves + 4);
+}
+
+/// On the reachable subspaces (lifted and checked on the whole leading subsystems) the bound
+/// of followers 1-2 is found with smaller problems and is no looser than on the whole
+/// subsystems (thesis case 2 from its initial state: the free part is solved on its own
+/// subspace too); a subspace as large as the whole subsystem would fail the size check.
+#[test]
+fn reachable_bound_is_no_looser_than_the_whole_subsystem() {
+    let (reduced, whole) = (
+        observer_bound_with(2, 2.0, true),
+        observer_bound_with(2, 2.0, false),
+    );
+    eprintln!(
+        "reachable {:?} / {:?} ({} solves, {} iterations, {} AlmostSolved, states {:?}), whole {:?} / {:?} ({} solves, {} iterations, {} AlmostSolved)",
+        reduced.forced_max_spacing_error,
+        reduced.max_spacing_error,
+        reduced.solves,
+        reduced.iterations,
+        reduced.almost_solved,
+        reduced.states,
+        whole.forced_max_spacing_error,
+        whole.max_spacing_error,
+        whole.solves,
+        whole.iterations,
+        whole.almost_solved
+    );
+    for i in 0..2 {
+        let [r, n] = reduced.states[i];
+        assert!(r < n, "follower {}: {r} of {n} states", i + 1);
+        assert_eq!(whole.states[i], [n, n]);
+        let (a, b) = (
+            reduced.forced_max_spacing_error[i],
+            whole.forced_max_spacing_error[i],
+        );
+        assert!(
+            a.is_finite() && a <= b * 1.001,
+            "follower {}: {a} vs {b}",
+            i + 1
+        );
+        let (a, b) = (reduced.max_spacing_error[i], whole.max_spacing_error[i]);
+        assert!(
+            a.is_finite() && a <= b * 1.05,
+            "follower {}: {a} vs {b}",
+            i + 1
+        );
+        assert!(reduced.worst_case_found[i].spacing_error <= reduced.forced_max_spacing_error[i]);
+    }
+    assert!(reduced.method.contains("reachable"), "{}", reduced.method);
 }
 
 /// The realisable worst case: a periodic DoS pattern with a bang-bang leader inside the bound,
@@ -318,23 +378,32 @@ fn worst_case_run_reaches_its_prediction_below_the_bound() {
     assert!(realised > 2.0, "{realised}");
 }
 
-/// The measurement for the report (run by hand: `SAFETY_FOLLOWERS=2 cargo test --release
-/// --test safety -- --ignored --nocapture`): the bound of the first followers (all six take
-/// more than 15 minutes of dense solves today) and the largest realised |e_i| over 1000 runs
-/// in formation with random DoS and random leader profiles inside the bound.
+/// The measurement for the report (run by hand: `SAFETY_FOLLOWERS=6 cargo test --release
+/// --test safety -- --ignored --nocapture measure_bound_against_1000_runs`; ignored because
+/// the 1000 runs of 65 s take minutes): the bound of the first followers and the largest
+/// realised |e_i| over 1000 runs in formation with random DoS and random leader profiles
+/// inside the bound. `SAFETY_RUNS` sets the number of runs, `SAFETY_WHOLE=1` poses the bound on
+/// the whole leading subsystems (for comparison).
 #[test]
 #[ignore]
 fn measure_bound_against_1000_runs() {
-    let followers = std::env::var("SAFETY_FOLLOWERS")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(6);
+    let env = |key: &str, default: usize| {
+        std::env::var(key)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(default)
+    };
+    let followers = env("SAFETY_FOLLOWERS", 6);
+    let runs = env("SAFETY_RUNS", 1000);
     let started = std::time::Instant::now();
-    let bound = observer_bound(followers, 2.0);
+    let bound = observer_bound_with(followers, 2.0, env("SAFETY_WHOLE", 0) == 0);
     eprintln!(
-        "bound in {:.1} s ({} solves): forced {:.3?} m, lambda {:.5?}",
+        "bound in {:.1} s ({} solves, {} iterations, {} AlmostSolved; states {:?}): forced {:.3?} m, lambda {:.5?}",
         started.elapsed().as_secs_f64(),
         bound.solves,
+        bound.iterations,
+        bound.almost_solved,
+        bound.states,
         bound.forced_max_spacing_error,
         bound.lambda
     );
@@ -356,7 +425,7 @@ fn measure_bound_against_1000_runs() {
     let mut g = GaussianNoise::new(7);
     let mut worst = vec![0.0f64; 6];
     let mut above = 0;
-    for _ in 0..1000 {
+    for _ in 0..runs {
         let mut scn = base.clone();
         scn.attack = random_dos(&mut g, scn.timing.duration);
         let hold = 0.05 + 5.0 * g.uniform();
@@ -369,7 +438,7 @@ fn measure_bound_against_1000_runs() {
             }
         }
     }
-    eprintln!("1000 runs: largest |e_i| {worst:.3?} m; runs above the bound: {above}");
+    eprintln!("{runs} runs: largest |e_i| {worst:.3?} m; runs above the bound: {above}");
     assert_eq!(above, 0);
 }
 

@@ -18,5 +18,6 @@ pub use error::LinalgError;
 pub use lyapunov::discrete_lyapunov;
 pub use scaling::{balance_pair, similarity};
 pub use subspace::{
-    invariance_residual, null_space, observable_complement, range_space, unobservable_subspace,
+    closure_residual, invariance_residual, invariant_closure, null_space, observable_complement,
+    range_space, unobservable_subspace,
 };

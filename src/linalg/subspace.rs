@@ -101,6 +101,60 @@ pub fn invariance_residual(c: &DMatrix<f64>, modes: &[&DMatrix<f64>], u: &DMatri
     worst / scale
 }
 
+/// The smallest subspace that contains the columns of `b` and that every matrix of `modes` maps
+/// into itself (orthonormal columns): the subspace reachable from `b` under any product of the
+/// modes (a Krylov closure), rank decided by SVD at relative tolerance `tol`. Whether the basis
+/// found is invariant must be checked on the numbers ([`closure_residual`]).
+pub fn invariant_closure(
+    b: &DMatrix<f64>,
+    modes: &[&DMatrix<f64>],
+    tol: f64,
+) -> Result<DMatrix<f64>, LinalgError> {
+    let n = b.nrows();
+    let mut basis = range_space(b, tol)?;
+    loop {
+        let r = basis.ncols();
+        if r == n || r == 0 {
+            return Ok(basis);
+        }
+        let mut stacked = DMatrix::zeros(n, r * (modes.len() + 1));
+        stacked.columns_mut(0, r).copy_from(&basis);
+        for (i, m) in modes.iter().enumerate() {
+            stacked
+                .columns_mut(r * (i + 1), r)
+                .copy_from(&(*m * &basis));
+        }
+        let next = range_space(&stacked, tol)?;
+        if next.ncols() == r {
+            return Ok(basis);
+        }
+        basis = next;
+    }
+}
+
+/// How far the orthonormal columns `u` are from spanning a subspace that contains the columns
+/// of `b` and that every matrix of `modes` maps into itself: the largest entry of
+/// `(I - u u') [b, M u]`, relative to the largest entry of `b` and the modes (at least 1).
+pub fn closure_residual(b: &DMatrix<f64>, modes: &[&DMatrix<f64>], u: &DMatrix<f64>) -> f64 {
+    let scale = modes
+        .iter()
+        .map(|m| m.amax())
+        .fold(if b.is_empty() { 0.0 } else { b.amax() }, f64::max)
+        .max(1.0);
+    let outside = |x: &DMatrix<f64>| {
+        if x.is_empty() {
+            0.0
+        } else {
+            (x - u * (u.transpose() * x)).amax()
+        }
+    };
+    let worst = modes
+        .iter()
+        .map(|m| outside(&(*m * u)))
+        .fold(outside(b), f64::max);
+    worst / scale
+}
+
 /// The orthogonal complement of the smallest row space that contains the rows of `c` and is
 /// closed under right multiplication by every matrix of `modes` (orthonormal columns): the
 /// jointly unobservable subspace, found from the observable side. It adds rows instead of
@@ -112,23 +166,41 @@ pub fn observable_complement(
     tol: f64,
 ) -> Result<DMatrix<f64>, LinalgError> {
     let n = c.ncols();
-    // Columns spanning the row space: row r M is column M' r.
-    let mut rows = range_space(&c.transpose(), tol)?;
+    // Row r M is column M' r: the closure of c' under the transposed modes.
     let transposed: Vec<DMatrix<f64>> = modes.iter().map(|m| m.transpose()).collect();
-    loop {
-        let r = rows.ncols();
-        if r == n {
-            return Ok(DMatrix::zeros(n, 0));
-        }
-        let mut stacked = DMatrix::zeros(n, r * (modes.len() + 1));
-        stacked.columns_mut(0, r).copy_from(&rows);
-        for (i, mt) in transposed.iter().enumerate() {
-            stacked.columns_mut(r * (i + 1), r).copy_from(&(mt * &rows));
-        }
-        let next = range_space(&stacked, tol)?;
-        if next.ncols() == r {
-            return null_space(&rows.transpose(), tol);
-        }
-        rows = next;
+    let refs: Vec<&DMatrix<f64>> = transposed.iter().collect();
+    let rows = invariant_closure(&c.transpose(), &refs, tol)?;
+    if rows.ncols() == n {
+        return Ok(DMatrix::zeros(n, 0));
+    }
+    null_space(&rows.transpose(), tol)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The closure of e1 under a shift that maps e1 -> e2 -> 0 (and leaves e3 alone) is span
+    /// {e1, e2}, with a zero residual; a basis that misses e2 has a residual of order 1.
+    #[test]
+    fn closure_of_a_shift_and_its_residual() {
+        let mut a = DMatrix::zeros(3, 3);
+        a[(1, 0)] = 2.0;
+        a[(2, 2)] = 0.5;
+        let b = DMatrix::from_column_slice(3, 1, &[1.0, 0.0, 0.0]);
+        let u = invariant_closure(&b, &[&a], 1e-9).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(u.ncols(), 2);
+        assert!(u.row(2).amax() < 1e-12, "{u}");
+        assert!(closure_residual(&b, &[&a], &u) < 1e-15);
+        assert!(
+            closure_residual(&b, &[&a], &b) > 0.5,
+            "e1 alone is not invariant"
+        );
+        // The complement of the closure of c' under the transposes: e1' M = 2 e2', so the
+        // rows of c = e2' reach e1 and e3 stays unobservable.
+        let c = DMatrix::from_row_slice(1, 3, &[0.0, 1.0, 0.0]);
+        let hidden = observable_complement(&c, &[&a], 1e-9).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(hidden.ncols(), 1);
+        assert!((hidden[(2, 0)].abs() - 1.0).abs() < 1e-12, "{hidden}");
     }
 }

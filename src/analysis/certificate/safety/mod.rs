@@ -17,7 +17,9 @@
 //! `[g, c'; c, P] >= 0`, with a line search over lambda. Every solution is checked on the
 //! numbers (Cholesky of P and of both `diag(lambda P, 1 - lambda) - N' P N` with a round-off
 //! allowance, smallest eigenvalues) in the coordinates it was solved in, and the bound is
-//! recomputed from the checked P (not taken from the solver's objective).
+//! recomputed from the checked P (not taken from the solver's objective). The problem is
+//! solved on the subspace reachable from formation and its solution lifted to the whole
+//! subsystem and checked there ([`reachable`]): smaller solves that converge, the same checks.
 //!
 //! **Forced and free.** The run is linear: its error is the response to the leader's
 //! accelerations from formation (forced) plus the response to the initial error with the
@@ -29,6 +31,7 @@ use std::ops::Range;
 use std::time::Instant;
 
 pub mod adversary;
+mod reachable;
 
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn, SymmetricEigen};
 use serde::Serialize;
@@ -40,7 +43,7 @@ use crate::analysis::leader_input::{
 use crate::analysis::modes::Mode;
 use crate::core::Scenario;
 use crate::linalg::{balance_pair, block_spectral_radius, sym, upper_block_residual};
-use crate::lmi::{MatExpr, Problem, SolveOptions};
+use crate::lmi::{MatExpr, Problem, SolveOptions, Status};
 
 /// Settings of the safety analysis.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -64,6 +67,14 @@ pub struct SafetyConfig {
     /// inputs is infeasible at the default margin, and far looser than the leading subsystem
     /// without it (docs/certificates.md).
     pub window: usize,
+    /// Pose each follower's forced problem on the subspace reachable from formation (and the
+    /// free part on the invariant subspace of its start) instead of the whole leading
+    /// subsystem; default true (false: the whole subsystem, for comparison).
+    pub reachable: bool,
+    /// From follower 2 on, search lambda around the previous follower's best (three points and
+    /// one golden step; the full search when the best lies at an end) instead of the full
+    /// grid; default true.
+    pub follow_lambda: bool,
 }
 
 impl SafetyConfig {
@@ -77,6 +88,8 @@ impl SafetyConfig {
             margin: 1e-4,
             per_mode: false,
             window: 0,
+            reachable: true,
+            follow_lambda: true,
         }
     }
 }
@@ -117,6 +130,13 @@ pub struct SafetyBound {
     pub lambda: Vec<f64>,
     /// LMI solves run.
     pub solves: usize,
+    /// Interior-point iterations over all solves.
+    pub iterations: usize,
+    /// Solves clarabel ended `AlmostSolved` (accepted: every solution is checked on the numbers).
+    pub almost_solved: usize,
+    /// Per follower, `[forced, leading]`: states of the forced problem (the reachable subspace)
+    /// and of the whole leading subsystem.
+    pub states: Vec<[usize; 2]>,
     /// Wall time of the whole analysis (ms).
     pub solve_ms: f64,
     /// Per follower, the largest |spacing error| of a run that exists inside the class (a
@@ -157,6 +177,29 @@ struct PeakSystem {
     scale: Vec<i32>,
     /// Reduced-state rows of the window.
     rows: Range<usize>,
+    /// States of the whole window when this problem is posed on a subspace of it
+    /// ([`reachable`]); None on the whole window.
+    whole: Option<usize>,
+}
+
+/// What one solve cost and how clarabel ended it.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct SolveTally {
+    /// Solves run.
+    solves: usize,
+    /// Interior-point iterations (of the solves that returned a point).
+    iterations: usize,
+    /// Solves accepted as `AlmostSolved`.
+    almost: usize,
+}
+
+impl SolveTally {
+    /// Adds another tally.
+    fn add(&mut self, other: SolveTally) {
+        self.solves += other.solves;
+        self.iterations += other.iterations;
+        self.almost += other.almost;
+    }
 }
 
 /// A checked solution of one peak problem at one lambda.
@@ -293,6 +336,7 @@ impl PeakSystem {
             coupling,
             scale: vec![0; n],
             rows,
+            whole: None,
         };
         sys.balance();
         Ok(sys)
@@ -340,6 +384,9 @@ impl PeakSystem {
         cols: &[usize],
     ) -> Result<(DMatrix<f64>, [DMatrix<f64>; 2]), CertificateError> {
         let not = |what: &str| CertificateError::NotVerified(format!("safety: coupling {what}"));
+        if self.whole.is_some() {
+            return Err(not("reads a window posed on a subspace"));
+        }
         let n = self.dim();
         let q = cols.len();
         // y = H0 w: the selected entries of x = D w.
@@ -383,9 +430,16 @@ impl PeakSystem {
     }
 
     /// Poses and solves the LMIs at `lambda` (one P per mode with every transition when
-    /// `per_mode`), minimising `max_m c' P_m^-1 c`. Returns the P's and the input weights
-    /// `(mu_a, mu_y)` per mode.
-    fn solve(&self, lambda: f64, margin: f64, per_mode: bool) -> Result<Posed, CertificateError> {
+    /// `per_mode`), minimising `max_m c' P_m^-1 c`, with `x' P_m x <= 1` for every x of
+    /// `normalise` (the free problem's starts: its input column is zero). Returns the P's, the
+    /// input weights `(mu_a, mu_y)` per mode and what the solve cost.
+    fn solve(
+        &self,
+        lambda: f64,
+        margin: f64,
+        per_mode: bool,
+        normalise: &[DVector<f64>],
+    ) -> Result<(Posed, SolveTally), CertificateError> {
         let n = self.dim();
         let mut p = Problem::with_options(SolveOptions {
             accept_almost_solved: true,
@@ -441,9 +495,22 @@ impl PeakSystem {
                 &MatExpr::block2(&MatExpr::scalar(g), &c.transpose(), &c, px)?,
                 0.0,
             )?;
+            for x in normalise {
+                let col = DMatrix::from_column_slice(n, 1, x.as_slice());
+                let v = px.premul(&col.transpose())?.postmul(&col)?;
+                if let Some(e) = v.entry(0, 0) {
+                    // P is posed as P / (1 - lambda).
+                    p.scalar_leq(e.clone(), 1.0 / (1.0 - lambda))?;
+                }
+            }
         }
         p.minimize(g)?;
         let sol = p.solve()?;
+        let tally = SolveTally {
+            solves: 1,
+            iterations: sol.stats.iterations as usize,
+            almost: usize::from(sol.status == Status::AlmostSolved),
+        };
         let mut mu = [[1.0 - lambda, 0.0]; 2];
         for (m, (ma, my)) in mus.iter().enumerate() {
             mu[m] = [
@@ -452,12 +519,34 @@ impl PeakSystem {
             ];
         }
         Ok((
-            [
-                sym(&sol.sym(&vars[0])?) * (1.0 - lambda),
-                sym(&sol.sym(&vars[1])?) * (1.0 - lambda),
-            ],
-            mu,
+            (
+                [
+                    sym(&sol.sym(&vars[0])?) * (1.0 - lambda),
+                    sym(&sol.sym(&vars[1])?) * (1.0 - lambda),
+                ],
+                mu,
+            ),
+            tally,
         ))
+    }
+
+    /// [`Self::solve`] then [`Self::check`] at `lambda`.
+    fn solve_checked(
+        &self,
+        lambda: f64,
+        cfg: &SafetyConfig,
+        normalise: &[DVector<f64>],
+    ) -> (Result<PeakSolution, CertificateError>, SolveTally) {
+        match self.solve(lambda, cfg.margin, cfg.per_mode, normalise) {
+            Ok(((p, mu), tally)) => (self.check(&p, &mu, lambda), tally),
+            Err(e) => (
+                Err(e),
+                SolveTally {
+                    solves: 1,
+                    ..SolveTally::default()
+                },
+            ),
+        }
     }
 
     /// Checks the P's and input weights on the numbers and computes the bounds they
@@ -575,32 +664,102 @@ const LAMBDA_SPAN: f64 = 30.0;
 
 /// Line search over lambda for one follower: a grid log-spaced in `1 - lambda` over
 /// `[(1 - rho^2) / LAMBDA_SPAN, 1 - rho^2]`, then golden-section steps (one solve each) in
-/// the bracket around the best grid point. Returns the best checked solution and the solves
-/// run.
+/// the bracket around the best grid point. Returns the best checked solution and what the
+/// solves cost.
 fn search_lambda(
     sys: &PeakSystem,
     rho2: f64,
     cfg: &SafetyConfig,
     last_error: &mut Option<CertificateError>,
-) -> (Option<PeakSolution>, usize) {
-    let mut solves = 0;
+    around: Option<f64>,
+) -> (Option<PeakSolution>, SolveTally) {
+    let mut tally = SolveTally::default();
     let mut eval = |s: f64| -> Option<PeakSolution> {
-        solves += 1;
         let lambda = 1.0 - s.exp();
-        let r = sys
-            .solve(lambda, cfg.margin, cfg.per_mode)
-            .and_then(|(p, mu)| sys.check(&p, &mu, lambda));
-        match r {
-            Ok(sol) => Some(sol),
-            Err(e) => {
-                *last_error = Some(e);
-                None
+        let (r, t) = sys.solve_checked(lambda, cfg, &[]);
+        tally.add(t);
+        r.map_err(|e| *last_error = Some(e)).ok()
+    };
+    let top = (1.0 - rho2).max(1e-12).ln() - 1e-3;
+    let (grid, refinements) = match around {
+        // Three points around the previous follower's best (the best lambda moves slowly
+        // along the platoon), one golden step; the full grid when its best lies at an end.
+        Some(s0) => (
+            [s0 + FOLLOW_STEP, s0, s0 - FOLLOW_STEP]
+                .map(|s| s.min(top))
+                .to_vec(),
+            1,
+        ),
+        None => (lambda_grid(rho2, cfg.lambda_grid), cfg.lambda_refinements),
+    };
+    let mut best = line_search(&grid, refinements, &mut eval, |s| s.forced_gain);
+    if around.is_some() {
+        let at_end = best.as_ref().is_none_or(|b| {
+            let s = (1.0 - b.lambda).ln();
+            (s - grid[0]).abs() < 1e-9 || (s - grid[2]).abs() < 1e-9
+        });
+        if at_end {
+            let wide = lambda_grid(rho2, cfg.lambda_grid);
+            let again = line_search(&wide, cfg.lambda_refinements, &mut eval, |s| s.forced_gain);
+            if again
+                .as_ref()
+                .is_some_and(|a| best.as_ref().is_none_or(|b| a.forced_gain < b.forced_gain))
+            {
+                best = again;
             }
         }
-    };
-    let grid = lambda_grid(rho2, cfg.lambda_grid);
-    let best = line_search(&grid, cfg.lambda_refinements, &mut eval, |s| s.forced_gain);
-    (best, solves)
+    }
+    (best, tally)
+}
+
+/// Step of the bracket around the previous follower's lambda (in `ln(1 - lambda)`): the best
+/// `1 - lambda` of the thesis platoon shrinks by about 10 % per follower.
+const FOLLOW_STEP: f64 = 0.2;
+
+/// Free envelope (m) below which its own problem is not solved.
+const FREE_WORTH_SOLVING: f64 = 1e-6;
+
+/// Lambdas tried for the free problem after the forced one's: closer to 1 (more room for P,
+/// slower decay).
+const FREE_LAMBDA_RETRIES: [f64; 2] = [1.0 / 3.0, 1.0 / 10.0];
+
+/// The free part on its own problem (`free`, leader cruising, starts normalised to norm 1):
+/// `V(k+1) <= lambda V(k)` in both modes at the forced solution's lambda (or closer to 1 when
+/// that fails), `V <= 1` at the starts, lifted and checked on the whole window. Puts its
+/// envelope into `sol` when smaller than the one there; false when none was verified.
+fn solve_free(
+    free: &reachable::FreePart,
+    sol: &mut PeakSolution,
+    cfg: &SafetyConfig,
+    last_error: &mut Option<CertificateError>,
+) -> (bool, SolveTally) {
+    let mut tally = SolveTally::default();
+    let gap = 1.0 - sol.lambda;
+    let scale = free.scale;
+    for f in std::iter::once(1.0).chain(FREE_LAMBDA_RETRIES) {
+        let lambda = 1.0 - gap * f;
+        let reduced = &free.reduced;
+        let (r, t) = reduced.solve_checked(lambda, cfg, &reduced.free_start);
+        tally.add(t);
+        let r = r.and_then(|fs| {
+            let (lifted, t) = reduced.lift(&free.whole, &free.basis, &fs, cfg);
+            tally.add(t);
+            lifted
+        });
+        match r {
+            Ok(fs) => {
+                if fs.free_amplitude * scale >= sol.free_amplitude {
+                    return (true, tally);
+                }
+                sol.free_amplitude = fs.free_amplitude * scale;
+                sol.free_alpha = fs.free_alpha * scale * scale;
+                sol.free_rho = fs.free_rho;
+                return (true, tally);
+            }
+            Err(e) => *last_error = Some(e),
+        }
+    }
+    (false, tally)
 }
 
 /// Minimises `cost(eval(s))` over `s`: the grid first (a failed `eval` costs infinity), then
@@ -763,8 +922,9 @@ pub fn safety_bound(
     }
     let rho2 = rho_s.max(rho_a).powi(2);
     let t = model.modes.control_dt;
-    let mut solves = 0;
+    let mut tally = SolveTally::default();
     let mut per_follower = Vec::new();
+    let mut states = Vec::new();
     let count = cfg
         .followers
         .unwrap_or(model.modes.layout.followers)
@@ -786,36 +946,84 @@ pub fn safety_bound(
         let coupled = !cols.is_empty();
         let lead = rows.end;
         let mut sys = PeakSystem::new(&model, &cut, i, rows, &cols, before)?;
+        let whole = sys.dim();
         let mut last = None;
-        let (mut best, n) = search_lambda(&sys, rho2, cfg, &mut last);
-        solves += n;
+        // A window read by a cascade keeps its whole state (the projection reads it).
+        let split = if cfg.reachable && cfg.window == 0 {
+            sys.split_reachable()?
+        } else {
+            None
+        };
+        let mut free = None;
+        let mut best = None;
+        let mut dim = whole;
+        // From follower 2 on the search brackets the lambda of the follower before.
+        let around = per_follower
+            .last()
+            .filter(|_| cfg.follow_lambda)
+            .map(|s: &PeakSolution| (1.0 - s.lambda).ln());
+        if let Some(sp) = split {
+            let (reduced, u) = &sp.forced;
+            let (found, t) = search_lambda(reduced, rho2, cfg, &mut last, around);
+            tally.add(t);
+            if let Some(f) = found {
+                let (lifted, t) = reduced.lift(&sys, u, &f, cfg);
+                tally.add(t);
+                match lifted {
+                    Ok(l) => (best, free, dim) = (Some(l), sp.free, u.ncols()),
+                    Err(e) => last = Some(e),
+                }
+            }
+        }
+        if best.is_none() {
+            let (found, t) = search_lambda(&sys, rho2, cfg, &mut last, around);
+            tally.add(t);
+            best = found;
+        }
         if coupled && best.is_some() {
             cascaded += 1;
         } else if coupled {
             // No window bound verified: the leading subsystem instead (it needs no input).
             sys = PeakSystem::new(&model, &cut, i, 0..lead, &[], None)?;
-            let (dense, n) = search_lambda(&sys, rho2, cfg, &mut last);
-            (best, solves) = (dense, solves + n);
+            let (dense, t) = search_lambda(&sys, rho2, cfg, &mut last, None);
+            tally.add(t);
+            best = dense;
         }
-        let Some(best) = best else {
+        let no_bound = |last: Option<CertificateError>, tally: SolveTally| {
             let why = last.map_or_else(|| "no solve ran".to_string(), |e| e.to_string());
-            return Ok(Err(NoSafetyBound {
+            Ok(Err(NoSafetyBound {
                 reason: format!(
                     "follower {}: no quadratic function bounds its spacing error in both modes ({why})",
                     i + 1
                 ),
-                solves,
-            }));
+                solves: tally.solves,
+            }))
         };
+        let Some(mut best) = best else {
+            return no_bound(last, tally);
+        };
+        // The lifted P bounds the free part too; its own problem may bound it tighter (not
+        // worth a solve when the start is round-off, as in formation).
+        if let Some(fp) = free
+            .as_ref()
+            .filter(|_| best.free_amplitude > FREE_WORTH_SOLVING)
+        {
+            let (_, t) = solve_free(fp, &mut best, cfg, &mut last);
+            tally.add(t);
+        }
+        states.push([dim, whole]);
         per_follower.push(best);
         systems.push(sys);
     }
-    let mut bound = assemble(scn, cfg, &cut, &per_follower, t, solves, started);
+    let mut bound = assemble(scn, cfg, &cut, &per_follower, t, tally, started);
+    bound.states = states;
     if cascaded > 0 {
         bound.method = format!(
             "invariant ellipsoid, one P for both modes; window cascade of {} vehicles for {cascaded} followers, the leading subsystem for the others; line search over lambda",
             cfg.window
         );
+    } else if bound.states.iter().any(|[f, w]| f < w) {
+        bound.method = "invariant ellipsoid, one P for both modes, per follower on the subspace of its leading subsystem reachable from formation (the free part on the invariant subspace of its start); line search over lambda".into();
     }
     bound.worst_case_found = adversary::worst_cases(&model, cfg.accel_bound, count);
     bound.solve_ms = started.elapsed().as_secs_f64() * 1e3;
@@ -829,7 +1037,7 @@ fn assemble(
     cut: &InitialCut,
     sols: &[PeakSolution],
     t: f64,
-    solves: usize,
+    tally: SolveTally,
     started: Instant,
 ) -> SafetyBound {
     let b = cfg.accel_bound;
@@ -860,7 +1068,7 @@ fn assemble(
         start,
         before_start,
     }
-    .into_bound(scn, cfg, forced, free_max, sols, solves, started)
+    .into_bound(scn, cfg, forced, free_max, sols, tally, started)
 }
 
 impl FreeEnvelope {
@@ -872,7 +1080,7 @@ impl FreeEnvelope {
         forced: Vec<f64>,
         free_max: Vec<f64>,
         sols: &[PeakSolution],
-        solves: usize,
+        tally: SolveTally,
         started: Instant,
     ) -> SafetyBound {
         SafetyBound {
@@ -887,7 +1095,10 @@ impl FreeEnvelope {
             free_envelope: self,
             method: "invariant ellipsoid, one P for both modes, per follower on its leading subsystem; line search over lambda".into(),
             lambda: sols.iter().map(|s| s.lambda).collect(),
-            solves,
+            solves: tally.solves,
+            iterations: tally.iterations,
+            almost_solved: tally.almost,
+            states: Vec::new(),
             solve_ms: started.elapsed().as_secs_f64() * 1e3,
             worst_case_found: Vec::new(),
         }
@@ -897,6 +1108,7 @@ impl FreeEnvelope {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::analysis::leader_input::in_formation;
     use crate::config::load_scenario;
     use crate::core::Strategy;
     use std::path::Path;
@@ -916,8 +1128,8 @@ mod tests {
         let sys =
             PeakSystem::new(&model, &cut, 0, rows, &cols, None).unwrap_or_else(|e| panic!("{e}"));
         let lambda = 0.995;
-        let (ps, mu) = sys
-            .solve(lambda, 1e-4, false)
+        let ((ps, mu), _) = sys
+            .solve(lambda, 1e-4, false, &[])
             .unwrap_or_else(|e| panic!("{e}"));
         let sol = sys
             .check(&ps, &mu, lambda)
@@ -930,6 +1142,64 @@ mod tests {
         );
         // A lambda the P was not solved for is caught too.
         assert!(sys.check(&ps, &mu, lambda - 0.01).is_err());
+    }
+
+    /// Follower 2 in formation: the forced problem is solved on a smaller reachable subspace,
+    /// its lift passes the check on the whole window with (nearly) the reduced bound; a
+    /// subspace that misses a reachable direction (a mutated, non-invariant basis) gives a
+    /// smaller reduced bound that the lift refuses, and so does the reduced P scaled up.
+    #[test]
+    fn lift_is_checked_on_the_whole_window() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
+        let scn = match load_scenario(&path) {
+            Ok(s) => in_formation(&s.with_strategy(Strategy::Observer)),
+            Err(e) => panic!("{e}"),
+        };
+        let model = extract_leader_input(&scn).unwrap_or_else(|e| panic!("{e}"));
+        let cut = initial_cut(&scn, &model).unwrap_or_else(|e| panic!("{e}"));
+        let (rows, cols) = window_of(&model, 1, 0);
+        let sys =
+            PeakSystem::new(&model, &cut, 1, rows, &cols, None).unwrap_or_else(|e| panic!("{e}"));
+        let split = match sys.split_reachable() {
+            Ok(Some(s)) => s,
+            Ok(None) => panic!("no reachable subspace"),
+            Err(e) => panic!("{e}"),
+        };
+        // In formation the free starts are round-off.
+        assert!(split.free.as_ref().is_none_or(|f| f.scale < 1e-9));
+        let (reduced, u) = &split.forced;
+        assert!(u.ncols() < sys.dim(), "{} of {}", u.ncols(), sys.dim());
+        let cfg = SafetyConfig::new(2.0);
+        let lambda = 0.9955;
+        let solve = |s: &PeakSystem| match s.solve_checked(lambda, &cfg, &[]) {
+            (Ok(sol), _) => sol,
+            (Err(e), _) => panic!("{e}"),
+        };
+        let sol = solve(reduced);
+        let lifted = match reduced.lift(&sys, u, &sol, &cfg) {
+            (Ok(l), _) => l,
+            (Err(e), _) => panic!("{e}"),
+        };
+        assert!(
+            lifted.forced_gain >= sol.forced_gain * (1.0 - 1e-9)
+                && lifted.forced_gain <= sol.forced_gain * 1.001,
+            "lifted {} vs reduced {}",
+            lifted.forced_gain,
+            sol.forced_gain
+        );
+        let mut scaled = sol.clone();
+        scaled.p = [&sol.p[0] * 4.0, &sol.p[1] * 4.0];
+        assert!(reduced.lift(&sys, u, &scaled, &cfg).0.is_err(), "P x 4");
+        // Drop the last basis direction: the subspace is no longer invariant.
+        let short = u.columns(0, u.ncols() - 1).into_owned();
+        let truncated = sys.on_subspace(&short, true);
+        let wrong = solve(&truncated);
+        assert!(
+            truncated.lift(&sys, &short, &wrong, &cfg).0.is_err(),
+            "a non-invariant basis must be refused (reduced bound {} vs {})",
+            wrong.forced_gain,
+            sol.forced_gain
+        );
     }
 
     /// The line search finds the minimum of a unimodal cost between grid points, skips
