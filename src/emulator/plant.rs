@@ -280,10 +280,8 @@ impl<'a> PlantLoop<'a> {
                     .drain(commands, k, &mut self.plant, &self.peers.lost)?;
             }
         }
-        // Measured just before the samples go out: how late the step is published.
         let lateness = monotonic_ns().saturating_sub(deadline);
         self.ledger.misses.woke(k, lateness);
-        self.ledger.misses.published(lateness);
         if k == 0 {
             self.lateness.record_ns(lateness);
         }
@@ -370,9 +368,15 @@ impl<'a> PlantLoop<'a> {
             if self.peers.lost[i] {
                 continue;
             }
-            s.send(wire::to_sample(r, i + 1, k, t, scn.c_rows, monotonic_ns()))?;
+            let sent_ns = monotonic_ns();
+            s.send(wire::to_sample(r, i + 1, k, t, scn.c_rows, sent_ns))?;
             if self.notify {
                 ports.wake_vehicles[i].notify()?;
+            }
+            if !self.args.lockstep {
+                // Per follower: the plant may be held between two samples.
+                let lateness = sent_ns.saturating_sub(self.clock.deadline(k, 0));
+                self.ledger.misses.published(i, lateness);
             }
         }
         Ok(())

@@ -428,9 +428,9 @@ impl LatencyTimeline {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum MissCause {
     /// The machine held the step: the plant woke more than one control period late in it,
-    /// or published its samples more than half a period late, or the follower says it woke
-    /// more than half a period after the sample without having been stopped (it waited for
-    /// a CPU), so no process of the chain could have been on time.
+    /// or published this follower's sample more than half a period late (also when it was
+    /// held between two followers' samples), or the follower says the machine held it (bit 1
+    /// of its answer), so no process of the chain could have been on time.
     Stall = 0,
     /// The plant was on time and the vehicle's answer came after the period's end (or it
     /// skipped the sample and answered a later one), on its own account: its computation
@@ -473,8 +473,9 @@ pub struct MissLedger {
     period_ns: u64,
     /// The plant's largest lateness over the waits of the current step.
     step_lateness_ns: u64,
-    /// How late the plant published the current step's samples.
-    publish_lateness_ns: u64,
+    /// How late the plant published each follower's sample of the current step (a plant
+    /// held between two samples leaves the later followers too little of the period).
+    publish_lateness_ns: Vec<u64>,
     /// The longest stall: lateness (ns) and step.
     longest_stall: Option<(u64, u64)>,
     pending: Vec<Option<PendingMisses>>,
@@ -492,7 +493,7 @@ impl MissLedger {
         Self {
             period_ns: period_ns.max(1),
             step_lateness_ns: 0,
-            publish_lateness_ns: 0,
+            publish_lateness_ns: vec![0; n],
             longest_stall: None,
             pending: vec![None; n],
             counts: [0; MissCause::ALL.len()],
@@ -511,10 +512,13 @@ impl MissLedger {
         }
     }
 
-    /// The plant published the samples of the current step `lateness_ns` after its start.
+    /// The plant published follower i's (0-based) sample of the current step `lateness_ns`
+    /// after the step's start.
     #[inline]
-    pub fn published(&mut self, lateness_ns: u64) {
-        self.publish_lateness_ns = lateness_ns;
+    pub fn published(&mut self, i: usize, lateness_ns: u64) {
+        if let Some(l) = self.publish_lateness_ns.get_mut(i) {
+            *l = lateness_ns;
+        }
     }
 
     /// End of step k: `missed[i]` says follower i (0-based) missed it.
@@ -524,17 +528,19 @@ impl MissLedger {
         missed: impl Iterator<Item = bool>,
         t: &mut LatencyTimeline,
     ) {
-        // Late by more than a period, or left less than half a period to its followers.
-        let stalled =
-            self.step_lateness_ns > self.period_ns || self.publish_lateness_ns > self.period_ns / 2;
+        // Late by more than a period, or left the follower less than half a period.
+        let plant_stalled = self.step_lateness_ns > self.period_ns;
         self.step_lateness_ns = 0;
-        self.publish_lateness_ns = 0;
         for (i, _) in missed.enumerate().filter(|(_, m)| *m) {
             self.first_miss_step.get_or_insert(k);
             if k < START_STEPS {
                 self.first_steps += 1;
             }
-            if stalled {
+            let published_late = self
+                .publish_lateness_ns
+                .get(i)
+                .is_some_and(|&l| l > self.period_ns / 2);
+            if plant_stalled || published_late {
                 self.count(MissCause::Stall, k, 1, t);
             } else if let Some(p) = self.pending.get_mut(i) {
                 let run = p.get_or_insert(PendingMisses {
@@ -544,6 +550,7 @@ impl MissLedger {
                 run.count += 1;
             }
         }
+        self.publish_lateness_ns.iter_mut().for_each(|l| *l = 0);
     }
 
     /// Follower i (0-based) answered `step`: its pending misses up to that step were late
@@ -778,14 +785,18 @@ mod tests {
             m.end_step(k, [true, false].into_iter(), &mut t);
         }
         m.answered(0, 8, false, &mut t);
-        // Step 9: published 600 us late, follower 2 missed: the plant left it too little.
+        // Step 9: follower 2's sample published 600 us late (the plant held after follower
+        // 1's, on time), follower 2 missed: the plant left it too little.
         m.woke(9, 20_000);
-        m.published(600_000);
+        m.published(0, 20_000);
+        m.published(1, 600_000);
         m.end_step(9, [false, true].into_iter(), &mut t);
-        // Step 10: published 400 us late, follower 2 missed and says it woke late.
-        m.published(400_000);
+        // Step 10: follower 1's sample 600 us late, follower 2's 400 us: follower 2 had more
+        // than half the period, missed and does not say the machine held it: its own.
+        m.published(0, 600_000);
+        m.published(1, 400_000);
         m.end_step(10, [false, true].into_iter(), &mut t);
-        m.answered(1, 11, true, &mut t);
+        m.answered(1, 11, false, &mut t);
         // Step 1200: follower 2 misses and never answers again.
         m.woke(1200, 10_000);
         m.end_step(1200, [false, true].into_iter(), &mut t);
@@ -795,11 +806,11 @@ mod tests {
         let mut c = BTreeMap::new();
         m.write(&mut c);
         let get = |k: &str| c.get(k).copied();
-        assert_eq!(get("misses_stall"), Some(4));
-        assert_eq!(get("misses_vehicle_late"), Some(2));
+        assert_eq!(get("misses_stall"), Some(3));
+        assert_eq!(get("misses_vehicle_late"), Some(3));
         assert_eq!(get("misses_other"), Some(1));
         assert_eq!(get("misses_first_100_steps"), Some(6));
-        assert_eq!(get("misses_first_100_steps_stall"), Some(4));
+        assert_eq!(get("misses_first_100_steps_stall"), Some(3));
         assert_eq!(
             (get("longest_stall_us"), get("longest_stall_step")),
             (Some(40_000), Some(5))
@@ -807,7 +818,7 @@ mod tests {
         assert_eq!(m.total(), 7);
         assert_eq!(get("first_miss_step"), Some(5));
         let s = t.seconds();
-        assert_eq!((s[0].misses_stall, s[0].misses_vehicle_late), (4, 2));
+        assert_eq!((s[0].misses_stall, s[0].misses_vehicle_late), (3, 3));
         assert_eq!((s[1].misses_other, s[1].deadline_misses), (1, 1));
     }
 
