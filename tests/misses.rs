@@ -147,6 +147,14 @@ fn a_normal_100hz_run_misses_nothing() {
     }
     assert_eq!(m["first_miss_step"], serde_json::Value::Null, "{m}");
     assert_eq!(m["longest_stall_step"], serde_json::Value::Null, "{m}");
+    // Without stalls nearly every answer is the emulator's own: control_loop_unstalled holds
+    // them (an answer the machine held by more than a quarter period may still be in time).
+    let samples = |path: &str| s["latency"][path]["samples"].as_f64().unwrap_or(-1.0);
+    let (all, unstalled) = (samples("control_loop"), samples("control_loop_unstalled"));
+    assert!(
+        all > 0.0 && unstalled >= 0.9 * all && unstalled <= all,
+        "control_loop {all} samples, control_loop_unstalled {unstalled}"
+    );
 }
 
 /// How many times the rest's miss rate the first 100 steps may show before they count as

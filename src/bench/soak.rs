@@ -212,17 +212,13 @@ pub fn table(soak: &Soak) -> String {
     let m = &soak.misses;
     let commands = soak.run.scenario.timing.steps * soak.run.scenario.followers() as u64;
     let mut t = String::new();
-    if let Some(l) = s
-        .latency
-        .iter()
-        .flatten()
-        .find(|(p, _)| p.name() == "control_loop")
-    {
-        let l = l.1;
-        t.push_str(&format!(
-            "control_loop  p50 {:.1} us  p99 {:.1} us  p99.9 {:.1} us  max {:.1} us  ({} samples)\n",
-            l.p50, l.p99, l.p999, l.max, l.samples
-        ));
+    for name in ["control_loop", "control_loop_unstalled"] {
+        if let Some((_, l)) = s.latency.iter().flatten().find(|(p, _)| p.name() == name) {
+            t.push_str(&format!(
+                "{name:<22}  p50 {:.1} us  p99 {:.1} us  p99.9 {:.1} us  max {:.1} us  ({} samples)\n",
+                l.p50, l.p99, l.p999, l.max, l.samples
+            ));
+        }
     }
     let cpu = s
         .emulator

@@ -499,8 +499,17 @@ impl<'a> PlantLoop<'a> {
             got,
             misses,
             timeline,
+            control_loop_unstalled,
+            answer,
             ..
         } = &mut self.ledger;
+        for (i, a) in answer.iter_mut().enumerate() {
+            if let Some((ns, woke_late)) = a.take() {
+                if !woke_late && !misses.held(i) {
+                    control_loop_unstalled.record_ns(ns);
+                }
+            }
+        }
         let missed = got.iter().zip(&self.peers.lost).map(|(&g, &l)| !g && !l);
         let count = missed.clone().filter(|&m| m).count() as u64;
         misses.end_step(k, missed, timeline);
@@ -571,6 +580,10 @@ impl<'a> PlantLoop<'a> {
         r.add_histogram(LatencyPath::ControlLoop, &self.ledger.control_loop);
         r.add_histogram(LatencyPath::PlantTickLateness, &self.lateness);
         if !self.args.lockstep {
+            r.add_histogram(
+                LatencyPath::ControlLoopUnstalled,
+                &self.ledger.control_loop_unstalled,
+            );
             let CommandLedger {
                 misses, timeline, ..
             } = &mut self.ledger;
@@ -676,6 +689,11 @@ struct CommandLedger {
     degraded: Vec<bool>,
     /// Sample published -> command published.
     control_loop: LatencyRecorder,
+    /// The same for the answers the machine did not hold (real time), known at the step's
+    /// end: until then each follower's answer to the current step waits in `answer`.
+    control_loop_unstalled: LatencyRecorder,
+    /// Follower i's answer to the current step: its control-loop ns and its bit 1.
+    answer: Vec<Option<(u64, bool)>>,
     /// The same per second of the run, with the deadline misses (real time).
     timeline: LatencyTimeline,
     /// The deadline misses and their causes (real time).
@@ -695,6 +713,8 @@ impl CommandLedger {
             got: vec![false; n],
             degraded: vec![false; n],
             control_loop: LatencyRecorder::new(),
+            control_loop_unstalled: LatencyRecorder::new(),
+            answer: vec![None; n],
             timeline,
             misses,
             stale: 0,
@@ -745,6 +765,9 @@ impl CommandLedger {
                 // shared-memory channel, whether or not the plant is awake.
                 let ns = c.sent_ns.saturating_sub(c.sample_sent_ns);
                 self.control_loop.record_ns(ns);
+                if let Some(a) = self.answer.get_mut(i) {
+                    *a = Some((ns, woke_late));
+                }
                 self.timeline.record(k, ns);
                 plant.apply(i + 1, c.u);
                 self.got[i] = true;

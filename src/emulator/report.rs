@@ -521,6 +521,17 @@ impl MissLedger {
         }
     }
 
+    /// The machine held follower i (0-based) in the current step: the plant was more than a
+    /// period late in it or published i's sample more than half a period late.
+    #[inline]
+    pub fn held(&self, i: usize) -> bool {
+        self.step_lateness_ns > self.period_ns
+            || self
+                .publish_lateness_ns
+                .get(i)
+                .is_some_and(|&l| l > self.period_ns / 2)
+    }
+
     /// End of step k: `missed[i]` says follower i (0-based) missed it.
     pub fn end_step(
         &mut self,
@@ -528,19 +539,12 @@ impl MissLedger {
         missed: impl Iterator<Item = bool>,
         t: &mut LatencyTimeline,
     ) {
-        // Late by more than a period, or left the follower less than half a period.
-        let plant_stalled = self.step_lateness_ns > self.period_ns;
-        self.step_lateness_ns = 0;
         for (i, _) in missed.enumerate().filter(|(_, m)| *m) {
             self.first_miss_step.get_or_insert(k);
             if k < START_STEPS {
                 self.first_steps += 1;
             }
-            let published_late = self
-                .publish_lateness_ns
-                .get(i)
-                .is_some_and(|&l| l > self.period_ns / 2);
-            if plant_stalled || published_late {
+            if self.held(i) {
                 self.count(MissCause::Stall, k, 1, t);
             } else if let Some(p) = self.pending.get_mut(i) {
                 let run = p.get_or_insert(PendingMisses {
@@ -550,6 +554,7 @@ impl MissLedger {
                 run.count += 1;
             }
         }
+        self.step_lateness_ns = 0;
         self.publish_lateness_ns.iter_mut().for_each(|l| *l = 0);
     }
 
@@ -790,7 +795,9 @@ mod tests {
         m.woke(9, 20_000);
         m.published(0, 20_000);
         m.published(1, 600_000);
+        assert!(m.held(1) && !m.held(0));
         m.end_step(9, [false, true].into_iter(), &mut t);
+        assert!(!m.held(1), "a new step starts unheld");
         // Step 10: follower 1's sample 600 us late, follower 2's 400 us: follower 2 had more
         // than half the period, missed and does not say the machine held it: its own.
         m.published(0, 600_000);

@@ -14,6 +14,9 @@ use std::collections::BTreeMap;
 pub enum LatencyPath {
     /// Plant: sample published -> command published (the emulator's cycle).
     ControlLoop,
+    /// Plant, real time: `control_loop` of the answers the machine did not hold (no stall
+    /// in their step, their sample published in time, bit 1 unset): the emulator's own cycle.
+    ControlLoopUnstalled,
     /// Gate: packet received -> forwarded to every receiver.
     GateForwarding,
     /// An outside seat (`--external`): packet sent by its sender -> picked up by the seat.
@@ -36,8 +39,9 @@ pub enum LatencyPath {
 
 impl LatencyPath {
     /// Every path, in name order.
-    pub const ALL: [LatencyPath; 10] = [
+    pub const ALL: [LatencyPath; 11] = [
         LatencyPath::ControlLoop,
+        LatencyPath::ControlLoopUnstalled,
         LatencyPath::GateForwarding,
         LatencyPath::OutsideV2vPickup,
         LatencyPath::OutsideVehicleCompute,
@@ -53,6 +57,7 @@ impl LatencyPath {
     pub fn name(self) -> &'static str {
         match self {
             LatencyPath::ControlLoop => "control_loop",
+            LatencyPath::ControlLoopUnstalled => "control_loop_unstalled",
             LatencyPath::GateForwarding => "gate_forwarding",
             LatencyPath::PlantTickLateness => "plant_tick_lateness",
             LatencyPath::V2v => "v2v",
