@@ -190,3 +190,58 @@ fn unknown_variant_is_a_usage_error() {
     assert!(String::from_utf8_lossy(&status.stderr).contains("carrier-pigeon"));
     assert!(!out.exists());
 }
+
+#[test]
+fn loop_bench_judges_the_emulator_apart_from_the_machine() {
+    let out = temp_dir("loop");
+    let child = Command::new(exe())
+        .args(["bench", "loop", "--duration", "0.5", "--only", "default"])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap_or_else(|e| panic!("running platoon: {e}"));
+    let stdout = String::from_utf8_lossy(&child.stdout);
+    assert!(
+        child.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&child.stderr)
+    );
+    let meta: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("bench-meta.json")).unwrap_or_default(),
+    )
+    .unwrap_or_default();
+    let targets = meta
+        .get("targets")
+        .and_then(|r| r.as_array())
+        .cloned()
+        .unwrap_or_default();
+    let target = |what: &str| {
+        targets
+            .iter()
+            .find(|t| t["what"] == what)
+            .unwrap_or_else(|| panic!("no target {what:?} in {meta}"))
+            .clone()
+    };
+    let stalls = target("default: misses not caused by machine stalls");
+    assert_eq!(stalls["limit"], 0.01, "{stalls}");
+    let cpu = target("default: CPU of every process (1 kHz aim)");
+    assert!(num(&cpu, "value") > 0.0 && cpu["limit"] == 15.0, "{cpu}");
+    for path in ["control_loop", "control_loop_unstalled"] {
+        let t = target(&format!("default: {path} p99 (1 kHz aim)"));
+        assert_eq!(t["limit"], 120.0, "{t}");
+    }
+    // The answers the machine did not hold are some of all answers.
+    let rows = entries(&out);
+    let samples = |id: &str| {
+        rows.iter()
+            .find(|e| e["id"] == id)
+            .map(|e| num(e, "samples"))
+            .unwrap_or_else(|| panic!("no row {id}"))
+    };
+    let (all, unstalled) = (
+        samples("default/control_loop"),
+        samples("default/control_loop_unstalled"),
+    );
+    assert!(unstalled > 0.0 && unstalled <= all, "{unstalled} of {all}");
+    let _ = std::fs::remove_dir_all(&out);
+}

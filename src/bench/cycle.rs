@@ -213,6 +213,7 @@ fn measure(
     if let Some(c) = &cycle {
         let commands = run.scenario.timing.steps.max(1) * opts.followers as u64;
         found.cycle_against_tick(config, opts.followers, commands, c, &t);
+        found.machine_targets(config, commands, &run.summary);
     }
     found.tick_lateness_against_tick(config, &t);
     found.entries.push(t);
@@ -311,6 +312,52 @@ impl Findings {
             limit: 0.1,
             unit: "%".into(),
         });
+    }
+
+    /// The 1 kHz aims that judge the emulator apart from the machine: misses not caused by
+    /// machine stalls, the control loop of the answers the machine did not hold, and (default
+    /// waits) the CPU of every process. docs/benchmarks.md measures this machine's floor.
+    fn machine_targets(&mut self, config: &str, commands: u64, s: &Summary) {
+        let Some(e) = &s.emulator else {
+            return;
+        };
+        if let Some(m) = &e.misses {
+            self.targets.push(Target {
+                what: format!("{config}: misses not caused by machine stalls"),
+                value: (m.vehicle_late + m.other) as f64 * 100.0 / commands.max(1) as f64,
+                limit: 0.01,
+                unit: "%".into(),
+            });
+        }
+        let fifo_pin = config == "fifo-pin";
+        let p99 = |path: LatencyPath| {
+            s.latency
+                .iter()
+                .flatten()
+                .find(|(p, _)| **p == path)
+                .map(|(_, l)| l.p99)
+        };
+        for (path, label) in [
+            (LatencyPath::ControlLoop, "control_loop"),
+            (LatencyPath::ControlLoopUnstalled, "control_loop_unstalled"),
+        ] {
+            if let Some(v) = p99(path) {
+                self.targets.push(Target {
+                    what: format!("{config}: {label} p99 (1 kHz aim)"),
+                    value: v,
+                    limit: if fifo_pin { 80.0 } else { 120.0 },
+                    unit: "us".into(),
+                });
+            }
+        }
+        if !fifo_pin {
+            self.targets.push(Target {
+                what: format!("{config}: CPU of every process (1 kHz aim)"),
+                value: e.cpu_percent_of_one_core,
+                limit: 15.0,
+                unit: "% of one core".into(),
+            });
+        }
     }
 
     /// The plant's tick lateness against the bare tick's.
