@@ -243,5 +243,20 @@ fn loop_bench_judges_the_emulator_apart_from_the_machine() {
         samples("default/control_loop_unstalled"),
     );
     assert!(unstalled > 0.0 && unstalled <= all, "{unstalled} of {all}");
+    // The machine's floor ran beside it: every vehicle woke at about every tick, and its CPU
+    // is compared with the emulator's.
+    let floor = samples("default/floor_vehicle_wakeup");
+    assert!(
+        floor >= 0.9 * 6.0 * 500.0 && floor <= 6.0 * 500.0,
+        "floor wake-ups {floor}"
+    );
+    let ratio = meta["ratios"]
+        .as_array()
+        .and_then(|r| {
+            r.iter()
+                .find(|r| r["denominator"] == "default/floor_vehicle_wakeup")
+        })
+        .unwrap_or_else(|| panic!("no floor ratio in {meta}"));
+    assert!(num(ratio, "value") > 0.0, "{ratio}");
     let _ = std::fs::remove_dir_all(&out);
 }

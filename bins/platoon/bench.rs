@@ -3,7 +3,7 @@
 use super::UserError;
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use platoon_emu::bench::{cycle, ipc, sim, soak, BenchError, BenchReport};
+use platoon_emu::bench::{cycle, floor, ipc, sim, soak, BenchError, BenchReport};
 use platoon_emu::output::Provenance;
 use std::path::{Path, PathBuf};
 
@@ -95,6 +95,12 @@ enum Kind {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// One process of the machine's floor in `bench loop` (started by it).
+    #[command(hide = true)]
+    FloorRole {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
 }
 
 /// Usage mistakes become `UserError` (exit code 2).
@@ -154,6 +160,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 duration_s: samples.map_or(duration, |s| s as f64 / 1000.0),
                 fifo,
                 only,
+                exe: std::env::current_exe().context("locating the platoon binary")?,
             };
             let report = cycle::bench(&opts, &command).map_err(user)?;
             finish(&report, &out, &provenance)
@@ -187,5 +194,6 @@ pub fn run(args: BenchArgs) -> Result<()> {
             finish(&report, &out, &provenance)
         }
         Kind::Peer { args } => Ok(ipc::peer_main(&args).map_err(user)?),
+        Kind::FloorRole { args } => Ok(floor::role_main(&args).map_err(user)?),
     }
 }

@@ -32,6 +32,8 @@ pub struct LoopOptions {
     pub fifo: i32,
     /// `--only` selectors ([`CONFIGS`]); empty = all.
     pub only: Vec<String>,
+    /// The `platoon` binary, which runs the [`super::floor`] roles.
+    pub exe: PathBuf,
 }
 
 /// The 1 kHz scenario with `n` followers and `duration_s` seconds, as TOML text.
@@ -217,6 +219,8 @@ fn measure(
     }
     found.tick_lateness_against_tick(config, &t);
     found.entries.push(t);
+    let floor = super::floor::measure(&opts.exe, opts.followers, ticks, rt, fifo)?;
+    found.floor(config, &floor, &run.summary);
     Ok(())
 }
 
@@ -358,6 +362,42 @@ impl Findings {
                 unit: "% of one core".into(),
             });
         }
+    }
+
+    /// The floor's row (the vehicles' wake-up latency, CPU per period of every role) and the
+    /// emulator's CPU against it.
+    fn floor(&mut self, config: &str, floor: &super::floor::Floor, s: &Summary) {
+        let mut e = BenchEntry::from_recorder(
+            "floor_vehicle_wakeup",
+            format!("{config}/floor_vehicle_wakeup"),
+            &floor.vehicle_wakeup,
+        );
+        e.config = Some(config.into());
+        e.wait = Some("blocking".into());
+        e.cpu_us_per_op = Some(floor.cpu_us as f64 / floor.periods.max(1) as f64);
+        e.note = Some(format!(
+            "the same {} processes doing nothing but wake up: CPU {:.1} % of one core",
+            self.processes(s),
+            floor.cpu_percent()
+        ));
+        for n in &floor.notes {
+            self.notes.push(format!("{config} floor: {n}"));
+        }
+        if let Some(em) = &s.emulator {
+            self.ratios.push(Ratio {
+                what: format!("{config}: CPU of the emulator / CPU of the machine's floor"),
+                numerator: format!("{config}/control_loop"),
+                denominator: e.id.clone(),
+                value: em.cpu_percent_of_one_core / floor.cpu_percent().max(1e-9),
+                target: None,
+            });
+        }
+        self.entries.push(e);
+    }
+
+    /// Processes of the run (the plant, the gate and the vehicles).
+    fn processes(&self, s: &Summary) -> usize {
+        s.emulator.as_ref().map_or(0, |e| e.processes.len())
     }
 
     /// The plant's tick lateness against the bare tick's.

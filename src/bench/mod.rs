@@ -5,7 +5,7 @@
 //!   raw iceoryx2 (busy poll and WaitSet), Unix datagram sockets, UDP on loopback, and
 //!   crossbeam channels between two threads;
 //! - [`cycle`]: the full emulator cycle at 1 kHz (through [`crate::emulator::launcher::run`])
-//!   next to a bare timerfd tick;
+//!   next to a bare timerfd tick and the machine's [`floor`] for the same wake-up pattern;
 //! - [`sim`]: offline simulator timing (thesis run, N-scaling);
 //! - [`soak`]: the 1 kHz emulator for a long run, its latency and misses by cause per second.
 //!
@@ -14,6 +14,7 @@
 //! (environment, ratios, warnings) and `bench.md`.
 
 pub mod cycle;
+pub mod floor;
 pub mod ipc;
 pub mod pingpong;
 pub mod sim;
