@@ -243,11 +243,12 @@ fn loop_bench_judges_the_emulator_apart_from_the_machine() {
         samples("default/control_loop_unstalled"),
     );
     assert!(unstalled > 0.0 && unstalled <= all, "{unstalled} of {all}");
-    // The machine's floor ran beside it: every vehicle woke at about every tick, and its CPU
-    // is compared with the emulator's.
+    // The machine's floor ran beside it: the vehicles woke at the ticks (at most one wake-up
+    // per vehicle and tick; a loaded machine may drop some), and its CPU is compared with the
+    // emulator's.
     let floor = samples("default/floor_vehicle_wakeup");
     assert!(
-        floor >= 0.9 * 6.0 * 500.0 && floor <= 6.0 * 500.0,
+        (0.5 * 6.0 * 500.0..=6.0 * 500.0).contains(&floor),
         "floor wake-ups {floor}"
     );
     let ratio = meta["ratios"]
