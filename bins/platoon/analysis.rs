@@ -253,6 +253,9 @@ fn analyse(scn: &Scenario, file: &str, cfg: &CertificateConfig, full_p: bool) ->
         AnalysisError::Search { strategy, source } => {
             anyhow::Error::new(source).context(format!("certifying strategy {strategy} of {file}"))
         }
+        AnalysisError::Refute { strategy, source } => {
+            anyhow::Error::new(source).context(format!("periodic patterns of {strategy} of {file}"))
+        }
         AnalysisError::FullP { strategy, source } => {
             anyhow::Error::new(source).context(format!("full-P attempt for {strategy} of {file}"))
         }
@@ -293,6 +296,7 @@ fn tolerance_figure(
     let line = |p: Vec<[f64; 2]>| p.iter().map(|q| (q[0], q[1])).collect::<Vec<_>>();
     let mut best_single = Vec::new();
     let mut boundaries = Vec::new();
+    let mut not_tolerated = Vec::new();
     for (s, a) in results {
         let (union, best) = (
             a.report.boundary(&cfg.frequencies),
@@ -312,10 +316,20 @@ fn tolerance_figure(
             format!("{} (union of {members} certificates)", s.name())
         };
         boundaries.push((label, line(union)));
+        let diverging: Vec<(f64, f64)> = a
+            .refutation
+            .not_tolerated
+            .iter()
+            .map(|p| (p.frequency, p.fraction))
+            .collect();
+        if !diverging.is_empty() {
+            not_tolerated.push((format!("{} diverges above", s.name()), diverging));
+        }
     }
     ToleranceFigure {
         scenario: scn.name.clone(),
         boundaries,
+        not_tolerated,
         best_single,
         uncertified: uncertified.to_vec(),
         attack: (stats.frequency, stats.fraction),
@@ -419,6 +433,40 @@ fn print_union(a: &Analysis, frequencies: &[f64]) {
         rep.union_members(frequencies).len(),
         rep.certificates.len(),
         at.join(", ")
+    );
+    print_gap(a);
+}
+
+/// The gap between the certified region and the smallest fraction at which a periodic
+/// pattern provably diverges, at the report frequencies.
+fn print_gap(a: &Analysis) {
+    let r = &a.refutation;
+    let at: Vec<String> = a
+        .report
+        .union(&REPORT_FREQUENCIES)
+        .iter()
+        .map(|p| match r.at(p.frequency) {
+            Some(n) => format!(
+                "F = {}: certified f <= {:.3}, diverges at f = {:.3} ({} of {} steps attacked)",
+                p.frequency, p.f_max, n.fraction, n.attacked, n.period
+            ),
+            None => format!(
+                "F = {}: certified f <= {:.3}, no periodic pattern diverges",
+                p.frequency, p.f_max
+            ),
+        })
+        .collect();
+    outln!(
+        "{:8} gap to divergence: {}; {} period maps in {:.1} s{}",
+        "",
+        at.join("; "),
+        r.evaluations,
+        r.refute_ms / 1e3,
+        if r.budget_exhausted {
+            " (budget hit)"
+        } else {
+            ""
+        }
     );
 }
 

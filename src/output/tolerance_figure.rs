@@ -3,7 +3,8 @@
 //! is smaller) over a
 //! logarithmic onset-frequency axis (the attacks of interest sit at F << 1/s, where a
 //! linear axis squeezes them against its edge), the scenario's own attack marked, and the
-//! strategies without a certificate named in the legend.
+//! strategies without a certificate named in the legend; above each boundary, the band a
+//! diverging periodic pattern proves not tolerated.
 
 use super::plot::{self, Panel, Series};
 
@@ -14,6 +15,9 @@ pub struct ToleranceFigure {
     pub scenario: String,
     /// Per certified strategy: legend label and its boundary `(F, f_max)` (the union).
     pub boundaries: Vec<(String, Vec<(f64, f64)>)>,
+    /// Per strategy: legend label and the smallest fraction `(F, f)` at which a periodic
+    /// pattern provably diverges; the band from it up to f = 1 is proven not tolerated.
+    pub not_tolerated: Vec<(String, Vec<(f64, f64)>)>,
     /// Best single certificates' boundaries, drawn after the unions (a strategy whose best
     /// single certificate is the whole union need not be listed).
     pub best_single: Vec<(String, Vec<(f64, f64)>)>,
@@ -37,6 +41,20 @@ pub fn panel(fig: &ToleranceFigure) -> Panel {
             points: points.clone(),
         })
         .collect();
+    // The proven-not-tolerated band: its lower edge, hatched up to f = 1 by vertical strokes
+    // at every fourth frequency (the plot has lines, not fills).
+    for (label, points) in &fig.not_tolerated {
+        let mut band = points.clone();
+        for (i, &(x, y)) in points.iter().enumerate() {
+            if i % 4 == 0 {
+                band.extend([(f64::NAN, f64::NAN), (x, y), (x, 1.0)]);
+            }
+        }
+        series.push(Series {
+            label: format!("{label} (proven not tolerated)"),
+            points: band,
+        });
+    }
     let (x, y) = fig.attack;
     let mut notes: Vec<String> = fig
         .uncertified
@@ -96,6 +114,7 @@ mod tests {
             scenario: "case".into(),
             boundaries: vec![("observer (mu 1)".into(), vec![(0.01, 0.9), (1.0, 0.8)])],
             best_single: vec![("observer best single".into(), vec![(0.01, 0.5), (1.0, 0.4)])],
+            not_tolerated: vec![("zero diverges above".into(), vec![(0.01, 0.95), (1.0, 0.9)])],
             uncertified: vec!["hold".into()],
             attack: (0.03, 0.6),
         };
@@ -105,6 +124,7 @@ mod tests {
         let svg = render(&fig);
         assert!(svg.contains(">hold: no certificate<") && svg.contains(">0.01<"));
         assert!(svg.contains("observer best single"));
+        assert!(svg.contains("zero diverges above (proven not tolerated)"));
         // No attack onset: said in the legend instead of a cross at F = 0.
         let still = panel(&ToleranceFigure {
             attack: (0.0, 0.0),

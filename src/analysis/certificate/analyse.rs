@@ -9,6 +9,7 @@ use super::config::CertificateConfig;
 use super::error::CertificateError;
 use super::file::Analysis;
 use super::full_p::{merge_full_p, single_p_full, FullPConfig};
+use super::refute::{refute, RefuteConfig};
 use super::search::search;
 use crate::analysis::modes::{self, ModesError};
 use crate::core::Scenario;
@@ -28,6 +29,15 @@ pub enum AnalysisError {
         #[source]
         source: CertificateError,
     },
+    /// The scan for diverging periodic patterns failed (an eigenvalue computation).
+    #[error("periodic patterns of {strategy}")]
+    Refute {
+        /// Strategy analysed.
+        strategy: &'static str,
+        /// What the scan met.
+        #[source]
+        source: CertificateError,
+    },
     /// The dense single-P attempt failed.
     #[error("full-P attempt for {strategy}")]
     FullP {
@@ -39,7 +49,8 @@ pub enum AnalysisError {
     },
 }
 
-/// Analyses the scenario's strategy; `full_p` also tries one dense P for both modes (it
+/// Analyses the scenario's strategy (certificates, then the periodic patterns that bound the
+/// tolerance from above at the certificates' frequencies); `full_p` also tries one dense P for both modes (it
 /// needs a Schur-stable attacked mode, and costs minutes at n = 54, so it runs only on demand).
 pub fn analyse(
     scn: &Scenario,
@@ -60,10 +71,13 @@ pub fn analyse(
     } else {
         None
     };
+    let refutation = refute(&reduced, &cfg.frequencies, &RefuteConfig::default())
+        .map_err(|source| AnalysisError::Refute { strategy, source })?;
     Ok(Analysis {
         reduced,
         report,
         full_p,
         extract_ms,
+        refutation,
     })
 }

@@ -12,6 +12,7 @@ use serde_json::{Map, Value};
 use super::config::CertificateConfig;
 use super::error::CertificateError;
 use super::full_p::FullPReport;
+use super::refute::{NotTolerated, Refutation};
 use super::types::WindowBound;
 use super::types::{Certificate, Rates, SearchAttempt, SearchReport, ThesisForm};
 use super::verify::Verification;
@@ -325,6 +326,24 @@ pub struct CertificateRecord {
     /// P of the attacked mode (rows).
     #[serde(rename = "Pa")]
     pub pa: Vec<Vec<f64>>,
+    /// Per F (of `boundary`), the smallest fraction at which a periodic pattern of the class
+    /// provably diverges: no sound certificate reaches it (absent: no pattern found).
+    pub not_tolerated: Vec<NotTolerated>,
+    /// The scan behind `not_tolerated`: its cost.
+    pub refutation: RefutationRecord,
+}
+
+/// The cost of the periodic-pattern scan, as written into the file.
+#[derive(Debug, Clone, Serialize)]
+pub struct RefutationRecord {
+    /// Period maps whose spectral radius was computed.
+    pub evaluations: usize,
+    /// Whether its evaluation budget cut it short.
+    pub budget_exhausted: bool,
+    /// Diverging patterns found (one per attacked length at most).
+    pub patterns: usize,
+    /// Wall time (ms).
+    pub refute_ms: f64,
 }
 
 /// One strategy's analysis: the reduced system, the search and the optional full-P attempt.
@@ -338,6 +357,8 @@ pub struct Analysis {
     pub full_p: Option<FullPReport>,
     /// Wall time of the mode extraction and reduction (ms).
     pub extract_ms: f64,
+    /// The periodic patterns that diverge: the upper bound on the tolerance.
+    pub refutation: Refutation,
 }
 
 /// Rows of a matrix as lists (row-major JSON).
@@ -424,6 +445,13 @@ impl CertificateRecord {
             ma: rows(&best.in_coordinates(&a.reduced.attacked)),
             ps: rows(&best.ps),
             pa: rows(&best.pa),
+            not_tolerated: a.refutation.not_tolerated.clone(),
+            refutation: RefutationRecord {
+                evaluations: a.refutation.evaluations,
+                budget_exhausted: a.refutation.budget_exhausted,
+                patterns: a.refutation.patterns.len(),
+                refute_ms: a.refutation.refute_ms,
+            },
         }
     }
 }

@@ -42,7 +42,8 @@
 //! record, [`verify`] the numerical checks every candidate must pass, [`solver`] the
 //! [`CertificateSolver`] trait with one file per solver ([`joint`], [`cascade`], [`modal`],
 //! [`lyapunov`]), [`search`] the grid search, [`window`] the window-gain certificates derived
-//! from the union's members, [`full_p`] the single dense-P attempt and
+//! from the union's members, [`refute`] the periodic patterns that bound the true tolerance from
+//! above, [`full_p`] the single dense-P attempt and
 //! [`file`] the `certificate.json` schema that `platoon analyze` writes and campaigns read.
 
 pub mod analyse;
@@ -54,6 +55,7 @@ pub mod full_p;
 pub mod joint;
 pub mod lyapunov;
 pub mod modal;
+pub mod refute;
 pub mod safety;
 pub mod search;
 pub mod solver;
@@ -70,6 +72,7 @@ pub use full_p::{merge_full_p, single_p_full, FullPConfig, FullPReport};
 pub use joint::BlockLmi;
 pub use lyapunov::LyapunovCertificates;
 pub use modal::Modal;
+pub use refute::{refute, NotTolerated, Pattern, RefuteConfig, Refutation};
 pub use search::{choose_solver, search, solver_status};
 pub use solver::CertificateSolver;
 pub use types::{
