@@ -99,8 +99,8 @@ fn quick(s: Strategy, topology: &str) -> (certificate::Analysis, CertificateConf
         refine_frequencies: Vec::new(),
         ..CertificateConfig::default()
     };
-    let a = certificate::analyse(&scenario(s, topology), &cfg, false)
-        .unwrap_or_else(|e| panic!("{e}"));
+    let a =
+        certificate::analyse(&scenario(s, topology), &cfg, false).unwrap_or_else(|e| panic!("{e}"));
     (a, cfg)
 }
 
@@ -126,7 +126,10 @@ fn reported_pattern_grows_by_its_factor_in_the_core() {
             .unwrap_or_else(|e| panic!("{e}"))
             .unwrap_or_else(|| panic!("{windows:?} does not diverge"));
         if windows == p.windows {
-            assert!((predicted - p.rho).abs() <= 1e-9 * p.rho, "{predicted} {p:?}");
+            assert!(
+                (predicted - p.rho).abs() <= 1e-9 * p.rho,
+                "{predicted} {p:?}"
+            );
         }
         let got = simulated_growth(&scn, &windows, 24);
         assert!(
@@ -143,11 +146,19 @@ fn reported_pattern_grows_by_its_factor_in_the_core() {
 /// core).
 #[test]
 fn certified_regions_lie_below_the_diverging_patterns() {
-    for (s, topology) in [(Strategy::Zero, "plf"), (Strategy::Hold, "plf"), (Strategy::Zero, "bd")] {
+    for (s, topology) in [
+        (Strategy::Zero, "plf"),
+        (Strategy::Hold, "plf"),
+        (Strategy::Zero, "bd"),
+    ] {
         let (a, cfg) = quick(s, topology);
         let union = a.report.union(&cfg.frequencies);
         let r = &a.refutation;
-        assert!(!r.not_tolerated.is_empty(), "{}: nothing diverges", s.name());
+        assert!(
+            !r.not_tolerated.is_empty(),
+            "{}: nothing diverges",
+            s.name()
+        );
         for p in &union {
             if let Some(n) = r.at(p.frequency) {
                 assert!(
@@ -194,7 +205,11 @@ fn certified_regions_lie_below_the_diverging_patterns() {
         );
         if topology == "plf" {
             let got = simulated_growth(&scenario(s, topology), &shortened, 8);
-            assert!(got < 1.0, "{}: the core grows by {got} per period", s.name());
+            assert!(
+                got < 1.0,
+                "{}: the core grows by {got} per period",
+                s.name()
+            );
         }
     }
 }

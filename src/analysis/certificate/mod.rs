@@ -72,7 +72,7 @@ pub use full_p::{merge_full_p, single_p_full, FullPConfig, FullPReport};
 pub use joint::BlockLmi;
 pub use lyapunov::LyapunovCertificates;
 pub use modal::Modal;
-pub use refute::{refute, NotTolerated, Pattern, RefuteConfig, Refutation};
+pub use refute::{refute, NotTolerated, Pattern, Refutation, RefuteConfig};
 pub use search::{choose_solver, search, solver_status};
 pub use solver::CertificateSolver;
 pub use types::{

@@ -235,7 +235,7 @@ impl Powers {
 pub fn diverges(m: &DMatrix<f64>, reduced: &Reduced) -> Result<Option<f64>, CertificateError> {
     let blocks = reduced.block_ranges();
     let rho = spectral_radius(m, &blocks)?;
-    if !(rho > 1.0 + RHO_MARGIN) {
+    if rho.is_nan() || rho <= 1.0 + RHO_MARGIN {
         return Ok(None);
     }
     let mut k: u32 = 0;
@@ -419,7 +419,10 @@ fn search_multi(
             evaluations += 1;
             continue;
         }
-        let (a, b) = (split(&mut rng, attacked, count), split(&mut rng, period - attacked, count));
+        let (a, b) = (
+            split(&mut rng, attacked, count),
+            split(&mut rng, period - attacked, count),
+        );
         if a.len() != count || b.len() != count {
             evaluations += 1;
             continue;
@@ -458,7 +461,11 @@ fn search_multi(
                     let mut w = here.windows.clone();
                     let v = &mut w[i / 2][i % 2];
                     let d = ((*v as f64 * step).round() as usize).max(1);
-                    *v = if sign < 0.0 { v.saturating_sub(d) } else { *v + d };
+                    *v = if sign < 0.0 {
+                        v.saturating_sub(d)
+                    } else {
+                        *v + d
+                    };
                     if *v == 0 {
                         continue;
                     }
