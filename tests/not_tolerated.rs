@@ -51,7 +51,10 @@ fn print_not_tolerated() {
             r.refute_ms / 1e3
         );
         for p in &r.not_tolerated {
-            println!("  {p:?}");
+            // The core's own step over 16 periods: at least the predicted factor (on `plf` the
+            // repeated blocks add a polynomial factor).
+            let got = simulated_growth(&scenario(s, topology), &p.windows, 16);
+            println!("  {p:?}\n    core: growth {got} per period");
         }
     }
 }
@@ -211,5 +214,24 @@ fn certified_regions_lie_below_the_diverging_patterns() {
                 s.name()
             );
         }
+    }
+}
+
+/// The core's growth per period over many periods for one pattern (figures of the report):
+/// `PATTERN="550,1552" STRATEGY=hold cargo test --release --test not_tolerated -- --ignored
+/// --nocapture long`.
+#[test]
+#[ignore]
+fn long_simulation_of_one_pattern() {
+    let text = std::env::var("PATTERN").unwrap_or_else(|_| "550,1552".into());
+    let v: Vec<usize> = text.split(',').filter_map(|x| x.parse().ok()).collect();
+    let windows: Vec<[usize; 2]> = v.chunks(2).map(|c| [c[0], c[1]]).collect();
+    let s = match std::env::var("STRATEGY").as_deref() {
+        Ok("zero") => Strategy::Zero,
+        _ => Strategy::Hold,
+    };
+    for periods in [16, 64, 256] {
+        let got = simulated_growth(&scenario(s, "plf"), &windows, periods);
+        println!("{windows:?}: {periods} periods, growth {got} per period");
     }
 }
