@@ -3,7 +3,9 @@
 
 use nalgebra::DVector;
 use platoon_emu::analysis::certificate::safety::adversary::{worst_case_run, worst_cases};
-use platoon_emu::analysis::certificate::safety::{safety_bound, SafetyBound, SafetyConfig};
+use platoon_emu::analysis::certificate::safety::{
+    safety_bound, PeakSolver, SafetyBound, SafetyConfig,
+};
 use platoon_emu::analysis::leader_input::{extract_leader_input, in_formation};
 use platoon_emu::analysis::modes::{mode_of_step, pack, CoreState, Mode};
 use platoon_emu::config::load_scenario;
@@ -331,6 +333,48 @@ fn reachable_bound_is_no_looser_than_the_whole_subsystem() {
         assert!(reduced.worst_case_found[i].spacing_error <= reduced.forced_max_spacing_error[i]);
     }
     assert!(reduced.method.contains("reachable"), "{}", reduced.method);
+}
+
+/// The barrier method (every problem, followers 1-2 in formation) and clarabel (every
+/// problem) give the same bound to within 1 %, each verified by the same checks.
+#[test]
+fn barrier_bound_agrees_with_clarabel() {
+    let scn = in_formation(&thesis("thesis_case2", Strategy::Observer));
+    let bound_with = |solver: PeakSolver| {
+        let mut cfg = SafetyConfig::new(2.0);
+        cfg.followers = Some(2);
+        cfg.solver = solver;
+        match safety_bound(&scn, &cfg) {
+            Ok(Ok(b)) => b,
+            Ok(Err(none)) => panic!("{solver:?}: no bound: {}", none.reason),
+            Err(e) => panic!("{e}"),
+        }
+    };
+    let (barrier, clarabel) = (
+        bound_with(PeakSolver::Barrier),
+        bound_with(PeakSolver::Clarabel),
+    );
+    eprintln!(
+        "barrier {:?} ({} solves, {} Newton steps), clarabel {:?} ({} solves)",
+        barrier.forced_max_spacing_error,
+        barrier.solves,
+        barrier.iterations,
+        clarabel.forced_max_spacing_error,
+        clarabel.solves
+    );
+    for i in 0..2 {
+        let (b, c) = (
+            barrier.forced_max_spacing_error[i],
+            clarabel.forced_max_spacing_error[i],
+        );
+        assert!(
+            b.is_finite() && (b - c).abs() <= 0.01 * c,
+            "follower {}: barrier {b} vs clarabel {c}",
+            i + 1
+        );
+    }
+    assert!(barrier.method.contains("barrier"), "{}", barrier.method);
+    assert!(!clarabel.method.contains("barrier"), "{}", clarabel.method);
 }
 
 /// The realisable worst case: a periodic DoS pattern with a bang-bang leader inside the bound,

@@ -27,10 +27,12 @@
 //! largest V over the vertices of the first three accelerations (both modes of step 1); the
 //! free part decays as `sqrt(g V0) lambda^((k-2)/2)` from its value `V0` at cut 2.
 
+use std::cell::RefCell;
 use std::ops::Range;
 use std::time::Instant;
 
 pub mod adversary;
+mod barrier;
 mod reachable;
 
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn, SymmetricEigen};
@@ -75,7 +77,33 @@ pub struct SafetyConfig {
     /// one golden step; the full search when the best lies at an end) instead of the full
     /// grid; default true.
     pub follow_lambda: bool,
+    /// Which solver poses the peak problems (the lifts' small Lyapunov solves stay clarabel's).
+    pub solver: PeakSolver,
 }
+
+/// The solver of the peak problems; every answer is checked the same way.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PeakSolver {
+    /// clarabel's interior-point method on the posed SDP (cost per iteration ~ n^6).
+    Clarabel,
+    /// The path-following barrier method in P ([`barrier`]; Newton steps ~ n^6 / 24 flops).
+    Barrier,
+    /// clarabel up to [`AUTO_CLARABEL_STATES`] states, the barrier method above.
+    Auto,
+}
+
+/// Rounds of the barrier method at one lambda: P's ceiling is raised by [`CEILING_STEP`]
+/// while it binds and the bound improves by more than [`CEILING_GAIN`] (relative).
+const CEILING_ROUNDS: usize = 4;
+/// Factor of the ceiling per round.
+const CEILING_STEP: f64 = 10.0;
+/// Relative improvement a raised ceiling must bring to be kept (a lower ceiling keeps P better
+/// conditioned, which the lift's check needs).
+const CEILING_GAIN: f64 = 1e-3;
+
+/// Largest problem `PeakSolver::Auto` gives to clarabel.
+pub const AUTO_CLARABEL_STATES: usize = 16;
 
 impl SafetyConfig {
     /// The default search for `accel_bound`.
@@ -90,6 +118,7 @@ impl SafetyConfig {
             window: 0,
             reachable: true,
             follow_lambda: true,
+            solver: PeakSolver::Auto,
         }
     }
 }
@@ -180,6 +209,9 @@ struct PeakSystem {
     /// States of the whole window when this problem is posed on a subspace of it
     /// ([`reachable`]); None on the whole window.
     whole: Option<usize>,
+    /// The P's the barrier method found for this problem, by lambda (a later solve starts
+    /// from the one at the largest lambda not above its own: feasible there once scaled).
+    warm: RefCell<Vec<(f64, barrier::Warm)>>,
 }
 
 /// What one solve cost and how clarabel ended it.
@@ -191,6 +223,8 @@ struct SolveTally {
     iterations: usize,
     /// Solves accepted as `AlmostSolved`.
     almost: usize,
+    /// Solves by the barrier method (their iterations are Newton steps).
+    barrier: usize,
 }
 
 impl SolveTally {
@@ -199,6 +233,7 @@ impl SolveTally {
         self.solves += other.solves;
         self.iterations += other.iterations;
         self.almost += other.almost;
+        self.barrier += other.barrier;
     }
 }
 
@@ -262,6 +297,10 @@ fn start(z: &DVector<f64>, rows: &Range<usize>, a: [f64; 2]) -> DVector<f64> {
     x[w + 1] = a[1];
     x
 }
+
+/// The whole window and the basis of the subspace a problem is posed on, when its solutions
+/// are to be lifted there.
+type Lift<'a> = Option<(&'a PeakSystem, &'a DMatrix<f64>)>;
 
 /// The P's of one solve and its input weights `(mu_a, mu_y)` per mode.
 type Posed = ([DMatrix<f64>; 2], [[f64; 2]; 2]);
@@ -337,6 +376,7 @@ impl PeakSystem {
             scale: vec![0; n],
             rows,
             whole: None,
+            warm: RefCell::new(Vec::new()),
         };
         sys.balance();
         Ok(sys)
@@ -510,6 +550,7 @@ impl PeakSystem {
             solves: 1,
             iterations: sol.stats.iterations as usize,
             almost: usize::from(sol.status == Status::AlmostSolved),
+            barrier: 0,
         };
         let mut mu = [[1.0 - lambda, 0.0]; 2];
         for (m, (ma, my)) in mus.iter().enumerate() {
@@ -537,6 +578,40 @@ impl PeakSystem {
         cfg: &SafetyConfig,
         normalise: &[DVector<f64>],
     ) -> (Result<PeakSolution, CertificateError>, SolveTally) {
+        self.solve_lifted(lambda, cfg, normalise, None)
+    }
+
+    /// [`Self::solve_checked`], each checked solution then lifted to `lift`'s whole window
+    /// (`(whole, basis)`, [`Self::lift`]) when this problem is posed on a subspace of it: the
+    /// barrier method's rounds keep the last solution whose lift passes.
+    fn solve_lifted(
+        &self,
+        lambda: f64,
+        cfg: &SafetyConfig,
+        normalise: &[DVector<f64>],
+        lift: Lift,
+    ) -> (Result<PeakSolution, CertificateError>, SolveTally) {
+        if self.uses_barrier(cfg) {
+            return self.solve_barrier(lambda, normalise, lift, cfg);
+        }
+        let (r, mut tally) = self.solve_clarabel(lambda, cfg, normalise);
+        match (r, lift) {
+            (Ok(sol), Some((whole, u))) => {
+                let (l, t) = self.lift(whole, u, &sol, cfg);
+                tally.add(t);
+                (l, tally)
+            }
+            (r, _) => (r, tally),
+        }
+    }
+
+    /// clarabel's solve at `lambda`, checked.
+    fn solve_clarabel(
+        &self,
+        lambda: f64,
+        cfg: &SafetyConfig,
+        normalise: &[DVector<f64>],
+    ) -> (Result<PeakSolution, CertificateError>, SolveTally) {
         match self.solve(lambda, cfg.margin, cfg.per_mode, normalise) {
             Ok(((p, mu), tally)) => (self.check(&p, &mu, lambda), tally),
             Err(e) => (
@@ -546,6 +621,129 @@ impl PeakSystem {
                     ..SolveTally::default()
                 },
             ),
+        }
+    }
+
+    /// Whether `cfg` gives this problem to the barrier method (one P, no coupling inputs).
+    fn uses_barrier(&self, cfg: &SafetyConfig) -> bool {
+        let fits = self.coupling.is_none() && !cfg.per_mode;
+        fits && match cfg.solver {
+            PeakSolver::Clarabel => false,
+            PeakSolver::Barrier => true,
+            PeakSolver::Auto => self.dim() > AUTO_CLARABEL_STATES,
+        }
+    }
+
+    /// The barrier method at `lambda` from the last P it found here, each point of the end of
+    /// its path checked in turn ([`Self::check`]); the first that passes serves.
+    fn solve_barrier(
+        &self,
+        lambda: f64,
+        normalise: &[DVector<f64>],
+        lift: Lift,
+        cfg: &SafetyConfig,
+    ) -> (Result<PeakSolution, CertificateError>, SolveTally) {
+        let n = self.dim();
+        let steps = [
+            self.steps[0].columns(0, n + 1).into_owned(),
+            self.steps[1].columns(0, n + 1).into_owned(),
+        ];
+        let mu = [[1.0 - lambda, 0.0]; 2];
+        let free_only = self.forced_start.is_empty();
+        let cost = |s: &PeakSolution| {
+            if free_only {
+                s.free_amplitude
+            } else {
+                s.forced_gain
+            }
+        };
+        let mut tally = SolveTally::default();
+        // Across lambdas only the point and its ceiling carry over (the path starts again).
+        let mut start = self
+            .warm
+            .borrow()
+            .iter()
+            .filter(|(l, _)| *l <= lambda)
+            .max_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, w)| w.clone());
+        let mut best: Option<(PeakSolution, barrier::Warm)> = None;
+        let mut last = CertificateError::NotVerified(format!(
+            "safety: the barrier method found no strictly feasible P at lambda {lambda}"
+        ));
+        for _ in 0..CEILING_ROUNDS {
+            let (path, end, bt) =
+                barrier::solve_peak(&steps, &self.output, lambda, normalise, start.as_ref());
+            if std::env::var("BARRIER_DEBUG").is_ok() {
+                eprintln!(
+                    "    barrier n {n} lambda {lambda} ceiling {:e}: {bt:?}",
+                    end.ceiling
+                );
+            }
+            tally.add(SolveTally {
+                solves: 1,
+                iterations: bt.newton,
+                almost: 0,
+                barrier: 1,
+            });
+            let mut found = None;
+            for p in &path {
+                match self.check(&[p.clone(), p.clone()], &mu, lambda) {
+                    Ok(sol) => {
+                        found = Some((sol, p.clone()));
+                        break;
+                    }
+                    Err(e) => last = e,
+                }
+            }
+            let Some((sol, p)) = found else { break };
+            let sol = match lift {
+                Some((whole, u)) => {
+                    let (l, t) = self.lift(whole, u, &sol, cfg);
+                    tally.add(t);
+                    match l {
+                        Ok(l) => l,
+                        Err(e) => {
+                            last = e;
+                            break;
+                        }
+                    }
+                }
+                None => sol,
+            };
+            if best
+                .as_ref()
+                .is_some_and(|(b, _)| cost(&sol) >= cost(b) * (1.0 - CEILING_GAIN))
+            {
+                break;
+            }
+            let top = SymmetricEigen::new(p.clone()).eigenvalues.max();
+            let binding = top > 0.5 * end.ceiling;
+            let ceiling = end.ceiling;
+            // The path starts again (resumed at a large t, the centring stalls).
+            let t = 0.0;
+            best = Some((
+                sol,
+                barrier::Warm {
+                    p: p.clone(),
+                    ceiling,
+                    t: 0.0,
+                },
+            ));
+            if !binding {
+                break;
+            }
+            start = Some(barrier::Warm {
+                p,
+                ceiling: ceiling * CEILING_STEP,
+                t,
+            });
+        }
+        match best {
+            Some((sol, warm)) => {
+                self.warm.borrow_mut().push((lambda, warm));
+                (Ok(sol), tally)
+            }
+            None => (Err(last), tally),
         }
     }
 
@@ -672,11 +870,12 @@ fn search_lambda(
     cfg: &SafetyConfig,
     last_error: &mut Option<CertificateError>,
     around: Option<f64>,
+    lift: Lift,
 ) -> (Option<PeakSolution>, SolveTally) {
     let mut tally = SolveTally::default();
     let mut eval = |s: f64| -> Option<PeakSolution> {
         let lambda = 1.0 - s.exp();
-        let (r, t) = sys.solve_checked(lambda, cfg, &[]);
+        let (r, t) = sys.solve_lifted(lambda, cfg, &[], lift);
         tally.add(t);
         r.map_err(|e| *last_error = Some(e)).ok()
     };
@@ -964,19 +1163,14 @@ pub fn safety_bound(
             .map(|s: &PeakSolution| (1.0 - s.lambda).ln());
         if let Some(sp) = split {
             let (reduced, u) = &sp.forced;
-            let (found, t) = search_lambda(reduced, rho2, cfg, &mut last, around);
+            let (found, t) = search_lambda(reduced, rho2, cfg, &mut last, around, Some((&sys, u)));
             tally.add(t);
-            if let Some(f) = found {
-                let (lifted, t) = reduced.lift(&sys, u, &f, cfg);
-                tally.add(t);
-                match lifted {
-                    Ok(l) => (best, free, dim) = (Some(l), sp.free, u.ncols()),
-                    Err(e) => last = Some(e),
-                }
+            if let Some(l) = found {
+                (best, free, dim) = (Some(l), sp.free, u.ncols());
             }
         }
         if best.is_none() {
-            let (found, t) = search_lambda(&sys, rho2, cfg, &mut last, around);
+            let (found, t) = search_lambda(&sys, rho2, cfg, &mut last, around, None);
             tally.add(t);
             best = found;
         }
@@ -985,7 +1179,7 @@ pub fn safety_bound(
         } else if coupled {
             // No window bound verified: the leading subsystem instead (it needs no input).
             sys = PeakSystem::new(&model, &cut, i, 0..lead, &[], None)?;
-            let (dense, t) = search_lambda(&sys, rho2, cfg, &mut last, None);
+            let (dense, t) = search_lambda(&sys, rho2, cfg, &mut last, None, None);
             tally.add(t);
             best = dense;
         }
@@ -1024,6 +1218,19 @@ pub fn safety_bound(
         );
     } else if bound.states.iter().any(|[f, w]| f < w) {
         bound.method = "invariant ellipsoid, one P for both modes, per follower on the subspace of its leading subsystem reachable from formation (the free part on the invariant subspace of its start); line search over lambda".into();
+    }
+    if tally.barrier > 0 {
+        bound.method = format!(
+            "{}; solved by the barrier method (path-following in P, Newton steps counted as iterations) for {} of {} solves{}",
+            bound.method,
+            tally.barrier,
+            tally.solves,
+            if tally.barrier < tally.solves {
+                ", clarabel for the others (problems up to 16 states, the lifts)"
+            } else {
+                ""
+            }
+        );
     }
     bound.worst_case_found = adversary::worst_cases(&model, cfg.accel_bound, count);
     bound.solve_ms = started.elapsed().as_secs_f64() * 1e3;
@@ -1144,6 +1351,47 @@ mod tests {
         assert!(sys.check(&ps, &mu, lambda - 0.01).is_err());
     }
 
+    /// The barrier method's P for follower 1 passes the check with a bound no looser than
+    /// clarabel's at the same lambda (within 0.1 %), and the same P made slightly infeasible
+    /// (scaled by 1.001: the input row is tight at the optimum) is refused.
+    #[test]
+    fn barrier_solution_is_checked_and_a_perturbed_one_refused() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
+        let scn = match load_scenario(&path) {
+            Ok(s) => in_formation(&s.with_strategy(Strategy::Observer)),
+            Err(e) => panic!("{e}"),
+        };
+        let model = extract_leader_input(&scn).unwrap_or_else(|e| panic!("{e}"));
+        let cut = initial_cut(&scn, &model).unwrap_or_else(|e| panic!("{e}"));
+        let (rows, cols) = window_of(&model, 0, 0);
+        let sys =
+            PeakSystem::new(&model, &cut, 0, rows, &cols, None).unwrap_or_else(|e| panic!("{e}"));
+        let lambda = 0.996;
+        let mut cfg = SafetyConfig::new(2.0);
+        cfg.solver = PeakSolver::Barrier;
+        let (r, tally) = sys.solve_checked(lambda, &cfg, &[]);
+        let sol = r.unwrap_or_else(|e| panic!("{e}"));
+        assert!(tally.iterations > 0);
+        cfg.solver = PeakSolver::Clarabel;
+        let clarabel = match sys.solve_checked(lambda, &cfg, &[]) {
+            (Ok(s), _) => s,
+            (Err(e), _) => panic!("{e}"),
+        };
+        assert!(
+            sol.forced_gain <= clarabel.forced_gain * 1.001,
+            "barrier {} vs clarabel {}",
+            sol.forced_gain,
+            clarabel.forced_gain
+        );
+        let mu = [[1.0 - lambda, 0.0]; 2];
+        assert!(sys.check(&sol.p, &mu, lambda).is_ok());
+        let bad = [&sol.p[0] * 1.001, &sol.p[1] * 1.001];
+        assert!(
+            sys.check(&bad, &mu, lambda).is_err(),
+            "P x 1.001 leaves the LMI"
+        );
+    }
+
     /// Follower 2 in formation: the forced problem is solved on a smaller reachable subspace,
     /// its lift passes the check on the whole window with (nearly) the reduced bound; a
     /// subspace that misses a reachable direction (a mutated, non-invariant basis) gives a
@@ -1231,5 +1479,108 @@ mod tests {
         );
         let mut none = |_: f64| None::<f64>;
         assert!(line_search(&grid, 3, &mut none, f).is_none());
+    }
+}
+
+#[cfg(test)]
+mod diag {
+    use super::*;
+    use crate::analysis::leader_input::in_formation;
+    use crate::config::load_scenario;
+    use crate::core::Strategy;
+    use std::path::Path;
+
+    #[test]
+    #[ignore]
+    fn diagnose_all() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
+        let scn = in_formation(
+            &load_scenario(&path)
+                .unwrap()
+                .with_strategy(Strategy::Observer),
+        );
+        let mut cfg = SafetyConfig::new(2.0);
+        cfg.followers = std::env::var("DIAG_F").ok().and_then(|v| v.parse().ok());
+        if std::env::var("DIAG_BARRIER").is_ok() {
+            cfg.solver = PeakSolver::Barrier;
+        }
+        let t0 = Instant::now();
+        let b = safety_bound(&scn, &cfg).unwrap().unwrap();
+        eprintln!(
+            "{:.1}s forced {:?} lambda {:?} solves {} iters {} states {:?} method {}",
+            t0.elapsed().as_secs_f64(),
+            b.forced_max_spacing_error,
+            b.lambda,
+            b.solves,
+            b.iterations,
+            b.states,
+            b.method
+        );
+    }
+
+    #[test]
+    #[ignore]
+    fn diagnose_barrier() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
+        let scn = in_formation(
+            &load_scenario(&path)
+                .unwrap()
+                .with_strategy(Strategy::Observer),
+        );
+        let model = extract_leader_input(&scn).unwrap();
+        let cut = initial_cut(&scn, &model).unwrap();
+        let maxf: usize = std::env::var("DIAG_F")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(6);
+        let clf: usize = std::env::var("DIAG_C")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(2);
+        let cfg = SafetyConfig::new(2.0);
+        for i in 0..maxf {
+            let (rows, cols) = window_of(&model, i, 0);
+            let sys = PeakSystem::new(&model, &cut, i, rows, &cols, None).unwrap();
+            let sp = sys.split_reachable().unwrap().unwrap();
+            let (red, u) = &sp.forced;
+            eprintln!(
+                "follower {}: subsystem {} reachable {}",
+                i + 1,
+                sys.dim(),
+                u.ncols()
+            );
+            for lambda in [1.0 - 0.004, 1.0 - 0.0033] {
+                let t0 = Instant::now();
+                let (r, t) = red.solve_barrier(lambda, &[], None, &cfg);
+                let dt = t0.elapsed().as_secs_f64();
+                match r {
+                    Ok(sol) => {
+                        let lifted = red.lift(&sys, u, &sol, &cfg).0.map(|l| l.forced_gain * 2.0);
+                        eprintln!(
+                            "  barrier lambda {lambda}: {dt:.2}s newton {} bound {} lifted {:?}",
+                            t.iterations,
+                            sol.forced_gain * 2.0,
+                            lifted.map_err(|e| e.to_string())
+                        )
+                    }
+                    Err(e) => eprintln!(
+                        "  barrier lambda {lambda}: {dt:.2}s newton {} error {e}",
+                        t.iterations
+                    ),
+                }
+                if i < clf {
+                    let t0 = Instant::now();
+                    let mut c2 = cfg;
+                    c2.solver = PeakSolver::Clarabel;
+                    let (r, t) = red.solve_checked(lambda, &c2, &[]);
+                    eprintln!(
+                        "  clarabel: {:.2}s iters {} bound {:?}",
+                        t0.elapsed().as_secs_f64(),
+                        t.iterations,
+                        r.map(|s| s.forced_gain * 2.0).map_err(|e| e.to_string())
+                    );
+                }
+            }
+        }
     }
 }

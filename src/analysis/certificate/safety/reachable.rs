@@ -241,6 +241,7 @@ impl PeakSystem {
             scale: self.scale.clone(),
             rows: self.rows.clone(),
             whole: Some(n),
+            warm: std::cell::RefCell::new(Vec::new()),
         }
     }
 
@@ -278,6 +279,7 @@ impl PeakSystem {
             scale: self.scale.clone(),
             rows: self.rows.clone(),
             whole: Some(n),
+            warm: std::cell::RefCell::new(Vec::new()),
         }
     }
 }
@@ -310,6 +312,7 @@ fn common_lyapunov(
         solves: 1,
         iterations: sol.stats.iterations as usize,
         almost: usize::from(sol.status == crate::lmi::Status::AlmostSolved),
+        barrier: 0,
     };
     Ok((sym(&sol.sym(&var)?), tally))
 }
