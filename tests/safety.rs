@@ -252,6 +252,8 @@ fn cascade_is_verified_and_no_looser_than_the_dense_bound() {
         cfg.window = window;
         (cfg.lambda_grid, cfg.lambda_refinements) = (2, 0);
         (cfg.reachable, cfg.follow_lambda) = (false, false);
+        // One solve per point (the barrier method's ceiling rounds would count more).
+        cfg.solver = PeakSolver::Clarabel;
         match safety_bound(&scn, &cfg) {
             Ok(Ok(b)) => b,
             Ok(Err(none)) => panic!("window {window}: no bound: {}", none.reason),

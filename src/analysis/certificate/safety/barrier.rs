@@ -594,7 +594,7 @@ pub(super) fn solve_peak(
         path.push(x.p);
     }
     path.reverse();
-    path.truncate(4);
+    path.truncate(6);
     let end = Warm {
         p: path.first().cloned().unwrap_or_default(),
         ceiling,

@@ -685,9 +685,20 @@ impl PeakSystem {
                 almost: 0,
                 barrier: 1,
             });
+            // The end of the path first, then the more central points before it (more room
+            // for the lift's coupling, a bound looser by about nu / t).
             let mut found = None;
             for p in &path {
-                match self.check(&[p.clone(), p.clone()], &mu, lambda) {
+                let checked = self.check(&[p.clone(), p.clone()], &mu, lambda);
+                let lifted = match (checked, lift) {
+                    (Ok(sol), Some((whole, u))) => {
+                        let (l, t) = self.lift(whole, u, &sol, cfg);
+                        tally.add(t);
+                        l
+                    }
+                    (r, _) => r,
+                };
+                match lifted {
                     Ok(sol) => {
                         found = Some((sol, p.clone()));
                         break;
@@ -696,20 +707,6 @@ impl PeakSystem {
                 }
             }
             let Some((sol, p)) = found else { break };
-            let sol = match lift {
-                Some((whole, u)) => {
-                    let (l, t) = self.lift(whole, u, &sol, cfg);
-                    tally.add(t);
-                    match l {
-                        Ok(l) => l,
-                        Err(e) => {
-                            last = e;
-                            break;
-                        }
-                    }
-                }
-                None => sol,
-            };
             if best
                 .as_ref()
                 .is_some_and(|(b, _)| cost(&sol) >= cost(b) * (1.0 - CEILING_GAIN))
