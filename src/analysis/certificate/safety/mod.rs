@@ -255,6 +255,17 @@ struct PeakSolution {
     p: [DMatrix<f64>; 2],
 }
 
+impl PeakSolution {
+    /// What a search ranks by: the forced gain, or for a free problem (no input) its envelope.
+    fn cost(&self, free_only: bool) -> f64 {
+        if free_only {
+            self.free_amplitude
+        } else {
+            self.forced_gain
+        }
+    }
+}
+
 /// `[A b B]` of the augmented window `rows` in mode `mode` (state `[z[rows]; a(k-1); a(k)]`,
 /// inputs `a(k+1)` and `z[cols]`); the bound and the worst-case search both use it.
 fn window_step(
@@ -650,13 +661,7 @@ impl PeakSystem {
         ];
         let mu = [[1.0 - lambda, 0.0]; 2];
         let free_only = self.forced_start.is_empty();
-        let cost = |s: &PeakSolution| {
-            if free_only {
-                s.free_amplitude
-            } else {
-                s.forced_gain
-            }
-        };
+        let cost = |s: &PeakSolution| s.cost(free_only);
         let mut tally = SolveTally::default();
         // Across lambdas only the point and its ceiling carry over (the path starts again).
         let mut start = self
@@ -673,12 +678,6 @@ impl PeakSystem {
         for _ in 0..CEILING_ROUNDS {
             let (path, end, bt) =
                 barrier::solve_peak(&steps, &self.output, lambda, normalise, start.as_ref());
-            if std::env::var("BARRIER_DEBUG").is_ok() {
-                eprintln!(
-                    "    barrier n {n} lambda {lambda} ceiling {:e}: {bt:?}",
-                    end.ceiling
-                );
-            }
             tally.add(SolveTally {
                 solves: 1,
                 iterations: bt.newton,
@@ -1348,11 +1347,8 @@ mod tests {
         assert!(sys.check(&ps, &mu, lambda - 0.01).is_err());
     }
 
-    /// The barrier method's P for follower 1 passes the check with a bound no looser than
-    /// clarabel's at the same lambda (within 0.1 %), and the same P made slightly infeasible
-    /// (scaled by 1.001: the input row is tight at the optimum) is refused.
-    #[test]
-    fn barrier_solution_is_checked_and_a_perturbed_one_refused() {
+    /// Follower `i`'s leading subsystem of the thesis platoon in formation, `observer`.
+    fn formation_leading_system(i: usize) -> PeakSystem {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
         let scn = match load_scenario(&path) {
             Ok(s) => in_formation(&s.with_strategy(Strategy::Observer)),
@@ -1360,9 +1356,16 @@ mod tests {
         };
         let model = extract_leader_input(&scn).unwrap_or_else(|e| panic!("{e}"));
         let cut = initial_cut(&scn, &model).unwrap_or_else(|e| panic!("{e}"));
-        let (rows, cols) = window_of(&model, 0, 0);
-        let sys =
-            PeakSystem::new(&model, &cut, 0, rows, &cols, None).unwrap_or_else(|e| panic!("{e}"));
+        let (rows, cols) = window_of(&model, i, 0);
+        PeakSystem::new(&model, &cut, i, rows, &cols, None).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// The barrier method's P for follower 1 passes the check with a bound no looser than
+    /// clarabel's at the same lambda (within 0.1 %), and the same P made slightly infeasible
+    /// (scaled by 1.001: the input row is tight at the optimum) is refused.
+    #[test]
+    fn barrier_solution_is_checked_and_a_perturbed_one_refused() {
+        let sys = formation_leading_system(0);
         let lambda = 0.996;
         let mut cfg = SafetyConfig::new(2.0);
         cfg.solver = PeakSolver::Barrier;
@@ -1395,16 +1398,7 @@ mod tests {
     /// smaller reduced bound that the lift refuses, and so does the reduced P scaled up.
     #[test]
     fn lift_is_checked_on_the_whole_window() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
-        let scn = match load_scenario(&path) {
-            Ok(s) => in_formation(&s.with_strategy(Strategy::Observer)),
-            Err(e) => panic!("{e}"),
-        };
-        let model = extract_leader_input(&scn).unwrap_or_else(|e| panic!("{e}"));
-        let cut = initial_cut(&scn, &model).unwrap_or_else(|e| panic!("{e}"));
-        let (rows, cols) = window_of(&model, 1, 0);
-        let sys =
-            PeakSystem::new(&model, &cut, 1, rows, &cols, None).unwrap_or_else(|e| panic!("{e}"));
+        let sys = formation_leading_system(1);
         let split = match sys.split_reachable() {
             Ok(Some(s)) => s,
             Ok(None) => panic!("no reachable subspace"),
@@ -1476,108 +1470,5 @@ mod tests {
         );
         let mut none = |_: f64| None::<f64>;
         assert!(line_search(&grid, 3, &mut none, f).is_none());
-    }
-}
-
-#[cfg(test)]
-mod diag {
-    use super::*;
-    use crate::analysis::leader_input::in_formation;
-    use crate::config::load_scenario;
-    use crate::core::Strategy;
-    use std::path::Path;
-
-    #[test]
-    #[ignore]
-    fn diagnose_all() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
-        let scn = in_formation(
-            &load_scenario(&path)
-                .unwrap()
-                .with_strategy(Strategy::Observer),
-        );
-        let mut cfg = SafetyConfig::new(2.0);
-        cfg.followers = std::env::var("DIAG_F").ok().and_then(|v| v.parse().ok());
-        if std::env::var("DIAG_BARRIER").is_ok() {
-            cfg.solver = PeakSolver::Barrier;
-        }
-        let t0 = Instant::now();
-        let b = safety_bound(&scn, &cfg).unwrap().unwrap();
-        eprintln!(
-            "{:.1}s forced {:?} lambda {:?} solves {} iters {} states {:?} method {}",
-            t0.elapsed().as_secs_f64(),
-            b.forced_max_spacing_error,
-            b.lambda,
-            b.solves,
-            b.iterations,
-            b.states,
-            b.method
-        );
-    }
-
-    #[test]
-    #[ignore]
-    fn diagnose_barrier() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
-        let scn = in_formation(
-            &load_scenario(&path)
-                .unwrap()
-                .with_strategy(Strategy::Observer),
-        );
-        let model = extract_leader_input(&scn).unwrap();
-        let cut = initial_cut(&scn, &model).unwrap();
-        let maxf: usize = std::env::var("DIAG_F")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(6);
-        let clf: usize = std::env::var("DIAG_C")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(2);
-        let cfg = SafetyConfig::new(2.0);
-        for i in 0..maxf {
-            let (rows, cols) = window_of(&model, i, 0);
-            let sys = PeakSystem::new(&model, &cut, i, rows, &cols, None).unwrap();
-            let sp = sys.split_reachable().unwrap().unwrap();
-            let (red, u) = &sp.forced;
-            eprintln!(
-                "follower {}: subsystem {} reachable {}",
-                i + 1,
-                sys.dim(),
-                u.ncols()
-            );
-            for lambda in [1.0 - 0.004, 1.0 - 0.0033] {
-                let t0 = Instant::now();
-                let (r, t) = red.solve_barrier(lambda, &[], None, &cfg);
-                let dt = t0.elapsed().as_secs_f64();
-                match r {
-                    Ok(sol) => {
-                        let lifted = red.lift(&sys, u, &sol, &cfg).0.map(|l| l.forced_gain * 2.0);
-                        eprintln!(
-                            "  barrier lambda {lambda}: {dt:.2}s newton {} bound {} lifted {:?}",
-                            t.iterations,
-                            sol.forced_gain * 2.0,
-                            lifted.map_err(|e| e.to_string())
-                        )
-                    }
-                    Err(e) => eprintln!(
-                        "  barrier lambda {lambda}: {dt:.2}s newton {} error {e}",
-                        t.iterations
-                    ),
-                }
-                if i < clf {
-                    let t0 = Instant::now();
-                    let mut c2 = cfg;
-                    c2.solver = PeakSolver::Clarabel;
-                    let (r, t) = red.solve_checked(lambda, &c2, &[]);
-                    eprintln!(
-                        "  clarabel: {:.2}s iters {} bound {:?}",
-                        t0.elapsed().as_secs_f64(),
-                        t.iterations,
-                        r.map(|s| s.forced_gain * 2.0).map_err(|e| e.to_string())
-                    );
-                }
-            }
-        }
     }
 }

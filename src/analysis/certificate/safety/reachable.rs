@@ -181,13 +181,7 @@ impl PeakSystem {
         let p = [p.clone(), p];
         // The forced problem ranks by its forced gain, the free one (no input) by its envelope.
         let free_only = full.forced_start.is_empty();
-        let cost = |s: &PeakSolution| {
-            if free_only {
-                s.free_amplitude
-            } else {
-                s.forced_gain
-            }
-        };
+        let cost = |s: &PeakSolution| s.cost(free_only);
         let unit = pr.amax() / q.amax().max(f64::MIN_POSITIVE);
         let mut best: Option<PeakSolution> = None;
         let mut last = not("no weight tried");
