@@ -181,13 +181,7 @@ impl PeakSystem {
         let p = [p.clone(), p];
         // The forced problem ranks by its forced gain, the free one (no input) by its envelope.
         let free_only = full.forced_start.is_empty();
-        let cost = |s: &PeakSolution| {
-            if free_only {
-                s.free_amplitude
-            } else {
-                s.forced_gain
-            }
-        };
+        let cost = |s: &PeakSolution| s.cost(free_only);
         let unit = pr.amax() / q.amax().max(f64::MIN_POSITIVE);
         let mut best: Option<PeakSolution> = None;
         let mut last = not("no weight tried");
@@ -241,6 +235,7 @@ impl PeakSystem {
             scale: self.scale.clone(),
             rows: self.rows.clone(),
             whole: Some(n),
+            warm: std::cell::RefCell::new(Vec::new()),
         }
     }
 
@@ -278,6 +273,7 @@ impl PeakSystem {
             scale: self.scale.clone(),
             rows: self.rows.clone(),
             whole: Some(n),
+            warm: std::cell::RefCell::new(Vec::new()),
         }
     }
 }
@@ -310,6 +306,7 @@ fn common_lyapunov(
         solves: 1,
         iterations: sol.stats.iterations as usize,
         almost: usize::from(sol.status == crate::lmi::Status::AlmostSolved),
+        barrier: 0,
     };
     Ok((sym(&sol.sym(&var)?), tally))
 }
