@@ -43,6 +43,20 @@ fn entries(dir: &Path) -> Vec<serde_json::Value> {
     }
 }
 
+/// `bench-meta.json` of a bench's output folder (null when absent or not JSON).
+fn meta(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("bench-meta.json")).unwrap_or_default())
+        .unwrap_or_default()
+}
+
+/// The list under `key` of a JSON object (empty when absent).
+fn list(v: &serde_json::Value, key: &str) -> Vec<serde_json::Value> {
+    v.get(key)
+        .and_then(|r| r.as_array())
+        .cloned()
+        .unwrap_or_default()
+}
+
 fn num(e: &serde_json::Value, key: &str) -> f64 {
     e.get(key)
         .and_then(|v| v.as_f64())
@@ -106,15 +120,8 @@ fn ipc_bench_writes_results_and_leaves_no_shared_memory() {
         .collect();
     assert_eq!(names, ["emulator", "iceoryx2-waitset", "unix-dgram"]);
     check_rows(&rows, 200.0);
-    let meta: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(out.join("bench-meta.json")).unwrap_or_default(),
-    )
-    .unwrap_or_default();
-    let ratios = meta
-        .get("ratios")
-        .and_then(|r| r.as_array())
-        .cloned()
-        .unwrap_or_default();
+    let meta = meta(&out);
+    let ratios = list(&meta, "ratios");
     assert_eq!(
         ratios.len(),
         2,
@@ -206,15 +213,8 @@ fn loop_bench_judges_the_emulator_apart_from_the_machine() {
         "{stdout}\n{}",
         String::from_utf8_lossy(&child.stderr)
     );
-    let meta: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(out.join("bench-meta.json")).unwrap_or_default(),
-    )
-    .unwrap_or_default();
-    let targets = meta
-        .get("targets")
-        .and_then(|r| r.as_array())
-        .cloned()
-        .unwrap_or_default();
+    let meta = meta(&out);
+    let targets = list(&meta, "targets");
     let target = |what: &str| {
         targets
             .iter()
