@@ -31,8 +31,6 @@ const SILENCE: Duration = Duration::from_secs(2);
 pub struct Floor {
     /// CPU time of every role process together (µs).
     pub cpu_us: u64,
-    /// Wall time from the spawn of the first role to the exit of the last (s).
-    pub wall_s: f64,
     /// The vehicles' wake-up latency (plant's send -> awake), all vehicles merged.
     pub vehicle_wakeup: LatencyRecorder,
     /// Periods run.
@@ -68,7 +66,6 @@ pub fn measure(
     let start = monotonic_ns() + LEAD_NS;
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
     let before = children_cpu_us();
-    let t0 = monotonic_ns();
     let mut roles: Vec<(String, usize)> = (1..=followers)
         .map(|i| (format!("vehicle{i}"), i + 1))
         .collect();
@@ -138,7 +135,6 @@ pub fn measure(
             ));
         }
     }
-    floor.wall_s = monotonic_ns().saturating_sub(t0) as f64 / 1e9;
     floor.cpu_us = children_cpu_us().saturating_sub(before);
     match failure {
         Some(f) => Err(BenchError::Peer(f)),
