@@ -3,7 +3,7 @@
 
 use crate::core::network::AttackGate;
 use crate::core::step::Platoon;
-use crate::core::{Controller, Divergence, RunMetrics, Scenario, Trajectory};
+use crate::core::{Controller, OnCollision, Divergence, RunMetrics, Scenario, Trajectory};
 use nalgebra::Vector3;
 use thiserror::Error;
 
@@ -31,7 +31,8 @@ pub struct SimRun {
     pub metrics: RunMetrics,
 }
 
-/// Runs the scenario from t = 0 to its duration (steps 0..=K).
+/// Runs the scenario from t = 0 to its duration (steps 0..=K), or to its first collision
+/// with `on_collision = stop`.
 pub fn simulate(scn: &Scenario) -> Result<SimRun, SimError> {
     simulate_platoon(scn, Platoon::new(scn))
 }
@@ -135,7 +136,9 @@ fn run_platoon<C: Controller>(
             attacked: &platoon.attacked,
             kinds: &platoon.kinds,
         });
-        if k == timing.steps {
+        let stop = scn.on_collision == OnCollision::Stop
+            && platoon.plant.first_collision(scn.vehicle_length).is_some();
+        if stop || k == timing.steps {
             break;
         }
         platoon.deliver(&mut gate, k + 1);
@@ -149,4 +152,49 @@ fn run_platoon<C: Controller>(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::load_scenario;
+    use crate::core::Strategy;
+    use std::path::Path;
+
+    /// Thesis case 2 with `zero`: follower 1 hits the leader at 38.92 s.
+    fn colliding() -> Scenario {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
+        let scn = load_scenario(&path).unwrap_or_else(|e| panic!("{e}"));
+        scn.with_strategy(Strategy::Zero)
+    }
+
+    #[test]
+    fn stop_ends_the_run_at_the_first_collision_and_keeps_its_prefix() {
+        let on = colliding();
+        let mut off = on.clone();
+        off.on_collision = OnCollision::Stop;
+        let full = simulate(&on).unwrap_or_else(|e| panic!("{e}"));
+        let cut = simulate(&off).unwrap_or_else(|e| panic!("{e}"));
+        let c = full.metrics.first_collision.expect("case 2 with zero collides");
+        assert_eq!(full.trajectory.steps() as u64, on.timing.steps + 1);
+        // The collision step is the last one recorded, and nothing before it changed.
+        let k = (c.t / on.timing.control_dt).round() as usize;
+        assert_eq!(cut.trajectory.steps(), k + 1);
+        assert_eq!(cut.metrics.first_collision, Some(c));
+        let n = on.followers();
+        assert_eq!(
+            cut.trajectory.rows[..],
+            full.trajectory.rows[..(k + 1) * n],
+            "the stopped run differs from the full one before the collision"
+        );
+    }
+
+    #[test]
+    fn stop_without_a_collision_runs_to_the_end() {
+        let mut scn = colliding().with_strategy(Strategy::Observer);
+        scn.on_collision = OnCollision::Stop;
+        let run = simulate(&scn).unwrap_or_else(|e| panic!("{e}"));
+        assert!(!run.metrics.collision);
+        assert_eq!(run.trajectory.steps() as u64, scn.timing.steps + 1);
+    }
 }

@@ -249,6 +249,43 @@ fn sim_figures_have_their_axes() {
 }
 
 #[test]
+fn a_stopped_run_marks_its_collision_and_run_refuses_stop() {
+    let dir = TempDir::new("figures-collision");
+    let out = dir.join("run");
+    let out_s = out.display().to_string();
+    ok(&platoon(&[
+        "sim",
+        &case2(),
+        "--strategy",
+        "zero",
+        "--set",
+        "scenario.on_collision=stop",
+        "--out",
+        &out_s,
+    ]));
+    assert_labels(
+        &out.join("spacing.svg"),
+        &[TIME, SPACING, "collision 0-1 at 38.92 s (run stopped)"],
+        1,
+    );
+    let summary = common::json(&out.join("summary.json"));
+    assert_eq!(summary["on_collision"], "stop");
+    assert_eq!(summary["steps"], 3893);
+    // The emulator runs to the configured end: it refuses `stop` before starting anything.
+    let o = platoon(&[
+        "run",
+        &case2(),
+        "--set",
+        "scenario.on_collision=stop",
+        "--out",
+        &dir.join("emulated").display().to_string(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{o:?}");
+    assert!(String::from_utf8_lossy(&o.stderr).contains("scenario.on_collision"));
+    assert!(!dir.join("emulated").exists());
+}
+
+#[test]
 fn compare_is_a_grid_of_strategies_by_quantity() {
     let dir = TempDir::new("figures-compare");
     let out = dir.join("cmp");

@@ -375,6 +375,12 @@ fn print_summary(s: &Summary, dir: &Path) {
         );
     }
     if s.collision {
+        if s.on_collision == "stop" {
+            outln!(
+                "  run stopped at the first collision (on_collision = stop): {:.2} s of the configured run recorded",
+                s.duration
+            );
+        }
         outln!("  (a collision is a result of the run, not an error: exit code 0)");
     }
     outln!("  outputs in {}", dir.display());

@@ -168,5 +168,6 @@ pub fn validate(raw: &ScenarioFile, file: &str) -> Result<Scenario, ConfigError>
         noise,
         attack,
         rules,
+        on_collision: raw.scenario.on_collision,
     })
 }

@@ -1,6 +1,6 @@
 //! The scenario file schema (TOML): sections, their keys and their defaults.
 
-use crate::core::scenario::Strategy;
+use crate::core::scenario::{OnCollision, Strategy};
 use crate::core::topology::TopologyKind;
 use serde::{Deserialize, Serialize};
 
@@ -25,6 +25,9 @@ pub struct ScenarioSection {
     /// Freshness limit in beacon periods, default 1.
     #[serde(default = "default_stale_after")]
     pub stale_after: i64,
+    /// At the first collision: `continue` (default, the linear model's choice) or `stop`.
+    #[serde(default)]
+    pub on_collision: OnCollision,
 }
 
 /// `[vehicle]`.

@@ -34,6 +34,6 @@ pub use network::{
     RuleTally,
 };
 pub use plant::Plant;
-pub use scenario::{Scenario, Strategy, Timing};
+pub use scenario::{OnCollision, Scenario, Strategy, Timing};
 pub use step::{AttackExposure, DosGate, Gate, Link, Network, Platoon};
 pub use topology::{Topology, TopologyKind};

@@ -155,6 +155,16 @@ impl Plant {
         self.leader[2] = self.profile.accel_at(self.time());
     }
 
+    /// First follower (1-based) whose gap to the vehicle ahead, less `vehicle_length`, is at
+    /// or below 0 (the collision test of the run metrics), if any.
+    pub fn first_collision(&self, vehicle_length: f64) -> Option<usize> {
+        let ahead = std::iter::once(self.leader[0]).chain(self.followers.iter().map(|x| x[0]));
+        ahead
+            .zip(&self.followers)
+            .position(|(p_ahead, x)| p_ahead - x[0] - vehicle_length <= 0.0)
+            .map(|i| i + 1)
+    }
+
     /// First follower (1-based) whose state is not finite, if any.
     pub fn first_non_finite(&self) -> Option<usize> {
         self.followers

@@ -46,6 +46,28 @@ impl Strategy {
     }
 }
 
+/// What a run does at its first collision (a gap at or below 0 at a control step).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, Hash)]
+#[serde(rename_all = "lowercase")]
+pub enum OnCollision {
+    /// Run on: the model is linear and has no contact, so vehicles pass through each other
+    /// and the figures show how far the errors go.
+    #[default]
+    Continue,
+    /// End the run at the first collision (recorded), with the metrics up to it.
+    Stop,
+}
+
+impl OnCollision {
+    /// Name as written in scenario files.
+    pub fn name(self) -> &'static str {
+        match self {
+            OnCollision::Continue => "continue",
+            OnCollision::Stop => "stop",
+        }
+    }
+}
+
 /// Time grid of a run.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Timing {
@@ -192,6 +214,8 @@ pub struct Scenario {
     pub attack: DosSchedule,
     /// The `[[attack.rule]]` rules, in file order (applied after `attack`).
     pub rules: Vec<AttackRule>,
+    /// What the run does at its first collision.
+    pub on_collision: OnCollision,
 }
 
 /// The thesis's state-feedback gain (valid with B = +1/tau).

@@ -8,7 +8,7 @@ use super::shell::Role;
 use super::stream::{read_stream, STREAM_FILE};
 use super::ProcessArgs;
 use crate::config::{self, ConfigError, ScenarioFile};
-use crate::core::{Divergence, RunMetrics, Scenario, Strategy, Trajectory};
+use crate::core::{Divergence, OnCollision, RunMetrics, Scenario, Strategy, Trajectory};
 use crate::ipc::{
     clean_stale_runs, cleanup_dead_nodes, monotonic_ns, new_waitset, remove_prefix_files,
     restrict_file_modes, unique_run_id, Control, ControlKind, IpcError, Receiver, RunLock, RunNode,
@@ -92,7 +92,16 @@ pub fn effective_scenario(opts: &RunOptions) -> Result<(ScenarioFile, Scenario),
         ..config::RunOverrides::new(opts.strategy, opts.control_rate, opts.plant_rate)
     }
     .at_speed(opts.speed);
-    config::effective_scenario(&opts.scenario, &overrides)
+    let (raw, scn) = config::effective_scenario(&opts.scenario, &overrides)?;
+    if scn.on_collision == OnCollision::Stop {
+        // The processes run to the configured end; a run cut short would not be complete.
+        return Err(ConfigError::Invalid {
+            file: opts.scenario.display().to_string(),
+            key: "scenario.on_collision".into(),
+            reason: "\"stop\" is for the offline simulator and campaigns (`platoon sim`, `platoon campaign`); the emulator runs to the configured duration: use \"continue\"".into(),
+        });
+    }
+    Ok((raw, scn))
 }
 
 /// A process the launcher started.

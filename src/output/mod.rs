@@ -12,7 +12,7 @@ pub mod staging;
 pub mod tolerance_figure;
 
 use crate::core::metrics::{Collision, RunMetrics, Trajectory, VehicleMetrics};
-use crate::core::{AttackStats, RuleKind, RuleTally, Scenario};
+use crate::core::{AttackStats, OnCollision, RuleKind, RuleTally, Scenario};
 pub use emulated::{
     EmulatorSummary, Fault, LatencyPath, MissCauses, ProcessSummary, SpawnedProcess,
 };
@@ -118,10 +118,12 @@ pub struct Summary {
     /// With `[[attack.rule]]`: the realised counts of `[attack]` and every rule, per link.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub attack_rules: Vec<RuleTally>,
-    /// Control steps recorded (K + 1).
+    /// Control steps recorded (K + 1, fewer when the run stopped at a collision).
     pub steps: usize,
-    /// Simulated seconds.
+    /// Simulated seconds (the time of the last recorded step).
     pub duration: f64,
+    /// What the run did at its first collision (`scenario.on_collision`).
+    pub on_collision: &'static str,
     /// Emulator only: per measured path.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub latency: Option<BTreeMap<LatencyPath, LatencyStats>>,
@@ -131,6 +133,15 @@ pub struct Summary {
     /// Emulator only: anything else worth keeping (processes, packet counts, faults).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub emulator: Option<EmulatorSummary>,
+}
+
+/// The configured duration when every step was recorded, else the time of the last one.
+fn recorded_duration(scn: &Scenario, traj: &Trajectory) -> f64 {
+    match traj.steps().checked_sub(1) {
+        Some(s) if s as u64 != scn.timing.steps => traj.step_rows(s).first().map_or(0.0, |r| r.t),
+        Some(_) => scn.timing.duration,
+        None => 0.0,
+    }
 }
 
 impl Summary {
@@ -151,7 +162,8 @@ impl Summary {
                 crate::core::realised_tallies(scn)
             },
             steps: traj.steps(),
-            duration: scn.timing.duration,
+            duration: recorded_duration(scn, traj),
+            on_collision: scn.on_collision.name(),
             latency: None,
             deadline_misses: None,
             emulator: None,
@@ -349,10 +361,25 @@ pub fn trajectory_panels(scn: &Scenario, traj: &Trajectory, title: &str) -> (Pan
             points: rows.map(|r| (r.t, r.v)).collect(),
         });
     }
+    // The first collision, on both panels; a run that stopped there says so.
+    let collision = RunMetrics::from_trajectory(traj, scn.gap, scn.vehicle_length).first_collision;
+    let vlines = collision
+        .map(|c| {
+            let how = match scn.on_collision {
+                OnCollision::Stop => "run stopped",
+                OnCollision::Continue => "run continues",
+            };
+            vec![(
+                c.t,
+                format!("collision {}-{} at {:.2} s ({how})", c.ahead, c.behind, c.t),
+            )]
+        })
+        .unwrap_or_default();
     let base = Panel {
         x_label: "time t (s)".into(),
         shading,
         notes,
+        vlines,
         ..Panel::default()
     };
     (

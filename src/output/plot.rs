@@ -56,6 +56,27 @@ pub struct Panel {
     pub markers: bool,
     /// Legend lines without a symbol (e.g. "observer: no certificate").
     pub notes: Vec<String>,
+    /// Dashed vertical markers `(x, label)`, e.g. the first collision.
+    pub vlines: Vec<(f64, String)>,
+    /// Symmetric bands `|y| <= r(x)` drawn as thin dashed lines in a series' colour (e.g. a
+    /// certified bound on that series).
+    pub bands: Vec<Band>,
+}
+
+/// A band `-r(x) <= y <= r(x)` around series `series`, in its colour.
+#[derive(Debug, Clone, Default)]
+pub struct Band {
+    /// Index of the series whose colour it takes.
+    pub series: usize,
+    /// Points `(x, r)` with r >= 0.
+    pub radius: Vec<(f64, f64)>,
+}
+
+impl Band {
+    /// Largest radius of the band.
+    pub fn max_radius(&self) -> f64 {
+        self.radius.iter().fold(0.0, |a, &(_, r)| a.max(r))
+    }
 }
 
 const COLOURS: [&str; 10] = [
@@ -153,6 +174,15 @@ fn fixed_range(log: bool, r: Option<(f64, f64)>) -> Option<(f64, f64)> {
 
 fn bounds(p: &Panel) -> (f64, f64, f64, f64) {
     let (mut x0, mut x1, mut y0, mut y1) = data_extent(p).unwrap_or((0.0, 1.0, 0.0, 1.0));
+    // Bands count only when they stay near the data (a far one is drawn clipped).
+    let span = y1 - y0;
+    for b in &p.bands {
+        let r = b.max_radius();
+        if !p.log_y && r.is_finite() && -r >= y0 - span && r <= y1 + span {
+            y0 = y0.min(-r);
+            y1 = y1.max(r);
+        }
+    }
     // Reference lines are shown only when the data come near them.
     for (y, _) in &p.hlines {
         let y = ty(p, *y);
@@ -286,9 +316,13 @@ fn panel_svg(out: &mut String, p: &Panel, ox: f64, oy: f64, clip: usize) {
     reference_lines(out, p, &f);
     axis_labels(out, ox, oy, &p.x_label, &p.y_label);
     let _ = writeln!(out, r#"<g clip-path="url(#pl{clip})">"#);
+    for b in &p.bands {
+        band_paths(out, p, b, &f);
+    }
     for (n, s) in p.series.iter().enumerate() {
         series_path(out, p, s, n, &f);
     }
+    vertical_lines(out, p, &f);
     out.push_str("</g>\n");
     legend(out, p, &f);
 }
@@ -462,6 +496,57 @@ fn reference_lines(out: &mut String, p: &Panel, f: &Frame) {
                 escape(label)
             );
         }
+    }
+}
+
+/// The dashed vertical markers inside the x range, labelled at the top.
+fn vertical_lines(out: &mut String, p: &Panel, f: &Frame) {
+    for (x, label) in &p.vlines {
+        let x = tx(p, *x);
+        if x.is_finite() && x >= f.x0 && x <= f.x1 {
+            let _ = writeln!(
+                out,
+                r##"<line x1="{0:.1}" y1="{1:.1}" x2="{0:.1}" y2="{2:.1}" stroke="#c00" stroke-width="1.5" stroke-dasharray="4,3"/><text x="{3:.1}" y="{4:.1}" font-size="11" fill="#c00">{5}</text>"##,
+                f.sx(x),
+                f.top(),
+                f.top() + PH,
+                f.sx(x) + 3.0,
+                f.top() + 12.0,
+                escape(label)
+            );
+        }
+    }
+}
+
+/// A band's two edges `+r(x)` and `-r(x)`, thin and dashed in its series' colour.
+fn band_paths(out: &mut String, p: &Panel, b: &Band, f: &Frame) {
+    let colour = COLOURS[b.series % COLOURS.len()];
+    let stride = (b.radius.len() / (2 * PW as usize)).max(1);
+    for sign in [1.0, -1.0] {
+        let mut d = String::new();
+        let mut first = true;
+        for (idx, &(x, r)) in b.radius.iter().enumerate() {
+            let (x, y) = (tx(p, x), ty(p, sign * r));
+            if !(x.is_finite() && y.is_finite()) {
+                first = true;
+                continue;
+            }
+            if idx % stride != 0 && idx + 1 != b.radius.len() {
+                continue;
+            }
+            let _ = write!(
+                d,
+                "{}{:.1},{:.1} ",
+                if first { "M" } else { "L" },
+                f.sx(x),
+                f.sy(y)
+            );
+            first = false;
+        }
+        let _ = writeln!(
+            out,
+            r##"<path d="{d}" fill="none" stroke="{colour}" stroke-width="1" stroke-dasharray="5,3" opacity="0.8"/>"##
+        );
     }
 }
 
