@@ -3,7 +3,7 @@
 
 use crate::core::network::AttackGate;
 use crate::core::step::Platoon;
-use crate::core::{Controller, OnCollision, Divergence, RunMetrics, Scenario, Trajectory};
+use crate::core::{Controller, Divergence, OnCollision, RunMetrics, Scenario, Trajectory};
 use nalgebra::Vector3;
 use thiserror::Error;
 
@@ -175,7 +175,10 @@ mod tests {
         off.on_collision = OnCollision::Stop;
         let full = simulate(&on).unwrap_or_else(|e| panic!("{e}"));
         let cut = simulate(&off).unwrap_or_else(|e| panic!("{e}"));
-        let c = full.metrics.first_collision.expect("case 2 with zero collides");
+        let c = full
+            .metrics
+            .first_collision
+            .expect("case 2 with zero collides");
         assert_eq!(full.trajectory.steps() as u64, on.timing.steps + 1);
         // The collision step is the last one recorded, and nothing before it changed.
         let k = (c.t / on.timing.control_dt).round() as usize;

@@ -534,3 +534,109 @@ fn analyze_reports_why_there_is_no_bound() {
     assert_eq!(v["safety"]["accel_bound"].as_f64(), Some(2.0));
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// `zero` has no bound for every DoS pattern (its attacked mode is not stable), but one over
+/// the class of the thesis's case 1 and case 2 windows, from a quick search's certificates:
+/// the class holds the windows, refuses a longer attack, and real runs of the core with those
+/// windows, in formation, with random leader profiles inside the bound (hard braking during
+/// the attacks included) stay inside it, while the same bound shrunk 1e-9 is caught.
+#[test]
+fn zero_class_bound_holds_on_the_thesis_windows() {
+    use platoon_emu::analysis::certificate::safety::{class_bound, SafetyClass};
+    use platoon_emu::analysis::certificate::{self, CertificateConfig};
+    let cfg = CertificateConfig {
+        grid: vec![(0.8, 1.0), (0.8, 2.0), (0.9, 10.0)],
+        bisection_steps: 3,
+        refine_frequencies: Vec::new(),
+        ..CertificateConfig::default()
+    };
+    for case in ["thesis_case1", "thesis_case2"] {
+        let scn = in_formation(&thesis(case, Strategy::Zero));
+        let safety = SafetyConfig::new(2.0);
+        assert!(
+            matches!(safety_bound(&scn, &safety), Ok(Err(_))),
+            "{case}: zero got a bound for every pattern"
+        );
+        let a = certificate::analyse(&scn, &cfg, false).unwrap_or_else(|e| panic!("{e}"));
+        let bound = match class_bound(&scn, &safety, &a.report.certificates) {
+            Ok(Ok(b)) => b,
+            other => panic!("{case}: no class bound: {other:?}"),
+        };
+        let SafetyClass::Point(point) = bound.class else {
+            panic!("{case}: class bound without a point")
+        };
+        let horizon = scn.timing.duration;
+        assert!(point.holds(&scn.attack, horizon), "{case}: {point:?}");
+        let mut longer = scn.attack.clone();
+        longer.windows[1].end += point.t0 + 1.0;
+        assert!(
+            !point.holds(&longer, horizon + point.t0 + 1.0),
+            "{case}: {point:?}"
+        );
+        let n = scn.followers();
+        assert_eq!(bound.forced_max_spacing_error.len(), n);
+        assert!(bound
+            .forced_max_spacing_error
+            .iter()
+            .all(|b| b.is_finite() && *b > 0.0));
+        // In formation the free part is round-off: the whole bound is the forced one.
+        for (m, f) in bound
+            .max_spacing_error
+            .iter()
+            .zip(&bound.forced_max_spacing_error)
+        {
+            assert!(*m <= f * (1.0 + 1e-9) + 1e-9, "{case}: {m} > {f}");
+        }
+        let mut g = GaussianNoise::new(0x5afe ^ horizon as u64);
+        let mut worst = vec![0.0f64; n];
+        for run in 0..12 {
+            let mut s = scn.clone();
+            s.leader_profile = if run % 3 == 2 {
+                // Full braking through the second window, then full throttle.
+                let w = &scn.attack.windows[1];
+                LeaderProfile {
+                    initial_accel: 0.0,
+                    breakpoints: vec![
+                        ProfileBreakpoint {
+                            t: w.start,
+                            accel: -2.0,
+                        },
+                        ProfileBreakpoint {
+                            t: w.end,
+                            accel: 2.0,
+                        },
+                        ProfileBreakpoint {
+                            t: w.end + 3.0,
+                            accel: 0.0,
+                        },
+                    ],
+                }
+            } else {
+                let hold = 0.5 + 4.0 * g.uniform();
+                random_profile(&mut g, 2.0, hold, horizon)
+            };
+            for (w, p) in worst.iter_mut().zip(realised_peaks(&s, n)) {
+                *w = w.max(p);
+            }
+        }
+        eprintln!(
+            "{case}: class {point:?}, bound {:?} m, realised {worst:.3?} m",
+            bound.forced_max_spacing_error
+        );
+        for (i, (w, b)) in worst
+            .iter()
+            .zip(&bound.forced_max_spacing_error)
+            .enumerate()
+        {
+            assert!(
+                w <= b,
+                "{case}: follower {}: {w} m above the bound {b} m",
+                i + 1
+            );
+        }
+        assert!(
+            (0..n).any(|i| worst[i] > 1e-9 * bound.forced_max_spacing_error[i]),
+            "{case}: a bound shrunk 1e-9 was not caught"
+        );
+    }
+}

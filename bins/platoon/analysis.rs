@@ -2,7 +2,9 @@
 //! (docs/analysis.md) as command-line shells over `platoon_emu::analysis`.
 
 use anyhow::{Context, Result};
-use platoon_emu::analysis::certificate::safety::{safety_bound, SafetyConfig};
+use platoon_emu::analysis::certificate::safety::{
+    class_bound, safety_bound, NoSafetyBound, SafetyBound, SafetyClass, SafetyConfig,
+};
 use platoon_emu::analysis::certificate::{
     self, Analysis, AnalysisError, CertificateConfig, REPORT_FREQUENCIES,
 };
@@ -490,21 +492,37 @@ fn parse_accel_bound(text: &str, scn: &Scenario) -> Result<f64> {
 }
 
 /// One strategy's certified peak bound: the `safety` value of certificate.json and its line.
-fn safety_of(scn: &Scenario, accel_bound: f64, file: &str) -> Result<(serde_json::Value, String)> {
+/// Over every DoS pattern when one quadratic function serves both modes; otherwise (an
+/// unstable mode) over the class of the scenario's own DoS windows, from the analysis's
+/// verified certificates.
+fn safety_of(
+    scn: &Scenario,
+    analysis: &Analysis,
+    accel_bound: f64,
+    file: &str,
+) -> Result<(serde_json::Value, String)> {
     let cfg = SafetyConfig::new(accel_bound);
     let name = scn.strategy.name();
     let found =
         safety_bound(scn, &cfg).with_context(|| format!("peak bound for {name} of {file}"))?;
     let bound = match found {
         Ok(b) => b,
-        Err(none) => {
-            let line = format!(
-                "{name}: no finite peak bound for every DoS pattern with |a0| <= {accel_bound} m/s²: {}",
-                none.reason
-            );
-            let v = json!({"accel_bound": accel_bound, "class": "any", "none": none.reason,
-                "solves": none.solves, "method": "invariant ellipsoid, one P for both modes"});
-            return Ok((v, line));
+        Err(every) => {
+            let class = class_bound(scn, &cfg, &analysis.report.certificates)
+                .with_context(|| format!("class peak bound for {name} of {file}"))?;
+            match class {
+                Ok(b) => return class_line(name, &b, &every),
+                Err(none) => {
+                    let line = format!(
+                        "{name}: no finite peak bound with |a0| <= {accel_bound} m/s²: not for every DoS pattern ({}); not for the class of the scenario's windows ({})",
+                        every.reason, none.reason
+                    );
+                    let v = json!({"accel_bound": accel_bound, "class": "any", "none": every.reason,
+                        "class_none": none.reason, "solves": every.solves,
+                        "method": "invariant ellipsoid, one P for both modes; switched certificate's V bound with an input-to-state term"});
+                    return Ok((v, line));
+                }
+            }
         }
     };
     let forced = bound
@@ -533,6 +551,55 @@ fn safety_of(scn: &Scenario, accel_bound: f64, file: &str) -> Result<(serde_json
         bound.solve_ms / 1e3
     );
     Ok((serde_json::to_value(&bound)?, line))
+}
+
+/// Values in scientific notation, comma-separated.
+fn sci(values: &[f64]) -> String {
+    values
+        .iter()
+        .map(|v| format!("{v:.3e}"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// The `safety` value and line of a bound over the class of the scenario's windows.
+fn class_line(
+    name: &str,
+    bound: &SafetyBound,
+    every: &NoSafetyBound,
+) -> Result<(serde_json::Value, String)> {
+    let SafetyClass::Point(p) = bound.class else {
+        anyhow::bail!("a class bound without its point");
+    };
+    let forced = bound
+        .forced_max_spacing_error
+        .iter()
+        .fold(0.0, |a: f64, &b| a.max(b));
+    let min_gap = bound
+        .min_gap_in_formation
+        .iter()
+        .fold(f64::INFINITY, |a: f64, &b| a.min(b));
+    let verdict = if min_gap > 0.0 {
+        "a platoon in formation cannot collide under any DoS pattern of the class"
+    } else {
+        "finite but not useful: the certified bound does not keep every gap positive in the class"
+    };
+    let line = format!(
+        "{name}: no bound for every DoS pattern ({}); for the class of the scenario's windows (F {:.4}/s, f {:.3}, eta {:.2}, T0 {:.2} s): {verdict} while |a0| <= {} m/s²: |e_i| <= {forced:.3e} m, min gap >= {min_gap:.3e} m (per follower [{}] m; from the scenario's start [{}] m)",
+        every.reason,
+        p.frequency,
+        p.fraction,
+        p.eta,
+        p.t0,
+        bound.accel_bound,
+        sci(&bound.forced_max_spacing_error),
+        sci(&bound.max_spacing_error),
+    );
+    let mut v = serde_json::to_value(bound)?;
+    if let Some(m) = v.as_object_mut() {
+        m.insert("any_none".into(), json!(every.reason));
+    }
+    Ok((v, line))
 }
 
 /// `platoon analyze`.
@@ -609,7 +676,7 @@ fn certify_into(
         // The certificate's keys are sorted; the provenance keys join them in that order.
         let mut value = a.file(stats, &cfg)?.to_value()?;
         let safety = accel_bound
-            .map(|b| safety_of(&scn.with_strategy(s), b, file))
+            .map(|b| safety_of(&scn.with_strategy(s), &a, b, file))
             .transpose()?;
         if let Some(map) = value.as_object_mut() {
             map.extend(origin.provenance.fields());

@@ -33,6 +33,7 @@ use std::time::Instant;
 
 pub mod adversary;
 mod barrier;
+pub mod class;
 mod reachable;
 
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn, SymmetricEigen};
@@ -46,6 +47,7 @@ use crate::analysis::modes::Mode;
 use crate::core::Scenario;
 use crate::linalg::{balance_pair, block_spectral_radius, sym, upper_block_residual};
 use crate::lmi::{MatExpr, Problem, SolveOptions, Status};
+pub use class::{class_bound, DosClassPoint, SafetyClass};
 
 /// Settings of the safety analysis.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -143,8 +145,8 @@ pub struct FreeEnvelope {
 pub struct SafetyBound {
     /// Largest |leader acceleration| covered (m/s^2).
     pub accel_bound: f64,
-    /// DoS class covered: `"any"` (every pattern).
-    pub class: String,
+    /// DoS class covered: `"any"` (every pattern) or a point's class.
+    pub class: SafetyClass,
     /// Peak |spacing error| from formation, per follower (m).
     pub forced_max_spacing_error: Vec<f64>,
     /// Gap minus forced bound minus vehicle length, per follower (m).
@@ -1288,7 +1290,7 @@ impl FreeEnvelope {
     ) -> SafetyBound {
         SafetyBound {
             accel_bound: cfg.accel_bound,
-            class: "any".into(),
+            class: SafetyClass::Any,
             min_gap_in_formation: forced
                 .iter()
                 .map(|f| scn.gap - f - scn.vehicle_length)
