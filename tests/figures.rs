@@ -476,3 +476,115 @@ fn analyze_tolerance_has_a_log_frequency_axis() {
         "{texts:?}"
     );
 }
+
+/// `sim --certificate`: the safety bound of `analyze --accel-bound` (two followers of the thesis
+/// platoon in formation, observer) is drawn on spacing.svg and checked on the run; a bound
+/// shrunk 1000 times is caught on the same run, and runs the bound does not speak of (another
+/// strategy, a harder leader, another start) are refused with exit 2.
+#[test]
+fn sim_draws_and_checks_the_certified_band() {
+    let dir = TempDir::new("figures-band");
+    let text = std::fs::read_to_string(repo("config/thesis_case2.toml"))
+        .unwrap_or_else(|e| panic!("{e}"))
+        .lines()
+        .filter(|l| !l.starts_with("initial_positions"))
+        .map(|l| {
+            if l.starts_with("followers =") {
+                "followers = 2"
+            } else {
+                l
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    let scn = dir.join("two.toml");
+    std::fs::write(&scn, text).unwrap_or_else(|e| panic!("{e}"));
+    let scn_s = scn.display().to_string();
+    let cert_dir = dir.join("cert");
+    ok(&platoon(&[
+        "analyze",
+        &scn_s,
+        "--strategy",
+        "observer",
+        "--accel-bound",
+        "2",
+        "--out",
+        &cert_dir.display().to_string(),
+    ]));
+    let cert = cert_dir.join("certificate.json");
+    let sim = |cert: &Path, extra: &[&str], out: &str| {
+        let out = dir.join(out);
+        let cert_s = cert.display().to_string();
+        let out_s = out.display().to_string();
+        let mut args = vec![
+            "sim",
+            scn_s.as_str(),
+            "--certificate",
+            &cert_s,
+            "--out",
+            &out_s,
+        ];
+        args.extend_from_slice(extra);
+        (platoon(&args), out)
+    };
+    // Hard braking during the long attack, inside |a0| <= 2.
+    let braking = [
+        "--set",
+        "leader.profile=[{t=16.0,accel=-2.0},{t=30.0,accel=2.0},{t=34.0,accel=0.0}]",
+    ];
+    let (o, out) = sim(&cert, &braking, "run");
+    ok(&o);
+    let band = &common::json(&out.join("summary.json"))["certified_band"];
+    assert_eq!(band["inside"], true, "{band}");
+    assert_eq!(band["start"], "formation");
+    assert_eq!(band["largest_ratio"].as_array().map(Vec::len), Some(2));
+    assert_labels(
+        &out.join("spacing.svg"),
+        &["dashed: certified |e_i| bands"],
+        1,
+    );
+    let svg = std::fs::read_to_string(out.join("spacing.svg")).unwrap_or_default();
+    assert_eq!(
+        svg.matches(r#"stroke-dasharray="5,3""#).count(),
+        4,
+        "two bands, two edges each"
+    );
+    // The same run against a bound 1000 times too small leaves it.
+    let mut shrunk = common::json(&cert);
+    for v in shrunk["safety"]["forced_max_spacing_error"]
+        .as_array_mut()
+        .into_iter()
+        .flatten()
+    {
+        *v = serde_json::json!(v.as_f64().unwrap_or(0.0) * 1e-3);
+    }
+    let bad = dir.join("shrunk.json");
+    std::fs::write(&bad, shrunk.to_string()).unwrap_or_else(|e| panic!("{e}"));
+    let (o, out) = sim(&bad, &braking, "shrunk");
+    ok(&o);
+    assert_eq!(
+        common::json(&out.join("summary.json"))["certified_band"]["inside"],
+        false
+    );
+    assert!(String::from_utf8_lossy(&o.stdout).contains("LEFT THE BAND"));
+    for (extra, why) in [
+        (vec!["--strategy", "zero"], "`strategy` is observer"),
+        (
+            vec!["--set", "leader.profile=[{t=5.0,accel=3.0}]"],
+            "above the bound's accel_bound",
+        ),
+        (
+            vec!["--set", "platoon.initial_positions=[-9.0,-20.0]"],
+            "starts neither in formation",
+        ),
+        (vec!["--set", "vehicle.tau=0.6"], "error dynamics differ"),
+    ] {
+        let (o, out) = sim(&cert, &extra, "refused");
+        assert_eq!(o.status.code(), Some(2), "{extra:?}: {o:?}");
+        assert!(
+            String::from_utf8_lossy(&o.stderr).contains(why),
+            "{extra:?}: {o:?}"
+        );
+        assert!(!out.exists());
+    }
+}

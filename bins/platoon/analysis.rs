@@ -3,7 +3,8 @@
 
 use anyhow::{Context, Result};
 use platoon_emu::analysis::certificate::safety::{
-    class_bound, safety_bound, NoSafetyBound, SafetyBound, SafetyClass, SafetyConfig,
+    class_bound, largest_accel, safety_bound, CoveredStart, NoSafetyBound, SafetyBound,
+    SafetyClass, SafetyConfig,
 };
 use platoon_emu::analysis::certificate::{
     self, Analysis, AnalysisError, CertificateConfig, REPORT_FREQUENCIES,
@@ -475,12 +476,7 @@ fn print_gap(a: &Analysis) {
 /// `--accel-bound`: a value in m/s^2, or `profile` (the scenario profile's largest |accel|).
 fn parse_accel_bound(text: &str, scn: &Scenario) -> Result<f64> {
     if text == "profile" {
-        let p = &scn.leader_profile;
-        return Ok(p
-            .breakpoints
-            .iter()
-            .map(|b| b.accel.abs())
-            .fold(p.initial_accel.abs(), f64::max));
+        return Ok(largest_accel(scn));
     }
     match text.parse::<f64>() {
         Ok(b) if b.is_finite() && b >= 0.0 => Ok(b),
@@ -702,4 +698,50 @@ fn certify_into(
         out.join("sign_check.json").display()
     );
     Ok(uncertified)
+}
+
+/// `sim --certificate FILE`: the file's safety bound, checked to cover a run of `scn`.
+pub(crate) fn certified_band(
+    file: &Path,
+    scn: &Scenario,
+) -> Result<(String, SafetyBound, CoveredStart)> {
+    let name = file.display().to_string();
+    let text = std::fs::read_to_string(file)
+        .map_err(|e| UserError(format!("--certificate {name}: cannot read: {e}")))?;
+    let value: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| UserError(format!("--certificate {name}: not JSON: {e}")))?;
+    let refuse =
+        |why: String| -> anyhow::Error { UserError(format!("--certificate {name}: {why}")).into() };
+    match value.get("strategy").and_then(|s| s.as_str()) {
+        Some(s) if s == scn.strategy.name() => {}
+        Some(s) => {
+            return Err(refuse(format!(
+                "`strategy` is {s}, the run's is {} (set --strategy {s})",
+                scn.strategy.name()
+            )))
+        }
+        None => return Err(refuse("no `strategy` key: not a certificate file".into())),
+    }
+    let Some(safety) = value.get("safety") else {
+        return Err(refuse(
+            "no `safety` key: write it with `platoon analyze SCENARIO --accel-bound`".into(),
+        ));
+    };
+    if let Some(none) = safety.get("none") {
+        return Err(refuse(format!("`safety` holds no bound: {none}")));
+    }
+    let bound: SafetyBound =
+        serde_json::from_value(safety.clone()).map_err(|e| refuse(format!("key `safety`: {e}")))?;
+    let start = bound
+        .covers(scn)
+        .map_err(|why| refuse(format!("its safety bound does not cover this run: {why}")))?;
+    Ok((name, bound, start))
+}
+
+/// How summary.json names a covered start.
+pub(crate) fn start_name(start: CoveredStart) -> &'static str {
+    match start {
+        CoveredStart::Formation => "formation",
+        CoveredStart::Certified => "certified",
+    }
 }

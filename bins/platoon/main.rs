@@ -17,7 +17,7 @@ use platoon_emu::core::Strategy;
 use platoon_emu::emulator::launcher::{self, RunOptions};
 use platoon_emu::emulator::EmulatorError;
 use platoon_emu::output::compare_figure::{self, CompareColumn};
-use platoon_emu::output::{self, OutputError, Provenance, RunOrigin, Staging, Summary};
+use platoon_emu::output::{self, BandCheck, OutputError, Provenance, RunOrigin, Staging, Summary};
 use platoon_emu::sim;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -114,6 +114,10 @@ enum Command {
         /// Run several strategies side by side, e.g. `zero,observer`, or `all`.
         #[arg(long, value_name = "STRATEGY,...", value_delimiter = ',')]
         compare: Vec<String>,
+        /// A certificate.json with `safety` (`platoon analyze --accel-bound`): spacing.svg draws
+        /// each follower's certified band and summary.json says whether the run stayed inside.
+        #[arg(long, value_name = "FILE")]
+        certificate: Option<PathBuf>,
     },
     /// Multi-process emulation over iceoryx2 shared memory (real time or lockstep).
     #[command(after_help = RUN_HELP)]
@@ -374,6 +378,19 @@ fn print_summary(s: &Summary, dir: &Path) {
             v.id, v.max_abs_spacing_error, v.rms_spacing_error, v.min_gap, v.final_spacing_error, v.final_speed_error
         );
     }
+    if let Some(b) = &s.certified_band {
+        outln!(
+            "  certified band ({}, start: {}): {} (largest |e_i| / bound per follower {:.3?})",
+            b.certificate,
+            b.start,
+            if b.inside {
+                "every spacing error stayed inside"
+            } else {
+                "LEFT THE BAND: the certified bound does not hold on this run"
+            },
+            b.largest_ratio
+        );
+    }
     if s.collision {
         if s.on_collision == "stop" {
             outln!(
@@ -390,8 +407,8 @@ fn cmd_sim(
     scenario: &Path,
     set: &Overrides,
     out: &Path,
-    strategy: Option<String>,
-    compare: Vec<String>,
+    (strategy, compare): (Option<String>, Vec<String>),
+    certificate: Option<&Path>,
 ) -> Result<()> {
     // Every input is checked before `--out` is looked at.
     let file = scenario.display().to_string();
@@ -407,7 +424,17 @@ fn cmd_sim(
         scn.strategy = parse_strategy(&s)?;
         raw.controller.strategy = Some(scn.strategy);
     }
+    if certificate.is_some() && !compare.is_empty() {
+        return Err(UserError(
+            "--certificate and --compare exclude each other: a certificate is about one strategy"
+                .into(),
+        )
+        .into());
+    }
     let strategies = compare_list(&compare)?;
+    let band = certificate
+        .map(|c| analysis::certified_band(c, &scn))
+        .transpose()?;
     // What makes each folder replayable: its effective scenario and where it came from.
     let provenance = Provenance::capture(Some(scenario))?;
     let origin = |strategy: Strategy| -> Result<RunOrigin> {
@@ -424,8 +451,20 @@ fn cmd_sim(
         let written = (|| {
             let run = sim::simulate(&scn)
                 .with_context(|| format!("simulating {}", scenario.display()))?;
-            let summary = Summary::new(&scn, &run.metrics, &run.trajectory, "sim");
-            output::write_run(dir, &scn, &run.trajectory, &summary, &origin(scn.strategy)?)?;
+            let mut summary = Summary::new(&scn, &run.metrics, &run.trajectory, "sim");
+            let mut bands = Vec::new();
+            if let Some((file, bound, start)) = &band {
+                let (check, drawn) = BandCheck::of_run(
+                    file.clone(),
+                    analysis::start_name(*start),
+                    &run.trajectory,
+                    |i, t| bound.radius(i, t, *start),
+                );
+                summary.certified_band = Some(check);
+                bands = drawn;
+            }
+            let origin = origin(scn.strategy)?;
+            output::write_run_banded(dir, &scn, &run.trajectory, &summary, &origin, bands)?;
             Ok(summary)
         })();
         let summary = settle(staging, out, written)?;
@@ -625,7 +664,14 @@ fn dispatch(command: Command) -> Result<()> {
             out,
             strategy,
             compare,
-        } => cmd_sim(&scenario, &set.overrides()?, &out, strategy, compare),
+            certificate,
+        } => cmd_sim(
+            &scenario,
+            &set.overrides()?,
+            &out,
+            (strategy, compare),
+            certificate.as_deref(),
+        ),
         Command::Clean { run_id } => cmd_clean(&run_id),
         Command::Run(args) => cmd_run(&args.into_options()?),
         Command::Bench(args) => bench::run(args),

@@ -55,7 +55,36 @@ pub struct LeaderInputModel {
     pub affine_residual: f64,
 }
 
+/// FNV-1a (64 bits) over the bit patterns of `values`, as 16 hex digits: an identity of
+/// exactly computed numbers (the same scenario gives the same bits), not a checksum against
+/// tampering.
+fn fingerprint<'a>(values: impl Iterator<Item = &'a f64>) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for v in values {
+        for b in v.to_bits().to_le_bytes() {
+            h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+    format!("{h:016x}")
+}
+
 impl LeaderInputModel {
+    /// Identity of the error dynamics a bound speaks of: the reduced mode and input maps,
+    /// the spacing-error rows and T (equal exactly when the platoon, its gains, strategy and
+    /// topology are).
+    pub fn fingerprint(&self) -> String {
+        let r = &self.reduced;
+        fingerprint(
+            r.normal
+                .iter()
+                .chain(r.attacked.iter())
+                .chain(self.reduced_normal_input.iter())
+                .chain(self.reduced_attacked_input.iter())
+                .chain(self.spacing_output.iter())
+                .chain(std::iter::once(&self.modes.control_dt)),
+        )
+    }
+
     /// The reduced input map of a mode.
     pub fn reduced_input(&self, mode: Mode) -> &DMatrix<f64> {
         match mode {
@@ -201,6 +230,18 @@ pub struct InitialCut {
     pub formation_response: [DMatrix<f64>; 2],
     /// Largest |spacing error| at t_1 per unit bound on a(0..3) from formation (t_0: none).
     pub early_forced: DVector<f64>,
+}
+
+impl InitialCut {
+    /// Identity of the start a free part speaks of (`z0` of both modes).
+    pub fn fingerprint(&self) -> String {
+        fingerprint(self.z0[0].iter().chain(self.z0[1].iter()))
+    }
+
+    /// Whether the start is formation up to round-off (`|z0| <= 1e-9`): no free part.
+    pub fn in_formation(&self) -> bool {
+        self.z0.iter().all(|z| z.amax() <= 1e-9)
+    }
 }
 
 /// The scenario in formation: every follower at its reference, at the leader's speed.

@@ -133,6 +133,64 @@ pub struct Summary {
     /// Emulator only: anything else worth keeping (processes, packet counts, faults).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub emulator: Option<EmulatorSummary>,
+    /// `sim --certificate`: the certified bands and whether the run stayed inside them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub certified_band: Option<BandCheck>,
+}
+
+/// A run against the certified band `|e_i(t)| <= r_i(t)` of a safety bound.
+#[derive(Debug, Clone, Serialize)]
+pub struct BandCheck {
+    /// Certificate file.
+    pub certificate: String,
+    /// `formation` (forced bound) or `certified` (forced plus the free envelope).
+    pub start: &'static str,
+    /// Per follower, the largest `|e_i(t)| / r_i(t)` over the run (<= 1: inside).
+    pub largest_ratio: Vec<f64>,
+    /// Whether every follower stayed inside its band at every step.
+    pub inside: bool,
+    /// The band's radius per follower at t = 0 (m).
+    pub radius_at_start: Vec<f64>,
+    /// The smallest radius per follower over the run (m).
+    pub radius_min: Vec<f64>,
+}
+
+impl BandCheck {
+    /// The check of `traj` against `radius(i, t)` and the spacing panel's bands.
+    pub fn of_run(
+        certificate: String,
+        start: &'static str,
+        traj: &Trajectory,
+        radius: impl Fn(usize, f64) -> f64,
+    ) -> (Self, Vec<plot::Band>) {
+        let n = traj.followers;
+        let mut ratio = vec![0.0f64; n];
+        let mut low = vec![f64::INFINITY; n];
+        let mut bands: Vec<plot::Band> = (0..n)
+            .map(|i| plot::Band {
+                series: i,
+                radius: Vec::with_capacity(traj.steps()),
+            })
+            .collect();
+        for s in 0..traj.steps() {
+            for r in traj.step_rows(s) {
+                let i = r.vehicle - 1;
+                let b = radius(i, r.t);
+                ratio[i] = ratio[i].max(r.spacing_error.abs() / b);
+                low[i] = low[i].min(b);
+                bands[i].radius.push((r.t, b));
+            }
+        }
+        let check = BandCheck {
+            certificate,
+            start,
+            inside: ratio.iter().all(|r| *r <= 1.0),
+            largest_ratio: ratio,
+            radius_at_start: (0..n).map(|i| radius(i, 0.0)).collect(),
+            radius_min: low,
+        };
+        (check, bands)
+    }
 }
 
 /// The configured duration when every step was recorded, else the time of the last one.
@@ -167,6 +225,7 @@ impl Summary {
             latency: None,
             deadline_misses: None,
             emulator: None,
+            certified_band: None,
         }
     }
 }
@@ -418,12 +477,41 @@ pub fn write_run(
     summary: &Summary,
     origin: &RunOrigin,
 ) -> Result<PathBuf, OutputError> {
+    write_run_banded(dir, scn, traj, summary, origin, Vec::new())
+}
+
+/// [`write_run`] with certified bands drawn on the spacing errors (`sim --certificate`).
+pub fn write_run_banded(
+    dir: &Path,
+    scn: &Scenario,
+    traj: &Trajectory,
+    summary: &Summary,
+    origin: &RunOrigin,
+    bands: Vec<plot::Band>,
+) -> Result<PathBuf, OutputError> {
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     write_trajectory(dir, traj)?;
     write_scenario(dir, &origin.scenario_toml)?;
     write_attacks(dir, scn)?;
     let title = format!("{} ({})", scn.name, scn.strategy.name());
-    let (spacing, velocity) = trajectory_panels(scn, traj, &title);
+    let (mut spacing, velocity) = trajectory_panels(scn, traj, &title);
+    if !bands.is_empty() {
+        let reach = traj
+            .rows
+            .iter()
+            .fold(0.0, |a: f64, r| a.max(r.spacing_error.abs()));
+        let beyond: Vec<String> = bands
+            .iter()
+            .filter(|b| b.max_radius() > plot::BAND_REACH * reach)
+            .map(|b| format!("e{} <= {:.3} m", b.series + 1, b.max_radius()))
+            .collect();
+        spacing.notes.push("dashed: certified |e_i| bands".into());
+        if !beyond.is_empty() {
+            spacing.notes.push("beyond the axis:".into());
+            spacing.notes.extend(beyond);
+        }
+        spacing.bands = bands;
+    }
     write_text(dir, "spacing.svg", &plot::render(&[spacing]))?;
     write_text(dir, "velocity.svg", &plot::render(&[velocity]))?;
     let stamped = Stamped {

@@ -63,6 +63,10 @@ pub struct Panel {
     pub bands: Vec<Band>,
 }
 
+/// A band widens the y range only up to this many times the data's largest |y|; a wider one
+/// is drawn clipped (its caller says so in a note).
+pub const BAND_REACH: f64 = 3.0;
+
 /// A band `-r(x) <= y <= r(x)` around series `series`, in its colour.
 #[derive(Debug, Clone, Default)]
 pub struct Band {
@@ -175,10 +179,10 @@ fn fixed_range(log: bool, r: Option<(f64, f64)>) -> Option<(f64, f64)> {
 fn bounds(p: &Panel) -> (f64, f64, f64, f64) {
     let (mut x0, mut x1, mut y0, mut y1) = data_extent(p).unwrap_or((0.0, 1.0, 0.0, 1.0));
     // Bands count only when they stay near the data (a far one is drawn clipped).
-    let span = y1 - y0;
+    let reach = y0.abs().max(y1.abs());
     for b in &p.bands {
         let r = b.max_radius();
-        if !p.log_y && r.is_finite() && -r >= y0 - span && r <= y1 + span {
+        if !p.log_y && r.is_finite() && r <= BAND_REACH * reach {
             y0 = y0.min(-r);
             y1 = y1.max(r);
         }

@@ -6,7 +6,7 @@
 //! line the leader up with the attack). [`worst_case_run`] builds the run for the simulator.
 
 use nalgebra::{DMatrix, DVector};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::{augmented_step, triangular};
 use crate::analysis::leader_input::{in_formation, LeaderInputModel};
@@ -19,7 +19,7 @@ use crate::core::Scenario;
 pub const HORIZON: usize = 2000;
 
 /// One follower's worst case found over the periodic patterns.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WorstCase {
     /// Follower (1-based).
     pub follower: usize,

@@ -23,7 +23,7 @@
 //! windows (eta and T0 the smallest that hold them at that F and f).
 
 use nalgebra::{Cholesky, DMatrix, DVector};
-use serde::{Serialize, Serializer};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use super::{FreeEnvelope, NoSafetyBound, SafetyBound, SafetyConfig};
 use crate::analysis::certificate::error::CertificateError;
@@ -37,7 +37,7 @@ use crate::linalg::similarity;
 
 /// A point of the DoS class: every pattern with `n(s, t) <= eta + F (t - s)` onsets and
 /// `|attacked in [s, t]| <= T0 + f (t - s)` for all s < t.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct DosClassPoint {
     /// Onset frequency F (1/s).
     #[serde(rename = "F")]
@@ -98,6 +98,24 @@ impl Serialize for SafetyClass {
         match self {
             SafetyClass::Any => s.serialize_str("any"),
             SafetyClass::Point(p) => p.serialize(s),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for SafetyClass {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Written {
+            Name(String),
+            Point(DosClassPoint),
+        }
+        match Written::deserialize(d)? {
+            Written::Name(n) if n == "any" => Ok(SafetyClass::Any),
+            Written::Name(n) => Err(serde::de::Error::custom(format!(
+                "class {n:?}: expected \"any\" or {{\"F\", \"f\", \"eta\", \"T0\"}}"
+            ))),
+            Written::Point(p) => Ok(SafetyClass::Point(p)),
         }
     }
 }
@@ -267,6 +285,8 @@ pub fn class_bound(
         states: vec![[r.dim(), r.dim()]; followers],
         solve_ms: started.elapsed().as_secs_f64() * 1e3,
         worst_case_found: Vec::new(),
+        dynamics_fingerprint: model.fingerprint(),
+        start_fingerprint: cut.fingerprint(),
     }))
 }
 

@@ -34,10 +34,11 @@ use std::time::Instant;
 pub mod adversary;
 mod barrier;
 pub mod class;
+pub mod coverage;
 mod reachable;
 
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn, SymmetricEigen};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::error::CertificateError;
 use crate::analysis::leader_input::{
@@ -48,6 +49,7 @@ use crate::core::Scenario;
 use crate::linalg::{balance_pair, block_spectral_radius, sym, upper_block_residual};
 use crate::lmi::{MatExpr, Problem, SolveOptions, Status};
 pub use class::{class_bound, DosClassPoint, SafetyClass};
+pub use coverage::{largest_accel, CoveredStart};
 
 /// Settings of the safety analysis.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -126,7 +128,7 @@ impl SafetyConfig {
 }
 
 /// The free part of the bound: `amplitude * exp(-rate (t - start))` for t >= start.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FreeEnvelope {
     /// Envelope at `start`, per follower (m).
     pub amplitude: Vec<f64>,
@@ -140,8 +142,8 @@ pub struct FreeEnvelope {
     pub below_tenth_gap_after: Vec<f64>,
 }
 
-/// The certified safety bound of one strategy.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// The certified safety bound of one strategy (certificate.json's `safety`, written and read).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SafetyBound {
     /// Largest |leader acceleration| covered (m/s^2).
     pub accel_bound: f64,
@@ -174,6 +176,12 @@ pub struct SafetyBound {
     /// periodic DoS pattern and a bang-bang leader from formation, [`adversary`]): the true
     /// worst case lies between it and the forced bound.
     pub worst_case_found: Vec<adversary::WorstCase>,
+    /// Identity of the error dynamics bounded ([`LeaderInputModel::fingerprint`]): a run of
+    /// another platoon, gains, strategy or topology is not covered.
+    pub dynamics_fingerprint: String,
+    /// Identity of the certified scenario's start ([`InitialCut::fingerprint`]): the one start
+    /// besides formation that `max_spacing_error` covers.
+    pub start_fingerprint: String,
 }
 
 /// The bounded signal a window reads from the window before it: the upstream vehicles'
@@ -1231,6 +1239,8 @@ pub fn safety_bound(
         );
     }
     bound.worst_case_found = adversary::worst_cases(&model, cfg.accel_bound, count);
+    bound.dynamics_fingerprint = model.fingerprint();
+    bound.start_fingerprint = cut.fingerprint();
     bound.solve_ms = started.elapsed().as_secs_f64() * 1e3;
     Ok(Ok(bound))
 }
@@ -1306,6 +1316,8 @@ impl FreeEnvelope {
             states: Vec::new(),
             solve_ms: started.elapsed().as_secs_f64() * 1e3,
             worst_case_found: Vec::new(),
+            dynamics_fingerprint: String::new(),
+            start_fingerprint: String::new(),
         }
     }
 }
