@@ -3,8 +3,8 @@
 
 use anyhow::{Context, Result};
 use platoon_emu::analysis::certificate::safety::{
-    class_bound, largest_accel, safety_bound, CoveredStart, NoSafetyBound, SafetyBound,
-    SafetyClass, SafetyConfig,
+    class_bound, largest_accel, safety_bound_with, CoveredStart, FollowerDone, NoSafetyBound,
+    SafetyBound, SafetyClass, SafetyConfig,
 };
 use platoon_emu::analysis::certificate::{
     self, Analysis, AnalysisError, CertificateConfig, REPORT_FREQUENCIES,
@@ -499,8 +499,22 @@ fn safety_of(
 ) -> Result<(serde_json::Value, String)> {
     let cfg = SafetyConfig::new(accel_bound);
     let name = scn.strategy.name();
-    let found =
-        safety_bound(scn, &cfg).with_context(|| format!("peak bound for {name} of {file}"))?;
+    // Six followers take minutes: one line per follower as it is bounded.
+    let started = std::time::Instant::now();
+    let progress = |d: FollowerDone| {
+        eprintln!(
+            "{name}: safety: follower {} of {}: |e| <= {:.2} m ({} states; {} solves, {} iterations, {:.1} s so far)",
+            d.follower,
+            d.of,
+            d.forced,
+            d.states,
+            d.solves,
+            d.iterations,
+            started.elapsed().as_secs_f64()
+        )
+    };
+    let found = safety_bound_with(scn, &cfg, progress)
+        .with_context(|| format!("peak bound for {name} of {file}"))?;
     let bound = match found {
         Ok(b) => b,
         Err(every) => {

@@ -1095,10 +1095,36 @@ fn settle_time(amplitude: f64, rate: f64, start: f64, level: f64) -> f64 {
     }
 }
 
+/// One follower's bound, as the search finishes it (for progress lines on long analyses).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FollowerDone {
+    /// Follower (1-based).
+    pub follower: usize,
+    /// Followers to bound.
+    pub of: usize,
+    /// Its forced bound (m).
+    pub forced: f64,
+    /// States of its problem.
+    pub states: usize,
+    /// Solves so far, all followers.
+    pub solves: usize,
+    /// Interior-point iterations or Newton steps so far.
+    pub iterations: usize,
+}
+
 /// The certified peak bound of `scn`'s strategy over every DoS pattern, or why there is none.
 pub fn safety_bound(
     scn: &Scenario,
     cfg: &SafetyConfig,
+) -> Result<Result<SafetyBound, NoSafetyBound>, CertificateError> {
+    safety_bound_with(scn, cfg, |_| {})
+}
+
+/// [`safety_bound`], telling `progress` of each follower as it is bounded.
+pub fn safety_bound_with(
+    scn: &Scenario,
+    cfg: &SafetyConfig,
+    mut progress: impl FnMut(FollowerDone),
 ) -> Result<Result<SafetyBound, NoSafetyBound>, CertificateError> {
     let started = Instant::now();
     if !(cfg.accel_bound.is_finite() && cfg.accel_bound >= 0.0) {
@@ -1212,6 +1238,14 @@ pub fn safety_bound(
             tally.add(t);
         }
         states.push([dim, whole]);
+        progress(FollowerDone {
+            follower: i + 1,
+            of: count,
+            forced: (best.forced_gain * cfg.accel_bound).max(cut.early_forced[i] * cfg.accel_bound),
+            states: dim,
+            solves: tally.solves,
+            iterations: tally.iterations,
+        });
         per_follower.push(best);
         systems.push(sys);
     }
