@@ -489,7 +489,8 @@ fn measure_bound_against_1000_runs() {
 }
 
 /// `--accel-bound` on the command line: a strategy with an unstable attacked mode gets the
-/// reason in `safety.none`; a negative bound exits 2.
+/// reason there is no bound for every pattern (`safety.any_none`) and the bound over the class
+/// of the scenario's windows (`safety.class` a point); a negative bound exits 2.
 #[test]
 fn analyze_reports_why_there_is_no_bound() {
     let out = std::env::temp_dir().join(format!("platoon-safety-{}", std::process::id()));
@@ -522,14 +523,35 @@ fn analyze_reports_why_there_is_no_bound() {
         String::from_utf8_lossy(&ok.stderr)
     );
     let stdout = String::from_utf8_lossy(&ok.stdout);
-    assert!(stdout.contains("zero: no finite peak bound"), "{stdout}");
+    // No bound for every pattern, and why; then the bound over the class of the windows.
+    assert!(
+        stdout.contains("zero: no bound for every DoS pattern"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("for the class of the scenario's windows"),
+        "{stdout}"
+    );
     let text = std::fs::read_to_string(out.join("certificate.json")).unwrap_or_default();
     let v: serde_json::Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{e}"));
     assert!(
-        v["safety"]["none"]
+        v["safety"]["any_none"]
             .as_str()
             .is_some_and(|r| r.contains("attacked mode")),
         "{v}"
+    );
+    for key in ["F", "f", "eta", "T0"] {
+        assert!(
+            v["safety"]["class"][key].is_f64(),
+            "class.{key}: {}",
+            v["safety"]
+        );
+    }
+    assert_eq!(
+        v["safety"]["forced_max_spacing_error"]
+            .as_array()
+            .map(Vec::len),
+        Some(6)
     );
     assert_eq!(v["safety"]["accel_bound"].as_f64(), Some(2.0));
     let _ = std::fs::remove_dir_all(&out);

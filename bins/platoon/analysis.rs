@@ -535,14 +535,7 @@ fn safety_of(
             }
         }
     };
-    let forced = bound
-        .forced_max_spacing_error
-        .iter()
-        .fold(0.0, |a: f64, &b| a.max(b));
-    let min_gap = bound
-        .min_gap_in_formation
-        .iter()
-        .fold(f64::INFINITY, |a: f64, &b| a.min(b));
+    let (forced, min_gap) = (bound.largest_forced(), bound.smallest_gap());
     let verdict = if min_gap > 0.0 {
         "a platoon in formation cannot collide under any DoS pattern"
     } else {
@@ -581,14 +574,7 @@ fn class_line(
     let SafetyClass::Point(p) = bound.class else {
         anyhow::bail!("a class bound without its point");
     };
-    let forced = bound
-        .forced_max_spacing_error
-        .iter()
-        .fold(0.0, |a: f64, &b| a.max(b));
-    let min_gap = bound
-        .min_gap_in_formation
-        .iter()
-        .fold(f64::INFINITY, |a: f64, &b| a.min(b));
+    let (forced, min_gap) = (bound.largest_forced(), bound.smallest_gap());
     let verdict = if min_gap > 0.0 {
         "a platoon in formation cannot collide under any DoS pattern of the class"
     } else {

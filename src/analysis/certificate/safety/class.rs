@@ -248,46 +248,40 @@ pub fn class_bound(
         .collect();
     let rate = sigma / 2.0;
     let rates = n.rates;
-    Ok(Ok(SafetyBound {
-        accel_bound: b,
-        class: SafetyClass::Point(point),
-        min_gap_in_formation: forced
+    let envelope = FreeEnvelope {
+        below_tenth_gap_after: amplitude
             .iter()
-            .map(|f| scn.gap - f - scn.vehicle_length)
+            .map(|&a| super::settle_time(a, rate, start, 0.1 * scn.gap))
             .collect(),
-        max_spacing_error: forced.iter().zip(&free_max).map(|(f, e)| f + e).collect(),
-        forced_max_spacing_error: forced,
-        free_envelope: FreeEnvelope {
-            below_tenth_gap_after: amplitude
-                .iter()
-                .map(|&a| super::settle_time(a, rate, start, 0.1 * scn.gap))
-                .collect(),
-            rate: vec![rate; followers],
-            amplitude,
-            start,
-            before_start,
-        },
-        method: format!(
-            "switched certificate's V bound with an input-to-state term (certificate {} of the analysis: gs {:.4}, ga {:.4}, mu {:.4}; K {:.3}, sigma {:.4}/s); {} of {} certificates verified on the leader-input model",
-            n.index,
-            rates.gamma_s,
-            rates.gamma_a,
-            rates.mu,
-            k,
-            sigma,
-            usable.len(),
-            usable.len() + refused
-        ),
-        lambda: Vec::new(),
-        solves: 0,
-        iterations: 0,
-        almost_solved: 0,
-        states: vec![[r.dim(), r.dim()]; followers],
-        solve_ms: started.elapsed().as_secs_f64() * 1e3,
-        worst_case_found: Vec::new(),
-        dynamics_fingerprint: model.fingerprint(),
-        start_fingerprint: cut.fingerprint(),
-    }))
+        rate: vec![rate; followers],
+        amplitude,
+        start,
+        before_start,
+    };
+    let mut bound = SafetyBound::of_parts(
+        scn,
+        b,
+        SafetyClass::Point(point),
+        forced,
+        free_max,
+        envelope,
+    );
+    bound.method = format!(
+        "switched certificate's V bound with an input-to-state term (certificate {} of the analysis: gs {:.4}, ga {:.4}, mu {:.4}; K {:.3}, sigma {:.4}/s); {} of {} certificates verified on the leader-input model",
+        n.index,
+        rates.gamma_s,
+        rates.gamma_a,
+        rates.mu,
+        k,
+        sigma,
+        usable.len(),
+        usable.len() + refused
+    );
+    bound.states = vec![[r.dim(), r.dim()]; followers];
+    bound.solve_ms = started.elapsed().as_secs_f64() * 1e3;
+    bound.dynamics_fingerprint = model.fingerprint();
+    bound.start_fingerprint = cut.fingerprint();
+    Ok(Ok(bound))
 }
 
 /// The norms of certificate `c` on `model`, when it verifies there.

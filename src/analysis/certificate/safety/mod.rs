@@ -1332,27 +1332,70 @@ impl FreeEnvelope {
         tally: SolveTally,
         started: Instant,
     ) -> SafetyBound {
+        let mut b = SafetyBound::of_parts(
+            scn,
+            cfg.accel_bound,
+            SafetyClass::Any,
+            forced,
+            free_max,
+            self,
+        );
+        b.method = "invariant ellipsoid, one P for both modes, per follower on its leading subsystem; line search over lambda".into();
+        b.lambda = sols.iter().map(|s| s.lambda).collect();
+        b.solves = tally.solves;
+        b.iterations = tally.iterations;
+        b.almost_solved = tally.almost;
+        b.solve_ms = started.elapsed().as_secs_f64() * 1e3;
+        b
+    }
+}
+
+impl SafetyBound {
+    /// A bound from its forced part and the free part's largest value and envelope (gaps and
+    /// totals derived; the search's record empty, for the caller to fill).
+    fn of_parts(
+        scn: &Scenario,
+        accel_bound: f64,
+        class: SafetyClass,
+        forced: Vec<f64>,
+        free_max: Vec<f64>,
+        free_envelope: FreeEnvelope,
+    ) -> Self {
         SafetyBound {
-            accel_bound: cfg.accel_bound,
-            class: SafetyClass::Any,
+            accel_bound,
+            class,
             min_gap_in_formation: forced
                 .iter()
                 .map(|f| scn.gap - f - scn.vehicle_length)
                 .collect(),
             max_spacing_error: forced.iter().zip(&free_max).map(|(f, e)| f + e).collect(),
             forced_max_spacing_error: forced,
-            free_envelope: self,
-            method: "invariant ellipsoid, one P for both modes, per follower on its leading subsystem; line search over lambda".into(),
-            lambda: sols.iter().map(|s| s.lambda).collect(),
-            solves: tally.solves,
-            iterations: tally.iterations,
-            almost_solved: tally.almost,
+            free_envelope,
+            method: String::new(),
+            lambda: Vec::new(),
+            solves: 0,
+            iterations: 0,
+            almost_solved: 0,
             states: Vec::new(),
-            solve_ms: started.elapsed().as_secs_f64() * 1e3,
+            solve_ms: 0.0,
             worst_case_found: Vec::new(),
             dynamics_fingerprint: String::new(),
             start_fingerprint: String::new(),
         }
+    }
+
+    /// The largest forced bound over the followers (m).
+    pub fn largest_forced(&self) -> f64 {
+        self.forced_max_spacing_error
+            .iter()
+            .fold(0.0, |a, &b| a.max(b))
+    }
+
+    /// The smallest gap in formation over the followers (m).
+    pub fn smallest_gap(&self) -> f64 {
+        self.min_gap_in_formation
+            .iter()
+            .fold(f64::INFINITY, |a, &b| a.min(b))
     }
 }
 
