@@ -12,6 +12,7 @@ use platoon_emu::analysis::certificate::{
 use platoon_emu::analysis::codesign::{self, CoDesignError, CoDesignPoint};
 use platoon_emu::analysis::modes::{self, ModesError};
 use platoon_emu::analysis::synthesis::{self, SynthesisConfig};
+use platoon_emu::campaign::safety::CertifiedStart;
 use platoon_emu::config::{
     effective_scenario, effective_text, overrides, Overrides, RunOverrides, ScenarioFile,
 };
@@ -553,7 +554,10 @@ fn safety_of(
         bound.solves,
         bound.solve_ms / 1e3
     );
-    Ok((serde_json::to_value(&bound)?, line))
+    let mut value = serde_json::to_value(&bound)?;
+    // The start `max_spacing_error` is about: campaigns tell the runs from it by this.
+    value["start"] = serde_json::to_value(CertifiedStart::of(scn))?;
+    Ok((value, line))
 }
 
 /// Values in scientific notation, comma-separated.

@@ -8,6 +8,7 @@ use clap::{Args, Subcommand};
 use platoon_emu::campaign::replay::{load_replay, Field, Replay};
 use platoon_emu::campaign::results::LEADING;
 use platoon_emu::campaign::runner::{self, Engine, Progress, Selection, DEFINITION_FILE};
+use platoon_emu::campaign::safety::{SafetyConservatism, SafetySummary};
 use platoon_emu::campaign::{
     load_campaign_with, load_certificates, CampaignError, CampaignSummary, CampaignTiming,
 };
@@ -339,6 +340,9 @@ fn print_summary(out: &Path, summary: &CampaignSummary) {
                 ))
                 .unwrap_or_default()
         );
+        if let Some(x) = &s.safety {
+            print_safety(x, s.safety_conservatism.as_ref());
+        }
     }
     if let Some(t) = &summary.timing {
         print_timing(t);
@@ -346,9 +350,36 @@ fn print_summary(out: &Path, summary: &CampaignSummary) {
     if let Some(n) = summary.soundness_count {
         outln!("  soundness count (certified runs above a certificate's V bound): {n}");
     }
+    if let Some(n) = summary.safety_soundness_count {
+        outln!("  safety soundness count (certified runs above their peak bound): {n}");
+    }
     outln!(
         "  outputs in {} (results.csv, summary.json, map.svg)",
         out.display()
+    );
+}
+
+/// One strategy's runs against its certificate's peak bound.
+fn print_safety(x: &SafetySummary, c: Option<&SafetyConservatism>) {
+    if let Some(why) = &x.none {
+        outln!("    safety: no peak bound ({why})");
+        return;
+    }
+    let ratio = |r: &Option<f64>| r.map_or("-".to_string(), |r| format!("{r:.2}"));
+    outln!(
+        "    safety: {} runs inside the certified class ({} in formation, {} from the certified start; {} certified safe), {} outside {:?}; {} above their bound, {} with a collision; realised max |e_i| {:.3?} m against {:.3?} m (formation); conservatism {} (overall {})",
+        x.inside,
+        x.inside_formation,
+        x.inside_certified_start,
+        x.certified_safe,
+        x.outside,
+        x.outside_by_reason,
+        x.violations,
+        x.inside_collisions,
+        x.realised_max_spacing_error,
+        x.forced_max_spacing_error,
+        c.map_or("-".into(), |c| c.per_follower.iter().map(ratio).collect::<Vec<_>>().join(" / ")),
+        c.map_or("-".into(), |c| ratio(&c.overall)),
     );
 }
 

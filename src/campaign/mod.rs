@@ -9,6 +9,7 @@ pub mod report;
 pub mod results;
 pub mod rows;
 pub mod runner;
+pub mod safety;
 pub mod soundness;
 pub mod spec;
 

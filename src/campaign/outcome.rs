@@ -36,6 +36,8 @@ pub struct Outcome {
     pub collision_time: Option<f64>,
     /// max over followers and steps of |e_i| (m).
     pub max_abs_spacing_error: f64,
+    /// Per follower, max over steps of |e_i| (m): what the certified peak bound is held to.
+    pub max_abs_spacing_errors: Vec<f64>,
     /// RMS of e_i over followers and steps (m).
     pub rms_spacing_error: f64,
     /// Smallest gap minus vehicle length (m).
@@ -164,6 +166,7 @@ impl Tracker {
             collision,
             collision_time: self.collision_time,
             max_abs_spacing_error: self.max_abs.iter().copied().fold(0.0, f64::max),
+            max_abs_spacing_errors: self.max_abs,
             rms_spacing_error: (self.sq / self.samples.max(1) as f64).sqrt(),
             min_gap: self.min_gap,
             final_max_error: self.final_max,

@@ -2,7 +2,7 @@
 //! (`campaign.toml`, the campaign with its base inline, and the engine in `campaign.json`),
 //! field by field against the stored row.
 
-use super::results::{format_row, header, read_results, split_record, RunResult};
+use super::results::{format_row, header, read_results, split_record, RunResult, REPORT_COLUMNS};
 use super::runner::{read_meta, run_in, Engine, DEFINITION_FILE};
 use super::spec::{load_campaign, Campaign, RunSpec};
 use super::CampaignError;
@@ -90,7 +90,7 @@ pub fn load_replay(dir: &Path, id: u64) -> Result<Replay, CampaignError> {
 
 impl Replay {
     /// Runs the row again (an emulated run writes its run folder in `dir`) and pairs every
-    /// column with the stored one.
+    /// column with the stored one (except the columns the reports fill, `certified_safe`).
     pub fn run(&self, dir: &Path) -> (RunResult, Vec<Field>) {
         let result = run_in(&self.campaign, &self.spec, self.engine, dir);
         let line = format_row(&self.spec, &result);
@@ -100,6 +100,7 @@ impl Replay {
             .iter()
             .zip(&self.stored)
             .zip(replayed.into_iter().chain(std::iter::repeat(String::new())))
+            .filter(|((column, _), _)| !REPORT_COLUMNS.contains(&column.as_str()))
             .map(|((column, stored), replayed)| Field {
                 column: column.clone(),
                 stored: stored.clone(),

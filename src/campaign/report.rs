@@ -6,10 +6,14 @@
 use super::outcome::Criteria;
 use super::results::Results;
 use super::rows::{ran_rows, rows, Row};
+use super::safety::{
+    applying, summarise_safety, SafetyChecks, SafetyClass, SafetyConservatism, SafetyFile,
+    SafetySummary, Verdict,
+};
 use super::soundness::RunCheck;
 use super::CampaignError;
 use crate::analysis::certificate::CertificateFile;
-use crate::output::plot::{self, Category, Heatmap, Series};
+use crate::output::plot::{self, Category, Heatmap, Region, Series};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -156,6 +160,12 @@ pub struct StrategySummary {
     /// Against the certificate, when one was given.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub soundness: Option<Soundness>,
+    /// Against the certificate's peak bound (`safety`), when it has one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub safety: Option<SafetySummary>,
+    /// The bound over the largest realised |e_i| of the runs inside its class.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub safety_conservatism: Option<SafetyConservatism>,
 }
 
 /// Wall-clock figures of one invocation.
@@ -210,6 +220,10 @@ pub struct CampaignSummary {
     /// above its guaranteed bound (the horizon-free check), over all certified strategies
     /// (null without a certificate).
     pub soundness_count: Option<usize>,
+    /// Runs inside a certified safety class that break the peak bound (a realised max |e_i|
+    /// above its bound, a collision where it keeps every gap positive, a divergence), over all
+    /// strategies with a bound (null when no certificate has `safety`): must be 0.
+    pub safety_soundness_count: Option<usize>,
     /// Per strategy, keyed `strategy` (or `strategy@topology` when several topologies ran).
     pub strategies: BTreeMap<String, StrategySummary>,
     /// This invocation's timing (merge: the inputs' sum).
@@ -409,6 +423,7 @@ pub fn summarise(
     bins: (usize, usize),
     certificates: &[CertificateFile],
     checks: &BTreeMap<u64, RunCheck>,
+    safety: &SafetyChecks,
     timing: Option<CampaignTiming>,
 ) -> Result<CampaignSummary, CampaignError> {
     let all = rows(res)?;
@@ -417,6 +432,7 @@ pub fn summarise(
     let fedges = edges(fmax, bins.0);
     let mut strategies = BTreeMap::new();
     let mut soundness_total: Option<usize> = None;
+    let mut safety_total: Option<usize> = None;
     for (name, strategy, topology) in groups(&ran) {
         let mine: Vec<&Row> = ran
             .iter()
@@ -428,6 +444,17 @@ pub fn summarise(
         if let Some(s) = &soundness {
             *soundness_total.get_or_insert(0) += s.v_violations;
         }
+        let (safety_summary, conservatism) = match applying(&safety.files, strategy, topology) {
+            Some(sf) => {
+                let (s, c) = summarise_safety(&mine, sf, &safety.verdicts);
+                let bounded = s.none.is_none();
+                if bounded {
+                    *safety_total.get_or_insert(0) += s.violations;
+                }
+                (Some(s), bounded.then_some(c))
+            }
+            None => (None, None),
+        };
         let summary = StrategySummary {
             strategy: strategy.into(),
             topology: topology.into(),
@@ -436,6 +463,8 @@ pub fn summarise(
             collisions: mine.iter().filter(|r| r.collision).count(),
             tolerance: tolerance(&mine, &fedges, cert, checks),
             soundness,
+            safety: safety_summary,
+            safety_conservatism: conservatism,
         };
         strategies.insert(name, summary);
     }
@@ -447,6 +476,7 @@ pub fn summarise(
         criteria,
         counts: counts(&all),
         soundness_count: soundness_total,
+        safety_soundness_count: safety_total,
         strategies,
         timing,
     })
@@ -484,12 +514,14 @@ fn map_category(r: &Row) -> usize {
 
 /// `map.svg`: per strategy, the runs in each (frequency, fraction) cell split by outcome
 /// (converged, not converged, collision, diverged), with the certified boundary (the union)
-/// and the empirical tolerance per frequency bin on top.
+/// and the empirical tolerance per frequency bin on top, and the certified-safe region of
+/// the peak bound (`safety`) shaded apart from both.
 pub fn render_map(
     res: &Results,
     bins: (usize, usize),
     certificates: &[CertificateFile],
     checks: &BTreeMap<u64, RunCheck>,
+    safety: &SafetyChecks,
 ) -> Result<String, CampaignError> {
     let all = rows(res)?;
     let ran = ran_rows(&all);
@@ -500,6 +532,11 @@ pub fn render_map(
     let categories = map_categories();
     let mut maps = Vec::new();
     for (name, strategy, topology) in groups(&ran) {
+        let mine: Vec<&Row> = ran
+            .iter()
+            .filter(|r| r.strategy == strategy && r.topology == topology)
+            .copied()
+            .collect();
         let mut cells = vec![vec![0usize; categories.len()]; bins.0 * bins.1];
         for r in ran
             .iter()
@@ -517,12 +554,11 @@ pub fn render_map(
             y_edges: ye.clone(),
             cells,
             categories: categories.clone(),
+            regions: applying(&safety.files, strategy, topology)
+                .and_then(|sf| safe_region(sf, &mine, safety))
+                .into_iter()
+                .collect(),
             lines: {
-                let mine: Vec<&Row> = ran
-                    .iter()
-                    .filter(|r| r.strategy == strategy && r.topology == topology)
-                    .copied()
-                    .collect();
                 let mut lines = certified_lines(certificates, strategy, topology);
                 lines.push(empirical_line(&tolerance(&mine, &xe, None, checks)));
                 lines
@@ -530,6 +566,68 @@ pub fn render_map(
         });
     }
     Ok(plot::render_heatmaps(&maps))
+}
+
+/// The (F, f) region where the peak bound keeps every gap positive, for leader profiles inside
+/// its `accel_bound`: every pattern (the whole map) for class `"any"`, `F <= F_c, f <= f_c` for
+/// a class point (its patterns' long-run rates). Drawn when the strategy has runs inside the
+/// class and the bound keeps every gap of each of them positive (their own gap and vehicle
+/// length); otherwise the legend says why there is no such region.
+fn safe_region(sf: &SafetyFile, mine: &[&Row], safety: &SafetyChecks) -> Option<Region> {
+    if let Some(why) = &sf.claim.none {
+        return Some(Region {
+            label: format!("no certified-safe region: no peak bound ({why})"),
+            colour: "#1f77b4".into(),
+            points: Vec::new(),
+        });
+    }
+    let inside: Vec<bool> = mine
+        .iter()
+        .filter_map(|r| match safety.verdicts.get(&r.id) {
+            Some((_, Verdict::Inside { safe, .. })) => Some(*safe),
+            _ => None,
+        })
+        .collect();
+    let c = &sf.claim;
+    let top = c.max_spacing_error.iter().copied().fold(0.0, f64::max);
+    if inside.is_empty() {
+        return Some(Region {
+            label: "no certified-safe region: no run inside the certified class".into(),
+            colour: "#1f77b4".into(),
+            points: Vec::new(),
+        });
+    }
+    if !inside.iter().all(|&s| s) {
+        return Some(Region {
+            label: format!(
+                "no certified-safe region: the peak bound ({top:.2} m) does not keep every gap positive"
+            ),
+            colour: "#1f77b4".into(),
+            points: Vec::new(),
+        });
+    }
+    let (fx, fy, which) = match c.class {
+        // Past any realised rate: the whole map.
+        SafetyClass::Any(_) => (1e6, 2.0, "any DoS pattern".to_string()),
+        SafetyClass::Point {
+            frequency,
+            f,
+            eta,
+            t0,
+        } => (
+            frequency,
+            f,
+            format!("F <= {frequency}, f <= {f} (eta {eta}, T0 {t0})"),
+        ),
+    };
+    Some(Region {
+        label: format!(
+            "certified safe: {which}, |a0| <= {} m/s², |e_i| <= {top:.2} m",
+            c.accel_bound
+        ),
+        colour: "#1f77b4".into(),
+        points: vec![(0.0, 0.0), (fx, 0.0), (fx, fy), (0.0, fy)],
+    })
 }
 
 /// The empirical tolerance per frequency bin, at the bins' centres.

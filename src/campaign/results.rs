@@ -10,8 +10,15 @@ use toml::Value;
 
 /// Columns before the swept keys.
 pub const LEADING: [&str; 4] = ["run_id", "point", "repeat", "seed"];
+/// The column the reports fill from the certificates' `safety` (empty as a run writes it):
+/// `true`/`false` for a run inside a certified class, empty where no bound applies.
+pub const CERTIFIED_SAFE: &str = "certified_safe";
+
+/// Columns the reports fill, not the runs (replay does not compare them).
+pub const REPORT_COLUMNS: [&str; 1] = [CERTIFIED_SAFE];
+
 /// Columns after the swept keys.
-pub const TRAILING: [&str; 24] = [
+pub const TRAILING: [&str; 26] = [
     "strategy",
     "topology",
     "followers",
@@ -21,6 +28,7 @@ pub const TRAILING: [&str; 24] = [
     "collision",
     "collision_time",
     "max_abs_spacing_error",
+    "max_abs_spacing_errors",
     "rms_spacing_error",
     "min_gap",
     "final_max_error",
@@ -35,6 +43,7 @@ pub const TRAILING: [&str; 24] = [
     "attack_tau_a",
     "attack_eta",
     "attack_tau_D",
+    CERTIFIED_SAFE,
     "error",
 ];
 
@@ -156,6 +165,11 @@ pub fn format_row(spec: &RunSpec, result: &RunResult) -> String {
                 o.collision.to_string(),
                 opt(o.collision_time),
                 format!("{}", o.max_abs_spacing_error),
+                o.max_abs_spacing_errors
+                    .iter()
+                    .map(|e| format!("{e}"))
+                    .collect::<Vec<_>>()
+                    .join(" "),
                 format!("{}", o.rms_spacing_error),
                 format!("{}", o.min_gap),
                 format!("{}", o.final_max_error),
@@ -170,6 +184,7 @@ pub fn format_row(spec: &RunSpec, result: &RunResult) -> String {
                 opt(a.tau_a),
                 format!("{}", a.eta),
                 opt(a.tau_d),
+                String::new(),
                 diverged.clone().unwrap_or_default(),
             ]);
         }

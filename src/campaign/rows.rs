@@ -16,6 +16,8 @@ pub(super) struct Row<'a> {
     pub(super) collision: bool,
     pub(super) frequency: f64,
     pub(super) fraction: f64,
+    /// Per follower max |e_i|, space-separated (empty in folders written before the column).
+    pub(super) max_errors: &'a str,
 }
 
 /// Runs that produced an outcome (converged or not, diverged included), not error rows.
@@ -43,10 +45,12 @@ pub(super) fn rows(res: &Results) -> Result<Vec<Row<'_>>, CampaignError> {
         need("attack_frequency")?,
         need("attack_fraction")?,
     );
+    let cm = res.col("max_abs_spacing_errors");
     Ok(res
         .rows
         .iter()
         .map(|r| Row {
+            max_errors: cm.map_or("", |c| r[c].as_str()),
             id: res.id(r),
             strategy: &r[cs],
             topology: &r[ct],

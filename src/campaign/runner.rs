@@ -6,7 +6,8 @@ use super::inputs::{check_merge, check_resume, require_hashes};
 use super::outcome::{simulate_outcome, trajectory_outcome};
 use super::report::{render_map, summarise, write_reports, CampaignSummary, CampaignTiming};
 use super::results::{self, read_results, Results, RowWriter, RunResult};
-use super::soundness::{check_rows, Lyapunov, RunCheck};
+use super::safety::{fill_certified_safe, SafetyChecks, SafetyFile};
+use super::soundness::{check_rows, Lyapunov};
 use super::spec::{load_campaign, Campaign, RunSpec};
 use super::{CampaignError, CampaignMeta, Criteria};
 use crate::analysis::certificate::CertificateFile;
@@ -415,7 +416,8 @@ pub fn record(
     Ok(all)
 }
 
-/// Writes summary.json (ending with the provenance keys) and map.svg of `all` into `out`; returns
+/// Writes summary.json (ending with the provenance keys) and map.svg of `all` into `out`, and
+/// the `certified_safe` column of its results.csv from the certificates' `safety`; returns
 /// the summary.
 pub fn report(
     out: &Path,
@@ -429,9 +431,32 @@ pub fn report(
         threshold: meta.threshold,
         window: meta.window,
     };
-    let checks = v_checks(out, all, certificates)?;
+    let lyapunov = Lyapunov::from_files(certificates)?;
+    let safety_files = SafetyFile::from_files(certificates)?;
+    // The runs are rebuilt from the folder's campaign.toml (so a merged folder is checked
+    // like a campaign's own), read only when a certificate needs them.
+    let campaign = if lyapunov.is_empty() && safety_files.is_empty() {
+        None
+    } else {
+        Some(load_campaign(&out.join(DEFINITION_FILE))?)
+    };
+    let (checks, safety) = match &campaign {
+        Some(c) => (
+            if lyapunov.is_empty() {
+                BTreeMap::new()
+            } else {
+                check_rows(c, all, &lyapunov)?
+            },
+            SafetyChecks::new(c, all, safety_files)?,
+        ),
+        None => (BTreeMap::new(), SafetyChecks::default()),
+    };
+    let mut all = all.clone();
+    if fill_certified_safe(&mut all, &safety.verdicts) {
+        results::write_results(&out.join("results.csv"), &all)?;
+    }
     let summary = summarise(
-        all,
+        &all,
         &meta.campaign,
         &meta.file,
         &meta.engine,
@@ -440,26 +465,12 @@ pub fn report(
         meta.bins,
         certificates,
         &checks,
+        &safety,
         timing,
     )?;
-    let map = render_map(all, meta.bins, certificates, &checks)?;
+    let map = render_map(&all, meta.bins, certificates, &checks, &safety)?;
     write_reports(out, &summary, &map, provenance)?;
     Ok(summary)
-}
-
-/// The horizon-free V check of every run of `all` inside a certificate of the union, the runs
-/// rebuilt from `out`'s campaign.toml (so a merged folder is checked like a campaign's own).
-fn v_checks(
-    out: &Path,
-    all: &Results,
-    certificates: &[CertificateFile],
-) -> Result<BTreeMap<u64, RunCheck>, CampaignError> {
-    let lyapunov = Lyapunov::from_files(certificates)?;
-    if lyapunov.is_empty() {
-        return Ok(BTreeMap::new());
-    }
-    let campaign = load_campaign(&out.join(DEFINITION_FILE))?;
-    check_rows(&campaign, all, &lyapunov)
 }
 
 /// Folders joined by [`merge`].

@@ -23,7 +23,9 @@
 //! Numerical tolerance: `ln V` may exceed the bound by [`LOG_V_TOLERANCE`] (relative round-off
 //! of V, ~1e-12 here, with room), and the check stops once V has fallen below
 //! `V(0) e^`[`LOG_V_FLOOR`]: there the round-off of the state (positions of ~1e3 m, errors of
-//! ~1e-13 m) dominates what is left of it.
+//! ~1e-13 m) dominates what is left of it. For the same reason a run that starts in formation
+//! (reduced state below [`FORMATION_FLOOR`] at the first cut) is not checked: its V would
+//! follow round-off only.
 
 use super::results::Results;
 use super::rows::{ran_rows, rows};
@@ -45,6 +47,10 @@ use std::sync::{Arc, Mutex};
 pub const LOG_V_TOLERANCE: f64 = 1e-6;
 /// The check stops when `ln V - ln V(0)` falls below this (round-off floor of the state).
 pub const LOG_V_FLOOR: f64 = -30.0;
+/// A run whose reduced state at the first cut is below this (largest entry) starts in
+/// formation: its V would only follow round-off, so it is not checked (the peak bound,
+/// [`super::safety`], is what speaks about such runs).
+pub const FORMATION_FLOOR: f64 = 1e-6;
 
 /// One certificate of the union with its Lyapunov function, ready to evaluate.
 #[derive(Debug, Clone)]
@@ -210,6 +216,11 @@ fn modes_scenario(scn: &Scenario) -> Scenario {
     s
 }
 
+/// The cache key of the modes of `scn`: runs with equal keys share their mode matrices.
+pub fn modes_key(scn: &Scenario) -> String {
+    format!("{:?}", modes_scenario(scn))
+}
+
 /// The reduced system of `scn`, from the cache when an equal scenario was seen.
 fn reduced_of(scn: &Scenario, cache: &ModesCache) -> Result<Arc<Reduced>, String> {
     let lin = modes_scenario(scn);
@@ -223,6 +234,19 @@ fn reduced_of(scn: &Scenario, cache: &ModesCache) -> Result<Arc<Reduced>, String
         c.insert(key, reduced.clone());
     }
     Ok(reduced)
+}
+
+/// Whether every one of `members` verifies on the run's recomputed mode matrices: the platoon
+/// check of the V check (`verified_on_run_modes`), which a file computed for other vehicles,
+/// gains or taus fails. An error when the run is outside the two-mode model.
+pub fn verifies_on_run(
+    scn: &Scenario,
+    members: &[Lyapunov],
+    cache: &ModesCache,
+) -> Result<bool, String> {
+    modes::check_supported(scn).map_err(|e| e.to_string())?;
+    let reduced = reduced_of(scn, cache)?;
+    Ok(members.iter().all(|l| l.verifies_on(&reduced)))
 }
 
 /// Windows merged where they touch or overlap, in order.
@@ -314,6 +338,13 @@ fn check_members(
     }
     let mut mode = mode_of(2)?;
     let z0 = state(&st)?;
+    // A start in formation leaves only round-off to decay: ln V - ln V(0) is then noise.
+    if z0.amax() < FORMATION_FLOOR {
+        return Err(format!(
+            "starts in formation (reduced state {:.1e} at the first cut): no error for V to follow",
+            z0.amax()
+        ));
+    }
     let v0: Vec<f64> = mine.iter().map(|l| l.value(&z0, mode).ln()).collect();
     let mut checks: Vec<MemberCheck> = members
         .iter()

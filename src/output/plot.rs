@@ -740,6 +740,18 @@ pub struct Category {
     pub colour: String,
 }
 
+/// A shaded polygon over a heatmap's cells (e.g. a certified-safe region), with its legend
+/// entry; clipped to the plot area.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Region {
+    /// Legend label.
+    pub label: String,
+    /// Outline and (translucent) fill colour (`#rrggbb`).
+    pub colour: String,
+    /// Corners (x, y), in order.
+    pub points: Vec<(f64, f64)>,
+}
+
 /// A heatmap panel: cells over x and y bins, each split left to right into the shares of
 /// the runs it holds per category (empty cells left white), with lines drawn on top (e.g. a
 /// certified boundary).
@@ -761,6 +773,8 @@ pub struct Heatmap {
     pub categories: Vec<Category>,
     /// Lines over the cells.
     pub lines: Vec<Series>,
+    /// Shaded regions over the cells, under the lines.
+    pub regions: Vec<Region>,
 }
 
 /// The span of a list of bin edges, (0, 1) when there is none.
@@ -796,6 +810,7 @@ fn heatmap_svg(out: &mut String, h: &Heatmap, ox: f64, oy: f64, clip: usize) {
     }
     heatmap_y_ticks(out, &f);
     axis_labels(out, ox, oy, &h.x_label, &h.y_label);
+    heatmap_regions(out, h, &f, clip);
     heatmap_lines(out, h, &f, clip);
     category_legend(out, h, &f);
 }
@@ -894,10 +909,43 @@ fn heatmap_lines(out: &mut String, h: &Heatmap, f: &Frame, clip: usize) {
     }
 }
 
-/// The categories' swatches under the line legend, and what a white cell means.
+/// The regions, translucent with a dashed outline in their colour, clipped to the plot area;
+/// their legend entries follow the lines'.
+fn heatmap_regions(out: &mut String, h: &Heatmap, f: &Frame, clip: usize) {
+    let lx = f.legend_x();
+    for (n, r) in h.regions.iter().enumerate() {
+        let d: Vec<String> = r
+            .points
+            .iter()
+            .filter(|p| p.0.is_finite() && p.1.is_finite())
+            .map(|&(x, y)| format!("{:.1},{:.1}", f.sx(x), f.sy(y)))
+            .collect();
+        let colour = escape(&r.colour);
+        if !d.is_empty() {
+            let _ = writeln!(
+                out,
+                r##"<polygon points="{}" fill="{colour}" fill-opacity="0.18" stroke="{colour}" stroke-width="3" stroke-dasharray="2 3" clip-path="url(#hm{clip})"><title>{}</title></polygon>"##,
+                d.join(" "),
+                escape(&r.label)
+            );
+        }
+        let ly = f.legend_y(h.lines.len() + n);
+        let _ = writeln!(
+            out,
+            r##"<rect x="{lx:.1}" y="{:.1}" width="20" height="12" fill="{colour}" fill-opacity="0.18" stroke="{colour}" stroke-width="2" stroke-dasharray="2 3"/><text x="{:.1}" y="{:.1}" font-size="11">{}</text>"##,
+            ly - 6.0,
+            lx + 25.0,
+            ly + 4.0,
+            escape(&r.label)
+        );
+    }
+}
+
+/// The categories' swatches under the line and region legends, and what a white cell means.
 fn category_legend(out: &mut String, h: &Heatmap, f: &Frame) {
     let lx = f.legend_x();
-    let below = f.legend_y(h.lines.len() + h.categories.len()) + 10.0;
+    let above = h.lines.len() + h.regions.len();
+    let below = f.legend_y(above + h.categories.len()) + 10.0;
     let _ = writeln!(
         out,
         r##"<rect x="{lx:.1}" y="{:.1}" width="16" height="12" fill="white" stroke="#999"/><text x="{:.1}" y="{below:.1}" font-size="12">no runs</text>"##,
@@ -905,7 +953,7 @@ fn category_legend(out: &mut String, h: &Heatmap, f: &Frame) {
         lx + 22.0
     );
     for (n, cat) in h.categories.iter().enumerate() {
-        let ly = f.legend_y(h.lines.len() + n) + 6.0;
+        let ly = f.legend_y(above + n) + 6.0;
         let _ = writeln!(
             out,
             r##"<rect x="{lx:.1}" y="{:.1}" width="16" height="12" fill="{}"/><text x="{:.1}" y="{:.1}" font-size="12">{}</text>"##,
