@@ -28,7 +28,6 @@ pub const TRAILING: [&str; 26] = [
     "collision",
     "collision_time",
     "max_abs_spacing_error",
-    "max_abs_spacing_errors",
     "rms_spacing_error",
     "min_gap",
     "final_max_error",
@@ -43,6 +42,7 @@ pub const TRAILING: [&str; 26] = [
     "attack_tau_a",
     "attack_eta",
     "attack_tau_D",
+    "max_abs_spacing_errors",
     CERTIFIED_SAFE,
     "error",
 ];
@@ -165,11 +165,6 @@ pub fn format_row(spec: &RunSpec, result: &RunResult) -> String {
                 o.collision.to_string(),
                 opt(o.collision_time),
                 format!("{}", o.max_abs_spacing_error),
-                o.max_abs_spacing_errors
-                    .iter()
-                    .map(|e| format!("{e}"))
-                    .collect::<Vec<_>>()
-                    .join(" "),
                 format!("{}", o.rms_spacing_error),
                 format!("{}", o.min_gap),
                 format!("{}", o.final_max_error),
@@ -184,6 +179,11 @@ pub fn format_row(spec: &RunSpec, result: &RunResult) -> String {
                 opt(a.tau_a),
                 format!("{}", a.eta),
                 opt(a.tau_d),
+                o.max_abs_spacing_errors
+                    .iter()
+                    .map(|e| format!("{e}"))
+                    .collect::<Vec<_>>()
+                    .join(" "),
                 String::new(),
                 diverged.clone().unwrap_or_default(),
             ]);

@@ -563,3 +563,19 @@ impl SafetyChecks {
         Ok(SafetyChecks { files, verdicts })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn class_is_any_or_a_point() {
+        let any: SafetyClass = serde_json::from_value(serde_json::json!("any")).unwrap();
+        assert_eq!(any, SafetyClass::Any(AnyPattern::Any));
+        let point: Result<SafetyClass, _> =
+            serde_json::from_value(serde_json::json!({"F": 0.1, "f": 0.2, "eta": 2.0, "T0": 1.0}));
+        assert!(matches!(point, Ok(SafetyClass::Point { t0, .. }) if t0 == 1.0));
+        assert!(serde_json::from_value::<SafetyClass>(serde_json::json!("some")).is_err());
+        assert!(serde_json::from_value::<SafetyClass>(serde_json::json!({"F": 0.1})).is_err());
+    }
+}
