@@ -154,13 +154,13 @@ fn safety_campaign_is_sound_and_a_small_bound_is_caught() {
     let obs = &s["strategies"]["observer"];
     let safety = &obs["safety"];
     let inside = safety["inside"].as_u64().unwrap_or(0);
-    assert!(inside >= 150, "{safety}");
+    assert!(inside >= 900, "{safety}");
     assert_eq!(safety["inside_formation"], inside);
     assert_eq!(safety["violations"], 0);
     assert_eq!(safety["inside_collisions"], 0);
     // A third of the runs end at 2.5 m/s², above the bound.
     let accel = safety["outside_by_reason"]["accel"].as_u64().unwrap_or(0);
-    assert!(accel >= 60, "{safety}");
+    assert!(accel >= 400, "{safety}");
     assert_eq!(safety["outside"], accel);
     assert_eq!(inside + accel, obs["runs"].as_u64().unwrap_or(0));
     // Sound: every ratio at least 1; the bound is far from tight.
@@ -271,7 +271,7 @@ fn class_point_keeps_only_its_patterns() {
         assert_eq!(!mark.is_empty(), expect, "run {id}: {mark:?}");
         checked += 1;
     }
-    assert_eq!(checked, 300);
+    assert_eq!(checked, 1500);
 }
 
 /// Runs from the certified scenario's own start (thesis case 2's first two positions) are

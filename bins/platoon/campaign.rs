@@ -367,13 +367,17 @@ fn print_safety(x: &SafetySummary, c: Option<&SafetyConservatism>) {
     }
     let ratio = |r: &Option<f64>| r.map_or("-".to_string(), |r| format!("{r:.2}"));
     outln!(
-        "    safety: {} runs inside the certified class ({} in formation, {} from the certified start; {} certified safe), {} outside {:?}; {} above their bound, {} with a collision; realised max |e_i| {:.3?} m against {:.3?} m (formation); conservatism {} (overall {})",
+        "    safety: {} runs inside the certified class ({} in formation, {} from the certified start; {} certified safe), {} outside ({}); {} above their bound, {} with a collision; realised max |e_i| {:.3?} m against {:.3?} m (formation); conservatism {} (overall {})",
         x.inside,
         x.inside_formation,
         x.inside_certified_start,
         x.certified_safe,
         x.outside,
-        x.outside_by_reason,
+        x.outside_by_reason
+            .iter()
+            .map(|(k, n)| format!("{}: {n}", k.name()))
+            .collect::<Vec<_>>()
+            .join(", "),
         x.violations,
         x.inside_collisions,
         x.realised_max_spacing_error,

@@ -555,7 +555,15 @@ pub fn render_map(
             cells,
             categories: categories.clone(),
             regions: applying(&safety.files, strategy, topology)
-                .and_then(|sf| safe_region(sf, &mine, safety))
+                .and_then(|sf| {
+                    let extent = (xe.last().copied(), ye.last().copied());
+                    safe_region(
+                        sf,
+                        &mine,
+                        safety,
+                        (extent.0.unwrap_or(1.0), extent.1.unwrap_or(1.0)),
+                    )
+                })
                 .into_iter()
                 .collect(),
             lines: {
@@ -573,7 +581,12 @@ pub fn render_map(
 /// a class point (its patterns' long-run rates). Drawn when the strategy has runs inside the
 /// class and the bound keeps every gap of each of them positive (their own gap and vehicle
 /// length); otherwise the legend says why there is no such region.
-fn safe_region(sf: &SafetyFile, mine: &[&Row], safety: &SafetyChecks) -> Option<Region> {
+fn safe_region(
+    sf: &SafetyFile,
+    mine: &[&Row],
+    safety: &SafetyChecks,
+    extent: (f64, f64),
+) -> Option<Region> {
     if let Some(why) = &sf.claim.none {
         return Some(Region {
             label: format!("no certified-safe region: no peak bound ({why})"),
@@ -607,8 +620,7 @@ fn safe_region(sf: &SafetyFile, mine: &[&Row], safety: &SafetyChecks) -> Option<
         });
     }
     let (fx, fy, which) = match c.class {
-        // Past any realised rate: the whole map.
-        SafetyClass::Any(_) => (1e6, 2.0, "any DoS pattern".to_string()),
+        SafetyClass::Any(_) => (extent.0, extent.1, "any DoS pattern".to_string()),
         SafetyClass::Point {
             frequency,
             f,

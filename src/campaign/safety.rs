@@ -236,6 +236,19 @@ pub enum Outside {
     Start,
 }
 
+impl Outside {
+    /// Its name in summary.json.
+    pub fn name(self) -> &'static str {
+        match self {
+            Outside::Model => "model",
+            Outside::Platoon => "platoon",
+            Outside::Accel => "accel",
+            Outside::Dos => "dos",
+            Outside::Start => "start",
+        }
+    }
+}
+
 /// A run against the safety bound of its strategy's file.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Verdict {
