@@ -401,12 +401,13 @@ fn realised(r: &Row) -> Vec<f64> {
 
 /// Whether the run of row `r`, inside with `bound`, breaks it: a realised |e_i| above its
 /// bound, a collision the bound excludes, or a divergence (the bound keeps every error
-/// finite).
+/// finite). A row without per-follower errors (written before the column) is judged by the
+/// last two only.
 fn breaks(r: &Row, bound: &[f64], safe: bool) -> bool {
     let e = realised(r);
     r.status == "diverged"
         || (r.collision && safe)
-        || e.len() != bound.len()
+        || (!e.is_empty() && e.len() != bound.len())
         || e.iter()
             .zip(bound)
             .any(|(&x, &b)| x.is_nan() || x > b * (1.0 + BOUND_TOLERANCE))
@@ -447,6 +448,9 @@ pub struct SafetySummary {
     pub violation_runs: Vec<u64>,
     /// Runs inside with a collision.
     pub inside_collisions: usize,
+    /// Runs inside whose row has no per-follower errors (a folder written before
+    /// `max_abs_spacing_errors`): judged by collision and divergence only.
+    pub inside_without_errors: usize,
     /// Largest realised max |e_i| over the runs inside, per follower (m).
     pub realised_max_spacing_error: Vec<f64>,
 }
@@ -485,6 +489,7 @@ pub(super) fn summarise_safety(
         violations: 0,
         violation_runs: Vec::new(),
         inside_collisions: 0,
+        inside_without_errors: 0,
         realised_max_spacing_error: vec![0.0; n],
     };
     let mut ratio: Vec<Option<f64>> = vec![None; n];
@@ -511,6 +516,7 @@ pub(super) fn summarise_safety(
                     }
                 }
                 let e = realised(r);
+                s.inside_without_errors += usize::from(e.is_empty());
                 for (i, (&x, &b)) in e.iter().zip(bound).enumerate().take(n) {
                     if x.is_finite() {
                         s.realised_max_spacing_error[i] = s.realised_max_spacing_error[i].max(x);
