@@ -131,6 +131,19 @@ fn column(dir: &str, name: &str) -> Vec<(u64, String)> {
         .collect()
 }
 
+/// Runs of `safety.outside_by_reason` whose reason contains `text`.
+fn reason(safety: &Value, text: &str) -> u64 {
+    safety["outside_by_reason"]
+        .as_object()
+        .map(|m| {
+            m.iter()
+                .filter(|(k, _)| k.contains(text))
+                .filter_map(|(_, n)| n.as_u64())
+                .sum()
+        })
+        .unwrap_or(0)
+}
+
 fn floats(v: &Value) -> Vec<f64> {
     v.as_array()
         .map(|a| a.iter().filter_map(Value::as_f64).collect())
@@ -159,7 +172,7 @@ fn safety_campaign_is_sound_and_a_small_bound_is_caught() {
     assert_eq!(safety["violations"], 0);
     assert_eq!(safety["inside_collisions"], 0);
     // A third of the runs end at 2.5 m/s², above the bound.
-    let accel = safety["outside_by_reason"]["accel"].as_u64().unwrap_or(0);
+    let accel = reason(safety, "accelerates up to 2.5");
     assert!(accel >= 400, "{safety}");
     assert_eq!(safety["outside"], accel);
     assert_eq!(inside + accel, obs["runs"].as_u64().unwrap_or(0));
@@ -238,7 +251,7 @@ fn certified_safe_when_the_bound_keeps_every_gap() {
 }
 
 /// A class point `{F, f, eta, T0}` keeps exactly the runs whose DoS windows meet its offsets
-/// (and whose leader stays inside the accel bound); the others are outside for `dos`.
+/// (and whose leader stays inside the accel bound); the others are outside for their DoS.
 #[test]
 fn class_point_keeps_only_its_patterns() {
     let dir = TempDir::new("campaign-safety-class");
@@ -251,7 +264,7 @@ fn class_point_keeps_only_its_patterns() {
     let to = dir.path("point");
     let s = rereport(&out, &to, &point);
     let safety = &s["strategies"]["observer"]["safety"];
-    let dos = safety["outside_by_reason"]["dos"].as_u64().unwrap_or(0);
+    let dos = reason(safety, "DoS windows lie outside");
     let inside = safety["inside"].as_u64().unwrap_or(0);
     assert!(dos > 0 && inside > 0, "{safety}");
     assert_eq!(s["safety_soundness_count"], 0);
@@ -259,7 +272,7 @@ fn class_point_keeps_only_its_patterns() {
     let c =
         load_campaign(Path::new(&format!("{to}/campaign.toml"))).unwrap_or_else(|e| panic!("{e}"));
     let in_class = |a: &DosSchedule, horizon: f64| {
-        a.onset_offset(horizon, fc) <= eta + 1e-9 && a.duration_offset(horizon, frac) <= t0 + 1e-9
+        a.onset_offset(horizon, fc) <= eta && a.duration_offset(horizon, frac) <= t0
     };
     let mut checked = 0;
     for (id, mark) in column(&to, "certified_safe") {

@@ -12,7 +12,6 @@ use platoon_emu::analysis::certificate::{
 use platoon_emu::analysis::codesign::{self, CoDesignError, CoDesignPoint};
 use platoon_emu::analysis::modes::{self, ModesError};
 use platoon_emu::analysis::synthesis::{self, SynthesisConfig};
-use platoon_emu::campaign::safety::CertifiedStart;
 use platoon_emu::config::{
     effective_scenario, effective_text, overrides, Overrides, RunOverrides, ScenarioFile,
 };
@@ -554,10 +553,7 @@ fn safety_of(
         bound.solves,
         bound.solve_ms / 1e3
     );
-    let mut value = serde_json::to_value(&bound)?;
-    // The start `max_spacing_error` is about: campaigns tell the runs from it by this.
-    value["start"] = serde_json::to_value(CertifiedStart::of(scn))?;
-    Ok((value, line))
+    Ok((serde_json::to_value(&bound)?, line))
 }
 
 /// Values in scientific notation, comma-separated.

@@ -375,7 +375,7 @@ fn print_safety(x: &SafetySummary, c: Option<&SafetyConservatism>) {
         x.outside,
         x.outside_by_reason
             .iter()
-            .map(|(k, n)| format!("{}: {n}", k.name()))
+            .map(|(k, n)| format!("{n}: {k}"))
             .collect::<Vec<_>>()
             .join(", "),
         x.violations,

@@ -7,11 +7,12 @@ use super::outcome::Criteria;
 use super::results::Results;
 use super::rows::{ran_rows, rows, Row};
 use super::safety::{
-    applying, summarise_safety, SafetyChecks, SafetyClass, SafetyConservatism, SafetyFile,
-    SafetySummary, Verdict,
+    applying, summarise_safety, Claim, SafetyChecks, SafetyConservatism, SafetyFile, SafetySummary,
+    Verdict,
 };
 use super::soundness::RunCheck;
 use super::CampaignError;
+use crate::analysis::certificate::safety::SafetyClass;
 use crate::analysis::certificate::CertificateFile;
 use crate::output::plot::{self, Category, Heatmap, Region, Series};
 use serde::Serialize;
@@ -587,13 +588,19 @@ fn safe_region(
     safety: &SafetyChecks,
     extent: (f64, f64),
 ) -> Option<Region> {
-    if let Some(why) = &sf.claim.none {
-        return Some(Region {
-            label: format!("no certified-safe region: no peak bound ({why})"),
-            colour: "#1f77b4".into(),
-            points: Vec::new(),
-        });
-    }
+    let legend = |label: String| Region {
+        label,
+        colour: "#1f77b4".into(),
+        points: Vec::new(),
+    };
+    let c = match &sf.claim {
+        Claim::None(why) => {
+            return Some(legend(format!(
+                "no certified-safe region: no peak bound ({why})"
+            )))
+        }
+        Claim::Bound(b) => b,
+    };
     let inside: Vec<bool> = mine
         .iter()
         .filter_map(|r| match safety.verdicts.get(&r.id) {
@@ -601,35 +608,26 @@ fn safe_region(
             _ => None,
         })
         .collect();
-    let c = &sf.claim;
     let top = c.max_spacing_error.iter().copied().fold(0.0, f64::max);
     if inside.is_empty() {
-        return Some(Region {
-            label: "no certified-safe region: no run inside the certified class".into(),
-            colour: "#1f77b4".into(),
-            points: Vec::new(),
-        });
+        return Some(legend(
+            "no certified-safe region: no run inside the certified class".into(),
+        ));
     }
     if !inside.iter().all(|&s| s) {
-        return Some(Region {
-            label: format!(
-                "no certified-safe region: the peak bound ({top:.2} m) does not keep every gap positive"
-            ),
-            colour: "#1f77b4".into(),
-            points: Vec::new(),
-        });
+        return Some(legend(format!(
+            "no certified-safe region: the peak bound ({top:.2} m) does not keep every gap positive"
+        )));
     }
     let (fx, fy, which) = match c.class {
-        SafetyClass::Any(_) => (extent.0, extent.1, "any DoS pattern".to_string()),
-        SafetyClass::Point {
-            frequency,
-            f,
-            eta,
-            t0,
-        } => (
-            frequency,
-            f,
-            format!("F <= {frequency}, f <= {f} (eta {eta}, T0 {t0})"),
+        SafetyClass::Any => (extent.0, extent.1, "any DoS pattern".to_string()),
+        SafetyClass::Point(p) => (
+            p.frequency,
+            p.fraction,
+            format!(
+                "F <= {}, f <= {} (eta {}, T0 {})",
+                p.frequency, p.fraction, p.eta, p.t0
+            ),
         ),
     };
     Some(Region {

@@ -3,174 +3,48 @@
 //! spacing errors break it (`safety_soundness_count`, must be 0) and how far below it the runs
 //! stay (`safety_conservatism`).
 //!
-//! A run is **inside** a file's class when (docs/campaigns.md):
-//! * its strategy (and topology, if the file names one) is the file's;
-//! * it is a run of the bound's model: the two-mode settings (`modes::check_supported`), no
-//!   noise, no packet loss, every leader breakpoint on the control grid;
-//! * its platoon is the certified one, as the V check tells it: every certificate of the
-//!   file's `union` verifies on the run's recomputed mode matrices
-//!   ([`super::soundness::verifies_on_run`]);
-//! * its leader profile keeps `|accel| <= accel_bound` (initial_accel and every breakpoint);
-//! * its DoS pattern lies in `class`: `"any"`, or `{F, f, eta, T0}` with
-//!   `onset_offset(T, F) <= eta` and `duration_offset(T, f) <= T0` over its horizon T;
-//! * it starts in formation (bound: `forced_max_spacing_error`) or at the certified
-//!   scenario's own start (`start`; bound: `max_spacing_error`).
-//!
-//! The bound on |e_i| does not depend on the gap (the error dynamics are the same for every
-//! gap), so "cannot collide" is judged with the run's own gap and vehicle length.
+//! Which runs a bound covers is [`SafetyBound::covers`], the one reading of `safety` that
+//! `platoon sim --certificate` shares (docs/campaigns.md#certified-safety): the run's strategy
+//! and topology are the file's, its settings are the bound's model, its error dynamics are the
+//! certified ones (fingerprint), its leader stays inside `accel_bound`, its DoS windows lie in
+//! `class`, and it starts in formation (bound: `forced_max_spacing_error`) or where the
+//! certified scenario starts (`max_spacing_error`). The bound on |e_i| does not depend on the
+//! gap, so "cannot collide" is judged with the run's own gap and vehicle length.
 
 use super::results::Results;
 use super::rows::{ran_rows, rows, Row};
-use super::soundness::{verifies_on_run, Lyapunov, ModesCache};
 use super::spec::Campaign;
 use super::CampaignError;
+use crate::analysis::certificate::safety::{CoveredStart, SafetyBound, SafetyClass};
 use crate::analysis::certificate::CertificateFile;
-use crate::analysis::modes;
-use crate::core::model::TIME_TOLERANCE;
 use crate::core::Scenario;
-use serde::{Deserialize, Serialize};
-use std::collections::{BTreeMap, HashMap};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
 /// How far (relative) a realised |e_i| may exceed its bound before it counts (round-off of
 /// the bound as written to JSON and of the run's positions).
 pub const BOUND_TOLERANCE: f64 = 1e-9;
-/// Initial states closer than this (m, m/s) are the same start.
-pub const START_TOLERANCE: f64 = 1e-9;
+/// Distinct reasons `outside_by_reason` lists; the others count under `other`.
+pub const MAX_REASONS: usize = 12;
 
-/// The DoS class a bound covers.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(untagged)]
-pub enum SafetyClass {
-    /// `"any"`: every DoS pattern (any other string is refused when the file is read).
-    Any(AnyPattern),
-    /// The patterns of a point of a switched certificate's region (Assumptions 1-2).
-    Point {
-        /// Onset frequency (1/s).
-        #[serde(rename = "F")]
-        frequency: f64,
-        /// Attacked-time fraction.
-        f: f64,
-        /// Onset offset.
-        eta: f64,
-        /// Attacked-time offset (s).
-        #[serde(rename = "T0")]
-        t0: f64,
-    },
+/// A certificate file's `safety`: a bound, or why there is none.
+#[derive(Debug, Clone)]
+pub enum Claim {
+    /// The bound.
+    Bound(Box<SafetyBound>),
+    /// `none`: no finite bound, and why.
+    None(String),
 }
 
-/// The string `"any"`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub enum AnyPattern {
-    /// Every DoS pattern.
-    #[serde(rename = "any")]
-    Any,
-}
-
-impl SafetyClass {
-    /// Whether the DoS windows of `scn` lie in the class over its horizon.
-    pub fn holds(&self, scn: &Scenario) -> bool {
-        match *self {
-            SafetyClass::Any(_) => true,
-            SafetyClass::Point {
-                frequency,
-                f,
-                eta,
-                t0,
-            } => {
-                let horizon = scn.timing.duration;
-                scn.attack.onset_offset(horizon, frequency) <= eta + TIME_TOLERANCE
-                    && scn.attack.duration_offset(horizon, f) <= t0 + TIME_TOLERANCE
-            }
-        }
-    }
-}
-
-/// The initial state of the certified scenario (`safety.start`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct CertifiedStart {
-    /// Leader position (m).
-    pub leader_position: f64,
-    /// Leader speed (m/s).
-    pub leader_speed: f64,
-    /// Follower positions (m).
-    pub initial_positions: Vec<f64>,
-    /// Follower speeds (m/s).
-    pub initial_speeds: Vec<f64>,
-    /// Initial own-state estimation error of every follower's observer.
-    pub initial_estimation_error: [f64; 3],
-}
-
-impl CertifiedStart {
-    /// The start of `scn`.
-    pub fn of(scn: &Scenario) -> Self {
-        let e = scn.initial_estimation_error;
-        CertifiedStart {
-            leader_position: scn.leader_position,
-            leader_speed: scn.leader_speed,
-            initial_positions: scn.initial_positions.clone(),
-            initial_speeds: scn.initial_speeds.clone(),
-            initial_estimation_error: [e[0], e[1], e[2]],
-        }
-    }
-
-    /// Whether `scn` starts here (to [`START_TOLERANCE`]).
-    fn matches(&self, scn: &Scenario) -> bool {
-        let other = Self::of(scn);
-        let close = |a: &[f64], b: &[f64]| {
-            a.len() == b.len()
-                && a.iter()
-                    .zip(b)
-                    .all(|(x, y)| (x - y).abs() <= START_TOLERANCE)
-        };
-        close(
-            &[self.leader_position, self.leader_speed],
-            &[other.leader_position, other.leader_speed],
-        ) && close(&self.initial_positions, &other.initial_positions)
-            && close(&self.initial_speeds, &other.initial_speeds)
-            && close(
-                &self.initial_estimation_error,
-                &other.initial_estimation_error,
-            )
-    }
-}
-
-/// `safety` of certificate.json as campaigns read it: the bound with what it covers, or `none`
-/// with the reason. (The writer is `SafetyBound` of the analysis; this reads the keys the
-/// campaign needs.)
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-pub struct SafetyClaim {
-    /// Largest |leader acceleration| covered (m/s^2).
-    pub accel_bound: f64,
-    /// DoS class covered.
-    pub class: SafetyClass,
-    /// Why there is no bound (then the bounds are absent).
-    #[serde(default)]
-    pub none: Option<String>,
-    /// Peak |e_i| from formation, per follower (m).
-    #[serde(default)]
-    pub forced_max_spacing_error: Vec<f64>,
-    /// Gap minus forced bound minus vehicle length, per follower (m).
-    #[serde(default)]
-    pub min_gap_in_formation: Vec<f64>,
-    /// Forced plus free bound from the certified scenario's start, per follower (m).
-    #[serde(default)]
-    pub max_spacing_error: Vec<f64>,
-    /// The certified scenario's start (absent in older files: then only formation runs are
-    /// inside).
-    #[serde(default)]
-    pub start: Option<CertifiedStart>,
-}
-
-/// A certificate file with a `safety` bound, ready to judge runs.
+/// A certificate file with a `safety` key, ready to judge runs.
 #[derive(Debug, Clone)]
 pub struct SafetyFile {
     /// The certificate file.
     pub file: CertificateFile,
     /// Its `safety`.
-    pub claim: SafetyClaim,
-    /// Its union's Lyapunov functions (what the platoon check verifies).
-    members: Vec<Lyapunov>,
+    pub claim: Claim,
 }
 
 impl SafetyFile {
@@ -181,70 +55,28 @@ impl SafetyFile {
             let Some(v) = f.record.get("safety") else {
                 continue;
             };
-            let claim: SafetyClaim =
-                serde_json::from_value(v.clone()).map_err(|e| CampaignError::Certificate {
-                    file: f.file.clone(),
-                    reason: format!(
-                        "`safety`: {e} (needs accel_bound, class \"any\" or {{F, f, eta, T0}}, and the bounds or `none`)"
-                    ),
-                })?;
-            let n = claim.forced_max_spacing_error.len();
-            if claim.none.is_none()
-                && (n == 0
-                    || claim.max_spacing_error.len() != n
-                    || claim.min_gap_in_formation.len() != n)
-            {
-                return Err(CampaignError::Certificate {
-                    file: f.file.clone(),
-                    reason: "`safety`: forced_max_spacing_error, max_spacing_error and min_gap_in_formation need one entry per follower".into(),
-                });
-            }
+            let claim = match v.get("none") {
+                Some(why) => Claim::None(why.as_str().unwrap_or("no bound").to_string()),
+                None => Claim::Bound(Box::new(serde_json::from_value(v.clone()).map_err(
+                    |e| CampaignError::Certificate {
+                        file: f.file.clone(),
+                        reason: format!("`safety`: {e}"),
+                    },
+                )?)),
+            };
             out.push(SafetyFile {
-                members: Lyapunov::from_files(std::slice::from_ref(f))?,
                 file: f.clone(),
                 claim,
             });
         }
         Ok(out)
     }
-}
 
-/// Which start a run inside the class has.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Start {
-    /// In formation: the forced bound.
-    Formation,
-    /// The certified scenario's own start: forced plus free.
-    Certified,
-}
-
-/// Why a run lies outside the certified class (the first reason that applies, in this order).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Outside {
-    /// Settings outside the bound's model (saturation, noise, loss, partial targets, a radar
-    /// range, off-grid leader breakpoints, ...).
-    Model,
-    /// Not the certified platoon (the union does not verify on the run's mode matrices).
-    Platoon,
-    /// The leader's |accel| exceeds `accel_bound` somewhere in its profile.
-    Accel,
-    /// The DoS pattern is not in `class`.
-    Dos,
-    /// Neither in formation nor at the certified scenario's start.
-    Start,
-}
-
-impl Outside {
-    /// Its name in summary.json.
-    pub fn name(self) -> &'static str {
-        match self {
-            Outside::Model => "model",
-            Outside::Platoon => "platoon",
-            Outside::Accel => "accel",
-            Outside::Dos => "dos",
-            Outside::Start => "start",
+    /// The bound, if the file has one.
+    pub fn bound(&self) -> Option<&SafetyBound> {
+        match &self.claim {
+            Claim::Bound(b) => Some(b),
+            Claim::None(_) => None,
         }
     }
 }
@@ -255,107 +87,77 @@ pub enum Verdict {
     /// Inside the certified class.
     Inside {
         /// Which start.
-        start: Start,
+        start: CoveredStart,
         /// The bound on max |e_i| per follower (m).
         bound: Vec<f64>,
         /// The bound keeps every gap of the run positive: it cannot collide.
         safe: bool,
     },
-    /// Outside it (not counted).
-    Outside(Outside),
+    /// Outside it (not counted), and why.
+    Outside(String),
 }
 
-/// Platoon checks done so far, by the scenario the modes are taken on.
-type PlatoonCache = Mutex<HashMap<String, bool>>;
-
-/// Judges the run of `scn` against `sf` (whose strategy and topology it has).
-fn judge(sf: &SafetyFile, scn: &Scenario, modes: &ModesCache, seen: &PlatoonCache) -> Verdict {
-    let claim = &sf.claim;
-    let dt = scn.timing.control_dt;
-    let on_grid = |t: f64| (t / dt - (t / dt).round()).abs() * dt <= TIME_TOLERANCE;
-    let model_ok = modes::check_supported(scn).is_ok()
-        && scn.noise.sensor_std == 0.0
-        && scn.noise.radar_std == 0.0
-        && scn.attack.loss.is_none()
-        && scn.leader_profile.breakpoints.iter().all(|b| on_grid(b.t));
-    if !model_ok {
-        return Verdict::Outside(Outside::Model);
-    }
-    let key = super::soundness::modes_key(scn);
-    let cached = seen.lock().ok().and_then(|c| c.get(&key).copied());
-    let platoon = cached.unwrap_or_else(|| {
-        let ok = !sf.members.is_empty()
-            && verifies_on_run(scn, &sf.members, modes).unwrap_or(false)
-            && claim.forced_max_spacing_error.len() == scn.followers();
-        if let Ok(mut c) = seen.lock() {
-            c.insert(key, ok);
-        }
-        ok
-    });
-    if !platoon {
-        return Verdict::Outside(Outside::Platoon);
-    }
-    let p = &scn.leader_profile;
-    let within = |a: f64| a.abs() <= claim.accel_bound;
-    if !(within(p.initial_accel) && p.breakpoints.iter().all(|b| within(b.accel))) {
-        return Verdict::Outside(Outside::Accel);
-    }
-    if !claim.class.holds(scn) {
-        return Verdict::Outside(Outside::Dos);
-    }
-    let start = if in_formation(scn) {
-        Start::Formation
-    } else if claim.start.as_ref().is_some_and(|s| s.matches(scn)) {
-        Start::Certified
-    } else {
-        return Verdict::Outside(Outside::Start);
+/// Judges the run of `scn` against `bound`.
+fn judge(bound: &SafetyBound, scn: &Scenario) -> Verdict {
+    let start = match bound.covers(scn) {
+        Ok(s) => s,
+        Err(why) => return Verdict::Outside(why),
     };
-    let bound = match start {
-        Start::Formation => claim.forced_max_spacing_error.clone(),
-        Start::Certified => claim.max_spacing_error.clone(),
+    let per = match start {
+        CoveredStart::Formation => bound.forced_max_spacing_error.clone(),
+        CoveredStart::Certified => bound.max_spacing_error.clone(),
     };
     let room = scn.gap - scn.vehicle_length;
-    let safe = bound.iter().all(|&b| room - b > 0.0);
-    Verdict::Inside { start, bound, safe }
-}
-
-/// Whether `scn` starts in formation: every follower at its reference (the analysis's
-/// [`crate::analysis::leader_input::in_formation`]), at the leader's speed, with no initial
-/// estimation error.
-fn in_formation(scn: &Scenario) -> bool {
-    let formation = crate::analysis::leader_input::in_formation(scn);
-    let close = |a: &[f64], b: &[f64]| {
-        a.iter()
-            .zip(b)
-            .all(|(x, y)| (x - y).abs() <= START_TOLERANCE)
-    };
-    close(&scn.initial_positions, &formation.initial_positions)
-        && close(&scn.initial_speeds, &formation.initial_speeds)
-        && scn.initial_estimation_error.iter().all(|&e| e == 0.0)
+    let safe = per.iter().all(|&b| room - b > 0.0);
+    Verdict::Inside {
+        start,
+        bound: per,
+        safe,
+    }
 }
 
 /// The verdict of every ran row (ok or diverged) of `res` whose strategy (and topology) has a
-/// file in `files` with a bound, keyed by run id; the index of that file beside it.
+/// file in `files` with a bound, keyed by run id, with the index of that file; on the
+/// available cores.
 pub fn judge_rows(
     campaign: &Campaign,
     res: &Results,
     files: &[SafetyFile],
 ) -> Result<BTreeMap<u64, (usize, Verdict)>, CampaignError> {
     let all = rows(res)?;
-    let modes: ModesCache = Mutex::new(HashMap::new());
-    let seen: PlatoonCache = Mutex::new(HashMap::new());
-    let mut out = BTreeMap::new();
-    for r in ran_rows(&all) {
-        let Some(i) = file_of(files, r.strategy, r.topology) else {
-            continue;
-        };
-        if files[i].claim.none.is_some() {
-            continue;
+    let todo: Vec<(u64, usize)> = ran_rows(&all)
+        .into_iter()
+        .filter_map(|r| {
+            let i = file_of(files, r.strategy, r.topology)?;
+            files[i].bound().is_some().then_some((r.id, i))
+        })
+        .collect();
+    let next = AtomicUsize::new(0);
+    let jobs = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let found: Mutex<BTreeMap<u64, (usize, Verdict)>> = Mutex::new(BTreeMap::new());
+    std::thread::scope(|s| {
+        for _ in 0..jobs.min(todo.len()) {
+            s.spawn(|| loop {
+                let k = next.fetch_add(1, Ordering::Relaxed);
+                let Some(&(id, i)) = todo.get(k) else {
+                    break;
+                };
+                let Some(bound) = files[i].bound() else {
+                    continue;
+                };
+                let verdict = match campaign.scenario(&campaign.run(id)) {
+                    Ok((_, scn)) => judge(bound, &scn),
+                    Err(e) => Verdict::Outside(e.to_string()),
+                };
+                if let Ok(mut f) = found.lock() {
+                    f.insert(id, (i, verdict));
+                }
+            });
         }
-        let (_, scn) = campaign.scenario(&campaign.run(r.id))?;
-        out.insert(r.id, (i, judge(&files[i], &scn, &modes, &seen)));
-    }
-    Ok(out)
+    });
+    found
+        .into_inner()
+        .map_err(|_| CampaignError::Folder("a safety-check thread panicked".into()))
 }
 
 /// The file about `strategy` on `topology`, if any.
@@ -418,10 +220,12 @@ fn breaks(r: &Row, bound: &[f64], safe: bool) -> bool {
 pub struct SafetySummary {
     /// Certificate file.
     pub certificate: String,
-    /// Largest |leader acceleration| covered (m/s^2).
-    pub accel_bound: f64,
-    /// DoS class covered.
-    pub class: SafetyClass,
+    /// Largest |leader acceleration| covered (m/s^2; absent without a bound).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub accel_bound: Option<f64>,
+    /// DoS class covered (absent without a bound).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub class: Option<SafetyClass>,
     /// Why the file has no bound (then nothing is checked).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub none: Option<String>,
@@ -439,8 +243,9 @@ pub struct SafetySummary {
     pub certified_safe: usize,
     /// Runs of the strategy outside the class (not checked), by the first reason.
     pub outside: usize,
-    /// `outside` by reason (`model`, `platoon`, `accel`, `dos`, `start`).
-    pub outside_by_reason: BTreeMap<Outside, usize>,
+    /// `outside` by reason (as [`SafetyBound::covers`] gives it; at most [`MAX_REASONS`]
+    /// distinct ones, the rest under `other`).
+    pub outside_by_reason: BTreeMap<String, usize>,
     /// Runs inside that break their bound (a realised |e_i| above it, a collision where it
     /// keeps every gap positive, or a divergence): must be 0.
     pub violations: usize,
@@ -471,15 +276,18 @@ pub(super) fn summarise_safety(
     sf: &SafetyFile,
     verdicts: &BTreeMap<u64, (usize, Verdict)>,
 ) -> (SafetySummary, SafetyConservatism) {
-    let claim = &sf.claim;
-    let n = claim.forced_max_spacing_error.len();
+    let b = sf.bound();
+    let n = b.map_or(0, |b| b.forced_max_spacing_error.len());
     let mut s = SafetySummary {
         certificate: sf.file.file.clone(),
-        accel_bound: claim.accel_bound,
-        class: claim.class,
-        none: claim.none.clone(),
-        forced_max_spacing_error: claim.forced_max_spacing_error.clone(),
-        max_spacing_error: claim.max_spacing_error.clone(),
+        accel_bound: b.map(|b| b.accel_bound),
+        class: b.map(|b| b.class),
+        none: match &sf.claim {
+            Claim::None(why) => Some(why.clone()),
+            Claim::Bound(_) => None,
+        },
+        forced_max_spacing_error: b.map_or(Vec::new(), |b| b.forced_max_spacing_error.clone()),
+        max_spacing_error: b.map_or(Vec::new(), |b| b.max_spacing_error.clone()),
         inside: 0,
         inside_formation: 0,
         inside_certified_start: 0,
@@ -504,8 +312,8 @@ pub(super) fn summarise_safety(
             Some((_, Verdict::Inside { start, bound, safe })) => {
                 s.inside += 1;
                 match start {
-                    Start::Formation => s.inside_formation += 1,
-                    Start::Certified => s.inside_certified_start += 1,
+                    CoveredStart::Formation => s.inside_formation += 1,
+                    CoveredStart::Certified => s.inside_certified_start += 1,
                 }
                 s.certified_safe += usize::from(*safe);
                 s.inside_collisions += usize::from(r.collision);
@@ -535,7 +343,14 @@ pub(super) fn summarise_safety(
             }
             Some((_, Verdict::Outside(why))) => {
                 s.outside += 1;
-                *s.outside_by_reason.entry(*why).or_insert(0) += 1;
+                let full = s.outside_by_reason.len() >= MAX_REASONS
+                    && !s.outside_by_reason.contains_key(why);
+                let key = if full {
+                    "other".to_string()
+                } else {
+                    why.clone()
+                };
+                *s.outside_by_reason.entry(key).or_insert(0) += 1;
             }
             None => {}
         }
@@ -580,21 +395,5 @@ impl SafetyChecks {
             judge_rows(campaign, res, &files)?
         };
         Ok(SafetyChecks { files, verdicts })
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn class_is_any_or_a_point() {
-        let any: SafetyClass = serde_json::from_value(serde_json::json!("any")).unwrap();
-        assert_eq!(any, SafetyClass::Any(AnyPattern::Any));
-        let point: Result<SafetyClass, _> =
-            serde_json::from_value(serde_json::json!({"F": 0.1, "f": 0.2, "eta": 2.0, "T0": 1.0}));
-        assert!(matches!(point, Ok(SafetyClass::Point { t0, .. }) if t0 == 1.0));
-        assert!(serde_json::from_value::<SafetyClass>(serde_json::json!("some")).is_err());
-        assert!(serde_json::from_value::<SafetyClass>(serde_json::json!({"F": 0.1})).is_err());
     }
 }

@@ -216,11 +216,6 @@ fn modes_scenario(scn: &Scenario) -> Scenario {
     s
 }
 
-/// The cache key of the modes of `scn`: runs with equal keys share their mode matrices.
-pub fn modes_key(scn: &Scenario) -> String {
-    format!("{:?}", modes_scenario(scn))
-}
-
 /// The reduced system of `scn`, from the cache when an equal scenario was seen.
 fn reduced_of(scn: &Scenario, cache: &ModesCache) -> Result<Arc<Reduced>, String> {
     let lin = modes_scenario(scn);
@@ -234,19 +229,6 @@ fn reduced_of(scn: &Scenario, cache: &ModesCache) -> Result<Arc<Reduced>, String
         c.insert(key, reduced.clone());
     }
     Ok(reduced)
-}
-
-/// Whether every one of `members` verifies on the run's recomputed mode matrices: the platoon
-/// check of the V check (`verified_on_run_modes`), which a file computed for other vehicles,
-/// gains or taus fails. An error when the run is outside the two-mode model.
-pub fn verifies_on_run(
-    scn: &Scenario,
-    members: &[Lyapunov],
-    cache: &ModesCache,
-) -> Result<bool, String> {
-    modes::check_supported(scn).map_err(|e| e.to_string())?;
-    let reduced = reduced_of(scn, cache)?;
-    Ok(members.iter().all(|l| l.verifies_on(&reduced)))
 }
 
 /// Windows merged where they touch or overlap, in order.
