@@ -604,7 +604,7 @@ fn safe_region(
     let inside: Vec<bool> = mine
         .iter()
         .filter_map(|r| match safety.verdicts.get(&r.id) {
-            Some((_, Verdict::Inside { safe, .. })) => Some(*safe),
+            Some(Verdict::Inside { safe, .. }) => Some(*safe),
             _ => None,
         })
         .collect();

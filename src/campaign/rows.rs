@@ -2,7 +2,12 @@
 //! the parsed columns they need, per run.
 
 use super::results::Results;
+use super::spec::Campaign;
 use super::CampaignError;
+use crate::core::Scenario;
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
 
 /// The parsed columns the summary needs, per row.
 #[derive(Debug, Clone, Copy)]
@@ -62,4 +67,39 @@ pub(super) fn rows(res: &Results) -> Result<Vec<Row<'_>>, CampaignError> {
             fraction: r[cfr].parse().unwrap_or(f64::NAN),
         })
         .collect())
+}
+
+/// `check(scenario, item)` for every `(run id, item)` of `todo`, each run's scenario rebuilt
+/// from `campaign` (a scenario that does not build gives `failed(message)`), on the available
+/// cores; keyed by run id. `what` names the check in the error when a thread panics.
+pub(super) fn on_cores<T: Sync, R: Send>(
+    campaign: &Campaign,
+    todo: &[(u64, T)],
+    what: &str,
+    check: impl Fn(&Scenario, &T) -> R + Sync,
+    failed: impl Fn(String) -> R + Sync,
+) -> Result<BTreeMap<u64, R>, CampaignError> {
+    let next = AtomicUsize::new(0);
+    let jobs = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let found: Mutex<BTreeMap<u64, R>> = Mutex::new(BTreeMap::new());
+    std::thread::scope(|s| {
+        for _ in 0..jobs.min(todo.len()) {
+            s.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                let Some((id, item)) = todo.get(i) else {
+                    break;
+                };
+                let r = match campaign.scenario(&campaign.run(*id)) {
+                    Ok((_, scn)) => check(&scn, item),
+                    Err(e) => failed(e.to_string()),
+                };
+                if let Ok(mut f) = found.lock() {
+                    f.insert(*id, r);
+                }
+            });
+        }
+    });
+    found
+        .into_inner()
+        .map_err(|_| CampaignError::Folder(format!("a {what} thread panicked")))
 }

@@ -12,7 +12,7 @@
 //! gap, so "cannot collide" is judged with the run's own gap and vehicle length.
 
 use super::results::Results;
-use super::rows::{ran_rows, rows, Row};
+use super::rows::{on_cores, ran_rows, rows, Row};
 use super::spec::Campaign;
 use super::CampaignError;
 use crate::analysis::certificate::safety::{CoveredStart, SafetyBound, SafetyClass};
@@ -20,8 +20,6 @@ use crate::analysis::certificate::CertificateFile;
 use crate::core::Scenario;
 use serde::Serialize;
 use std::collections::BTreeMap;
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 
 /// How far (relative) a realised |e_i| may exceed its bound before it counts (round-off of
 /// the bound as written to JSON and of the run's positions).
@@ -117,13 +115,12 @@ fn judge(bound: &SafetyBound, scn: &Scenario) -> Verdict {
 }
 
 /// The verdict of every ran row (ok or diverged) of `res` whose strategy (and topology) has a
-/// file in `files` with a bound, keyed by run id, with the index of that file; on the
-/// available cores.
+/// file in `files` with a bound, keyed by run id; on the available cores.
 pub fn judge_rows(
     campaign: &Campaign,
     res: &Results,
     files: &[SafetyFile],
-) -> Result<BTreeMap<u64, (usize, Verdict)>, CampaignError> {
+) -> Result<BTreeMap<u64, Verdict>, CampaignError> {
     let all = rows(res)?;
     let todo: Vec<(u64, usize)> = ran_rows(&all)
         .into_iter()
@@ -132,32 +129,16 @@ pub fn judge_rows(
             files[i].bound().is_some().then_some((r.id, i))
         })
         .collect();
-    let next = AtomicUsize::new(0);
-    let jobs = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let found: Mutex<BTreeMap<u64, (usize, Verdict)>> = Mutex::new(BTreeMap::new());
-    std::thread::scope(|s| {
-        for _ in 0..jobs.min(todo.len()) {
-            s.spawn(|| loop {
-                let k = next.fetch_add(1, Ordering::Relaxed);
-                let Some(&(id, i)) = todo.get(k) else {
-                    break;
-                };
-                let Some(bound) = files[i].bound() else {
-                    continue;
-                };
-                let verdict = match campaign.scenario(&campaign.run(id)) {
-                    Ok((_, scn)) => judge(bound, &scn),
-                    Err(e) => Verdict::Outside(e.to_string()),
-                };
-                if let Ok(mut f) = found.lock() {
-                    f.insert(id, (i, verdict));
-                }
-            });
-        }
-    });
-    found
-        .into_inner()
-        .map_err(|_| CampaignError::Folder("a safety-check thread panicked".into()))
+    on_cores(
+        campaign,
+        &todo,
+        "safety-check",
+        |scn, &i| match files[i].bound() {
+            Some(bound) => judge(bound, scn),
+            None => Verdict::Outside("no bound".into()),
+        },
+        Verdict::Outside,
+    )
 }
 
 /// The file about `strategy` on `topology`, if any.
@@ -168,16 +149,16 @@ fn file_of(files: &[SafetyFile], strategy: &str, topology: &str) -> Option<usize
 }
 
 /// `certified_safe` of a run: `true`/`false` inside the class, empty outside it.
-pub fn certified_safe(verdict: Option<&(usize, Verdict)>) -> String {
+pub fn certified_safe(verdict: Option<&Verdict>) -> String {
     match verdict {
-        Some((_, Verdict::Inside { safe, .. })) => safe.to_string(),
+        Some(Verdict::Inside { safe, .. }) => safe.to_string(),
         _ => String::new(),
     }
 }
 
 /// Sets the `certified_safe` column of `res` from `verdicts` (empty where none applies);
 /// whether any field changed.
-pub fn fill_certified_safe(res: &mut Results, verdicts: &BTreeMap<u64, (usize, Verdict)>) -> bool {
+pub fn fill_certified_safe(res: &mut Results, verdicts: &BTreeMap<u64, Verdict>) -> bool {
     let Some(c) = res.col(super::results::CERTIFIED_SAFE) else {
         return false;
     };
@@ -274,7 +255,7 @@ pub struct SafetyConservatism {
 pub(super) fn summarise_safety(
     mine: &[&Row],
     sf: &SafetyFile,
-    verdicts: &BTreeMap<u64, (usize, Verdict)>,
+    verdicts: &BTreeMap<u64, Verdict>,
 ) -> (SafetySummary, SafetyConservatism) {
     let b = sf.bound();
     let n = b.map_or(0, |b| b.forced_max_spacing_error.len());
@@ -309,7 +290,7 @@ pub(super) fn summarise_safety(
     };
     for r in mine {
         match verdicts.get(&r.id) {
-            Some((_, Verdict::Inside { start, bound, safe })) => {
+            Some(Verdict::Inside { start, bound, safe }) => {
                 s.inside += 1;
                 match start {
                     CoveredStart::Formation => s.inside_formation += 1,
@@ -341,7 +322,7 @@ pub(super) fn summarise_safety(
                     );
                 }
             }
-            Some((_, Verdict::Outside(why))) => {
+            Some(Verdict::Outside(why)) => {
                 s.outside += 1;
                 let full = s.outside_by_reason.len() >= MAX_REASONS
                     && !s.outside_by_reason.contains_key(why);
@@ -378,8 +359,8 @@ pub fn applying<'a>(
 pub struct SafetyChecks {
     /// The certificate files with `safety`.
     pub files: Vec<SafetyFile>,
-    /// By run id: the index into `files` and the run's verdict.
-    pub verdicts: BTreeMap<u64, (usize, Verdict)>,
+    /// By run id: the run's verdict against its strategy's file.
+    pub verdicts: BTreeMap<u64, Verdict>,
 }
 
 impl SafetyChecks {

@@ -28,7 +28,7 @@
 //! follow round-off only.
 
 use super::results::Results;
-use super::rows::{ran_rows, rows};
+use super::rows::{on_cores, ran_rows, rows};
 use super::spec::Campaign;
 use super::CampaignError;
 use crate::analysis::certificate::{
@@ -40,7 +40,6 @@ use crate::linalg::similarity;
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 
 /// How far (in ln V) a run may go above the bound before it counts as a violation.
@@ -397,27 +396,11 @@ pub fn check_rows(
         })
         .collect();
     let cache: ModesCache = Mutex::new(HashMap::new());
-    let next = AtomicUsize::new(0);
-    let jobs = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let found: Mutex<BTreeMap<u64, RunCheck>> = Mutex::new(BTreeMap::new());
-    std::thread::scope(|s| {
-        for _ in 0..jobs.min(todo.len()) {
-            s.spawn(|| loop {
-                let i = next.fetch_add(1, Ordering::Relaxed);
-                let Some((id, members)) = todo.get(i) else {
-                    break;
-                };
-                let check = match campaign.scenario(&campaign.run(*id)) {
-                    Ok((_, scn)) => check_run(&scn, lyapunov, members, &cache),
-                    Err(e) => RunCheck::Unchecked(e.to_string()),
-                };
-                if let Ok(mut f) = found.lock() {
-                    f.insert(*id, check);
-                }
-            });
-        }
-    });
-    found
-        .into_inner()
-        .map_err(|_| CampaignError::Folder("a V-check thread panicked".into()))
+    on_cores(
+        campaign,
+        &todo,
+        "V-check",
+        |scn, members| check_run(scn, lyapunov, members, &cache),
+        RunCheck::Unchecked,
+    )
 }
