@@ -567,8 +567,30 @@ fn sim_draws_and_checks_the_certified_band() {
         false
     );
     assert!(String::from_utf8_lossy(&o.stdout).contains("LEFT THE BAND"));
+    // Another cruising speed and gap: the same error dynamics, covered.
+    let (o, out) = sim(
+        &cert,
+        &[
+            "--set",
+            "leader.initial_speed=20.0",
+            "--set",
+            "platoon.initial_speed=20.0",
+            "--set",
+            "platoon.gap=30.0",
+        ],
+        "faster",
+    );
+    ok(&o);
+    assert_eq!(
+        common::json(&out.join("summary.json"))["certified_band"]["inside"],
+        true
+    );
     for (extra, why) in [
         (vec!["--strategy", "zero"], "`strategy` is observer"),
+        (
+            vec!["--set", "leader.profile=[{t=5.005,accel=1.0}]"],
+            "between control instants",
+        ),
         (
             vec!["--set", "leader.profile=[{t=5.0,accel=3.0}]"],
             "above the bound's accel_bound",

@@ -55,36 +55,52 @@ pub struct LeaderInputModel {
     pub affine_residual: f64,
 }
 
-/// FNV-1a (64 bits) over the bit patterns of `values`, as 16 hex digits: an identity of
-/// exactly computed numbers (the same scenario gives the same bits), not a checksum against
-/// tampering.
-fn fingerprint<'a>(values: impl Iterator<Item = &'a f64>) -> String {
+/// FNV-1a (64 bits) over `bytes`, as 16 hex digits: an identity of exactly given numbers, not
+/// a checksum against tampering.
+fn fnv(bytes: impl Iterator<Item = u8>) -> String {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for v in values {
-        for b in v.to_bits().to_le_bytes() {
-            h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
-        }
+    for b in bytes {
+        h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
     }
     format!("{h:016x}")
 }
 
-impl LeaderInputModel {
-    /// Identity of the error dynamics a bound speaks of: the reduced mode and input maps,
-    /// the spacing-error rows and T (equal exactly when the platoon, its gains, strategy and
-    /// topology are).
-    pub fn fingerprint(&self) -> String {
-        let r = &self.reduced;
-        fingerprint(
-            r.normal
-                .iter()
-                .chain(r.attacked.iter())
-                .chain(self.reduced_normal_input.iter())
-                .chain(self.reduced_attacked_input.iter())
-                .chain(self.spacing_output.iter())
-                .chain(std::iter::once(&self.modes.control_dt)),
-        )
-    }
+/// [`fnv`] over the bit patterns of `values`.
+fn fingerprint<'a>(values: impl Iterator<Item = &'a f64>) -> String {
+    fnv(values.flat_map(|v| v.to_bits().to_le_bytes()))
+}
 
+/// Identity of the error dynamics a bound speaks of: every scenario parameter the mode and
+/// input maps depend on (engine lags, C, saturation, topology, gains, strategy, reweighting,
+/// radar, the three periods and the freshness limit), exactly (shortest round-trip text of
+/// each number). Not the operating point: the model is linear, so the leader's speed, the gap,
+/// the start, the profile and the attack leave the error dynamics as they are, while the
+/// numerically reduced maps themselves differ in their last bits between operating points.
+pub fn dynamics_fingerprint(scn: &Scenario) -> String {
+    let t = &scn.timing;
+    let text = format!(
+        "{:?}|{:?}|{}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}",
+        scn.taus,
+        scn.c,
+        scn.c_rows,
+        (scn.u_min, scn.u_max),
+        scn.topology,
+        scn.k,
+        scn.g,
+        scn.strategy,
+        scn.reweight,
+        scn.radar_range,
+        scn.radar_poles,
+        t.plant_dt,
+        t.control_dt,
+        t.substeps,
+        t.beacon_steps,
+        t.stale_after
+    );
+    fnv(text.into_bytes().into_iter())
+}
+
+impl LeaderInputModel {
     /// The reduced input map of a mode.
     pub fn reduced_input(&self, mode: Mode) -> &DMatrix<f64> {
         match mode {

@@ -30,7 +30,9 @@ use crate::analysis::certificate::error::CertificateError;
 use crate::analysis::certificate::types::{Certificate, Rates};
 use crate::analysis::certificate::verify::verify;
 use crate::analysis::certificate::window::verify_window;
-use crate::analysis::leader_input::{extract_leader_input, initial_cut, TAPS};
+use crate::analysis::leader_input::{
+    dynamics_fingerprint, extract_leader_input, initial_cut, TAPS,
+};
 use crate::analysis::modes::Mode;
 use crate::core::{DosSchedule, Scenario};
 use crate::linalg::similarity;
@@ -279,7 +281,7 @@ pub fn class_bound(
     );
     bound.states = vec![[r.dim(), r.dim()]; followers];
     bound.solve_ms = started.elapsed().as_secs_f64() * 1e3;
-    bound.dynamics_fingerprint = model.fingerprint();
+    bound.dynamics_fingerprint = dynamics_fingerprint(scn);
     bound.start_fingerprint = cut.fingerprint();
     Ok(Ok(bound))
 }

@@ -3,7 +3,9 @@
 //! share (docs/certificates.md).
 
 use super::{SafetyBound, SafetyClass};
-use crate::analysis::leader_input::{extract_leader_input, initial_cut};
+use crate::analysis::leader_input::{
+    dynamics_fingerprint, extract_leader_input, in_formation, initial_cut,
+};
 use crate::analysis::modes::check_supported;
 use crate::core::Scenario;
 
@@ -23,6 +25,23 @@ pub fn largest_accel(scn: &Scenario) -> f64 {
         .iter()
         .map(|b| b.accel.abs())
         .fold(p.initial_accel.abs(), f64::max)
+}
+
+/// Whether `scn` starts in formation by its parameters: every follower at its reference (to
+/// 1e-12 relative) at the leader's speed, with no initial estimation error (the cheap test;
+/// [`crate::analysis::leader_input::InitialCut::in_formation`] decides the other starts).
+fn starts_in_formation(scn: &Scenario) -> bool {
+    let formation = in_formation(scn);
+    let near = |a: f64, b: f64| (a - b).abs() <= 1e-12 * (1.0 + a.abs().max(b.abs()));
+    scn.initial_positions
+        .iter()
+        .zip(&formation.initial_positions)
+        .all(|(a, b)| near(*a, *b))
+        && scn
+            .initial_speeds
+            .iter()
+            .all(|v| near(*v, scn.leader_speed))
+        && scn.initial_estimation_error.iter().all(|e| *e == 0.0)
 }
 
 impl SafetyBound {
@@ -53,17 +72,32 @@ impl SafetyBound {
                 ));
             }
         }
-        let model = extract_leader_input(scn).map_err(|e| e.to_string())?;
-        if model.fingerprint() != self.dynamics_fingerprint {
-            return Err("its error dynamics differ from the certified ones (platoon, gains, strategy, topology or control period)".into());
+        let dt = scn.timing.control_dt;
+        if let Some(b) = scn
+            .leader_profile
+            .breakpoints
+            .iter()
+            .find(|b| ((b.t / dt) - (b.t / dt).round()).abs() > 1e-9 * (1.0 + b.t / dt))
+        {
+            return Err(format!(
+                "its leader profile changes at t = {} s, between control instants (the bound takes the acceleration constant over each control period)",
+                b.t
+            ));
         }
-        if model.spacing_output.nrows() != self.forced_max_spacing_error.len() {
+        if dynamics_fingerprint(scn) != self.dynamics_fingerprint {
+            return Err("its error dynamics differ from the certified ones (engine lags, C, gains, strategy, topology, radar or periods)".into());
+        }
+        if scn.followers() != self.forced_max_spacing_error.len() {
             return Err(format!(
                 "it has {} followers, the bound {}",
-                model.spacing_output.nrows(),
+                scn.followers(),
                 self.forced_max_spacing_error.len()
             ));
         }
+        if starts_in_formation(scn) {
+            return Ok(CoveredStart::Formation);
+        }
+        let model = extract_leader_input(scn).map_err(|e| e.to_string())?;
         let cut = initial_cut(scn, &model).map_err(|e| e.to_string())?;
         if cut.in_formation() {
             Ok(CoveredStart::Formation)

@@ -42,7 +42,7 @@ use serde::{Deserialize, Serialize};
 
 use super::error::CertificateError;
 use crate::analysis::leader_input::{
-    extract_leader_input, initial_cut, InitialCut, LeaderInputModel, TAPS,
+    dynamics_fingerprint, extract_leader_input, initial_cut, InitialCut, LeaderInputModel, TAPS,
 };
 use crate::analysis::modes::Mode;
 use crate::core::Scenario;
@@ -176,8 +176,9 @@ pub struct SafetyBound {
     /// periodic DoS pattern and a bang-bang leader from formation, [`adversary`]): the true
     /// worst case lies between it and the forced bound.
     pub worst_case_found: Vec<adversary::WorstCase>,
-    /// Identity of the error dynamics bounded ([`LeaderInputModel::fingerprint`]): a run of
-    /// another platoon, gains, strategy or topology is not covered.
+    /// Identity of the error dynamics bounded
+    /// ([`crate::analysis::leader_input::dynamics_fingerprint`]): a run of another platoon,
+    /// gains, strategy, topology or period is not covered.
     pub dynamics_fingerprint: String,
     /// Identity of the certified scenario's start ([`InitialCut::fingerprint`]): the one start
     /// besides formation that `max_spacing_error` covers.
@@ -1273,7 +1274,7 @@ pub fn safety_bound_with(
         );
     }
     bound.worst_case_found = adversary::worst_cases(&model, cfg.accel_bound, count);
-    bound.dynamics_fingerprint = model.fingerprint();
+    bound.dynamics_fingerprint = dynamics_fingerprint(scn);
     bound.start_fingerprint = cut.fingerprint();
     bound.solve_ms = started.elapsed().as_secs_f64() * 1e3;
     Ok(Ok(bound))
