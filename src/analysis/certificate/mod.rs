@@ -47,6 +47,7 @@
 //! [`file`] the `certificate.json` schema that `platoon analyze` writes and campaigns read.
 
 pub mod analyse;
+mod barrier;
 pub mod cascade;
 pub mod config;
 mod error;
