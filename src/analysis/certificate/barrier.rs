@@ -25,6 +25,8 @@ pub(super) const HALVINGS: usize = 60;
 
 /// One barrier term `F(P) + s M = alpha E' P E - N' P N + K + s M` (q x q), `-log det` of it.
 pub(super) struct Term {
+    /// Weight of `-log det` of this term in the barrier (1: plain).
+    pub(super) weight: f64,
     /// Weight of `E' P E`.
     pub(super) alpha: f64,
     /// n x q.
@@ -50,14 +52,12 @@ impl Term {
     }
 }
 
-/// The objective: `t c' P^-1 c` (the peak bound), `t s` (phase 1) or none (analytic centre).
+/// The objective: `t c' P^-1 c` (the peak bound), or `t s` (phase 1).
 pub(super) enum Objective {
     /// `c' P^-1 c`.
     Peak(DVector<f64>),
     /// The phase-1 variable s.
     Phase1,
-    /// Nothing: Newton steps go to the analytic centre of the terms.
-    Centre,
 }
 
 /// What one solve cost.
@@ -73,6 +73,44 @@ pub(super) struct BarrierTally {
     pub(super) outer: usize,
     /// Line-search halvings over all steps.
     pub(super) halvings: usize,
+}
+
+/// Columns per panel of [`blocked_cholesky`].
+const PANEL: usize = 96;
+
+/// The lower Cholesky factor of a symmetric positive definite matrix (its lower triangle read),
+/// by panels: the trailing update is one matrix product per panel (nalgebra's gemm), which is
+/// where the m^3 / 3 flops of a Newton system go. None when it is not positive definite.
+pub(super) fn blocked_cholesky(mut a: DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let m = a.nrows();
+    let mut k = 0;
+    while k < m {
+        let b = PANEL.min(m - k);
+        let l11 = Cholesky::new(a.view((k, k), (b, b)).into_owned())?.l();
+        let r = m - k - b;
+        if r > 0 {
+            // L21 = A21 L11^-T, then A22 -= L21 L21'.
+            let y = l11.solve_lower_triangular(&a.view((k + b, k), (r, b)).transpose())?;
+            let l21 = y.transpose();
+            a.view_mut((k + b, k + b), (r, r)).gemm(-1.0, &l21, &y, 1.0);
+            a.view_mut((k + b, k), (r, b)).copy_from(&l21);
+        }
+        a.view_mut((k, k), (b, b)).copy_from(&l11);
+        k += b;
+    }
+    // The strict upper triangle still holds A's entries.
+    a.fill_upper_triangle(0.0, 1);
+    if a.iter().all(|v| v.is_finite()) {
+        Some(a)
+    } else {
+        None
+    }
+}
+
+/// x with `L L' x = g` for the factor of [`blocked_cholesky`].
+fn solve_factored(l: &DMatrix<f64>, g: &DVector<f64>) -> Option<DVector<f64>> {
+    let y = l.solve_lower_triangular(g)?;
+    l.transpose().solve_upper_triangular(&y)
 }
 
 /// Index of the symmetric basis: `(i, j)` with `i <= j`, `E_ii = e_i e_i'`,
@@ -157,7 +195,10 @@ pub(super) struct Point {
 impl Barrier {
     /// Sum of the terms' sizes (the barrier parameter).
     pub(super) fn nu(&self) -> f64 {
-        self.terms.iter().map(|t| t.k.nrows() as f64).sum()
+        self.terms
+            .iter()
+            .map(|t| t.weight * t.k.nrows() as f64)
+            .sum()
     }
 
     fn has_s(&self) -> bool {
@@ -172,7 +213,6 @@ impl Barrier {
                 Some(c.dot(&ch.solve(c)))
             }
             Objective::Phase1 => Some(x.s),
-            Objective::Centre => Some(0.0),
         }
     }
 
@@ -191,7 +231,7 @@ impl Barrier {
                 }
                 ld += d.ln();
             }
-            phi -= 2.0 * ld;
+            phi -= 2.0 * t.weight * ld;
             out.push(ch.inverse());
         }
         Some((out, phi))
@@ -213,29 +253,29 @@ impl Barrier {
         let mut g = DVector::zeros(dim);
         let (inv, _) = self.inverses(x)?;
         for (term, s) in self.terms.iter().zip(&inv) {
-            let a = term.alpha;
+            let (a, w) = (term.alpha, term.weight);
             let see = &term.e * s * term.e.transpose();
             let sen = &term.e * s * term.n.transpose();
             let snn = &term.n * s * term.n.transpose();
             // d(-log det F) / d(e_a e_b') = -(alpha E S E' - N S N')[a, b].
-            let grad = -(&see * a - &snn);
+            let grad = -(&see * a - &snn) * w;
             for (r, v) in coords_of(b, &grad).into_iter().enumerate() {
                 g[r] += v;
             }
             add_hessian(&mut h, b, |i, j, k, l| {
-                a * a * see[(j, k)] * see[(l, i)]
+                w * (a * a * see[(j, k)] * see[(l, i)]
                     - a * sen[(j, k)] * sen[(i, l)]
                     - a * sen[(k, j)] * sen[(l, i)]
-                    + snn[(j, k)] * snn[(l, i)]
+                    + snn[(j, k)] * snn[(l, i)])
             });
             if let (Some(mm), true) = (&term.m, self.has_s()) {
                 let sms = s * mm * s;
-                g[m] -= (s * mm).trace();
-                h[(m, m)] += (&sms * mm).trace();
+                g[m] -= w * (s * mm).trace();
+                h[(m, m)] += w * (&sms * mm).trace();
                 let cross =
                     &term.e * &sms * term.e.transpose() * a - &term.n * &sms * term.n.transpose();
                 for (r, v) in coords_of(b, &cross).into_iter().enumerate() {
-                    h[(r, m)] += v;
+                    h[(r, m)] += w * v;
                 }
             }
         }
@@ -252,7 +292,6 @@ impl Barrier {
                 });
             }
             Objective::Phase1 => g[m] += t,
-            Objective::Centre => {}
         }
         h.fill_lower_triangle_with_upper_triangle();
         Some((g, h))
@@ -268,6 +307,7 @@ impl Barrier {
                 .terms
                 .iter()
                 .map(|t| Term {
+                    weight: t.weight,
                     alpha: t.alpha,
                     e: &lt * &t.e,
                     n: &lt * &t.n,
@@ -278,7 +318,6 @@ impl Barrier {
             objective: match &self.objective {
                 Objective::Peak(c) => Objective::Peak(l_inv * c),
                 Objective::Phase1 => Objective::Phase1,
-                Objective::Centre => Objective::Centre,
             },
             basis: self.basis.clone(),
         }
@@ -302,7 +341,7 @@ impl Barrier {
                     hr[(i, i)] += reg * scale;
                 }
             }
-            if let Some(ch) = Cholesky::new(hr) {
+            if let Some(ch) = blocked_cholesky(hr) {
                 break ch;
             }
             reg = if reg == 0.0 { 1e-14 } else { reg * 100.0 };
@@ -310,7 +349,7 @@ impl Barrier {
                 return None;
             }
         };
-        let d = -ch.solve(&g);
+        let d = -solve_factored(&ch, &g)?;
         let dec = -g.dot(&d) / 2.0;
         let m = self.basis.len();
         let dp = &l * matrix_of(&self.basis, &d.as_slice()[..m], self.n) * l.transpose();
@@ -390,3 +429,31 @@ pub(super) fn follow(
     }
 }
 
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The panel factor equals nalgebra's unblocked one (several panels and a ragged last one),
+    /// and refuses an indefinite matrix.
+    #[test]
+    fn blocked_cholesky_matches_the_plain_one() {
+        let m = 2 * PANEL + 17;
+        let a = DMatrix::from_fn(m, m, |i, j| ((i * 7 + j * 13) % 11) as f64 / 11.0 - 0.5);
+        let spd = &a * a.transpose() + DMatrix::identity(m, m);
+        let l = blocked_cholesky(spd.clone()).unwrap_or_else(|| panic!("not factored"));
+        let want = Cholesky::new(spd.clone())
+            .unwrap_or_else(|| panic!("nalgebra"))
+            .l();
+        assert!(
+            (&l - &want).amax() < 1e-10 * want.amax(),
+            "{}",
+            (&l - &want).amax()
+        );
+        let g = DVector::from_fn(m, |i, _| i as f64);
+        let x = solve_factored(&l, &g).unwrap_or_else(|| panic!("solve"));
+        assert!((&spd * &x - &g).amax() < 1e-8 * g.amax());
+        let mut bad = spd;
+        bad[(m - 1, m - 1)] = -1.0;
+        assert!(blocked_cholesky(bad).is_none());
+    }
+}

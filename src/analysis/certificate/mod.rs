@@ -50,6 +50,7 @@ pub mod analyse;
 mod barrier;
 pub mod cascade;
 pub mod config;
+pub mod dense;
 mod error;
 pub mod file;
 pub mod full_p;

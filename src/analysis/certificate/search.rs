@@ -10,6 +10,7 @@ use nalgebra::SymmetricEigen;
 
 use super::cascade::Cascade;
 use super::config::CertificateConfig;
+use super::dense::{dense_single_p, DenseConfig};
 use super::error::CertificateError;
 use super::joint::BlockLmi;
 use super::lyapunov::LyapunovCertificates;
@@ -23,6 +24,10 @@ use crate::lmi::{LmiError, Status};
 /// A single P block larger than this is not posed as an LMI in the search (one interior-point
 /// iteration at n = 36 takes tens of seconds): the Lyapunov candidates are used instead.
 pub const MAX_DENSE_LMI_BLOCK: usize = 16;
+
+/// Largest reduced state the dense single-P barrier stage is run on (its Newton steps cost
+/// about n^6 / 24 flops: a few seconds at 68).
+pub const MAX_DENSE_BARRIER_DIM: usize = 72;
 
 /// The cascade when `cfg.cascade` is set and the modes are block lower triangular, else the
 /// modal split of a symmetric topology, else the Lyapunov candidates for a block too large
@@ -102,6 +107,7 @@ fn short(mu: f64) -> f64 {
 
 /// One search in progress: the solver, the budget and the record.
 struct Search<'a> {
+    reduced: &'a Reduced,
     solver: Box<dyn CertificateSolver>,
     cfg: &'a CertificateConfig,
     report: SearchReport,
@@ -325,6 +331,33 @@ impl Search<'_> {
         Some(Some(best))
     }
 
+    /// The dense single-P certificates by the barrier method ([`super::dense`]) where P's
+    /// structure limits the solver (one block too large for an LMI: "lyapunov"; blocks the
+    /// modes couple: "joint"), up to [`MAX_DENSE_BARRIER_DIM`] states, unless the union already
+    /// admits every fraction everywhere: each ga it poses counts as one solve.
+    fn dense(&mut self) {
+        let r = &self.report;
+        let structured = !matches!(self.solver.name(), "lyapunov" | "joint");
+        let everything = !r.certificates.is_empty()
+            && r.union(&self.cfg.frequencies)
+                .iter()
+                .all(|p| p.f_max >= 1.0);
+        if structured || everything || r.reduced_dim > MAX_DENSE_BARRIER_DIM {
+            return;
+        }
+        let found = dense_single_p(
+            self.reduced,
+            self.cfg,
+            &DenseConfig::default(),
+            (r.gamma_s_sup, r.gamma_a_inf),
+            &self.cfg.frequencies,
+        );
+        self.report.solves += found.attempts.len();
+        self.report.attempts.extend(found.attempts);
+        self.report.single_p_found |= !found.certificates.is_empty();
+        self.report.certificates.extend(found.certificates);
+    }
+
     /// Why no certificate came out.
     fn uncertifiable(self, ga_cap: f64) -> CertificateError {
         let (cfg, report) = (self.cfg, self.report);
@@ -416,6 +449,7 @@ pub fn search(
     let ga_cap = (2.0 * ma_norm.ln() / t).max(report.gamma_a_inf + 1.0) + solver.ga_headroom();
     let lo0 = report.gamma_a_inf + cfg.rate_slack;
     let mut search = Search {
+        reduced,
         solver,
         cfg,
         report,
@@ -425,6 +459,7 @@ pub fn search(
     if !search.report.certificates.is_empty() && !search.report.budget_exhausted {
         search.refine(lo0, ga_cap);
     }
+    search.dense();
     if search.report.certificates.is_empty() {
         search.report.search_ms = start.elapsed().as_secs_f64() * 1e3;
         return Err(search.uncertifiable(ga_cap));

@@ -27,11 +27,11 @@
 
 use nalgebra::{DMatrix, DVector};
 
+pub(super) use super::super::barrier::BarrierTally;
 use super::super::barrier::{
     basis, feasible, follow, scaled_into, Barrier, Objective, Point, Term, CENTRED, GAP, HALVINGS,
     T_GROWTH,
 };
-pub(super) use super::super::barrier::BarrierTally;
 
 /// Newton steps of one solve (phase 1 and 2 together).
 const NEWTON_BUDGET: usize = 400;
@@ -65,6 +65,7 @@ fn peak_terms(steps: &[DMatrix<f64>; 2], lambda: f64, starts: &[DVector<f64>]) -
     let mut terms: Vec<Term> = steps
         .iter()
         .map(|s| Term {
+            weight: 1.0,
             alpha: lambda * (1.0 - RELATIVE_MARGIN),
             e: e.clone(),
             n: s.columns(0, n + 1).into_owned(),
@@ -73,6 +74,7 @@ fn peak_terms(steps: &[DMatrix<f64>; 2], lambda: f64, starts: &[DVector<f64>]) -
         })
         .collect();
     terms.push(Term {
+        weight: 1.0,
         alpha: 1.0,
         e: DMatrix::identity(n, n),
         n: DMatrix::zeros(n, n),
@@ -81,6 +83,7 @@ fn peak_terms(steps: &[DMatrix<f64>; 2], lambda: f64, starts: &[DVector<f64>]) -
     });
     for x in starts {
         terms.push(Term {
+            weight: 1.0,
             alpha: 0.0,
             e: DMatrix::zeros(n, 1),
             n: DMatrix::from_column_slice(n, 1, x.as_slice()),
@@ -105,6 +108,7 @@ fn phase1(
     let mut p1: Vec<Term> = steps
         .iter()
         .map(|s| Term {
+            weight: 1.0,
             alpha: lambda,
             e: eye.clone(),
             n: s.columns(0, n).into_owned(),
@@ -113,6 +117,7 @@ fn phase1(
         })
         .collect();
     p1.push(Term {
+        weight: 1.0,
         alpha: 1.0,
         e: eye.clone(),
         n: DMatrix::zeros(n, n),
@@ -120,6 +125,7 @@ fn phase1(
         m: None,
     });
     p1.push(Term {
+        weight: 1.0,
         alpha: -1.0,
         e: eye.clone(),
         n: DMatrix::zeros(n, n),
@@ -186,6 +192,7 @@ pub(super) fn solve_peak(
     // P < ceiling I: directions reached only through round-off would let P grow without
     // bound (and the barrier with it).
     terms.push(Term {
+        weight: 1.0,
         alpha: -1.0,
         e: DMatrix::identity(n, n),
         n: DMatrix::zeros(n, n),

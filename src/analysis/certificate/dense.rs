@@ -1,0 +1,450 @@
+//! The dense single-P certificate (mu = 1, one P for both modes) by the barrier method in P
+//! ([`super::barrier`]) instead of an interior-point SDP: for reduced blocks too large for
+//! clarabel (one iteration at n = 54 takes about 20 s), where the search otherwise has only the
+//! Lyapunov-equation candidates.
+//!
+//! **Problem.** On the pair balanced by an exact power-of-two similarity, for a posed attacked
+//! rate ga (`ca = exp((ga - slack) T)`): the smallest `lambda = exp(-gs T)` with
+//! `lambda P - Ms' P Ms > 0`, `ca P - Ma' P Ma > 0`, `I < P < ceiling I` (a generalised
+//! eigenvalue problem, quasi-convex). Solved by bisection on ln lambda between the start's
+//! `lambda(P)` (the largest generalised eigenvalue of `Ms' P Ms` for P; first tried at 1,
+//! gs = 0, when above) and `exp(-gs_sup T)`. Each point is a phase 1: minimise s with
+//! `lambda P - Ms' P Ms + s P0 > 0` and the other terms (P0 the last feasible P: s measures
+//! lambda in its metric) by the barrier path, stopped as soon as s < 0 (feasible) or once a
+//! centred point has `s - nu / t > 0` (the central path's bound: infeasible). ga runs over
+//! a short increasing list (`DenseConfig::ga_fractions` of gs_sup), each starting from the last P
+//! (feasible there: ca only grows); the first from `P = 2 I`, the phase 1 then relaxing both
+//! modes by s (`ca P - Ma' P Ma + s P0 > 0` too) until both hold.
+//!
+//! **Rates.** From each final P, `gs = -ln(lambda(P) (1 + margin)) / T` and the posed ga, then
+//! [`super::verify::verify`] on the balanced pair, the margin raised tenfold (three times at
+//! most) while the round-off allowance refuses it. Budgets are in Newton steps.
+
+use nalgebra::{Cholesky, DMatrix, SymmetricEigen};
+
+use super::barrier::{
+    basis, Barrier, BarrierTally, Objective, Point, Term, CENTRED, HALVINGS, T_GROWTH,
+};
+use super::config::CertificateConfig;
+use super::error::CertificateError;
+use super::types::{Certificate, SearchAttempt};
+use crate::analysis::modes::Reduced;
+use crate::linalg::{balance_pair, similarity, sym};
+
+/// Knobs of the dense stage.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DenseConfig {
+    /// Attacked rates posed, in units of gs_sup (with mu = 1, f_max(F) is about
+    /// gs / (gs + ga)), in increasing order; those not above ga_inf (+ twice the rate slack)
+    /// are skipped.
+    pub ga_fractions: Vec<f64>,
+    /// Newton steps of the whole stage (every ga together).
+    pub newton_budget: usize,
+    /// P's ceiling (`I < P < ceiling I`): a bound on its condition number that keeps the
+    /// verification's round-off allowance (~ n eps cond |M|^2) far below gs T; an
+    /// infeasibility found is one within it.
+    pub ceiling: f64,
+}
+
+impl Default for DenseConfig {
+    fn default() -> Self {
+        Self {
+            ga_fractions: vec![-1.0, -0.5, 0.0, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0],
+            newton_budget: 400,
+            ceiling: 1e5,
+        }
+    }
+}
+/// The bisection on gs stops at this width (fraction of gs_sup).
+const LAMBDA_TOLERANCE: f64 = 0.02;
+/// Bisection steps on gs per ga.
+const BISECTIONS: usize = 8;
+/// First relative margin of lambda(P) in the certificate's gs.
+const FIRST_MARGIN: f64 = 1e-8;
+
+/// What the dense stage did: every verified certificate and its record.
+#[derive(Debug, Clone, Default)]
+pub struct DenseOutcome {
+    /// Verified certificates (mu = 1), one per ga that gave one.
+    pub certificates: Vec<Certificate>,
+    /// One record per ga posed (outcome says what the barrier did).
+    pub attempts: Vec<SearchAttempt>,
+    /// Newton steps spent.
+    pub newton: usize,
+}
+
+/// The largest generalised eigenvalue of `M' P M` for P (`lambda(P)`), or None when P is not
+/// positive definite.
+fn ratio(m: &DMatrix<f64>, p: &DMatrix<f64>) -> Option<f64> {
+    let l = Cholesky::new(sym(p))?.l();
+    let q = m.transpose() * p * m;
+    let x = l.solve_lower_triangular(&sym(&q))?;
+    let y = l.solve_lower_triangular(&x.transpose())?;
+    Some(SymmetricEigen::new(sym(&y)).eigenvalues.max())
+}
+
+/// The terms at (lambda, ca): both modes with the phase-1 variable s (`lambda P - Ms' P Ms +
+/// s P0`, `ca P - Ma' P Ma + s P0`, P0 the start: s is in units of lambda there), `P > I`,
+/// `P < ceiling I`.
+fn terms(
+    (ms, ma): (&DMatrix<f64>, &DMatrix<f64>),
+    (lambda, ca, ceiling): (f64, f64, f64),
+    p0: &DMatrix<f64>,
+) -> Vec<Term> {
+    let n = ms.nrows();
+    let eye = DMatrix::<f64>::identity(n, n);
+    let zero = DMatrix::<f64>::zeros(n, n);
+    let mode = |alpha: f64, m: &DMatrix<f64>, s: Option<DMatrix<f64>>| Term {
+        weight: 1.0,
+        alpha,
+        e: eye.clone(),
+        n: m.clone(),
+        k: zero.clone(),
+        m: s,
+    };
+    vec![
+        mode(lambda, ms, Some(sym(p0))),
+        mode(ca, ma, Some(sym(p0))),
+        Term {
+            weight: 1.0,
+            alpha: 1.0,
+            e: eye.clone(),
+            n: zero.clone(),
+            k: -eye.clone(),
+            m: None,
+        },
+        Term {
+            weight: 1.0,
+            alpha: -1.0,
+            e: eye.clone(),
+            n: zero,
+            k: eye * ceiling,
+            m: None,
+        },
+    ]
+}
+
+/// What one feasibility solve at lambda found.
+enum Found {
+    /// A P strictly inside every term with s < 0 (so `lambda P - Ms' P Ms > 0`).
+    Feasible(DMatrix<f64>),
+    /// A centred point with `s - nu / t > 0`: no P within the bounds has s < 0.
+    Infeasible,
+    /// The budget (or a singular step) ended it first.
+    Undecided,
+}
+
+/// Phase 1 at lambda: minimises s with `lambda P - Ms' P Ms + s P0 > 0` and the other terms
+/// from P0 = `p` (strictly inside the attacked term and the bounds), stopped as soon as s < 0
+/// or once the central path proves s* > 0.
+fn feasible_at(
+    (ms, ma): (&DMatrix<f64>, &DMatrix<f64>),
+    (lambda, ca, ceiling): (f64, f64, f64),
+    p: &DMatrix<f64>,
+    budget: &mut usize,
+    tally: &mut BarrierTally,
+) -> Found {
+    let n = ms.nrows();
+    let (Some(r), Some(ra)) = (ratio(ms, p), ratio(ma, p)) else {
+        return Found::Undecided;
+    };
+    let excess = (r - lambda).max(ra - ca);
+    if excess < 0.0 {
+        return Found::Feasible(p.clone());
+    }
+    let bar = Barrier {
+        n,
+        terms: terms((ms, ma), (lambda, ca, ceiling), p),
+        objective: Objective::Phase1,
+        basis: basis(n),
+    };
+    // In P0's metric s = lambda(P0) - lambda puts P0 on the boundary: room above it.
+    let s0 = excess * 1.5 + 1e-12;
+    let mut x = Point {
+        p: p.clone(),
+        s: s0,
+    };
+    if !feasible_with(&bar.terms, &x) {
+        return Found::Undecided;
+    }
+    let nu = bar.nu();
+    let mut t = nu / s0;
+    loop {
+        loop {
+            if *budget == 0 {
+                return Found::Undecided;
+            }
+            *budget -= 1;
+            tally.newton += 1;
+            let Some((y, dec, hv)) = bar.newton_step(&x, t) else {
+                return Found::Undecided;
+            };
+            tally.halvings += hv;
+            x = y;
+            if x.s < 0.0 {
+                return Found::Feasible(x.p);
+            }
+            if hv == HALVINGS {
+                return Found::Undecided;
+            }
+            if dec <= CENTRED {
+                break;
+            }
+        }
+        tally.outer += 1;
+        if x.s - nu / t > 0.0 {
+            return Found::Infeasible;
+        }
+        t *= T_GROWTH;
+    }
+}
+
+/// Whether x is strictly inside every term.
+fn feasible_with(terms: &[Term], x: &Point) -> bool {
+    terms
+        .iter()
+        .all(|t| Cholesky::new(t.value(&x.p, x.s)).is_some())
+}
+
+/// The largest gs found feasible at `ca` (as lambda = exp(-gs T)): first gs = 0 (nothing
+/// below it is of use), then bisection on ln lambda up to gs_sup, each point from the last
+/// feasible P; the last feasible P, its lambda(P), and why it stopped.
+fn best_lambda(
+    (ms, ma): (&DMatrix<f64>, &DMatrix<f64>),
+    ca: f64,
+    (ceiling, lambda_sup, tolerance): (f64, f64, f64),
+    p0: DMatrix<f64>,
+    budget: &mut usize,
+    tally: &mut BarrierTally,
+) -> (DMatrix<f64>, f64, &'static str) {
+    // lambda(P) of the start counts only if the start holds the attacked term.
+    let mut achieved = match (ratio(ms, &p0), ratio(ma, &p0)) {
+        (Some(r), Some(ra)) if ra < ca => r,
+        _ => f64::INFINITY,
+    };
+    let mut p = p0;
+    // ln lambda between the feasible `achieved` and the infeasible `lo`.
+    let mut lo = lambda_sup.ln();
+    let mut why = "bisection done";
+    for k in 0..BISECTIONS {
+        if achieved.ln() - lo <= tolerance {
+            break;
+        }
+        let target = if achieved < 1.0 {
+            (0.5 * (lo + achieved.ln())).exp()
+        } else if k == 0 {
+            1.0
+        } else {
+            break;
+        };
+        match feasible_at((ms, ma), (target, ca, ceiling), &p, budget, tally) {
+            Found::Feasible(q) => {
+                why = "bisection done";
+                if let Some(r) = ratio(ms, &q) {
+                    achieved = r.min(achieved);
+                    p = q;
+                }
+            }
+            Found::Infeasible if target == 1.0 => {
+                why = "infeasible at gs = 0 (phase 1: s - nu / t > 0 on the central path)";
+                break;
+            }
+            Found::Infeasible => lo = target.ln(),
+            Found::Undecided => {
+                why = "Newton budget spent or step failed";
+                if *budget == 0 {
+                    break;
+                }
+                lo = target.ln();
+            }
+        }
+    }
+    (p, achieved, why)
+}
+
+/// The verified certificate of P at (lambda(P), ga), the margin raised while round-off refuses.
+fn certify(
+    reduced: &Reduced,
+    (ms, ma): (&DMatrix<f64>, &DMatrix<f64>),
+    p: &DMatrix<f64>,
+    (lambda, ga): (f64, f64),
+    exponents: &[i32],
+) -> Result<Certificate, CertificateError> {
+    let t = reduced.control_dt;
+    let mut margin = FIRST_MARGIN;
+    let mut last = None;
+    for _ in 0..4 {
+        let gs = -(lambda * (1.0 + margin)).ln() / t;
+        match Certificate::verified(
+            reduced.strategy,
+            t,
+            (ms, ma),
+            (p.clone(), p.clone()),
+            (gs, ga, 1.0),
+            exponents.to_vec(),
+        ) {
+            Ok(c) => return Ok(c),
+            Err(e) => last = Some(e),
+        }
+        margin *= 10.0;
+    }
+    Err(last.unwrap_or_else(|| CertificateError::NotVerified("no margin tried".into())))
+}
+
+/// The dense stage on `reduced` (module docs): verified mu = 1 certificates, one per ga that
+/// gives one, within `dcfg.newton_budget` Newton steps; `gamma_s_sup`, `gamma_a_inf` from the
+/// search's spectral bounds. Stops early once a certificate admits every fraction at every
+/// frequency of `frequencies`.
+pub fn dense_single_p(
+    reduced: &Reduced,
+    cfg: &CertificateConfig,
+    dcfg: &DenseConfig,
+    (gamma_s_sup, gamma_a_inf): (f64, f64),
+    frequencies: &[f64],
+) -> DenseOutcome {
+    let t = reduced.control_dt;
+    let exponents = balance_pair(&reduced.normal, &reduced.attacked);
+    let ms = similarity(&reduced.normal, &exponents);
+    let ma = similarity(&reduced.attacked, &exponents);
+    let n = ms.nrows();
+    let mut out = DenseOutcome::default();
+    let mut budget = dcfg.newton_budget;
+    let mut warm: Option<DMatrix<f64>> = None;
+    // ln lambda = -gs T: converged when gs moves by less than this fraction of gs_sup.
+    let tol = LAMBDA_TOLERANCE * gamma_s_sup * t;
+    let lambda_sup = (-gamma_s_sup * t).exp();
+    for &frac in &dcfg.ga_fractions {
+        if budget == 0 {
+            break;
+        }
+        let ga = frac * gamma_s_sup;
+        if ga <= gamma_a_inf + 2.0 * cfg.rate_slack {
+            continue;
+        }
+        let ca = ((ga - cfg.rate_slack) * t).exp();
+        // The first from P = 2 I (strictly above I): the phase 1 relaxes both modes there.
+        let p0 = warm.take().unwrap_or_else(|| DMatrix::identity(n, n) * 2.0);
+        let mut tally = BarrierTally::default();
+        let (p, lambda, why) = best_lambda(
+            (&ms, &ma),
+            ca,
+            (dcfg.ceiling, lambda_sup, tol),
+            p0,
+            &mut budget,
+            &mut tally,
+        );
+        let (outcome, cert) = if lambda >= 1.0 {
+            (format!("dense barrier: no gs > 0 ({why})"), None)
+        } else {
+            match certify(reduced, (&ms, &ma), &p, (lambda, ga), &exponents) {
+                Ok(c) => (format!("dense barrier: verified ({why})"), Some(c)),
+                Err(e) => (format!("dense barrier: {e} ({why})"), None),
+            }
+        };
+        warm = Some(p);
+        out.newton += tally.newton;
+        out.attempts.push(SearchAttempt {
+            gamma_s: cert.as_ref().map_or(f64::NAN, |c| c.gamma_s),
+            mu: 1.0,
+            gamma_a: ga,
+            outcome: format!("{outcome}, {} Newton steps", tally.newton),
+            solve_ms: 0.0,
+        });
+        if let Some(c) = cert {
+            let everything = frequencies.iter().all(|&f| c.f_max(f) >= 1.0);
+            out.certificates.push(c);
+            if everything {
+                break;
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::analysis::modes;
+    use crate::config::parse_scenario;
+    use crate::core::Strategy;
+
+    /// Thesis case 2 on `bd` with its first `followers` followers, reduced, for `observer`.
+    fn bd_observer(followers: usize) -> Reduced {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/config/thesis_case2.toml");
+        let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{e}"));
+        let positions = [-7.0, -15.0, -35.0, -44.0, -57.0, -68.0];
+        let text = text
+            .replace("topology = \"plf\"", "topology = \"bd\"")
+            .replace("followers = 6", &format!("followers = {followers}"))
+            .replace(
+                "initial_positions = [-7.0, -15.0, -35.0, -44.0, -57.0, -68.0]",
+                &format!("initial_positions = {:?}", &positions[..followers]),
+            );
+        let scn = parse_scenario(&text, path)
+            .unwrap_or_else(|e| panic!("{e}"))
+            .with_strategy(Strategy::Observer);
+        modes::reduce(&modes::extract(&scn).unwrap_or_else(|e| panic!("{e}")))
+            .unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    fn print_dense(followers: usize, dcfg: &DenseConfig) {
+        let red = bd_observer(followers);
+        let cfg = CertificateConfig::default();
+        let t = red.control_dt;
+        let blocks = red.block_ranges();
+        let rho_s = super::super::verify::spectral_radius(&red.normal, &blocks).unwrap();
+        let rho_a = super::super::verify::spectral_radius(&red.attacked, &blocks).unwrap();
+        let (gs_sup, ga_inf) = (-2.0 * rho_s.ln() / t, 2.0 * rho_a.ln() / t);
+        let t0 = std::time::Instant::now();
+        let out = dense_single_p(&red, &cfg, dcfg, (gs_sup, ga_inf), &[0.05, 0.2, 0.5]);
+        eprintln!(
+            "ceiling {:.0e}: n = {} gs_sup {gs_sup:.4} ga_inf {ga_inf:.4}: {} Newton steps, {:.1} s",
+            dcfg.ceiling,
+            red.dim(),
+            out.newton,
+            t0.elapsed().as_secs_f64()
+        );
+        for a in &out.attempts {
+            eprintln!("  ga {:.4} gs {:.4}: {}", a.gamma_a, a.gamma_s, a.outcome);
+        }
+        for c in &out.certificates {
+            eprintln!(
+                "  cert gs {:.4} ga {:.4}: f_max {:.3} / {:.3} / {:.3}, cond {:.2e}",
+                c.gamma_s,
+                c.gamma_a,
+                c.f_max(0.05),
+                c.f_max(0.2),
+                c.f_max(0.5),
+                c.verification.cond_ps
+            );
+        }
+    }
+
+    #[test]
+    #[ignore]
+    fn print_dense_bd_observer_3() {
+        print_dense(3, &DenseConfig::default());
+    }
+
+    #[test]
+    #[ignore]
+    fn print_dense_bd_observer_4() {
+        print_dense(4, &DenseConfig::default());
+    }
+
+    #[test]
+    #[ignore]
+    fn print_dense_bd_observer_6() {
+        // Where mu = 1 starts to be feasible (default list), and whether a looser ceiling
+        // changes the infeasibility found at small ga.
+        print_dense(6, &DenseConfig::default());
+        print_dense(
+            6,
+            &DenseConfig {
+                ga_fractions: vec![0.5, 2.0],
+                newton_budget: 400,
+                ceiling: 1e8,
+            },
+        );
+    }
+}
