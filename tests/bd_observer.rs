@@ -44,18 +44,22 @@ fn holds(
     pd(p.clone()) && pd(gap(ms, (-gs * t).exp())) && pd(gap(ma, (ga * t).exp()))
 }
 
-/// The dense stage on the spectral bounds of `red`.
-fn dense(red: &Reduced) -> Vec<Certificate> {
+/// The spectral bounds (gs_sup, ga_inf) of `red`.
+fn bounds(red: &Reduced) -> (f64, f64) {
     let t = red.control_dt;
     let blocks = red.block_ranges();
     let rho_s = spectral_radius(&red.normal, &blocks).unwrap_or_else(|e| panic!("{e}"));
     let rho_a = spectral_radius(&red.attacked, &blocks).unwrap_or_else(|e| panic!("{e}"));
-    let bounds = (-2.0 * rho_s.ln() / t, 2.0 * rho_a.ln() / t);
+    (-2.0 * rho_s.ln() / t, 2.0 * rho_a.ln() / t)
+}
+
+/// The dense stage on the spectral bounds of `red`.
+fn dense(red: &Reduced) -> Vec<Certificate> {
     dense_single_p(
         red,
         &CertificateConfig::default(),
         &DenseConfig::default(),
-        bounds,
+        bounds(red),
         &[0.05, 0.2, 0.5],
     )
     .certificates
@@ -98,4 +102,55 @@ fn bd_observer_dense_certificate_is_rechecked_and_perturbations_fail() {
         !holds(&ms, &ma, &stretched, rates, t),
         "a distorted P must fail"
     );
+}
+
+/// The figures of docs/certificates.md (`cargo test --release --test bd_observer -- --ignored
+/// --nocapture`): the dense stage on 3, 4 and 6 followers, and on 6 with a ceiling of 1e8.
+#[test]
+#[ignore]
+fn print_dense_bd_observer() {
+    let runs = [
+        (3, DenseConfig::default()),
+        (4, DenseConfig::default()),
+        (6, DenseConfig::default()),
+        (
+            6,
+            DenseConfig {
+                ga_fractions: vec![0.5, 2.0],
+                newton_budget: 400,
+                ceiling: 1e8,
+            },
+        ),
+    ];
+    for (followers, dcfg) in runs {
+        let red = bd_observer(followers);
+        let (gs_sup, ga_inf) = bounds(&red);
+        let out = dense_single_p(
+            &red,
+            &CertificateConfig::default(),
+            &dcfg,
+            (gs_sup, ga_inf),
+            &[0.05, 0.2, 0.5],
+        );
+        eprintln!(
+            "{followers} followers, ceiling {:.0e}: n = {}, gs_sup {gs_sup:.4}, ga_inf {ga_inf:.4}: {} Newton steps",
+            dcfg.ceiling,
+            red.dim(),
+            out.newton
+        );
+        for a in &out.attempts {
+            eprintln!("  ga {:.4} gs {:.4}: {}", a.gamma_a, a.gamma_s, a.outcome);
+        }
+        for c in &out.certificates {
+            eprintln!(
+                "  certificate gs {:.4} ga {:.4}: f_max {:.3} / {:.3} / {:.3}, cond {:.2e}",
+                c.gamma_s,
+                c.gamma_a,
+                c.f_max(0.05),
+                c.f_max(0.2),
+                c.f_max(0.5),
+                c.verification.cond_ps
+            );
+        }
+    }
 }

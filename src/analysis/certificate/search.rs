@@ -25,9 +25,11 @@ use crate::lmi::{LmiError, Status};
 /// iteration at n = 36 takes tens of seconds): the Lyapunov candidates are used instead.
 pub const MAX_DENSE_LMI_BLOCK: usize = 16;
 
-/// Largest reduced state the dense single-P barrier stage is run on (its Newton steps cost
-/// about n^6 / 24 flops: a few seconds at 68).
-pub const MAX_DENSE_BARRIER_DIM: usize = 72;
+/// Largest reduced state the dense single-P barrier stage is run on by default: its Newton
+/// steps cost about n^6 / 24 flops (0.02 s at 27 states, 0.8 to 1.6 s at 68, loaded), and on
+/// the thesis platoon's 68-state `bd` `observer` block it proves no mu = 1 certificate at
+/// gs >= 0 up to ga = 1.73 in 400 steps (docs/certificates.md), so it is not run there.
+pub const MAX_DENSE_BARRIER_DIM: usize = 32;
 
 /// The cascade when `cfg.cascade` is set and the modes are block lower triangular, else the
 /// modal split of a symmetric topology, else the Lyapunov candidates for a block too large
