@@ -344,7 +344,8 @@ pub fn dense_single_p(
         warm = Some(p);
         out.newton += tally.newton;
         out.attempts.push(SearchAttempt {
-            gamma_s: cert.as_ref().map_or(f64::NAN, |c| c.gamma_s),
+            // The certificate's gs, else the first gs posed (0).
+            gamma_s: cert.as_ref().map_or(0.0, |c| c.gamma_s),
             mu: 1.0,
             gamma_a: ga,
             outcome: format!("{outcome}, {} Newton steps", tally.newton),
