@@ -4,7 +4,7 @@
 //! tightened by 1 %, P stretched along one coordinate) must fail that check.
 
 use nalgebra::{Cholesky, DMatrix};
-use platoon_emu::analysis::certificate::dense::{dense_single_p, DenseConfig};
+use platoon_emu::analysis::certificate::dense::{dense_single_p, two_p_at, DenseConfig, TwoP};
 use platoon_emu::analysis::certificate::{spectral_radius, Certificate, CertificateConfig};
 use platoon_emu::analysis::modes::{self, Reduced};
 use platoon_emu::config::parse_scenario;
@@ -152,5 +152,33 @@ fn print_dense_bd_observer() {
                 c.verification.cond_ps
             );
         }
+    }
+}
+
+/// Two P's (mu > 1) at the loosest point a region with f_max(0.2) >= 0.5 needs: with
+/// gs < gs_sup, `gs - (2 ln mu + |gs + ga| T) 0.2 >= 0.5 (gs + ga)` needs ga <= gs < gs_sup and
+/// `ln mu <= 1.25 (gs - ga) < 1.25 gs_sup`; feasibility is monotone in the rates, so
+/// infeasibility at (0, gs_sup, exp(1.25 gs_sup)) rules every such certificate out
+/// (`cargo test --release --test bd_observer two_p -- --ignored --nocapture`).
+#[test]
+#[ignore]
+fn print_two_p_at_the_loosest_point() {
+    for followers in [4, 6] {
+        let red = bd_observer(followers);
+        let (gs_sup, _) = bounds(&red);
+        let point = (0.0, gs_sup, (1.25 * gs_sup).exp());
+        let (out, newton) = two_p_at(&red, &CertificateConfig::default(), point, 1e5, 150);
+        let what = match out {
+            TwoP::Certified(c) => format!("certified (f_max(0.2) = {:.3})", c.f_max(0.2)),
+            TwoP::Infeasible => "infeasible".to_string(),
+            TwoP::Undecided(why) => format!("undecided: {why}"),
+        };
+        eprintln!(
+            "{followers} followers (n = {}): (gs, ga, mu) = ({:.3}, {:.4}, {:.3}): {what}, {newton} Newton steps",
+            red.dim(),
+            point.0,
+            point.1,
+            point.2
+        );
     }
 }

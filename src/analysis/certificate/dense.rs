@@ -361,3 +361,143 @@ pub fn dense_single_p(
     }
     out
 }
+
+/// What a two-P feasibility check at one point found.
+#[derive(Debug, Clone)]
+pub enum TwoP {
+    /// A verified certificate at the posed rates.
+    Certified(Box<Certificate>),
+    /// No `(Ps, Pa)` within the ceiling: a centred point of the phase 1 has `s - nu / t > 0`.
+    Infeasible,
+    /// The budget or a failed step ended the phase 1 first, or the check refused the answer.
+    Undecided(String),
+}
+
+/// Phase 1 for a two-P certificate at (gs, ga, mu) (mu > 1): the variable is
+/// `P = diag(Ps, Pa)` (only its two diagonal blocks are unknowns), the terms
+/// `cs Ps - Ms' Ps Ms + s I`, `ca Pa - Ma' Pa Ma + s I`, `mu Pa - Ps`, `mu Ps - Pa`,
+/// `I < P < ceiling I`, from `P = 2 I`; stopped at s < 0 (then verified) or once the central
+/// path proves s* > 0. Feasibility is monotone in the rates (a certificate at (gs, ga, mu) is
+/// one at any smaller gs, larger ga, larger mu), so one infeasible point rules out every region
+/// that would need it. Returns the outcome and the Newton steps spent.
+pub fn two_p_at(
+    reduced: &Reduced,
+    cfg: &CertificateConfig,
+    (gamma_s, gamma_a, mu): (f64, f64, f64),
+    ceiling: f64,
+    newton_budget: usize,
+) -> (TwoP, usize) {
+    let t = reduced.control_dt;
+    let exponents = balance_pair(&reduced.normal, &reduced.attacked);
+    let ms = similarity(&reduced.normal, &exponents);
+    let ma = similarity(&reduced.attacked, &exponents);
+    let n = ms.nrows();
+    let cs = (-(gamma_s + cfg.rate_slack) * t).exp();
+    let ca = ((gamma_a - cfg.rate_slack) * t).exp();
+    let eye = DMatrix::<f64>::identity(n, n);
+    let zero = DMatrix::<f64>::zeros(n, n);
+    // n x n blocks placed as the first or second half of a 2n x n map.
+    let top = |m: &DMatrix<f64>| {
+        let mut x = DMatrix::zeros(2 * n, n);
+        x.view_mut((0, 0), (n, n)).copy_from(m);
+        x
+    };
+    let bottom = |m: &DMatrix<f64>| {
+        let mut x = DMatrix::zeros(2 * n, n);
+        x.view_mut((n, 0), (n, n)).copy_from(m);
+        x
+    };
+    let term = |alpha: f64, e: DMatrix<f64>, nn: DMatrix<f64>, s: bool| Term {
+        weight: 1.0,
+        alpha,
+        e,
+        n: nn,
+        k: zero.clone(),
+        m: s.then(|| eye.clone()),
+    };
+    let big = DMatrix::<f64>::identity(2 * n, 2 * n);
+    let terms = vec![
+        term(cs, top(&eye), top(&ms), true),
+        term(ca, bottom(&eye), bottom(&ma), true),
+        term(mu, bottom(&eye), top(&eye), false),
+        term(mu, top(&eye), bottom(&eye), false),
+        Term {
+            weight: 1.0,
+            alpha: 1.0,
+            e: big.clone(),
+            n: DMatrix::zeros(2 * n, 2 * n),
+            k: -big.clone(),
+            m: None,
+        },
+        Term {
+            weight: 1.0,
+            alpha: -1.0,
+            e: big.clone(),
+            n: DMatrix::zeros(2 * n, 2 * n),
+            k: &big * ceiling,
+            m: None,
+        },
+    ];
+    // Unknowns: the entries of the two diagonal blocks.
+    let b: Vec<(usize, usize)> = basis(2 * n)
+        .into_iter()
+        .filter(|&(i, j)| (i < n) == (j < n))
+        .collect();
+    let bar = Barrier {
+        n: 2 * n,
+        terms,
+        objective: Objective::Phase1,
+        basis: b,
+    };
+    let p0 = &big * 2.0;
+    let low = bar.terms[..2]
+        .iter()
+        .map(|t| SymmetricEigen::new(t.value(&p0, 0.0)).eigenvalues.min())
+        .fold(f64::INFINITY, f64::min);
+    let s0 = (-low).max(0.0) * 1.5 + 1e-9;
+    let mut x = Point { p: p0, s: s0 };
+    let mut newton = 0;
+    if !feasible_with(&bar.terms, &x) {
+        return (TwoP::Undecided("start outside".into()), newton);
+    }
+    let nu = bar.nu();
+    let mut tt = nu / s0;
+    loop {
+        loop {
+            if newton >= newton_budget {
+                return (TwoP::Undecided("Newton budget spent".into()), newton);
+            }
+            newton += 1;
+            let Some((y, dec, hv)) = bar.newton_step(&x, tt) else {
+                return (TwoP::Undecided("Newton step failed".into()), newton);
+            };
+            x = y;
+            if x.s < 0.0 {
+                let ps = x.p.view((0, 0), (n, n)).into_owned();
+                let pa = x.p.view((n, n), (n, n)).into_owned();
+                let found = Certificate::verified(
+                    reduced.strategy,
+                    t,
+                    (&ms, &ma),
+                    (ps, pa),
+                    (gamma_s, gamma_a, mu),
+                    exponents,
+                );
+                return match found {
+                    Ok(c) => (TwoP::Certified(Box::new(c)), newton),
+                    Err(e) => (TwoP::Undecided(e.to_string()), newton),
+                };
+            }
+            if hv == HALVINGS {
+                return (TwoP::Undecided("no decrease left".into()), newton);
+            }
+            if dec <= CENTRED {
+                break;
+            }
+        }
+        if x.s - nu / tt > 0.0 {
+            return (TwoP::Infeasible, newton);
+        }
+        tt *= T_GROWTH;
+    }
+}
