@@ -182,3 +182,25 @@ fn print_two_p_at_the_loosest_point() {
         );
     }
 }
+
+/// Two-P probes with gs > 0 on 4 followers (`cargo test --release --test bd_observer probes --
+/// --ignored --nocapture`): points whose region would reach f_max(0.2) of 0.4 to 0.5.
+#[test]
+#[ignore]
+fn print_two_p_probes() {
+    let red = bd_observer(4);
+    for point in [(0.3, 0.15, 1.2), (0.2, 0.2, 1.1), (0.1, 0.1, 1.05)] {
+        let (out, newton) = two_p_at(&red, &CertificateConfig::default(), point, 1e5, 150);
+        let what = match out {
+            TwoP::Certified(c) => format!(
+                "certified (f_max {:.3} / {:.3} / {:.3})",
+                c.f_max(0.05),
+                c.f_max(0.2),
+                c.f_max(0.5)
+            ),
+            TwoP::Infeasible => "infeasible".to_string(),
+            TwoP::Undecided(why) => format!("undecided: {why}"),
+        };
+        eprintln!("4 followers: (gs, ga, mu) = {point:?}: {what}, {newton} Newton steps");
+    }
+}
