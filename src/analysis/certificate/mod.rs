@@ -47,8 +47,10 @@
 //! [`file`] the `certificate.json` schema that `platoon analyze` writes and campaigns read.
 
 pub mod analyse;
+mod barrier;
 pub mod cascade;
 pub mod config;
+pub mod dense;
 mod error;
 pub mod file;
 pub mod full_p;
