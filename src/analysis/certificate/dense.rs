@@ -1,5 +1,5 @@
 //! The dense single-P certificate (mu = 1, one P for both modes) by the barrier method in P
-//! ([`super::barrier`]) instead of an interior-point SDP: for reduced blocks too large for
+//! (`certificate::barrier`) instead of an interior-point SDP: for reduced blocks too large for
 //! clarabel (one iteration at n = 54 takes about 20 s), where the search otherwise has only the
 //! Lyapunov-equation candidates.
 //!
