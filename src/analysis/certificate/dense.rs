@@ -28,6 +28,7 @@ use super::barrier::{
 use super::config::CertificateConfig;
 use super::error::CertificateError;
 use super::types::{Certificate, SearchAttempt};
+use super::verify::generalized_max;
 use crate::analysis::modes::Reduced;
 use crate::linalg::{balance_pair, similarity, sym};
 
@@ -76,11 +77,8 @@ pub struct DenseOutcome {
 /// The largest generalised eigenvalue of `M' P M` for P (`lambda(P)`), or None when P is not
 /// positive definite.
 fn ratio(m: &DMatrix<f64>, p: &DMatrix<f64>) -> Option<f64> {
-    let l = Cholesky::new(sym(p))?.l();
-    let q = m.transpose() * p * m;
-    let x = l.solve_lower_triangular(&sym(&q))?;
-    let y = l.solve_lower_triangular(&x.transpose())?;
-    Some(SymmetricEigen::new(sym(&y)).eigenvalues.max())
+    let l = Cholesky::new(sym(p))?;
+    generalized_max(&l, &(m.transpose() * p * m)).ok()
 }
 
 /// The terms at (lambda, ca): both modes with the phase-1 variable s (`lambda P - Ms' P Ms +

@@ -43,7 +43,7 @@ fn chol(m: &DMatrix<f64>, what: &str) -> Result<Cholesky<f64, nalgebra::Dyn>, Ce
 }
 
 /// Largest eigenvalue of `L^-1 Q L^-T` for `P = L L'`.
-fn generalized_max(
+pub(super) fn generalized_max(
     l: &Cholesky<f64, nalgebra::Dyn>,
     q: &DMatrix<f64>,
 ) -> Result<f64, CertificateError> {
