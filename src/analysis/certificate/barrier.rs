@@ -16,10 +16,17 @@ use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
 
 /// Factor of t per outer step.
 pub(super) const T_GROWTH: f64 = 8.0;
-/// Relative suboptimality `nu / (t f)` at which the path stops.
-pub(super) const GAP: f64 = 1e-5;
+/// Relative suboptimality `nu / (t f)` at which the path stops (1e-4 of `c' P^-1 c` is 5e-5 of
+/// the bound; the tenfold smaller gap cost one more centring, the longest of the path).
+pub(super) const GAP: f64 = 1e-4;
 /// Newton decrement `lambda^2 / 2` at which a centring stops.
 pub(super) const CENTRED: f64 = 1e-4;
+/// Newton steps of one centring before t grows anyway. Near the end of the path the Newton
+/// system is singular to working precision (it is factored with a regularisation), the
+/// decrement then falls by about 2 % per step and a centring to [`CENTRED`] takes hundreds of
+/// steps for no measurable gain in the objective; early centrings need 5 to 10 (thesis
+/// platoon, followers 1-6: the same bounds to 0.01 m, 552 s -> 89 s with the faster Hessian).
+pub(super) const CENTRING_STEPS: usize = 15;
 /// Halvings of a line search before the step is given up.
 pub(super) const HALVINGS: usize = 60;
 
@@ -148,25 +155,79 @@ fn coords_of(b: &[(usize, usize)], g: &DMatrix<f64>) -> Vec<f64> {
         .collect()
 }
 
-/// Adds `sum over parts(ij), parts(kl) of phi(a, b, c, d)` to the Hessian (upper triangle).
-fn add_hessian(
-    h: &mut DMatrix<f64>,
-    b: &[(usize, usize)],
-    phi: impl Fn(usize, usize, usize, usize) -> f64,
-) {
-    for (q, &(k, l)) in b.iter().enumerate() {
-        for (p, &(i, j)) in b.iter().enumerate().take(q + 1) {
-            let mut v = phi(i, j, k, l);
-            if k != l {
-                v += phi(i, j, l, k);
-            }
-            if i != j {
-                v += phi(j, i, k, l);
-                if k != l {
-                    v += phi(j, i, l, k);
+/// The first `len` entries of column c of a.
+fn col(a: &DMatrix<f64>, c: usize, len: usize) -> &[f64] {
+    let rows = a.nrows();
+    &a.as_slice()[c * rows..c * rows + len]
+}
+
+/// The Hessian of the barrier and the objective in P's basis, gathered as products of n x n
+/// matrices: every term's `tr(S L(E_ab) S L(E_cd))` is a sum of products `X[b, c] Y[d, a]`,
+/// with X, Y among `E S E'`, `E S N'`, `N S N'` (and for the objective `P^-1`, `y y'`).
+#[derive(Default)]
+struct HessianParts {
+    /// `(c, A)`, A symmetric: `c (A_jk A_il + A_jl A_ik)`.
+    symmetric: Vec<(f64, DMatrix<f64>)>,
+    /// `(c, B, B')`: `c (B_jk B_il + B_kj B_li + B_jl B_ik + B_lj B_ki)`.
+    skew: Vec<(f64, DMatrix<f64>, DMatrix<f64>)>,
+    /// `(t, Q, y)`: `t (y_i y_l Q_jk + y_j y_k Q_il + y_i y_k Q_jl + y_j y_l Q_ik)`.
+    objective: Option<(f64, DMatrix<f64>, DVector<f64>)>,
+}
+
+impl HessianParts {
+    /// Adds to the upper triangle of the m x m Hessian block (`h[(p, q)]`, p <= q).
+    ///
+    /// Why this shape: summing `phi(a, b, c, d)` over the two orders of each basis pair
+    /// entry by entry was half of a Newton step's time at n = 44; here, for a fixed column
+    /// q = (k, l) and row block j, the rows i run down contiguous columns of the factors (a
+    /// few fused multiply-adds per entry), and the symmetric factors need two products where
+    /// the plain sum has four. The sums above count `(i, j)` and `(j, i)` once each, so an
+    /// entry with `i = j` (or `k = l`) is halved.
+    fn write_upper(&self, h: &mut DMatrix<f64>, n: usize) {
+        let dim = h.nrows();
+        let hs = h.as_mut_slice();
+        let mut acc = vec![0.0; n];
+        let mut q = 0;
+        for l in 0..n {
+            for k in 0..=l {
+                let column = &mut hs[q * dim..(q + 1) * dim];
+                for j in 0..=l {
+                    let len = if j < l { j + 1 } else { k + 1 };
+                    let base = j * (j + 1) / 2;
+                    let out = &mut acc[..len];
+                    out.fill(0.0);
+                    for (c, a) in &self.symmetric {
+                        let (ajk, ajl) = (c * a[(j, k)], c * a[(j, l)]);
+                        let (al, ak) = (col(a, l, len), col(a, k, len));
+                        for ((o, x), y) in out.iter_mut().zip(al).zip(ak) {
+                            *o += ajk * x + ajl * y;
+                        }
+                    }
+                    for (c, b, bt) in &self.skew {
+                        let (bjk, bkj) = (c * b[(j, k)], c * b[(k, j)]);
+                        let (bjl, blj) = (c * b[(j, l)], c * b[(l, j)]);
+                        let (bil, bli) = (col(b, l, len), col(bt, l, len));
+                        let (bik, bki) = (col(b, k, len), col(bt, k, len));
+                        for i in 0..len {
+                            out[i] += bjk * bil[i] + bkj * bli[i] + bjl * bik[i] + blj * bki[i];
+                        }
+                    }
+                    if let Some((t, qm, y)) = &self.objective {
+                        let ys = &y.as_slice()[..len];
+                        let yy = t * (y[l] * qm[(j, k)] + y[k] * qm[(j, l)]);
+                        let (qk, ql) = (t * y[j] * y[l], t * y[j] * y[k]);
+                        let (qil, qik) = (col(qm, l, len), col(qm, k, len));
+                        for i in 0..len {
+                            out[i] += yy * ys[i] + ql * qil[i] + qk * qik[i];
+                        }
+                    }
+                    let kl = if k == l { 1.0 } else { 2.0 };
+                    for (i, (h, o)) in column[base..base + len].iter_mut().zip(out).enumerate() {
+                        *h += if i == j { 0.5 } else { 1.0 } * kl * *o;
+                    }
                 }
+                q += 1;
             }
-            h[(p, q)] += v;
         }
     }
 }
@@ -252,22 +313,29 @@ impl Barrier {
         let mut h = DMatrix::zeros(dim, dim);
         let mut g = DVector::zeros(dim);
         let (inv, _) = self.inverses(x)?;
+        let mut parts = HessianParts::default();
         for (term, s) in self.terms.iter().zip(&inv) {
             let (a, w) = (term.alpha, term.weight);
+            let with_e = a != 0.0 && term.e.iter().any(|v| *v != 0.0);
+            let with_n = term.n.iter().any(|v| *v != 0.0);
             let see = &term.e * s * term.e.transpose();
-            let sen = &term.e * s * term.n.transpose();
             let snn = &term.n * s * term.n.transpose();
             // d(-log det F) / d(e_a e_b') = -(alpha E S E' - N S N')[a, b].
             let grad = -(&see * a - &snn) * w;
             for (r, v) in coords_of(b, &grad).into_iter().enumerate() {
                 g[r] += v;
             }
-            add_hessian(&mut h, b, |i, j, k, l| {
-                w * (a * a * see[(j, k)] * see[(l, i)]
-                    - a * sen[(j, k)] * sen[(i, l)]
-                    - a * sen[(k, j)] * sen[(l, i)]
-                    + snn[(j, k)] * snn[(l, i)])
-            });
+            if with_e {
+                parts.symmetric.push((w * a * a, see));
+            }
+            if with_n {
+                parts.symmetric.push((w, snn));
+            }
+            if with_e && with_n {
+                let sen = &term.e * s * term.n.transpose();
+                let nes = sen.transpose();
+                parts.skew.push((-w * a, sen, nes));
+            }
             if let (Some(mm), true) = (&term.m, self.has_s()) {
                 let sms = s * mm * s;
                 g[m] -= w * (s * mm).trace();
@@ -287,12 +355,11 @@ impl Barrier {
                 for (r, v) in coords_of(b, &grad).into_iter().enumerate() {
                     g[r] += v;
                 }
-                add_hessian(&mut h, b, |i, j, k, l| {
-                    t * (y[i] * q[(j, k)] * y[l] + y[k] * q[(l, i)] * y[j])
-                });
+                parts.objective = Some((t, q, y));
             }
             Objective::Phase1 => g[m] += t,
         }
+        parts.write_upper(&mut h, self.n);
         h.fill_lower_triangle_with_upper_triangle();
         Some((g, h))
     }
@@ -405,7 +472,7 @@ pub(super) fn follow(
     let nu = bar.nu();
     loop {
         // Centre at t.
-        loop {
+        for _ in 0..CENTRING_STEPS {
             if *budget == 0 {
                 return None;
             }
@@ -432,6 +499,127 @@ pub(super) fn follow(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The Hessian from [`HessianParts`] equals `sum_terms w tr(S L(B_p) S L(B_q))` plus the
+    /// objective's `t (y' B_p Q B_q y + y' B_q Q B_p y)`, each entry formed from the basis
+    /// matrices themselves, on terms with every shape the callers use (E and N both non-zero,
+    /// N zero, E zero) and a phase-1 variable.
+    #[test]
+    fn hessian_equals_its_definition() {
+        let n = 4;
+        let fill = |r: usize, c: usize, seed: usize| {
+            DMatrix::from_fn(r, c, |i, j| {
+                (((i * 7 + j * 13 + seed * 5) % 11) as f64 - 5.0) / 10.0
+            })
+        };
+        let eye = DMatrix::<f64>::identity(n, n);
+        let mut e = DMatrix::zeros(n, n + 1);
+        e.view_mut((0, 0), (n, n)).fill_with_identity();
+        let mut k = DMatrix::zeros(n + 1, n + 1);
+        k[(n, n)] = 0.3;
+        let terms = vec![
+            Term {
+                weight: 1.0,
+                alpha: 0.9,
+                e: e.clone(),
+                n: fill(n, n + 1, 1) * 0.3,
+                k: k.clone(),
+                m: None,
+            },
+            Term {
+                weight: 0.7,
+                alpha: 0.8,
+                e,
+                n: fill(n, n + 1, 2) * 0.3,
+                k,
+                m: Some(DMatrix::identity(n + 1, n + 1)),
+            },
+            Term {
+                weight: 1.0,
+                alpha: 1.0,
+                e: eye.clone(),
+                n: DMatrix::zeros(n, n),
+                k: DMatrix::zeros(n, n),
+                m: None,
+            },
+            Term {
+                weight: 1.0,
+                alpha: -1.0,
+                e: eye.clone(),
+                n: DMatrix::zeros(n, n),
+                k: eye.clone() * 50.0,
+                m: None,
+            },
+            Term {
+                weight: 1.0,
+                alpha: 0.0,
+                e: DMatrix::zeros(n, 1),
+                n: fill(n, 1, 3) * 0.2,
+                k: DMatrix::from_element(1, 1, 1.0),
+                m: None,
+            },
+        ];
+        let b = basis(n);
+        let c = DVector::from_fn(n, |i, _| 1.0 + i as f64);
+        let p = &eye * 2.0 + fill(n, n, 4) * 0.1 + fill(n, n, 4).transpose() * 0.1;
+        for objective in [Objective::Peak(c.clone()), Objective::Phase1] {
+            let bar = Barrier {
+                n,
+                terms: terms
+                    .iter()
+                    .map(|t| Term {
+                        weight: t.weight,
+                        alpha: t.alpha,
+                        e: t.e.clone(),
+                        n: t.n.clone(),
+                        k: t.k.clone(),
+                        m: t.m.clone(),
+                    })
+                    .collect(),
+                objective,
+                basis: b.clone(),
+            };
+            let x = Point {
+                p: p.clone(),
+                s: 0.5,
+            };
+            let (_, h) = bar
+                .newton_system(&x, 3.0)
+                .unwrap_or_else(|| panic!("not in the domain"));
+            let unit = |r: usize| {
+                let mut v = vec![0.0; b.len()];
+                v[r] = 1.0;
+                matrix_of(&b, &v, n)
+            };
+            let lin = |t: &Term, d: &DMatrix<f64>| {
+                t.e.transpose() * d * &t.e * t.alpha - t.n.transpose() * d * &t.n
+            };
+            let (inv, _) = bar.inverses(&x).unwrap_or_else(|| panic!("inverses"));
+            for r in 0..b.len() {
+                for q in 0..b.len() {
+                    let (dr, dq) = (unit(r), unit(q));
+                    let mut want: f64 = bar
+                        .terms
+                        .iter()
+                        .zip(&inv)
+                        .map(|(t, s)| t.weight * (s * lin(t, &dr) * s * lin(t, &dq)).trace())
+                        .sum();
+                    if let Objective::Peak(c) = &bar.objective {
+                        let qi = p.clone().try_inverse().unwrap_or_else(|| panic!("P"));
+                        let y = &qi * c;
+                        want += 3.0
+                            * ((y.transpose() * &dr * &qi * &dq * &y)[(0, 0)]
+                                + (y.transpose() * &dq * &qi * &dr * &y)[(0, 0)]);
+                    }
+                    let got = h[(r, q)];
+                    assert!(
+                        (got - want).abs() <= 1e-10 * (1.0 + want.abs()),
+                        "H[{r}, {q}] = {got}, its definition {want}"
+                    );
+                }
+            }
+        }
+    }
 
     /// The panel factor equals nalgebra's unblocked one (several panels and a ragged last one),
     /// and refuses an indefinite matrix.

@@ -29,8 +29,8 @@ use nalgebra::{DMatrix, DVector};
 
 pub(super) use super::super::barrier::BarrierTally;
 use super::super::barrier::{
-    basis, feasible, follow, scaled_into, Barrier, Objective, Point, Term, CENTRED, GAP, HALVINGS,
-    T_GROWTH,
+    basis, feasible, follow, scaled_into, Barrier, Objective, Point, Term, CENTRED, CENTRING_STEPS,
+    GAP, HALVINGS, T_GROWTH,
 };
 
 /// Newton steps of one solve (phase 1 and 2 together).
@@ -220,7 +220,7 @@ pub(super) fn solve_peak(
     let mut path: Vec<DMatrix<f64>> = Vec::new();
     // The outer loop of `follow`, keeping each centred point.
     'outer: loop {
-        loop {
+        for _ in 0..CENTRING_STEPS {
             if budget == 0 {
                 break 'outer;
             }
