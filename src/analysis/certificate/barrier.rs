@@ -12,7 +12,7 @@
 //! Nothing here is trusted: callers check the returned P by the same Cholesky and eigenvalue
 //! checks as any solver's.
 
-use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
+use nalgebra::{Cholesky, DMatrix, DMatrixView, DMatrixViewMut, DVector, Dyn};
 
 /// Factor of t per outer step.
 pub(super) const T_GROWTH: f64 = 8.0;
@@ -82,35 +82,115 @@ pub(super) struct BarrierTally {
     pub(super) halvings: usize,
 }
 
-/// Columns per panel of [`blocked_cholesky`].
-const PANEL: usize = 96;
+/// Size at and below which a diagonal block is factored (or a triangular solve done) by
+/// nalgebra's unblocked routines.
+const LEAF: usize = 64;
+/// Columns of L at and below which `B L^-T` is solved directly.
+const SOLVE_LEAF: usize = 32;
+/// Columns per block of the trailing update (one matrix product each).
+const UPDATE_BLOCK: usize = 64;
+/// Trailing updates from this size on are split between two threads (by columns: every
+/// entry is computed by the same product either way).
+const PARALLEL_UPDATE: usize = 256;
 
-/// The lower Cholesky factor of a symmetric positive definite matrix (its lower triangle read),
-/// by panels: the trailing update is one matrix product per panel (nalgebra's gemm), which is
-/// where the m^3 / 3 flops of a Newton system go. None when it is not positive definite.
+/// The lower Cholesky factor of a symmetric positive definite matrix (its lower triangle
+/// read), recursive by halves: `L11 = chol(A11)`, `L21 = A21 L11^-T` (itself recursive),
+/// `A22 -= L21 L21'` on the lower triangle only, `L22 = chol(A22)`. Nearly all of the m^3 / 3
+/// flops are then matrix products (nalgebra's gemm), half of them on a second thread for
+/// large systems. None when it is not positive definite.
 pub(super) fn blocked_cholesky(mut a: DMatrix<f64>) -> Option<DMatrix<f64>> {
-    let m = a.nrows();
-    let mut k = 0;
-    while k < m {
-        let b = PANEL.min(m - k);
-        let l11 = Cholesky::new(a.view((k, k), (b, b)).into_owned())?.l();
-        let r = m - k - b;
-        if r > 0 {
-            // L21 = A21 L11^-T, then A22 -= L21 L21'.
-            let y = l11.solve_lower_triangular(&a.view((k + b, k), (r, b)).transpose())?;
-            let l21 = y.transpose();
-            a.view_mut((k + b, k + b), (r, r)).gemm(-1.0, &l21, &y, 1.0);
-            a.view_mut((k + b, k), (r, b)).copy_from(&l21);
-        }
-        a.view_mut((k, k), (b, b)).copy_from(&l11);
-        k += b;
-    }
+    factor_in_place(&mut a.view_range_mut(.., ..))?;
     // The strict upper triangle still holds A's entries.
     a.fill_upper_triangle(0.0, 1);
     if a.iter().all(|v| v.is_finite()) {
         Some(a)
     } else {
         None
+    }
+}
+
+/// [`blocked_cholesky`] on a view: its lower triangle becomes L (the upper is left as is).
+fn factor_in_place(a: &mut DMatrixViewMut<'_, f64>) -> Option<()> {
+    let n = a.nrows();
+    if n <= LEAF {
+        let mut block = a.clone_owned();
+        block.fill_upper_triangle_with_lower_triangle();
+        let l = Cholesky::new(block)?.l();
+        a.copy_from(&l);
+        return Some(());
+    }
+    let n1 = n / 2;
+    let (mut left, mut right) = a.columns_range_pair_mut(0..n1, n1..n);
+    {
+        let (mut top, mut bottom) = left.rows_range_pair_mut(0..n1, n1..n);
+        factor_in_place(&mut top)?;
+        solve_right_lower_transposed(&mut bottom, &top.as_view())?;
+    }
+    let l21 = left.rows(n1, n - n1);
+    let mut a22 = right.rows_mut(n1, n - n1);
+    lower_update(&mut a22, &l21);
+    factor_in_place(&mut a22)
+}
+
+/// `B := B L^-T` for L lower triangular (the lower triangle of `l` read), recursive by halves.
+fn solve_right_lower_transposed(
+    b: &mut DMatrixViewMut<'_, f64>,
+    l: &DMatrixView<'_, f64>,
+) -> Option<()> {
+    let k = l.nrows();
+    if k <= SOLVE_LEAF {
+        // Column by column: X[:, j] = (B[:, j] - sum_{i<j} X[:, i] L[j, i]) / L[j, j], each an
+        // update of one long contiguous column (nalgebra's solve runs down the short rows).
+        for j in 0..k {
+            for i in 0..j {
+                let (xi, mut bj) = b.columns_range_pair_mut(i, j);
+                bj.axpy(-l[(j, i)], &xi, 1.0);
+            }
+            let d = l[(j, j)];
+            if !(d > 0.0 && d.is_finite()) {
+                return None;
+            }
+            b.column_mut(j).scale_mut(1.0 / d);
+        }
+        return Some(());
+    }
+    let k1 = k / 2;
+    let (mut b1, mut b2) = b.columns_range_pair_mut(0..k1, k1..k);
+    solve_right_lower_transposed(&mut b1, &l.view((0, 0), (k1, k1)))?;
+    b2.gemm(-1.0, &b1, &l.view((k1, 0), (k - k1, k1)).transpose(), 1.0);
+    solve_right_lower_transposed(&mut b2, &l.view((k1, k1), (k - k1, k - k1)))
+}
+
+/// `A -= L L'` on the lower triangle of A (block columns below the diagonal blocks).
+fn lower_update(a: &mut DMatrixViewMut<'_, f64>, l: &DMatrixView<'_, f64>) {
+    let n = a.nrows();
+    if n < PARALLEL_UPDATE {
+        lower_update_columns(a, l, 0);
+        return;
+    }
+    // Block column j costs about n - j: the first 1 - 1/sqrt(2) of the columns are half.
+    let split = ((n as f64 * (1.0 - std::f64::consts::FRAC_1_SQRT_2)) as usize).max(1);
+    let (mut first, mut second) = a.columns_range_pair_mut(0..split, split..n);
+    std::thread::scope(|scope| {
+        scope.spawn(|| lower_update_columns(&mut second, l, split));
+        lower_update_columns(&mut first, l, 0);
+    });
+}
+
+/// [`lower_update`] for the columns `c0 ..` of A given as `a` (all of A's rows).
+fn lower_update_columns(a: &mut DMatrixViewMut<'_, f64>, l: &DMatrixView<'_, f64>, c0: usize) {
+    let (n, width) = (a.nrows(), a.ncols());
+    let mut j = 0;
+    while j < width {
+        let w = UPDATE_BLOCK.min(width - j);
+        let row = c0 + j;
+        a.view_mut((row, j), (n - row, w)).gemm(
+            -1.0,
+            &l.rows(row, n - row),
+            &l.rows(row, w).transpose(),
+            1.0,
+        );
+        j += w;
     }
 }
 
@@ -155,6 +235,10 @@ fn coords_of(b: &[(usize, usize)], g: &DMatrix<f64>) -> Vec<f64> {
         .collect()
 }
 
+/// Basis size from which the Hessian's columns are written by two threads (n = 20 and up:
+/// below it a thread costs more than it saves). The entries do not depend on the split.
+const PARALLEL_COLUMNS: usize = 200;
+
 /// The first `len` entries of column c of a.
 fn col(a: &DMatrix<f64>, c: usize, len: usize) -> &[f64] {
     let rows = a.nrows();
@@ -183,14 +267,32 @@ impl HessianParts {
     /// few fused multiply-adds per entry), and the symmetric factors need two products where
     /// the plain sum has four. The sums above count `(i, j)` and `(j, i)` once each, so an
     /// entry with `i = j` (or `k = l`) is halved.
-    fn write_upper(&self, h: &mut DMatrix<f64>, n: usize) {
+    fn write_upper(&self, h: &mut DMatrix<f64>, basis: &[(usize, usize)], n: usize) {
         let dim = h.nrows();
-        let hs = h.as_mut_slice();
+        let m = basis.len();
+        let hs = &mut h.as_mut_slice()[..m * dim];
+        // Column q costs about q entries: the first m / sqrt(2) columns are half the work.
+        let split = if m >= PARALLEL_COLUMNS {
+            (m as f64 / std::f64::consts::SQRT_2) as usize
+        } else {
+            m
+        };
+        let (first, second) = hs.split_at_mut(split * dim);
+        std::thread::scope(|scope| {
+            if split < m {
+                scope.spawn(|| self.write_columns(second, dim, &basis[split..], n));
+            }
+            self.write_columns(first, dim, &basis[..split], n);
+        });
+    }
+
+    /// [`Self::write_upper`] for the columns `columns` (`dim` rows each) of the basis pairs
+    /// `pairs`.
+    fn write_columns(&self, columns: &mut [f64], dim: usize, pairs: &[(usize, usize)], n: usize) {
         let mut acc = vec![0.0; n];
-        let mut q = 0;
-        for l in 0..n {
-            for k in 0..=l {
-                let column = &mut hs[q * dim..(q + 1) * dim];
+        for (q, &(k, l)) in pairs.iter().enumerate() {
+            {
+                let column = &mut columns[q * dim..(q + 1) * dim];
                 for j in 0..=l {
                     let len = if j < l { j + 1 } else { k + 1 };
                     let base = j * (j + 1) / 2;
@@ -226,7 +328,6 @@ impl HessianParts {
                         *h += if i == j { 0.5 } else { 1.0 } * kl * *o;
                     }
                 }
-                q += 1;
             }
         }
     }
@@ -359,7 +460,7 @@ impl Barrier {
             }
             Objective::Phase1 => g[m] += t,
         }
-        parts.write_upper(&mut h, self.n);
+        parts.write_upper(&mut h, b, self.n);
         h.fill_lower_triangle_with_upper_triangle();
         Some((g, h))
     }
@@ -621,11 +722,42 @@ mod tests {
         }
     }
 
+    /// Written by two threads (m >= [`PARALLEL_COLUMNS`]), the Hessian is the one-thread one
+    /// bit for bit.
+    #[test]
+    fn hessian_split_between_threads_is_the_serial_one() {
+        let n = 21;
+        let b = basis(n);
+        assert!(b.len() >= PARALLEL_COLUMNS);
+        let fill = |seed: usize| {
+            DMatrix::from_fn(n, n, |i, j| {
+                (((i * 7 + j * 13 + seed * 5) % 11) as f64 - 5.0) / 10.0
+            })
+        };
+        let sym = |a: DMatrix<f64>| &a + a.transpose();
+        let parts = HessianParts {
+            symmetric: vec![(0.7, sym(fill(1))), (1.3, sym(fill(2)))],
+            skew: vec![(-0.4, fill(3), fill(3).transpose())],
+            objective: Some((
+                2.0,
+                sym(fill(4)),
+                DVector::from_fn(n, |i, _| i as f64 / 7.0),
+            )),
+        };
+        let m = b.len();
+        let mut split = DMatrix::zeros(m, m);
+        parts.write_upper(&mut split, &b, n);
+        let mut serial = DMatrix::zeros(m, m);
+        parts.write_columns(serial.as_mut_slice(), m, &b, n);
+        assert_eq!(split, serial);
+        assert!(split.amax() > 0.0);
+    }
+
     /// The panel factor equals nalgebra's unblocked one (several panels and a ragged last one),
     /// and refuses an indefinite matrix.
     #[test]
     fn blocked_cholesky_matches_the_plain_one() {
-        let m = 2 * PANEL + 17;
+        let m = 5 * LEAF + 17;
         let a = DMatrix::from_fn(m, m, |i, j| ((i * 7 + j * 13) % 11) as f64 / 11.0 - 0.5);
         let spd = &a * a.transpose() + DMatrix::identity(m, m);
         let l = blocked_cholesky(spd.clone()).unwrap_or_else(|| panic!("not factored"));

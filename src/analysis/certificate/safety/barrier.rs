@@ -53,6 +53,8 @@ pub(super) struct Warm {
     pub(super) ceiling: f64,
     /// t to resume at (used only when P is strictly feasible as it is).
     pub(super) t: f64,
+    /// Whether P's largest eigenvalue reached half the ceiling (a raised one may help).
+    pub(super) binding: bool,
 }
 
 /// The peak problem's terms at lambda: both modes `[A b]` (n x (n + 1)), P > 0, and the starts.
@@ -256,6 +258,7 @@ pub(super) fn solve_peak(
         p: path.first().cloned().unwrap_or_default(),
         ceiling,
         t,
+        binding: false,
     };
     (path, end, tally)
 }

@@ -600,7 +600,7 @@ impl PeakSystem {
         cfg: &SafetyConfig,
         normalise: &[DVector<f64>],
     ) -> (Result<PeakSolution, CertificateError>, SolveTally) {
-        self.solve_lifted(lambda, cfg, normalise, None)
+        self.solve_lifted(lambda, cfg, normalise, None, Rounds::All)
     }
 
     /// [`Self::solve_checked`], each checked solution then lifted to `lift`'s whole window
@@ -612,9 +612,14 @@ impl PeakSystem {
         cfg: &SafetyConfig,
         normalise: &[DVector<f64>],
         lift: Lift,
+        rounds: Rounds,
     ) -> (Result<PeakSolution, CertificateError>, SolveTally) {
         if self.uses_barrier(cfg) {
-            return self.solve_barrier(lambda, normalise, lift, cfg);
+            return self.solve_barrier(lambda, normalise, lift, cfg, rounds);
+        }
+        if let Rounds::Raise(incumbent) = rounds {
+            // clarabel has no ceiling to raise.
+            return (Ok(*incumbent), SolveTally::default());
         }
         let (r, mut tally) = self.solve_clarabel(lambda, cfg, normalise);
         match (r, lift) {
@@ -664,6 +669,7 @@ impl PeakSystem {
         normalise: &[DVector<f64>],
         lift: Lift,
         cfg: &SafetyConfig,
+        rounds: Rounds,
     ) -> (Result<PeakSolution, CertificateError>, SolveTally) {
         let n = self.dim();
         let steps = [
@@ -683,10 +689,36 @@ impl PeakSystem {
             .max_by(|a, b| a.0.total_cmp(&b.0))
             .map(|(_, w)| w.clone());
         let mut best: Option<(PeakSolution, barrier::Warm)> = None;
+        let count = match rounds {
+            Rounds::All => CEILING_ROUNDS,
+            Rounds::First => 1,
+            Rounds::Raise(incumbent) => {
+                // Only this lambda's own binding point is raised; the incumbent stays unless
+                // a raised round beats it.
+                let own = self
+                    .warm
+                    .borrow()
+                    .iter()
+                    .rev()
+                    .find(|(l, w)| *l == lambda && w.binding)
+                    .map(|(_, w)| w.clone());
+                match own {
+                    Some(w) => {
+                        best = Some((*incumbent, w.clone()));
+                        start = Some(barrier::Warm {
+                            ceiling: w.ceiling * CEILING_STEP,
+                            ..w
+                        });
+                        CEILING_ROUNDS - 1
+                    }
+                    None => return (Ok(*incumbent), tally),
+                }
+            }
+        };
         let mut last = CertificateError::NotVerified(format!(
             "safety: the barrier method found no strictly feasible P at lambda {lambda}"
         ));
-        for _ in 0..CEILING_ROUNDS {
+        for _ in 0..count {
             let (path, end, bt) =
                 barrier::solve_peak(&steps, &self.output, lambda, normalise, start.as_ref());
             tally.add(SolveTally {
@@ -734,6 +766,7 @@ impl PeakSystem {
                     p: p.clone(),
                     ceiling,
                     t: 0.0,
+                    binding,
                 },
             ));
             if !binding {
@@ -743,6 +776,7 @@ impl PeakSystem {
                 p,
                 ceiling: ceiling * CEILING_STEP,
                 t,
+                binding,
             });
         }
         match best {
@@ -882,7 +916,12 @@ fn search_lambda(
     let mut tally = SolveTally::default();
     let mut eval = |s: f64| -> Option<PeakSolution> {
         let lambda = 1.0 - s.exp();
-        let (r, t) = sys.solve_lifted(lambda, cfg, &[], lift);
+        let rounds = if sys.dim() > RAISE_AT_THE_END_FROM {
+            Rounds::First
+        } else {
+            Rounds::All
+        };
+        let (r, t) = sys.solve_lifted(lambda, cfg, &[], lift, rounds);
         tally.add(t);
         r.map_err(|e| *last_error = Some(e)).ok()
     };
@@ -915,7 +954,35 @@ fn search_lambda(
             }
         }
     }
+    // Large problems: the ceiling is raised at the chosen lambda only.
+    if sys.dim() > RAISE_AT_THE_END_FROM {
+        if let Some(b) = best.take() {
+            let lambda = b.lambda;
+            let raise = Rounds::Raise(Box::new(b.clone()));
+            let (r, t) = sys.solve_lifted(lambda, cfg, &[], lift, raise);
+            tally.add(t);
+            best = Some(r.unwrap_or(b));
+        }
+    }
     (best, tally)
+}
+
+/// States above which the lambda search runs one round of the ceiling per lambda and raises it
+/// at the chosen lambda only. There a raise moved the bound by 0.05 to 1 % (thesis platoon,
+/// followers 3-6), about the same at every lambda, and each costs a solve of 60 Newton steps
+/// at up to 35 ms; on small problems (followers 1-2 by the barrier method: 8 and 14 states) it
+/// moves the bound by 6 to 20 % and changes which lambda is best, and a solve costs little.
+const RAISE_AT_THE_END_FROM: usize = 32;
+
+/// Which rounds of the barrier method's ceiling one solve runs.
+enum Rounds {
+    /// From the ceiling of the start, raised while it binds and the bound improves.
+    All,
+    /// One round at the ceiling of the start (the lambda search).
+    First,
+    /// The rounds above the first, from this lambda's own point, against the incumbent
+    /// solution found there (returned when no raised round beats it).
+    Raise(Box<PeakSolution>),
 }
 
 /// Step of the bracket around the previous follower's lambda (in `ln(1 - lambda)`): the best
