@@ -618,7 +618,7 @@ mod tests {
         e.view_mut((0, 0), (n, n)).fill_with_identity();
         let mut k = DMatrix::zeros(n + 1, n + 1);
         k[(n, n)] = 0.3;
-        let terms = vec![
+        let terms = [
             Term {
                 weight: 1.0,
                 alpha: 0.9,
