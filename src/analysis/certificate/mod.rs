@@ -52,6 +52,7 @@
 pub mod analyse;
 mod barrier;
 pub mod cascade;
+pub mod clock;
 pub mod config;
 pub mod dense;
 mod error;
