@@ -2,7 +2,7 @@
 
 use nalgebra::DMatrix;
 use platoon_emu::analysis::certificate::clock::{
-    tight_rates, verify_clock_certificate, ClockCascade, ClockLmi,
+    tight_rates, verify_clock_certificate, ClockCascade, ClockCertificate, ClockLmi, ClockRecord,
 };
 use platoon_emu::analysis::certificate::CertificateConfig;
 use platoon_emu::analysis::modes::{self, Reduced};
@@ -15,10 +15,7 @@ use platoon_emu::linalg::similarity;
 fn case2(topology: &str, strategy: Strategy) -> Reduced {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/config/thesis_case2.toml");
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{e}"));
-    let text = text.replace(
-        "topology = \"plf\"",
-        &format!("topology = \"{topology}\""),
-    );
+    let text = text.replace("topology = \"plf\"", &format!("topology = \"{topology}\""));
     let scn = parse_scenario(&text, path)
         .unwrap_or_else(|e| panic!("{e}"))
         .with_strategy(strategy);
@@ -68,7 +65,12 @@ fn blocks_rates(
 }
 
 /// Whether the blocks give a region at least as wide at F as the posed rates would.
-fn blocks_hold(blocks: &[(DMatrix<f64>, DMatrix<f64>)], l: usize, t: f64, r: (f64, f64, f64)) -> bool {
+fn blocks_hold(
+    blocks: &[(DMatrix<f64>, DMatrix<f64>)],
+    l: usize,
+    t: f64,
+    r: (f64, f64, f64),
+) -> bool {
     blocks_rates(blocks, l, t, r).is_some_and(|got| {
         let f = 0.5;
         let read = f_max(got.0, got.1, got.2, t, f);
@@ -93,7 +95,10 @@ fn probe_hold_case2() {
     let ranges = red.block_ranges();
     let mut blocks: Vec<(DMatrix<f64>, DMatrix<f64>)> = Vec::new();
     for r in &ranges {
-        let pair = (diagonal_block(&red.normal, r), diagonal_block(&red.attacked, r));
+        let pair = (
+            diagonal_block(&red.normal, r),
+            diagonal_block(&red.attacked, r),
+        );
         // Identical blocks (a homogeneous platoon) are solved once.
         if !blocks.contains(&pair) {
             blocks.push(pair);
@@ -191,7 +196,10 @@ fn hold_clock_certificate_is_rechecked_and_perturbations_fail() {
     assert!(verify_clock_certificate((&red.normal, &red.attacked), &c, t).is_ok());
     // gs + 1 %: the rates were read off the forms' own ratios.
     let inflated = (r.0 * 1.01, r.1, r.2);
-    assert!(!independently_holds((&ms, &ma), s, a, inflated, t), "gs + 1 % must fail");
+    assert!(
+        !independently_holds((&ms, &ma), s, a, inflated, t),
+        "gs + 1 % must fail"
+    );
     let mut bad = c.clone();
     bad.rates.gamma_s *= 1.01;
     assert!(verify_clock_certificate((&red.normal, &red.attacked), &bad, t).is_err());
@@ -202,10 +210,31 @@ fn hold_clock_certificate_is_rechecked_and_perturbations_fail() {
         stretched[0][(0, k)] *= 30.0;
         stretched[0][(k, 0)] *= 30.0;
     }
-    assert!(!independently_holds((&ms, &ma), &stretched, a, r, t), "stretched must fail");
+    assert!(
+        !independently_holds((&ms, &ma), &stretched, a, r, t),
+        "stretched must fail"
+    );
     let mut bad = c.clone();
     bad.forms.normal = stretched;
     assert!(verify_clock_certificate((&red.normal, &red.attacked), &bad, t).is_err());
+    // As certificate.json writes it: read back, it verifies again; a form missing is refused.
+    let record = ClockRecord::of(&c.forms);
+    let text = serde_json::to_string(&record).unwrap_or_else(|e| panic!("{e}"));
+    let back: ClockRecord = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{e}"));
+    let forms = back.forms(n).unwrap_or_else(|e| panic!("{e}"));
+    let again = ClockCertificate { forms, ..c.clone() };
+    assert!(verify_clock_certificate((&red.normal, &red.attacked), &again, t).is_ok());
+    let mut short = back.clone();
+    short.normal.pop();
+    assert!(short.forms(n).is_err());
+    // As a member of the union: the tail forms as Ps, Pa, the same region.
+    let cert = c
+        .clone()
+        .into_certificate(Strategy::Hold, (&red.normal, &red.attacked), t)
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(cert.ps, c.forms.normal[8]);
+    assert_eq!(cert.f_max(0.5), c.f_max(0.5));
+    assert!(cert.verification.normal_ratio <= (-cert.gamma_s * t).exp());
 }
 
 /// Probe of whole-platoon clock certificates (cascade): `PROBE_POINTS = "L:gs:ga:mu;..."`.
@@ -222,7 +251,35 @@ fn probe_cascade() {
     for p in points.split(';') {
         let v: Vec<f64> = p.split(':').filter_map(|x| x.parse().ok()).collect();
         let start = std::time::Instant::now();
-        let Some(cascade) = ClockCascade::new(&red, v[0] as usize, &cfg) else {
+        if v.len() == 5 {
+            // L:gs:mu:ga_lo:ga_hi: the smallest ga, bisected in 7 solves.
+            let cascade = if topology == "bd" {
+                ClockCascade::modal(&red, v[0] as usize, &cfg)
+            } else {
+                ClockCascade::new(&red, v[0] as usize, &cfg)
+            };
+            let found = cascade.and_then(|c| c.smallest_ga(v[1], v[2], (v[3], v[4]), 7));
+            match found {
+                Some(c) => eprintln!(
+                    "{p}: rates gs {:.4} ga {:.4} mu {:.4}, f_max 0.05/0.2/0.5 = {:.3}/{:.3}/{:.3} ({:.1} s)",
+                    c.rates.gamma_s,
+                    c.rates.gamma_a,
+                    c.rates.mu,
+                    c.f_max(0.05),
+                    c.f_max(0.2),
+                    c.f_max(0.5),
+                    start.elapsed().as_secs_f64()
+                ),
+                None => eprintln!("{p}: none ({:.1} s)", start.elapsed().as_secs_f64()),
+            }
+            continue;
+        }
+        let cascade = if topology == "bd" {
+            ClockCascade::modal(&red, v[0] as usize, &cfg)
+        } else {
+            ClockCascade::new(&red, v[0] as usize, &cfg)
+        };
+        let Some(cascade) = cascade else {
             eprintln!("not a cascade");
             return;
         };

@@ -31,6 +31,7 @@ use super::results::Results;
 use super::rows::{on_cores, ran_rows, rows};
 use super::spec::Campaign;
 use super::CampaignError;
+use crate::analysis::certificate::clock::{self, ClockP};
 use crate::analysis::certificate::{
     verify, verify_window, CertificateFile, Rates, UnionMember, WindowBound,
 };
@@ -69,6 +70,8 @@ pub struct Lyapunov {
     pa: DMatrix<f64>,
     /// A window-gain certificate's line (re-checked by its own check).
     window: Option<WindowBound>,
+    /// A clock certificate's forms (V by the clock: maps of the current mode before the next).
+    clock: Option<ClockP>,
 }
 
 impl Lyapunov {
@@ -111,6 +114,7 @@ impl Lyapunov {
             ps,
             pa,
             window: m.window,
+            clock: m.clock.as_ref().map(|c| c.forms(n)).transpose()?,
         })
     }
 
@@ -123,13 +127,14 @@ impl Lyapunov {
             && fraction < self.rates.f_max(frequency)
     }
 
-    /// `V = w' P w` of reduced state `z` (`w = D^-1 z`) in `mode`.
-    fn value(&self, z: &DVector<f64>, mode: Mode) -> f64 {
+    /// `V = w' P w` of reduced state `z` (`w = D^-1 z`) in `mode`, `tau` maps of that mode
+    /// before the next one (used by clock certificates only).
+    fn value(&self, z: &DVector<f64>, mode: Mode, tau: usize) -> f64 {
         let w = DVector::from_fn(z.len(), |i, _| z[i] * 2f64.powi(-self.exponents[i]));
-        let p = if mode == Mode::Normal {
-            &self.ps
-        } else {
-            &self.pa
+        let p = match &self.clock {
+            Some(c) => clock::form(c, mode, tau),
+            None if mode == Mode::Normal => &self.ps,
+            None => &self.pa,
         };
         w.dot(&(p * &w))
     }
@@ -146,6 +151,10 @@ impl Lyapunov {
         );
         if let Some(w) = &self.window {
             return verify_window((&ms, &ma), &self.ps, w, r, reduced.control_dt).is_ok();
+        }
+        if let Some(c) = &self.clock {
+            let rates = (r.gamma_s, r.gamma_a, r.mu);
+            return clock::verify_clock((&ms, &ma), c, rates, reduced.control_dt).is_ok();
         }
         verify(
             &ms,
@@ -318,6 +327,9 @@ fn check_members(
         st.control_step(true);
     }
     let mut mode = mode_of(2)?;
+    // The clock: maps of `mode` before the next one in its current run (0 at the start: V(0)
+    // may use any clock value, every inequality holds for all of them).
+    let mut tau = 0usize;
     let z0 = state(&st)?;
     // A start in formation leaves only round-off to decay: ln V - ln V(0) is then noise.
     if z0.amax() < FORMATION_FLOOR {
@@ -326,7 +338,7 @@ fn check_members(
             z0.amax()
         ));
     }
-    let v0: Vec<f64> = mine.iter().map(|l| l.value(&z0, mode).ln()).collect();
+    let v0: Vec<f64> = mine.iter().map(|l| l.value(&z0, mode, tau).ln()).collect();
     let mut checks: Vec<MemberCheck> = members
         .iter()
         .map(|&member| MemberCheck {
@@ -343,7 +355,9 @@ fn check_members(
         }
         st.deliver_scheduled();
         st.control_step(true);
-        mode = mode_of(k + 1)?;
+        let next = mode_of(k + 1)?;
+        tau = if next == mode { tau + 1 } else { 0 };
+        mode = next;
         let z = state(&st)?;
         let elapsed = (k + 1 - 2) as f64 * t;
         // The maps so far were sent over [t_1, t_k); V is in the mode of the next map, sent
@@ -354,7 +368,7 @@ fn check_members(
             if !live[i] {
                 continue;
             }
-            let log_v = l.value(&z, mode).ln() - v0[i];
+            let log_v = l.value(&z, mode, tau).ln() - v0[i];
             let bound = l.rates.log_v_bound(elapsed, attacked, n);
             let c = &mut checks[i];
             // NaN (a diverged state) never passes.

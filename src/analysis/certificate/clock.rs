@@ -18,12 +18,16 @@
 use std::ops::Range;
 
 use nalgebra::{Cholesky, DMatrix, SymmetricEigen};
+use serde::{Deserialize, Serialize};
 
 use super::config::CertificateConfig;
 use super::error::CertificateError;
 use super::joint::{decay, trace};
-use super::types::Rates;
+use super::modal::Modal;
+use super::search::ga_to_widen;
+use super::types::{Certificate, Rates, SearchReport};
 use super::verify::generalized_max;
+use super::verify::Verification;
 use crate::analysis::modes::Reduced;
 use crate::linalg::blocks::diagonal_block;
 use crate::linalg::{block_diagonal, similarity, sym, upper_block_residual};
@@ -44,6 +48,72 @@ impl ClockP {
     pub fn length(&self) -> usize {
         self.normal.len().saturating_sub(1)
     }
+}
+
+/// The forms of a clock certificate as `certificate.json` writes them (rows of each matrix):
+/// `S[tau]`, `A[tau]` for `tau = 0 ..= L`, in the member's coordinates.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ClockRecord {
+    /// L.
+    pub length: usize,
+    /// `S_0 .. S_L` (normal mode).
+    #[serde(rename = "S")]
+    pub normal: Vec<Vec<Vec<f64>>>,
+    /// `A_0 .. A_L` (attacked mode).
+    #[serde(rename = "A")]
+    pub attacked: Vec<Vec<Vec<f64>>>,
+}
+
+impl ClockRecord {
+    /// The record of `p`.
+    pub fn of(p: &ClockP) -> Self {
+        let rows = |m: &DMatrix<f64>| -> Vec<Vec<f64>> {
+            (0..m.nrows())
+                .map(|i| m.row(i).iter().copied().collect())
+                .collect()
+        };
+        ClockRecord {
+            length: p.length(),
+            normal: p.normal.iter().map(rows).collect(),
+            attacked: p.attacked.iter().map(rows).collect(),
+        }
+    }
+
+    /// The forms as matrices of size `n`; an error when the record is not L + 1 square
+    /// matrices of that size per mode.
+    pub fn forms(&self, n: usize) -> Result<ClockP, String> {
+        let of = |list: &[Vec<Vec<f64>>]| -> Result<Vec<DMatrix<f64>>, String> {
+            if list.len() != self.length + 1 {
+                return Err(format!(
+                    "clock: {} forms for L = {}",
+                    list.len(),
+                    self.length
+                ));
+            }
+            list.iter()
+                .map(|m| {
+                    if m.len() != n || m.iter().any(|r| r.len() != n) {
+                        return Err(format!("clock: a form is not {n} x {n}"));
+                    }
+                    Ok(DMatrix::from_fn(n, n, |i, j| m[i][j]))
+                })
+                .collect()
+        };
+        Ok(ClockP {
+            normal: of(&self.normal)?,
+            attacked: of(&self.attacked)?,
+        })
+    }
+}
+
+/// The form of V at clock `tau` in `mode` (`tau` clipped at L).
+pub fn form(p: &ClockP, mode: crate::analysis::modes::Mode, tau: usize) -> &DMatrix<f64> {
+    let forms = if mode == crate::analysis::modes::Mode::Normal {
+        &p.normal
+    } else {
+        &p.attacked
+    };
+    &forms[tau.min(forms.len() - 1)]
 }
 
 /// One inequality `X' Q X <= c R` of a clock certificate, by its parts.
@@ -69,8 +139,20 @@ fn conditions<'a, P>(
         let next = (tau + 1).min(l);
         out.push((ms, &s[next], &s[tau], cs, format!("normal flow at {tau}")));
         out.push((ma, &a[next], &a[tau], ca, format!("attacked flow at {tau}")));
-        out.push((ms, &a[0], &s[tau], cs * mu, format!("switch to attacked at {tau}")));
-        out.push((ma, &s[0], &a[tau], ca * mu, format!("switch to normal at {tau}")));
+        out.push((
+            ms,
+            &a[0],
+            &s[tau],
+            cs * mu,
+            format!("switch to attacked at {tau}"),
+        ));
+        out.push((
+            ma,
+            &s[0],
+            &a[tau],
+            ca * mu,
+            format!("switch to normal at {tau}"),
+        ));
     }
     out
 }
@@ -132,12 +214,9 @@ impl ClockLmi {
         let cs = (-(gamma_s + self.rate_slack) * t).exp();
         let ca = ((gamma_a - self.rate_slack) * t).exp();
         let posed_mu = mu * (1.0 - self.mu_slack);
-        for (x, q, r, c, _) in conditions(
-            (&self.normal, &self.attacked),
-            &se,
-            &ae,
-            (cs, ca, posed_mu),
-        ) {
+        for (x, q, r, c, _) in
+            conditions((&self.normal, &self.attacked), &se, &ae, (cs, ca, posed_mu))
+        {
             // X' Q X - c R <= 0.
             let lhs = decay(x, q, 0.0)?.sub(&r.scale(c))?;
             p.nsd(&lhs, 0.0)?;
@@ -188,7 +267,9 @@ pub fn tight_rates(
     for room in ROOMS {
         let up = (1.0 + allowance) * (1.0 + room);
         let (cs, ca) = (worst(0) * up, worst(1) * up);
-        let mu = (worst(2) * up * up / cs).max(worst(3) * up * up / ca).max(1.0);
+        let mu = (worst(2) * up * up / cs)
+            .max(worst(3) * up * up / ca)
+            .max(1.0);
         let rates = (-cs.ln() / t, ca.ln() / t, mu);
         match verify_clock((ms, ma), p, rates, t) {
             Ok(r) => return Ok((rates, r)),
@@ -352,6 +433,9 @@ pub struct ClockCascade {
     vehicles: Vec<ClockLmi>,
     which: Vec<usize>,
     margin: f64,
+    /// Modal coordinates `y = O z` when the cascade runs on a modal pair ([`Self::modal`]),
+    /// with the reduced pair the forms are mapped back to and verified on.
+    back: Option<(DMatrix<f64>, DMatrix<f64>, DMatrix<f64>)>,
 }
 
 impl ClockCascade {
@@ -392,7 +476,22 @@ impl ClockCascade {
             vehicles,
             which,
             margin: cfg.cascade_margin,
+            back: None,
         })
+    }
+
+    /// The cascade on the modal pair of a symmetric topology ([`super::modal`]): its forms are
+    /// proposed there and mapped back, `P = O' D^-1 Q D^-1 O`, then verified (and their rates
+    /// read) on the reduced pair itself; None when the pair does not split.
+    pub fn modal(reduced: &Reduced, length: usize, cfg: &CertificateConfig) -> Option<Self> {
+        let modal = Modal::new(reduced, cfg)?;
+        let mut c = Self::new(modal.modal_pair(), length, cfg)?;
+        c.back = Some((
+            modal.coords().clone(),
+            reduced.normal.clone(),
+            reduced.attacked.clone(),
+        ));
+        Some(c)
     }
 
     /// One cascade solve at (gs, ga, mu): verified as a whole, with the rates its numbers give
@@ -433,7 +532,26 @@ impl ClockCascade {
             attacked: stack(&|p| &p.attacked),
         };
         let e = self.weights(&forms, (gamma_s, gamma_a, mu))?;
-        let (ms, ma) = (similarity(&self.normal, &e), similarity(&self.attacked, &e));
+        let (forms, e, (ms, ma)) = match &self.back {
+            None => {
+                let modes = (similarity(&self.normal, &e), similarity(&self.attacked, &e));
+                (forms, e, modes)
+            }
+            Some((o, normal, attacked)) => {
+                // V = w' Q w with w = D^-1 y, y = O z.
+                let back = |q: &DMatrix<f64>| {
+                    let unscaled = DMatrix::from_fn(q.nrows(), q.ncols(), |i, j| {
+                        q[(i, j)] * 2f64.powi(-e[i] - e[j])
+                    });
+                    sym(&(o.transpose() * unscaled * o))
+                };
+                let forms = ClockP {
+                    normal: forms.normal.iter().map(back).collect(),
+                    attacked: forms.attacked.iter().map(back).collect(),
+                };
+                (forms, Vec::new(), (normal.clone(), attacked.clone()))
+            }
+        };
         let (rates, room) = tight_rates((&ms, &ma), &forms, t)?;
         Ok(ClockCertificate {
             forms,
@@ -448,9 +566,38 @@ impl ClockCascade {
         })
     }
 
+    /// The certificate at the smallest ga in `[lo, hi]` that solves at (gs, mu), bisected in
+    /// `steps` solves after one at `hi` (None when that fails). Solves that fail count as
+    /// infeasible (a numerical failure only narrows what is found).
+    pub fn smallest_ga(
+        &self,
+        gamma_s: f64,
+        mu: f64,
+        (lo, hi): (f64, f64),
+        steps: usize,
+    ) -> Option<ClockCertificate> {
+        let mut best = self.solve(gamma_s, hi, mu).ok()?;
+        let (mut lo, mut hi) = (lo, hi);
+        for _ in 0..steps {
+            let mid = 0.5 * (lo + hi);
+            match self.solve(gamma_s, mid, mu) {
+                Ok(c) => {
+                    hi = mid;
+                    best = c;
+                }
+                Err(_) => lo = mid,
+            }
+        }
+        Some(best)
+    }
+
     /// The power-of-two weights, vehicle by vehicle: the smallest under which the leading
     /// subsystem verifies at `rates`.
-    fn weights(&self, forms: &ClockP, rates: (f64, f64, f64)) -> Result<Vec<i32>, CertificateError> {
+    fn weights(
+        &self,
+        forms: &ClockP,
+        rates: (f64, f64, f64),
+    ) -> Result<Vec<i32>, CertificateError> {
         let t = self.control_dt;
         let mut e = vec![0i32; self.normal.nrows()];
         let mut base = 0i32;
@@ -521,5 +668,133 @@ fn normalised_block(m: &DMatrix<f64>, all: &ClockP) -> DMatrix<f64> {
         m / low
     } else {
         m.clone()
+    }
+}
+
+/// Clock length (maps) of the clock certificates the search adds.
+pub const CLOCK_LENGTH: usize = 16;
+
+/// Bisection steps on ga per frequency (after one solve at the ga that would just widen the
+/// union there).
+const CLOCK_BISECTIONS: usize = 6;
+
+/// Fraction of the normal rate supremum the clock certificates are posed at (the cascade's
+/// margin comes on top).
+const CLOCK_GS_FRACTION: f64 = 0.93;
+
+/// Share of gs the switches may cost at the frequency a certificate is sought for:
+/// `2 ln mu F = CLOCK_SWITCH_SHARE gs`.
+const CLOCK_SWITCH_SHARE: f64 = 0.1;
+
+impl ClockCertificate {
+    /// As a member of the search's certificates: `ps`, `pa` the last forms (`S_L`, `A_L`), the
+    /// forms in `clock`, and in `verification` the worst ratios over the clock (normal flow,
+    /// attacked flow, switches over their flow factor), condition numbers over every form and
+    /// the smallest gap eigenvalues of the last forms.
+    /// `normal`, `attacked`: the reduced modes (in the reduced coordinates).
+    pub fn into_certificate(
+        self,
+        strategy: crate::core::Strategy,
+        (normal, attacked): (&DMatrix<f64>, &DMatrix<f64>),
+        t: f64,
+    ) -> Result<Certificate, CertificateError> {
+        let e = &self.coordinate_scale_log2;
+        let (ms, ma) = if e.is_empty() {
+            (normal.clone(), attacked.clone())
+        } else {
+            (similarity(normal, e), similarity(attacked, e))
+        };
+        let (ms, ma) = (&ms, &ma);
+        let p = &self.forms;
+        let allowance = allowance((ms, ma), p)?;
+        let (cs, ca) = (
+            (-self.rates.gamma_s * t).exp(),
+            (self.rates.gamma_a * t).exp(),
+        );
+        let mut worst = [0.0f64; 4];
+        for (i, (x, q, r, _, what)) in conditions((ms, ma), &p.normal, &p.attacked, (1.0, 1.0, 1.0))
+            .into_iter()
+            .enumerate()
+        {
+            let lr = Cholesky::new(sym(r)).ok_or_else(|| {
+                CertificateError::NotVerified(format!("{what}: form not positive definite"))
+            })?;
+            worst[i % 4] = worst[i % 4].max(generalized_max(&lr, &(x.transpose() * q * x))?);
+        }
+        let cond = |forms: &[DMatrix<f64>]| {
+            forms.iter().fold(1.0f64, |m, f| {
+                let (lo, hi) = eig_range(f);
+                m.max(hi / lo)
+            })
+        };
+        let l = p.length();
+        let (sl, al) = (p.normal[l].clone(), p.attacked[l].clone());
+        let verification = Verification {
+            normal_ratio: worst[0],
+            attacked_ratio: worst[1],
+            mu_needed: (worst[2] / cs).max(worst[3] / ca),
+            allowance,
+            cond_ps: cond(&p.normal),
+            cond_pa: cond(&p.attacked),
+            normal_gap_min_eig: eig_range(&(&sl * cs - ms.transpose() * &sl * ms)).0,
+            attacked_gap_min_eig: eig_range(&(&al * ca - ma.transpose() * &al * ma)).0,
+        };
+        Ok(Certificate {
+            strategy,
+            control_dt: t,
+            gamma_s: self.rates.gamma_s,
+            gamma_a: self.rates.gamma_a,
+            mu: self.rates.mu,
+            delta_star: self.rates.delta_star,
+            single_p: false,
+            ps: sl,
+            pa: al,
+            verification,
+            solve_ms: 0.0,
+            coordinate_scale_log2: self.coordinate_scale_log2,
+            window: None,
+            clock: Some(self.forms),
+        })
+    }
+}
+
+/// Adds clock certificates to the union (docs/certificates.md, "Clock-dependent
+/// certificates"): at each refinement frequency F where the union admits some fraction but not
+/// every one, one point `gs = CLOCK_GS_FRACTION gs_sup`, `2 ln mu F = CLOCK_SWITCH_SHARE gs`,
+/// ga bisected from the largest value that would still widen f_max(F). Per-vehicle cascades
+/// (`plf` and other predecessor topologies) and the modal split (`bd`) only; a point that
+/// does not verify adds nothing.
+pub fn add_clock(report: &mut SearchReport, reduced: &Reduced, cfg: &CertificateConfig) {
+    let t = reduced.control_dt;
+    let cascade = ClockCascade::new(reduced, CLOCK_LENGTH, cfg)
+        .or_else(|| ClockCascade::modal(reduced, CLOCK_LENGTH, cfg));
+    let Some(cascade) = cascade else { return };
+    let gs = CLOCK_GS_FRACTION * report.gamma_s_sup;
+    for &frequency in &cfg.refine_frequencies {
+        let now = report.union(&[frequency]).first().map_or(0.0, |p| p.f_max);
+        if now >= 1.0 || now <= 0.0 {
+            continue;
+        }
+        let mu = (CLOCK_SWITCH_SHARE * gs / (2.0 * frequency)).exp();
+        let Some(hi) = ga_to_widen((gs, mu), frequency, now, t) else {
+            continue;
+        };
+        let lo = report.gamma_a_inf.max(-gs);
+        if hi <= lo {
+            continue;
+        }
+        let start = std::time::Instant::now();
+        let found = cascade.smallest_ga(gs, mu, (lo, hi), CLOCK_BISECTIONS);
+        report.solves += 1 + CLOCK_BISECTIONS;
+        if let Some(c) = found {
+            if c.f_max(frequency) > now {
+                if let Ok(mut cert) =
+                    c.into_certificate(reduced.strategy, (&reduced.normal, &reduced.attacked), t)
+                {
+                    cert.solve_ms = start.elapsed().as_secs_f64() * 1e3;
+                    report.certificates.push(cert);
+                }
+            }
+        }
     }
 }

@@ -9,6 +9,7 @@ use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 
+use super::clock::ClockRecord;
 use super::config::CertificateConfig;
 use super::error::CertificateError;
 use super::full_p::FullPReport;
@@ -156,6 +157,10 @@ pub struct UnionMember {
     /// [`super::window::verify_window`] instead of the attacked inequality).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub window: Option<WindowBound>,
+    /// A clock certificate's forms (`Ps`, `Pa` are its last ones; re-checked by
+    /// [`super::clock::verify_clock`], V evaluated with the form of the clock).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clock: Option<ClockRecord>,
 }
 
 impl UnionMember {
@@ -174,6 +179,7 @@ impl UnionMember {
                 .map(|&f| [f, c.f_max(f)])
                 .collect(),
             window: c.window,
+            clock: c.clock.as_ref().map(ClockRecord::of),
         }
     }
 
@@ -223,6 +229,9 @@ pub struct CertificateSummary {
     /// The window-gain line, for a certificate derived from a classical one.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub window: Option<WindowBound>,
+    /// The clock length L of a clock certificate.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub clock_length: Option<usize>,
 }
 
 /// How the search went: its cost and everything it tried.
@@ -469,6 +478,7 @@ fn summary(c: &Certificate, in_union: bool) -> CertificateSummary {
             .map(|&f| [f, c.f_max(f)])
             .collect(),
         window: c.window,
+        clock_length: c.clock.as_ref().map(|p| p.length()),
     }
 }
 

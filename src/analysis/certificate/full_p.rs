@@ -245,6 +245,7 @@ impl<'a> FullPAttempt<'a> {
             solve_ms,
             coordinate_scale_log2: self.exponents.clone(),
             window: None,
+            clock: None,
         }
     }
 

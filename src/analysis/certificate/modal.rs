@@ -56,6 +56,8 @@ pub struct Modal {
     coords: DMatrix<f64>,
     /// The cascade on `(O Ms O^-1, O Ma O^-1)` with the couplings above the blocks dropped.
     cascade: Cascade,
+    /// That modal pair (for the clock certificates, which pose their own cascade on it).
+    modal: Reduced,
 }
 
 impl Modal {
@@ -103,7 +105,19 @@ impl Modal {
             attacked: reduced.attacked.clone(),
             coords,
             cascade: Cascade::new(&modal, cfg)?,
+            modal,
         })
+    }
+
+    /// `O`: the modal coordinates `y = O z` of the reduced state.
+    pub fn coords(&self) -> &DMatrix<f64> {
+        &self.coords
+    }
+
+    /// The modal pair, block lower triangular with the couplings above the blocks dropped: it
+    /// proposes certificates only, which are verified on the reduced pair.
+    pub fn modal_pair(&self) -> &Reduced {
+        &self.modal
     }
 
     /// One modal solve at (gs, ga, mu), verified in the reduced coordinates.

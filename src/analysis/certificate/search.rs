@@ -72,7 +72,7 @@ pub(super) fn widest(certificates: &[Certificate], frequencies: &[f64]) -> usize
     let score = |c: &Certificate| -> f64 { frequencies.iter().map(|&f| c.f_max(f)).sum() };
     let mut best = 0;
     for (i, c) in certificates.iter().enumerate() {
-        if c.window.is_none() && score(c) > score(&certificates[best]) {
+        if c.window.is_none() && c.clock.is_none() && score(c) > score(&certificates[best]) {
             best = i;
         }
     }
@@ -94,7 +94,12 @@ const REFINE_GA_TOLERANCE: f64 = 0.005;
 /// (`2 ln mu F >= gs`, or a target of 1 or more). f_max falls with ga where `gs + ga > 0`:
 /// `(gs - (2 ln mu + (gs + ga) T) F) / (gs + ga) >= target` iff
 /// `gs + ga <= (gs - 2 ln mu F) / (target + T F)`.
-fn ga_to_widen((gs, mu): (f64, f64), frequency: f64, target: f64, t: f64) -> Option<f64> {
+pub(super) fn ga_to_widen(
+    (gs, mu): (f64, f64),
+    frequency: f64,
+    target: f64,
+    t: f64,
+) -> Option<f64> {
     let margin = gs - 2.0 * mu.ln() * frequency;
     if margin <= 0.0 || target >= 1.0 {
         return None;
@@ -468,6 +473,7 @@ pub fn search(
     }
     let mut report = search.report;
     add_windows(&mut report, reduced, &cfg.frequencies);
+    super::clock::add_clock(&mut report, reduced, cfg);
     report.search_ms = start.elapsed().as_secs_f64() * 1e3;
     report.best = widest(&report.certificates, &cfg.frequencies);
     Ok(report)

@@ -3,6 +3,7 @@
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
+use super::clock::ClockP;
 use super::error::CertificateError;
 use super::verify::{verify, Verification};
 use crate::core::Strategy;
@@ -44,6 +45,10 @@ pub struct Certificate {
     /// normal-mode checks at its gs (the largest its `Ps` verifies, at least the base's).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub window: Option<WindowBound>,
+    /// A clock-dependent certificate ([`super::clock`]): its forms by maps since the switch
+    /// (`ps`, `pa` are the last ones, `S_L` and `A_L`); `verification` holds its worst ratios.
+    #[serde(skip)]
+    pub clock: Option<ClockP>,
 }
 
 impl Certificate {
@@ -73,6 +78,7 @@ impl Certificate {
             solve_ms: 0.0,
             coordinate_scale_log2,
             window: None,
+            clock: None,
         })
     }
 
@@ -315,9 +321,11 @@ impl SearchReport {
     }
 
     /// The classical certificates (`Ms' Ps Ms`, `Ma' Pa Ma`, couplings), without the
-    /// window-gain ones derived from them.
+    /// window-gain and clock ones.
     pub fn classical(&self) -> impl Iterator<Item = &Certificate> {
-        self.certificates.iter().filter(|c| c.window.is_none())
+        self.certificates
+            .iter()
+            .filter(|c| c.window.is_none() && c.clock.is_none())
     }
 
     /// `[F, f_max(F)]` of the best single certificate.
@@ -398,6 +406,7 @@ mod tests {
             solve_ms: 0.0,
             coordinate_scale_log2: Vec::new(),
             window: None,
+            clock: None,
         }
     }
 
