@@ -1,14 +1,23 @@
-//! Clock-dependent certificates (`analysis::certificate::clock`).
+//! Clock-dependent certificates (`analysis::certificate::clock`): a certificate re-checked from
+//! its own matrices (perturbed copies refused), its record in `certificate.json`, and the
+//! horizon-free V check of campaigns with a clock member of the union (genuine passes, an
+//! inflated rate is caught).
+
+mod common;
+
+use common::{ok, platoon, repo, TempDir};
+use platoon_emu::analysis::certificate;
+use platoon_emu::config::load_scenario;
+use serde_json::Value;
 
 use nalgebra::DMatrix;
 use platoon_emu::analysis::certificate::clock::{
-    tight_rates, verify_clock_certificate, ClockCascade, ClockCertificate, ClockLmi, ClockRecord,
+    verify_clock_certificate, ClockCascade, ClockCertificate, ClockRecord,
 };
 use platoon_emu::analysis::certificate::CertificateConfig;
 use platoon_emu::analysis::modes::{self, Reduced};
 use platoon_emu::config::parse_scenario;
 use platoon_emu::core::Strategy;
-use platoon_emu::linalg::blocks::diagonal_block;
 use platoon_emu::linalg::similarity;
 
 /// Thesis case 2 (with `topology`), reduced, for `strategy`.
@@ -21,130 +30,6 @@ fn case2(topology: &str, strategy: Strategy) -> Reduced {
         .with_strategy(strategy);
     modes::reduce(&modes::extract(&scn).unwrap_or_else(|e| panic!("{e}")))
         .unwrap_or_else(|e| panic!("{e}"))
-}
-
-/// f_max(F) of the classical formula.
-fn f_max(gs: f64, ga: f64, mu: f64, t: f64, f: f64) -> f64 {
-    let c = 2.0 * mu.ln() + (gs + ga).abs() * t;
-    let margin = gs - c * f;
-    if margin <= 0.0 {
-        0.0
-    } else if gs + ga <= 0.0 {
-        1.0
-    } else {
-        (margin / (gs + ga)).min(1.0)
-    }
-}
-
-/// The rates every diagonal block pair's clock certificate posed at (gs, ga, mu) verifies
-/// (the worst over the blocks), or None when one fails.
-fn blocks_rates(
-    blocks: &[(DMatrix<f64>, DMatrix<f64>)],
-    l: usize,
-    t: f64,
-    r: (f64, f64, f64),
-) -> Option<(f64, f64, f64)> {
-    let cfg = CertificateConfig::default();
-    let mut out = (f64::INFINITY, f64::NEG_INFINITY, 1.0f64);
-    for (ms, ma) in blocks {
-        let lmi = ClockLmi::for_pair(t, ms.clone(), ma.clone(), l, &cfg);
-        let res = lmi
-            .solve(r.0, r.1, r.2)
-            .and_then(|p| tight_rates((ms, ma), &p, t));
-        match res {
-            Ok(((gs, ga, mu), _)) => out = (out.0.min(gs), out.1.max(ga), out.2.max(mu)),
-            Err(e) => {
-                if std::env::var_os("PROBE_DEBUG").is_some() {
-                    eprintln!("  {r:?}: {e}");
-                }
-                return None;
-            }
-        }
-    }
-    Some(out)
-}
-
-/// Whether the blocks give a region at least as wide at F as the posed rates would.
-fn blocks_hold(
-    blocks: &[(DMatrix<f64>, DMatrix<f64>)],
-    l: usize,
-    t: f64,
-    r: (f64, f64, f64),
-) -> bool {
-    blocks_rates(blocks, l, t, r).is_some_and(|got| {
-        let f = 0.5;
-        let read = f_max(got.0, got.1, got.2, t, f);
-        if std::env::var_os("PROBE_DEBUG").is_some() {
-            eprintln!("  posed {r:?} read {got:?}: f_max {read:.3}");
-        }
-        read >= 0.999 * f_max(r.0, r.1, r.2, t, f)
-    })
-}
-
-/// Probe: per-vehicle clock certificates of `hold` on thesis case 2, the smallest ga (bisected)
-/// at a few (gs, mu, L), and the f_max(0.5) the rates would give.
-#[test]
-#[ignore]
-fn probe_hold_case2() {
-    let (topology, strategy) = match std::env::var("PROBE").as_deref() {
-        Ok("bd-zero") => ("bd", Strategy::Zero),
-        _ => ("plf", Strategy::Hold),
-    };
-    let red = case2(topology, strategy);
-    let t = red.control_dt;
-    let ranges = red.block_ranges();
-    let mut blocks: Vec<(DMatrix<f64>, DMatrix<f64>)> = Vec::new();
-    for r in &ranges {
-        let pair = (
-            diagonal_block(&red.normal, r),
-            diagonal_block(&red.attacked, r),
-        );
-        // Identical blocks (a homogeneous platoon) are solved once.
-        if !blocks.contains(&pair) {
-            blocks.push(pair);
-        }
-    }
-    eprintln!("{} distinct blocks", blocks.len());
-    eprintln!("blocks {:?}", red.blocks);
-    let ls: Vec<usize> = std::env::var("PROBE_L")
-        .ok()
-        .map(|s| s.split(',').filter_map(|x| x.parse().ok()).collect())
-        .unwrap_or(vec![0, 4, 16]);
-    let gss: Vec<f64> = std::env::var("PROBE_GS")
-        .ok()
-        .map(|s| s.split(',').filter_map(|x| x.parse().ok()).collect())
-        .unwrap_or(vec![1.0, 1.5]);
-    let mus: Vec<f64> = std::env::var("PROBE_MU")
-        .ok()
-        .map(|s| s.split(',').filter_map(|x| x.parse().ok()).collect())
-        .unwrap_or(vec![1.5, 3.0, 10.0]);
-    for &l in &ls {
-        for &gs in &gss {
-            for &mu in &mus {
-                let start = std::time::Instant::now();
-                let (mut lo, mut hi) = (-1.0f64, 16.0f64);
-                if !blocks_hold(&blocks, l, t, (gs, hi, mu)) {
-                    eprintln!("L {l} gs {gs} mu {mu}: infeasible at ga {hi}");
-                    continue;
-                }
-                for _ in 0..9 {
-                    let mid = 0.5 * (lo + hi);
-                    if blocks_hold(&blocks, l, t, (gs, mid, mu)) {
-                        hi = mid;
-                    } else {
-                        lo = mid;
-                    }
-                }
-                eprintln!(
-                    "L {l} gs {gs} mu {mu}: ga {hi:.3} f_max 0.05/0.2/0.5 = {:.3}/{:.3}/{:.3} ({:.1} s)",
-                    f_max(gs, hi, mu, t, 0.05),
-                    f_max(gs, hi, mu, t, 0.2),
-                    f_max(gs, hi, mu, t, 0.5),
-                    start.elapsed().as_secs_f64()
-                );
-            }
-        }
-    }
 }
 
 /// The inequalities of a clock certificate checked here from its own matrices with nalgebra
@@ -237,6 +122,19 @@ fn hold_clock_certificate_is_rechecked_and_perturbations_fail() {
     assert!(cert.verification.normal_ratio <= (-cert.gamma_s * t).exp());
 }
 
+/// Rates and f_max at F = 0.05 / 0.2 / 0.5 of a certificate, for the probe.
+fn describe(c: &ClockCertificate) -> String {
+    format!(
+        "rates gs {:.4} ga {:.4} mu {:.4}, f_max 0.05/0.2/0.5 = {:.3}/{:.3}/{:.3}",
+        c.rates.gamma_s,
+        c.rates.gamma_a,
+        c.rates.mu,
+        c.f_max(0.05),
+        c.f_max(0.2),
+        c.f_max(0.5)
+    )
+}
+
 /// Probe of whole-platoon clock certificates (cascade): `PROBE_POINTS = "L:gs:ga:mu;..."`.
 #[test]
 #[ignore]
@@ -261,13 +159,8 @@ fn probe_cascade() {
             let found = cascade.and_then(|c| c.smallest_ga(v[1], v[2], (v[3], v[4]), 7));
             match found {
                 Some(c) => eprintln!(
-                    "{p}: rates gs {:.4} ga {:.4} mu {:.4}, f_max 0.05/0.2/0.5 = {:.3}/{:.3}/{:.3} ({:.1} s)",
-                    c.rates.gamma_s,
-                    c.rates.gamma_a,
-                    c.rates.mu,
-                    c.f_max(0.05),
-                    c.f_max(0.2),
-                    c.f_max(0.5),
+                    "{p}: {} ({:.1} s)",
+                    describe(&c),
                     start.elapsed().as_secs_f64()
                 ),
                 None => eprintln!("{p}: none ({:.1} s)", start.elapsed().as_secs_f64()),
@@ -285,18 +178,89 @@ fn probe_cascade() {
         };
         match cascade.solve(v[1], v[2], v[3]) {
             Ok(c) => eprintln!(
-                "{p}: rates gs {:.4} ga {:.4} mu {:.4}, f_max 0.05/0.2/0.5 = {:.3}/{:.3}/{:.3}, room {:e}, weights {:?} ({:.1} s)",
-                c.rates.gamma_s,
-                c.rates.gamma_a,
-                c.rates.mu,
-                c.f_max(0.05),
-                c.f_max(0.2),
-                c.f_max(0.5),
+                "{p}: {}, room {:e} ({:.1} s)",
+                describe(&c),
                 c.room,
-                c.coordinate_scale_log2.iter().step_by(7).collect::<Vec<_>>(),
                 start.elapsed().as_secs_f64()
             ),
             Err(e) => eprintln!("{p}: {e} ({:.1} s)", start.elapsed().as_secs_f64()),
         }
     }
+}
+
+/// A quick analysis of `hold` on the thesis platoon whose union has a clock member (the clock
+/// stage at F = 0.5 only, where it widens the classical certificates), as `certificate.json`.
+fn hold_clock_file() -> Value {
+    let scn = load_scenario(&repo("config/thesis_case2.toml"))
+        .unwrap_or_else(|e| panic!("{e}"))
+        .with_strategy(Strategy::Hold);
+    let cfg = CertificateConfig {
+        grid: vec![(0.8, 2.0), (0.8, 10.0)],
+        bisection_steps: 3,
+        refine_frequencies: vec![0.5],
+        refine_solves: 4,
+        ..CertificateConfig::default()
+    };
+    let a = certificate::analyse(&scn, &cfg, false).unwrap_or_else(|e| panic!("{e}"));
+    a.file(scn.attack.stats(scn.timing.duration), &cfg)
+        .unwrap_or_else(|e| panic!("{e}"))
+        .to_value()
+        .unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// The campaign with `cert`: its summary.
+fn campaign_with(dir: &TempDir, campaign: &str, cert: &Value, tag: &str) -> Value {
+    let path = dir.path(&format!("{tag}.json"));
+    std::fs::write(&path, cert.to_string()).unwrap_or_else(|e| panic!("{e}"));
+    let out = dir.path(&format!("out-{tag}"));
+    ok(&platoon(&[
+        "campaign",
+        campaign,
+        "--out",
+        &out,
+        "--certificate",
+        &path,
+    ]));
+    common::json(std::path::Path::new(&format!("{out}/summary.json")))
+}
+
+/// Only the clock members of the union kept (so the check speaks of them alone).
+fn clock_members_only(file: &Value) -> Value {
+    let mut out = file.clone();
+    if let Some(union) = out["union"].as_array_mut() {
+        union.retain(|m| m.get("clock").is_some());
+    }
+    out
+}
+
+#[test]
+fn horizon_free_check_follows_the_clock_and_catches_inflated_rates() {
+    let file = hold_clock_file();
+    let genuine = clock_members_only(&file);
+    let members = genuine["union"].as_array().map_or(0, |u| u.len());
+    assert!(members > 0, "no clock member in the union");
+    let dir = TempDir::new("clock-soundness");
+    let campaign = common::random_dos_campaign(
+        &dir,
+        "clock-soundness",
+        "",
+        "hold",
+        (&[0.3, 0.5], &[0.1]),
+        5,
+    );
+    let good = campaign_with(&dir, &campaign, &genuine, "genuine");
+    let s = &good["strategies"]["hold"]["soundness"];
+    assert!(s["inside"].as_u64().is_some_and(|n| n > 0), "{s}");
+    assert_eq!(s["v_checked"], s["inside"], "{s}");
+    assert_eq!(good["soundness_count"], 0, "{s}");
+    // Mutation: the clock members claim three times their decay rate.
+    let mut bad = genuine.clone();
+    if let Some(union) = bad["union"].as_array_mut() {
+        for m in union {
+            m["gamma_s"] = Value::from(m["gamma_s"].as_f64().unwrap_or(f64::NAN) * 3.0);
+        }
+    }
+    let caught = campaign_with(&dir, &campaign, &bad, "inflated");
+    let n = caught["soundness_count"].as_u64().unwrap_or(0);
+    assert!(n > 0, "{}", caught["strategies"]["hold"]["soundness"]);
 }

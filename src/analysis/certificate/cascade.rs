@@ -37,7 +37,7 @@ use crate::linalg::{block_diagonal, similarity, upper_block_residual};
 type BlockPair = (DMatrix<f64>, DMatrix<f64>);
 
 /// Largest weight step between consecutive vehicles, as a power of two.
-const MAX_SHIFT: i32 = 60;
+pub(super) const MAX_SHIFT: i32 = 60;
 /// Largest total weight: beyond ~2^1000 between two blocks the scaled couplings would round
 /// away (or overflow), and the similarity would no longer be exact.
 const MAX_TOTAL_SHIFT: i32 = 900;
@@ -223,7 +223,7 @@ fn decays(m: &DMatrix<f64>, p: &DMatrix<f64>, c: f64) -> bool {
 
 /// Smallest k in [0, MAX_SHIFT] with `holds(k)`, assuming larger k only help (probes 0, 1, 2,
 /// 4, ... then bisects); `None` if even MAX_SHIFT fails.
-fn smallest_shift(mut holds: impl FnMut(i32) -> bool) -> Option<i32> {
+pub(super) fn smallest_shift(mut holds: impl FnMut(i32) -> bool) -> Option<i32> {
     if holds(0) {
         return Some(0);
     }

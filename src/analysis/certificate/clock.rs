@@ -20,6 +20,7 @@ use std::ops::Range;
 use nalgebra::{Cholesky, DMatrix, SymmetricEigen};
 use serde::{Deserialize, Serialize};
 
+use super::cascade::{smallest_shift, MAX_SHIFT};
 use super::config::CertificateConfig;
 use super::error::CertificateError;
 use super::joint::{decay, trace};
@@ -299,7 +300,7 @@ fn allowance(
             ));
         }
         let (lo, hi) = eig_range(m);
-        if !(lo > 0.0) {
+        if lo.is_nan() || lo <= 0.0 {
             return Err(CertificateError::NotVerified(format!(
                 "clock form not positive definite ({lo:e})"
             )));
@@ -350,7 +351,7 @@ fn check(k: &Condition<'_>, allowance: f64) -> Result<f64, CertificateError> {
     })?;
     let q = k.x.transpose() * k.q * k.x;
     let ratio = generalized_max(&lr, &q)?;
-    if !(ratio * (1.0 + allowance) <= k.c) {
+    if ratio.is_nan() || ratio * (1.0 + allowance) > k.c {
         return Err(CertificateError::NotVerified(format!(
             "{}: ratio {ratio:.12} (allowance {allowance:e}) > {:.12}",
             k.what, k.c
@@ -415,9 +416,6 @@ pub fn verify_clock_certificate(
         t,
     )
 }
-
-/// Largest weight step between consecutive vehicles, as a power of two.
-const MAX_SHIFT: i32 = 60;
 
 /// Clock certificates of a block lower-triangular reduced system by the cascade of
 /// [`super::cascade`]: one clock LMI per vehicle on its diagonal blocks (identical blocks
@@ -624,34 +622,6 @@ impl ClockCascade {
         }
         Ok(e)
     }
-}
-
-/// Smallest k in [0, MAX_SHIFT] with `holds(k)`, assuming larger k only help: 0, 1, 2, 4, ...
-/// then bisection; None if even MAX_SHIFT fails.
-fn smallest_shift(holds: &mut impl FnMut(i32) -> bool) -> Option<i32> {
-    if holds(0) {
-        return Some(0);
-    }
-    let (mut bad, mut k) = (0, 1);
-    let mut good = loop {
-        if holds(k) {
-            break k;
-        }
-        if k == MAX_SHIFT {
-            return None;
-        }
-        bad = k;
-        k = (2 * k).min(MAX_SHIFT);
-    };
-    while good - bad > 1 {
-        let mid = (good + bad) / 2;
-        if holds(mid) {
-            good = mid;
-        } else {
-            bad = mid;
-        }
-    }
-    Some(good)
 }
 
 /// A vehicle's form scaled so that the smallest eigenvalue over all its forms is 1 (the
