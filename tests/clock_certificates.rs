@@ -156,7 +156,7 @@ fn probe_cascade() {
             } else {
                 ClockCascade::new(&red, v[0] as usize, &cfg)
             };
-            let found = cascade.and_then(|c| c.smallest_ga(v[1], v[2], (v[3], v[4]), 7));
+            let found = cascade.and_then(|c| c.smallest_ga(v[1], v[2], (v[3], v[4]), 7).0);
             match found {
                 Some(c) => eprintln!(
                     "{p}: {} ({:.1} s)",

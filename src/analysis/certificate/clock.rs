@@ -25,7 +25,7 @@ use super::config::CertificateConfig;
 use super::error::CertificateError;
 use super::joint::{decay, trace};
 use super::modal::Modal;
-use super::search::ga_to_widen;
+pub use super::types::ClockP;
 use super::types::{Certificate, Rates, SearchReport};
 use super::verify::generalized_max;
 use super::verify::Verification;
@@ -33,23 +33,6 @@ use crate::analysis::modes::Reduced;
 use crate::linalg::blocks::diagonal_block;
 use crate::linalg::{block_diagonal, similarity, sym, upper_block_residual};
 use crate::lmi::{LmiError, MatExpr, Problem, SolveOptions, SymVar};
-
-/// The forms of a clock-dependent certificate: `normal[tau]`, `attacked[tau]` for
-/// `tau = 0 ..= L` (the last one for every later map of the run).
-#[derive(Debug, Clone, PartialEq)]
-pub struct ClockP {
-    /// `S_0 .. S_L`.
-    pub normal: Vec<DMatrix<f64>>,
-    /// `A_0 .. A_L`.
-    pub attacked: Vec<DMatrix<f64>>,
-}
-
-impl ClockP {
-    /// L: the clock's last value.
-    pub fn length(&self) -> usize {
-        self.normal.len().saturating_sub(1)
-    }
-}
 
 /// The forms of a clock certificate as `certificate.json` writes them (rows of each matrix):
 /// `S[tau]`, `A[tau]` for `tau = 0 ..= L`, in the member's coordinates.
@@ -565,16 +548,18 @@ impl ClockCascade {
     }
 
     /// The certificate at the smallest ga in `[lo, hi]` that solves at (gs, mu), bisected in
-    /// `steps` solves after one at `hi` (None when that fails). Solves that fail count as
-    /// infeasible (a numerical failure only narrows what is found).
+    /// `steps` solves after one at `hi` (None when that fails), and the solves run. Solves that
+    /// fail count as infeasible (a numerical failure only narrows what is found).
     pub fn smallest_ga(
         &self,
         gamma_s: f64,
         mu: f64,
         (lo, hi): (f64, f64),
         steps: usize,
-    ) -> Option<ClockCertificate> {
-        let mut best = self.solve(gamma_s, hi, mu).ok()?;
+    ) -> (Option<ClockCertificate>, usize) {
+        let Ok(mut best) = self.solve(gamma_s, hi, mu) else {
+            return (None, 1);
+        };
         let (mut lo, mut hi) = (lo, hi);
         for _ in 0..steps {
             let mid = 0.5 * (lo + hi);
@@ -586,7 +571,7 @@ impl ClockCascade {
                 Err(_) => lo = mid,
             }
         }
-        Some(best)
+        (Some(best), 1 + steps)
     }
 
     /// The power-of-two weights, vehicle by vehicle: the smallest under which the leading
@@ -741,21 +726,29 @@ pub fn add_clock(report: &mut SearchReport, reduced: &Reduced, cfg: &Certificate
     let Some(cascade) = cascade else { return };
     let gs = CLOCK_GS_FRACTION * report.gamma_s_sup;
     for &frequency in &cfg.refine_frequencies {
+        // Within the search's budget of solves, like every other stage.
+        if report.budget_exhausted || report.solves + 1 + CLOCK_BISECTIONS > cfg.max_solves {
+            return;
+        }
         let now = report.union(&[frequency]).first().map_or(0.0, |p| p.f_max);
         if now >= 1.0 || now <= 0.0 {
             continue;
         }
         let mu = (CLOCK_SWITCH_SHARE * gs / (2.0 * frequency)).exp();
-        let Some(hi) = ga_to_widen((gs, mu), frequency, now, t) else {
+        // The largest ga that could still widen f_max(F) (as in the search's refinement): f_max
+        // falls with ga, and f_max(F) >= now needs gs + ga <= (gs - 2 ln mu F) / (now + T F).
+        let margin = gs - 2.0 * mu.ln() * frequency;
+        if margin <= 0.0 {
             continue;
-        };
+        }
+        let hi = margin / (now + t * frequency) - gs;
         let lo = report.gamma_a_inf.max(-gs);
         if hi <= lo {
             continue;
         }
         let start = std::time::Instant::now();
-        let found = cascade.smallest_ga(gs, mu, (lo, hi), CLOCK_BISECTIONS);
-        report.solves += 1 + CLOCK_BISECTIONS;
+        let (found, solves) = cascade.smallest_ga(gs, mu, (lo, hi), CLOCK_BISECTIONS);
+        report.solves += solves;
         if let Some(c) = found {
             if c.f_max(frequency) > now {
                 if let Ok(mut cert) =

@@ -94,12 +94,7 @@ const REFINE_GA_TOLERANCE: f64 = 0.005;
 /// (`2 ln mu F >= gs`, or a target of 1 or more). f_max falls with ga where `gs + ga > 0`:
 /// `(gs - (2 ln mu + (gs + ga) T) F) / (gs + ga) >= target` iff
 /// `gs + ga <= (gs - 2 ln mu F) / (target + T F)`.
-pub(super) fn ga_to_widen(
-    (gs, mu): (f64, f64),
-    frequency: f64,
-    target: f64,
-    t: f64,
-) -> Option<f64> {
+fn ga_to_widen((gs, mu): (f64, f64), frequency: f64, target: f64, t: f64) -> Option<f64> {
     let margin = gs - 2.0 * mu.ln() * frequency;
     if margin <= 0.0 || target >= 1.0 {
         return None;

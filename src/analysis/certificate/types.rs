@@ -3,7 +3,6 @@
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
-use super::clock::ClockP;
 use super::error::CertificateError;
 use super::verify::{verify, Verification};
 use crate::core::Strategy;
@@ -215,6 +214,23 @@ impl Rates {
         -self.gamma_s * elapsed
             + (self.gamma_s + self.gamma_a) * attacked
             + self.onset_cost() * windows as f64
+    }
+}
+
+/// The forms of a clock-dependent certificate ([`super::clock`]): `normal[tau]`, `attacked[tau]` for
+/// `tau = 0 ..= L` (the last one for every later map of the run).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClockP {
+    /// `S_0 .. S_L`.
+    pub normal: Vec<DMatrix<f64>>,
+    /// `A_0 .. A_L`.
+    pub attacked: Vec<DMatrix<f64>>,
+}
+
+impl ClockP {
+    /// L: the clock's last value.
+    pub fn length(&self) -> usize {
+        self.normal.len().saturating_sub(1)
     }
 }
 
