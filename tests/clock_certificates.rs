@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{ok, platoon, repo, TempDir};
+use common::{campaign_with, repo, TempDir};
 use platoon_emu::analysis::certificate;
 use platoon_emu::config::load_scenario;
 use serde_json::Value;
@@ -206,22 +206,6 @@ fn hold_clock_file() -> Value {
         .unwrap_or_else(|e| panic!("{e}"))
         .to_value()
         .unwrap_or_else(|e| panic!("{e}"))
-}
-
-/// The campaign with `cert`: its summary.
-fn campaign_with(dir: &TempDir, campaign: &str, cert: &Value, tag: &str) -> Value {
-    let path = dir.path(&format!("{tag}.json"));
-    std::fs::write(&path, cert.to_string()).unwrap_or_else(|e| panic!("{e}"));
-    let out = dir.path(&format!("out-{tag}"));
-    ok(&platoon(&[
-        "campaign",
-        campaign,
-        "--out",
-        &out,
-        "--certificate",
-        &path,
-    ]));
-    common::json(std::path::Path::new(&format!("{out}/summary.json")))
 }
 
 /// Only the clock members of the union kept (so the check speaks of them alone).

@@ -6,7 +6,7 @@
 
 mod common;
 
-use common::{ok, platoon, repo, TempDir};
+use common::{campaign_with, repo, TempDir};
 use nalgebra::{DMatrix, SymmetricEigen};
 use platoon_emu::analysis::certificate::{self, CertificateConfig, CertificateFile};
 use platoon_emu::config::load_scenario;
@@ -174,22 +174,6 @@ fn small_campaign(dir: &TempDir) -> String {
         (&[0.1, 0.3], &[0.1, 0.3]),
         3,
     )
-}
-
-/// The campaign with `cert`: its summary.
-fn campaign_with(dir: &TempDir, campaign: &str, cert: &Value, tag: &str) -> Value {
-    let path = dir.path(&format!("{tag}.json"));
-    std::fs::write(&path, cert.to_string()).unwrap_or_else(|e| panic!("{e}"));
-    let out = dir.path(&format!("out-{tag}"));
-    ok(&platoon(&[
-        "campaign",
-        campaign,
-        "--out",
-        &out,
-        "--certificate",
-        &path,
-    ]));
-    common::json(std::path::Path::new(&format!("{out}/summary.json")))
 }
 
 #[test]

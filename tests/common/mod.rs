@@ -250,3 +250,25 @@ values = {fractions:?}
     std::fs::write(&path, text).unwrap_or_else(|e| panic!("{e}"));
     path
 }
+
+/// The campaign file `campaign` run with the certificate `cert` (written as `TAG.json` in
+/// `dir`, the output in `out-TAG`): its summary.
+pub fn campaign_with(
+    dir: &TempDir,
+    campaign: &str,
+    cert: &serde_json::Value,
+    tag: &str,
+) -> serde_json::Value {
+    let path = dir.path(&format!("{tag}.json"));
+    std::fs::write(&path, cert.to_string()).unwrap_or_else(|e| panic!("{e}"));
+    let out = dir.path(&format!("out-{tag}"));
+    ok(&platoon(&[
+        "campaign",
+        campaign,
+        "--out",
+        &out,
+        "--certificate",
+        &path,
+    ]));
+    json(Path::new(&format!("{out}/summary.json")))
+}
