@@ -421,10 +421,11 @@ pub struct ClockCascade {
 
 impl ClockCascade {
     /// The cascade for `reduced` with clock length `length`; None when the system is not
-    /// per-vehicle block lower triangular (or has one block: then [`ClockLmi`] on the whole).
+    /// per-vehicle block lower triangular or a block exceeds [`MAX_CLOCK_BLOCK`] states.
     pub fn new(reduced: &Reduced, length: usize, cfg: &CertificateConfig) -> Option<Self> {
         let ranges = reduced.block_ranges();
         if !reduced.per_vehicle
+            || ranges.iter().any(|r| r.len() > MAX_CLOCK_BLOCK)
             || upper_block_residual(&reduced.normal, &ranges) != 0.0
             || upper_block_residual(&reduced.attacked, &ranges) != 0.0
         {
@@ -625,6 +626,11 @@ fn normalised_block(m: &DMatrix<f64>, all: &ClockP) -> DMatrix<f64> {
         m.clone()
     }
 }
+
+/// Largest diagonal block (states) a clock LMI is posed on: 2 (L + 1) forms of that size and
+/// 4 (L + 1) cones per solve; the per-vehicle blocks of the presets have 6 to 12 states, one
+/// dense block of 50 and more would take minutes per solve.
+pub const MAX_CLOCK_BLOCK: usize = 16;
 
 /// Clock length (maps) of the clock certificates the search adds.
 pub const CLOCK_LENGTH: usize = 16;
