@@ -72,7 +72,7 @@ pub(super) fn widest(certificates: &[Certificate], frequencies: &[f64]) -> usize
     let score = |c: &Certificate| -> f64 { frequencies.iter().map(|&f| c.f_max(f)).sum() };
     let mut best = 0;
     for (i, c) in certificates.iter().enumerate() {
-        if c.window.is_none() && score(c) > score(&certificates[best]) {
+        if c.window.is_none() && c.clock.is_none() && score(c) > score(&certificates[best]) {
             best = i;
         }
     }
@@ -468,6 +468,7 @@ pub fn search(
     }
     let mut report = search.report;
     add_windows(&mut report, reduced, &cfg.frequencies);
+    super::clock::add_clock(&mut report, reduced, cfg);
     report.search_ms = start.elapsed().as_secs_f64() * 1e3;
     report.best = widest(&report.certificates, &cfg.frequencies);
     Ok(report)

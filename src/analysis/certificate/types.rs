@@ -44,6 +44,10 @@ pub struct Certificate {
     /// normal-mode checks at its gs (the largest its `Ps` verifies, at least the base's).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub window: Option<WindowBound>,
+    /// A clock-dependent certificate ([`super::clock`]): its forms by maps since the switch
+    /// (`ps`, `pa` are the last ones, `S_L` and `A_L`); `verification` holds its worst ratios.
+    #[serde(skip)]
+    pub clock: Option<ClockP>,
 }
 
 impl Certificate {
@@ -73,6 +77,7 @@ impl Certificate {
             solve_ms: 0.0,
             coordinate_scale_log2,
             window: None,
+            clock: None,
         })
     }
 
@@ -212,6 +217,23 @@ impl Rates {
     }
 }
 
+/// The forms of a clock-dependent certificate ([`super::clock`]): `normal[tau]`, `attacked[tau]` for
+/// `tau = 0 ..= L` (the last one for every later map of the run).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClockP {
+    /// `S_0 .. S_L`.
+    pub normal: Vec<DMatrix<f64>>,
+    /// `A_0 .. A_L`.
+    pub attacked: Vec<DMatrix<f64>>,
+}
+
+impl ClockP {
+    /// L: the clock's last value.
+    pub fn length(&self) -> usize {
+        self.normal.len().saturating_sub(1)
+    }
+}
+
 /// The line that bounds the log gain of an attacked interval in the `Ps` norm.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct WindowBound {
@@ -315,9 +337,11 @@ impl SearchReport {
     }
 
     /// The classical certificates (`Ms' Ps Ms`, `Ma' Pa Ma`, couplings), without the
-    /// window-gain ones derived from them.
+    /// window-gain and clock ones.
     pub fn classical(&self) -> impl Iterator<Item = &Certificate> {
-        self.certificates.iter().filter(|c| c.window.is_none())
+        self.certificates
+            .iter()
+            .filter(|c| c.window.is_none() && c.clock.is_none())
     }
 
     /// `[F, f_max(F)]` of the best single certificate.
@@ -398,6 +422,7 @@ mod tests {
             solve_ms: 0.0,
             coordinate_scale_log2: Vec::new(),
             window: None,
+            clock: None,
         }
     }
 
