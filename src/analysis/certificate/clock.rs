@@ -220,7 +220,7 @@ const ROOMS: [f64; 3] = [1e-9, 1e-7, 1e-5];
 
 /// The best rates the forms themselves verify, and the check's smallest room: gs and ga from
 /// the largest flow ratios of each mode, mu from the largest switch ratios over the flow
-/// factors, each with its round-off allowance and a relative room (the smallest of [`ROOMS`]
+/// factors, each with its round-off allowance and a relative room (the smallest of `ROOMS`
 /// at which [`verify_clock`] passes). The solver poses its rates with slack but may return a
 /// point short of them (`AlmostSolved`), and one that beats them: either way the certificate
 /// is what its own numbers give.

@@ -10,7 +10,7 @@
 //! `Ms` is nearly a contraction and `P` near the identity. A solve that fails in the own
 //! coordinates is retried there; the solution is mapped back, `P = L P_w L'`, and verified on
 //! the pair itself like every other (nothing about the mapping is trusted). If that fails too,
-//! once more in coordinates balanced between both modes ([`Whitened::balanced`]): at large mu
+//! once more in coordinates balanced between both modes (`Whitened::balanced`): at large mu
 //! and small ga (hold at F = 0.05: mu ~ 200, ga ~ 0.29) the sought `Pa` is the ill-conditioned
 //! one, which neither of the first two coordinate systems accounts for.
 

@@ -39,16 +39,16 @@
 
 //!
 //! **Rooms.** [`config`] holds the search's knobs, [`types`] the certificate and the search's
-//! record, [`verify`] the numerical checks every candidate must pass, [`solver`] the
+//! record, [`verify`](mod@verify) the numerical checks every candidate must pass, [`solver`] the
 //! [`CertificateSolver`] trait with one file per solver ([`joint`], [`cascade`], [`modal`],
-//! [`lyapunov`]), [`search`] the grid search, [`window`] the window-gain certificates derived
+//! [`lyapunov`]), [`search`](mod@search) the grid search, [`window`] the window-gain certificates derived
 //! from the union's members, [`clock`] the clock-dependent certificates (one form per mode and
-//! per map since the switch), [`refute`] the periodic patterns that bound the true tolerance from
+//! per map since the switch), [`refute`](mod@refute) the periodic patterns that bound the true tolerance from
 //! above, [`full_p`] the single dense-P attempt, [`dense`] the one-P (and two-P feasibility)
 //! certificates by the barrier method of `barrier` (path following in P, shared with the safety
 //! bound), [`safety`] the peak bound on the spacing errors (every pattern, or the class of a
 //! point) and which runs it covers, and
-//! [`file`] the `certificate.json` schema that `platoon analyze` writes and campaigns read.
+//! [`file`](mod@file) the `certificate.json` schema that `platoon analyze` writes and campaigns read.
 
 pub mod analyse;
 mod barrier;

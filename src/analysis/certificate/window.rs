@@ -46,7 +46,7 @@ const MAX_RELATIVE_ROUNDOFF: f64 = 1e-6;
 const ROUND_UP: f64 = 1e-12;
 
 /// `G(k) = ln |W^k|_2^2` with `W = L' Ma L^-T`, `Ps = L L'`, for `k = 0..=steps`, each raised by
-/// its round-off allowance; shorter when the allowance passes [`MAX_RELATIVE_ROUNDOFF`].
+/// its round-off allowance; shorter when the allowance passes `MAX_RELATIVE_ROUNDOFF`.
 pub fn window_gains(
     ps: &DMatrix<f64>,
     ma: &DMatrix<f64>,

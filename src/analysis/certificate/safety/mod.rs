@@ -19,7 +19,7 @@
 //! allowance, smallest eigenvalues) in the coordinates it was solved in, and the bound is
 //! recomputed from the checked P (not taken from the solver's objective). The problem is
 //! solved on the subspace reachable from formation and its solution lifted to the whole
-//! subsystem and checked there ([`reachable`]): smaller solves that converge, the same checks.
+//! subsystem and checked there (`reachable`): smaller solves that converge, the same checks.
 //!
 //! **Forced and free.** The run is linear: its error is the response to the leader's
 //! accelerations from formation (forced) plus the response to the initial error with the
@@ -91,7 +91,7 @@ pub struct SafetyConfig {
 pub enum PeakSolver {
     /// clarabel's interior-point method on the posed SDP (cost per iteration ~ n^6).
     Clarabel,
-    /// The path-following barrier method in P ([`barrier`]; Newton steps ~ n^6 / 24 flops).
+    /// The path-following barrier method in P (`barrier`; Newton steps ~ n^6 / 24 flops).
     Barrier,
     /// clarabel up to [`AUTO_CLARABEL_STATES`] states, the barrier method above.
     Auto,
