@@ -971,7 +971,7 @@ fn search_lambda(
 /// at the chosen lambda only. There a raise moved the bound by 0.05 to 1 % (thesis platoon,
 /// followers 3-6), about the same at every lambda, and each costs a solve of 60 Newton steps
 /// at up to 35 ms; on small problems (followers 1-2 by the barrier method: 8 and 14 states) it
-/// moves the bound by 6 to 20 % and changes which lambda is best, and a solve costs little.
+/// moves the bound by 6 and 21 % and changes which lambda is best, and a solve costs little.
 const RAISE_AT_THE_END_FROM: usize = 32;
 
 /// Which rounds of the barrier method's ceiling one solve runs.
