@@ -47,6 +47,18 @@ pub(super) struct Term {
 }
 
 impl Term {
+    /// `alpha P + c I` (n x n): `P > 0` is `(1, 0)`, `P < c I` is `(-1, c)`.
+    pub(super) fn identity_bound(n: usize, alpha: f64, c: f64) -> Term {
+        Term {
+            weight: 1.0,
+            alpha,
+            e: DMatrix::identity(n, n),
+            n: DMatrix::zeros(n, n),
+            k: DMatrix::identity(n, n) * c,
+            m: None,
+        }
+    }
+
     /// `F(P) + s M`, symmetrised.
     pub(super) fn value(&self, p: &DMatrix<f64>, s: f64) -> DMatrix<f64> {
         let mut f = self.e.transpose() * p * &self.e * self.alpha
@@ -635,22 +647,8 @@ mod tests {
                 k,
                 m: Some(DMatrix::identity(n + 1, n + 1)),
             },
-            Term {
-                weight: 1.0,
-                alpha: 1.0,
-                e: eye.clone(),
-                n: DMatrix::zeros(n, n),
-                k: DMatrix::zeros(n, n),
-                m: None,
-            },
-            Term {
-                weight: 1.0,
-                alpha: -1.0,
-                e: eye.clone(),
-                n: DMatrix::zeros(n, n),
-                k: eye.clone() * 50.0,
-                m: None,
-            },
+            Term::identity_bound(n, 1.0, 0.0),
+            Term::identity_bound(n, -1.0, 50.0),
             Term {
                 weight: 1.0,
                 alpha: 0.0,

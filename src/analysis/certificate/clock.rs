@@ -27,8 +27,9 @@ use super::joint::{decay, trace};
 use super::modal::Modal;
 pub use super::types::ClockP;
 use super::types::{Certificate, Rates, SearchReport};
-use super::verify::generalized_max;
 use super::verify::Verification;
+use super::verify::{generalized_max, ratio_allowance};
+use super::window::NORMAL_ROOMS;
 use crate::analysis::modes::Reduced;
 use crate::linalg::blocks::diagonal_block;
 use crate::linalg::{block_diagonal, similarity, sym, upper_block_residual};
@@ -168,11 +169,7 @@ impl ClockLmi {
             normal,
             attacked,
             length,
-            options: SolveOptions {
-                max_iter: cfg.max_iter,
-                accept_almost_solved: true,
-                ..SolveOptions::default()
-            },
+            options: cfg.lmi_options(),
             max_condition: cfg.max_condition,
             rate_slack: cfg.rate_slack,
             mu_slack: cfg.mu_slack,
@@ -214,13 +211,9 @@ impl ClockLmi {
     }
 }
 
-/// Relative rooms added to the ratios the rates are read from, tightest first
-/// ([`tight_rates`]).
-const ROOMS: [f64; 3] = [1e-9, 1e-7, 1e-5];
-
 /// The best rates the forms themselves verify, and the check's smallest room: gs and ga from
 /// the largest flow ratios of each mode, mu from the largest switch ratios over the flow
-/// factors, each with its round-off allowance and a relative room (the smallest of `ROOMS`
+/// factors, each with its round-off allowance and a relative room (the smallest of the window certificates' `NORMAL_ROOMS`
 /// at which [`verify_clock`] passes). The solver poses its rates with slack but may return a
 /// point short of them (`AlmostSolved`), and one that beats them: either way the certificate
 /// is what its own numbers give.
@@ -248,7 +241,7 @@ pub fn tight_rates(
             .fold(0.0f64, |m, (_, r)| m.max(*r))
     };
     let mut last = None;
-    for room in ROOMS {
+    for room in NORMAL_ROOMS {
         let up = (1.0 + allowance) * (1.0 + room);
         let (cs, ca) = (worst(0) * up, worst(1) * up);
         let mu = (worst(2) * up * up / cs)
@@ -264,7 +257,7 @@ pub fn tight_rates(
 }
 
 /// The relative round-off allowance of the generalised eigenvalues: ~ n eps cond |M|^2, with
-/// room (as [`super::verify::verify`]); an error when a form is not positive definite.
+/// room (`verify::ratio_allowance`); an error when a form is not positive definite.
 fn allowance(
     (ms, ma): (&DMatrix<f64>, &DMatrix<f64>),
     p: &ClockP,
@@ -290,8 +283,7 @@ fn allowance(
         }
         cond = cond.max(hi / lo);
     }
-    let norm2 = |m: &DMatrix<f64>| SymmetricEigen::new(m.transpose() * m).eigenvalues.max();
-    Ok(8.0 * n as f64 * f64::EPSILON * cond * (1.0 + norm2(ms).max(norm2(ma))))
+    Ok(ratio_allowance(cond, ms, ma))
 }
 
 /// Smallest and largest eigenvalue of a symmetric matrix.

@@ -5,6 +5,7 @@
 use serde::Serialize;
 
 use super::error::CertificateError;
+use crate::lmi::SolveOptions;
 
 /// Solve budget of the refinement per frequency (see [`CertificateConfig::refine_solves`]).
 pub const DEFAULT_REFINE_SOLVES: usize = 100;
@@ -109,6 +110,17 @@ pub fn default_frequencies() -> Vec<f64> {
 }
 
 impl CertificateConfig {
+    /// clarabel's options for one LMI of the search: `max_iter` bounds it (blocks larger than
+    /// the search poses as LMIs go to the Lyapunov candidates: see
+    /// `solver::MAX_DENSE_LMI_BLOCK`), `AlmostSolved` is accepted (every answer is verified).
+    pub fn lmi_options(&self) -> SolveOptions {
+        SolveOptions {
+            max_iter: self.max_iter,
+            accept_almost_solved: true,
+            ..SolveOptions::default()
+        }
+    }
+
     /// Check ranges so that bad settings give a message, not a strange search.
     pub fn validate(&self) -> Result<(), CertificateError> {
         let bad = |m: String| Err(CertificateError::InvalidConfig(m));

@@ -190,13 +190,7 @@ impl BlockLmi {
             blocks,
             whitened,
             normal_pl,
-            options: SolveOptions {
-                // Iterations bound one solve (blocks larger than the search poses as LMIs go
-                // to the Lyapunov candidates: see `solver::MAX_DENSE_LMI_BLOCK`).
-                max_iter: cfg.max_iter,
-                accept_almost_solved: true,
-                ..SolveOptions::default()
-            },
+            options: cfg.lmi_options(),
             max_condition: cfg.max_condition,
             rate_slack: cfg.rate_slack,
             mu_slack: cfg.mu_slack,

@@ -77,7 +77,6 @@ pub fn verify(
     mu: f64,
     t: f64,
 ) -> Result<Verification, CertificateError> {
-    let n = ms.nrows() as f64;
     let (ps_lo, ps_hi) = eig_range(ps);
     let (pa_lo, pa_hi) = eig_range(pa);
     if !(ps_lo > 0.0 && pa_lo > 0.0) {
@@ -91,10 +90,7 @@ pub fn verify(
     let la = chol(pa, "Pa")?;
     let qs = ms.transpose() * ps * ms;
     let qa = ma.transpose() * pa * ma;
-    let norm2 = |m: &DMatrix<f64>| SymmetricEigen::new(m.transpose() * m).eigenvalues.max();
-    // Relative round-off of the generalised eigenvalues: ~ n eps cond(P) |M|^2, with room.
-    let allowance =
-        8.0 * n * f64::EPSILON * cond_ps.max(cond_pa) * (1.0 + norm2(ms).max(norm2(ma)));
+    let allowance = ratio_allowance(cond_ps.max(cond_pa), ms, ma);
     let normal_ratio = generalized_max(&ls, &qs)?;
     let attacked_ratio = generalized_max(&la, &qa)?;
     let mu_needed = generalized_max(&la, ps)?.max(generalized_max(&ls, pa)?);
@@ -135,6 +131,14 @@ pub fn verify(
         normal_gap_min_eig: eig_range(&gap_s).0,
         attacked_gap_min_eig: eig_range(&gap_a).0,
     })
+}
+
+/// Relative round-off of the generalised eigenvalues `lambda_max(P^-1 M' P' M)` of forms with
+/// condition number at most `cond`: ~ n eps cond |M|^2, with room.
+pub(super) fn ratio_allowance(cond: f64, ms: &DMatrix<f64>, ma: &DMatrix<f64>) -> f64 {
+    let n = ms.nrows() as f64;
+    let norm2 = |m: &DMatrix<f64>| SymmetricEigen::new(m.transpose() * m).eigenvalues.max();
+    8.0 * n * f64::EPSILON * cond * (1.0 + norm2(ms).max(norm2(ma)))
 }
 
 #[cfg(test)]

@@ -36,7 +36,7 @@ pub const TANGENTS: [usize; 11] = [1, 3, 6, 12, 25, 50, 100, 200, 400, 800, 1600
 
 /// Relative rooms above the normal mode's verified ratio `lambda_max(Ps^-1 Ms' Ps Ms)` tried for
 /// the window certificates' gs, tightest first ([`tight_normal_rate`]).
-const NORMAL_ROOMS: [f64; 3] = [1e-9, 1e-7, 1e-5];
+pub(super) const NORMAL_ROOMS: [f64; 3] = [1e-9, 1e-7, 1e-5];
 
 /// Largest relative round-off of the computed powers accepted (beyond it the gains are cut at
 /// the last step below it).

@@ -75,14 +75,7 @@ fn peak_terms(steps: &[DMatrix<f64>; 2], lambda: f64, starts: &[DVector<f64>]) -
             m: None,
         })
         .collect();
-    terms.push(Term {
-        weight: 1.0,
-        alpha: 1.0,
-        e: DMatrix::identity(n, n),
-        n: DMatrix::zeros(n, n),
-        k: DMatrix::zeros(n, n),
-        m: None,
-    });
+    terms.push(Term::identity_bound(n, 1.0, 0.0));
     for x in starts {
         terms.push(Term {
             weight: 1.0,
@@ -118,22 +111,8 @@ fn phase1(
             m: Some(eye.clone()),
         })
         .collect();
-    p1.push(Term {
-        weight: 1.0,
-        alpha: 1.0,
-        e: eye.clone(),
-        n: DMatrix::zeros(n, n),
-        k: DMatrix::zeros(n, n),
-        m: None,
-    });
-    p1.push(Term {
-        weight: 1.0,
-        alpha: -1.0,
-        e: eye.clone(),
-        n: DMatrix::zeros(n, n),
-        k: eye.clone(),
-        m: None,
-    });
+    p1.push(Term::identity_bound(n, 1.0, 0.0));
+    p1.push(Term::identity_bound(n, -1.0, 1.0));
     let bar = Barrier {
         n,
         terms: p1,
@@ -193,14 +172,7 @@ pub(super) fn solve_peak(
     };
     // P < ceiling I: directions reached only through round-off would let P grow without
     // bound (and the barrier with it).
-    terms.push(Term {
-        weight: 1.0,
-        alpha: -1.0,
-        e: DMatrix::identity(n, n),
-        n: DMatrix::zeros(n, n),
-        k: DMatrix::identity(n, n) * ceiling,
-        m: None,
-    });
+    terms.push(Term::identity_bound(n, -1.0, ceiling));
     if !feasible(&terms, &p0) {
         return (Vec::new(), Warm::default(), tally);
     }
