@@ -77,9 +77,11 @@ pub struct SafetyConfig {
     /// free part on the invariant subspace of its start) instead of the whole leading
     /// subsystem; default true (false: the whole subsystem, for comparison).
     pub reachable: bool,
-    /// From follower 2 on, search lambda around the previous follower's best (three points and
-    /// one golden step; the full search when the best lies at an end) instead of the full
-    /// grid; default true.
+    /// Follower 2 searches lambda around follower 1's best (three points and one golden step;
+    /// the full search when the best lies at an end), followers 3 on around follower 2's best
+    /// drifted by -0.1 per follower in `ln(1 - lambda)` (walking on while the best lies at an
+    /// end), solved side by side on two workers; false: the full grid for every follower, one
+    /// after the other. Default true.
     pub follow_lambda: bool,
     /// Which solver poses the peak problems (the lifts' small Lyapunov solves stay clarabel's).
     pub solver: PeakSolver,
@@ -910,7 +912,7 @@ fn search_lambda(
     rho2: f64,
     cfg: &SafetyConfig,
     last_error: &mut Option<CertificateError>,
-    around: Option<f64>,
+    bracket: Bracket,
     lift: Lift,
 ) -> (Option<PeakSolution>, SolveTally) {
     let mut tally = SolveTally::default();
@@ -926,32 +928,47 @@ fn search_lambda(
         r.map_err(|e| *last_error = Some(e)).ok()
     };
     let top = (1.0 - rho2).max(1e-12).ln() - 1e-3;
-    let (grid, refinements) = match around {
+    let (grid, refinements) = match bracket {
         // Three points around the previous follower's best (the best lambda moves slowly
-        // along the platoon), one golden step; the full grid when its best lies at an end.
-        Some(s0) => (
+        // along the platoon), one golden step.
+        Bracket::Previous(s0) | Bracket::Predicted(s0) => (
             [s0 + FOLLOW_STEP, s0, s0 - FOLLOW_STEP]
                 .map(|s| s.min(top))
                 .to_vec(),
             1,
         ),
-        None => (lambda_grid(rho2, cfg.lambda_grid), cfg.lambda_refinements),
+        Bracket::Grid => (lambda_grid(rho2, cfg.lambda_grid), cfg.lambda_refinements),
     };
-    let mut best = line_search(&grid, refinements, &mut eval, |s| s.forced_gain);
-    if around.is_some() {
-        let at_end = best.as_ref().is_none_or(|b| {
+    // Around a predicted lambda the bracket walks on while its best lies at an end.
+    let walk = if matches!(bracket, Bracket::Predicted(_)) {
+        BRACKET_WALK
+    } else {
+        0
+    };
+    let mut best = line_search(&grid, refinements, walk, top, &mut eval, |s| s.forced_gain);
+    let at_end = |best: &Option<PeakSolution>| {
+        best.as_ref().is_none_or(|b| {
             let s = (1.0 - b.lambda).ln();
             (s - grid[0]).abs() < 1e-9 || (s - grid[2]).abs() < 1e-9
+        })
+    };
+    // Around the previous follower's best: the full grid when the best lies at an end (or
+    // nothing was found); around a prediction only when nothing was.
+    let widen = match bracket {
+        Bracket::Previous(_) => at_end(&best),
+        Bracket::Predicted(_) => best.is_none(),
+        Bracket::Grid => false,
+    };
+    if widen {
+        let wide = lambda_grid(rho2, cfg.lambda_grid);
+        let again = line_search(&wide, cfg.lambda_refinements, 0, top, &mut eval, |s| {
+            s.forced_gain
         });
-        if at_end {
-            let wide = lambda_grid(rho2, cfg.lambda_grid);
-            let again = line_search(&wide, cfg.lambda_refinements, &mut eval, |s| s.forced_gain);
-            if again
-                .as_ref()
-                .is_some_and(|a| best.as_ref().is_none_or(|b| a.forced_gain < b.forced_gain))
-            {
-                best = again;
-            }
+        if again
+            .as_ref()
+            .is_some_and(|a| best.as_ref().is_none_or(|b| a.forced_gain < b.forced_gain))
+        {
+            best = again;
         }
     }
     // Large problems: the ceiling is raised at the chosen lambda only.
@@ -984,6 +1001,20 @@ enum Rounds {
     /// solution found there (returned when no raised round beats it).
     Raise(Box<PeakSolution>),
 }
+
+/// Where a follower's lambda search looks (`ln(1 - lambda)`).
+#[derive(Debug, Clone, Copy)]
+enum Bracket {
+    /// The full grid.
+    Grid,
+    /// Around the previous follower's best.
+    Previous(f64),
+    /// Around a value predicted from an earlier follower's best ([`predicted_brackets`]).
+    Predicted(f64),
+}
+
+/// Points a bracket around a predicted lambda may walk beyond its ends.
+const BRACKET_WALK: usize = 3;
 
 /// Step of the bracket around the previous follower's lambda (in `ln(1 - lambda)`): the best
 /// `1 - lambda` of the thesis platoon shrinks by about 10 % per follower.
@@ -1036,27 +1067,54 @@ fn solve_free(
 }
 
 /// Minimises `cost(eval(s))` over `s`: the grid first (a failed `eval` costs infinity), then
-/// `refinements` golden-section steps in the bracket of the best grid point's neighbours, one
-/// `eval` each.
+/// while its best point lies at an end, up to `walk` more points beyond that end (same
+/// spacing, never above `top`), then `refinements` golden-section steps in the bracket of the
+/// best point's neighbours, one `eval` each. The grid is monotone.
 fn line_search<T: Clone>(
     grid: &[f64],
     refinements: usize,
+    walk: usize,
+    top: f64,
     eval: &mut impl FnMut(f64) -> Option<T>,
     cost: impl Fn(&T) -> f64,
 ) -> Option<T> {
     let cost = |s: &Option<T>| s.as_ref().map_or(f64::INFINITY, &cost);
-    let k = grid.len();
-    if k == 0 {
+    if grid.is_empty() {
         return None;
     }
-    let costs: Vec<(f64, Option<T>)> = grid
+    let mut grid = grid.to_vec();
+    let mut costs: Vec<(f64, Option<T>)> = grid
         .iter()
         .map(|&s| {
             let sol = eval(s);
             (cost(&sol), sol)
         })
         .collect();
-    let best_i = (0..k).fold(0, |b, i| if costs[i].0 < costs[b].0 { i } else { b });
+    let best_of = |costs: &[(f64, Option<T>)]| {
+        (0..costs.len()).fold(0, |b, i| if costs[i].0 < costs[b].0 { i } else { b })
+    };
+    for _ in 0..walk {
+        let (k, b) = (grid.len(), best_of(&costs));
+        if k < 2 || !costs[b].0.is_finite() || (b != 0 && b != k - 1) {
+            break;
+        }
+        let (end, inner) = if b == 0 { (0, 1) } else { (k - 1, k - 2) };
+        let s = grid[end] + (grid[end] - grid[inner]);
+        if s > top {
+            break;
+        }
+        let sol = eval(s);
+        let c = (cost(&sol), sol);
+        if end == 0 {
+            grid.insert(0, s);
+            costs.insert(0, c);
+        } else {
+            grid.push(s);
+            costs.push(c);
+        }
+    }
+    let k = grid.len();
+    let best_i = best_of(&costs);
     let mut best = costs[best_i].1.clone();
     best.as_ref()?;
     // Bracket a <= x <= b around the best point x (f(x) below both ends when interior).
@@ -1103,6 +1161,190 @@ fn lambda_grid(rho2: f64, points: usize) -> Vec<f64> {
     let k = points.max(2);
     (0..k)
         .map(|i| hi - (hi - lo) * i as f64 / (k - 1) as f64)
+        .collect()
+}
+
+/// Followers bounded one after the other before the rest are solved side by side: their
+/// best lambdas give the brackets of the others (cheap problems: 8 and 14 states on the
+/// thesis platoon).
+const FOLLOWERS_BEFORE_PARALLEL: usize = 2;
+
+/// Workers that solve the later followers side by side (the machine this is sized for has
+/// two cores; the Newton systems' own threads share them).
+const FOLLOWER_WORKERS: usize = 2;
+
+/// What the safety analysis of every follower reads.
+struct FollowerContext<'a> {
+    model: &'a LeaderInputModel,
+    cut: &'a InitialCut,
+    cfg: &'a SafetyConfig,
+    /// The larger squared spectral radius of the two modes.
+    rho2: f64,
+    /// Workers that solve the later followers side by side.
+    workers: usize,
+}
+
+/// One follower's search: its best checked solution (None: no bound), what it cost and why
+/// the last solve failed.
+struct FollowerOutcome {
+    /// Follower (0-based).
+    follower: usize,
+    best: Option<PeakSolution>,
+    /// States of the problem solved and of the whole window.
+    states: [usize; 2],
+    tally: SolveTally,
+    last_error: Option<CertificateError>,
+    /// Whether its bound came from a window cascade.
+    cascaded: bool,
+    /// Its window (a cascade's next window reads it).
+    sys: PeakSystem,
+}
+
+impl FollowerContext<'_> {
+    /// Follower `i`'s bound: the lambda search in `bracket`, on the
+    /// subspace reachable from formation when there is one, then the free part's own problem.
+    fn bound_follower(
+        &self,
+        i: usize,
+        bracket: Bracket,
+        before: Option<(&PeakSystem, &PeakSolution)>,
+    ) -> Result<FollowerOutcome, CertificateError> {
+        let (model, cut, cfg, rho2) = (self.model, self.cut, self.cfg, self.rho2);
+        let (mut rows, mut cols) = window_of(model, i, cfg.window);
+        if !cols.is_empty() && !before.is_some_and(|(s, _)| cols.iter().all(|c| s.rows.contains(c)))
+        {
+            // It reads vehicles the window before does not hold: the leading subsystem.
+            (rows, cols) = (0..rows.end, Vec::new());
+        }
+        let coupled = !cols.is_empty();
+        let lead = rows.end;
+        let mut tally = SolveTally::default();
+        let mut sys = PeakSystem::new(model, cut, i, rows, &cols, before)?;
+        let whole = sys.dim();
+        let mut last = None;
+        // A window read by a cascade keeps its whole state (the projection reads it).
+        let split = if cfg.reachable && cfg.window == 0 {
+            sys.split_reachable()?
+        } else {
+            None
+        };
+        let mut free = None;
+        let mut best = None;
+        let mut dim = whole;
+        if let Some(sp) = split {
+            let (reduced, u) = &sp.forced;
+            let (found, t) = search_lambda(reduced, rho2, cfg, &mut last, bracket, Some((&sys, u)));
+            tally.add(t);
+            if let Some(l) = found {
+                (best, free, dim) = (Some(l), sp.free, u.ncols());
+            }
+        }
+        if best.is_none() {
+            let (found, t) = search_lambda(&sys, rho2, cfg, &mut last, bracket, None);
+            tally.add(t);
+            best = found;
+        }
+        let cascaded = coupled && best.is_some();
+        if coupled && best.is_none() {
+            // No window bound verified: the leading subsystem instead (it needs no input).
+            sys = PeakSystem::new(model, cut, i, 0..lead, &[], None)?;
+            let (dense, t) = search_lambda(&sys, rho2, cfg, &mut last, Bracket::Grid, None);
+            tally.add(t);
+            best = dense;
+        }
+        // The lifted P bounds the free part too; its own problem may bound it tighter (not
+        // worth a solve when the start is round-off, as in formation).
+        if let (Some(b), Some(fp)) = (best.as_mut(), free.as_ref()) {
+            if b.free_amplitude > FREE_WORTH_SOLVING {
+                let (_, t) = solve_free(fp, b, cfg, &mut last);
+                tally.add(t);
+            }
+        }
+        Ok(FollowerOutcome {
+            follower: i,
+            best,
+            states: [dim, whole],
+            tally,
+            last_error: last,
+            cascaded,
+            sys,
+        })
+    }
+}
+
+/// Drift of the best `ln(1 - lambda)` from one follower to the next, for the brackets of
+/// the followers solved side by side (thesis platoon, observer: -0.12, -0.13, -0.07, -0.13,
+/// -0.07 along followers 1-6; a bracket that misses walks on, [`BRACKET_WALK`]).
+const LAMBDA_DRIFT: f64 = -0.1;
+
+/// The lambda brackets (`ln(1 - lambda)`) of the followers after `done`: the last bounded
+/// follower's best, drifted by [`LAMBDA_DRIFT`] per follower. (Extrapolating the last two
+/// bests instead follows the noise of a flat optimum: there two lambdas 0.3 % apart in
+/// `1 - lambda` give bounds 0.05 % apart.)
+fn predicted_brackets(done: &[FollowerOutcome], count: usize) -> Vec<(usize, Bracket)> {
+    let last = done
+        .iter()
+        .rev()
+        .find_map(|o| o.best.as_ref())
+        .map(|b| (1.0 - b.lambda).ln());
+    let k = done.len();
+    (k..count)
+        .map(|i| {
+            let b = last.map_or(Bracket::Grid, |l| {
+                Bracket::Predicted(l + LAMBDA_DRIFT * (i + 1 - k) as f64)
+            });
+            (i, b)
+        })
+        .collect()
+}
+
+/// The followers of `brackets` solved by the context's workers, the largest first;
+/// `done` hears of each as it ends. The result is in follower order and does not depend on
+/// which worker solved what (every follower's search reads only its own bracket).
+fn solve_side_by_side(
+    ctx: &FollowerContext<'_>,
+    brackets: &[(usize, Bracket)],
+    mut done: impl FnMut(&FollowerOutcome),
+) -> Result<Vec<FollowerOutcome>, CertificateError> {
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let (tx, rx) = crossbeam::channel::unbounded();
+    let mut results: Vec<Option<Result<FollowerOutcome, CertificateError>>> =
+        (0..brackets.len()).map(|_| None).collect();
+    std::thread::scope(|scope| {
+        for _ in 0..ctx.workers.clamp(1, brackets.len().max(1)) {
+            let tx = tx.clone();
+            let next = &next;
+            scope.spawn(move || loop {
+                let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                // The largest problem first: the last follower bounds the wall time.
+                let Some(slot) = brackets.len().checked_sub(k + 1) else {
+                    break;
+                };
+                let (i, bracket) = brackets[slot];
+                let outcome = ctx.bound_follower(i, bracket, None);
+                if tx.send((slot, outcome)).is_err() {
+                    break;
+                }
+            });
+        }
+        drop(tx);
+        // Every worker drops its sender when done, so this ends.
+        for (slot, outcome) in rx.iter() {
+            if let Ok(o) = &outcome {
+                done(o);
+            }
+            results[slot] = Some(outcome);
+        }
+    });
+    results
+        .into_iter()
+        .map(|r| {
+            r.unwrap_or_else(|| {
+                Err(CertificateError::NotVerified(
+                    "safety: a follower's search did not report".into(),
+                ))
+            })
+        })
         .collect()
 }
 
@@ -1192,6 +1434,16 @@ pub fn safety_bound(
 pub fn safety_bound_with(
     scn: &Scenario,
     cfg: &SafetyConfig,
+    progress: impl FnMut(FollowerDone),
+) -> Result<Result<SafetyBound, NoSafetyBound>, CertificateError> {
+    bound_by_workers(scn, cfg, FOLLOWER_WORKERS, progress)
+}
+
+/// [`safety_bound_with`] with `workers` solving the later followers side by side.
+fn bound_by_workers(
+    scn: &Scenario,
+    cfg: &SafetyConfig,
+    workers: usize,
     mut progress: impl FnMut(FollowerDone),
 ) -> Result<Result<SafetyBound, NoSafetyBound>, CertificateError> {
     let started = Instant::now();
@@ -1221,101 +1473,82 @@ pub fn safety_bound_with(
     }
     let rho2 = rho_s.max(rho_a).powi(2);
     let t = model.modes.control_dt;
-    let mut tally = SolveTally::default();
-    let mut per_follower = Vec::new();
-    let mut states = Vec::new();
     let count = cfg
         .followers
         .unwrap_or(model.modes.layout.followers)
         .min(model.modes.layout.followers);
-    // Windows in order: each reads the bounded states of the one before it.
-    let mut systems: Vec<PeakSystem> = Vec::new();
-    let mut cascaded = 0;
-    for i in 0..count {
-        let (mut rows, mut cols) = window_of(&model, i, cfg.window);
-        let before = i.checked_sub(1).map(|j| (&systems[j], &per_follower[j]));
-        if !cols.is_empty()
-            && !before.is_some_and(|(s, _): (&PeakSystem, &PeakSolution)| {
-                cols.iter().all(|c| s.rows.contains(c))
-            })
-        {
-            // It reads vehicles the window before does not hold: the leading subsystem.
-            (rows, cols) = (0..rows.end, Vec::new());
+    let ctx = FollowerContext {
+        model: &model,
+        cut: &cut,
+        cfg,
+        rho2,
+        workers,
+    };
+    let mut outcomes: Vec<FollowerOutcome> = Vec::with_capacity(count);
+    let mut tally = SolveTally::default();
+    let mut report = |o: &FollowerOutcome, tally: &mut SolveTally| {
+        tally.add(o.tally);
+        if let Some(best) = &o.best {
+            progress(FollowerDone {
+                follower: o.follower + 1,
+                of: count,
+                forced: (best.forced_gain * cfg.accel_bound)
+                    .max(cut.early_forced[o.follower] * cfg.accel_bound),
+                states: o.states[0],
+                solves: tally.solves,
+                iterations: tally.iterations,
+            });
         }
-        let coupled = !cols.is_empty();
-        let lead = rows.end;
-        let mut sys = PeakSystem::new(&model, &cut, i, rows, &cols, before)?;
-        let whole = sys.dim();
-        let mut last = None;
-        // A window read by a cascade keeps its whole state (the projection reads it).
-        let split = if cfg.reachable && cfg.window == 0 {
-            sys.split_reachable()?
-        } else {
-            None
-        };
-        let mut free = None;
-        let mut best = None;
-        let mut dim = whole;
-        // From follower 2 on the search brackets the lambda of the follower before.
-        let around = per_follower
+    };
+    // A window cascade reads the bounded states of the window before it: in order. Otherwise
+    // the followers' problems are independent once their lambda brackets are fixed, and the
+    // later (larger) ones are solved side by side.
+    let sequential = if cfg.window > 0 || !cfg.follow_lambda {
+        count
+    } else {
+        count.min(FOLLOWERS_BEFORE_PARALLEL)
+    };
+    for i in 0..sequential {
+        let before = i
+            .checked_sub(1)
+            .and_then(|j| outcomes[j].best.as_ref().map(|b| (&outcomes[j].sys, b)));
+        let bracket = outcomes
             .last()
             .filter(|_| cfg.follow_lambda)
-            .map(|s: &PeakSolution| (1.0 - s.lambda).ln());
-        if let Some(sp) = split {
-            let (reduced, u) = &sp.forced;
-            let (found, t) = search_lambda(reduced, rho2, cfg, &mut last, around, Some((&sys, u)));
-            tally.add(t);
-            if let Some(l) = found {
-                (best, free, dim) = (Some(l), sp.free, u.ncols());
-            }
+            .and_then(|o| o.best.as_ref())
+            .map_or(Bracket::Grid, |s| Bracket::Previous((1.0 - s.lambda).ln()));
+        let o = ctx.bound_follower(i, bracket, before)?;
+        report(&o, &mut tally);
+        let stop = o.best.is_none();
+        outcomes.push(o);
+        if stop {
+            break;
         }
-        if best.is_none() {
-            let (found, t) = search_lambda(&sys, rho2, cfg, &mut last, around, None);
-            tally.add(t);
-            best = found;
-        }
-        if coupled && best.is_some() {
-            cascaded += 1;
-        } else if coupled {
-            // No window bound verified: the leading subsystem instead (it needs no input).
-            sys = PeakSystem::new(&model, &cut, i, 0..lead, &[], None)?;
-            let (dense, t) = search_lambda(&sys, rho2, cfg, &mut last, None, None);
-            tally.add(t);
-            best = dense;
-        }
-        let no_bound = |last: Option<CertificateError>, tally: SolveTally| {
-            let why = last.map_or_else(|| "no solve ran".to_string(), |e| e.to_string());
-            Ok(Err(NoSafetyBound {
+    }
+    if outcomes.len() == sequential && sequential < count {
+        let brackets = predicted_brackets(&outcomes, count);
+        let rest = solve_side_by_side(&ctx, &brackets, |o| report(o, &mut tally))?;
+        outcomes.extend(rest);
+    }
+    let mut per_follower = Vec::with_capacity(count);
+    let mut states = Vec::with_capacity(count);
+    let mut cascaded = 0;
+    for o in outcomes {
+        let Some(best) = o.best else {
+            let why = o
+                .last_error
+                .map_or_else(|| "no solve ran".to_string(), |e| e.to_string());
+            return Ok(Err(NoSafetyBound {
                 reason: format!(
                     "follower {}: no quadratic function bounds its spacing error in both modes ({why})",
-                    i + 1
+                    o.follower + 1
                 ),
                 solves: tally.solves,
-            }))
+            }));
         };
-        let Some(mut best) = best else {
-            return no_bound(last, tally);
-        };
-        // The lifted P bounds the free part too; its own problem may bound it tighter (not
-        // worth a solve when the start is round-off, as in formation).
-        if let Some(fp) = free
-            .as_ref()
-            .filter(|_| best.free_amplitude > FREE_WORTH_SOLVING)
-        {
-            let (_, t) = solve_free(fp, &mut best, cfg, &mut last);
-            tally.add(t);
-        }
-        states.push([dim, whole]);
-        progress(FollowerDone {
-            follower: i + 1,
-            of: count,
-            forced: (best.forced_gain * cfg.accel_bound).max(cut.early_forced[i] * cfg.accel_bound),
-            states: dim,
-            solves: tally.solves,
-            iterations: tally.iterations,
-        });
+        cascaded += usize::from(o.cascaded);
+        states.push(o.states);
         per_follower.push(best);
-        systems.push(sys);
     }
     let mut bound = assemble(scn, cfg, &cut, &per_follower, t, tally, started);
     bound.states = states;
@@ -1519,6 +1752,34 @@ mod tests {
         PeakSystem::new(&model, &cut, i, rows, &cols, None).unwrap_or_else(|e| panic!("{e}"))
     }
 
+    /// Followers solved side by side give the same bounds, solves and Newton steps whatever
+    /// the number of workers (each reads only its own bracket), and report every follower.
+    #[test]
+    fn followers_side_by_side_do_not_depend_on_the_workers() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/thesis_case2.toml");
+        let scn = match load_scenario(&path) {
+            Ok(s) => in_formation(&s.with_strategy(Strategy::Observer)),
+            Err(e) => panic!("{e}"),
+        };
+        let mut cfg = SafetyConfig::new(2.0);
+        cfg.followers = Some(4);
+        let run = |workers: usize| {
+            let mut heard = Vec::new();
+            let b = match bound_by_workers(&scn, &cfg, workers, |d| heard.push(d.follower)) {
+                Ok(Ok(b)) => b,
+                Ok(Err(e)) => panic!("{}", e.reason),
+                Err(e) => panic!("{e}"),
+            };
+            heard.sort_unstable();
+            assert_eq!(heard, vec![1, 2, 3, 4]);
+            b
+        };
+        let (one, two) = (run(1), run(2));
+        assert_eq!(one.forced_max_spacing_error, two.forced_max_spacing_error);
+        assert_eq!((one.solves, one.iterations), (two.solves, two.iterations));
+        assert_eq!(one.states, two.states);
+    }
+
     /// The barrier method's P for follower 1 passes the check with a bound no looser than
     /// clarabel's at the same lambda (within 0.1 %), and the same P made slightly infeasible
     /// (scaled by 1.001: the input row is tight at the optimum) is refused.
@@ -1620,14 +1881,37 @@ mod tests {
             (s < s_fail).then_some(s)
         };
         let f = |s: &f64| 1.0 + (s - s_star).powi(2);
-        let coarse = line_search(&grid, 0, &mut eval, f).unwrap_or(f64::NAN);
-        let fine = line_search(&grid, 6, &mut eval, f).unwrap_or(f64::NAN);
+        let coarse = line_search(&grid, 0, 0, top, &mut eval, f).unwrap_or(f64::NAN);
+        let fine = line_search(&grid, 6, 0, top, &mut eval, f).unwrap_or(f64::NAN);
         assert_eq!(evals, 4 + 4 + 6);
         assert!(
             (fine - s_star).abs() < 0.3 * (coarse - s_star).abs(),
             "{fine} vs {coarse}, s* = {s_star}"
         );
         let mut none = |_: f64| None::<f64>;
-        assert!(line_search(&grid, 3, &mut none, f).is_none());
+        assert!(line_search(&grid, 3, 0, top, &mut none, f).is_none());
+        // A minimum below the grid's last point: the walk reaches it (two steps beyond, and a
+        // third that passes it), the plain grid stops at its end; a walk never passes `top`.
+        let step = grid[2] - grid[3];
+        let below = grid[3] - 1.6 * step;
+        let g = |s: &f64| 1.0 + (s - below).powi(2);
+        let mut plain = |s: f64| Some(s);
+        let stuck = line_search(&grid, 0, 0, top, &mut plain, g).unwrap_or(f64::NAN);
+        assert_eq!(stuck, grid[3]);
+        let mut walked = Vec::new();
+        let mut tracked = |s: f64| {
+            walked.push(s);
+            Some(s)
+        };
+        let found = line_search(&grid, 0, 3, top, &mut tracked, g).unwrap_or(f64::NAN);
+        assert!((found - (grid[3] - 2.0 * step)).abs() < 1e-12, "{found}");
+        assert_eq!(walked.len(), 4 + 3);
+        let above = grid[0] + 5.0 * step;
+        let h = |s: &f64| 1.0 + (s - above).powi(2);
+        let mut capped = |s: f64| {
+            assert!(s <= top, "{s} above {top}");
+            Some(s)
+        };
+        assert_eq!(line_search(&grid, 0, 3, top, &mut capped, h), Some(grid[0]));
     }
 }
