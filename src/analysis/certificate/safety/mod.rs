@@ -805,15 +805,24 @@ impl PeakSystem {
                 "lambda {lambda} or weights {mu:?} out of range"
             )));
         }
+        // One P for both modes (the barrier method's, every lift): each distinct P and each
+        // distinct pair is checked once. Eigenvalues only: the vectors are not read.
+        let same = ps[0] == ps[1];
+        let distinct = if same { &ps[..1] } else { &ps[..] };
+        let names: &[&str] = if same {
+            &["both modes"]
+        } else {
+            &["normal", "attacked"]
+        };
         let mut gain2 = 0.0f64;
-        for (p, mode) in ps.iter().zip(["normal", "attacked"]) {
+        for (p, mode) in distinct.iter().zip(names) {
             let chol = Cholesky::new(p.clone())
                 .ok_or_else(|| not(format!("P of the {mode} mode is not positive definite")))?;
             gain2 = gain2.max(quad_inverse(&chol, &self.output)?);
         }
-        let p_norm = ps
+        let p_norm = distinct
             .iter()
-            .map(|p| SymmetricEigen::new(p.clone()).eigenvalues.max())
+            .map(|p| p.symmetric_eigenvalues().max())
             .fold(0.0, f64::max);
         let cols = self.steps[0].ncols();
         for (m, ((s, now), mode)) in self
@@ -835,9 +844,9 @@ impl PeakSystem {
             let s_norm = s.norm();
             let scale = p_norm.max(weight.amax());
             let allowance = 8.0 * cols as f64 * f64::EPSILON * (1.0 + s_norm * s_norm) * scale;
-            for (next, to) in ps.iter().zip(["normal", "attacked"]) {
+            for (next, to) in distinct.iter().zip(names) {
                 let q = sym(&(&weight - s.transpose() * next * s));
-                let lo = SymmetricEigen::new(q.clone()).eigenvalues.min();
+                let lo = q.symmetric_eigenvalues().min();
                 if lo.is_nan() || lo <= allowance {
                     return Err(not(format!(
                         "{mode} -> {to}: smallest eigenvalue {lo:e} of diag(lambda P, mu) - N' P' N not above the allowance {allowance:e}"
