@@ -101,8 +101,8 @@ const LEAF: usize = 64;
 const SOLVE_LEAF: usize = 32;
 /// Columns per block of the trailing update (one matrix product each).
 const UPDATE_BLOCK: usize = 64;
-/// Trailing updates from this size on are split between two threads (by columns: every
-/// entry is computed by the same product either way).
+/// Trailing updates (by columns) and triangular solves (by rows) from this size on are split
+/// between two threads: every entry is computed by the same products either way.
 const PARALLEL_UPDATE: usize = 256;
 
 /// The lower Cholesky factor of a symmetric positive definite matrix (its lower triangle
@@ -136,7 +136,21 @@ fn factor_in_place(a: &mut DMatrixViewMut<'_, f64>) -> Option<()> {
     {
         let (mut top, mut bottom) = left.rows_range_pair_mut(0..n1, n1..n);
         factor_in_place(&mut top)?;
-        solve_right_lower_transposed(&mut bottom, &top.as_view())?;
+        let l11 = top.as_view();
+        if bottom.nrows() >= PARALLEL_UPDATE {
+            // The rows of `B L^-T` are independent: half of them on a second thread.
+            let half = bottom.nrows() / 2;
+            let (mut upper, mut lower) = bottom.rows_range_pair_mut(0..half, half..);
+            let (a, b) = std::thread::scope(|scope| {
+                let other = scope.spawn(|| solve_right_lower_transposed(&mut lower, &l11));
+                let mine = solve_right_lower_transposed(&mut upper, &l11);
+                (mine, other.join().ok().flatten())
+            });
+            a?;
+            b?;
+        } else {
+            solve_right_lower_transposed(&mut bottom, &l11)?;
+        }
     }
     let l21 = left.rows(n1, n - n1);
     let mut a22 = right.rows_mut(n1, n - n1);
@@ -755,7 +769,9 @@ mod tests {
     /// and refuses an indefinite matrix.
     #[test]
     fn blocked_cholesky_matches_the_plain_one() {
-        let m = 5 * LEAF + 17;
+        // Large enough that the top level splits its triangular solve and its update between
+        // threads.
+        let m = 2 * PARALLEL_UPDATE + 17;
         let a = DMatrix::from_fn(m, m, |i, j| ((i * 7 + j * 13) % 11) as f64 / 11.0 - 0.5);
         let spd = &a * a.transpose() + DMatrix::identity(m, m);
         let l = blocked_cholesky(spd.clone()).unwrap_or_else(|| panic!("not factored"));
