@@ -107,6 +107,10 @@ const CEILING_STEP: f64 = 10.0;
 /// Relative improvement a raised ceiling must bring to be kept (a lower ceiling keeps P better
 /// conditioned, which the lift's check needs).
 const CEILING_GAIN: f64 = 1e-3;
+/// Improvement below which a raise at the chosen lambda of a large problem is not followed by
+/// another (thesis platoon, follower 6: the first raise gained 0.7 %, the second nothing for
+/// 69 Newton steps).
+const RAISE_AGAIN_GAIN: f64 = 1e-2;
 
 /// Largest problem `PeakSolver::Auto` gives to clarabel.
 pub const AUTO_CLARABEL_STATES: usize = 16;
@@ -691,6 +695,7 @@ impl PeakSystem {
             .max_by(|a, b| a.0.total_cmp(&b.0))
             .map(|(_, w)| w.clone());
         let mut best: Option<(PeakSolution, barrier::Warm)> = None;
+        let raising = matches!(rounds, Rounds::Raise(_));
         let count = match rounds {
             Rounds::All => CEILING_ROUNDS,
             Rounds::First => 1,
@@ -751,12 +756,13 @@ impl PeakSystem {
                 }
             }
             let Some((sol, p)) = found else { break };
-            if best
-                .as_ref()
-                .is_some_and(|(b, _)| cost(&sol) >= cost(b) * (1.0 - CEILING_GAIN))
-            {
+            let gain = best.as_ref().map(|(b, _)| 1.0 - cost(&sol) / cost(b));
+            if gain.is_some_and(|g| g <= CEILING_GAIN) {
                 break;
             }
+            // At the chosen lambda of a large problem, a raise that gained little is the last:
+            // the next gains less still and costs a whole path.
+            let last_raise = raising && gain.is_some_and(|g| g <= RAISE_AGAIN_GAIN);
             let top = SymmetricEigen::new(p.clone()).eigenvalues.max();
             let binding = top > 0.5 * end.ceiling;
             let ceiling = end.ceiling;
@@ -771,7 +777,7 @@ impl PeakSystem {
                     binding,
                 },
             ));
-            if !binding {
+            if !binding || last_raise {
                 break;
             }
             start = Some(barrier::Warm {
