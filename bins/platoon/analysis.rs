@@ -617,10 +617,9 @@ pub fn cmd_analyze(
     // Written next to `out` and moved in place when every strategy is done (or refused).
     let staging = output::Staging::begin(out).map_err(crate::output_error)?;
     let written = certify_into(
-        staging.path(),
-        out,
+        (staging.path(), out),
         &file,
-        &scn,
+        (&scn, &CertificateConfig::of_file(&raw)),
         &strategies,
         (full_p, accel_bound),
         &origin,
@@ -640,20 +639,18 @@ pub fn cmd_analyze(
 /// (the staging folder of `out`, which the messages name); returns the strategies that could
 /// not be certified.
 fn certify_into(
-    dir: &Path,
-    out: &Path,
+    (dir, out): (&Path, &Path),
     file: &str,
-    scn: &Scenario,
+    (scn, cfg): (&Scenario, &CertificateConfig),
     strategies: &[Strategy],
     (full_p, accel_bound): (bool, Option<f64>),
     origin: &RunOrigin,
 ) -> Result<Vec<String>> {
-    let cfg = CertificateConfig::default();
     output::write_scenario(dir, &origin.scenario_toml)?;
     let mut done: Vec<(Strategy, Analysis)> = Vec::new();
     let mut uncertified: Vec<String> = Vec::new();
     for &s in strategies {
-        let a = match analyse(&scn.with_strategy(s), file, &cfg, full_p) {
+        let a = match analyse(&scn.with_strategy(s), file, cfg, full_p) {
             Ok(a) => a,
             // With several strategies, one that cannot be certified does not hide the others.
             Err(e) if strategies.len() > 1 && is_uncertified(&e) => {
@@ -670,7 +667,7 @@ fn certify_into(
         };
         let stats = scn.attack.stats(scn.timing.duration);
         // The certificate's keys are sorted; the provenance keys join them in that order.
-        let mut value = a.file(stats, &cfg)?.to_value()?;
+        let mut value = a.file(stats, cfg)?.to_value()?;
         let safety = accel_bound
             .map(|b| safety_of(&scn.with_strategy(s), &a, b, file))
             .transpose()?;
@@ -690,7 +687,7 @@ fn certify_into(
     output::write_json(dir, "sign_check.json", &sign_check_json(scn)?)?;
     // Also when nothing was certified: the figure then says so in its legend.
     let refs: Vec<(Strategy, &Analysis)> = done.iter().map(|(s, a)| (*s, a)).collect();
-    let svg = tolerance_figure::render(&tolerance_figure(&refs, &uncertified, scn, &cfg));
+    let svg = tolerance_figure::render(&tolerance_figure(&refs, &uncertified, scn, cfg));
     output::write_text(dir, "tolerance.svg", &svg)?;
     outln!(
         "figure {}; sign check {}",

@@ -5,7 +5,7 @@
 use super::attack::attack_with_defaults;
 use super::checks::Checker;
 use super::schema::{ObserverGainEntry, ScenarioFile};
-use super::{emulator_settings, validate, ConfigError};
+use super::{emulator_settings, validate, ConfigError, CERTIFICATE_CLOCK_DEFAULT};
 use crate::core::scenario::Scenario;
 
 /// `raw` validated, with every default written out, and the scenario both describe. Keys
@@ -60,6 +60,7 @@ pub fn with_defaults(
     e.on_vehicle_loss = Some(settings.on_vehicle_loss);
     e.brake_decel = Some(settings.brake_decel);
     e.peer_timeout = Some(settings.peer_timeout);
+    f.certificate.clock.get_or_insert(CERTIFICATE_CLOCK_DEFAULT);
     Ok((f, scn))
 }
 

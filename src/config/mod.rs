@@ -20,9 +20,9 @@ pub use emulator::{emulator_settings, EmulatorSettings};
 pub use keys::known_keys;
 pub use overrides::{effective_scenario, parse_assignment, Overrides, RunOverrides};
 pub use schema::{
-    AttackSection, BreakpointEntry, ControllerSection, EmulatorSection, GainsSection,
-    LeaderSection, NoiseSection, ObserverGainEntry, PlatoonSection, RuleSection, ScenarioFile,
-    ScenarioSection, TargetsEntry, VehicleLoss, VehicleSection,
+    AttackSection, BreakpointEntry, CertificateSection, ControllerSection, EmulatorSection,
+    GainsSection, LeaderSection, NoiseSection, ObserverGainEntry, PlatoonSection, RuleSection,
+    ScenarioFile, ScenarioSection, TargetsEntry, VehicleLoss, VehicleSection,
 };
 
 use crate::core::scenario::{Scenario, Strategy};
@@ -44,6 +44,9 @@ pub const MAX_PLANT_STEPS: u64 = 2_000_000_000;
 /// Shortest and longest engine lag tau (s): outside them the plant's matrix exponential is
 /// ill-conditioned (and for tiny taus does not finish).
 pub const TAU_RANGE: (f64, f64) = (1e-3, 1e3);
+
+/// Default of `[certificate] clock`: the search adds clock-dependent certificates.
+pub const CERTIFICATE_CLOCK_DEFAULT: bool = true;
 
 /// Longest `[emulator] peer_timeout` (s): one hour; longer ones overflow the nanosecond clock.
 pub const MAX_PEER_TIMEOUT: f64 = 3600.0;

@@ -310,6 +310,15 @@ pub struct EmulatorSection {
     pub peer_timeout: Option<f64>,
 }
 
+/// `[certificate]`: settings of `platoon analyze` only (the other commands ignore them).
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CertificateSection {
+    /// Whether the search adds clock-dependent certificates, default true.
+    #[serde(default)]
+    pub clock: Option<bool>,
+}
+
 /// A whole scenario file.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -339,6 +348,9 @@ pub struct ScenarioFile {
     /// `[emulator]`.
     #[serde(default)]
     pub emulator: EmulatorSection,
+    /// `[certificate]`.
+    #[serde(default)]
+    pub certificate: CertificateSection,
 }
 
 fn default_name() -> String {

@@ -20,6 +20,7 @@
 //! coordinate `P` would carry the geometric weights, ~1e10 and beyond, as a full P does).
 
 use std::ops::Range;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use nalgebra::{Cholesky, DMatrix};
 
@@ -51,6 +52,8 @@ pub struct Cascade {
     ranges: Vec<Range<usize>>,
     vehicles: Vec<BlockLmi>,
     margin: f64,
+    /// Which vehicle's LMI is tried first.
+    first_try: FailFirst,
 }
 
 impl Cascade {
@@ -86,6 +89,7 @@ impl Cascade {
             ranges,
             vehicles,
             margin: cfg.cascade_margin,
+            first_try: FailFirst::default(),
         })
     }
 
@@ -170,41 +174,108 @@ impl CertificateSolver for Cascade {
 }
 
 impl Cascade {
-    /// The per-vehicle LMIs, spread over the available cores (they are independent).
+    /// The per-vehicle LMIs, spread over the available cores (they are independent), the one
+    /// that failed last tried first ([`in_order_until_failure`]).
     fn solve_vehicles(
         &self,
         gamma_s: f64,
         gamma_a: f64,
         mu: f64,
     ) -> Result<Vec<BlockPair>, CertificateError> {
-        let solve = |lmi: &BlockLmi| lmi.solve(gamma_s, gamma_a, mu).map(|c| (c.ps, c.pa));
-        let workers = std::thread::available_parallelism()
-            .map_or(1, |n| n.get())
-            .min(self.vehicles.len());
-        if workers <= 1 {
-            return self.vehicles.iter().map(solve).collect();
-        }
-        let chunk = self.vehicles.len().div_ceil(workers);
-        std::thread::scope(|scope| {
-            let handles: Vec<_> = self
-                .vehicles
-                .chunks(chunk)
-                .map(|part| scope.spawn(move || part.iter().map(solve).collect::<Vec<_>>()))
-                .collect();
-            // Join every thread before looking at any result.
-            let parts: Vec<_> = handles.into_iter().map(|h| h.join()).collect();
-            let mut out = Vec::with_capacity(self.vehicles.len());
-            for part in parts {
-                let part = part.map_err(|_| {
-                    CertificateError::NotVerified("a per-vehicle LMI thread panicked".into())
-                })?;
-                for r in part {
-                    out.push(r?);
-                }
-            }
-            Ok(out)
+        self.first_try.run(&self.vehicles, |lmi: &BlockLmi| {
+            lmi.solve(gamma_s, gamma_a, mu).map(|c| (c.ps, c.pa))
         })
     }
+}
+
+/// Independent per-block solves that all must succeed, tried with the block that failed last
+/// first: a failing solve then usually costs one block, not all of them before the failing one.
+/// The order is a function of the solves so far, never of timing, and the answer does not
+/// depend on it (each block's solve is deterministic); only which failure is reported does.
+#[derive(Debug, Default)]
+pub(super) struct FailFirst {
+    last_failed: AtomicUsize,
+}
+
+impl FailFirst {
+    /// `solve` on every item; the results in item order, or the first failure in the order
+    /// tried (remembered for the next call).
+    pub(super) fn run<T: Sync, R: Send>(
+        &self,
+        items: &[T],
+        solve: impl Fn(&T) -> Result<R, CertificateError> + Sync,
+    ) -> Result<Vec<R>, CertificateError> {
+        let first = self.last_failed.load(Ordering::Relaxed);
+        let order: Vec<usize> = (first < items.len())
+            .then_some(first)
+            .into_iter()
+            .chain((0..items.len()).filter(|&i| i != first))
+            .collect();
+        in_order_until_failure(items, &order, solve).map_err(|(i, e)| {
+            self.last_failed.store(i, Ordering::Relaxed);
+            e
+        })
+    }
+}
+
+/// Runs `solve` on `items` in `order` (a permutation of their indices) on up to the available
+/// cores, taking no new item after a failure. Returns the results in item order, or the index
+/// and error of the first item in `order` that fails: exactly what one thread going through
+/// `order` returns, whatever the timing (items are taken in order, so every item before a
+/// failing one was taken and runs to its end).
+pub(super) fn in_order_until_failure<T: Sync, R: Send>(
+    items: &[T],
+    order: &[usize],
+    solve: impl Fn(&T) -> Result<R, CertificateError> + Sync,
+) -> Result<Vec<R>, (usize, CertificateError)> {
+    let workers = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(order.len());
+    let next = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    let work = || {
+        let mut done: Vec<(usize, Result<R, CertificateError>)> = Vec::new();
+        while !stop.load(Ordering::Acquire) {
+            let pos = next.fetch_add(1, Ordering::AcqRel);
+            let Some(&i) = order.get(pos) else { break };
+            let r = solve(&items[i]);
+            if r.is_err() {
+                stop.store(true, Ordering::Release);
+            }
+            done.push((pos, r));
+        }
+        done
+    };
+    let mut done = if workers <= 1 {
+        work()
+    } else {
+        let parts: Vec<_> = std::thread::scope(|scope| {
+            let handles: Vec<_> = (0..workers).map(|_| scope.spawn(&work)).collect();
+            // Join every thread before looking at any result.
+            handles.into_iter().map(|h| h.join()).collect()
+        });
+        let mut all = Vec::with_capacity(order.len());
+        for part in parts {
+            let part = part.map_err(|_| {
+                (
+                    0,
+                    CertificateError::NotVerified("a per-block LMI thread panicked".into()),
+                )
+            })?;
+            all.extend(part);
+        }
+        all
+    };
+    done.sort_by_key(|&(pos, _)| pos);
+    let mut out: Vec<(usize, R)> = Vec::with_capacity(done.len());
+    for (pos, r) in done {
+        match r {
+            Ok(v) => out.push((order[pos], v)),
+            Err(e) => return Err((order[pos], e)),
+        }
+    }
+    out.sort_by_key(|&(i, _)| i);
+    Ok(out.into_iter().map(|(_, v)| v).collect())
 }
 
 /// Relative room the scaling search leaves below each rate, larger than the round-off
@@ -263,5 +334,50 @@ mod tests {
             assert_eq!(smallest_shift(|k| k >= threshold), Some(threshold));
         }
         assert_eq!(smallest_shift(|_| false), None);
+    }
+
+    /// A solve that fails on the items of `bad`.
+    fn failing(bad: &[usize]) -> impl Fn(&usize) -> Result<usize, CertificateError> + Sync + '_ {
+        move |&i| {
+            if bad.contains(&i) {
+                Err(CertificateError::NotVerified(format!("item {i}")))
+            } else {
+                Ok(10 * i)
+            }
+        }
+    }
+
+    /// Results come back in item order; of several failures the first in the order tried is
+    /// reported, every time (whatever the threads' timing).
+    #[test]
+    fn in_order_until_failure_answers_as_one_thread_would() {
+        let items: Vec<usize> = (0..7).collect();
+        let order = [3, 0, 1, 2, 4, 5, 6];
+        let all = in_order_until_failure(&items, &order, failing(&[])).ok();
+        assert_eq!(all, Some(vec![0, 10, 20, 30, 40, 50, 60]));
+        for _ in 0..50 {
+            let first = |bad: &[usize]| {
+                in_order_until_failure(&items, &order, failing(bad))
+                    .err()
+                    .map(|e| e.0)
+            };
+            assert_eq!(first(&[5, 1]), Some(1));
+            assert_eq!(first(&[1, 3]), Some(3));
+            assert_eq!(first(&[6]), Some(6));
+        }
+    }
+
+    /// The item that failed last is tried first next time (and so reported over an earlier one).
+    #[test]
+    fn fail_first_tries_the_last_failure_first() {
+        let items: Vec<usize> = (0..6).collect();
+        let f = FailFirst::default();
+        assert!(f.run(&items, failing(&[4])).is_err());
+        let e = f.run(&items, failing(&[1, 4])).err().map(|e| e.to_string());
+        assert!(e.is_some_and(|m| m.contains("item 4")));
+        assert_eq!(
+            f.run(&items, failing(&[])).ok(),
+            Some(vec![0, 10, 20, 30, 40, 50])
+        );
     }
 }

@@ -20,7 +20,7 @@ use std::ops::Range;
 use nalgebra::{Cholesky, DMatrix, SymmetricEigen};
 use serde::{Deserialize, Serialize};
 
-use super::cascade::{smallest_shift, MAX_SHIFT};
+use super::cascade::{smallest_shift, FailFirst, MAX_SHIFT};
 use super::config::CertificateConfig;
 use super::error::CertificateError;
 use super::joint::{decay, trace};
@@ -406,6 +406,8 @@ pub struct ClockCascade {
     vehicles: Vec<ClockLmi>,
     which: Vec<usize>,
     margin: f64,
+    /// Which distinct block's LMI is tried first (they run on the available cores).
+    first_try: FailFirst,
     /// Modal coordinates `y = O z` when the cascade runs on a modal pair ([`Self::modal`]),
     /// with the reduced pair the forms are mapped back to and verified on.
     back: Option<(DMatrix<f64>, DMatrix<f64>, DMatrix<f64>)>,
@@ -450,6 +452,7 @@ impl ClockCascade {
             vehicles,
             which,
             margin: cfg.cascade_margin,
+            first_try: FailFirst::default(),
             back: None,
         })
     }
@@ -483,10 +486,8 @@ impl ClockCascade {
             mu * (-self.margin * t).exp(),
         );
         let distinct = self
-            .vehicles
-            .iter()
-            .map(|lmi| lmi.solve(posed.0, posed.1, posed.2))
-            .collect::<Result<Vec<_>, _>>()?;
+            .first_try
+            .run(&self.vehicles, |lmi| lmi.solve(posed.0, posed.1, posed.2))?;
         let n = self.normal.nrows();
         let length = distinct[0].length();
         let stack = |pick: &dyn Fn(&ClockP) -> &Vec<DMatrix<f64>>| -> Vec<DMatrix<f64>> {

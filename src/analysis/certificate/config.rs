@@ -5,6 +5,7 @@
 use serde::Serialize;
 
 use super::error::CertificateError;
+use crate::config::{ScenarioFile, CERTIFICATE_CLOCK_DEFAULT};
 use crate::lmi::SolveOptions;
 
 /// Solve budget of the refinement per frequency (see [`CertificateConfig::refine_solves`]).
@@ -59,6 +60,9 @@ pub struct CertificateConfig {
     pub refine_frequencies: Vec<f64>,
     /// Solves the refinement may spend per frequency (also bounded by `max_solves`).
     pub refine_solves: usize,
+    /// Add clock-dependent certificates after the search (`[certificate] clock`; they cost
+    /// most of the time of a `bd` search).
+    pub clock: bool,
 }
 
 impl Default for CertificateConfig {
@@ -100,6 +104,7 @@ impl Default for CertificateConfig {
             cascade: true,
             refine_frequencies: vec![0.05, 0.2, 0.5],
             refine_solves: DEFAULT_REFINE_SOLVES,
+            clock: CERTIFICATE_CLOCK_DEFAULT,
         }
     }
 }
@@ -110,6 +115,14 @@ pub fn default_frequencies() -> Vec<f64> {
 }
 
 impl CertificateConfig {
+    /// The defaults with what the scenario file's `[certificate]` section sets.
+    pub fn of_file(raw: &ScenarioFile) -> Self {
+        Self {
+            clock: raw.certificate.clock.unwrap_or(CERTIFICATE_CLOCK_DEFAULT),
+            ..Self::default()
+        }
+    }
+
     /// clarabel's options for one LMI of the search: `max_iter` bounds it (blocks larger than
     /// the search poses as LMIs go to the Lyapunov candidates: see
     /// `solver::MAX_DENSE_LMI_BLOCK`), `AlmostSolved` is accepted (every answer is verified).

@@ -4,6 +4,7 @@
 //! budget (never by the clock, so that the same input gives the same certificates on any
 //! machine). The certified region is the union of every certificate verified on the way.
 
+use std::collections::HashMap;
 use std::time::Instant;
 
 use nalgebra::SymmetricEigen;
@@ -107,6 +108,9 @@ fn short(mu: f64) -> f64 {
     format!("{mu:.2e}").parse().unwrap_or(mu)
 }
 
+/// What one solve at a (gs, ga, mu) gave: the certificate, or the status of the failure.
+type Answer = Result<Certificate, String>;
+
 /// One search in progress: the solver, the budget and the record.
 struct Search<'a> {
     reduced: &'a Reduced,
@@ -114,10 +118,15 @@ struct Search<'a> {
     cfg: &'a CertificateConfig,
     report: SearchReport,
     last_status: String,
+    /// Every point solved so far (by the bits of gs, ga, mu): the refinement poses some points
+    /// again (a fifth of the `bd` search's), which the solver would answer the same way.
+    solved: HashMap<[u64; 3], Answer>,
 }
 
 impl Search<'_> {
-    /// One solve at (gs, ga, mu), recorded; None when the solve budget is spent.
+    /// One solve at (gs, ga, mu), recorded; None when the solve budget is spent. A point
+    /// solved before is answered from the record, and counts as a solve all the same (so that
+    /// the budget, and with it every certificate, is what re-solving it would give).
     fn try_at(&mut self, gs: f64, ga: f64, mu: f64) -> Option<Option<Certificate>> {
         if self.report.solves >= self.cfg.max_solves {
             self.report.budget_exhausted = true;
@@ -125,11 +134,19 @@ impl Search<'_> {
         }
         let t0 = Instant::now();
         self.report.solves += 1;
-        let result = self.solver.solve(gs, ga, mu);
+        let key = [gs.to_bits(), ga.to_bits(), mu.to_bits()];
+        let answer = match self.solved.get(&key) {
+            Some(a) => a.clone(),
+            None => {
+                let a = self.solver.solve(gs, ga, mu).map_err(|e| outcome(&e));
+                self.solved.insert(key, a.clone());
+                a
+            }
+        };
         let solve_ms = t0.elapsed().as_secs_f64() * 1e3;
-        let (out, cert) = match result {
+        let (out, cert) = match answer {
             Ok(c) => ("verified".to_string(), Some(Certificate { solve_ms, ..c })),
-            Err(e) => (outcome(&e), None),
+            Err(status) => (status, None),
         };
         if cert.is_none() {
             self.last_status = out.clone();
@@ -456,6 +473,7 @@ pub fn search(
         cfg,
         report,
         last_status: String::from("none"),
+        solved: HashMap::new(),
     };
     search.run_grid(lo0, ga_cap);
     if !search.report.certificates.is_empty() && !search.report.budget_exhausted {
@@ -468,7 +486,9 @@ pub fn search(
     }
     let mut report = search.report;
     add_windows(&mut report, reduced, &cfg.frequencies);
-    super::clock::add_clock(&mut report, reduced, cfg);
+    if cfg.clock {
+        super::clock::add_clock(&mut report, reduced, cfg);
+    }
     report.search_ms = start.elapsed().as_secs_f64() * 1e3;
     report.best = widest(&report.certificates, &cfg.frequencies);
     Ok(report)
@@ -495,6 +515,39 @@ mod tests {
             .iter()
             .map(|a| (a.gamma_s, a.gamma_a, a.mu, a.outcome.clone()))
             .collect()
+    }
+
+    /// `clock = false` leaves out the clock stage and nothing else: the same classical and
+    /// window certificates, no clock member; on, a clock member joins (a short refinement at
+    /// F = 0.5 leaves it room).
+    #[test]
+    fn clock_switch_leaves_out_the_clock_stage_only() {
+        let red = thesis_reduced(Strategy::Zero);
+        let on = CertificateConfig {
+            refine_frequencies: vec![0.5],
+            refine_solves: 10,
+            ..CertificateConfig::default()
+        };
+        let off = CertificateConfig {
+            clock: false,
+            ..on.clone()
+        };
+        let run = |cfg: &CertificateConfig| search(&red, cfg).unwrap_or_else(|e| panic!("{e}"));
+        let (a, b) = (run(&on), run(&off));
+        assert!(a.certificates.iter().any(|c| c.clock.is_some()));
+        assert!(b.certificates.iter().all(|c| c.clock.is_none()));
+        let classical = |r: &SearchReport| -> Vec<Certificate> {
+            r.certificates
+                .iter()
+                .filter(|c| c.clock.is_none())
+                .map(|c| Certificate {
+                    solve_ms: 0.0,
+                    ..c.clone()
+                })
+                .collect()
+        };
+        assert_eq!(classical(&a), classical(&b));
+        assert_eq!(decisions(&a), decisions(&b));
     }
 
     /// Same input, same certificates, twice: the search is a function of its input (a solve
