@@ -61,8 +61,13 @@ pub fn analyse(
     let t0 = Instant::now();
     let reduced = modes::reduce(&modes::extract(scn)?)?;
     let extract_ms = t0.elapsed().as_secs_f64() * 1e3;
-    let mut report =
-        search(&reduced, cfg).map_err(|source| AnalysisError::Search { strategy, source })?;
+    // The scan for diverging patterns does not depend on the search: it runs beside it.
+    let (searched, refutation) = std::thread::scope(|scope| {
+        let scan = scope.spawn(|| refute(&reduced, &cfg.frequencies, &RefuteConfig::default()));
+        let searched = search(&reduced, cfg);
+        (searched, scan.join())
+    });
+    let mut report = searched.map_err(|source| AnalysisError::Search { strategy, source })?;
     let full_p = if full_p && report.rho_attacked < 1.0 {
         let f = single_p_full(&reduced, cfg, &FullPConfig::default())
             .map_err(|source| AnalysisError::FullP { strategy, source })?;
@@ -71,7 +76,11 @@ pub fn analyse(
     } else {
         None
     };
-    let refutation = refute(&reduced, &cfg.frequencies, &RefuteConfig::default())
+    let refutation = refutation
+        .map_err(|_| AnalysisError::Refute {
+            strategy,
+            source: CertificateError::NotVerified("the pattern scan's thread panicked".into()),
+        })?
         .map_err(|source| AnalysisError::Refute { strategy, source })?;
     Ok(Analysis {
         reduced,

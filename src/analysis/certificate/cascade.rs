@@ -50,7 +50,9 @@ pub struct Cascade {
     normal: DMatrix<f64>,
     attacked: DMatrix<f64>,
     ranges: Vec<Range<usize>>,
+    /// Distinct diagonal block pairs, and for each vehicle the index of its pair.
     vehicles: Vec<BlockLmi>,
+    which: Vec<usize>,
     margin: f64,
     /// Which vehicle's LMI is tried first.
     first_try: FailFirst,
@@ -68,17 +70,28 @@ impl Cascade {
         {
             return None;
         }
-        let vehicles = ranges
-            .iter()
-            .map(|r| {
-                BlockLmi::for_pair(
-                    reduced.strategy,
-                    reduced.control_dt,
-                    diagonal_block(&reduced.normal, r),
-                    diagonal_block(&reduced.attacked, r),
-                    vec![r.len()],
-                    cfg,
-                )
+        // Identical diagonal block pairs (the followers of a homogeneous `plf` platoon past the
+        // first) are one LMI, solved once per point.
+        let mut pairs: Vec<(DMatrix<f64>, DMatrix<f64>, usize)> = Vec::new();
+        let mut which = Vec::with_capacity(ranges.len());
+        for r in &ranges {
+            let pair = (
+                diagonal_block(&reduced.normal, r),
+                diagonal_block(&reduced.attacked, r),
+                r.len(),
+            );
+            match pairs.iter().position(|p| *p == pair) {
+                Some(i) => which.push(i),
+                None => {
+                    which.push(pairs.len());
+                    pairs.push(pair);
+                }
+            }
+        }
+        let vehicles = pairs
+            .into_iter()
+            .map(|(ms, ma, len)| {
+                BlockLmi::for_pair(reduced.strategy, reduced.control_dt, ms, ma, vec![len], cfg)
             })
             .collect();
         Some(Self {
@@ -88,6 +101,7 @@ impl Cascade {
             attacked: reduced.attacked.clone(),
             ranges,
             vehicles,
+            which,
             margin: cfg.cascade_margin,
             first_try: FailFirst::default(),
         })
@@ -174,17 +188,18 @@ impl CertificateSolver for Cascade {
 }
 
 impl Cascade {
-    /// The per-vehicle LMIs, spread over the available cores (they are independent), the one
-    /// that failed last tried first ([`in_order_until_failure`]).
+    /// The per-vehicle LMIs (one per distinct block pair), spread over the available cores
+    /// (they are independent), the one that failed last tried first ([`FailFirst`]).
     fn solve_vehicles(
         &self,
         gamma_s: f64,
         gamma_a: f64,
         mu: f64,
     ) -> Result<Vec<BlockPair>, CertificateError> {
-        self.first_try.run(&self.vehicles, |lmi: &BlockLmi| {
+        let distinct = self.first_try.run(&self.vehicles, |lmi: &BlockLmi| {
             lmi.solve(gamma_s, gamma_a, mu).map(|c| (c.ps, c.pa))
-        })
+        })?;
+        Ok(self.which.iter().map(|&i| distinct[i].clone()).collect())
     }
 }
 
@@ -250,7 +265,7 @@ pub(super) fn in_order_until_failure<T: Sync, R: Send>(
         work()
     } else {
         let parts: Vec<_> = std::thread::scope(|scope| {
-            let handles: Vec<_> = (0..workers).map(|_| scope.spawn(&work)).collect();
+            let handles: Vec<_> = (0..workers).map(|_| scope.spawn(work)).collect();
             // Join every thread before looking at any result.
             handles.into_iter().map(|h| h.join()).collect()
         });
