@@ -213,6 +213,8 @@ fn certificates_hold_on_their_matrices() {
         max_solves: 200,
         refine_frequencies: vec![0.2],
         refine_solves: 10,
+        // The classical certificates are what this test reads.
+        clock: false,
         ..CertificateConfig::default()
     };
     for s in [Strategy::Zero, Strategy::Observer] {
@@ -536,6 +538,8 @@ fn certificates_bound_v_along_simulated_runs() {
         bisection_steps: 2,
         refine_frequencies: vec![0.2],
         refine_solves: 10,
+        // The classical certificates are what this test reads.
+        clock: false,
         ..CertificateConfig::default()
     };
     for s in [Strategy::Zero, Strategy::Predict, Strategy::Observer] {
@@ -636,8 +640,13 @@ fn bidirectional_platoon_is_certified_by_the_modal_split() {
         .unwrap_or_else(|e| panic!("{e}"));
     assert!(red.per_vehicle, "blocks {:?}", red.blocks);
     assert_eq!(red.blocks, vec![6; 6]);
-    let rep =
-        certificate::search(&red, &CertificateConfig::default()).unwrap_or_else(|e| panic!("{e}"));
+    // Without the clock stage (most of the time of a `bd` search; its members are checked in
+    // tests/clock_certificates.rs): the floor holds without them.
+    let cfg = CertificateConfig {
+        clock: false,
+        ..CertificateConfig::default()
+    };
+    let rep = certificate::search(&red, &cfg).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(rep.method, "modal");
     let t = red.control_dt;
     for c in rep.classical() {
@@ -668,6 +677,8 @@ fn exported_certificate_rechecks_from_the_json_alone() {
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_platoon"))
         .arg("analyze")
         .arg(&cfg)
+        // The best single certificate and the boundary's span are what this test reads.
+        .args(["--set", "certificate.clock=false"])
         .args(["--strategy", "zero,observer", "--out"])
         .arg(&dir)
         .output()

@@ -56,8 +56,8 @@ fn holds(
 /// Initial positions of thesis case 2, the first `followers` of them.
 const POSITIONS: [f64; 6] = [-7.0, -15.0, -35.0, -44.0, -57.0, -68.0];
 
-/// `platoon analyze` of a `followers`-follower `bd` copy of thesis case 2 for `strategy`; the
-/// certificate file.
+/// `platoon analyze` of a `followers`-follower `bd` copy of thesis case 2 for `strategy`, without
+/// the clock stage; the certificate file.
 fn analyze_bd(dir: &TempDir, strategy: &str, followers: usize) -> Value {
     let out = dir.path("cert");
     let scenario = repo("config/thesis_case2.toml").display().to_string();
@@ -70,6 +70,10 @@ fn analyze_bd(dir: &TempDir, strategy: &str, followers: usize) -> Value {
         strategy,
         "--set",
         "platoon.topology=bd",
+        // These tests read the classical and window members; the clock stage is most of the
+        // time of a `bd` search (tests/clock_certificates.rs covers it).
+        "--set",
+        "certificate.clock=false",
         "--set",
         &count,
         "--set",
