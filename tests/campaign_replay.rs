@@ -302,9 +302,12 @@ fn out_is_replaced_as_a_whole_and_foreign_folders_are_refused() {
     // analyze too: a second strategy list leaves no certificate of the first.
     let cert = dir.path("cert");
     let args = |s: &'static str| {
+        // Which files appear is what counts here, not the clock members (CI time).
         vec![
             "analyze",
             scenario.as_str(),
+            "--set",
+            "certificate.clock=false",
             "--strategy",
             s,
             "--out",
