@@ -70,27 +70,11 @@ impl Cascade {
         {
             return None;
         }
-        // Identical diagonal block pairs (the followers of a homogeneous `plf` platoon past the
-        // first) are one LMI, solved once per point.
-        let mut pairs: Vec<(DMatrix<f64>, DMatrix<f64>, usize)> = Vec::new();
-        let mut which = Vec::with_capacity(ranges.len());
-        for r in &ranges {
-            let pair = (
-                diagonal_block(&reduced.normal, r),
-                diagonal_block(&reduced.attacked, r),
-                r.len(),
-            );
-            match pairs.iter().position(|p| *p == pair) {
-                Some(i) => which.push(i),
-                None => {
-                    which.push(pairs.len());
-                    pairs.push(pair);
-                }
-            }
-        }
+        let (pairs, which) = distinct_block_pairs(reduced, &ranges);
         let vehicles = pairs
             .into_iter()
-            .map(|(ms, ma, len)| {
+            .map(|(ms, ma)| {
+                let len = ms.nrows();
                 BlockLmi::for_pair(reduced.strategy, reduced.control_dt, ms, ma, vec![len], cfg)
             })
             .collect();
@@ -201,6 +185,31 @@ impl Cascade {
         })?;
         Ok(self.which.iter().map(|&i| distinct[i].clone()).collect())
     }
+}
+
+/// The distinct diagonal block pairs `(Ms_ii, Ma_ii)` of `ranges`, and for each block the index
+/// of its pair: identical pairs (the followers of a homogeneous `plf` platoon past the first)
+/// are one LMI, solved once per point.
+pub(super) fn distinct_block_pairs(
+    reduced: &Reduced,
+    ranges: &[Range<usize>],
+) -> (Vec<BlockPair>, Vec<usize>) {
+    let mut pairs: Vec<BlockPair> = Vec::new();
+    let mut which = Vec::with_capacity(ranges.len());
+    for r in ranges {
+        let pair = (
+            diagonal_block(&reduced.normal, r),
+            diagonal_block(&reduced.attacked, r),
+        );
+        match pairs.iter().position(|p| *p == pair) {
+            Some(i) => which.push(i),
+            None => {
+                which.push(pairs.len());
+                pairs.push(pair);
+            }
+        }
+    }
+    (pairs, which)
 }
 
 /// Independent per-block solves that all must succeed, tried with the block that failed last

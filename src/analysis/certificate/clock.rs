@@ -20,7 +20,7 @@ use std::ops::Range;
 use nalgebra::{Cholesky, DMatrix, SymmetricEigen};
 use serde::{Deserialize, Serialize};
 
-use super::cascade::{smallest_shift, FailFirst, MAX_SHIFT};
+use super::cascade::{distinct_block_pairs, smallest_shift, FailFirst, MAX_SHIFT};
 use super::config::CertificateConfig;
 use super::error::CertificateError;
 use super::joint::{decay, trace};
@@ -31,7 +31,6 @@ use super::verify::Verification;
 use super::verify::{generalized_max, ratio_allowance};
 use super::window::NORMAL_ROOMS;
 use crate::analysis::modes::Reduced;
-use crate::linalg::blocks::diagonal_block;
 use crate::linalg::{block_diagonal, similarity, sym, upper_block_residual};
 use crate::lmi::{LmiError, MatExpr, Problem, SolveOptions, SymVar};
 
@@ -425,21 +424,7 @@ impl ClockCascade {
         {
             return None;
         }
-        let mut pairs: Vec<(DMatrix<f64>, DMatrix<f64>)> = Vec::new();
-        let mut which = Vec::with_capacity(ranges.len());
-        for r in &ranges {
-            let pair = (
-                diagonal_block(&reduced.normal, r),
-                diagonal_block(&reduced.attacked, r),
-            );
-            match pairs.iter().position(|p| *p == pair) {
-                Some(i) => which.push(i),
-                None => {
-                    which.push(pairs.len());
-                    pairs.push(pair);
-                }
-            }
-        }
+        let (pairs, which) = distinct_block_pairs(reduced, &ranges);
         let vehicles = pairs
             .into_iter()
             .map(|(ms, ma)| ClockLmi::for_pair(reduced.control_dt, ms, ma, length, cfg))
