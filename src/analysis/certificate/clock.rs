@@ -20,7 +20,7 @@ use std::ops::Range;
 use nalgebra::{Cholesky, DMatrix, SymmetricEigen};
 use serde::{Deserialize, Serialize};
 
-use super::cascade::{smallest_shift, MAX_SHIFT};
+use super::cascade::{distinct_block_pairs, smallest_shift, FailFirst, MAX_SHIFT};
 use super::config::CertificateConfig;
 use super::error::CertificateError;
 use super::joint::{decay, trace};
@@ -31,7 +31,6 @@ use super::verify::Verification;
 use super::verify::{generalized_max, ratio_allowance};
 use super::window::NORMAL_ROOMS;
 use crate::analysis::modes::Reduced;
-use crate::linalg::blocks::diagonal_block;
 use crate::linalg::{block_diagonal, similarity, sym, upper_block_residual};
 use crate::lmi::{LmiError, MatExpr, Problem, SolveOptions, SymVar};
 
@@ -406,6 +405,8 @@ pub struct ClockCascade {
     vehicles: Vec<ClockLmi>,
     which: Vec<usize>,
     margin: f64,
+    /// Which distinct block's LMI is tried first (they run on the available cores).
+    first_try: FailFirst,
     /// Modal coordinates `y = O z` when the cascade runs on a modal pair ([`Self::modal`]),
     /// with the reduced pair the forms are mapped back to and verified on.
     back: Option<(DMatrix<f64>, DMatrix<f64>, DMatrix<f64>)>,
@@ -423,21 +424,7 @@ impl ClockCascade {
         {
             return None;
         }
-        let mut pairs: Vec<(DMatrix<f64>, DMatrix<f64>)> = Vec::new();
-        let mut which = Vec::with_capacity(ranges.len());
-        for r in &ranges {
-            let pair = (
-                diagonal_block(&reduced.normal, r),
-                diagonal_block(&reduced.attacked, r),
-            );
-            match pairs.iter().position(|p| *p == pair) {
-                Some(i) => which.push(i),
-                None => {
-                    which.push(pairs.len());
-                    pairs.push(pair);
-                }
-            }
-        }
+        let (pairs, which) = distinct_block_pairs(reduced, &ranges);
         let vehicles = pairs
             .into_iter()
             .map(|(ms, ma)| ClockLmi::for_pair(reduced.control_dt, ms, ma, length, cfg))
@@ -450,6 +437,7 @@ impl ClockCascade {
             vehicles,
             which,
             margin: cfg.cascade_margin,
+            first_try: FailFirst::default(),
             back: None,
         })
     }
@@ -483,10 +471,8 @@ impl ClockCascade {
             mu * (-self.margin * t).exp(),
         );
         let distinct = self
-            .vehicles
-            .iter()
-            .map(|lmi| lmi.solve(posed.0, posed.1, posed.2))
-            .collect::<Result<Vec<_>, _>>()?;
+            .first_try
+            .run(&self.vehicles, |lmi| lmi.solve(posed.0, posed.1, posed.2))?;
         let n = self.normal.nrows();
         let length = distinct[0].length();
         let stack = |pick: &dyn Fn(&ClockP) -> &Vec<DMatrix<f64>>| -> Vec<DMatrix<f64>> {
