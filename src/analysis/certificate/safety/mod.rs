@@ -1363,6 +1363,64 @@ fn solve_side_by_side(
         .collect()
 }
 
+/// Every follower's search: the first ones in order (each bracketing the one before), the rest
+/// side by side ([`solve_side_by_side`]); stops after a follower without a bound. `progress`
+/// hears of each follower as it ends.
+fn solve_followers(
+    ctx: &FollowerContext<'_>,
+    count: usize,
+    progress: &mut impl FnMut(FollowerDone),
+) -> Result<(Vec<FollowerOutcome>, SolveTally), CertificateError> {
+    let mut outcomes: Vec<FollowerOutcome> = Vec::with_capacity(count);
+    let mut tally = SolveTally::default();
+    let (cfg, cut) = (ctx.cfg, ctx.cut);
+    let mut report = |o: &FollowerOutcome, tally: &mut SolveTally| {
+        tally.add(o.tally);
+        if let Some(best) = &o.best {
+            progress(FollowerDone {
+                follower: o.follower + 1,
+                of: count,
+                forced: (best.forced_gain * cfg.accel_bound)
+                    .max(cut.early_forced[o.follower] * cfg.accel_bound),
+                states: o.states[0],
+                solves: tally.solves,
+                iterations: tally.iterations,
+            });
+        }
+    };
+    // A window cascade reads the bounded states of the window before it: in order. Otherwise
+    // the followers' problems are independent once their lambda brackets are fixed, and the
+    // later (larger) ones are solved side by side.
+    let sequential = if cfg.window > 0 || !cfg.follow_lambda {
+        count
+    } else {
+        count.min(FOLLOWERS_BEFORE_PARALLEL)
+    };
+    for i in 0..sequential {
+        let before = i
+            .checked_sub(1)
+            .and_then(|j| outcomes[j].best.as_ref().map(|b| (&outcomes[j].sys, b)));
+        let bracket = outcomes
+            .last()
+            .filter(|_| cfg.follow_lambda)
+            .and_then(|o| o.best.as_ref())
+            .map_or(Bracket::Grid, |s| Bracket::Previous((1.0 - s.lambda).ln()));
+        let o = ctx.bound_follower(i, bracket, before)?;
+        report(&o, &mut tally);
+        let stop = o.best.is_none();
+        outcomes.push(o);
+        if stop {
+            break;
+        }
+    }
+    if outcomes.len() == sequential && sequential < count {
+        let brackets = predicted_brackets(&outcomes, count);
+        let rest = solve_side_by_side(ctx, &brackets, |o| report(o, &mut tally))?;
+        outcomes.extend(rest);
+    }
+    Ok((outcomes, tally))
+}
+
 /// Errors of the safety analysis that are answers, not failures.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct NoSafetyBound {
@@ -1499,52 +1557,15 @@ fn bound_by_workers(
         rho2,
         workers,
     };
-    let mut outcomes: Vec<FollowerOutcome> = Vec::with_capacity(count);
-    let mut tally = SolveTally::default();
-    let mut report = |o: &FollowerOutcome, tally: &mut SolveTally| {
-        tally.add(o.tally);
-        if let Some(best) = &o.best {
-            progress(FollowerDone {
-                follower: o.follower + 1,
-                of: count,
-                forced: (best.forced_gain * cfg.accel_bound)
-                    .max(cut.early_forced[o.follower] * cfg.accel_bound),
-                states: o.states[0],
-                solves: tally.solves,
-                iterations: tally.iterations,
-            });
-        }
-    };
-    // A window cascade reads the bounded states of the window before it: in order. Otherwise
-    // the followers' problems are independent once their lambda brackets are fixed, and the
-    // later (larger) ones are solved side by side.
-    let sequential = if cfg.window > 0 || !cfg.follow_lambda {
-        count
-    } else {
-        count.min(FOLLOWERS_BEFORE_PARALLEL)
-    };
-    for i in 0..sequential {
-        let before = i
-            .checked_sub(1)
-            .and_then(|j| outcomes[j].best.as_ref().map(|b| (&outcomes[j].sys, b)));
-        let bracket = outcomes
-            .last()
-            .filter(|_| cfg.follow_lambda)
-            .and_then(|o| o.best.as_ref())
-            .map_or(Bracket::Grid, |s| Bracket::Previous((1.0 - s.lambda).ln()));
-        let o = ctx.bound_follower(i, bracket, before)?;
-        report(&o, &mut tally);
-        let stop = o.best.is_none();
-        outcomes.push(o);
-        if stop {
-            break;
-        }
-    }
-    if outcomes.len() == sequential && sequential < count {
-        let brackets = predicted_brackets(&outcomes, count);
-        let rest = solve_side_by_side(&ctx, &brackets, |o| report(o, &mut tally))?;
-        outcomes.extend(rest);
-    }
+    let (solved, worst) = std::thread::scope(|scope| {
+        // The periodic worst cases read only the model: searched beside the solves.
+        let worst = scope.spawn(|| adversary::worst_cases(&model, cfg.accel_bound, count));
+        (solve_followers(&ctx, count, &mut progress), worst.join())
+    });
+    let (outcomes, tally) = solved?;
+    let worst = worst.map_err(|_| {
+        CertificateError::NotVerified("safety: the worst-case search did not end".into())
+    })?;
     let mut per_follower = Vec::with_capacity(count);
     let mut states = Vec::with_capacity(count);
     let mut cascaded = 0;
@@ -1588,7 +1609,7 @@ fn bound_by_workers(
             }
         );
     }
-    bound.worst_case_found = adversary::worst_cases(&model, cfg.accel_bound, count);
+    bound.worst_case_found = worst;
     bound.dynamics_fingerprint = dynamics_fingerprint(scn);
     bound.start_fingerprint = cut.fingerprint();
     bound.solve_ms = started.elapsed().as_secs_f64() * 1e3;
