@@ -20,6 +20,7 @@ use platoon_emu::output::tolerance_figure::{self, ToleranceFigure};
 use platoon_emu::output::{self, Provenance, RunOrigin, Stamped};
 use serde_json::json;
 use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use super::{parse_strategy, UserError};
 
@@ -649,41 +650,50 @@ fn certify_into(
     output::write_scenario(dir, &origin.scenario_toml)?;
     let mut done: Vec<(Strategy, Analysis)> = Vec::new();
     let mut uncertified: Vec<String> = Vec::new();
-    for &s in strategies {
-        let a = match analyse(&scn.with_strategy(s), file, cfg, full_p) {
-            Ok(a) => a,
-            // With several strategies, one that cannot be certified does not hide the others.
-            Err(e) if strategies.len() > 1 && is_uncertified(&e) => {
-                outln!("{:8} not certified: {e:#}", s.name());
-                uncertified.push(s.name().to_string());
-                continue;
-            }
-            Err(e) => return Err(e),
-        };
-        let name = if strategies.len() == 1 {
-            "certificate.json".to_string()
-        } else {
-            format!("certificate_{}.json", s.name())
-        };
-        let stats = scn.attack.stats(scn.timing.duration);
-        // The certificate's keys are sorted; the provenance keys join them in that order.
-        let mut value = a.file(stats, cfg)?.to_value()?;
-        let safety = accel_bound
-            .map(|b| safety_of(&scn.with_strategy(s), &a, b, file))
-            .transpose()?;
-        if let Some(map) = value.as_object_mut() {
-            map.extend(origin.provenance.fields());
-            if let Some((v, _)) = &safety {
-                map.insert("safety".into(), v.clone());
+    // The strategies' searches are independent: two run side by side, and each is reported
+    // in the given order as soon as it and those before it are done.
+    let next = AtomicUsize::new(0);
+    let slots: Vec<_> = strategies
+        .iter()
+        .map(|_| crossbeam::channel::bounded::<Result<Analysis>>(1))
+        .collect();
+    std::thread::scope(|scope| -> Result<()> {
+        for _ in 0..ANALYSIS_WORKERS.min(strategies.len()) {
+            let (next, slots) = (&next, &slots);
+            scope.spawn(move || loop {
+                let k = next.fetch_add(1, Ordering::Relaxed);
+                let (Some(&s), Some((tx, _))) = (strategies.get(k), slots.get(k)) else {
+                    break;
+                };
+                if tx
+                    .send(analyse(&scn.with_strategy(s), file, cfg, full_p))
+                    .is_err()
+                {
+                    break;
+                }
+            });
+        }
+        for (&s, (_, rx)) in strategies.iter().zip(&slots) {
+            // Its worker sends once, or the channel closes when the worker is gone.
+            let analysed = rx.recv().unwrap_or_else(|_| {
+                Err(anyhow::anyhow!("the analysis of {} did not end", s.name()))
+            });
+            // An error ends the command; the workers then find no strategy left to take.
+            let stop = || next.store(strategies.len(), Ordering::Relaxed);
+            if let Err(e) = certify_one(
+                (dir, out, file),
+                (scn, cfg, s, strategies.len()),
+                analysed,
+                accel_bound,
+                origin,
+                (&mut done, &mut uncertified),
+            ) {
+                stop();
+                return Err(e);
             }
         }
-        output::write_json(dir, &name, &value)?;
-        print_analysis(s, &a, &out.join(&name), &cfg.frequencies);
-        if let Some((_, line)) = safety {
-            outln!("{line}");
-        }
-        done.push((s, a));
-    }
+        Ok(())
+    })?;
     output::write_json(dir, "sign_check.json", &sign_check_json(scn)?)?;
     // Also when nothing was certified: the figure then says so in its legend.
     let refs: Vec<(Strategy, &Analysis)> = done.iter().map(|(s, a)| (*s, a)).collect();
@@ -695,6 +705,57 @@ fn certify_into(
         out.join("sign_check.json").display()
     );
     Ok(uncertified)
+}
+
+/// Strategies analysed side by side by `platoon analyze` (the machine it is sized for has
+/// two cores).
+const ANALYSIS_WORKERS: usize = 2;
+
+/// Writes and prints one strategy's certificate from its analysis (`analysed`), with its
+/// safety bound when `accel_bound` is given; a strategy that cannot be certified joins
+/// `uncertified` when there are several.
+fn certify_one(
+    (dir, out, file): (&Path, &Path, &str),
+    (scn, cfg, s, count): (&Scenario, &CertificateConfig, Strategy, usize),
+    analysed: Result<Analysis>,
+    accel_bound: Option<f64>,
+    origin: &RunOrigin,
+    (done, uncertified): (&mut Vec<(Strategy, Analysis)>, &mut Vec<String>),
+) -> Result<()> {
+    let a = match analysed {
+        Ok(a) => a,
+        // With several strategies, one that cannot be certified does not hide the others.
+        Err(e) if count > 1 && is_uncertified(&e) => {
+            outln!("{:8} not certified: {e:#}", s.name());
+            uncertified.push(s.name().to_string());
+            return Ok(());
+        }
+        Err(e) => return Err(e),
+    };
+    let name = if count == 1 {
+        "certificate.json".to_string()
+    } else {
+        format!("certificate_{}.json", s.name())
+    };
+    let stats = scn.attack.stats(scn.timing.duration);
+    // The certificate's keys are sorted; the provenance keys join them in that order.
+    let mut value = a.file(stats, cfg)?.to_value()?;
+    let safety = accel_bound
+        .map(|b| safety_of(&scn.with_strategy(s), &a, b, file))
+        .transpose()?;
+    if let Some(map) = value.as_object_mut() {
+        map.extend(origin.provenance.fields());
+        if let Some((v, _)) = &safety {
+            map.insert("safety".into(), v.clone());
+        }
+    }
+    output::write_json(dir, &name, &value)?;
+    print_analysis(s, &a, &out.join(&name), &cfg.frequencies);
+    if let Some((_, line)) = safety {
+        outln!("{line}");
+    }
+    done.push((s, a));
+    Ok(())
 }
 
 /// `sim --certificate FILE`: the file's safety bound, checked to cover a run of `scn`.
