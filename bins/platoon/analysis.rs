@@ -11,6 +11,7 @@ use platoon_emu::analysis::certificate::{
 };
 use platoon_emu::analysis::codesign::{self, CoDesignError, CoDesignPoint};
 use platoon_emu::analysis::modes::{self, ModesError};
+use platoon_emu::analysis::side_by_side::side_by_side;
 use platoon_emu::analysis::synthesis::{self, SynthesisConfig};
 use platoon_emu::config::{
     effective_scenario, effective_text, overrides, Overrides, RunOverrides, ScenarioFile,
@@ -19,8 +20,8 @@ use platoon_emu::core::{Scenario, Strategy};
 use platoon_emu::output::tolerance_figure::{self, ToleranceFigure};
 use platoon_emu::output::{self, Provenance, RunOrigin, Stamped};
 use serde_json::json;
+use std::ops::ControlFlow;
 use std::path::Path;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use super::{parse_strategy, UserError};
 
@@ -652,48 +653,36 @@ fn certify_into(
     let mut uncertified: Vec<String> = Vec::new();
     // The strategies' searches are independent: two run side by side, and each is reported
     // in the given order as soon as it and those before it are done.
-    let next = AtomicUsize::new(0);
-    let slots: Vec<_> = strategies
-        .iter()
-        .map(|_| crossbeam::channel::bounded::<Result<Analysis>>(1))
-        .collect();
-    std::thread::scope(|scope| -> Result<()> {
-        for _ in 0..ANALYSIS_WORKERS.min(strategies.len()) {
-            let (next, slots) = (&next, &slots);
-            scope.spawn(move || loop {
-                let k = next.fetch_add(1, Ordering::Relaxed);
-                let (Some(&s), Some((tx, _))) = (strategies.get(k), slots.get(k)) else {
-                    break;
-                };
-                if tx
-                    .send(analyse(&scn.with_strategy(s), file, cfg, full_p))
-                    .is_err()
+    let mut analysed: Vec<Option<Result<Analysis>>> = strategies.iter().map(|_| None).collect();
+    let mut reported = 0;
+    let mut failed = None;
+    side_by_side(
+        strategies,
+        ANALYSIS_WORKERS,
+        |&s| analyse(&scn.with_strategy(s), file, cfg, full_p),
+        |k, a| {
+            analysed[k] = Some(a);
+            while let Some(a) = analysed.get_mut(reported).and_then(Option::take) {
+                let s = strategies[reported];
+                reported += 1;
+                let counts = (scn, cfg, s, strategies.len());
+                let lists = (&mut done, &mut uncertified);
+                if let Err(e) = certify_one((dir, out, file), counts, a, accel_bound, origin, lists)
                 {
-                    break;
+                    // An error ends the command: no strategy after it is analysed.
+                    failed = Some(e);
+                    return ControlFlow::Break(());
                 }
-            });
-        }
-        for (&s, (_, rx)) in strategies.iter().zip(&slots) {
-            // Its worker sends once, or the channel closes when the worker is gone.
-            let analysed = rx.recv().unwrap_or_else(|_| {
-                Err(anyhow::anyhow!("the analysis of {} did not end", s.name()))
-            });
-            // An error ends the command; the workers then find no strategy left to take.
-            let stop = || next.store(strategies.len(), Ordering::Relaxed);
-            if let Err(e) = certify_one(
-                (dir, out, file),
-                (scn, cfg, s, strategies.len()),
-                analysed,
-                accel_bound,
-                origin,
-                (&mut done, &mut uncertified),
-            ) {
-                stop();
-                return Err(e);
             }
-        }
-        Ok(())
-    })?;
+            ControlFlow::Continue(())
+        },
+    );
+    if let Some(e) = failed {
+        return Err(e);
+    }
+    if let Some(s) = strategies.get(reported) {
+        anyhow::bail!("the analysis of {} did not end", s.name());
+    }
     output::write_json(dir, "sign_check.json", &sign_check_json(scn)?)?;
     // Also when nothing was certified: the figure then says so in its legend.
     let refs: Vec<(Strategy, &Analysis)> = done.iter().map(|(s, a)| (*s, a)).collect();

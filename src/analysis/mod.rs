@@ -7,6 +7,7 @@ pub mod certificate;
 pub mod codesign;
 pub mod leader_input;
 pub mod modes;
+pub mod side_by_side;
 pub mod synthesis;
 
 /// A subspace routine that did not converge while reducing the stacked state (the only

@@ -28,6 +28,7 @@
 //! free part decays as `sqrt(g V0) lambda^((k-2)/2)` from its value `V0` at cut 2.
 
 use std::cell::RefCell;
+use std::ops::ControlFlow;
 use std::ops::Range;
 use std::time::Instant;
 
@@ -45,6 +46,7 @@ use crate::analysis::leader_input::{
     dynamics_fingerprint, extract_leader_input, initial_cut, InitialCut, LeaderInputModel, TAPS,
 };
 use crate::analysis::modes::Mode;
+use crate::analysis::side_by_side::side_by_side;
 use crate::core::Scenario;
 use crate::linalg::{balance_pair, block_spectral_radius, sym, upper_block_residual};
 use crate::lmi::{MatExpr, Problem, SolveOptions, Status};
@@ -1321,36 +1323,22 @@ fn solve_side_by_side(
     brackets: &[(usize, Bracket)],
     mut done: impl FnMut(&FollowerOutcome),
 ) -> Result<Vec<FollowerOutcome>, CertificateError> {
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let (tx, rx) = crossbeam::channel::unbounded();
+    // The largest problem first: the last follower bounds the wall time.
+    let largest_first: Vec<(usize, Bracket)> = brackets.iter().rev().copied().collect();
     let mut results: Vec<Option<Result<FollowerOutcome, CertificateError>>> =
         (0..brackets.len()).map(|_| None).collect();
-    std::thread::scope(|scope| {
-        for _ in 0..ctx.workers.clamp(1, brackets.len().max(1)) {
-            let tx = tx.clone();
-            let next = &next;
-            scope.spawn(move || loop {
-                let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                // The largest problem first: the last follower bounds the wall time.
-                let Some(slot) = brackets.len().checked_sub(k + 1) else {
-                    break;
-                };
-                let (i, bracket) = brackets[slot];
-                let outcome = ctx.bound_follower(i, bracket, None);
-                if tx.send((slot, outcome)).is_err() {
-                    break;
-                }
-            });
-        }
-        drop(tx);
-        // Every worker drops its sender when done, so this ends.
-        for (slot, outcome) in rx.iter() {
+    side_by_side(
+        &largest_first,
+        ctx.workers,
+        |&(i, bracket)| ctx.bound_follower(i, bracket, None),
+        |k, outcome| {
             if let Ok(o) = &outcome {
                 done(o);
             }
-            results[slot] = Some(outcome);
-        }
-    });
+            results[brackets.len() - 1 - k] = Some(outcome);
+            ControlFlow::Continue(())
+        },
+    );
     results
         .into_iter()
         .map(|r| {
